@@ -1,0 +1,567 @@
+"""Digital speed controllers: DSC (section III.B), adaptive DSC (III.C), PID, and KF-DSC.
+
+Gains are frozen keyword-only dataclasses in SI units; controllers are frozen
+dataclasses that bundle gains. The compiled per-sample law is `_controller_step`
+(numba), called by the simulation loop and usable on its own (the linear analysis
+differentiates it). Every controller sees only the sampled measurements of
+omega and p_L (noise included) and the reference, never the true state or torque.
+
+What the paper leaves open, and what is done here (MODEL.md stands over the paper):
+
+* The valve area A_sv, which eqs (29) and (33) need, is not measured. The
+  controller reconstructs it with an internal copy of the valve model (7) driven by
+  the voltage it applied (saturation included), discretized exactly for the
+  zero-order hold. The valve is linear and the controller knows its own output, so
+  this open-loop observer is exact when the model is and starts from A_sv = 0 (rest).
+* The first-order filters (19) give the virtual-control derivatives,
+  d alpha_i/dt = (alpha_id - alpha_i)/tau_i, so nothing is differentiated. Between
+  samples they are stepped by their exact zero-order-hold solution (Euler at the
+  sample time is the same to first order and was the prototype's choice).
+* s() is sign() in the paper; ``switching="sat"`` (default) and ``"tanh"`` give a
+  boundary layer of width phi_i, since sign() makes u chatter.
+* The radicand P_s - p_L sign(A_sv) of eq (29) is floored at ``radicand_floor_pa``
+  and the samples where that happened are counted.
+* The reference is piecewise constant, so d omega_d/dt = 0 between steps.
+* Adaptive law (40), d That/dt = gamma x1 / J, integrated by Euler at the sample
+  time. The paper adapts on every error, which winds the estimate up during the
+  start-up transient; the default remedy here is gating: adapt only while
+  |x1| < ``gate_rad_s``. Optional projection onto [torque_min_nm, torque_max_nm] and
+  sigma-modification (a leak of rate ``sigma_1_s`` towards the initial estimate).
+* PID: parallel form on the speed error, derivative on the measurement (no kick on
+  reference steps) through a first-order filter tf_s, back-calculation anti-windup
+  on the valve saturation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numba import njit
+
+from .errors import ParameterError
+from .params import PlantParams, check_range
+
+__all__ = [
+    "CONTROLLERS",
+    "AdaptationGains",
+    "AdaptiveDsc",
+    "Controller",
+    "Dsc",
+    "DscGains",
+    "KalmanGains",
+    "KfDsc",
+    "Pid",
+    "PidGains",
+    "resolve_controller",
+]
+
+SWITCHING = ("sign", "sat", "tanh")
+
+# Controller kinds in the compiled loop.
+KIND_PID, KIND_DSC, KIND_ADSC, KIND_KFDSC = 0, 1, 2, 3
+
+# Layout of the packed controller parameter vector.
+(P_K1, P_K2, P_K3, P_TAU1, P_TAU2, P_SW, P_PHI1, P_PHI2, P_PHI3, P_TNOM, P_RFLOOR) = range(11)
+(P_GAMMA, P_GATE, P_TMIN, P_TMAX, P_SIGMA, P_T0) = range(11, 17)
+(P_KP, P_KI, P_KD, P_TF, P_KAW) = range(20, 25)
+(P_KF_QT, P_KF_QW, P_KF_R, P_KF_SP, P_KF_P0T) = range(30, 35)
+N_CPARAMS = 40
+
+# Layout of the controller state vector.
+(S_ALPHA1, S_ALPHA2, S_AHAT, S_THAT, S_INIT, S_INTEG, S_DFILT, S_WPREV) = range(8)
+(S_KF_W, S_KF_T, S_KF_P00, S_KF_P01, S_KF_P11, S_KF_PPREV) = range(8, 14)
+N_CSTATE = 16
+
+# Layout of the per-sample internals the step writes (besides u_cmd).
+(I_X1, I_X2, I_X3, I_ALPHA1, I_ALPHA2, I_V, I_THAT, I_AHAT, I_THAT_STD, I_FLOORED) = range(10)
+N_INTERNALS = 10
+
+
+def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: Any) -> float:
+    check_range(owner, name, value, low, high, **kw)
+    return float(value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DscGains:
+    """Gains of the dynamic surface controller, eqs (25), (29), (33), SI units.
+
+    Defaults track all three paper cases at 10 kHz (0.2 % overshoot, about 0.1 s
+    settling on ``constant``); they are MODEL.md's prototype values.
+
+    Attributes
+    ----------
+    k1_rad_s2 : float
+        k1 of eq (25), speed-error gain (rad/s^2).
+    k2_pa_s : float
+        k2 of eq (29), pressure-error gain (Pa/s).
+    k3_m2_s : float
+        k3 of eq (33), valve-area-error gain (m^2/s).
+    tau_1_s, tau_2_s : float
+        Time constants of the filters (19) on alpha_1d and alpha_2d.
+    switching : {"sign", "sat", "tanh"}
+        s() in eqs (25)-(33): the paper's sign(), or sat(x/phi) / tanh(x/phi).
+    phi_1_rad_s, phi_2_pa, phi_3_m2 : float
+        Boundary-layer widths of s() for x1, x2, x3 (unused with sign()).
+    torque_nominal_nm : float
+        The torque the non-adaptive controller assumes in a3 = T_L/J.
+    radicand_floor_pa : float
+        Floor of P_s - p_L sign(A_sv) in eq (29), so alpha_2d never divides by
+        nearly nothing.
+    """
+
+    k1_rad_s2: float = 400.0
+    k2_pa_s: float = 2e8
+    k3_m2_s: float = 2e-3
+    tau_1_s: float = 2e-3
+    tau_2_s: float = 1e-3
+    switching: str = "sat"
+    phi_1_rad_s: float = 2.0
+    phi_2_pa: float = 2e5
+    phi_3_m2: float = 2e-7
+    torque_nominal_nm: float = -0.7
+    radicand_floor_pa: float = 1e5
+
+    def __post_init__(self) -> None:
+        o = "dsc"
+        for name, low, high in (
+            ("k1_rad_s2", 0.0, 1e8), ("k2_pa_s", 0.0, 1e15), ("k3_m2_s", 0.0, 1e2),
+            ("tau_1_s", 0.0, 10.0), ("tau_2_s", 0.0, 10.0),
+            ("phi_1_rad_s", 0.0, 1e4), ("phi_2_pa", 0.0, 1e9), ("phi_3_m2", 0.0, 1.0),
+            ("torque_nominal_nm", -1e4, 1e4), ("radicand_floor_pa", 0.0, 1e9),
+        ):
+            object.__setattr__(self, name, _finite(o, name, getattr(self, name), low, high))
+        if self.switching not in SWITCHING:
+            raise ParameterError(
+                f"dsc.switching = {self.switching!r}; allowed: {', '.join(SWITCHING)}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptationGains:
+    """The adaptive torque law (40) and its safeguards.
+
+    Attributes
+    ----------
+    gamma : float
+        Adaptation gain in d That/dt = gamma x1 / J (N m per (rad/s) per s, times J).
+    gate_rad_s : float
+        Adapt only while |x1| < gate_rad_s; ``inf`` adapts on every error (the
+        paper's law, which winds up during start-up: 33 % overshoot at gamma = 0.03).
+    torque_min_nm, torque_max_nm : float
+        Projection bounds of the estimate (``-inf``/``inf``: no projection).
+    sigma_1_s : float
+        Sigma-modification leak: d That/dt gets ``- sigma_1_s (That - initial_torque_nm)``;
+        0 disables it. It bounds drift under noise at the cost of a steady bias.
+    initial_torque_nm : float or None
+        That(0); None takes the DSC gains' nominal torque.
+    """
+
+    gamma: float = 0.03
+    gate_rad_s: float = 2.0
+    torque_min_nm: float = -math.inf
+    torque_max_nm: float = math.inf
+    sigma_1_s: float = 0.0
+    initial_torque_nm: float | None = None
+
+    def __post_init__(self) -> None:
+        o = "adaptive"
+        object.__setattr__(self, "gamma", _finite(o, "gamma", self.gamma, 0.0, 1e6, low_inclusive=True))
+        object.__setattr__(self, "gate_rad_s", _finite(o, "gate_rad_s", self.gate_rad_s, 0.0, math.inf))
+        for name in ("torque_min_nm", "torque_max_nm"):
+            v = float(getattr(self, name))
+            if math.isnan(v):
+                raise ParameterError(f"adaptive.{name} = nan; allowed: a number or +-inf")
+            object.__setattr__(self, name, v)
+        if self.torque_min_nm >= self.torque_max_nm:
+            raise ParameterError(
+                f"adaptive.torque_min_nm = {self.torque_min_nm:g} must be below "
+                f"adaptive.torque_max_nm = {self.torque_max_nm:g}"
+            )
+        object.__setattr__(self, "sigma_1_s", _finite(o, "sigma_1_s", self.sigma_1_s, 0.0, 1e6,
+                                                      low_inclusive=True))
+        if self.initial_torque_nm is not None:
+            object.__setattr__(self, "initial_torque_nm",
+                               _finite(o, "initial_torque_nm", self.initial_torque_nm, -1e4, 1e4))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PidGains:
+    """Parallel PID on the speed error (V per rad/s), derivative on the measurement.
+
+    ``u = kp e + ki int(e) - kd s/(tf_s s + 1) omega_meas``, with back-calculation
+    anti-windup ``d int/dt += (u_sat - u_cmd)/(kp tracking_time_s)`` ... scaled so that
+    ``tracking_time_s`` is the time constant of the integrator's reset.
+
+    The defaults are `ehvs_analysis.tune_pid`'s result at the nominal operating
+    point (40 rad/s, -0.7 N m) for 60 deg phase margin.
+
+    Attributes
+    ----------
+    kp : float
+        Proportional gain, V/(rad/s).
+    ki : float
+        Integral gain, V/rad.
+    kd : float
+        Derivative gain, V s^2/rad.
+    tf_s : float
+        Derivative filter time constant (s); must be > 0 when kd > 0.
+    tracking_time_s : float or None
+        Anti-windup tracking time constant; None uses the integral time kp/ki.
+    """
+
+    kp: float = 0.02
+    ki: float = 1.0
+    kd: float = 0.0
+    tf_s: float = 1e-3
+    tracking_time_s: float | None = None
+
+    def __post_init__(self) -> None:
+        o = "pid"
+        for name, low, high in (("kp", 0.0, 1e6), ("ki", 0.0, 1e8), ("kd", 0.0, 1e6)):
+            object.__setattr__(self, name, _finite(o, name, getattr(self, name), low, high,
+                                                   low_inclusive=True))
+        object.__setattr__(self, "tf_s", _finite(o, "tf_s", self.tf_s, 0.0, 10.0))
+        if self.kp == 0.0 and self.ki == 0.0 and self.kd == 0.0:
+            raise ParameterError("pid gains are all zero; allowed: at least one of kp, ki, kd > 0")
+        if self.tracking_time_s is not None:
+            object.__setattr__(self, "tracking_time_s",
+                               _finite(o, "tracking_time_s", self.tracking_time_s, 0.0, 1e3))
+
+    @property
+    def anti_windup_gain_1_s(self) -> float:
+        """Back-calculation gain 1/T_t (1/s) applied to (u_sat - u_cmd)."""
+        if self.tracking_time_s is not None:
+            return 1.0 / self.tracking_time_s
+        if self.ki > 0.0 and self.kp > 0.0:
+            return self.ki / self.kp
+        return 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class KalmanGains:
+    """Noise model of the in-loop torque Kalman filter of `KfDsc`.
+
+    The filter's model is eq (5) with the *measured* pressure as input and the
+    torque as a random walk: states (omega, T_L), measurement omega.
+
+    Attributes
+    ----------
+    torque_rate_std_nm_s : float
+        Random-walk intensity of T_L: Q_T = torque_rate_std^2 * Ts.
+    omega_process_std_rad_s2 : float
+        Model error of d omega/dt (unmodelled friction, pressure varying within a sample).
+    omega_meas_std_rad_s : float
+        Speed sensor noise assumed by the filter (R = this^2; the design value, not
+        the scenario's).
+    pressure_meas_std_pa : float
+        Pressure sensor noise assumed by the filter, entering as input noise.
+    torque_initial_std_nm : float
+        Initial standard deviation of the torque estimate.
+    """
+
+    torque_rate_std_nm_s: float = 20.0
+    omega_process_std_rad_s2: float = 20.0
+    omega_meas_std_rad_s: float = 0.05
+    pressure_meas_std_pa: float = 2e4
+    torque_initial_std_nm: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _finite("kalman", f.name, getattr(self, f.name),
+                                                     0.0, 1e9))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Controller:
+    """Base of the controllers: a name and the model parameters they were designed on.
+
+    ``model`` is the plant the controller believes in; None means the true plant
+    of the simulation (a perfect model). The robustness study sets it apart.
+    """
+
+    name: ClassVar[str] = ""
+    kind: ClassVar[int] = -1
+    model: PlantParams | None = None
+
+    def pack(self) -> np.ndarray:
+        """Packed parameter vector for the compiled loop."""
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form: the name and each gains section."""
+        d: dict[str, Any] = {"name": self.name}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            d[f.name] = None if v is None else dataclasses.asdict(v)
+        return d
+
+
+def _pack_dsc(g: DscGains, out: np.ndarray) -> None:
+    out[P_K1], out[P_K2], out[P_K3] = g.k1_rad_s2, g.k2_pa_s, g.k3_m2_s
+    out[P_TAU1], out[P_TAU2] = g.tau_1_s, g.tau_2_s
+    out[P_SW] = SWITCHING.index(g.switching)
+    out[P_PHI1], out[P_PHI2], out[P_PHI3] = g.phi_1_rad_s, g.phi_2_pa, g.phi_3_m2
+    out[P_TNOM] = g.torque_nominal_nm
+    out[P_RFLOOR] = g.radicand_floor_pa
+    out[P_T0] = g.torque_nominal_nm
+
+
+@dataclass(frozen=True, kw_only=True)
+class Dsc(Controller):
+    """Dynamic surface control with the nominal torque in a3 (section III.B)."""
+
+    name: ClassVar[str] = "dsc"
+    kind: ClassVar[int] = KIND_DSC
+    dsc: DscGains = DscGains()
+
+    def pack(self) -> np.ndarray:
+        cp = np.zeros(N_CPARAMS)
+        _pack_dsc(self.dsc, cp)
+        return cp
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptiveDsc(Controller):
+    """DSC with the adaptive external-torque law (40) (section III.C)."""
+
+    name: ClassVar[str] = "adaptive-dsc"
+    kind: ClassVar[int] = KIND_ADSC
+    dsc: DscGains = DscGains()
+    adaptive: AdaptationGains = AdaptationGains()
+
+    def pack(self) -> np.ndarray:
+        cp = np.zeros(N_CPARAMS)
+        _pack_dsc(self.dsc, cp)
+        a = self.adaptive
+        cp[P_GAMMA], cp[P_GATE] = a.gamma, a.gate_rad_s
+        cp[P_TMIN], cp[P_TMAX], cp[P_SIGMA] = a.torque_min_nm, a.torque_max_nm, a.sigma_1_s
+        cp[P_T0] = self.dsc.torque_nominal_nm if a.initial_torque_nm is None else a.initial_torque_nm
+        return cp
+
+
+@dataclass(frozen=True, kw_only=True)
+class KfDsc(Controller):
+    """DSC using an in-loop Kalman estimate of the torque in place of the adaptive law.
+
+    Beyond the paper. The filter (see `KalmanGains`) runs at the controller rate
+    on omega_meas with p_meas as input; its torque estimate enters a3.
+    """
+
+    name: ClassVar[str] = "kf-dsc"
+    kind: ClassVar[int] = KIND_KFDSC
+    dsc: DscGains = DscGains()
+    kalman: KalmanGains = KalmanGains()
+
+    def pack(self) -> np.ndarray:
+        cp = np.zeros(N_CPARAMS)
+        _pack_dsc(self.dsc, cp)
+        k = self.kalman
+        cp[P_KF_QT], cp[P_KF_QW] = k.torque_rate_std_nm_s, k.omega_process_std_rad_s2
+        cp[P_KF_R], cp[P_KF_SP] = k.omega_meas_std_rad_s, k.pressure_meas_std_pa
+        cp[P_KF_P0T] = k.torque_initial_std_nm
+        return cp
+
+
+@dataclass(frozen=True, kw_only=True)
+class Pid(Controller):
+    """The PID baseline (the paper gives no gains; see `PidGains`)."""
+
+    name: ClassVar[str] = "pid"
+    kind: ClassVar[int] = KIND_PID
+    pid: PidGains = PidGains()
+
+    def pack(self) -> np.ndarray:
+        cp = np.zeros(N_CPARAMS)
+        g = self.pid
+        cp[P_KP], cp[P_KI], cp[P_KD], cp[P_TF] = g.kp, g.ki, g.kd, g.tf_s
+        cp[P_KAW] = g.anti_windup_gain_1_s
+        return cp
+
+
+CONTROLLERS: dict[str, type[Controller]] = {
+    "pid": Pid,
+    "dsc": Dsc,
+    "adaptive-dsc": AdaptiveDsc,
+    "kf-dsc": KfDsc,
+}
+"""Controller classes by name (the CLI's ``--controller`` values)."""
+
+PAPER_CONTROLLERS = ("pid", "dsc", "adaptive-dsc")
+
+
+def resolve_controller(controller: str | Controller) -> Controller:
+    """Return a controller object for a name (default gains) or pass an object through."""
+    if isinstance(controller, Controller):
+        return controller
+    try:
+        return CONTROLLERS[controller]()
+    except (KeyError, TypeError):
+        raise ParameterError(
+            f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}"
+        ) from None
+
+
+def controller_from_dict(d: dict[str, Any]) -> Controller:
+    """Inverse of `Controller.to_dict`."""
+    cls = CONTROLLERS[d["name"]]
+    section_types = {"dsc": DscGains, "adaptive": AdaptationGains, "pid": PidGains,
+                     "kalman": KalmanGains, "model": PlantParams}
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        v = d.get(f.name)
+        if v is not None:
+            kwargs[f.name] = section_types[f.name](**v)
+    return cls(**kwargs)
+
+
+# ---------------------------------------------------------------------------
+# Compiled control law
+
+
+@njit(cache=True, inline="always")
+def _switch(x: float, phi: float, mode: float) -> float:
+    if mode == 0.0:
+        if x > 0.0:
+            return 1.0
+        if x < 0.0:
+            return -1.0
+        return 0.0
+    if mode == 1.0:
+        y = x / phi
+        return 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
+    return math.tanh(x / phi)
+
+
+@njit(cache=True)
+def _controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no cover
+    """One controller sample: return u_cmd (before saturation) and fill ``internals``.
+
+    ``cm`` is the packed model (`plant_coefficients` of the controller's model),
+    ``cs`` the mutable controller state (reset to zeros before a run), ``w`` and
+    ``p`` the measured speed and pressure, ``ref`` the speed reference. The caller
+    applies the saturation and then calls `_controller_update` with the held u.
+    """
+    a1, a2, a4, a5, a6, a7, a8, jj, ps = cm[0], cm[1], cm[2], cm[3], cm[4], cm[5], cm[6], cm[7], cm[8]
+    nan = math.nan
+    if kind == KIND_PID:
+        e = ref - w
+        if cs[S_INIT] == 0.0:
+            cs[S_WPREV] = w
+            cs[S_INIT] = 1.0
+        tf = cp[P_TF]
+        # Backward-Euler derivative filter on the measurement: no kick on reference steps.
+        cs[S_DFILT] = (tf * cs[S_DFILT] - cp[P_KD] * (w - cs[S_WPREV])) / (tf + ts)
+        cs[S_WPREV] = w
+        u = cp[P_KP] * e + cs[S_INTEG] + cs[S_DFILT]
+        internals[I_X1] = w - ref
+        for i in (I_X2, I_X3, I_ALPHA1, I_ALPHA2, I_V, I_THAT, I_AHAT, I_THAT_STD):
+            internals[i] = nan
+        internals[I_FLOORED] = 0.0
+        return u
+
+    # DSC family: the torque the law uses in a3.
+    if cs[S_INIT] == 0.0:
+        cs[S_THAT] = cp[P_T0]
+        cs[S_KF_T] = cp[P_T0]
+        cs[S_KF_W] = w
+        cs[S_KF_P00] = cp[P_KF_R] ** 2
+        cs[S_KF_P01] = 0.0
+        cs[S_KF_P11] = cp[P_KF_P0T] ** 2
+    that_std = nan
+    if kind == KIND_KFDSC:
+        # Measurement update of the (omega, T_L) Kalman filter with the measured speed.
+        r = max(cp[P_KF_R] ** 2, 1e-12)
+        s = cs[S_KF_P00] + r
+        k0 = cs[S_KF_P00] / s
+        k1 = cs[S_KF_P01] / s
+        innov = w - cs[S_KF_W]
+        cs[S_KF_W] += k0 * innov
+        cs[S_KF_T] += k1 * innov
+        p00, p01, p11 = cs[S_KF_P00], cs[S_KF_P01], cs[S_KF_P11]
+        cs[S_KF_P00] = (1.0 - k0) * p00
+        cs[S_KF_P01] = (1.0 - k0) * p01
+        cs[S_KF_P11] = p11 - k1 * p01
+        cs[S_THAT] = cs[S_KF_T]
+        that_std = math.sqrt(max(cs[S_KF_P11], 0.0))
+    that = cs[S_THAT] if kind != KIND_DSC else cp[P_TNOM]
+    mode = cp[P_SW]
+    ahat = cs[S_AHAT]
+
+    x1 = w - ref
+    alpha1d = (a1 * w - that / jj - cp[P_K1] * _switch(x1, cp[P_PHI1], mode)) / a2
+    if cs[S_INIT] == 0.0:
+        cs[S_ALPHA1] = alpha1d
+    dalpha1 = (alpha1d - cs[S_ALPHA1]) / cp[P_TAU1]
+    x2 = p - cs[S_ALPHA1]
+    sgn = 1.0 if ahat > 0.0 else (-1.0 if ahat < 0.0 else 0.0)
+    rad = ps - p * sgn
+    floored = 0.0
+    if rad < cp[P_RFLOOR]:
+        rad = cp[P_RFLOOR]
+        floored = 1.0
+    alpha2d = (a4 * w + a5 * p + dalpha1 - cp[P_K2] * _switch(x2, cp[P_PHI2], mode)) / (
+        a6 * math.sqrt(rad)
+    )
+    if cs[S_INIT] == 0.0:
+        cs[S_ALPHA2] = alpha2d
+        cs[S_INIT] = 1.0
+    dalpha2 = (alpha2d - cs[S_ALPHA2]) / cp[P_TAU2]
+    x3 = ahat - cs[S_ALPHA2]
+    u = (a7 * ahat + dalpha2 - cp[P_K3] * _switch(x3, cp[P_PHI3], mode)) / a8
+
+    internals[I_X1] = x1
+    internals[I_X2] = x2
+    internals[I_X3] = x3
+    internals[I_ALPHA1] = cs[S_ALPHA1]
+    internals[I_ALPHA2] = cs[S_ALPHA2]
+    internals[I_V] = 0.5 * (x1 * x1 + x2 * x2 + x3 * x3)
+    internals[I_THAT] = that
+    internals[I_AHAT] = ahat
+    internals[I_THAT_STD] = that_std
+    internals[I_FLOORED] = floored
+    # Filter targets for the update after the hold value is known.
+    cs[S_KF_PPREV] = p
+    cs[14] = alpha1d
+    cs[15] = alpha2d
+    return u
+
+
+@njit(cache=True)
+def _controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
+    """Advance the controller's states over one sample with the held voltage ``u_held``."""
+    a1, a2, a7, a8, jj = cm[0], cm[1], cm[5], cm[6], cm[7]
+    if kind == KIND_PID:
+        e = ref - w
+        cs[S_INTEG] += ts * (cp[P_KI] * e + cp[P_KAW] * (u_held - u_cmd))
+        return
+    # Filters (19), exact ZOH step towards their targets.
+    cs[S_ALPHA1] += (1.0 - math.exp(-ts / cp[P_TAU1])) * (cs[14] - cs[S_ALPHA1])
+    cs[S_ALPHA2] += (1.0 - math.exp(-ts / cp[P_TAU2])) * (cs[15] - cs[S_ALPHA2])
+    # Valve-area observer: model (7) under the zero-order hold, exact.
+    ea = math.exp(-a7 * ts)
+    cs[S_AHAT] = ea * cs[S_AHAT] + (1.0 - ea) * (a8 / a7) * u_held
+    if kind == KIND_ADSC:
+        x1 = w - ref
+        dth = 0.0
+        if abs(x1) < cp[P_GATE]:
+            dth = cp[P_GAMMA] * x1 / jj
+        dth -= cp[P_SIGMA] * (cs[S_THAT] - cp[P_T0])
+        th = cs[S_THAT] + ts * dth
+        th = min(max(th, cp[P_TMIN]), cp[P_TMAX])
+        cs[S_THAT] = th
+    elif kind == KIND_KFDSC:
+        # Time update of the (omega, T_L) filter with the measured pressure as input.
+        f00 = 1.0 - a1 * ts
+        f01 = ts / jj
+        cs[S_KF_W] = f00 * cs[S_KF_W] + f01 * cs[S_KF_T] + a2 * ts * cs[S_KF_PPREV]
+        p00, p01, p11 = cs[S_KF_P00], cs[S_KF_P01], cs[S_KF_P11]
+        qw = (a2 * ts * cp[P_KF_SP]) ** 2 + (cp[P_KF_QW] * ts) ** 2
+        qt = cp[P_KF_QT] ** 2 * ts
+        cs[S_KF_P00] = f00 * f00 * p00 + 2.0 * f00 * f01 * p01 + f01 * f01 * p11 + qw
+        cs[S_KF_P01] = f00 * p01 + f01 * p11
+        cs[S_KF_P11] = p11 + qt

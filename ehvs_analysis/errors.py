@@ -1,0 +1,29 @@
+"""Exception types of ehvs-analysis.
+
+Every error raised for bad input is a ``ValueError`` subclass whose message is a
+single line naming what is wrong and what is allowed; the CLI prints that line and
+exits with status 2.
+"""
+
+__all__ = [
+    "DivergenceError",
+    "EhvsError",
+    "ParameterError",
+    "RunFileError",
+]
+
+
+class EhvsError(ValueError):
+    """Base class of the package's input and data errors (one-line messages)."""
+
+
+class ParameterError(EhvsError):
+    """A parameter, gain, scenario field or setting is unknown or out of range."""
+
+
+class DivergenceError(EhvsError):
+    """A simulation left finite values (or its plausibility bounds)."""
+
+
+class RunFileError(EhvsError):
+    """A run file is missing, truncated, not MCAP, or of another schema."""

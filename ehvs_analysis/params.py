@@ -1,0 +1,167 @@
+"""Physical parameters of the electro-hydraulic velocity servo.
+
+Values come from the paper's Table 1; the ones the paper does not give are marked
+*assumed* and documented in ``../shared/MODEL.md`` (supply pressure, oil density,
+valve voltage limit). The field names are a public interface: the CLI's
+``--set plant.FIELD=VALUE`` uses them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ParameterError
+
+__all__ = ["PlantParams", "check_range", "plant_coefficients"]
+
+
+def check_range(
+    owner: str,
+    name: str,
+    value: float,
+    low: float,
+    high: float,
+    *,
+    low_inclusive: bool = False,
+    high_inclusive: bool = True,
+) -> None:
+    """Raise `ParameterError` unless ``low < value <= high`` (bounds as flagged).
+
+    The message names the owner, the field, the value and the allowed range, on
+    one line.
+    """
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"{owner}.{name} = {value!r} is not a number; allowed: a number in "
+            f"{_range_text(low, high, low_inclusive, high_inclusive)}"
+        ) from None
+    ok_low = v >= low if low_inclusive else v > low
+    ok_high = v <= high if high_inclusive else v < high
+    if math.isnan(v) or not (ok_low and ok_high):
+        raise ParameterError(
+            f"{owner}.{name} = {value!r} is out of range; allowed: "
+            f"{_range_text(low, high, low_inclusive, high_inclusive)}"
+        )
+
+
+def _range_text(low: float, high: float, low_inc: bool, high_inc: bool) -> str:
+    return f"{'[' if low_inc else '('}{low:g}, {high:g}{']' if high_inc else ')'}"
+
+
+# (low, high) open-closed bounds: wide enough for any real servo drive, narrow
+# enough to catch unit mistakes (bar for Pa, cm^3 for m^3).
+_PLANT_BOUNDS: dict[str, tuple[float, float]] = {
+    "inertia_kg_m2": (0.0, 1e3),
+    "displacement_m3_rad": (0.0, 1e-2),
+    "viscous_damping_nm_s_rad": (-0.0, 1e3),
+    "leakage_m5_n_s": (-0.0, 1e-6),
+    "bulk_modulus_pa": (1e6, 1e11),
+    "chamber_volume_m3": (0.0, 1.0),
+    "discharge_coefficient": (0.0, 1.0),
+    "valve_gain_m2_v": (0.0, 1e-2),
+    "valve_time_constant_s": (0.0, 10.0),
+    "supply_pressure_pa": (1e4, 1e9),
+    "oil_density_kg_m3": (100.0, 5000.0),
+    "max_voltage_v": (0.0, 1e3),
+}
+_NON_NEGATIVE = {"viscous_damping_nm_s_rad", "leakage_m5_n_s"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantParams:
+    """Physical parameters of the servo, SI units (the unit is in each name).
+
+    Attributes
+    ----------
+    inertia_kg_m2 : float
+        J, rotor plus load inertia (Table 1; the paper's J_t, J_i and J are one).
+    displacement_m3_rad : float
+        D_m, motor volumetric displacement (Table 1).
+    viscous_damping_nm_s_rad : float
+        B, viscous friction coefficient (Table 1).
+    leakage_m5_n_s : float
+        C_L, total leakage coefficient (Table 1).
+    bulk_modulus_pa : float
+        beta, effective oil bulk modulus (Table 1).
+    chamber_volume_m3 : float
+        V_0, oil volume under compression in one chamber (Table 1).
+    discharge_coefficient : float
+        C_d, orifice discharge coefficient (Table 1).
+    valve_gain_m2_v : float
+        K_sv, servo-valve gain from voltage to opening area (Table 1).
+    valve_time_constant_s : float
+        tau_sv, servo-valve first-order time constant (Table 1).
+    supply_pressure_pa : float
+        P_s, *assumed* 10 MPa (typical 7-21 MPa; not in the paper).
+    oil_density_kg_m3 : float
+        rho, *assumed* 850 kg/m^3 (mineral oil; not in the paper).
+    max_voltage_v : float
+        u_max, *assumed* +-10 V valve input (standard servo-valve input).
+    """
+
+    inertia_kg_m2: float = 3.4e-3
+    displacement_m3_rad: float = 0.75e-6
+    viscous_damping_nm_s_rad: float = 1.25e-6
+    leakage_m5_n_s: float = 9.5e-12
+    bulk_modulus_pa: float = 0.35e9
+    chamber_volume_m3: float = 2.75e-5
+    discharge_coefficient: float = 0.65
+    valve_gain_m2_v: float = 4.23e-7
+    valve_time_constant_s: float = 1e-3
+    supply_pressure_pa: float = 10e6
+    oil_density_kg_m3: float = 850.0
+    max_voltage_v: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            low, high = _PLANT_BOUNDS[f.name]
+            check_range(
+                "plant", f.name, getattr(self, f.name), low, high,
+                low_inclusive=f.name in _NON_NEGATIVE,
+            )
+            object.__setattr__(self, f.name, float(getattr(self, f.name)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the fields as a plain dict (JSON-ready)."""
+        return dataclasses.asdict(self)
+
+    @property
+    def a(self) -> dict[str, float]:
+        """The paper's lumped coefficients a1, a2, a4 ... a8 (SI units)."""
+        c = plant_coefficients(self)
+        return {k: float(c[i]) for i, k in enumerate(("a1", "a2", "a4", "a5", "a6", "a7", "a8"))}
+
+
+def plant_coefficients(params: PlantParams) -> np.ndarray:
+    """Pack the parameters for the compiled kernels.
+
+    Returns
+    -------
+    ndarray, shape (10,)
+        ``[a1, a2, a4, a5, a6, a7, a8, J, P_s, u_max]`` with
+        a1 = B/J, a2 = D_m/J, a4 = 2 beta D_m/V_0, a5 = 2 beta C_L/V_0,
+        a6 = 2 beta C_d/(V_0 sqrt(rho)), a7 = 1/tau_sv, a8 = K_sv/tau_sv.
+    """
+    p = params
+    k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3
+    return np.array(
+        [
+            p.viscous_damping_nm_s_rad / p.inertia_kg_m2,
+            p.displacement_m3_rad / p.inertia_kg_m2,
+            k * p.displacement_m3_rad,
+            k * p.leakage_m5_n_s,
+            k * p.discharge_coefficient / math.sqrt(p.oil_density_kg_m3),
+            1.0 / p.valve_time_constant_s,
+            p.valve_gain_m2_v / p.valve_time_constant_s,
+            p.inertia_kg_m2,
+            p.supply_pressure_pa,
+            p.max_voltage_v,
+        ]
+    )

@@ -1,0 +1,192 @@
+"""`Run`: the channels of one closed-loop simulation and the configuration that made it.
+
+A run is the unit everything downstream consumes. Its channels are float64 arrays
+at the controller rate; ``u_v[k]`` is the value held over ``[t_s[k], t_s[k+1])``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .controllers import Controller, controller_from_dict
+from .errors import DivergenceError, ParameterError
+from .params import PlantParams, check_range
+from .scenarios import Scenario
+
+__all__ = ["CHANNELS", "Run", "RunConfig", "SimSettings"]
+
+CHANNELS: dict[str, str] = {
+    "t_s": "simulation time at the controller sample (s)",
+    "omega_rad_s": "true shaft speed (rad/s)",
+    "omega_ref_rad_s": "speed reference (rad/s)",
+    "p_load_pa": "true load pressure p_C1 - p_C2 (Pa)",
+    "valve_area_m2": "true valve opening area (m^2)",
+    "u_v": "valve voltage held over [t_k, t_k+1), after saturation (V)",
+    "u_cmd_v": "controller's voltage before saturation (V)",
+    "torque_nm": "true external torque (N m)",
+    "torque_hat_nm": "torque the controller uses: nominal (DSC), estimate (adaptive, KF), NaN (PID)",
+    "torque_hat_std_nm": "standard deviation of the in-loop Kalman torque estimate (kf-dsc), else NaN",
+    "x1": "speed error omega_meas - omega_ref (rad/s)",
+    "x2": "pressure error p_meas - alpha_1 (Pa); NaN for PID",
+    "x3": "valve-area error A_hat - alpha_2 (m^2); NaN for PID",
+    "alpha_1": "filtered virtual control: desired load pressure (Pa); NaN for PID",
+    "alpha_2": "filtered virtual control: desired valve area (m^2); NaN for PID",
+    "lyapunov_v": "V = (x1^2 + x2^2 + x3^2)/2, SI units; NaN for PID",
+    "omega_meas_rad_s": "measured speed the controller saw, noise included (rad/s)",
+    "p_load_meas_pa": "measured load pressure the controller saw, noise included (Pa)",
+    "valve_area_hat_m2": "controller's valve-area reconstruction (m^2); NaN for PID",
+}
+"""Channel names of a `Run` and what each holds."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimSettings:
+    """Numerical settings of a simulation.
+
+    Attributes
+    ----------
+    sample_time_s : float
+        Controller sample time (zero-order hold in between). Default 100 us (10 kHz).
+    max_substep_s : float
+        Largest RK4 step of the plant between samples; the step used is
+        ``sample_time_s / ceil(sample_time_s / max_substep_s)``.
+    """
+
+    sample_time_s: float = 1e-4
+    max_substep_s: float = 1e-5
+
+    def __post_init__(self) -> None:
+        check_range("sim", "sample_time_s", self.sample_time_s, 1e-7, 1.0)
+        check_range("sim", "max_substep_s", self.max_substep_s, 1e-9, 1.0)
+        object.__setattr__(self, "sample_time_s", float(self.sample_time_s))
+        object.__setattr__(self, "max_substep_s", float(self.max_substep_s))
+
+    @property
+    def substeps(self) -> int:
+        """RK4 steps per controller sample."""
+        return max(1, int(np.ceil(self.sample_time_s / self.max_substep_s - 1e-9)))
+
+    @property
+    def substep_s(self) -> float:
+        """The RK4 step actually used (s)."""
+        return self.sample_time_s / self.substeps
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """Everything that determines a run: scenario, controller, plant, numerical settings."""
+
+    scenario: Scenario
+    controller: Controller
+    params: PlantParams = PlantParams()
+    settings: SimSettings = SimSettings()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form; `from_dict` inverts it exactly (floats round-trip through repr)."""
+        return {
+            "scenario": self.scenario.to_dict(),
+            "controller": self.controller.to_dict(),
+            "params": self.params.to_dict(),
+            "settings": dataclasses.asdict(self.settings),
+        }
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys)."""
+        return json.dumps(self.to_dict(), sort_keys=True, allow_nan=True)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> RunConfig:
+        """Rebuild a configuration written by `to_dict`."""
+        try:
+            return cls(
+                scenario=Scenario.from_dict(dict(d["scenario"])),
+                controller=controller_from_dict(dict(d["controller"])),
+                params=PlantParams(**d["params"]),
+                settings=SimSettings(**d["settings"]),
+            )
+        except (KeyError, TypeError) as exc:
+            raise ParameterError(f"run configuration is incomplete or malformed: {exc}") from None
+
+
+@dataclass(eq=False)
+class Run:
+    """Channels of one simulation, with its configuration and outcome.
+
+    Attributes
+    ----------
+    channels : dict of str to ndarray
+        float64 arrays of equal length, names in `CHANNELS`; ``run["omega_rad_s"]``.
+    config : RunConfig
+        What made the run (reproduce it with ``simulate(config=...)``).
+    status : {"ok", "failed"}
+        "failed" when the state left finite values or its plausibility bounds.
+    failure : str
+        Why it failed (empty when ok), naming the time.
+    counters : dict of str to int
+        ``plant_radicand_clipped`` (RK4 substeps where P_s - p_L sign(A_sv) < 0),
+        ``controller_radicand_floored`` (samples where eq 29's radicand was floored),
+        ``saturated_samples`` (samples with |u_cmd| > u_max).
+    metadata : dict
+        Free-form provenance (versions, commit), filled by writers and readers.
+    """
+
+    channels: dict[str, np.ndarray]
+    config: RunConfig
+    status: str = "ok"
+    failure: str = ""
+    counters: dict[str, int] = field(default_factory=dict)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.channels[name]
+        except KeyError:
+            raise KeyError(
+                f"no channel {name!r}; allowed: {', '.join(self.channels)}"
+            ) from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.channels
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.channels)
+
+    def __len__(self) -> int:
+        return len(self.channels["t_s"])
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario of the run."""
+        return self.config.scenario
+
+    @property
+    def controller(self) -> Controller:
+        """The controller of the run."""
+        return self.config.controller
+
+    @property
+    def name(self) -> str:
+        """``"SCENARIO/CONTROLLER"``."""
+        return f"{self.config.scenario.name}/{self.config.controller.name}"
+
+    def check(self) -> Run:
+        """Return self, or raise `DivergenceError` if the run failed."""
+        if self.status != "ok":
+            raise DivergenceError(f"{self.name}: {self.failure}")
+        return self
+
+    def data_hash(self) -> str:
+        """SHA-256 of the channels' bytes (names sorted): equal data, equal hash."""
+        h = hashlib.sha256()
+        for name in sorted(self.channels):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(self.channels[name], dtype="<f8").tobytes())
+        return h.hexdigest()
+
