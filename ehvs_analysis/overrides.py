@@ -1,0 +1,97 @@
+"""``--set SECTION.FIELD=VALUE`` overrides of a run configuration.
+
+Sections: ``scenario``, ``plant``, ``sim`` (`SimSettings`), ``dsc``, ``adaptive``,
+``pid``, ``kalman`` (the controller's gain sections) and ``model`` (the plant the
+controller is designed on; default: the true plant). Field names are the
+dataclasses' own, so the CLI and the API speak the same names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+from .controllers import AdaptationGains, DscGains, KalmanGains, PidGains
+from .errors import ParameterError
+from .params import PlantParams
+from .run import RunConfig, SimSettings
+from .scenarios import Scenario
+
+__all__ = ["SECTIONS", "apply_overrides", "parse_override"]
+
+SECTIONS: dict[str, type] = {
+    "scenario": Scenario,
+    "plant": PlantParams,
+    "sim": SimSettings,
+    "dsc": DscGains,
+    "adaptive": AdaptationGains,
+    "pid": PidGains,
+    "kalman": KalmanGains,
+    "model": PlantParams,
+}
+
+
+def parse_override(text: str) -> tuple[str, str, str]:
+    """Split ``"section.field=value"``; raise `ParameterError` on a malformed item."""
+    key, sep, value = str(text).partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name:
+        raise ParameterError(
+            f"--set {text!r} is not SECTION.FIELD=VALUE; allowed sections: {', '.join(SECTIONS)}"
+        )
+    if section not in SECTIONS:
+        raise ParameterError(f"--set {text!r}: unknown section {section!r}; allowed: {', '.join(SECTIONS)}")
+    fields = [f.name for f in dataclasses.fields(SECTIONS[section])]
+    if name not in fields:
+        raise ParameterError(
+            f"--set {text!r}: {section} has no field {name!r}; allowed: {', '.join(fields)}"
+        )
+    return section, name, value.strip()
+
+
+def _convert(cls: type, name: str, value: str) -> Any:
+    hint = get_type_hints(cls)[name]
+    args = set(get_args(hint)) if get_origin(hint) in (Union, types.UnionType) else {hint}
+    if type(None) in args and value.lower() in ("none", "null", ""):
+        return None
+    if str in args:
+        return value
+    if int in args and float not in args:
+        try:
+            return int(value)
+        except ValueError:
+            raise ParameterError(f"{name} = {value!r} is not an integer") from None
+    if float in args:
+        try:
+            return float(value)
+        except ValueError:
+            raise ParameterError(f"{name} = {value!r} is not a number") from None
+    return value  # tuples (step profiles, initial state) are parsed by the dataclass
+
+
+def apply_overrides(config: RunConfig, items: list[str]) -> RunConfig:
+    """Return ``config`` with each ``SECTION.FIELD=VALUE`` applied, validated."""
+    changes: dict[str, dict[str, Any]] = {}
+    for item in items:
+        section, name, value = parse_override(item)
+        changes.setdefault(section, {})[name] = _convert(SECTIONS[section], name, value)
+    sc, params, st, ctrl = config.scenario, config.params, config.settings, config.controller
+    if "scenario" in changes:
+        sc = dataclasses.replace(sc, **changes.pop("scenario"))
+    if "plant" in changes:
+        params = dataclasses.replace(params, **changes.pop("plant"))
+    if "sim" in changes:
+        st = dataclasses.replace(st, **changes.pop("sim"))
+    ctrl_fields = {f.name for f in dataclasses.fields(ctrl)}
+    for section, values in changes.items():
+        if section not in ctrl_fields:
+            raise ParameterError(
+                f"--set {section}.*: controller {ctrl.name!r} has no {section!r} section; "
+                f"allowed: {', '.join(sorted(ctrl_fields | {'scenario', 'plant', 'sim'}))}"
+            )
+        current = getattr(ctrl, section)
+        if current is None:  # model=None means "the true plant": start from it
+            current = params
+        ctrl = dataclasses.replace(ctrl, **{section: dataclasses.replace(current, **values)})
+    return RunConfig(scenario=sc, controller=ctrl, params=params, settings=st)
