@@ -423,7 +423,7 @@ def controller_from_dict(d: dict[str, Any]) -> Controller:
 # Compiled control law
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _switch(x: float, phi: float, mode: float) -> float:
     if mode == 0.0:
         if x > 0.0:
@@ -437,7 +437,7 @@ def _switch(x: float, phi: float, mode: float) -> float:
     return math.tanh(x / phi)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no cover
     """One controller sample: return u_cmd (before saturation) and fill ``internals``.
 
@@ -531,7 +531,7 @@ def _controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no 
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
     """Advance the controller's states over one sample with the held voltage ``u_held``."""
     a1, a2, a7, a8, jj = cm[0], cm[1], cm[5], cm[6], cm[7]

@@ -23,11 +23,15 @@ from .params import PlantParams, plant_coefficients
 
 __all__ = ["Equilibrium", "equilibrium", "plant_jacobian", "plant_rhs"]
 
+# LLVM fast-math without "nnan"/"ninf": reassociation and contraction speed the RK4
+# loop up by a third, while NaN/inf tests (divergence detection) keep their meaning.
+_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
+
 # Index of each coefficient in the packed array of `plant_coefficients`.
 A1, A2, A4, A5, A6, A7, A8, J, PS, UMAX = range(10)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
 def _sign(x: float) -> float:
     if x > 0.0:
         return 1.0
@@ -36,17 +40,28 @@ def _sign(x: float) -> float:
     return 0.0
 
 
-@njit(cache=True)
-def _rhs(w, p, a, u, tl, c, out):  # pragma: no cover - compiled
-    """Write d/dt (omega, p_L, A_sv) into ``out``; return 1 if the radicand was clipped."""
-    rad = c[PS] - p * _sign(a)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _rhs_tuple(w, p, a, u, tl, c):  # pragma: no cover - compiled
+    """d/dt (omega, p_L, A_sv) and 1 if the radicand was clipped, as a tuple (registers only)."""
+    s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
+    rad = c[PS] - p * s
     clipped = 0
     if rad < 0.0:
         rad = 0.0
         clipped = 1
-    out[0] = -c[A1] * w + c[A2] * p + tl / c[J]
-    out[1] = -c[A4] * w - c[A5] * p + c[A6] * math.sqrt(rad) * a
-    out[2] = -c[A7] * a + c[A8] * u
+    dw = -c[A1] * w + c[A2] * p + tl / c[J]
+    dp = -c[A4] * w - c[A5] * p + c[A6] * math.sqrt(rad) * a
+    da = -c[A7] * a + c[A8] * u
+    return dw, dp, da, clipped
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _rhs(w, p, a, u, tl, c, out):  # pragma: no cover - compiled
+    """Write d/dt (omega, p_L, A_sv) into ``out``; return 1 if the radicand was clipped."""
+    dw, dp, da, clipped = _rhs_tuple(w, p, a, u, tl, c)
+    out[0] = dw
+    out[1] = dp
+    out[2] = da
     return clipped
 
 

@@ -22,11 +22,15 @@ from .controllers import (
 )
 from .errors import ParameterError
 from .params import PlantParams, plant_coefficients
-from .plant import _rhs
+from .plant import _rhs_tuple
 from .run import CHANNELS, Run, RunConfig, SimSettings
 from .scenarios import Scenario, resolve_scenario
 
 __all__ = ["simulate"]
+
+# LLVM fast-math without "nnan"/"ninf": reassociation and contraction speed the RK4
+# loop up by a third, while NaN/inf tests (divergence detection) keep their meaning.
+_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 _NAMES = tuple(CHANNELS)
 _ROW = {name: i for i, name in enumerate(_NAMES)}
@@ -39,7 +43,7 @@ OMEGA_LIMIT_RAD_S = 1e4
 PRESSURE_LIMIT_FACTOR = 10.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, out, counters):  # pragma: no cover
     """Run ``n`` samples; fill ``out`` rows; return the index of the first bad sample or -1."""
     h = ts / n_sub
@@ -47,10 +51,6 @@ def _loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, 
     plim = PRESSURE_LIMIT_FACTOR * c[8]
     cs = np.zeros(N_CSTATE)
     internals = np.zeros(N_INTERNALS)
-    k1 = np.empty(3)
-    k2 = np.empty(3)
-    k3 = np.empty(3)
-    k4 = np.empty(3)
     w, p, a = x0[0], x0[1], x0[2]
     itq = 0
     ntq = tq_t.shape[0]
@@ -87,6 +87,7 @@ def _loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, 
         out[R_THSTD, k] = internals[I_THAT_STD]
         out[R_AHAT, k] = internals[I_AHAT]
         _controller_update(kind, cp, cm, cs, wm, r, u_cmd, u, ts)
+        nclip = 0
         for j in range(n_sub):
             tj = t + j * h
             while itq + 1 < ntq and tq_t[itq + 1] <= tj + 1e-12:
@@ -94,13 +95,15 @@ def _loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, 
             tl = tq_v[itq]
             if j == 0:
                 out[R_TQ, k] = tl
-            counters[0] += _rhs(w, p, a, u, tl, c, k1)
-            counters[0] += _rhs(w + 0.5 * h * k1[0], p + 0.5 * h * k1[1], a + 0.5 * h * k1[2], u, tl, c, k2)
-            counters[0] += _rhs(w + 0.5 * h * k2[0], p + 0.5 * h * k2[1], a + 0.5 * h * k2[2], u, tl, c, k3)
-            counters[0] += _rhs(w + h * k3[0], p + h * k3[1], a + h * k3[2], u, tl, c, k4)
-            w += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            p += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            a += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            d1w, d1p, d1a, c1 = _rhs_tuple(w, p, a, u, tl, c)
+            d2w, d2p, d2a, c2 = _rhs_tuple(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u, tl, c)
+            d3w, d3p, d3a, c3 = _rhs_tuple(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u, tl, c)
+            d4w, d4p, d4a, c4 = _rhs_tuple(w + h * d3w, p + h * d3p, a + h * d3a, u, tl, c)
+            w += h / 6.0 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
+            p += h / 6.0 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
+            a += h / 6.0 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
+            nclip += c1 + c2 + c3 + c4
+        counters[0] += nclip
     return -1
 
 

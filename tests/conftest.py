@@ -1,0 +1,6 @@
+"""Shared fixtures: the tests import the reference loop beside them."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
