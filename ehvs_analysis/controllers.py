@@ -90,8 +90,17 @@ def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: 
 class DscGains:
     """Gains of the dynamic surface controller, eqs (25), (29), (33), SI units.
 
-    Defaults track all three paper cases at 10 kHz (0.2 % overshoot, about 0.1 s
-    settling on ``constant``); they are MODEL.md's prototype values.
+    Defaults track all three paper cases at 10 kHz: 0.6 % overshoot and 0.11 s
+    settling on ``constant``, and after the unknown torque step the boundary layer's
+    steady error phi_1 dT/(J k1) = 0.3 * 0.7/(3.4e-3 * 400) = 0.15 rad/s (0.39 % of
+    40 rad/s, inside the 0.5 % tracking bound). They start from MODEL.md's prototype
+    (k1 = 400, k2 = 2e8, k3 = 2e-3, tau = 2 ms / 1 ms, phi = 2 rad/s, 2e5 Pa, 2e-7 m^2),
+    with phi_1 narrowed from 2 to 0.3 rad/s (the prototype left 1.03 rad/s, 2.6 %)
+    and the inner loops and filters made faster (phi_2 = 1e5 Pa, tau_1 = 1 ms,
+    tau_2 = 0.5 ms) so the steeper outer layer does not limit-cycle. The price is noise
+    sensitivity: with 0.05 rad/s / 20 kPa measurement noise the total variation of u
+    is about 20 times the prototype's. ``phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3,
+    phi_2_pa=2e5`` restores the prototype.
 
     Attributes
     ----------
@@ -117,11 +126,11 @@ class DscGains:
     k1_rad_s2: float = 400.0
     k2_pa_s: float = 2e8
     k3_m2_s: float = 2e-3
-    tau_1_s: float = 2e-3
-    tau_2_s: float = 1e-3
+    tau_1_s: float = 1e-3
+    tau_2_s: float = 0.5e-3
     switching: str = "sat"
-    phi_1_rad_s: float = 2.0
-    phi_2_pa: float = 2e5
+    phi_1_rad_s: float = 0.3
+    phi_2_pa: float = 1e5
     phi_3_m2: float = 2e-7
     torque_nominal_nm: float = -0.7
     radicand_floor_pa: float = 1e5
@@ -148,10 +157,16 @@ class AdaptationGains:
     Attributes
     ----------
     gamma : float
-        Adaptation gain in d That/dt = gamma x1 / J (N m per (rad/s) per s, times J).
+        Adaptation gain in d That/dt = gamma x1 / J (units N m kg m^2 / rad). Inside
+        the boundary layer x1 = phi_1 (T_L - That)/(J k1), so the estimate converges
+        at the rate gamma phi_1/(J^2 k1): 19 1/s with the defaults (5 % of a 0.7 N m
+        step learnt in 0.12 s).
     gate_rad_s : float
         Adapt only while |x1| < gate_rad_s; ``inf`` adapts on every error (the
-        paper's law, which winds up during start-up: 33 % overshoot at gamma = 0.03).
+        paper's law, which winds the estimate up while the speed error is large
+        during start-up and reference steps). 1 rad/s lies above the boundary-layer
+        error a torque change leaves (0.15 rad/s per 0.7 N m) and below the
+        transients' errors.
     torque_min_nm, torque_max_nm : float
         Projection bounds of the estimate (``-inf``/``inf``: no projection).
     sigma_1_s : float
@@ -161,8 +176,8 @@ class AdaptationGains:
         That(0); None takes the DSC gains' nominal torque.
     """
 
-    gamma: float = 0.03
-    gate_rad_s: float = 2.0
+    gamma: float = 0.3
+    gate_rad_s: float = 1.0
     torque_min_nm: float = -math.inf
     torque_max_nm: float = math.inf
     sigma_1_s: float = 0.0

@@ -1,0 +1,200 @@
+"""The closed loop: accuracy against Radau, the paper's cases, noise, saturation, divergence."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from ehvs_analysis import (
+    CHANNELS,
+    SCENARIOS,
+    AdaptationGains,
+    AdaptiveDsc,
+    DivergenceError,
+    Dsc,
+    DscGains,
+    ParameterError,
+    Pid,
+    PidGains,
+    PlantParams,
+    SimSettings,
+    equilibrium,
+    simulate,
+)
+from ehvs_analysis.metrics import compute_metrics
+from reference_loop import reference_run
+
+PAPER = ("pid", "dsc", "adaptive-dsc")
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return {(s, c): simulate(s, c) for s in SCENARIOS for c in (*PAPER, "kf-dsc")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("scenario", "controller"),
+    [("constant", "adaptive-dsc"), ("reference-change", "dsc"), ("torque-step", "adaptive-dsc"),
+     ("torque-step", "pid")],
+)
+def test_rk4_matches_radau_on_paper_cases(paper_runs, scenario, controller):
+    # Issue 2: max speed error <= 1e-3 rad/s at the default step (10 us RK4, 10 kHz).
+    run = paper_runs[(scenario, controller)]
+    omega_ref = reference_run(run)
+    assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-3
+
+
+def test_rk4_matches_radau_short_window(paper_runs):
+    # The fast-suite version of the check above: first 0.15 s (the start-up transient).
+    run = paper_runs[("constant", "dsc")]
+    omega_ref = reference_run(run, until_s=0.15)
+    assert np.max(np.abs(omega_ref - run["omega_rad_s"][: len(omega_ref)])) <= 1e-6
+
+
+def test_channels_are_float64_at_controller_rate(paper_runs):
+    run = paper_runs[("reference-change", "adaptive-dsc")]
+    assert set(run) == set(CHANNELS)
+    assert len(run) == 30001
+    for name in CHANNELS:
+        assert run[name].dtype == np.float64 and run[name].shape == (30001,)
+    assert_allclose(np.diff(run["t_s"]), 1e-4, rtol=1e-9)
+    assert run["omega_ref_rad_s"][10000] == pytest.approx(60.0)
+    assert run["omega_ref_rad_s"][9999] == pytest.approx(40.0)
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+@pytest.mark.parametrize("controller", [*PAPER, "kf-dsc"])
+def test_every_controller_tracks_every_case(paper_runs, scenario, controller):
+    # Issue 2 must-show: final error < 0.5 % of the reference, no saturation needed.
+    run = paper_runs[(scenario, controller)]
+    m = compute_metrics(run)
+    assert run.status == "ok"
+    assert m.final_error_pct < 0.5
+
+
+def test_dsc_keeps_boundary_layer_error_after_unknown_torque_step(paper_runs):
+    # Inside the layer the speed loop is k1/phi_1 x1 = dT/J: the error is phi_1 dT / (J k1).
+    for phi in (0.3, 2.0):  # default and MODEL.md's prototype (1.03 rad/s)
+        g = DscGains(phi_1_rad_s=phi)
+        run = simulate("torque-step", Dsc(dsc=g))
+        seg = compute_metrics(run).segments[-1]
+        expected = phi * 0.7 / (3.4e-3 * g.k1_rad_s2)
+        # 3 %: a1 = B/J adds a 0.0004 % slope and the pressure layer a small x2 offset.
+        assert seg.steady_state_error_rad_s == pytest.approx(expected, rel=0.03)
+
+
+def test_adaptive_law_learns_torque_and_removes_error(paper_runs):
+    run = paper_runs[("torque-step", "adaptive-dsc")]
+    assert run["torque_hat_nm"][-1] == pytest.approx(-1.4, abs=0.01)
+    seg = compute_metrics(run).segments[-1]
+    assert abs(seg.steady_state_error_rad_s) < 0.01
+
+
+def test_adaptive_no_worse_than_dsc_on_constant(paper_runs):
+    m_a = compute_metrics(paper_runs[("constant", "adaptive-dsc")]).segments[0]
+    m_d = compute_metrics(paper_runs[("constant", "dsc")]).segments[0]
+    assert m_a.overshoot_pct <= m_d.overshoot_pct + 0.5
+    assert m_a.settling_time_s <= m_d.settling_time_s * 1.05
+
+
+def test_ungated_paper_law_winds_up_at_start():
+    # Regression guard for the remedy: adapting on every error winds the estimate up.
+    ungated = AdaptiveDsc(adaptive=AdaptationGains(gate_rad_s=float("inf")))
+    m = compute_metrics(simulate("constant", ungated)).segments[0]
+    gated = compute_metrics(simulate("constant", "adaptive-dsc")).segments[0]
+    assert m.overshoot_pct > 10.0 * max(gated.overshoot_pct, 0.1)
+
+
+def test_projection_bounds_the_estimate():
+    c = AdaptiveDsc(adaptive=AdaptationGains(gate_rad_s=float("inf"), torque_min_nm=-1.0,
+                                             torque_max_nm=0.0))
+    run = simulate("torque-step", c)
+    assert run["torque_hat_nm"].min() >= -1.0 - 1e-12
+    assert run["torque_hat_nm"].max() <= 1e-12
+
+
+def test_torque_hat_channel_per_controller(paper_runs):
+    assert np.all(np.isnan(paper_runs[("constant", "pid")]["torque_hat_nm"]))
+    assert np.all(paper_runs[("torque-step", "dsc")]["torque_hat_nm"] == -0.7)
+    assert np.all(np.isnan(paper_runs[("constant", "pid")]["lyapunov_v"]))
+
+
+def test_steady_state_matches_equilibrium(paper_runs):
+    run = paper_runs[("constant", "adaptive-dsc")]
+    eq = equilibrium(40.0, -0.7)
+    assert_allclose(run["p_load_pa"][-1], eq.p_load_pa, rtol=1e-4)
+    assert_allclose(run["valve_area_m2"][-1], eq.valve_area_m2, rtol=1e-4)
+    assert_allclose(run["u_v"][-1], eq.u_v, rtol=1e-4)
+
+
+def test_valve_observer_reconstructs_true_area(paper_runs):
+    run = paper_runs[("reference-change", "dsc")]
+    # Exact ZOH discretization of the same linear valve: equal to RK4 round-off.
+    assert_allclose(run["valve_area_hat_m2"], run["valve_area_m2"], rtol=0, atol=1e-13)
+
+
+def test_noise_is_seeded_and_has_the_stated_std():
+    sc = dataclasses.replace(SCENARIOS["constant"], omega_noise_std_rad_s=0.1,
+                             pressure_noise_std_pa=5e4, seed=7)
+    a, b = simulate(sc, "pid"), simulate(sc, "pid")
+    assert a.data_hash() == b.data_hash()
+    c = simulate(dataclasses.replace(sc, seed=8), "pid")
+    assert a.data_hash() != c.data_hash()
+    nw = a["omega_meas_rad_s"] - a["omega_rad_s"]
+    npr = a["p_load_meas_pa"] - a["p_load_pa"]
+    # 20001 samples: the sample std is within 3 % of the true one with overwhelming probability.
+    assert np.std(nw) == pytest.approx(0.1, rel=0.03)
+    assert np.std(npr) == pytest.approx(5e4, rel=0.03)
+
+
+def test_saturation_and_held_value():
+    # A PID with a huge gain saturates during start-up; u_v is u_cmd clipped to +-u_max.
+    run = simulate("constant", Pid(pid=PidGains(kp=5.0, ki=0.0)))
+    assert np.max(np.abs(run["u_v"])) <= 10.0
+    assert np.max(np.abs(run["u_cmd_v"])) > 10.0
+    assert_allclose(run["u_v"], np.clip(run["u_cmd_v"], -10, 10), rtol=0, atol=0)
+    assert run.counters["saturated_samples"] == int(np.sum(np.abs(run["u_cmd_v"]) > 10.0))
+
+
+def test_sign_switching_chatters_and_boundary_layer_does_not():
+    sign = compute_metrics(simulate("constant", Dsc(dsc=DscGains(switching="sign"))))
+    sat = compute_metrics(simulate("constant", "dsc"))
+    tanh = compute_metrics(simulate("constant", Dsc(dsc=DscGains(switching="tanh"))))
+    assert sign.u_total_variation_v > 1000.0 * sat.u_total_variation_v
+    assert tanh.u_total_variation_v < 10.0 * sat.u_total_variation_v
+
+
+def test_divergence_is_reported_with_time():
+    # RK4 with h * a7 = 10 > 2.785 is unstable: the run must stop and say when.
+    run = simulate("constant", "dsc", settings=SimSettings(sample_time_s=1e-2, max_substep_s=1e-2))
+    assert run.status == "failed"
+    assert "t = " in run.failure
+    assert len(run) < 201
+    assert np.all(np.isfinite(run["omega_rad_s"]))
+    with pytest.raises(DivergenceError, match="t = "):
+        run.check()
+
+
+def test_controller_model_mismatch_is_used():
+    wrong = PlantParams(supply_pressure_pa=12e6)  # 20 % off; 40 % saturates the x2 layer
+    run = simulate("torque-step", AdaptiveDsc(model=wrong))
+    assert run.status == "ok"
+    assert compute_metrics(run).final_error_pct < 0.5
+
+
+def test_deterministic(paper_runs):
+    assert simulate("torque-step", "adaptive-dsc").data_hash() == paper_runs[
+        ("torque-step", "adaptive-dsc")].data_hash()
+
+
+def test_bad_names_raise():
+    with pytest.raises(ParameterError, match="allowed: constant"):
+        simulate("nope", "dsc")
+    with pytest.raises(ParameterError, match="allowed: pid"):
+        simulate("constant", "lqr")
+    with pytest.raises(ParameterError, match="dsc.switching"):
+        DscGains(switching="relay")
+    with pytest.raises(ParameterError, match="start at time 0"):
+        dataclasses.replace(SCENARIOS["constant"], reference_steps=((0.5, 40.0),))
