@@ -31,14 +31,31 @@ def _controller_names(choice: str) -> list[str]:
     return list(PAPER_CONTROLLERS) if choice == "all" else [choice]
 
 
+def _check_sections_apply(names: list[str], items: list[str]) -> None:
+    """With several controllers, a gains section must apply to at least one of them."""
+    import dataclasses
+
+    from .overrides import parse_override
+
+    have = {f.name for n in names for f in dataclasses.fields(CONTROLLERS[n])}
+    for item in items:
+        section, _, _ = parse_override(item)
+        if section not in {"scenario", "plant", "sim"} and section not in have:
+            raise EhvsError(
+                f"--set {item!r}: none of {', '.join(names)} has a {section!r} section"
+            )
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     names = _controller_names(args.controller)
     scenario = resolve_scenario(args.scenario)
+    if len(names) > 1:
+        _check_sections_apply(names, args.set or [])
     failed = []
     results = []
     for name in names:
         config = RunConfig(scenario=scenario, controller=CONTROLLERS[name]())
-        config = apply_overrides(config, args.set or [])
+        config = apply_overrides(config, args.set or [], skip_missing_sections=len(names) > 1)
         from .simulation import simulate
 
         run = simulate(config=config)

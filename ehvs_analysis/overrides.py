@@ -70,8 +70,15 @@ def _convert(cls: type, name: str, value: str) -> Any:
     return value  # tuples (step profiles, initial state) are parsed by the dataclass
 
 
-def apply_overrides(config: RunConfig, items: list[str]) -> RunConfig:
-    """Return ``config`` with each ``SECTION.FIELD=VALUE`` applied, validated."""
+def apply_overrides(
+    config: RunConfig, items: list[str], *, skip_missing_sections: bool = False
+) -> RunConfig:
+    """Return ``config`` with each ``SECTION.FIELD=VALUE`` applied, validated.
+
+    A gains section the controller does not have (``dsc.*`` for a PID) is an error,
+    unless ``skip_missing_sections`` (used when one command runs several
+    controllers, so ``--set dsc.k1_rad_s2=...`` reaches the ones that have it).
+    """
     changes: dict[str, dict[str, Any]] = {}
     for item in items:
         section, name, value = parse_override(item)
@@ -86,6 +93,8 @@ def apply_overrides(config: RunConfig, items: list[str]) -> RunConfig:
     ctrl_fields = {f.name for f in dataclasses.fields(ctrl)}
     for section, values in changes.items():
         if section not in ctrl_fields:
+            if skip_missing_sections:
+                continue
             raise ParameterError(
                 f"--set {section}.*: controller {ctrl.name!r} has no {section!r} section; "
                 f"allowed: {', '.join(sorted(ctrl_fields | {'scenario', 'plant', 'sim'}))}"

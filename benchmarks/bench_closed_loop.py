@@ -1,0 +1,147 @@
+"""Wall time of one sampled closed loop simulated three ways, with their agreement.
+
+The loop: the ``constant`` paper case (40 rad/s from rest, T_L = -0.7 N m) under the
+default DSC at 10 kHz with zero-order hold. All three ways run the *same* controller
+law (the package's compiled ``_controller_step``/``_controller_update``) at the same
+samples; they differ in how the plant is integrated between samples:
+
+1. ehvs-analysis: ``simulate()`` - compiled loop, fixed-step RK4 (10 us).
+2. scipy: ``solve_ivp`` over each sample interval (RK45, per-state atol).
+3. python-control: an ``nlsys`` of the plant and ``input_output_response`` over each
+   sample interval (it calls solve_ivp; same tolerances).
+
+Accuracy is matched by giving the baselines tolerances at least as tight as the RK4
+error and checking every result against a Radau reference (rtol 1e-10, per-state
+atol). The baselines are timed on a window (default 0.3 s of the 2 s case) and
+compared per simulated second; the package also runs the full case.
+
+Usage: ``python benchmarks/bench_closed_loop.py [--window-s 0.3] [--repeat 20]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import control as ct
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ehvs_analysis import SCENARIOS, PlantParams, Run, simulate
+from ehvs_analysis.controllers import N_CSTATE, N_INTERNALS, _controller_step, _controller_update
+from ehvs_analysis.params import plant_coefficients
+from ehvs_analysis.plant import plant_rhs
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reference_loop import reference_run  # noqa: E402
+
+ATOL = np.array([1e-8, 1e-2, 1e-15])  # rad/s, Pa, m^2: far below each state's scale
+RTOL = 1e-8
+
+
+def sampled_loop(run: Run, n: int, integrate) -> np.ndarray:
+    """Run the package's controller law at each sample, the plant by ``integrate``."""
+    cfg = run.config
+    ctrl, sc, ts = cfg.controller, cfg.scenario, cfg.settings.sample_time_s
+    cp, cm = ctrl.pack(), plant_coefficients(cfg.params)
+    umax = cfg.params.max_voltage_v
+    cs, internals = np.zeros(N_CSTATE), np.zeros(N_INTERNALS)
+    x = np.array(sc.initial_state, dtype=float)
+    ref = sc.reference_at(np.arange(n) * ts)
+    tq = sc.torque_at(np.arange(n) * ts)
+    omega = np.empty(n)
+    for k in range(n):
+        omega[k] = x[0]
+        u_cmd = _controller_step(ctrl.kind, cp, cm, cs, x[0], x[1], ref[k], ts, internals)
+        u = min(max(u_cmd, -umax), umax)
+        _controller_update(ctrl.kind, cp, cm, cs, x[0], ref[k], u_cmd, u, ts)
+        x = integrate(k * ts, ts, x, u, float(tq[k]))
+    return omega
+
+
+def scipy_step(params: PlantParams):
+    def f(t, x, u, tl):
+        return plant_rhs(x, u, tl, params)
+
+    def integrate(t0, ts, x, u, tl):
+        sol = solve_ivp(f, (t0, t0 + ts), x, method="RK45", args=(u, tl), rtol=RTOL, atol=ATOL)
+        return sol.y[:, -1]
+
+    return integrate
+
+
+def control_step(params: PlantParams):
+    def updfcn(t, x, u, p):
+        return plant_rhs(x, u[0], u[1], params)
+
+    plant = ct.nlsys(updfcn, None, inputs=["u_v", "torque_nm"], states=3, outputs=3,
+                     name="servo")
+
+    def integrate(t0, ts, x, u, tl):
+        resp = ct.input_output_response(
+            plant, [t0, t0 + ts], np.array([[u, u], [tl, tl]]), x, return_states=True,
+            solve_ivp_kwargs={"method": "RK45", "rtol": RTOL, "atol": ATOL},
+        )
+        return resp.states[:, -1]
+
+    return integrate
+
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--window-s", type=float, default=0.3)
+    ap.add_argument("--repeat", type=int, default=20)
+    args = ap.parse_args()
+    sc = SCENARIOS["constant"]
+    simulate(sc, "dsc")  # warm-up: load the cached compiled loop
+    t_full = best_of(lambda: simulate(sc, "dsc"), args.repeat)
+    run = simulate(sc, "dsc")
+    ts = run.config.settings.sample_time_s
+    n = int(round(args.window_s / ts)) + 1
+    window = (n - 1) * ts
+
+    t_win = best_of(lambda: simulate(dataclasses.replace(sc, duration_s=window), "dsc"), args.repeat)
+    t0 = time.perf_counter()
+    w_scipy = sampled_loop(run, n, scipy_step(run.config.params))
+    t_scipy = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    w_ct = sampled_loop(run, n, control_step(run.config.params))
+    t_ct = time.perf_counter() - t0
+    w_ref = reference_run(run, until_s=window)
+
+    ours = run["omega_rad_s"][:n]
+    err = {name: float(np.max(np.abs(w - w_ref))) for name, w in
+           (("ehvs-analysis", ours), ("scipy", w_scipy), ("python-control", w_ct))}
+    print(f"closed loop: constant / dsc, 10 kHz ZOH, window {window:g} s ({n} samples); "
+          f"max |omega - Radau| in rad/s:")
+    for name, e in err.items():
+        print(f"  {name:<15} {e:.2e}")
+    agree = max(np.max(np.abs(ours - w_scipy)), np.max(np.abs(ours - w_ct)))
+    print(f"  the three agree to {agree:.2e} rad/s")
+    if not math.isfinite(agree) or agree > 1e-3:
+        raise SystemExit("the three simulations disagree by more than 1e-3 rad/s")
+    per_s = {"ehvs-analysis": t_win / window, "scipy": t_scipy / window,
+             "python-control": t_ct / window}
+    print(f"\nehvs-analysis full case (2 s, {len(run)} samples): {t_full * 1e3:.2f} ms "
+          f"(best of {args.repeat})")
+    print(f"{'way':<16}{'window s':>10}{'wall s':>12}{'per sim s':>12}{'ratio':>10}")
+    for name, t in (("ehvs-analysis", t_win), ("scipy", t_scipy), ("python-control", t_ct)):
+        print(f"{name:<16}{window:>10.3g}{t:>12.4g}{per_s[name]:>12.4g}"
+              f"{per_s[name] / per_s['ehvs-analysis']:>9.0f}x")
+
+
+if __name__ == "__main__":
+    main()

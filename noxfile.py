@@ -1,0 +1,91 @@
+"""Sessions of ehvs-analysis: tests, lint, and the report pipeline simulate -> analyze -> report.
+
+All sessions share one virtual environment, ``.nox/ehvs-env``, installed from
+``constraints.txt`` (the pinned versions the committed report was built with) and
+reinstalled only when ``pyproject.toml`` or ``constraints.txt`` change. That keeps
+``nox -s report`` to one install, and makes another machine rebuild the same numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+import nox
+
+ROOT = Path(__file__).parent
+ENV = ROOT / ".nox" / "ehvs-env"
+RUNS = "runs"
+DATA = "reports/data"
+
+nox.options.sessions = ["lint", "tests"]
+nox.options.default_venv_backend = "none"
+
+
+def _env(session: nox.Session) -> str:
+    """Create or reuse the shared environment; return its python."""
+    bindir = "Scripts" if sys.platform == "win32" else "bin"
+    python = str(ENV / bindir / "python")
+    stamp = ENV / ".ehvs-stamp"
+    key = hashlib.sha256(
+        (ROOT / "pyproject.toml").read_bytes() + (ROOT / "constraints.txt").read_bytes()
+    ).hexdigest()
+    if not (stamp.exists() and stamp.read_text() == key and Path(python).exists()):
+        session.log(f"installing the pinned environment into {ENV} (once)")
+        session.run(sys.executable, "-m", "venv", "--clear", str(ENV), external=True)
+        session.run(python, "-m", "pip", "install", "-q", "--upgrade", "pip", external=True)
+        session.run(python, "-m", "pip", "install", "-q", "-c", "constraints.txt",
+                    "-e", ".[test,lint]", external=True)
+        stamp.write_text(key)
+    return python
+
+
+@nox.session
+def tests(session: nox.Session) -> None:
+    """Run the test suite (slow end-to-end tests included; ``-- -m 'not slow'`` skips them)."""
+    python = _env(session)
+    session.run(python, "-m", "pytest", *(session.posargs or ["-q"]), external=True)
+
+
+@nox.session
+def lint(session: nox.Session) -> None:
+    """Ruff over the package, tests, benchmarks and this file."""
+    python = _env(session)
+    session.run(python, "-m", "ruff", "check", "ehvs_analysis", "tests", "benchmarks",
+                "noxfile.py", external=True)
+
+
+@nox.session
+def simulate(session: nox.Session) -> None:
+    """Simulate every paper case with every controller, and the studies' runs, into runs/."""
+    python = _env(session)
+    session.run(python, "-m", "ehvs_analysis.report", "simulate", "--runs", RUNS, external=True)
+
+
+@nox.session(requires=["simulate"])
+def analyze(session: nox.Session) -> None:
+    """Margins, PID tuning, estimation, noise study and metrics from runs/ into reports/data/."""
+    python = _env(session)
+    session.run(python, "-m", "ehvs_analysis.report", "analyze", "--runs", RUNS,
+                "--data", DATA, external=True)
+
+
+@nox.session(requires=["analyze"])
+def report(session: nox.Session) -> None:
+    """Write reports/README.md and its figures from runs/ and reports/data/ alone."""
+    python = _env(session)
+    session.run(python, "-m", "ehvs_analysis.report", "write", "--runs", RUNS, "--data", DATA,
+                "--out", "reports", external=True)
+
+
+@nox.session
+def benchmark(session: nox.Session) -> None:
+    """Time the closed loop against scipy and python-control; write reports/benchmark.md."""
+    python = _env(session)
+    out = ROOT / "reports" / "benchmark.md"
+    env = {k: v for k, v in os.environ.items()}
+    session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs, external=True,
+                env=env, stdout=out.open("w"))
+    session.log(out.read_text())
