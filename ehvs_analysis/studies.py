@@ -1,0 +1,345 @@
+"""The report's run sets (which configurations to simulate) and their analyses.
+
+Each study is a list of `StudyRun`: a relative path under ``runs/`` and the complete
+`RunConfig`. The simulate stage writes them; the analyze stage reads them back from
+the files (never from memory) and reduces them to JSON-ready dicts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controllers import (
+    CONTROLLERS,
+    AdaptationGains,
+    AdaptiveDsc,
+    Dsc,
+    DscGains,
+)
+from .metrics import compute_metrics
+from .params import PlantParams
+from .run import Run, RunConfig, SimSettings
+from .scenarios import SCENARIOS, Scenario
+
+__all__ = [
+    "ALL_CONTROLLERS",
+    "StudyRun",
+    "adaptation_runs",
+    "adaptation_study",
+    "chattering_runs",
+    "chattering_study",
+    "lyapunov_study",
+    "paper_runs",
+    "robustness_runs",
+    "robustness_study",
+    "rounded",
+    "sample_rate_runs",
+    "sample_rate_study",
+]
+
+ALL_CONTROLLERS = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
+REALISTIC_NOISE = {"omega_noise_std_rad_s": 0.1, "pressure_noise_std_pa": 5e4}
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of a study: where it is written under runs/, and what it is."""
+
+    relpath: str
+    config: RunConfig
+
+    def path(self, runs_dir: Path) -> Path:
+        """Absolute path of the run file."""
+        return Path(runs_dir) / self.relpath
+
+
+def rounded(obj: Any, sig: int = 4) -> Any:
+    """Round every float in a JSON-ready structure to ``sig`` significant digits.
+
+    So that another machine's last-bit differences do not change the report's text.
+    NaN and inf become None.
+    """
+    if isinstance(obj, dict):
+        return {str(k): rounded(v, sig) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [rounded(v, sig) for v in obj]
+    if isinstance(obj, bool | int | str) or obj is None:
+        return obj
+    if isinstance(obj, float | np.floating):
+        x = float(obj)
+        if not math.isfinite(x):
+            return None
+        if x == 0.0:
+            return 0.0
+        return float(f"{x:.{sig}g}")
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.ndarray):
+        return rounded(obj.tolist(), sig)
+    raise TypeError(f"cannot round {type(obj).__name__}")
+
+
+def _cfg(scenario: Scenario, controller, params: PlantParams | None = None,
+         settings: SimSettings | None = None) -> RunConfig:
+    return RunConfig(scenario=scenario, controller=controller,
+                     params=params or PlantParams(), settings=settings or SimSettings())
+
+
+def paper_runs() -> list[StudyRun]:
+    """The paper's three cases with every controller: ``CASE/CONTROLLER.mcap``."""
+    return [
+        StudyRun(f"{name}/{c}.mcap", _cfg(sc, CONTROLLERS[c]()))
+        for name, sc in SCENARIOS.items()
+        for c in ALL_CONTROLLERS
+    ]
+
+
+SWITCHINGS = ("sign", "sat", "tanh")
+
+
+def chattering_runs() -> list[StudyRun]:
+    """DSC with sign(), sat() and tanh() on ``constant`` and on noisy ``torque-step``.
+
+    Also the prototype's wide layer (phi_1 = 2 rad/s) under noise, since the
+    default narrow layer trades noise sensitivity for the torque-step error.
+    """
+    runs = []
+    noisy = dataclasses.replace(SCENARIOS["torque-step"], name="torque-step-noisy",
+                                omega_noise_std_rad_s=0.05, pressure_noise_std_pa=2e4, seed=1)
+    wide = {"phi_1_rad_s": 2.0, "tau_1_s": 2e-3, "tau_2_s": 1e-3, "phi_2_pa": 2e5}
+    for sc in (SCENARIOS["constant"], noisy):
+        for sw in SWITCHINGS:
+            runs.append(StudyRun(f"studies/chattering/{sc.name}/dsc-{sw}.mcap",
+                                 _cfg(sc, Dsc(dsc=DscGains(switching=sw)))))
+        runs.append(StudyRun(f"studies/chattering/{sc.name}/dsc-sat-wide.mcap",
+                             _cfg(sc, Dsc(dsc=DscGains(**wide)))))
+    return runs
+
+
+ADAPTATION_VARIANTS: dict[str, AdaptationGains] = {
+    "gated (default)": AdaptationGains(),
+    "paper law (no gate)": AdaptationGains(gate_rad_s=math.inf),
+    "gated + projection [-3, 0] N m": AdaptationGains(torque_min_nm=-3.0, torque_max_nm=0.0),
+    "gated + sigma-mod 1/s": AdaptationGains(sigma_1_s=1.0),
+    "no gate + projection [-3, 0] N m": AdaptationGains(gate_rad_s=math.inf, torque_min_nm=-3.0,
+                                                         torque_max_nm=0.0),
+}
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in text.lower()).strip("-").replace("--", "-")
+
+
+def adaptation_runs() -> list[StudyRun]:
+    """Adaptive-DSC variants on ``torque-step`` clean and with realistic noise, 4 s."""
+    runs = []
+    for noise, tag in ((False, "clean"), (True, "noisy")):
+        sc = dataclasses.replace(SCENARIOS["torque-step"], name=f"torque-step-4s-{tag}",
+                                 duration_s=4.0, seed=2, **(REALISTIC_NOISE if noise else {}))
+        for label, gains in ADAPTATION_VARIANTS.items():
+            runs.append(StudyRun(f"studies/adaptation/{sc.name}/{_slug(label)}.mcap",
+                                 _cfg(sc, AdaptiveDsc(adaptive=gains))))
+    return runs
+
+
+ROBUSTNESS_SWEEP: dict[str, tuple[float, ...]] = {
+    "supply_pressure_pa": (7e6, 14e6, 21e6),
+    "oil_density_kg_m3": (800.0, 900.0),
+    "max_voltage_v": (5.0, 3.0),
+}
+"""The assumed parameters of MODEL.md and the true-plant values swept (controllers keep
+their nominal design model)."""
+
+
+def robustness_runs() -> list[StudyRun]:
+    """The paper controllers on ``torque-step`` with the true plant's assumed values changed.
+
+    Every controller keeps the nominal model (P_s = 10 MPa, rho = 850 kg/m^3,
+    u_max = 10 V) in its law; only the simulated plant changes.
+    """
+    runs = []
+    nominal = PlantParams()
+    for field, values in ROBUSTNESS_SWEEP.items():
+        for v in values:
+            plant = dataclasses.replace(nominal, **{field: v})
+            for c in ("pid", "dsc", "adaptive-dsc"):
+                ctrl = CONTROLLERS[c]()
+                if c != "pid":
+                    ctrl = dataclasses.replace(ctrl, model=nominal)
+                runs.append(StudyRun(f"studies/robustness/{field}={v:g}/{c}.mcap",
+                                     _cfg(SCENARIOS["torque-step"], ctrl, params=plant)))
+    return runs
+
+
+SAMPLE_RATES_HZ = (10_000, 5_000, 2_000, 1_000)
+
+
+def sample_rate_runs() -> list[StudyRun]:
+    """The paper controllers on ``torque-step`` at lower controller rates (same gains)."""
+    return [
+        StudyRun(f"studies/sample-rate/{hz}hz/{c}.mcap",
+                 _cfg(SCENARIOS["torque-step"], CONTROLLERS[c](),
+                      settings=SimSettings(sample_time_s=1.0 / hz)))
+        for hz in SAMPLE_RATES_HZ
+        for c in ("pid", "dsc", "adaptive-dsc")
+    ]
+
+
+# ---------------------------------------------------------------------------
+# Analyses (runs loaded from files in, JSON-ready dicts out)
+
+
+def _tv_after(run: Run, t0: float) -> float:
+    u = run["u_v"][run["t_s"] >= t0]
+    return float(np.sum(np.abs(np.diff(u))))
+
+
+def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """Total variation of u, ripple of omega in steady state, per switching function."""
+    rows = []
+    for rel, run in sorted(runs.items()):
+        m = compute_metrics(run)
+        t = run["t_s"]
+        steady = (t >= 0.5) & (t < 1.0)
+        e = run["omega_rad_s"][steady] - run["omega_ref_rad_s"][steady]
+        g = run.controller.dsc
+        rows.append({
+            "run": rel,
+            "scenario": run.scenario.name,
+            "switching": g.switching,
+            "phi_1_rad_s": g.phi_1_rad_s,
+            "u_total_variation_v": m.u_total_variation_v,
+            "u_tv_steady_v_per_s": _tv_after(run, 0.5) / (t[-1] - 0.5),
+            "omega_ripple_pp_rad_s": float(np.ptp(e)),
+            "omega_rms_error_steady_rad_s": float(np.sqrt(np.mean(e * e))),
+            "overshoot_pct": m.segments[0].overshoot_pct,
+            "final_error_pct": m.final_error_pct,
+            "saturated_fraction": m.saturated_fraction,
+        })
+    return {"rows": rows, "steady_window_s": [0.5, 1.0]}
+
+
+def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """Where and how often V = (x1^2 + x2^2 + x3^2)/2 grows along the DSC-family runs.
+
+    The paper claims dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0. The filter
+    errors alpha_i - alpha_id and the cross terms it drops make V grow at times; this
+    reports the fraction of samples with dV/dt > 0 (round-off excluded), the share of V
+    carried by each term, and the largest growth episodes.
+    """
+    rows = []
+    for rel, run in sorted(runs.items()):
+        v = run["lyapunov_v"]
+        if np.all(np.isnan(v)):
+            continue
+        t = run["t_s"]
+        dv = np.diff(v)
+        pos = dv > 1e-9 * np.nanmax(v)
+        ts = run.config.settings.sample_time_s
+        # Episodes: runs of consecutive growing samples.
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], pos.astype(int), [0]))))
+        starts, ends = edges[::2], edges[1::2]
+        episodes = sorted(
+            ({"start_s": float(t[s]), "duration_s": float((e - s) * ts),
+              "growth": float(v[e] - v[s])} for s, e in zip(starts, ends, strict=True)),
+            key=lambda d: -d["growth"],
+        )[:3]
+        x1, x2, x3 = run["x1"], run["x2"], run["x3"]
+        total = np.sum(x1**2) + np.sum(x2**2) + np.sum(x3**2)
+        # Where: growth during the first 0.2 s after a change vs the rest.
+        change_times = sorted({s[0] for s in run.scenario.reference_steps}
+                              | {s[0] for s in run.scenario.torque_steps})
+        near = np.zeros_like(pos)
+        for tc in change_times:
+            near |= (t[:-1] >= tc) & (t[:-1] < tc + 0.2)
+        rows.append({
+            "run": rel,
+            "controller": run.controller.name,
+            "scenario": run.scenario.name,
+            "dv_dt_positive_fraction": float(np.mean(pos)),
+            "dv_dt_positive_fraction_transients": float(np.mean(pos[near])) if near.any() else None,
+            "dv_dt_positive_fraction_steady": float(np.mean(pos[~near])) if (~near).any() else None,
+            "v_share_x1": float(np.sum(x1**2) / total),
+            "v_share_x2": float(np.sum(x2**2) / total),
+            "v_share_x3": float(np.sum(x3**2) / total),
+            "episodes": episodes,
+        })
+    return {"rows": rows, "transient_window_s": 0.2}
+
+
+def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """Estimate drift and tracking per adaptive-law variant, clean and noisy."""
+    rows = []
+    labels = {_slug(k): k for k in ADAPTATION_VARIANTS}
+    for rel, run in sorted(runs.items()):
+        t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
+        m = compute_metrics(run)
+        late = t >= 3.0
+        after = t >= 1.0
+        err = th[after] - tq[after]
+        inside = np.abs(err) <= 0.05 * np.abs(tq[after])
+        outside = np.flatnonzero(~inside)
+        t5 = None if outside.size and outside[-1] == inside.size - 1 else (
+            float(t[after][outside[-1] + 1] - 1.0) if outside.size else 0.0)
+        rows.append({
+            "run": rel,
+            "variant": labels[Path(rel).stem],
+            "noisy": "noisy" in run.scenario.name,
+            "startup_overshoot_pct": m.segments[0].overshoot_pct,
+            "torque_hat_min_nm": float(np.min(th)),
+            "torque_hat_late_mean_nm": float(np.mean(th[late])),
+            "torque_hat_late_std_nm": float(np.std(th[late])),
+            "torque_hat_late_drift_nm_s": float(np.polyfit(t[late], th[late], 1)[0]),
+            "time_to_5pct_s": t5,
+            "final_error_pct": m.final_error_pct,
+            "peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
+        })
+    return {"rows": rows, "late_window_s": [3.0, 4.0]}
+
+
+def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """Tracking with the true plant off the design model (assumed parameters swept)."""
+    rows = []
+    for rel, run in sorted(runs.items()):
+        m = compute_metrics(run)
+        field, value = Path(rel).parent.name.split("=")
+        rows.append({
+            "run": rel,
+            "parameter": field,
+            "value": float(value),
+            "controller": run.controller.name,
+            "status": run.status,
+            "startup_overshoot_pct": m.segments[0].overshoot_pct,
+            "startup_settling_s": m.segments[0].settling_time_s,
+            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
+            "final_error_pct": m.final_error_pct,
+            "saturated_fraction": m.saturated_fraction,
+            "plant_radicand_clipped": run.counters.get("plant_radicand_clipped", 0),
+        })
+    return {"rows": rows, "nominal": {k: getattr(PlantParams(), k) for k in ROBUSTNESS_SWEEP}}
+
+
+def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """Tracking at lower controller rates with the 10 kHz gains."""
+    rows = []
+    for rel, run in sorted(runs.items()):
+        m = compute_metrics(run)
+        ok = run.status == "ok"
+        rows.append({
+            "run": rel,
+            "rate_hz": round(1.0 / run.config.settings.sample_time_s),
+            "controller": run.controller.name,
+            "status": run.status,
+            "startup_overshoot_pct": m.segments[0].overshoot_pct if ok else None,
+            "startup_settling_s": m.segments[0].settling_time_s if ok else None,
+            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s if ok else None,
+            "u_total_variation_v": m.u_total_variation_v,
+            "final_error_pct": m.final_error_pct if ok else None,
+        })
+    return {"rows": rows}
