@@ -182,11 +182,21 @@ class Run:
             raise DivergenceError(f"{self.name}: {self.failure}")
         return self
 
-    def data_hash(self) -> str:
-        """SHA-256 of the channels' bytes (names sorted): equal data, equal hash."""
+    def data_hash(self, mantissa_bits: int | None = None) -> str:
+        """SHA-256 of the channels' bytes (names sorted): equal data, equal hash.
+
+        With ``mantissa_bits`` (e.g. 26, about 8 significant digits) each value is
+        first rounded to that many mantissa bits, so that last-bit differences between
+        CPUs (fused multiply-add, vector widths) do not change the hash.
+        """
         h = hashlib.sha256()
         for name in sorted(self.channels):
+            x = np.ascontiguousarray(self.channels[name], dtype="<f8")
+            if mantissa_bits is not None:
+                m, e = np.frexp(x)
+                x = np.ldexp(np.round(m * 2.0**mantissa_bits), e - mantissa_bits)
+                x = np.where(x == 0.0, 0.0, x)  # fold -0.0 into 0.0
             h.update(name.encode())
-            h.update(np.ascontiguousarray(self.channels[name], dtype="<f8").tobytes())
+            h.update(x.astype("<f8").tobytes())
         return h.hexdigest()
 
