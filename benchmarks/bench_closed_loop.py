@@ -37,7 +37,7 @@ from ehvs_analysis.params import plant_coefficients
 from ehvs_analysis.plant import plant_rhs
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from reference_loop import reference_run  # noqa: E402
+from reference_loop import reference_run
 
 ATOL = np.array([1e-8, 1e-2, 1e-15])  # rad/s, Pa, m^2: far below each state's scale
 RTOL = 1e-8
@@ -110,7 +110,7 @@ def main() -> None:
     t_full = best_of(lambda: simulate(sc, "dsc"), args.repeat)
     run = simulate(sc, "dsc")
     ts = run.config.settings.sample_time_s
-    n = int(round(args.window_s / ts)) + 1
+    n = round(args.window_s / ts) + 1
     window = (n - 1) * ts
 
     t_win = best_of(lambda: simulate(dataclasses.replace(sc, duration_s=window), "dsc"), args.repeat)

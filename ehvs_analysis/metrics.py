@@ -24,6 +24,7 @@ saturated, and the fraction of samples where the sampled dV/dt > 0 (DSC family).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -98,7 +99,7 @@ def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: 
     err = ww - rr
     nan = math.nan
     rise = overshoot = settling = recovery = nan
-    tail = max(1, int(round(0.1 * (i1 - i0))))
+    tail = max(1, round(0.1 * (i1 - i0)))
     sse = float(np.mean(-err[-tail:]))
     peak = float(np.max(np.abs(err))) if kind == "torque" else nan
     if kind == "reference" and abs(step) > 0.0:
@@ -145,11 +146,11 @@ def compute_metrics(run: Run) -> RunMetrics:
                           nan, nan, nan, nan, nan, [])
     ref_times = {float(s[0]) for s in sc.reference_steps}
     starts = sorted(ref_times | {float(s[0]) for s in sc.torque_steps})
-    idx = [int(round(s / ts)) for s in starts]
+    idx = [round(s / ts) for s in starts]
     idx = [i for i in idx if i < n]
     bounds = [*idx, n]
     segments = []
-    for k, (i0, i1) in enumerate(zip(bounds, bounds[1:], strict=False)):
+    for k, (i0, i1) in enumerate(itertools.pairwise(bounds)):
         if i1 - i0 < 2:
             continue
         kind = "reference" if starts[k] in ref_times else "torque"

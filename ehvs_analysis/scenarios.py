@@ -10,6 +10,7 @@ controller sees it (they know only their nominal torque).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -56,7 +57,7 @@ def _check_steps(name: str, steps: Any, duration: float) -> Steps:
             f"scenario.{name} must start at time 0; got {out!r}; allowed: ((0.0, v0), (t1, v1), ...)"
         )
     times = [t for t, _ in out]
-    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+    if any(b <= a for a, b in itertools.pairwise(times)):
         raise ParameterError(f"scenario.{name} times {times} must increase strictly")
     for t, v in out:
         if not (math.isfinite(t) and math.isfinite(v)) or t > duration:

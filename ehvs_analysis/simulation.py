@@ -16,8 +16,22 @@ import numpy as np
 from numba import njit
 
 from .controllers import (
-    I_AHAT, I_ALPHA1, I_ALPHA2, I_FLOORED, I_THAT, I_THAT_STD, I_V, I_X1, I_X2, I_X3,
-    KIND_PID, N_CSTATE, N_INTERNALS, Controller, _controller_step, _controller_update,
+    I_AHAT,
+    I_ALPHA1,
+    I_ALPHA2,
+    I_FLOORED,
+    I_THAT,
+    I_THAT_STD,
+    I_V,
+    I_X1,
+    I_X2,
+    I_X3,
+    KIND_PID,
+    N_CSTATE,
+    N_INTERNALS,
+    Controller,
+    _controller_step,
+    _controller_update,
     resolve_controller,
 )
 from .errors import ParameterError
@@ -162,7 +176,7 @@ def simulate(
             settings=settings if settings is not None else SimSettings(),
         )
     sc, ctrl, st = config.scenario, config.controller, config.settings
-    n = int(round(sc.duration_s / st.sample_time_s)) + 1
+    n = round(sc.duration_s / st.sample_time_s) + 1
     t = np.arange(n) * st.sample_time_s
     c = plant_coefficients(config.params)
     cm = plant_coefficients(ctrl.model) if ctrl.model is not None else c

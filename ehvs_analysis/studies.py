@@ -41,6 +41,7 @@ __all__ = [
     "rounded",
     "sample_rate_runs",
     "sample_rate_study",
+    "torque_learning_study",
 ]
 
 ALL_CONTROLLERS = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
@@ -343,3 +344,31 @@ def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
             "final_error_pct": m.final_error_pct if ok else None,
         })
     return {"rows": rows}
+
+
+def _time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: float,
+                         frac: float = 0.05) -> float | None:
+    """Time after ``t0`` from which |est - truth| <= frac |truth| for good (None: never)."""
+    sel = t >= t0
+    inside = np.abs(est[sel] - truth[sel]) <= frac * np.abs(truth[sel])
+    outside = np.flatnonzero(~inside)
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] == inside.size - 1:
+        return None
+    return float(t[sel][outside[-1] + 1] - t0)
+
+
+def torque_learning_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """How the in-loop torque estimates (adaptive law, KF-DSC) learn the torque step."""
+    out = {}
+    for ctrl in ("adaptive-dsc", "kf-dsc"):
+        run = runs[f"torque-step/{ctrl}.mcap"]
+        t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
+        out[ctrl] = {
+            "final_torque_hat_nm": float(th[-1]),
+            "time_to_5pct_s": _time_to_stay_within(t, th, tq, 1.0),
+            "time_to_1pct_s": _time_to_stay_within(t, th, tq, 1.0, 0.01),
+            "torque_hat_before_step_nm": float(th[round(0.999 / run.config.settings.sample_time_s)]),
+        }
+    return out

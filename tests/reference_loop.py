@@ -51,7 +51,7 @@ def reference_run(run: Run, until_s: float | None = None) -> np.ndarray:
     umax = cfg.params.max_voltage_v
     cs = np.zeros(N_CSTATE)
     internals = np.zeros(N_INTERNALS)
-    n = len(run) if until_s is None else int(round(until_s / ts)) + 1
+    n = len(run) if until_s is None else round(until_s / ts) + 1
     x = np.array(sc.initial_state, dtype=float)
     omega = np.empty(n)
     for k in range(n):

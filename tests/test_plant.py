@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from reference_loop import plant_f
 
 from ehvs_analysis import ParameterError, PlantParams, equilibrium, plant_jacobian, plant_rhs
-from reference_loop import plant_f
 
 P = PlantParams()
 

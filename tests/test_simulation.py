@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from reference_loop import reference_run
 
 from ehvs_analysis import (
     CHANNELS,
@@ -23,7 +24,6 @@ from ehvs_analysis import (
     simulate,
 )
 from ehvs_analysis.metrics import compute_metrics
-from reference_loop import reference_run
 
 PAPER = ("pid", "dsc", "adaptive-dsc")
 
@@ -194,7 +194,7 @@ def test_bad_names_raise():
         simulate("nope", "dsc")
     with pytest.raises(ParameterError, match="allowed: pid"):
         simulate("constant", "lqr")
-    with pytest.raises(ParameterError, match="dsc.switching"):
+    with pytest.raises(ParameterError, match=r"dsc\.switching"):
         DscGains(switching="relay")
     with pytest.raises(ParameterError, match="start at time 0"):
         dataclasses.replace(SCENARIOS["constant"], reference_steps=((0.5, 40.0),))

@@ -1,0 +1,225 @@
+"""The report pipeline: ``simulate`` -> ``analyze`` -> ``write``, each a stage of its own.
+
+``python -m ehvs_analysis.report simulate --runs runs`` writes every run the report
+uses into ``runs/``; ``analyze --runs runs --data reports/data`` reads them back
+from the files and writes ``reports/data/*.json``; ``write --runs runs --data
+reports/data --out reports`` draws the figures and writes ``reports/README.md`` from
+those files alone. The nox sessions of the same names call these stages.
+
+Determinism: JSON is written with sorted keys and numbers rounded to 4 significant
+digits (`studies.rounded`); figures are PNG without software or time stamps; no
+timings, dates or commit ids go into ``reports/README.md`` or ``reports/data/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from .errors import EhvsError
+from .run import Run
+from .studies import (
+    StudyRun,
+    adaptation_runs,
+    chattering_runs,
+    paper_runs,
+    robustness_runs,
+    rounded,
+    sample_rate_runs,
+)
+
+__all__ = ["analyze_stage", "main", "simulate_stage", "write_stage"]
+
+
+def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
+    return tqdm(items, desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
+                disable=None, leave=True)
+
+
+def all_study_runs() -> dict[str, list[StudyRun]]:
+    """Every run the report needs, by study."""
+    from .estimation_study import noise_study_runs
+
+    return {
+        "paper": paper_runs(),
+        "chattering": chattering_runs(),
+        "adaptation": adaptation_runs(),
+        "robustness": robustness_runs(),
+        "sample_rate": sample_rate_runs(),
+        "noise": noise_study_runs(),
+    }
+
+
+# ---------------------------------------------------------------------------
+# Stage 1: simulate
+
+
+def simulate_stage(runs_dir: Path) -> list[Path]:
+    """Simulate and write every study run under ``runs_dir``; return the paths."""
+    from .runfile import write_run
+    from .simulation import simulate
+
+    todo = [sr for group in all_study_runs().values() for sr in group]
+    paths = []
+    for sr in _progress(todo, "simulate"):
+        run = simulate(config=sr.config)
+        paths.append(write_run(run, sr.path(runs_dir)))
+    return paths
+
+
+# ---------------------------------------------------------------------------
+# Stage 2: analyze
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(rounded(obj), indent=1, sort_keys=True, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
+    from .runfile import load_run
+
+    return {sr.relpath: load_run(sr.path(runs_dir)) for sr in group}
+
+
+def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
+    """Reduce the run files to ``data_dir/*.json``; return the files written."""
+    from . import estimation_study, linear_study
+    from .metrics import compute_metrics
+    from .studies import (
+        adaptation_study,
+        chattering_study,
+        lyapunov_study,
+        robustness_study,
+        sample_rate_study,
+        torque_learning_study,
+    )
+
+    groups = all_study_runs()
+    steps: list[tuple[str, Callable[[], Any]]] = []
+    loaded: dict[str, dict[str, Run]] = {}
+
+    def runs_of(name: str) -> dict[str, Run]:
+        if name not in loaded:
+            loaded[name] = _load(runs_dir, groups[name])
+        return loaded[name]
+
+    def paper_metrics() -> dict[str, Any]:
+        return {rel: compute_metrics(r).to_dict() for rel, r in runs_of("paper").items()}
+
+    def provenance() -> dict[str, Any]:
+        rows = {}
+        for name in groups:
+            for rel, r in runs_of(name).items():
+                rows[rel] = {
+                    "scenario": r.scenario.name, "controller": r.controller.name,
+                    "seed": r.scenario.seed, "samples": len(r), "status": r.status,
+                    "data_sha256_26bit": r.data_hash(26)[:16],
+                }
+        return {"runs": rows, "libraries": _library_versions(),
+                "hash": "SHA-256 of the channels rounded to 26 mantissa bits (first 16 hex)"}
+
+    steps = [
+        ("metrics", paper_metrics),
+        ("margins", linear_study.margins_study),
+        ("estimation", lambda: estimation_study.estimation_study(runs_of("paper"), runs_dir)),
+        ("noise_study", lambda: estimation_study.noise_study(runs_of("noise"))),
+        ("chattering", lambda: chattering_study(runs_of("chattering"))),
+        ("lyapunov", lambda: lyapunov_study(runs_of("paper"))),
+        ("torque_learning", lambda: torque_learning_study(runs_of("paper"))),
+        ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
+        ("robustness", lambda: robustness_study(runs_of("robustness"))),
+        ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
+        ("provenance", provenance),
+    ]
+    written = []
+    for name, fn in _progress(steps, "analyze"):
+        path = data_dir / f"{name}.json"
+        _write_json(path, fn())
+        written.append(path)
+    from .claims import claims_study
+
+    path = data_dir / "claims.json"
+    _write_json(path, claims_study(_read_data(data_dir)))
+    written.append(path)
+    return written
+
+
+def _library_versions() -> dict[str, str]:
+    out = {"python": ".".join(map(str, sys.version_info[:2]))}
+    for lib in ("numpy", "scipy", "numba", "control", "filterpy", "mcap", "protobuf",
+                "rerun-sdk", "matplotlib"):
+        try:
+            out[lib] = importlib_metadata.version(lib)
+        except importlib_metadata.PackageNotFoundError:
+            out[lib] = "not installed"
+    return out
+
+
+def _read_data(data_dir: Path) -> dict[str, Any]:
+    data = {}
+    for p in sorted(Path(data_dir).glob("*.json")):
+        data[p.stem] = json.loads(p.read_text())
+    return data
+
+
+# ---------------------------------------------------------------------------
+# Stage 3: write
+
+
+def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
+    """Draw the figures and write ``out_dir/README.md`` from runs/ and data/ alone."""
+    from .report_writer import write_report
+
+    data = _read_data(data_dir)
+    missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
+               "adaptation", "robustness", "sample_rate", "provenance", "claims",
+               "torque_learning"} - set(data)
+    if missing:
+        raise EhvsError(
+            f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "
+            "(nox -s analyze)"
+        )
+    return write_report(runs_dir, data, out_dir)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m ehvs_analysis.report {simulate,analyze,write}``."""
+    ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.report",
+                                 description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="stage", required=True)
+    for name in ("simulate", "analyze", "write"):
+        p = sub.add_parser(name)
+        p.add_argument("--runs", type=Path, default=Path("runs"))
+        if name != "simulate":
+            p.add_argument("--data", type=Path, default=Path("reports/data"))
+        if name == "write":
+            p.add_argument("--out", type=Path, default=Path("reports"))
+    args = ap.parse_args(argv)
+    try:
+        if args.stage == "simulate":
+            paths = simulate_stage(args.runs)
+            print(f"wrote {len(paths)} runs under {args.runs}/")
+        elif args.stage == "analyze":
+            files = analyze_stage(args.runs, args.data)
+            print(f"wrote {len(files)} data files under {args.data}/")
+        else:
+            path = write_stage(args.runs, args.data, args.out)
+            print(f"wrote {path}")
+    except EhvsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

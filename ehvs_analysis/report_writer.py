@@ -1,0 +1,491 @@
+"""Figures and ``reports/README.md`` from the run files and ``reports/data`` alone.
+
+Called by the ``write`` stage of `ehvs_analysis.report`. Every number in the text
+comes from a data file or a run file; the rules that turn numbers into verdicts live
+in `ehvs_analysis.claims`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from .claims import CASES
+from .controllers import AdaptationGains, DscGains, KalmanGains, PidGains
+from .params import PlantParams
+from .run import Run
+from .scenarios import SCENARIOS
+
+__all__ = ["PNG_METADATA", "save_figure", "write_report"]
+
+PNG_METADATA = {"Software": None}
+"""PNG text chunks: none, so a figure's bytes depend only on what is drawn."""
+
+COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc": "#9467bd",
+          "reference": "#000000", "true": "#000000", "kf": "#ff7f0e", "ekf": "#8c564b",
+          "ukf": "#e377c2"}
+PAPER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
+
+
+def save_figure(fig: plt.Figure, path: Path) -> str:
+    """Save a PNG without time or software stamps; return its path relative to reports/."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    fig.savefig(tmp, format="png", dpi=110, metadata=PNG_METADATA)
+    plt.close(fig)
+    tmp.replace(path)
+    return f"figures/{path.name}"
+
+
+def _fmt(x: Any, spec: str = ".3g") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int | float):
+        return format(x, spec)
+    return str(x)
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------
+# Figures from run files
+
+
+def _estimates_of(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Offline estimates stored beside a run (``FILE.estimates.mcap``), by topic."""
+    from .runfile import read_protobuf_mcap
+
+    est = path.with_name(path.stem + ".estimates.mcap")
+    if not est.exists():
+        return {}
+    return read_protobuf_mcap(est).topics
+
+
+def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np.ndarray]],
+              path: Path) -> str:
+    """Speed and reference, speed error, u, torque and its estimates for one paper case."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    first = next(iter(runs.values()))
+    t = first["t_s"]
+    axes[0].plot(t, first["omega_ref_rad_s"], color=COLORS["reference"], lw=1.0, ls="--",
+                 label="reference")
+    for ctrl, run in runs.items():
+        c = COLORS[ctrl]
+        axes[0].plot(run["t_s"], run["omega_rad_s"], color=c, lw=1.1, label=ctrl)
+        axes[1].plot(run["t_s"], run["omega_rad_s"] - run["omega_ref_rad_s"], color=c, lw=1.0,
+                     label=ctrl)
+        axes[2].plot(run["t_s"], run["u_v"], color=c, lw=0.9, label=ctrl)
+        if ctrl in ("adaptive-dsc", "kf-dsc", "dsc"):
+            axes[3].plot(run["t_s"], run["torque_hat_nm"], color=c, lw=1.1,
+                         label=f"{ctrl} (in loop)")
+    axes[3].plot(t, first["torque_nm"], color=COLORS["true"], lw=1.5, label="true T_L")
+    for topic, fields in sorted(estimates.items()):
+        name = topic.rsplit("/", 1)[-1]
+        if "torque_hat_nm" in fields:
+            axes[3].plot(fields["t_s"], fields["torque_hat_nm"], color=COLORS.get(name, "#7f7f7f"),
+                         lw=1.0, ls=":", label=f"offline {name.upper()} (adaptive-dsc run)")
+    axes[0].set_ylabel("speed (rad/s)")
+    axes[1].set_ylabel("speed error (rad/s)")
+    axes[1].set_ylim(-3, 3)
+    axes[2].set_ylabel("valve voltage u (V)")
+    axes[3].set_ylabel("torque (N m)")
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7, ncol=2)
+    axes[0].set_title(f"case {case}: all controllers, 10 kHz")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_chattering(runs: dict[str, Run], path: Path) -> str:
+    """u and speed error in a steady 20 ms window for each switching function."""
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for rel, run in sorted(runs.items()):
+        if run.scenario.name != "constant":
+            continue
+        sel = (run["t_s"] >= 0.5) & (run["t_s"] <= 0.52)
+        label = Path(rel).stem
+        axes[0].plot(run["t_s"][sel], run["u_v"][sel], lw=0.9, label=label)
+        axes[1].plot(run["t_s"][sel], (run["omega_rad_s"] - run["omega_ref_rad_s"])[sel], lw=0.9,
+                     label=label)
+    axes[0].set_ylabel("u (V)")
+    axes[1].set_ylabel("speed error (rad/s)")
+    axes[1].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_title("constant case, steady state: sign() against boundary layers")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
+    """V along the DSC-family runs, with the samples where it grows marked."""
+    fig, axes = plt.subplots(len(CASES), 1, figsize=(9, 8), sharex=False)
+    for ax, case in zip(axes, CASES, strict=True):
+        for ctrl in ("dsc", "adaptive-dsc", "kf-dsc"):
+            run = runs[f"{case}/{ctrl}.mcap"]
+            t, v = run["t_s"], run["lyapunov_v"]
+            ax.semilogy(t, np.maximum(v, 1e-30), color=COLORS[ctrl], lw=0.9, label=ctrl)
+            grow = np.diff(v) > 1e-9 * np.nanmax(v)
+            ax.plot(t[:-1][grow], np.maximum(v[:-1][grow], 1e-30), ".", ms=1.5,
+                    color=COLORS[ctrl], alpha=0.5)
+        ax.set_ylabel("V (SI units)")
+        ax.set_title(f"{case}: V = (x1² + x2² + x3²)/2, dots where dV/dt > 0", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
+    """The torque estimate of each adaptive-law variant, clean and with realistic noise."""
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for rel, run in sorted(runs.items()):
+        ax = axes[1] if "noisy" in run.scenario.name else axes[0]
+        ax.plot(run["t_s"], run["torque_hat_nm"], lw=1.0, label=Path(rel).stem)
+    for ax, title in zip(axes, ("clean measurements", "omega sigma 0.1 rad/s, p_L sigma 50 kPa"),
+                         strict=True):
+        first = next(iter(runs.values()))
+        ax.plot(first["t_s"], first["torque_nm"], color="k", lw=1.5, label="true T_L")
+        ax.set_ylabel("torque estimate (N m)")
+        ax.set_ylim(-4, 0.5)
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------------
+# Sections
+
+
+def _model_section() -> str:
+    p = PlantParams()
+    assumed = {"supply_pressure_pa": "assumed (typical 7-21 MPa)",
+               "oil_density_kg_m3": "assumed (mineral oil)",
+               "max_voltage_v": "assumed (standard servo-valve input)"}
+    rows = [[f"`{f.name}`", _fmt(getattr(p, f.name), ".4g"), assumed.get(f.name, "Table 1")]
+            for f in dataclasses.fields(p)]
+    rows.append(["T_L nominal (scenarios, controllers)", "-0.7 N m",
+                 "Table 1 gives 0.7 N m; eq (4) counts T_L along the rotation, so a resisting "
+                 "load is negative"])
+    return "\n".join([
+        "## The model",
+        "",
+        "Rotary hydraulic motor driven by a two-stage servo valve (paper eqs 1-7), states "
+        "omega (rad/s), p_L (Pa), A_sv (m^2):",
+        "",
+        "```",
+        "d omega/dt = -a1 omega + a2 p_L + T_L/J",
+        "d p_L/dt   = -a4 omega - a5 p_L + a6 sqrt(max(P_s - p_L sign(A_sv), 0)) A_sv",
+        "d A_sv/dt  = -a7 A_sv + a8 u,     |u| <= u_max",
+        "```",
+        "",
+        "Corrections to the paper (from `MODEL.md`, which overrides it):",
+        "",
+        "- the pressure equation keeps the orifice law's `sign(A_sv)` (the paper's eq 6 drops "
+        "it, wrong for a closing valve); a negative radicand is clipped to 0 and counted;",
+        "- J_t, J_i and J are one inertia J;",
+        "- the adaptive law's Lyapunov function is V + (That_L - T_L)^2/(2 gamma) (the paper's "
+        "eq 38 lacks the square); the law (40) is right with lambda = gamma;",
+        "- the paper's stability argument drops the filter errors; the runs are checked "
+        "numerically instead (section *Lyapunov check*).",
+        "",
+        _table(["parameter (`PlantParams`)", "value (SI)", "source"], rows),
+        "",
+        "Controllers are digital at 10 kHz with zero-order hold and see only the measured "
+        "omega and p_L. The valve area the DSC law needs is reconstructed from the applied "
+        "voltage by the controller's own copy of the valve model (7).",
+        "",
+    ])
+
+
+def _gains_section() -> str:
+    def rows(obj: Any) -> list[list[str]]:
+        return [[f"`{f.name}`", _fmt(getattr(obj, f.name), ".4g")]
+                for f in dataclasses.fields(obj)]
+
+    parts = ["## Controllers and their default gains", ""]
+    for title, obj in (("DSC (`dsc.*`)", DscGains()), ("adaptive law (`adaptive.*`)",
+                       AdaptationGains()), ("PID (`pid.*`)", PidGains()),
+                       ("in-loop Kalman filter of kf-dsc (`kalman.*`)", KalmanGains())):
+        parts += [f"**{title}**", "", _table(["field", "value"], rows(obj)), ""]
+    return "\n".join(parts)
+
+
+def _claims_section(data: dict[str, Any]) -> str:
+    rows = []
+    for c in data["claims"]["claims"]:
+        rows.append([c["claim"], f"**{c['verdict']}**", c["rule"], _claim_numbers(c)])
+    return "\n".join([
+        "## The paper's claims",
+        "",
+        "One row per claim; the verdict follows from the rule and the numbers shown "
+        "(all from `reports/data/`).",
+        "",
+        _table(["claim", "verdict", "rule", "numbers"], rows),
+        "",
+    ])
+
+
+def _claim_numbers(c: dict[str, Any]) -> str:
+    n = c["numbers"]
+    if "worst_run" in n:
+        return f"worst: {n['worst_run']} at {_fmt(n['worst_final_error_pct'])} %"
+    if "steps" in n:
+        parts = [f"{k}: settle {_fmt(v['settling_s'][0])} vs {_fmt(v['settling_s'][1])} s, "
+                 f"rise {_fmt(v['rise_s'][0])} vs {_fmt(v['rise_s'][1])} s"
+                 for k, v in n["steps"].items() if "/dsc" in k and "adaptive" not in k]
+        return "; ".join(parts)
+    if "overshoot_pct" in n:
+        return "; ".join(f"{k}: {_fmt(v[0])} vs {_fmt(v[1])} %" for k, v in n["overshoot_pct"].items()
+                         if k.endswith("/dsc"))
+    if "recovery_time_s" in n:
+        return ", ".join(f"{k} {_fmt(v)} s" for k, v in n["recovery_time_s"].items())
+    if "peak_deviation_rad_s" in n:
+        p = n["peak_deviation_rad_s"]
+        return (", ".join(f"{k} {_fmt(v)} rad/s" for k, v in p.items())
+                + f" (PID/adaptive = {_fmt(n['ratio_pid_to_adaptive'])})")
+    if "final_torque_hat_nm" in n:
+        s = n["steady_state_error_rad_s"]
+        return (f"That_L = {_fmt(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
+                f"{_fmt(n['time_to_5pct_s'])} s; steady error {_fmt(s['adaptive-dsc'])} rad/s "
+                f"vs DSC {_fmt(s['dsc'])} rad/s")
+    if "dv_dt_positive_fraction" in n:
+        return ", ".join(f"{k}: {_fmt(100 * v)} %" for k, v in n["dv_dt_positive_fraction"].items())
+    return ""
+
+
+def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
+    rows = []
+    for ctrl in PAPER:
+        m = data["metrics"][f"{case}/{ctrl}.mcap"]
+        for s in m["segments"]:
+            rows.append([
+                ctrl, f"{_fmt(s['start_s'])} s {s['kind']}", _fmt(s["rise_time_s"]),
+                _fmt(s["overshoot_pct"]), _fmt(s["settling_time_s"]),
+                _fmt(s["steady_state_error_rad_s"]), _fmt(s["peak_deviation_rad_s"]),
+                _fmt(s["recovery_time_s"]),
+            ])
+    per_run = [[ctrl, _fmt(m["iae"]), _fmt(m["ise"]), _fmt(m["itae"]),
+                _fmt(m["u_total_variation_v"]), _fmt(m["u_max_abs_v"]),
+                _fmt(100 * m["saturated_fraction"]), _fmt(m["final_error_pct"])]
+               for ctrl in PAPER for m in [data["metrics"][f"{case}/{ctrl}.mcap"]]]
+    sc = SCENARIOS[case]
+    desc = (f"reference {', '.join(f'{v:g} rad/s from {t:g} s' for t, v in sc.reference_steps)}; "
+            f"torque {', '.join(f'{v:g} N m from {t:g} s' for t, v in sc.torque_steps)}; "
+            f"{sc.duration_s:g} s from rest")
+    return "\n".join([
+        f"### Case `{case}`",
+        "",
+        desc + ".",
+        "",
+        f"![{case}]({fig})",
+        "",
+        _table(["controller", "segment", "rise 10-90 % (s)", "overshoot (%)", "settling 2 % (s)",
+                "steady error (rad/s)", "peak deviation (rad/s)", "recovery (s)"], rows),
+        "",
+        _table(["controller", "IAE", "ISE", "ITAE", "TV(u) (V)", "max |u| (V)", "saturated (%)",
+                "final error (%)"], per_run),
+        "",
+    ])
+
+
+def _chattering_section(data: dict[str, Any], fig: str) -> str:
+    rows = [[r["scenario"], Path(r["run"]).stem, _fmt(r["phi_1_rad_s"]),
+             _fmt(r["u_total_variation_v"]), _fmt(r["u_tv_steady_v_per_s"]),
+             _fmt(r["omega_ripple_pp_rad_s"]), _fmt(r["omega_rms_error_steady_rad_s"]),
+             _fmt(r["final_error_pct"])]
+            for r in data["chattering"]["rows"]]
+    return "\n".join([
+        "## Chattering: sign() against boundary layers",
+        "",
+        "DSC with the paper's sign() and with sat()/tanh() boundary layers, on `constant` and "
+        "on `torque-step` with measurement noise (omega sigma 0.05 rad/s, p_L sigma 20 kPa). "
+        "`dsc-sat-wide` is MODEL.md's prototype layer (phi_1 = 2 rad/s): less noise "
+        "sensitivity, but a 1 rad/s error after the torque step.",
+        "",
+        f"![chattering]({fig})",
+        "",
+        _table(["scenario", "variant", "phi_1 (rad/s)", "TV(u) whole run (V)",
+                "TV(u) steady (V/s)", "speed ripple p-p (rad/s)", "speed RMS error (rad/s)",
+                "final error (%)"], rows),
+        "",
+    ])
+
+
+def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
+    rows = []
+    for r in data["lyapunov"]["rows"]:
+        ep = r["episodes"][0] if r["episodes"] else None
+        rows.append([r["scenario"], r["controller"], _fmt(100 * r["dv_dt_positive_fraction"]),
+                     _fmt(None if r["dv_dt_positive_fraction_transients"] is None
+                          else 100 * r["dv_dt_positive_fraction_transients"]),
+                     _fmt(None if r["dv_dt_positive_fraction_steady"] is None
+                          else 100 * r["dv_dt_positive_fraction_steady"]),
+                     _fmt(r["v_share_x2"]),
+                     "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s"])
+    return "\n".join([
+        "## Lyapunov check",
+        "",
+        "V = (x1^2 + x2^2 + x3^2)/2 along each DSC-family run (SI units, as the paper writes "
+        "it: x2 in Pa dominates). The paper's eq (36) says dV/dt <= 0 everywhere; the filter "
+        "errors alpha_i - alpha_id and the cross terms it drops say otherwise. Samples where the "
+        "sampled V grows (by more than 1e-9 of its peak):",
+        "",
+        f"![lyapunov]({fig})",
+        "",
+        _table(["case", "controller", "dV/dt > 0 (% of samples)",
+                f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
+                "elsewhere (%)", "share of V from x2", "largest growth episode"], rows),
+        "",
+    ])
+
+
+def _adaptation_section(data: dict[str, Any], fig: str) -> str:
+    rows = [["noisy" if r["noisy"] else "clean", r["variant"], _fmt(r["startup_overshoot_pct"]),
+             _fmt(r["torque_hat_min_nm"]), _fmt(r["time_to_5pct_s"]),
+             _fmt(r["torque_hat_late_mean_nm"]), _fmt(r["torque_hat_late_std_nm"]),
+             _fmt(r["torque_hat_late_drift_nm_s"]), _fmt(r["final_error_pct"])]
+            for r in sorted(data["adaptation"]["rows"], key=lambda r: (r["noisy"], r["variant"]))]
+    return "\n".join([
+        "## The adaptive law: wind-up, projection, sigma-modification",
+        "",
+        "Adaptive DSC on `torque-step` extended to 4 s, clean and with realistic noise "
+        "(omega sigma 0.1 rad/s, p_L sigma 50 kPa). The paper's law adapts on every error and "
+        "winds the estimate up during the start-up transient; gating (adapt only while "
+        "|x1| < 1 rad/s) is the default remedy. Projection bounds the estimate; "
+        "sigma-modification leaks it towards the nominal torque, which bounds drift under "
+        "noise at the price of a bias (here the 0.7 N m step is not fully learnt).",
+        "",
+        f"![adaptation]({fig})",
+        "",
+        _table(["measurements", "variant", "start-up overshoot (%)", "min estimate (N m)",
+                "time to 5 % (s)", "mean 3-4 s (N m)", "std 3-4 s (N m)", "drift 3-4 s (N m/s)",
+                "final error (%)"], rows),
+        "",
+    ])
+
+
+def _robustness_section(data: dict[str, Any]) -> str:
+    rows = [[r["parameter"], _fmt(r["value"], ".4g"), r["controller"], r["status"],
+             _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
+             _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["final_error_pct"]),
+             _fmt(100 * r["saturated_fraction"])]
+            for r in data["robustness"]["rows"]]
+    sr = [[_fmt(r["rate_hz"], "d"), r["controller"], r["status"], _fmt(r["startup_overshoot_pct"]),
+           _fmt(r["startup_settling_s"]), _fmt(r["torque_peak_deviation_rad_s"]),
+           _fmt(r["u_total_variation_v"]), _fmt(r["final_error_pct"])]
+          for r in sorted(data["sample_rate"]["rows"], key=lambda r: (-r["rate_hz"], r["controller"]))]
+    return "\n".join([
+        "## Robustness: assumed parameters and controller rate",
+        "",
+        "The paper gives no supply pressure, oil density or voltage limit; MODEL.md assumes "
+        "10 MPa, 850 kg/m^3 and 10 V. Here the *true* plant takes other values while every "
+        "controller keeps the nominal values in its law (`torque-step`).",
+        "",
+        _table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
+                "settling (s)", "torque-step peak (rad/s)", "final error (%)",
+                "saturated (%)"], rows),
+        "",
+        "The same gains at lower controller rates (`torque-step`); MODEL.md's prototype found "
+        "that its DSC gains did not hold at 1 kHz:",
+        "",
+        _table(["rate (Hz)", "controller", "status", "start-up overshoot (%)", "settling (s)",
+                "torque-step peak (rad/s)", "TV(u) (V)", "final error (%)"], sr),
+        "",
+    ])
+
+
+def _repro_section(data: dict[str, Any]) -> str:
+    prov = data["provenance"]
+    libs = _table(["library", "version"], sorted(prov["libraries"].items()))
+    rows = [[f"`{rel}`", r["scenario"], r["controller"], r["seed"], r["samples"], r["status"],
+             f"`{r['data_sha256_26bit']}`"] for rel, r in sorted(prov["runs"].items())]
+    return "\n".join([
+        "## Reproducibility",
+        "",
+        "Rebuild: `python3 -m pip install nox && nox -s report` (installs `constraints.txt`, "
+        "simulates into `runs/`, analyzes into `reports/data/`, writes this page). Two builds "
+        "on the same code give byte-identical `reports/README.md` and `reports/data/`. Numbers "
+        "in `reports/data/` are rounded to 4 significant digits. Each run's hash is the "
+        f"{prov['hash']}; compare a rebuild's `runs/` against it with "
+        "`ehvs runs runs/` / `load_run(path).data_hash(26)`.",
+        "",
+        libs,
+        "",
+        "<details><summary>Runs and their data hashes</summary>",
+        "",
+        _table(["run file", "scenario", "controller", "seed", "samples", "status", "hash"], rows),
+        "",
+        "</details>",
+        "",
+    ])
+
+
+def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
+    """Draw every figure and write ``out_dir/README.md``; return its path."""
+    from . import estimation_study, linear_study
+    from .report import _load, all_study_runs
+
+    out_dir = Path(out_dir)
+    figdir = out_dir / "figures"
+    groups = all_study_runs()
+    paper = _load(runs_dir, groups["paper"])
+    parts = [
+        "# ehvs-analysis report: DSC with adaptive torque against PID on an "
+        "electro-hydraulic velocity servo",
+        "",
+        "Generated by `nox -s report` from `runs/` and `reports/data/` alone; do not edit by "
+        "hand. The paper is *Dynamic surface control associates adapting external torque "
+        "algorithm for electro-hydraulic velocity servo system*; `MODEL.md` fixes what it "
+        "leaves open or gets wrong.",
+        "",
+        _claims_section(data),
+        _model_section(),
+        _gains_section(),
+        "## The paper's cases",
+        "",
+    ]
+    adaptive_path = Path(runs_dir) / "torque-step" / "adaptive-dsc.mcap"
+    for case in CASES:
+        runs = {c: paper[f"{case}/{c}.mcap"] for c in PAPER}
+        est = _estimates_of(adaptive_path) if case == "torque-step" else {}
+        fig = plot_case(case, runs, est, figdir / f"case-{case}.png")
+        parts.append(_case_section(case, data, fig))
+    parts.append(linear_study.report_section(data["margins"], figdir))
+    parts.append(estimation_study.report_section(data["estimation"], data["noise_study"],
+                                                 paper, figdir))
+    parts.append(_chattering_section(
+        data, plot_chattering(_load(runs_dir, groups["chattering"]), figdir / "chattering.png")))
+    parts.append(_lyapunov_section(data, plot_lyapunov(paper, figdir / "lyapunov.png")))
+    parts.append(_adaptation_section(
+        data, plot_adaptation(_load(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
+    parts.append(_robustness_section(data))
+    parts.append(_repro_section(data))
+    text = "\n".join(parts).rstrip() + "\n"
+    path = out_dir / "README.md"
+    tmp = path.with_name(".README.md.partial")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
