@@ -21,6 +21,7 @@ from .errors import DivergenceError, EhvsError, ParameterError, RunFileError
 from .params import PlantParams
 from .plant import Equilibrium, equilibrium, plant_jacobian, plant_rhs
 from .run import CHANNELS, Run, RunConfig, SimSettings
+from .runfile import load_run, write_run
 from .scenarios import SCENARIOS, Scenario
 from .simulation import simulate
 
@@ -51,7 +52,9 @@ __all__ = [
     "SimSettings",
     "__version__",
     "equilibrium",
+    "load_run",
     "plant_jacobian",
     "plant_rhs",
     "simulate",
+    "write_run",
 ]

@@ -46,13 +46,103 @@ def _check_sections_apply(names: list[str], items: list[str]) -> None:
             )
 
 
+def _write_runs(runs: list, args: argparse.Namespace) -> None:
+    """Write each run to ``--out/SCENARIO/CONTROLLER.mcap`` and say where."""
+    if args.no_write:
+        return
+    from .runfile import run_path, write_run
+
+    for run in runs:
+        path = write_run(run, run_path(args.out, run.scenario.name, run.controller.name))
+        note = "" if run.status == "ok" else " (status=failed)"
+        print(f"wrote {path}{note}", file=sys.stderr if args.json else sys.stdout)
+
+
+def _print_metrics(runs: list, as_json: bool) -> None:
+    metrics = [compute_metrics(r) for r in runs]
+    if as_json:
+        for m in metrics:
+            print(json.dumps(m.to_dict(), sort_keys=True))
+    else:
+        print(format_metrics_table(metrics))
+
+
+def _simulate_from_run(args: argparse.Namespace) -> int:
+    """``simulate --from-run FILE``: rerun a stored configuration (plus any --set)."""
+    from .runfile import load_run
+    from .simulation import simulate
+
+    if args.scenario is not None or args.controller is not None:
+        raise EhvsError("--from-run takes scenario and controller from the file; "
+                        "drop SCENARIO and --controller")
+    source = load_run(args.from_run)
+    run = simulate(config=apply_overrides(source.config, args.set or []))
+    _print_metrics([run], args.json)
+    _write_runs([run], args)
+    if run.status != "ok":
+        print(f"ehvs: error: {run.name}: {run.failure}", file=sys.stderr)
+        return 2
+    if not args.set and run.data_hash() != source.metadata.get("data_sha256"):
+        print(f"ehvs: warning: rerun of {args.from_run} differs from its stored channels",
+              file=sys.stderr)
+        return 1
+    if not args.set:
+        print(f"reproduced {args.from_run} bit for bit (sha256 {run.data_hash()[:16]}...)",
+              file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def _open_rerun_live(args: argparse.Namespace, scenario: str, controllers: list[str]):
+    """The Rerun stream of ``--rerun/--rerun-save/--rerun-connect``, or None without them."""
+    if not (args.rerun or args.rerun_save or args.rerun_connect):
+        return None
+    from .rerun_view import LiveView, entity_prefix
+
+    return LiveView([entity_prefix(scenario, c) for c in controllers], spawn=args.rerun,
+                    save=args.rerun_save, connect=args.rerun_connect,
+                    recording_name=f"simulate {scenario}: {', '.join(controllers)}")
+
+
+def _close_rerun_live(live, args: argparse.Namespace) -> None:
+    if live is None:
+        return
+    saved = live.close()
+    out = sys.stderr if args.json else sys.stdout
+    if live.viewer is not None or args.rerun_connect:
+        print(f"sent to the Rerun viewer at {args.rerun_connect or live.viewer.grpc_url}", file=out)
+    if saved is not None:
+        print(f"wrote {saved} (open it with: rerun {saved})", file=out)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .rerun_view import replay, serve_until_interrupted
+
+    result = replay(args.files, save=args.save, spawn=args.spawn, serve=args.serve,
+                    host=args.host, port=args.port, web_port=args.web_port)
+    print(f"replayed {', '.join(r.run.name for r in result.runs)} in {result.elapsed_s:.2f} s")
+    if result.saved is not None:
+        print(f"wrote {result.saved} (open it with: rerun {result.saved})")
+    if args.spawn:
+        print(f"sent to the Rerun viewer at {result.viewer.grpc_url}")
+    if args.serve:
+        print(f"serving until Ctrl-C: web viewer {result.viewer.web_url} ; "
+              f"native viewer: rerun {result.viewer.grpc_url}", flush=True)
+        return serve_until_interrupted(result.viewer)
+    return 0
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    names = _controller_names(args.controller)
+    if args.from_run is not None:
+        return _simulate_from_run(args)
+    if args.scenario is None:
+        raise EhvsError(f"simulate needs a SCENARIO ({', '.join(SCENARIOS)}) or --from-run FILE.mcap")
+    names = _controller_names(args.controller or "all")
     scenario = resolve_scenario(args.scenario)
     if len(names) > 1:
         _check_sections_apply(names, args.set or [])
     failed = []
     results = []
+    live = _open_rerun_live(args, scenario.name, names)
     for name in names:
         config = RunConfig(scenario=scenario, controller=CONTROLLERS[name]())
         config = apply_overrides(config, args.set or [], skip_missing_sections=len(names) > 1)
@@ -60,17 +150,42 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
         run = simulate(config=config)
         results.append(run)
+        if live is not None:
+            live.send(run)
         if run.status != "ok":
             failed.append(f"{run.name}: {run.failure}")
-    metrics = [compute_metrics(r) for r in results]
-    if args.json:
-        for m in metrics:
-            print(json.dumps(m.to_dict(), sort_keys=True))
-    else:
-        print(format_metrics_table(metrics))
+    _print_metrics(results, args.json)
+    _write_runs(results, args)
+    _close_rerun_live(live, args)
     if failed:
         print(f"ehvs: error: {'; '.join(failed)}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _cmd_runs(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .runfile import format_run_table, list_runs
+
+    infos = list_runs(args.dir)
+    if not infos:
+        print(f"no run files under {args.dir}")
+        return 0
+    print(format_run_table(infos, relative_to=Path(args.dir)))
+    return 0
+
+
+def _cmd_metrics(args: argparse.Namespace) -> int:
+    from .runfile import load_run
+
+    runs = []
+    for path in args.files:
+        run = load_run(path, recover=args.recover)
+        if "recovery_warning" in run.metadata:
+            print(f"ehvs: warning: {run.metadata['recovery_warning']}", file=sys.stderr)
+        runs.append(run)
+    _print_metrics(runs, args.json)
     return 0
 
 
@@ -79,13 +194,53 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="simulate a paper case and print its metrics")
-    p.add_argument("scenario", help=f"one of: {', '.join(SCENARIOS)}")
-    p.add_argument("--controller", default="all", choices=[*CONTROLLERS, "all"],
-                   help="controller to run (all = the paper's pid, dsc, adaptive-dsc)")
+    p.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)} (or --from-run)")
+    p.add_argument("--controller", default=None, choices=[*CONTROLLERS, "all"],
+                   help="controller to run (default all = the paper's pid, dsc, adaptive-dsc)")
+    p.add_argument("--out", default="runs", metavar="DIR",
+                   help="write each run to DIR/SCENARIO/CONTROLLER.mcap (default: runs)")
+    p.add_argument("--no-write", action="store_true", help="print metrics only, write no file")
+    p.add_argument("--from-run", metavar="FILE.mcap",
+                   help="rerun the configuration stored in a run file (bit for bit)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a field: scenario.*, plant.*, sim.*, dsc.*, adaptive.*, pid.*, kalman.*, model.*")
     p.add_argument("--json", action="store_true", help="one JSON object of metrics per run")
+    p.add_argument("--rerun", action="store_true",
+                   help="stream each run to a Rerun viewer on 127.0.0.1:9876 (spawned unless running)")
+    p.add_argument("--rerun-save", metavar="FILE.rrd", help="write the runs to a Rerun recording")
+    p.add_argument("--rerun-connect", metavar="URL",
+                   help="stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("replay", help="show run files in Rerun, overlaid, with the ready layout")
+    p.add_argument("files", nargs="+", metavar="FILE.mcap",
+                   help="run files; FILE.estimates.mcap beside one adds its torque estimates")
+    p.add_argument("--save", metavar="OUT.rrd",
+                   help="write a Rerun recording (the default without --spawn/--serve: "
+                        "beside the first file, e.g. runs/torque-step/pid+dsc.rrd)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--spawn", action="store_true",
+                   help="stream to a native Rerun viewer on --host:--port (started unless running)")
+    g.add_argument("--serve", action="store_true",
+                   help="host a gRPC server and web viewer on --host until Ctrl-C")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="bind address of a viewer or server started (default 127.0.0.1: this "
+                        "machine only; 0.0.0.0 exposes it to the network)")
+    p.add_argument("--port", type=int, default=9876, help="gRPC port (default 9876)")
+    p.add_argument("--web-port", type=int, default=9090,
+                   help="web viewer HTTP port with --serve (default 9090)")
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("runs", help="list the run files in a folder (from their summaries)")
+    p.add_argument("dir", nargs="?", default="runs", help="folder to search (default: runs)")
+    p.set_defaults(func=_cmd_runs)
+
+    p = sub.add_parser("metrics", help="compute the metrics of run files")
+    p.add_argument("files", nargs="+", metavar="FILE.mcap")
+    p.add_argument("--json", action="store_true", help="one JSON object of metrics per run")
+    p.add_argument("--recover", action="store_true",
+                   help="read what a truncated file holds instead of failing")
+    p.set_defaults(func=_cmd_metrics)
     return parser
 
 
