@@ -189,6 +189,31 @@ def _cmd_metrics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from .estimation import (
+        FILTERS,
+        compare_estimates,
+        estimate_torque,
+        estimates_path,
+        format_comparison_table,
+        write_estimates,
+    )
+    from .runfile import load_run
+
+    run = load_run(args.file)
+    names = list(FILTERS) if args.filter == "all" else [args.filter]
+    estimates = {name: estimate_torque(run, name) for name in names}
+    comparison = compare_estimates(run, estimates)
+    if args.json:
+        print(json.dumps(comparison.to_dict(), sort_keys=True))
+    else:
+        print(format_comparison_table(comparison))
+    if not args.no_write:
+        path = write_estimates(estimates, estimates_path(args.file), source=str(args.file))
+        print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehvs", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -241,6 +266,16 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recover", action="store_true",
                    help="read what a truncated file holds instead of failing")
     p.set_defaults(func=_cmd_metrics)
+
+    p = sub.add_parser("estimate", help="estimate the load torque of a run file (Kalman filters) "
+                                        "and compare with the truth and the adaptive law")
+    p.add_argument("file", metavar="FILE.mcap", help="a run file")
+    p.add_argument("--filter", default="all", choices=["kf", "ekf", "ukf", "all"],
+                   help="reduced linear KF, EKF or UKF on the full servo model (default: all)")
+    p.add_argument("--json", action="store_true", help="the comparison as one JSON object")
+    p.add_argument("--no-write", action="store_true",
+                   help="do not write the traces to FILE.estimates.mcap")
+    p.set_defaults(func=_cmd_estimate)
     return parser
 
 
