@@ -28,6 +28,10 @@ of a type has the same bytes layout (tag, 8-byte little-endian double, in field
 order). Messages are encoded and decoded with numpy as fixed-size records; a file
 from another writer whose messages differ from that layout is decoded with the
 protobuf runtime instead (slower, same values).
+
+Other modules write their own files of this kind (e.g. ``FILE.estimates.mcap``)
+through `ProtobufMcapWriter` (atomic, same conventions) and read any such file
+with `read_protobuf_mcap`.
 """
 
 from __future__ import annotations
@@ -243,8 +247,18 @@ def message_class(schema_data: bytes, full_name: str) -> type:
     try:
         fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
         pool = descriptor_pool.DescriptorPool()
-        for fd in fds.file:
+        by_name = {fd.name: fd for fd in fds.file}
+
+        def add(fd: descriptor_pb2.FileDescriptorProto) -> None:  # dependencies first
+            if by_name.pop(fd.name, None) is None:
+                return
+            for dep in fd.dependency:
+                if dep in by_name:
+                    add(by_name[dep])
             pool.Add(fd)
+
+        for fd in list(fds.file):
+            add(fd)
         return message_factory.GetMessageClass(pool.FindMessageTypeByName(full_name))
     except Exception as exc:  # protobuf raises several unrelated types
         raise RunFileError(f"schema {full_name!r} is not a valid protobuf FileDescriptorSet: "
@@ -562,6 +576,7 @@ class McapContents:
     Attributes
     ----------
     path : Path
+        The file read.
     topics : dict of str to dict of str to ndarray
         Per topic, each decoded numeric field as a float64 array (one entry per
         message, in log-time order), ``t_s`` included when the schema has it.
@@ -573,6 +588,9 @@ class McapContents:
         Metadata records by name.
     attachments : dict of str to bytes
         Attachments by name.
+    skipped : dict of str to str
+        Topics not decoded (another message encoding, or a schema that does not
+        build), with the reason.
     complete : bool
         False when read from a truncated file with ``recover=True``.
     """
@@ -583,6 +601,7 @@ class McapContents:
     schemas: dict[str, str] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
     complete: bool = True
 
 
@@ -852,8 +871,14 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
     for ch_id, chan in sorted(channels.items()):
         schema = schemas.get(chan.schema_id)
         if chan.message_encoding != "protobuf" or schema is None or schema.encoding != "protobuf":
+            out.skipped[chan.topic] = (f"message encoding {chan.message_encoding!r}, schema "
+                                       f"encoding {schema.encoding if schema else None!r}")
             continue
-        mt = _MessageType.from_schema(schema.name, schema.data)
+        try:
+            mt = _MessageType.from_schema(schema.name, schema.data)
+        except RunFileError as exc:
+            out.skipped[chan.topic] = str(exc)
+            continue
         times, cols = _decode_channel(pieces.get(ch_id, _ChannelPieces()), mt, schema)
         out.topics[chan.topic] = cols
         out.log_time_ns[chan.topic] = times

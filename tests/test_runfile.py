@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from ehvs_analysis import (
     CHANNELS,
@@ -338,6 +340,16 @@ def test_mcap_of_another_schema_is_an_error(tmp_path):
         w.finish()
     with pytest.raises(RunFileError, match=r"another schema.*missing topics /servo/state"):
         load_run(path)
+    assert "/robot/pose" in read_protobuf_mcap(path).skipped
+    clock = tmp_path / "clock.mcap"  # a real protobuf type, written by mcap-protobuf-support
+    with open(clock, "wb") as f, ProtobufWriter(f) as w:
+        for k in range(3):
+            w.write_message("/clock", Timestamp(seconds=k, nanos=5), log_time=k, publish_time=k)
+    contents = read_protobuf_mcap(clock)
+    assert contents.schemas == {"/clock": "google.protobuf.Timestamp"}
+    assert _same(contents.topics["/clock"]["seconds"], np.array([0.0, 1.0, 2.0]))
+    with pytest.raises(RunFileError, match=r"another schema.*found: /clock"):
+        load_run(clock)
     other_proto = tmp_path / "proto.mcap"
     with ProtobufMcapWriter(other_proto) as w:
         w.add_topic("/servo/state", "ServoState", ["omega_rad_s"])
