@@ -69,6 +69,7 @@ import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -93,9 +94,7 @@ __all__ = [
     "ViewerError",
     "default_save_path",
     "entity_prefix",
-    "estimates_path",
     "layout",
-    "load_estimates",
     "metrics_markdown",
     "open_recording",
     "replay",
@@ -307,7 +306,7 @@ def send_run(
     run: Run,
     *,
     prefix: str | None = None,
-    estimates: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    estimates: Mapping[str, Any] | None = None,
     label: str | None = None,
     color: Color | None = None,
 ) -> str:
@@ -321,10 +320,11 @@ def send_run(
         The run (its channels at the controller rate, t_s in seconds).
     prefix : str, optional
         Entity path prefix; `run_prefix` (``/scenario/controller``) by default.
-    estimates : mapping of str to mapping, optional
-        Offline torque estimates by name (``"kf"``, ``"ekf"``, ...), each a mapping
-        with arrays ``t_s`` (s), ``torque_hat_nm`` (N m) and optionally
-        ``torque_std_nm`` (N m). Sent as ``torque/{name}`` and a hidden +/- 2 std band.
+    estimates : mapping of str to TorqueEstimate or mapping, optional
+        Offline torque estimates by name (``"kf"``, ``"ekf"``, ...), each indexable
+        by channel (`ehvs_analysis.estimation.TorqueEstimate` or a dict of arrays):
+        ``t_s`` (s), ``torque_hat_nm`` (N m) and optionally ``torque_std_nm`` (N m).
+        Sent as ``torque/{name}`` and a hidden +/- 2 std band.
     label : str, optional
         What the legend calls this run; the controller name by default.
     color : (int, int, int), optional
@@ -472,18 +472,22 @@ class RerunProcess:
     web_url: str | None
     _popen: subprocess.Popen[bytes] | None
 
-    def stop(self) -> None:
-        """Terminate the process group this module started (no-op if it is gone)."""
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End the process group this module started (no-op if it is gone or was reused).
+
+        Ctrl-C first (SIGINT: rerun finishes what it writes), then SIGTERM, then SIGKILL,
+        each after ``timeout_s`` seconds without exit.
+        """
         if self._popen is None or self._popen.poll() is not None:
             return
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.pid, signal.SIGTERM)
-        try:
-            self._popen.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.pid, signal.SIGKILL)
-            self._popen.wait(timeout=5.0)
+                os.killpg(self.pid, sig)
+            try:
+                self._popen.wait(timeout=timeout_s)
+                return
+            except subprocess.TimeoutExpired:
+                continue
 
     def wait(self) -> int:
         """Block until the process exits; return its exit status."""
@@ -701,7 +705,7 @@ class LiveView:
         self._sinks = RecordingSinks(self.rec, save=save, connect=url)
         self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
 
-    def send(self, run: Run, *, estimates: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    def send(self, run: Run, *, estimates: Mapping[str, Any] | None = None,
              prefix: str | None = None) -> str:
         """Send one run (see `send_run`); returns its prefix."""
         return send_run(self.rec, run, prefix=prefix, estimates=estimates)
@@ -726,7 +730,7 @@ class ReplayRun:
 
     source: Path
     run: Run
-    estimates: dict[str, dict[str, np.ndarray]]
+    estimates: dict[str, Any]
     prefix: str
     label: str
     color: Color
@@ -753,31 +757,9 @@ class Replay:
     elapsed_s: float
 
 
-def estimates_path(run_file: str | os.PathLike[str]) -> Path:
-    """``X.estimates.mcap`` beside the run file ``X.mcap``."""
-    p = Path(run_file)
-    return p.with_name(p.name.removesuffix(".mcap") + ".estimates.mcap")
-
-
-def load_estimates(path: str | os.PathLike[str]) -> dict[str, dict[str, np.ndarray]]:
-    """Torque estimates of an ``.estimates.mcap`` file, by estimator name.
-
-    Every topic ``/estimates/NAME`` with fields ``t_s`` and ``torque_hat_nm`` gives
-    ``NAME -> {field: float64 array}`` (``torque_std_nm`` too when present).
-
-    Raises
-    ------
-    RunFileError
-        The file is missing, not MCAP, truncated or corrupt.
-    """
-    from .runfile import read_protobuf_mcap
-
-    contents = read_protobuf_mcap(path)
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for topic, fields in contents.topics.items():
-        if topic.startswith("/estimates/") and "t_s" in fields and "torque_hat_nm" in fields:
-            out[topic.removeprefix("/estimates/")] = fields
-    return out
+def _estimates_file(run_file: Path) -> Path:
+    # The rule of estimation.estimates_path, without importing the filters to learn it.
+    return run_file.with_name(f"{run_file.stem}.estimates.mcap")
 
 
 def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
@@ -808,8 +790,13 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
     loaded = []
     for f in files:
         run = load_run(f)
-        est_file = estimates_path(f)
-        loaded.append((f, run, load_estimates(est_file) if est_file.is_file() else {}))
+        est_file = _estimates_file(f)
+        if est_file.is_file():
+            from .estimation import load_estimates
+
+            loaded.append((f, run, dict(load_estimates(est_file))))
+        else:
+            loaded.append((f, run, {}))
     one_scenario = len({r.scenario.name for _, r, _ in loaded}) == 1
     used_prefixes: set[str] = set()
     used_colors: set[Color] = set()
