@@ -762,6 +762,31 @@ def _estimates_file(run_file: Path) -> Path:
     return run_file.with_name(f"{run_file.stem}.estimates.mcap")
 
 
+def _read_estimates(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """The torque traces of an estimates file (`ehvs_analysis.estimation.write_estimates`).
+
+    Read with the run-file reader rather than ``estimation.load_estimates``: importing
+    the estimators (filterpy, scipy) costs 0.8 s, most of a replay's time budget.
+    Topics ``/estimates/NAME`` with ``t_s`` and ``torque_hat_nm`` give ``NAME -> fields``.
+
+    Raises
+    ------
+    RunFileError
+        Not MCAP, truncated, corrupt, or without such topics.
+    """
+    from .errors import RunFileError
+    from .runfile import read_protobuf_mcap
+
+    contents = read_protobuf_mcap(path)
+    out = {topic.removeprefix("/estimates/"): fields
+           for topic, fields in contents.topics.items()
+           if topic.startswith("/estimates/") and {"t_s", "torque_hat_nm"} <= set(fields)}
+    if not out:
+        raise RunFileError(f"{path}: no /estimates/NAME topics with t_s and torque_hat_nm "
+                           f"(found: {', '.join(contents.topics) or 'none'}); not an estimates file")
+    return out
+
+
 def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
     """Load run files (and their ``.estimates.mcap``) and give each a prefix, label and colour.
 
@@ -791,12 +816,7 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
     for f in files:
         run = load_run(f)
         est_file = _estimates_file(f)
-        if est_file.is_file():
-            from .estimation import load_estimates
-
-            loaded.append((f, run, dict(load_estimates(est_file))))
-        else:
-            loaded.append((f, run, {}))
+        loaded.append((f, run, _read_estimates(est_file) if est_file.is_file() else {}))
     one_scenario = len({r.scenario.name for _, r, _ in loaded}) == 1
     used_prefixes: set[str] = set()
     used_colors: set[Color] = set()
