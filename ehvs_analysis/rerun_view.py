@@ -30,7 +30,7 @@ path under the prefix      run channel             unit   note
 ``torque/{name}``          estimate ``name``       N m    e.g. ``kf``, ``ekf`` (estimates file)
 ``torque/{name}_lo|_hi``   estimate -/+ 2 std      N m    hidden
 ``lyapunov/V``             ``lyapunov_v``          SI     V = (x1^2 + x2^2 + x3^2) / 2
-``lyapunov/log10_V``       ``log10(lyapunov_v)``   -      the useful view: V spans 20 decades
+``lyapunov/log10_V``       ``log10(lyapunov_v)``   -      the useful view: V spans > 20 decades
 ``metrics``                `compute_metrics`       -      markdown text document (static)
 =========================  ======================  =====  =================================
 
