@@ -267,7 +267,16 @@ class KalmanGains:
     Attributes
     ----------
     torque_rate_std_nm_s : float
-        Random-walk intensity of T_L: Q_T = torque_rate_std^2 * Ts.
+        Random-walk intensity of T_L: Q_T = torque_rate_std^2 * Ts, so its unit is
+        N m/sqrt(s) (the torque's variance grows by torque_rate_std^2 per second).
+        Default 0.1, as the offline filters of `ehvs_analysis.estimation`. The first
+        default, 20, let the estimate follow the speed noise: with omega and p_L noise
+        of 0.1 rad/s and 50 kPa its standard deviation was 0.40 N m (57 % of the
+        torque) and it doubled TV(u) over adaptive-dsc's. At 0.1 on the torque-step
+        case (issue 5 check): estimate std 0.006 N m, within 5 % of -1.4 N m 20 ms
+        after the step (noiseless: 18 ms, was 1 ms), TV(u) 39.5 kV as adaptive-dsc's
+        (was 61.9 kV), IAE 2.538 (was 2.564); the price is the speed's dip at the
+        step, 0.275 rad/s (was 0.209; adaptive-dsc 0.277).
     omega_process_std_rad_s2 : float
         Model error of d omega/dt (unmodelled friction, pressure varying within a sample).
     omega_meas_std_rad_s : float
@@ -279,7 +288,7 @@ class KalmanGains:
         Initial standard deviation of the torque estimate.
     """
 
-    torque_rate_std_nm_s: float = 20.0
+    torque_rate_std_nm_s: float = 0.1
     omega_process_std_rad_s2: float = 20.0
     omega_meas_std_rad_s: float = 0.05
     pressure_meas_std_pa: float = 2e4
