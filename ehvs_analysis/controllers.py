@@ -272,7 +272,7 @@ class KalmanGains:
         Default 0.1, as the offline filters of `ehvs_analysis.estimation`. The first
         default, 20, let the estimate follow the speed noise: with omega and p_L noise
         of 0.1 rad/s and 50 kPa its standard deviation was 0.40 N m (57 % of the
-        torque) and it doubled TV(u) over adaptive-dsc's. At 0.1 on the torque-step
+        torque) and raised TV(u) 57 % above adaptive-dsc's. At 0.1 on the torque-step
         case (issue 5 check): estimate std 0.006 N m, within 5 % of -1.4 N m 20 ms
         after the step (noiseless: 18 ms, was 1 ms), TV(u) 39.5 kV as adaptive-dsc's
         (was 61.9 kV), IAE 2.538 (was 2.564); the price is the speed's dip at the
