@@ -58,3 +58,22 @@ __all__ = [
     "simulate",
     "write_run",
 ]
+
+# Linear analysis, loaded on first use (PEP 562): it imports python-control, which
+# would otherwise add about a second to every `import ehvs_analysis` and CLI call.
+_LAZY = {
+    "linearize": "linearization",
+    "loop_transfer": "linearization",
+    "Margins": "margins",
+    "stability_margins": "margins",
+    "tune_pid": "pidtune",
+}
+__all__ += list(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

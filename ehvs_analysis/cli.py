@@ -214,6 +214,71 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _margins_row(name: str, m) -> str:
+    def f(x: float, spec: str = ".4g") -> str:
+        return "-" if x != x or x in (float("inf"), float("-inf")) else format(x, spec)
+
+    return (f"{name:<14}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
+            f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
+            f"{f(m.delay_margin_s * 1e3):>10}{f(m.disk_margin.alpha):>8}"
+            f"{'yes' if m.closed_loop_stable else 'NO':>8}")
+
+
+_MARGINS_HEAD = (f"{'loop':<14}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s':>10}"
+                 f"{'DM ms':>10}{'disk a':>8}{'stable':>8}")
+
+
+def _cmd_margins(args: argparse.Namespace) -> int:
+    from .linearization import linearize_controller, loop_transfer
+    from .margins import stability_margins
+
+    names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    rows = []
+    for name in names:
+        lin = linearize_controller(name, args.speed, args.torque)
+        m = stability_margins(loop_transfer(name, args.speed, args.torque))
+        rows.append((name, lin, m))
+    if args.json:
+        for name, lin, m in rows:
+            print(json.dumps({"controller": name, "omega_rad_s": args.speed,
+                              "torque_nm": args.torque, "reference_rad_s": lin.reference_rad_s,
+                              "margins": m.to_dict()}, sort_keys=True))
+        return 0
+    print(f"loop broken at the plant input; {args.speed:g} rad/s, {args.torque:g} N m, "
+          "10 kHz digital loop (exact zero-order hold)")
+    print(_MARGINS_HEAD)
+    print("-" * len(_MARGINS_HEAD))
+    for name, _, m in rows:
+        print(_margins_row(name, m))
+    return 0
+
+
+def _cmd_tune_pid(args: argparse.Namespace) -> int:
+    from .linearization import linearize
+    from .margins import stability_margins
+    from .pidtune import pid_loop, tune_pid
+
+    plant = linearize(args.speed, args.torque, sample_time_s=1e-4)
+    gains = tune_pid(plant, form=args.form, phase_margin_deg=args.phase_margin,
+                     crossover_rad_s=args.crossover)
+    m = stability_margins(pid_loop(plant, gains))
+    out = {"form": args.form, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd,
+           "tf_s": gains.tf_s if gains.kd > 0 else None, "margins": m.to_dict()}
+    if args.json:
+        print(json.dumps(out, sort_keys=True))
+        return 0
+    print(f"{args.form} at {args.speed:g} rad/s, {args.torque:g} N m, 10 kHz "
+          f"(target phase margin {args.phase_margin:g} deg)")
+    print(f"  kp = {gains.kp:.6g} V/(rad/s)   ki = {gains.ki:.6g} V/rad   kd = {gains.kd:.6g} "
+          f"V s^2/rad" + (f"   tf_s = {gains.tf_s:.6g} s" if gains.kd > 0 else ""))
+    print(f"  use: --set pid.kp={gains.kp:.4g} --set pid.ki={gains.ki:.4g}"
+          + (f" --set pid.kd={gains.kd:.4g} --set pid.tf_s={gains.tf_s:.4g}" if gains.kd > 0 else ""))
+    print(_MARGINS_HEAD)
+    print("-" * len(_MARGINS_HEAD))
+    print(_margins_row("pid (tuned)", m))
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehvs", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -276,6 +341,29 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-write", action="store_true",
                    help="do not write the traces to FILE.estimates.mcap")
     p.set_defaults(func=_cmd_estimate)
+
+    p = sub.add_parser("margins", help="gain, phase, delay and disk margins of each digital loop")
+    p.add_argument("--controller", default="all", choices=[*CONTROLLERS, "all"],
+                   help="loop to analyse (all = every controller)")
+    p.add_argument("--speed", type=float, default=40.0, metavar="RAD_S",
+                   help="operating speed (default 40 rad/s)")
+    p.add_argument("--torque", type=float, default=-0.7, metavar="NM",
+                   help="operating external torque (default -0.7 N m)")
+    p.add_argument("--json", action="store_true", help="one JSON object per loop")
+    p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("tune-pid", help="tune the PID at an operating point for a phase margin")
+    p.add_argument("--phase-margin", type=float, default=60.0, metavar="DEG",
+                   help="target phase margin (default 60 deg)")
+    p.add_argument("--form", default="PI", choices=["PI", "PID"], help="structure (default PI)")
+    p.add_argument("--crossover", type=float, default=None, metavar="RAD_S",
+                   help="gain crossover; default: the one maximizing ki (see pidtune)")
+    p.add_argument("--speed", type=float, default=40.0, metavar="RAD_S",
+                   help="operating speed (default 40 rad/s)")
+    p.add_argument("--torque", type=float, default=-0.7, metavar="NM",
+                   help="operating external torque (default -0.7 N m)")
+    p.add_argument("--json", action="store_true", help="gains and margins as one JSON object")
+    p.set_defaults(func=_cmd_tune_pid)
     return parser
 
 

@@ -213,7 +213,13 @@ class PidGains:
     ``tracking_time_s`` is the time constant of the integrator's reset.
 
     The defaults are `ehvs_analysis.tune_pid`'s result at the nominal operating
-    point (40 rad/s, -0.7 N m) for 60 deg phase margin.
+    point (40 rad/s, -0.7 N m) for 60 deg phase margin, PI form (kd = 0), tuned on the
+    zero-order-hold plant at 10 kHz: the crossover, 94.2 rad/s, maximizes ki at that
+    phase margin (gain margin 21.4 dB, disk margin alpha 1.06, delay margin 11 ms).
+    A small step about 40 rad/s overshoots 11 %; the start-up from rest 15 % (the
+    integral charges while the speed climbs from 0). The PID form of the same rule,
+    ``kp=0.816, ki=57.5, kd=2.89e-3, tf_s=2.41e-4``, crosses over at 416 rad/s with
+    74 times the high-frequency (noise) gain and a quarter of the delay margin.
 
     Attributes
     ----------
@@ -229,8 +235,8 @@ class PidGains:
         Anti-windup tracking time constant; None uses the integral time kp/ki.
     """
 
-    kp: float = 0.02
-    ki: float = 1.0
+    kp: float = 0.1725
+    ki: float = 4.31
     kd: float = 0.0
     tf_s: float = 1e-3
     tracking_time_s: float | None = None

@@ -1,0 +1,635 @@
+"""Linear-analysis data products for the report, and the figures drawn from them.
+
+`margins_study` returns one JSON-ready dict (numbers rounded to 4 significant digits,
+infinite margins and absent crossings as None, deterministic); every figure function
+draws from that dict alone, so a report can be rebuilt from the JSON file:
+
+* `plot_bode(data, path)`: Bode diagram of every loop, crossovers and margins marked;
+* `plot_nyquist(data, path)`: Nyquist curves near -1 with the unit circle;
+* `plot_margin_map(data, path)`: phase margin, gain margin and disk margin over the
+  operating points (speeds 10-80 rad/s, torques -1.4 to 0 N m), gains fixed at their
+  nominal design;
+* `report_section(data, figdir)`: the report's markdown section (draws the three figures).
+
+All loops are the digital ones at 10 kHz (`linearization.loop_transfer`: discrete,
+exact zero-order hold, broken at the plant input), margins by `margins.stability_margins`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controllers import CONTROLLERS, PidGains, resolve_controller
+from .linearization import closed_loop_reference, linearize, linearize_controller, loop_transfer
+from .margins import FrequencyGrid, loop_response, stability_margins
+from .params import PlantParams
+from .pidtune import DERIVATIVE_FILTER_FACTOR, ZERO_RATIO, pid_loop, tune_pid
+from .plant import equilibrium
+
+__all__ = [
+    "BODE_POINTS",
+    "LOOP_CONTROLLERS",
+    "NOMINAL_SPEED_RAD_S",
+    "NOMINAL_TORQUE_NM",
+    "SAMPLE_TIME_S",
+    "SPEEDS_RAD_S",
+    "TORQUES_NM",
+    "frequency_response_data",
+    "margin_table",
+    "margins_study",
+    "nominal_loops",
+    "pid_tuning_study",
+    "plant_summary",
+    "plot_bode",
+    "plot_margin_map",
+    "plot_nyquist",
+    "report_section",
+    "small_step_check",
+]
+
+NOMINAL_SPEED_RAD_S = 40.0
+NOMINAL_TORQUE_NM = -0.7
+SAMPLE_TIME_S = 1e-4
+SPEEDS_RAD_S = (10.0, 20.0, 40.0, 60.0, 80.0)
+TORQUES_NM = (-1.4, -0.7, 0.0)
+LOOP_CONTROLLERS = tuple(CONTROLLERS)  # pid, dsc, adaptive-dsc, kf-dsc
+BODE_POINTS = 300
+BODE_MIN_RAD_S = 0.1
+SIGNIFICANT_DIGITS = 4
+PID_PHASE_MARGIN_DEG = 60.0
+# Reference steps of the small-signal check: inside every boundary layer of the DSC
+# family (its x2 error peaks at about 1.3e6 Pa per rad/s of step, against phi_2 = 1e5 Pa).
+SMALL_STEP_RAD_S = {"pid": 0.5, "dsc": 0.02, "adaptive-dsc": 0.02, "kf-dsc": 0.02}
+SMALL_STEP_AT_S = 1.0
+SMALL_STEP_WINDOW_S = 0.5
+SETTLING_BAND = 0.02
+
+COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc": "#9467bd"}
+
+CONVENTIONS = (
+    "Loops are digital (10 kHz): the plant discretized exactly for the zero-order hold and "
+    "the controller's compiled per-sample law differentiated about its steady state, so the "
+    "sample-and-hold delay is exact (no Pade). The loop is broken at the plant input, after "
+    "the controller's output stage; the DSC's valve-area observer and the PID's anti-windup "
+    "see the controller's own output and stay inside the controller. DSC switching is "
+    "linearized by its boundary-layer slope 1/phi (sign() has none). States are scaled "
+    "(p_L in MPa, A_sv in mm^2). Margins: negative feedback, return difference 1 + L; "
+    "gain margin at the negative-real-axis crossing whose |L| is closest to 1, phase margin "
+    "at the gain crossover closest to -1; delay margin PM/wc (exact for whole-sample delays); "
+    "disk margin: python-control disk_margins, skew 0."
+)
+PID_RULE = (
+    "Digital PI/PID of the simulation (forward-Euler integral, backward-Euler filtered "
+    "derivative on the measurement) tuned on the zero-order-hold plant at 40 rad/s, -0.7 N m. "
+    "Given a crossover wc, the gains solve C G = exp(j(PM - 180 deg)) at wc exactly; a PID "
+    f"puts its zeros together (Ti = {ZERO_RATIO:g} Td) and its derivative filter pole at "
+    f"{DERIVATIVE_FILTER_FACTOR:g} wc. The crossover maximizes the integral gain ki along the "
+    "designs with exactly the target phase margin, with >= 6 dB gain margin and a stable "
+    "loop (MIGO, Astrom and Hagglund 2006): 1/ki is the integrated error after a step load, "
+    "and a higher crossover spends the phase margin on the plant's lag until ki -> 0."
+)
+
+
+# ---------------------------------------------------------------------------
+# Data
+
+
+def margins_study(params: PlantParams | None = None) -> dict[str, Any]:
+    """Everything the report's linear-analysis section shows, as a JSON-ready dict.
+
+    Keys: ``conventions`` (text), ``operating_point``, ``plant`` (`plant_summary`),
+    ``loops`` (`nominal_loops`), ``operating_points`` (`margin_table`), ``pid_tuning``
+    (`pid_tuning_study`), ``small_step`` (`small_step_check`), ``frequency_response``
+    (`frequency_response_data`).
+    """
+    params = params if params is not None else PlantParams()
+    return {
+        "conventions": CONVENTIONS,
+        "operating_point": _rounded({"omega_rad_s": NOMINAL_SPEED_RAD_S,
+                                     "torque_nm": NOMINAL_TORQUE_NM,
+                                     "sample_time_s": SAMPLE_TIME_S}),
+        "plant": plant_summary(params),
+        "loops": nominal_loops(params),
+        "operating_points": margin_table(params),
+        "pid_tuning": pid_tuning_study(params),
+        "small_step": small_step_check(params),
+        "frequency_response": frequency_response_data(params),
+    }
+
+
+def plant_summary(params: PlantParams | None = None) -> dict[str, Any]:
+    """Equilibrium, poles, DC gain and hydraulic natural frequency at the nominal point."""
+    params = params if params is not None else PlantParams()
+    eq = equilibrium(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params)
+    g = linearize(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params)
+    a = params.a
+    return _rounded({
+        "equilibrium": {"p_load_mpa": eq.p_load_pa / 1e6, "valve_area_mm2": eq.valve_area_m2 / 1e-6,
+                        "u_v": eq.u_v},
+        "poles_rad_s": sorted((float(p.real) for p in g.poles()), reverse=True),
+        "dc_gain_rad_s_per_v": float(np.real(g.dcgain())),
+        "hydraulic_natural_frequency_rad_s": math.sqrt(a["a2"] * a["a4"]),
+    })
+
+
+def nominal_loops(params: PlantParams | None = None) -> dict[str, Any]:
+    """Margins and closed-loop poles of every controller's loop at the nominal point."""
+    params = params if params is not None else PlantParams()
+    out = {}
+    for name in LOOP_CONTROLLERS:
+        loop = loop_transfer(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, SAMPLE_TIME_S)
+        m = stability_margins(loop)
+        cl = closed_loop_reference(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
+                                   SAMPLE_TIME_S)
+        s = np.log(cl.poles().astype(complex)) / SAMPLE_TIME_S
+        s = s[np.lexsort((s.imag, np.abs(s)))]
+        out[name] = {
+            "margins": _rounded(m.to_dict()),
+            "delay_margin_samples": _sig(m.delay_margin_s / SAMPLE_TIME_S),
+            "closed_loop_poles_rad_s": [[_sig(p.real), _sig(p.imag)] for p in s],
+            "states": list(loop.state_labels),
+        }
+    return out
+
+
+def margin_table(params: PlantParams | None = None) -> dict[str, Any]:
+    """Margins of every loop over speeds x torques, each controller's gains fixed.
+
+    Returns
+    -------
+    dict
+        ``speeds_rad_s``, ``torques_nm`` and ``rows``: one row per (controller, speed,
+        torque) with the margins, the reference that holds the point (the non-adaptive
+        DSC keeps a boundary-layer error where the torque is not its nominal one) and
+        whether the closed loop is stable.
+    """
+    params = params if params is not None else PlantParams()
+    rows = []
+    for name in LOOP_CONTROLLERS:
+        for w in SPEEDS_RAD_S:
+            for tq in TORQUES_NM:
+                lin = linearize_controller(name, w, tq, params, SAMPLE_TIME_S)
+                m = stability_margins(loop_transfer(name, w, tq, params, SAMPLE_TIME_S))
+                rows.append(_rounded({
+                    "controller": name, "omega_rad_s": w, "torque_nm": tq,
+                    "reference_rad_s": lin.reference_rad_s,
+                    "gain_margin_db": m.gain_margin_db,
+                    "phase_crossover_rad_s": m.phase_crossover_rad_s,
+                    "phase_margin_deg": m.phase_margin_deg,
+                    "crossover_rad_s": m.crossover_rad_s,
+                    "delay_margin_s": m.delay_margin_s,
+                    "disk_margin_alpha": m.disk_margin.alpha,
+                    "closed_loop_stable": m.closed_loop_stable,
+                }))
+    return {"speeds_rad_s": list(SPEEDS_RAD_S), "torques_nm": list(TORQUES_NM), "rows": rows}
+
+
+def pid_tuning_study(params: PlantParams | None = None) -> dict[str, Any]:
+    """The PID tuning at the nominal point: PI and PID designs, margins, paper cases.
+
+    The PI design is the ``pid`` controller's default (`PidGains`); the PID design is
+    shown beside it. Each design is rerun on the nonlinear plant in the three paper
+    cases (`compute_metrics`): per case the final error (% of the reference), the
+    largest overshoot (%) and settling time (s) over its reference segments, and the
+    peak deviation after the torque step (rad/s).
+    """
+    from .controllers import Pid
+    from .metrics import compute_metrics
+    from .scenarios import SCENARIOS
+    from .simulation import simulate
+
+    params = params if params is not None else PlantParams()
+    plant = linearize(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, sample_time_s=SAMPLE_TIME_S)
+    designs = {}
+    for form in ("PI", "PID"):
+        gains = tune_pid(plant, form=form, phase_margin_deg=PID_PHASE_MARGIN_DEG)
+        m = stability_margins(pid_loop(plant, gains))
+        cases = {}
+        for case in SCENARIOS:
+            run = simulate(case, Pid(pid=gains), params=params)
+            mt = compute_metrics(run)
+            refs = [s for s in mt.segments if s.kind == "reference"]
+            cases[case] = _rounded({
+                "status": run.status,
+                "final_error_pct": mt.final_error_pct,
+                "overshoot_pct": max(s.overshoot_pct for s in refs),
+                "settling_time_s": max(s.settling_time_s for s in refs),
+                "peak_deviation_rad_s": max((s.peak_deviation_rad_s for s in mt.segments
+                                             if s.kind == "torque"), default=math.nan),
+                "saturated_fraction": mt.saturated_fraction,
+            })
+        designs[form] = {
+            "gains": _rounded({"kp": gains.kp, "ki": gains.ki, "kd": gains.kd,
+                               "tf_s": gains.tf_s if gains.kd > 0 else None}),
+            "integral_time_s": _sig(gains.kp / gains.ki),
+            "margins": _rounded(m.to_dict()),
+            "noise_gain_v_per_rad_s": _sig(gains.kp + (gains.kd / gains.tf_s if gains.kd else 0.0)),
+            "paper_cases": cases,
+        }
+    d = PidGains()
+    return {
+        "rule": PID_RULE,
+        "phase_margin_target_deg": PID_PHASE_MARGIN_DEG,
+        "designs": designs,
+        "default_form": "PI",
+        "default_gains": _rounded({"kp": d.kp, "ki": d.ki, "kd": d.kd}),
+    }
+
+
+def small_step_check(params: PlantParams | None = None) -> dict[str, Any]:
+    """Nonlinear loop against its linear prediction for a small reference step at 40 rad/s.
+
+    Each controller runs ``constant`` (from rest) with the reference raised by a small
+    step at 1.0 s, and once without the step; their difference (which removes what is
+    left of the start-up) is compared with the step response of
+    `linearization.closed_loop_reference` over the 0.5 s after the step.
+
+    Returns
+    -------
+    dict
+        Per controller: the step (rad/s), the largest difference between the two
+        responses in % of the step, overshoot (%) and 2 % settling time (s) of each,
+        and the peak |x2|/phi_2 of the DSC family (< 1: inside the boundary layer).
+    """
+    from .scenarios import SCENARIOS
+    from .simulation import simulate
+
+    params = params if params is not None else PlantParams()
+    base_sc = dataclasses.replace(SCENARIOS["constant"], name="small-step-base",
+                                  duration_s=SMALL_STEP_AT_S + SMALL_STEP_WINDOW_S)
+    k0 = round(SMALL_STEP_AT_S / SAMPLE_TIME_S)
+    out = {}
+    for name in LOOP_CONTROLLERS:
+        step = SMALL_STEP_RAD_S[name]
+        step_sc = dataclasses.replace(
+            base_sc, name="small-step",
+            reference_steps=((0.0, NOMINAL_SPEED_RAD_S),
+                             (SMALL_STEP_AT_S, NOMINAL_SPEED_RAD_S + step)))
+        ctrl = resolve_controller(name)
+        base = simulate(base_sc, ctrl, params=params)
+        run = simulate(step_sc, ctrl, params=params)
+        nl = (run["omega_rad_s"] - base["omega_rad_s"])[k0:] / step
+        cl = closed_loop_reference(ctrl, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
+                                   SAMPLE_TIME_S)
+        lin = _discrete_step(cl, nl.size)
+        t = np.arange(nl.size) * SAMPLE_TIME_S
+        row = {
+            "step_rad_s": step,
+            "max_difference_pct_of_step": float(np.max(np.abs(nl - lin)) * 100.0),
+            "overshoot_pct": {"nonlinear": _overshoot(nl), "linear": _overshoot(lin)},
+            "settling_time_s": {"nonlinear": _settling(t, nl), "linear": _settling(t, lin)},
+        }
+        dsc = getattr(ctrl, "dsc", None)
+        if dsc is not None:
+            row["peak_x2_over_phi2"] = float(np.max(np.abs(run["x2"][k0:])) / dsc.phi_2_pa)
+        out[name] = _rounded(row)
+    return out
+
+
+def frequency_response_data(params: PlantParams | None = None) -> dict[str, Any]:
+    """Bode and Nyquist data of every nominal loop on a common grid.
+
+    Returns
+    -------
+    dict
+        ``grid`` (min, max, points: logarithmic from 0.1 rad/s to the Nyquist frequency
+        pi/Ts), ``omega_rad_s`` and, per loop, ``magnitude_db``, ``phase_deg`` (unwrapped,
+        starting in (-360, 0]), ``real``, ``imag``, and the crossings to mark.
+    """
+    params = params if params is not None else PlantParams()
+    w_max = math.pi / SAMPLE_TIME_S
+    grid = FrequencyGrid(BODE_MIN_RAD_S, w_max, BODE_POINTS)
+    w = np.minimum(grid.values(), np.nextafter(w_max, 0.0))
+    loops = {}
+    for name in LOOP_CONTROLLERS:
+        loop = loop_transfer(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, SAMPLE_TIME_S)
+        resp = loop_response(loop, w)
+        phase = np.unwrap(np.angle(resp))
+        phase -= 2 * math.pi * math.ceil(phase[0] / (2 * math.pi))
+        m = stability_margins(loop)
+        loops[name] = {
+            "magnitude_db": _sig_list(20 * np.log10(np.abs(resp))),
+            "phase_deg": _sig_list(np.degrees(phase)),
+            "real": _sig_list(resp.real),
+            "imag": _sig_list(resp.imag),
+            "crossover_rad_s": _sig(m.crossover_rad_s),
+            "phase_margin_deg": _sig(m.phase_margin_deg),
+            "phase_crossover_rad_s": _sig(m.phase_crossover_rad_s),
+            "gain_margin_db": _sig(m.gain_margin_db),
+        }
+    return {
+        "grid": _rounded(dataclasses.asdict(grid)),
+        "omega_rad_s": _sig_list(w),
+        "loops": loops,
+    }
+
+
+# ---------------------------------------------------------------------------
+# Figures
+
+
+def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
+    """Bode diagram of every loop from ``margins_study()`` data; margins marked. Returns the path."""
+    plt = _pyplot()
+    fr = data["frequency_response"]
+    w = np.array(fr["omega_rad_s"])
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5))
+    for name, lp in fr["loops"].items():
+        col = COLORS.get(name, "k")
+        mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
+        wc, pm = lp["crossover_rad_s"], lp["phase_margin_deg"]
+        w180, gm = lp["phase_crossover_rad_s"], lp["gain_margin_db"]
+        label = f"{name}: PM {_f(pm)} deg at {_f(wc)} rad/s, GM {_f(gm)} dB at {_f(w180)} rad/s"
+        ax_m.semilogx(w, mag, color=col, label=label)
+        ax_p.semilogx(w, ph, color=col)
+        if wc is not None and pm is not None:
+            # The phase-margin bar: from the -180 deg line (mod 360) up to arg L at wc.
+            ph_c = float(np.interp(math.log(wc), np.log(w), ph))
+            ax_p.plot([wc, wc], [ph_c - pm, ph_c], color=col, lw=3, alpha=0.6)
+            ax_m.plot([wc], [0.0], "o", color=col, ms=4)
+        if w180 is not None and gm is not None:
+            ax_m.plot([w180, w180], [0.0, -gm], color=col, lw=3, alpha=0.6)
+            ph_180 = float(np.interp(math.log(w180), np.log(w), ph))
+            ax_p.plot([w180], [ph_180], "o", color=col, ms=4)
+    ax_m.axhline(0.0, color="0.5", lw=0.8)
+    for k in (-1, -3):
+        ax_p.axhline(180.0 * k, color="0.5", lw=0.8)
+    ax_p.set_ylim(-400, 20)
+    ax_p.set_yticks(np.arange(-360, 1, 90))
+    ax_m.set_ylabel("|L| (dB)")
+    ax_p.set_ylabel("arg L (deg)")
+    ax_p.set_xlabel("frequency (rad/s)")
+    ax_m.set_ylim(-80, 80)
+    ax_m.legend(loc="lower left", fontsize=7)
+    ax_m.set_title("Loop transfer at the plant input, 40 rad/s, -0.7 N m, 10 kHz digital loop"
+                   " (bars: margins)", fontsize=10)
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+    ax_p.set_xlim(w[0], w[-1])
+    return _save(fig, path)
+
+
+def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
+    """Nyquist curves of every loop near -1, unit circle and -1 marked. Returns the path."""
+    plt = _pyplot()
+    fr = data["frequency_response"]
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    th = np.linspace(0, 2 * math.pi, 361)
+    ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
+    for name, lp in fr["loops"].items():
+        col = COLORS.get(name, "k")
+        re, im = np.array(lp["real"]), np.array(lp["imag"])
+        ax.plot(re, im, color=col, label=name)
+        ax.plot(re, -im, color=col, ls=":", lw=0.8)
+        loops = data["loops"].get(name, {})
+        pm = loops.get("margins", {}).get("phase_margin_deg")
+        if pm is not None:
+            ang = math.radians(pm - 180.0)
+            ax.plot([math.cos(ang)], [math.sin(ang)], "o", color=col, ms=4)
+    ax.plot([-1], [0], "k+", ms=12, mew=2)
+    ax.annotate("-1", (-1, 0), textcoords="offset points", xytext=(-14, 6))
+    ax.set_xlim(-2.5, 1.5)
+    ax.set_ylim(-2.0, 2.0)
+    ax.set_aspect("equal")
+    ax.axhline(0, color="0.8", lw=0.6)
+    ax.axvline(0, color="0.8", lw=0.6)
+    ax.set_xlabel("Re L")
+    ax.set_ylabel("Im L")
+    ax.set_title("Nyquist (solid: w > 0, dotted: w < 0; dots: gain crossover)", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
+    """Phase, gain and disk margins across operating points, gains fixed. Returns the path."""
+    plt = _pyplot()
+    table = data["operating_points"]
+    rows = table["rows"]
+    styles = dict(zip(table["torques_nm"], ("-", "--", ":"), strict=False))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    keys = (("phase_margin_deg", "phase margin (deg)"), ("gain_margin_db", "gain margin (dB)"),
+            ("disk_margin_alpha", "disk margin alpha"))
+    for ax, (key, label) in zip(axes, keys, strict=True):
+        for name in dict.fromkeys(r["controller"] for r in rows):
+            for tq in table["torques_nm"]:
+                sel = [r for r in rows if r["controller"] == name and r["torque_nm"] == tq]
+                x = [r["omega_rad_s"] for r in sel]
+                y = [np.nan if r[key] is None else r[key] for r in sel]
+                ax.plot(x, y, styles.get(tq, "-"), color=COLORS.get(name, "k"), marker=".",
+                        label=f"{name}, {tq:g} N m")
+        ax.set_xlabel("speed (rad/s)")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=6, ncol=2, loc="best")
+    fig.suptitle("Margins across operating points (gains fixed at the 40 rad/s, -0.7 N m design)",
+                 fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def report_section(data: dict[str, Any], figdir: str | Path) -> str:
+    """Markdown section of the report from ``margins_study()`` data; draws its figures."""
+    figdir = Path(figdir)
+    bode = plot_bode(data, figdir / "bode.png")
+    nyq = plot_nyquist(data, figdir / "nyquist.png")
+    mmap = plot_margin_map(data, figdir / "margin-map.png")
+    pl = data["plant"]
+    rows = []
+    for name, lp in data["loops"].items():
+        m = lp["margins"]
+        rows.append([name, _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
+                     _f(m["phase_margin_deg"]), _f(m["crossover_rad_s"]),
+                     _f(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None else None),
+                     _f(m["disk_margin"]["alpha"]), _f(m["disk_margin"]["gain_margin_db"]),
+                     _f(m["disk_margin"]["phase_margin_deg"]),
+                     "yes" if m["closed_loop_stable"] else "**no**"])
+    tune = data["pid_tuning"]
+    trows = []
+    for form, dsg in tune["designs"].items():
+        g, m = dsg["gains"], dsg["margins"]
+        cases = dsg["paper_cases"]
+        trows.append([form, _f(g["kp"]), _f(g["ki"]), _f(g["kd"]), _f(g["tf_s"]),
+                      _f(m["crossover_rad_s"]), _f(m["phase_margin_deg"]), _f(m["gain_margin_db"]),
+                      _f(m["disk_margin"]["alpha"]), _f(dsg["noise_gain_v_per_rad_s"]),
+                      _f(cases["constant"]["overshoot_pct"]),
+                      _f(cases["constant"]["settling_time_s"]),
+                      _f(cases["torque-step"]["peak_deviation_rad_s"]),
+                      _f(max(c["final_error_pct"] for c in cases.values()))])
+    srows = []
+    for name, s in data["small_step"].items():
+        srows.append([name, _f(s["step_rad_s"]), _f(s["max_difference_pct_of_step"]),
+                      _f(s["overshoot_pct"]["linear"]), _f(s["overshoot_pct"]["nonlinear"]),
+                      _f(s["settling_time_s"]["linear"]), _f(s["settling_time_s"]["nonlinear"]),
+                      _f(s.get("peak_x2_over_phi2"))])
+    span = {}
+    for r in data["operating_points"]["rows"]:
+        span.setdefault(r["controller"], []).append(r)
+    orows = []
+    for name, rs in span.items():
+        pms = [r["phase_margin_deg"] for r in rs if r["phase_margin_deg"] is not None]
+        gms = [r["gain_margin_db"] for r in rs if r["gain_margin_db"] is not None]
+        als = [r["disk_margin_alpha"] for r in rs if r["disk_margin_alpha"] is not None]
+        orows.append([name, f"{_f(min(pms))} to {_f(max(pms))}", f"{_f(min(gms))} to {_f(max(gms))}",
+                      f"{_f(min(als))} to {_f(max(als))}",
+                      "all" if all(r["closed_loop_stable"] for r in rs) else "**not all**"])
+    eq = pl["equilibrium"]
+    return "\n".join([
+        "## Linear analysis: margins of the digital loops",
+        "",
+        f"Plant at 40 rad/s, -0.7 N m: p_L = {_f(eq['p_load_mpa'])} MPa, "
+        f"A_sv = {_f(eq['valve_area_mm2'])} mm^2, u = {_f(eq['u_v'])} V; poles "
+        f"{', '.join(_f(p) for p in pl['poles_rad_s'])} rad/s, DC gain "
+        f"{_f(pl['dc_gain_rad_s_per_v'])} (rad/s)/V, sqrt(a2 a4) = "
+        f"{_f(pl['hydraulic_natural_frequency_rad_s'])} rad/s.",
+        "",
+        data["conventions"],
+        "",
+        "**Margins at the nominal point** (40 rad/s, -0.7 N m, 10 kHz)",
+        "",
+        _md_table(["loop", "GM dB", "w180 rad/s", "PM deg", "wc rad/s", "delay margin ms",
+                   "disk alpha", "disk GM dB", "disk PM deg", "closed loop stable"], rows),
+        "",
+        f"![Bode]({_rel(bode)})",
+        "",
+        f"![Nyquist]({_rel(nyq)})",
+        "",
+        "**PID tuning** (`ehvs tune-pid`). " + tune["rule"] + f" The `pid` controller's default "
+        f"is the {tune['default_form']} design; {_form_comparison(tune)} Paper cases rerun on the "
+        "nonlinear plant:",
+        "",
+        _md_table(["form", "kp V/(rad/s)", "ki V/rad", "kd V s^2/rad", "tf s", "wc rad/s",
+                   "PM deg", "GM dB", "disk alpha", "HF gain V/(rad/s)", "start-up OS %",
+                   "start-up settle s", "torque-step peak dev rad/s", "worst final error %"],
+                  trows),
+        "",
+        "**Small-signal check**: the nonlinear loop's response to a small reference step at "
+        "1.0 s (minus the same run without the step) against the linear closed loop's "
+        "step response.",
+        "",
+        _md_table(["loop", "step rad/s", "max difference % of step", "OS % linear",
+                   "OS % nonlinear", "settle s linear", "settle s nonlinear", "peak x2/phi2"],
+                  srows),
+        "",
+        "**Across operating points** (speeds "
+        f"{', '.join(_f(s) for s in data['operating_points']['speeds_rad_s'])} rad/s x torques "
+        f"{', '.join(_f(t) for t in data['operating_points']['torques_nm'])} N m, gains fixed):",
+        "",
+        _md_table(["loop", "PM deg", "GM dB", "disk alpha", "stable"], orows),
+        "",
+        f"![Margins across operating points]({_rel(mmap)})",
+        "",
+    ])
+
+
+# ---------------------------------------------------------------------------
+
+
+def _form_comparison(tune: dict[str, Any]) -> str:
+    d = tune["designs"]
+    if not {"PI", "PID"} <= set(d):
+        return ""
+    pi, pid = d["PI"], d["PID"]
+    noise = pid["noise_gain_v_per_rad_s"] / pi["noise_gain_v_per_rad_s"]
+    delay = pi["margins"]["delay_margin_s"] / pid["margins"]["delay_margin_s"]
+    wc = pid["margins"]["crossover_rad_s"] / pi["margins"]["crossover_rad_s"]
+    return (f"the PID design crosses over {wc:.2g} times higher, at {noise:.2g} times the "
+            f"high-frequency (noise) gain and 1/{delay:.2g} of the delay margin.")
+
+
+def _discrete_step(sys, n: int) -> np.ndarray:
+    """Unit-step response of a discrete SISO state space, n samples, y[0] at the step."""
+    a, b, c, d = sys.A, sys.B[:, 0], sys.C[0], float(sys.D[0, 0])
+    x = np.zeros(a.shape[0])
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = c @ x + d
+        x = a @ x + b
+    return y
+
+
+def _overshoot(y: np.ndarray) -> float:
+    return float(max(0.0, np.max(y) - 1.0) * 100.0)
+
+
+def _settling(t: np.ndarray, y: np.ndarray) -> float:
+    out = np.flatnonzero(np.abs(y - 1.0) > SETTLING_BAND)
+    if out.size == 0:
+        return 0.0
+    if out[-1] == y.size - 1:
+        return math.nan
+    return float(t[out[-1] + 1])
+
+
+def _sig(x: Any, digits: int = SIGNIFICANT_DIGITS) -> Any:
+    if x is None or isinstance(x, bool):
+        return x
+    if isinstance(x, int | np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        v = float(x)
+        if not math.isfinite(v):
+            return None
+        return float(f"{v:.{digits}g}")
+    return x
+
+
+def _sig_list(a: np.ndarray) -> list[Any]:
+    return [_sig(v) for v in np.asarray(a, dtype=float)]
+
+
+def _rounded(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _rounded(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_rounded(v) for v in obj]
+    if isinstance(obj, str | bool) or obj is None:
+        return obj
+    return _sig(obj)
+
+
+def _f(x: Any) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, float | int):
+        return format(x, ".4g")
+    return str(x)
+
+
+def _md_table(headers: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def _rel(path: Path) -> str:
+    return f"figures/{path.name}"
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path) -> Path:
+    """Save a PNG with no software or time stamp, via a temporary name."""
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
