@@ -4,7 +4,8 @@ Like `ehvs_analysis.studies`, each study comes in two halves so that the report 
 be rebuilt from ``runs/`` alone: ``*_runs()`` lists the configurations to simulate
 (as `StudyRun`, relative path under ``runs/`` and `RunConfig`), and the analysis
 function takes the runs *read back from their files* (or their paths) and returns
-a deterministic JSON-ready dict, rounded to 4 significant digits (NEES to 3).
+a deterministic JSON-ready dict, rounded to a resolution (1e-6 N m, 1e-6 s) and
+then to 4 significant digits (NEES to 1e-3 and 3), so round-off never shows.
 
 * Noise study (`noise_study`): the torque-step case with ``adaptive-dsc`` at
   `NOISE_LEVELS`, from noiseless to realistic; per level the KF, the EKF and the
@@ -41,7 +42,7 @@ from .metrics import compute_metrics
 from .params import PlantParams
 from .run import Run, RunConfig, SimSettings
 from .scenarios import SCENARIOS, Scenario
-from .studies import StudyRun, rounded
+from .studies import StudyRun
 
 __all__ = [
     "KF_DSC_NOISE",
@@ -191,7 +192,8 @@ def noise_study(
         ``rmse_nm``, ``bias_nm``, ``peak_error_nm``, ``settle_time_s`` (5 % band),
         ``steady_std_nm``), ``nees`` (torque and state, all/steady: mean, 95 %
         interval, verdict) and ``nis_mean``. ``step_time_s``, ``band``, ``filters``.
-        Floats rounded to 4 significant digits (NEES 3), NaN as None.
+        Floats rounded to a resolution, then 4 significant digits (see
+        `_comparison_dict`), NaN as None: the same runs give the same dict.
     """
     levels = []
     step_t = math.nan
@@ -208,8 +210,7 @@ def noise_study(
             "estimators": _comparison_dict(cmp),
         })
     levels.sort(key=lambda d: (d["omega_std_rad_s"], d["pressure_std_pa"]))
-    return rounded({"step_time_s": step_t, "band": 0.05, "filters": list(filters),
-                    "levels": levels})
+    return {"step_time_s": step_t, "band": 0.05, "filters": list(filters), "levels": levels}
 
 
 def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run]) -> dict[str, Any]:
@@ -227,6 +228,7 @@ def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run
         per-segment tracking (``overshoot_pct``, ``settling_time_s``,
         ``peak_deviation_rad_s``, ``recovery_time_s``, ``steady_state_error_rad_s``) and
         the in-loop estimate's per-segment scores (``estimate``), plus the noise levels.
+        Rounded like `noise_study`.
     """
     out: dict[str, Any] = {}
     for run in _as_runs(runs):
@@ -236,26 +238,28 @@ def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run
         est = {}
         if own is not None:
             rep = compare_estimates(run, {}, include_controller=True).report(own.estimator)
-            est = {f"{s.start_s:g}": {"rmse_nm": s.rmse_nm, "bias_nm": s.bias_nm,
-                                      "settle_time_s": s.settle_time_s,
-                                      "steady_std_nm": s.steady_std_nm}
+            est = {f"{s.start_s:g}": {"rmse_nm": _quantized(s.rmse_nm, 6),
+                                      "bias_nm": _quantized(s.bias_nm, 6),
+                                      "settle_time_s": _quantized(s.settle_time_s, 6),
+                                      "steady_std_nm": _quantized(s.steady_std_nm, 6)}
                    for s in rep.segments}
         entry = out.setdefault(sc.name, {"omega_std_rad_s": sc.omega_noise_std_rad_s,
                                          "pressure_std_pa": sc.pressure_noise_std_pa,
                                          "controllers": {}})
         entry["controllers"][run.config.controller.name] = {
             "status": run.status,
-            "iae": m.iae,
-            "u_total_variation_v": m.u_total_variation_v,
+            "iae": _quantized(m.iae, 6),
+            "u_total_variation_v": _quantized(m.u_total_variation_v, 3),
             "segments": {f"{s.start_s:g}": {
-                "kind": s.kind, "overshoot_pct": s.overshoot_pct,
-                "settling_time_s": s.settling_time_s, "peak_deviation_rad_s": s.peak_deviation_rad_s,
-                "recovery_time_s": s.recovery_time_s,
-                "steady_state_error_rad_s": s.steady_state_error_rad_s,
+                "kind": s.kind, "overshoot_pct": _quantized(s.overshoot_pct, 4),
+                "settling_time_s": _quantized(s.settling_time_s, 6),
+                "peak_deviation_rad_s": _quantized(s.peak_deviation_rad_s, 6),
+                "recovery_time_s": _quantized(s.recovery_time_s, 6),
+                "steady_state_error_rad_s": _quantized(s.steady_state_error_rad_s, 6),
             } for s in m.segments},
             "estimate": est,
         }
-    return rounded(dict(sorted(out.items())))
+    return dict(sorted(out.items()))
 
 
 # ---------------------------------------------------------------------------

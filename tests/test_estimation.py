@@ -40,8 +40,15 @@ from ehvs_analysis.estimation import (
     nees_summary,
     write_estimates,
 )
+from ehvs_analysis.estimation_study import (
+    noise_study,
+    noise_study_runs,
+    noise_study_scenarios,
+    plot_estimates,
+    plot_noise_study,
+)
 from ehvs_analysis.params import plant_coefficients
-from ehvs_analysis.runfile import ProtobufMcapWriter, write_run
+from ehvs_analysis.runfile import ProtobufMcapWriter, load_run, write_run
 
 STEP_T = 1.0  # the torque-step case's change, -0.7 -> -1.4 N m
 
@@ -414,8 +421,10 @@ def test_a_run_file_is_not_an_estimates_file(tmp_path, noiseless_run):
         load_estimates(path)
 
 
-def test_cli_estimate_table_json_and_file(tmp_path, capsys, noisy_run):
-    path = write_run(noisy_run, tmp_path / "torque-step" / "adaptive-dsc.mcap")
+def test_cli_estimate_table_json_and_file(tmp_path, capsys):
+    short = Scenario(name="short", torque_steps=((0.0, -0.7), (0.25, -1.4)), duration_s=0.6,
+                     omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4, seed=1)
+    path = write_run(simulate(short, "adaptive-dsc"), tmp_path / "torque-step" / "adaptive-dsc.mcap")
     assert main(["estimate", str(path), "--filter", "kf"]) == 0
     out = capsys.readouterr().out
     assert "adaptive-law" in out and "kf" in out and "NEES" in out and "wrote" in out
@@ -447,3 +456,56 @@ def test_cli_estimate_bad_input_exits_2_with_one_line(tmp_path, capsys, noiseles
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not an ehvs run file" in err[0]
     assert not (tmp_path / "nan.estimates.mcap").exists()
+
+
+# --- report data products ---------------------------------------------------------------------
+
+
+def test_noise_study_scenarios_span_noiseless_to_realistic():
+    scs = noise_study_scenarios()
+    levels = [(s.omega_noise_std_rad_s, s.pressure_noise_std_pa) for s in scs]
+    assert levels[0] == (0.0, 0.0) and levels[-1] == (0.1, 5e4)
+    assert len({s.name for s in scs}) == len(scs) == 4
+    assert all(s.torque_steps == SCENARIOS["torque-step"].torque_steps for s in scs)
+    assert [r.config.scenario for r in noise_study_runs()] == scs
+
+
+@pytest.fixture(scope="module")
+def short_study_files(tmp_path_factory):
+    # Shortened torque-step (change at 0.4 s) at two noise levels, as run files.
+    d = tmp_path_factory.mktemp("study")
+    paths = []
+    for w, p in ((0.0, 0.0), (0.1, 5e4)):
+        sc = Scenario(name=f"short-w{w:g}", torque_steps=((0.0, -0.7), (0.4, -1.4)),
+                      duration_s=0.8, omega_noise_std_rad_s=w, pressure_noise_std_pa=p, seed=1)
+        paths.append(write_run(simulate(sc, "adaptive-dsc"), d / f"{sc.name}.mcap"))
+    return paths
+
+
+@pytest.fixture(scope="module")
+def short_study(short_study_files):
+    return noise_study(short_study_files[::-1], filters=("kf",))
+
+
+def test_noise_study_data_from_run_files(short_study):
+    d = short_study
+    json.dumps(d, allow_nan=False)
+    assert [lv["omega_std_rad_s"] for lv in d["levels"]] == [0.0, 0.1]  # sorted by noise
+    assert d["step_time_s"] == 0.4
+    clean, noisy = (lv["estimators"] for lv in d["levels"])
+    assert set(clean) == {"kf", "adaptive-law"}
+    # Round-off is rounded away: the noiseless bias is exactly 0.0, not 1e-13.
+    assert clean["kf"]["segments"]["0.4"]["bias_nm"] == 0.0
+    assert noisy["kf"]["segments"]["0.4"]["settle_time_s"] < 0.3
+    assert noisy["kf"]["nees"]["torque"]["verdict"] == "overconfident"
+
+
+@pytest.mark.slow
+def test_study_figures_are_deterministic_pngs(tmp_path, short_study, short_study_files):
+    a = plot_noise_study(short_study, tmp_path / "a.png")
+    b = plot_noise_study(short_study, tmp_path / "b.png")
+    assert a.read_bytes() == b.read_bytes() and a.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    run = load_run(short_study_files[1])
+    png = plot_estimates(run, {"kf": estimate_torque(run, "kf")}, tmp_path / "est.png")
+    assert png.stat().st_size > 10_000
+    assert not list(tmp_path.glob(".*.partial"))
