@@ -420,12 +420,17 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
                 sel = [r for r in rows if r["controller"] == name and r["torque_nm"] == tq]
                 x = [r["omega_rad_s"] for r in sel]
                 y = [np.nan if r[key] is None else r[key] for r in sel]
-                ax.plot(x, y, styles.get(tq, "-"), color=COLORS.get(name, "k"), marker=".",
-                        label=f"{name}, {tq:g} N m")
+                ax.plot(x, y, styles.get(tq, "-"), color=COLORS.get(name, "k"), marker=".")
         ax.set_xlabel("speed (rad/s)")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=6, ncol=2, loc="best")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=COLORS.get(n, "k"), label=n)
+               for n in dict.fromkeys(r["controller"] for r in rows)]
+    handles += [Line2D([], [], color="0.3", ls=styles.get(tq, "-"), label=f"{tq:g} N m")
+                for tq in table["torques_nm"]]
+    axes[0].legend(handles=handles, fontsize=7, ncol=2, loc="best")
     fig.suptitle("Margins across operating points (gains fixed at the 40 rad/s, -0.7 N m design)",
                  fontsize=10)
     fig.tight_layout()
