@@ -14,18 +14,21 @@ time). The true channels (``torque_nm``, ``omega_rad_s``, ``p_load_pa``,
         d T_L/dt   = w_T
         z          = omega_meas = omega + v_omega
 
-    Discretized exactly for the zero-order hold (Van Loan). The pressure sensor's
-    noise enters through the input, so it becomes process noise on omega:
-    ``(a2 sigma_p h)^2 / D`` per step of length h covering D samples (the input over
-    a step is the mean of its D measured pressures). filterpy ``KalmanFilter``.
-    Runs at the run's rate by default (10 kHz).
+    Discretized exactly for an input held over the step (Van Loan); the input is
+    the trapezoidal mean of the measured pressures from the step's start to its end
+    (pressure taken as piecewise linear, so the half-sample lag of a hold is gone).
+    The pressure sensor's noise enters through the input, so it becomes process
+    noise on omega: ``(a2 sigma_p h)^2 / D`` per step of length h covering D samples,
+    the variance that the sum of many steps' inputs really has. filterpy
+    ``KalmanFilter``. Runs at the run's rate by default (10 kHz).
 
 ``"ekf"`` / ``"ukf"`` - `ServoKalmanFilter`, nonlinear, on the full servo model
     States (omega, p_L, A_sv, T_L) in scaled units (rad/s, MPa, mm^2, N m), so the
     covariance is well conditioned (in SI the scales differ by 1e13). The process
     model is the plant's own compiled right-hand side (`ehvs_analysis.plant._rhs`,
-    eqs 5-7 with the orifice law), integrated by RK4 over every controller sample of
-    the filter step with that sample's held voltage, so the input is exact. The
+    eqs 5-7 with the orifice law), integrated by RK4 (steps <= 100 us) over every
+    controller sample of the filter step with that sample's held voltage, so the
+    input is exact. The
     torque is a random walk. Measurements: omega and p_L. The EKF linearizes the
     step map by central differences in the scaled units (the same equations, no
     second Jacobian to keep in sync); the UKF (Merwe scaled sigma points, alpha = 1,
@@ -146,6 +149,9 @@ REDUCED_STATES = ("omega_rad_s", "torque_nm")
 ESTIMATE_CHANNEL = {"omega_rad_s": "omega_hat_rad_s", "p_load_pa": "p_load_hat_pa",
                     "valve_area_m2": "valve_area_hat_m2"}
 """Channel of a `TorqueEstimate` that holds the estimate of each state (SI)."""
+
+RK4_MAX_STEP_S = 1e-4
+"""Largest RK4 step of the EKF/UKF process model (s): one step per 10 kHz sample."""
 
 MEASURED_CHANNELS = ("t_s", "omega_meas_rad_s", "p_load_meas_pa", "u_v")
 TRUTH_CHANNELS = ("torque_nm", "omega_rad_s", "p_load_pa", "valve_area_m2")
@@ -284,7 +290,9 @@ class TorqueKalmanFilter:
         phi, gam = em[:2, :2], em[:2, 2:3]
         qc = np.diag([noise.omega_model_std_rad_s_sqrt_s**2, noise.torque_walk_std_nm_sqrt_s**2])
         q = _van_loan_q(fc, qc, h)
-        # The input is the mean of the step's measured pressures: its noise is process noise.
+        # The input is a mean of the step's measured pressures: their noise is process
+        # noise. sigma^2/D is the per-step variance of the held mean and, summed over
+        # many steps, of the trapezoidal one (its shared end samples correlate steps).
         q += gam @ gam.T * noise.pressure_r_std_pa**2 / samples_per_step
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         kf.F, kf.B, kf.Q = phi, gam, q
@@ -296,7 +304,7 @@ class TorqueKalmanFilter:
         self.step_s = h
 
     def predict(self, pressure_pa: float) -> None:
-        """Time update over one step with the step's mean measured pressure (Pa)."""
+        """Time update over one step with the step's mean measured pressure (Pa), held."""
         self.kf.predict(u=np.array([[pressure_pa]]))
 
     def update(self, omega_meas_rad_s: float) -> float:
@@ -359,6 +367,8 @@ class ServoKalmanFilter:
         self.sample_time_s = float(sample_time_s)
         self.samples_per_step = int(samples_per_step)
         self.step_s = self.sample_time_s * self.samples_per_step
+        # RK4 steps per sample: at most RK4_MAX_STEP_S (the valve pole's h lambda <= 0.1).
+        self.n_sub = max(1, math.ceil(self.sample_time_s / RK4_MAX_STEP_S - 1e-9))
         s = SERVO_SCALE
         self.qc = np.diag([
             noise.omega_model_std_rad_s_sqrt_s**2,
@@ -395,7 +405,8 @@ class ServoKalmanFilter:
 
     def _ukf_fx(self, x: np.ndarray, dt: float) -> np.ndarray:
         out = np.empty(4)
-        _step_map(np.ascontiguousarray(x, dtype=float), self._u, self.sample_time_s, self.c, out)
+        _step_map(np.ascontiguousarray(x, dtype=float), self._u, self.sample_time_s, self.n_sub,
+                  self.c, out)
         return out
 
     def predict(self, u_held_v: np.ndarray) -> None:
@@ -409,7 +420,7 @@ class ServoKalmanFilter:
         self._u = np.ascontiguousarray(u_held_v, dtype=float)
         f = self.filter
         x = np.ascontiguousarray(np.ravel(f.x), dtype=float)
-        _step_map_jacobian(x, self._u, self.sample_time_s, self.c, self._fd_step,
+        _step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self._fd_step,
                            self._next, self._jac, self._work)
         phi = self._jac
         q = 0.5 * self.step_s * (phi @ self.qc @ phi.T + self.qc)
@@ -483,22 +494,27 @@ def _van_loan_q(fc: np.ndarray, qc: np.ndarray, h: float) -> np.ndarray:
 
 
 @njit(cache=True)
-def _step_map(x, u, ts, c, out):  # pragma: no cover - compiled
-    """Scaled state after len(u) samples of RK4 at ``ts`` with u[i] held over sample i."""
+def _step_map(x, u, ts, n_sub, c, out):  # pragma: no cover - compiled
+    """Scaled state after len(u) samples of ``ts``, u[i] held over sample i.
+
+    Each sample is integrated by ``n_sub`` RK4 steps of ``ts / n_sub``.
+    """
     w, p, a, tl = x[0], x[1] * 1e6, x[2] * 1e-6, x[3]
+    h = ts / n_sub
     k1 = np.empty(3)
     k2 = np.empty(3)
     k3 = np.empty(3)
     k4 = np.empty(3)
     for i in range(u.shape[0]):
         ui = u[i]
-        _rhs(w, p, a, ui, tl, c, k1)
-        _rhs(w + 0.5 * ts * k1[0], p + 0.5 * ts * k1[1], a + 0.5 * ts * k1[2], ui, tl, c, k2)
-        _rhs(w + 0.5 * ts * k2[0], p + 0.5 * ts * k2[1], a + 0.5 * ts * k2[2], ui, tl, c, k3)
-        _rhs(w + ts * k3[0], p + ts * k3[1], a + ts * k3[2], ui, tl, c, k4)
-        w += ts / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        p += ts / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        a += ts / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        for _ in range(n_sub):
+            _rhs(w, p, a, ui, tl, c, k1)
+            _rhs(w + 0.5 * h * k1[0], p + 0.5 * h * k1[1], a + 0.5 * h * k1[2], ui, tl, c, k2)
+            _rhs(w + 0.5 * h * k2[0], p + 0.5 * h * k2[1], a + 0.5 * h * k2[2], ui, tl, c, k3)
+            _rhs(w + h * k3[0], p + h * k3[1], a + h * k3[2], ui, tl, c, k4)
+            w += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            p += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            a += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
     out[0] = w
     out[1] = p * 1e-6
     out[2] = a * 1e6
@@ -506,15 +522,15 @@ def _step_map(x, u, ts, c, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _step_map_jacobian(x, u, ts, c, dx, out, jac, work):  # pragma: no cover - compiled
+def _step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no cover - compiled
     """`_step_map` into ``out`` and its Jacobian by central differences into ``jac``."""
-    _step_map(x, u, ts, c, out)
+    _step_map(x, u, ts, n_sub, c, out)
     xp = x.copy()
     for j in range(4):
         xp[j] = x[j] + dx[j]
-        _step_map(xp, u, ts, c, work[2 * j])
+        _step_map(xp, u, ts, n_sub, c, work[2 * j])
         xp[j] = x[j] - dx[j]
-        _step_map(xp, u, ts, c, work[2 * j + 1])
+        _step_map(xp, u, ts, n_sub, c, work[2 * j + 1])
         xp[j] = x[j]
         for i in range(4):
             jac[i, j] = (work[2 * j, i] - work[2 * j + 1, i]) / (2.0 * dx[j])
@@ -633,6 +649,7 @@ def estimate_torque(
     rate_hz: float | None = None,
     noise: FilterNoiseModel | None = None,
     model: PlantParams | None = None,
+    pressure_input: str = "trapezoid",
 ) -> TorqueEstimate:
     """Estimate the load torque of a run from its measurements.
 
@@ -645,14 +662,20 @@ def estimate_torque(
         The reduced linear KF, or the EKF / UKF on the full servo model (see the
         module docstring).
     rate_hz : float, optional
-        Filter rate (Hz); rounded to a whole number of run samples per step. Default:
-        the run's rate (KF), 2 kHz (EKF), 1 kHz (UKF).
+        Filter rate (Hz), at most the run's; rounded to a whole number of run samples
+        per step. Default: the run's rate (KF), 2 kHz (EKF), 1 kHz (UKF), or the run's
+        rate if lower.
     noise : FilterNoiseModel, optional
         Noise levels; sensor standard deviations left None come from the run's
         scenario.
     model : PlantParams, optional
         The plant the filter believes in; default the controller's design model if it
         has one, else the run's plant.
+    pressure_input : {"trapezoid", "hold"}
+        KF only: the pressure input over a step is the trapezoidal mean of the
+        measured pressures from the step's start to its end (the pressure taken as
+        piecewise linear: error O(h^2)), or the mean of those before its end (held:
+        O(h), a lag of half a sample).
 
     Returns
     -------
@@ -668,13 +691,17 @@ def estimate_torque(
     """
     if filter not in FILTERS:
         raise ParameterError(f"filter = {filter!r}; allowed: {', '.join(FILTERS)}")
+    if pressure_input not in ("trapezoid", "hold"):
+        raise ParameterError(f"pressure_input = {pressure_input!r}; allowed: trapezoid, hold")
     needed = ("t_s", "omega_meas_rad_s", "p_load_meas_pa") + (("u_v",) if filter != "kf" else ())
     _check_run(run, needed)
     ts = _sample_time(run)
     fs = 1.0 / ts
-    rate = DEFAULT_RATE_HZ[filter] if rate_hz is None else rate_hz
-    if rate is None:
-        rate = fs
+    if rate_hz is None:
+        default = DEFAULT_RATE_HZ[filter]
+        rate = fs if default is None else min(default, fs)
+    else:
+        rate = rate_hz
     check_range("estimator", "rate_hz", rate, 0.0, fs * (1.0 + 1e-9))
     d = max(1, round(fs / float(rate)))
     noise = (noise or FilterNoiseModel()).resolved(run)
@@ -693,10 +720,11 @@ def estimate_torque(
     nis = np.full(m, np.nan)
     if filter == "kf":
         kf = TorqueKalmanFilter(plant, noise, d * ts, d, wm[0])
+        pbar = _step_mean_pressure(pm, idx, trapezoid=pressure_input == "trapezoid")
         states[0], covs[0] = kf.state, kf.covariance
         for j in range(1, m):
             k0, k1 = idx[j - 1], idx[j]
-            kf.predict(float(np.mean(pm[k0:k1])) if d > 1 else float(pm[k0]))
+            kf.predict(float(pbar[j - 1]))
             nis[j] = kf.update(float(wm[k1]))
             states[j], covs[j] = kf.state, kf.covariance
     else:
@@ -723,6 +751,17 @@ def estimate_torque(
         state_names=names, state_scale=scale, states=states, covariances=covs,
         noise=noise, run_name=run.name,
     )
+
+
+def _step_mean_pressure(pm: np.ndarray, idx: np.ndarray, *, trapezoid: bool) -> np.ndarray:
+    """Mean measured pressure over each filter step [idx[j], idx[j+1]] (Pa)."""
+    c = np.concatenate([[0.0], np.cumsum(pm)])
+    k0, k1 = idx[:-1], idx[1:]
+    d = (k1 - k0).astype(float)
+    held = (c[k1] - c[k0]) / d  # samples k0 .. k1-1
+    if not trapezoid:
+        return held
+    return held + (pm[k1] - pm[k0]) / (2.0 * d)  # ends weighted 1/2
 
 
 IN_LOOP_ESTIMATORS = {"adaptive-dsc": "adaptive-law", "kf-dsc": "kf-dsc-loop"}

@@ -16,6 +16,7 @@ from ehvs_analysis import (
     PlantParams,
     Run,
     Scenario,
+    SimSettings,
     equilibrium,
     plant_jacobian,
     plant_rhs,
@@ -124,7 +125,7 @@ def test_step_map_matches_radau_on_the_plant_equations():
     x0 = np.array([30.0, 0.8e6, 5e-7])
     torque = -0.9
     out = np.empty(4)
-    _step_map(np.array([x0[0], x0[1] / 1e6, x0[2] * 1e6, torque]), u, ts, c, out)
+    _step_map(np.array([x0[0], x0[1] / 1e6, x0[2] * 1e6, torque]), u, ts, 1, c, out)
     x = x0.copy()
     for uk in u:
         sol = solve_ivp(lambda _t, s, uk=uk: plant_rhs(s, uk, torque, params), (0.0, ts), x,
@@ -150,7 +151,7 @@ def test_step_map_jacobian_matches_the_analytic_one_at_equilibrium():
     d, ts = 5, 1e-4
     x = eq.state / s[:3]
     out, jac, work = np.empty(4), np.empty((4, 4)), np.empty((9, 4))
-    _step_map_jacobian(np.array([*x, eq.torque_nm]), np.full(d, eq.u_v), ts, c,
+    _step_map_jacobian(np.array([*x, eq.torque_nm]), np.full(d, eq.u_v), ts, 1, c,
                        np.array([1e-4, 1e-5, 1e-5, 1e-4]), out, jac, work)
     assert_allclose(out, [*x, eq.torque_nm], rtol=1e-7)  # it is an equilibrium
     # RK4 truncation (lambda h = 0.1 for the valve pole: ~1e-7) and central differences.
@@ -230,6 +231,23 @@ def test_must_show_kalman_within_5pct_of_new_torque_within_0_3_s(w, p, seed):
         seg = compare_estimates(run, {name: est}, include_controller=False).report(name).segments[1]
         assert seg.start_s == pytest.approx(STEP_T)
         assert seg.settle_time_s <= 0.3, name
+
+
+def test_slow_controller_rate_trapezoid_input_and_rk4_substeps():
+    # At a 2 kHz controller the loop's pressure ripples within a sample: holding the
+    # sampled pressure (a half-sample lag) costs the KF 0.07 N m RMS; the trapezoidal
+    # input removes most of it. The EKF integrates the model (RK4 substeps of 100 us)
+    # and stays within 1e-3 N m.
+    run = simulate("torque-step", "adaptive-dsc", settings=SimSettings(sample_time_s=5e-4))
+    rms = {}
+    for key, name, kw in (("hold", "kf", {"pressure_input": "hold"}), ("trap", "kf", {}),
+                          ("ekf", "ekf", {})):
+        est = estimate_torque(run, name, **kw)
+        assert est.rate_hz == pytest.approx(2000.0)
+        rms[key] = float(np.sqrt(np.mean(_steady(est, run, 0.5, 1.0) ** 2)))
+    assert rms["hold"] > 0.03
+    assert rms["trap"] < 0.2 * rms["hold"]
+    assert rms["ekf"] < 1e-3
 
 
 def test_ukf_agrees_with_ekf_at_the_same_rate(noisy_run, noisy_estimates):
