@@ -28,8 +28,8 @@ time). The true channels (``torque_nm``, ``omega_rad_s``, ``p_load_pa``,
     model is the plant's own compiled right-hand side (`ehvs_analysis.plant._rhs`,
     eqs 5-7 with the orifice law), integrated by RK4 (steps <= 100 us) over every
     controller sample of the filter step with that sample's held voltage, so the
-    input is exact. The
-    torque is a random walk. Measurements: omega and p_L. The EKF linearizes the
+    input is exact. The torque is a random walk. Measurements: omega and p_L. The
+    EKF linearizes the
     step map by central differences in the scaled units (the same equations, no
     second Jacobian to keep in sync); the UKF (Merwe scaled sigma points, alpha = 1,
     beta = 2, kappa = 0) propagates each sigma point through the same map.
@@ -47,6 +47,12 @@ seconds; a change of dT expected over a time tau corresponds to about
 dT/sqrt(tau)) and small model-error intensities on each plant state.
 Q_d = integral over the step of Phi Q_c Phi^T: Van Loan for the KF; the
 trapezoid (Phi Q_c Phi^T + Q_c) h/2 with the step's linearization for EKF/UKF.
+Default torque walk 0.1 N m/sqrt(s): at realistic noise (0.1 rad/s, 50 kPa) the
+KF then takes the torque-step case's 0.7 N m step into the 5 % band in about
+20 ms, with a steady standard deviation of about 0.004 N m (0.3 % of 1.4 N m);
+0.3 halved the settle time but tripled that noise, enough to leave the 5 % band of
+0.7 N m now and then. The filters' model is the controller's design model when it
+has one (``controller.model``), else the run's plant: what the engineer believes.
 
 Initial covariance: omega and p_L start at their first measurement with the sensor
 standard deviation; A_sv at 0 with 1 mm^2 (about a quarter of the valve's full
@@ -62,8 +68,18 @@ chi2(N_eff n)/N_eff, where N_eff = N / tau and tau is the integrated
 autocorrelation time of the NEES sequence (consecutive errors are correlated, so N
 itself would give a far too narrow interval). A torque step is not a random walk:
 right after a change the filter is overconfident by design, so the mean is also
-reported outside the ``transient_s`` after each change ("steady"). NIS (the
-normalized innovation, which needs no truth) is stored per step.
+reported outside the ``transient_s`` after each change ("steady"). There the
+truth is constant while the model lets it drift, so the torque NEES is below 1
+(about 0.2: the covariance over-covers); on a run whose torque really is a
+random walk of the assumed intensity it is honest (0.94-1.03, inside the
+interval; see the tests). The EKF's A_sv is pinned by the exact valve model, so its
+4-state NEES has about 3 effective dof. On a noiseless run R is the resolution
+floor and the NEES is ~0. NIS (the normalized innovation, which needs no truth) is
+stored per step.
+
+Estimates files (`write_estimates`, `load_estimates`): beside the run,
+``NAME.estimates.mcap``, topic ``/estimates/FILTER`` with ``t_s``,
+``torque_hat_nm``, ``torque_std_nm`` and ``run_sample_index``, log time = t in ns.
 
 Per-segment comparison (`compare_estimates`)
 --------------------------------------------
@@ -154,7 +170,7 @@ RK4_MAX_STEP_S = 1e-4
 """Largest RK4 step of the EKF/UKF process model (s): one step per 10 kHz sample."""
 
 MEASURED_CHANNELS = ("t_s", "omega_meas_rad_s", "p_load_meas_pa", "u_v")
-TRUTH_CHANNELS = ("torque_nm", "omega_rad_s", "p_load_pa", "valve_area_m2")
+"""Run channels the estimators read (the KF does not need ``u_v``)."""
 
 
 class EstimationInputError(EhvsError):
@@ -693,7 +709,7 @@ def estimate_torque(
         raise ParameterError(f"filter = {filter!r}; allowed: {', '.join(FILTERS)}")
     if pressure_input not in ("trapezoid", "hold"):
         raise ParameterError(f"pressure_input = {pressure_input!r}; allowed: trapezoid, hold")
-    needed = ("t_s", "omega_meas_rad_s", "p_load_meas_pa") + (("u_v",) if filter != "kf" else ())
+    needed = MEASURED_CHANNELS[:3] if filter == "kf" else MEASURED_CHANNELS
     _check_run(run, needed)
     ts = _sample_time(run)
     fs = 1.0 / ts

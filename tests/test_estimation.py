@@ -13,6 +13,8 @@ from scipy.signal import cont2discrete
 
 from ehvs_analysis import (
     SCENARIOS,
+    AdaptiveDsc,
+    DscGains,
     PlantParams,
     Run,
     Scenario,
@@ -32,6 +34,7 @@ from ehvs_analysis.estimation import (
     _integrated_autocorrelation,
     _step_map,
     _step_map_jacobian,
+    _step_mean_pressure,
     compare_estimates,
     controller_estimate,
     estimate_torque,
@@ -233,12 +236,25 @@ def test_must_show_kalman_within_5pct_of_new_torque_within_0_3_s(w, p, seed):
         assert seg.settle_time_s <= 0.3, name
 
 
+def test_step_mean_pressure_is_exact_for_a_ramp():
+    pm = 1e5 + 3e4 * np.arange(21.0)  # linear in the sample index
+    idx = np.arange(0, 21, 5)
+    trap = _step_mean_pressure(pm, idx, trapezoid=True)
+    hold = _step_mean_pressure(pm, idx, trapezoid=False)
+    exact = 1e5 + 3e4 * (idx[:-1] + 2.5)  # mean of the ramp over each step
+    assert_allclose(trap, exact, rtol=1e-14)
+    assert_allclose(exact - hold, 3e4 / 2, rtol=1e-12)  # the hold lags half a sample
+
+
 def test_slow_controller_rate_trapezoid_input_and_rk4_substeps():
-    # At a 2 kHz controller the loop's pressure ripples within a sample: holding the
-    # sampled pressure (a half-sample lag) costs the KF 0.07 N m RMS; the trapezoidal
-    # input removes most of it. The EKF integrates the model (RK4 substeps of 100 us)
+    # A 2 kHz controller whose loop ripples within a sample (DSC filters of the
+    # prototype, tau_1 = 2 ms, tau_2 = 1 ms: p_L swings 3 MPa): holding the sampled
+    # pressure (a half-sample lag) costs the KF 0.06 N m RMS; the trapezoidal input
+    # removes most of it. The EKF integrates the model (RK4 substeps of 100 us)
     # and stays within 1e-3 N m.
-    run = simulate("torque-step", "adaptive-dsc", settings=SimSettings(sample_time_s=5e-4))
+    ctrl = AdaptiveDsc(dsc=DscGains(tau_1_s=2e-3, tau_2_s=1e-3, phi_1_rad_s=0.3))
+    run = simulate("torque-step", ctrl, settings=SimSettings(sample_time_s=5e-4))
+    assert np.ptp(run["p_load_pa"][2000:4000]) > 1e6
     rms = {}
     for key, name, kw in (("hold", "kf", {"pressure_input": "hold"}), ("trap", "kf", {}),
                           ("ekf", "ekf", {})):
