@@ -279,13 +279,14 @@ class KalmanGains:
         Random-walk intensity of T_L: Q_T = torque_rate_std^2 * Ts, so its unit is
         N m/sqrt(s) (the torque's variance grows by torque_rate_std^2 per second).
         Default 0.1, as the offline filters of `ehvs_analysis.estimation`. The first
-        default, 20, let the estimate follow the speed noise: with omega and p_L noise
-        of 0.1 rad/s and 50 kPa its standard deviation was 0.40 N m (57 % of the
-        torque) and raised TV(u) 57 % above adaptive-dsc's. At 0.1 on the torque-step
-        case (issue 5 check): estimate std 0.006 N m, within 5 % of -1.4 N m 20 ms
-        after the step (noiseless: 18 ms, was 1 ms), TV(u) 39.5 kV as adaptive-dsc's
-        (was 61.9 kV), IAE 2.538 (was 2.564); the price is the speed's dip at the
-        step, 0.275 rad/s (was 0.209; adaptive-dsc 0.277).
+        default, 20, let the estimate follow the speed noise. Torque-step case with
+        omega and p_L noise of 0.1 rad/s and 50 kPa (issue 5 check, DSC defaults of
+        tau_1 3 ms, tau_2 0.3 ms): at 20 the estimate's standard deviation was
+        0.41 N m (58 % of 0.7 N m) and TV(u) 35.8 kV, 48 % above adaptive-dsc's; at 0.1
+        it is 0.006 N m, within 5 % of -1.4 N m 19 ms after the step (noiseless
+        18 ms, was 0.8 ms), TV(u) 24.3 kV as adaptive-dsc's 24.2 kV, IAE 2.499 (was
+        2.512). The price is the speed's dip at the step: 0.377 rad/s (was 0.269;
+        adaptive-dsc 0.380).
     omega_process_std_rad_s2 : float
         Model error of d omega/dt (unmodelled friction, pressure varying within a sample).
     omega_meas_std_rad_s : float
