@@ -67,11 +67,18 @@ _LAZY = {
     "Margins": "margins",
     "stability_margins": "margins",
     "tune_pid": "pidtune",
+    "estimate_torque": "estimation",
+    "TorqueEstimate": "estimation",
+    "TorqueKalmanFilter": "estimation",
+    "ServoKalmanFilter": "estimation",
+    "FilterNoiseModel": "estimation",
+    "compute_metrics": "metrics",
 }
+"""Names imported on first use: python-control and filterpy add about 1 s to start-up."""
 __all__ += list(_LAZY)
 
 
-def __getattr__(name: str):
+def __getattr__(name: str):  # PEP 562 lazy attributes
     if name in _LAZY:
         import importlib
 

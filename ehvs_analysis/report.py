@@ -45,7 +45,7 @@ def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
 
 def all_study_runs() -> dict[str, list[StudyRun]]:
     """Every run the report needs, by study."""
-    from .estimation_study import noise_study_runs
+    from .estimation_study import kf_dsc_runs, noise_study_runs
 
     return {
         "paper": paper_runs(),
@@ -54,7 +54,14 @@ def all_study_runs() -> dict[str, list[StudyRun]]:
         "robustness": robustness_runs(),
         "sample_rate": sample_rate_runs(),
         "noise": noise_study_runs(),
+        "kf_dsc": kf_dsc_runs(),
     }
+
+
+REALISTIC_NOISE_RUN = "studies/estimation/torque-step-noise-w0.1-p50000/adaptive-dsc.mcap"
+"""The torque-step run with realistic noise (omega 0.1 rad/s, p_L 50 kPa) of the noise study."""
+ESTIMATED_RUNS = ("torque-step/adaptive-dsc.mcap", REALISTIC_NOISE_RUN)
+"""Runs whose offline Kalman estimates are written beside them and compared in the report."""
 
 
 # ---------------------------------------------------------------------------
@@ -66,7 +73,7 @@ def simulate_stage(runs_dir: Path) -> list[Path]:
     from .runfile import write_run
     from .simulation import simulate
 
-    todo = [sr for group in all_study_runs().values() for sr in group]
+    todo = list({sr.relpath: sr for group in all_study_runs().values() for sr in group}.values())
     paths = []
     for sr in _progress(todo, "simulate"):
         run = simulate(config=sr.config)
@@ -128,11 +135,26 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         return {"runs": rows, "libraries": _library_versions(),
                 "hash": "SHA-256 of the channels rounded to 26 mantissa bits (first 16 hex)"}
 
+    def estimation() -> dict[str, Any]:
+        # Offline KF / EKF / UKF on the runs' measurements; traces written beside each run
+        # (FILE.estimates.mcap) for replay and the report's figure.
+        from .estimation import compare_estimates, estimate_torque, estimates_path, write_estimates
+
+        out = {}
+        for rel in ESTIMATED_RUNS:
+            group = "paper" if rel.startswith("torque-step/") else "noise"
+            run = runs_of(group)[rel]
+            est = {f: estimate_torque(run, f) for f in ("kf", "ekf", "ukf")}
+            write_estimates(est, estimates_path(runs_dir / rel), source=rel)
+            out[rel] = estimation_study._comparison_dict(compare_estimates(run, est))
+        return out
+
     steps = [
         ("metrics", paper_metrics),
         ("margins", linear_study.margins_study),
-        ("estimation", lambda: estimation_study.estimation_study(runs_of("paper"), runs_dir)),
+        ("estimation", estimation),
         ("noise_study", lambda: estimation_study.noise_study(runs_of("noise"))),
+        ("kf_dsc", lambda: estimation_study.kf_dsc_study(runs_of("kf_dsc"))),
         ("chattering", lambda: chattering_study(runs_of("chattering"))),
         ("lyapunov", lambda: lyapunov_study(runs_of("paper"))),
         ("torque_learning", lambda: torque_learning_study(runs_of("paper"))),
@@ -183,7 +205,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
                "adaptation", "robustness", "sample_rate", "provenance", "claims",
-               "torque_learning"} - set(data)
+               "torque_learning", "kf_dsc"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

@@ -58,7 +58,7 @@ def _fmt(x: Any, spec: str = ".3g") -> str:
 
 def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
     return "\n".join(out)
 
 
@@ -417,6 +417,106 @@ def _robustness_section(data: dict[str, Any]) -> str:
     ])
 
 
+def _estimator_rows(cmp: dict[str, Any], seg: str) -> list[list[str]]:
+    rows = []
+    for name, e in cmp.items():
+        s = e["segments"].get(seg, {})
+        nees = e["nees"].get("torque", {})
+        nees_s = e["nees"].get("torque_steady", {})
+        rows.append([name, _fmt(e["rate_hz"], ".4g"), _fmt(s.get("rmse_nm")), _fmt(s.get("bias_nm")),
+                     _fmt(s.get("peak_error_nm")), _fmt(s.get("settle_time_s")),
+                     _fmt(s.get("steady_std_nm")),
+                     "–" if not nees else f"{_fmt(nees['mean'])} ({nees['verdict']})",
+                     "–" if not nees_s else f"{_fmt(nees_s['mean'])} ({nees_s['verdict']})"])
+    return rows
+
+
+_EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak error (N m)",
+                "within 5 % after (s)", "steady std (N m)", "torque NEES, whole run",
+                "torque NEES, away from changes"]
+
+
+def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
+    from .estimation import estimates_path, load_estimates
+    from .estimation_study import plot_estimates, plot_noise_study
+    from .report import REALISTIC_NOISE_RUN
+    from .runfile import load_run
+
+    run = load_run(Path(runs_dir) / REALISTIC_NOISE_RUN)
+    est = load_estimates(estimates_path(Path(runs_dir) / REALISTIC_NOISE_RUN))
+    fig = plot_estimates(run, est, figdir / "estimates-torque-step-noisy.png")
+    nfig = plot_noise_study(data["noise_study"], figdir / "noise-study.png")
+    cmp = data["estimation"]
+    parts = [
+        "## Torque estimation: Kalman filters against the adaptive law",
+        "",
+        "Offline estimators read what the controller measured (omega, p_L, noise included) and "
+        "the voltage it applied, never the truth: `kf`, a linear Kalman filter on eq (5) with "
+        "the measured pressure as input and the torque as a random walk; `ekf` and `ukf`, "
+        "filterpy's extended and unscented filters over the full servo model (omega, p_L, "
+        "A_sv, T_L). Q and R follow from the run's noise levels and a torque random walk of "
+        "0.1 N m/sqrt(s); see `ehvs_analysis.estimation`. They are compared with the adaptive "
+        "law's estimate inside adaptive DSC. Scores after the torque step (1.0 s, to "
+        "-1.4 N m):",
+        "",
+        f"![estimates]({_rel(fig)})",
+        "",
+        "**torque-step with realistic noise** (omega sigma 0.1 rad/s, p_L sigma 50 kPa):",
+        "",
+        _table(_EST_HEADERS, _estimator_rows(cmp[REALISTIC_NOISE_RUN], "1")),
+        "",
+        "**torque-step without noise** (R at the sensor-resolution floor, so NEES means "
+        "little here):",
+        "",
+        _table(_EST_HEADERS, _estimator_rows(cmp["torque-step/adaptive-dsc.mcap"], "1")),
+        "",
+        "NEES near 1 means the filter's covariance matches its actual errors. Over the whole "
+        "run the step is a rare event for a random-walk model, so the filters are "
+        "overconfident right after it; away from changes the true torque is constant while "
+        "the model lets it drift, so they are pessimistic. Both are what the model implies.",
+        "",
+        "### Noise study",
+        "",
+        f"![noise study]({_rel(nfig)})",
+        "",
+    ]
+    rows = []
+    for lv in data["noise_study"]["levels"]:
+        for name, e in lv["estimators"].items():
+            s = e["segments"].get("1", {})
+            rows.append([_fmt(lv["omega_std_rad_s"]), _fmt(lv["pressure_std_pa"]), name,
+                         _fmt(s.get("rmse_nm")), _fmt(s.get("settle_time_s")),
+                         _fmt(s.get("steady_std_nm"))])
+    parts += [_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
+                      "within 5 % after (s)", "steady std (N m)"], rows), ""]
+    kf = data["kf_dsc"]
+    krows = []
+    for scen, entry in kf.items():
+        for ctrl, c in entry["controllers"].items():
+            last = list(c["segments"].values())[-1]
+            est_last = list(c["estimate"].values())[-1] if c["estimate"] else {}
+            krows.append([scen, ctrl, _fmt(c["iae"]), _fmt(c["u_total_variation_v"]),
+                          _fmt(last.get("peak_deviation_rad_s")),
+                          _fmt(last.get("steady_state_error_rad_s")),
+                          _fmt(est_last.get("rmse_nm")), _fmt(est_last.get("settle_time_s"))])
+    parts += [
+        "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
+        "",
+        "`kf-dsc` replaces the adaptive law by a two-state Kalman filter (omega, T_L) running "
+        "in the controller at 10 kHz. Last segment of each run:",
+        "",
+        _table(["case", "controller", "IAE", "TV(u) (V)", "peak deviation (rad/s)",
+                "steady error (rad/s)", "estimate RMSE (N m)", "estimate within 5 % after (s)"],
+               krows),
+        "",
+    ]
+    return "\n".join(parts)
+
+
+def _rel(path: Path) -> str:
+    return f"figures/{Path(path).name}"
+
+
 def _repro_section(data: dict[str, Any]) -> str:
     prov = data["provenance"]
     libs = _table(["library", "version"], sorted(prov["libraries"].items()))
@@ -445,7 +545,7 @@ def _repro_section(data: dict[str, Any]) -> str:
 
 def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     """Draw every figure and write ``out_dir/README.md``; return its path."""
-    from . import estimation_study, linear_study
+    from . import linear_study
     from .report import _load, all_study_runs
 
     out_dir = Path(out_dir)
@@ -474,8 +574,7 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
         fig = plot_case(case, runs, est, figdir / f"case-{case}.png")
         parts.append(_case_section(case, data, fig))
     parts.append(linear_study.report_section(data["margins"], figdir))
-    parts.append(estimation_study.report_section(data["estimation"], data["noise_study"],
-                                                 paper, figdir))
+    parts.append(_estimation_section(runs_dir, data, figdir))
     parts.append(_chattering_section(
         data, plot_chattering(_load(runs_dir, groups["chattering"]), figdir / "chattering.png")))
     parts.append(_lyapunov_section(data, plot_lyapunov(paper, figdir / "lyapunov.png")))
