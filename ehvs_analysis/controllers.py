@@ -90,20 +90,30 @@ def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: 
 class DscGains:
     """Gains of the dynamic surface controller, eqs (25), (29), (33), SI units.
 
-    Defaults track all three paper cases at 10 kHz: 1.1 % overshoot and 0.11 s
+    Defaults track all three paper cases at 10 kHz: 1.1 % overshoot and 0.10 s
     settling on ``constant``, and after the unknown torque step the boundary layer's
     steady error phi_1 dT/(J k1) = 0.3 * 0.7/(3.4e-3 * 400) = 0.15 rad/s (0.39 % of
     40 rad/s, inside the 0.5 % tracking bound). They start from MODEL.md's prototype
-    (k1 = 400, k2 = 2e8, k3 = 2e-3, tau = 2 ms / 1 ms, phi = 2 rad/s, 2e5 Pa, 2e-7 m^2):
-    phi_1 narrowed from 2 to 0.3 rad/s (the prototype left 1.03 rad/s, 2.6 %), and
-    the filters and the pressure layer retuned on the linearized sampled loop
-    (`ehvs_analysis.loop_transfer`) for 60 deg phase margin, the PID's target:
-    tau_1 = 3 ms, tau_2 = 0.3 ms, phi_2 = 1e5 Pa give 60 deg, 23 dB gain margin and
-    0.9 ms delay margin at 40 rad/s (the prototype's filters with the narrow layer
-    had 18 deg). The price of the narrow layer is noise sensitivity: with 0.05 rad/s
-    / 20 kPa measurement noise the total variation of u is about 15 times the
-    prototype's. ``phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3, phi_2_pa=2e5`` restores
-    the prototype.
+    (k1 = 400, k2 = 2e8, k3 = 2e-3, tau = 2 ms / 1 ms, phi = 2 rad/s, 2e5 Pa, 2e-7 m^2),
+    changed in three steps, each measured:
+
+    * phi_1 narrowed from 2 to 0.3 rad/s: the prototype left 1.03 rad/s (2.6 %)
+      after the torque step.
+    * Filters and pressure layer retuned on the linearized sampled loop
+      (`ehvs_analysis.loop_transfer`) for 60 deg phase margin, the PID's target:
+      tau_1 = 3 ms, tau_2 = 0.3 ms and a pressure-layer slope k2/phi_2 = 2000 1/s give
+      60 deg, 23 dB gain margin and 0.9 ms delay margin at 40 rad/s (the prototype's
+      filters with the narrow layer had 18 deg).
+    * That slope taken with five times the authority, k2 = 1e9 Pa/s, phi_2 = 5e5 Pa
+      (the same linear loop): k2 bounds the flow-model error the pressure loop can
+      absorb. With k2 = 2e8 a 30 % error in the assumed supply pressure saturated the
+      layer (58 % speed error with a 7 MPa plant, a runaway with 14 MPa); now the
+      loop tracks from 5 to 21 MPa.
+
+    The price of the narrow speed layer is noise sensitivity: with 0.05 rad/s and
+    20 kPa of measurement noise the total variation of u is about 15 times the
+    prototype's. ``phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3, k2_pa_s=2e8,
+    phi_2_pa=2e5`` restores the prototype.
 
     Attributes
     ----------
@@ -127,13 +137,13 @@ class DscGains:
     """
 
     k1_rad_s2: float = 400.0
-    k2_pa_s: float = 2e8
+    k2_pa_s: float = 1e9
     k3_m2_s: float = 2e-3
     tau_1_s: float = 3e-3
     tau_2_s: float = 0.3e-3
     switching: str = "sat"
     phi_1_rad_s: float = 0.3
-    phi_2_pa: float = 1e5
+    phi_2_pa: float = 5e5
     phi_3_m2: float = 2e-7
     torque_nominal_nm: float = -0.7
     radicand_floor_pa: float = 1e5

@@ -33,7 +33,7 @@ def test_pipeline_rebuilds_byte_identical(tmp_path):
     assert "## The paper's claims" in text
     for case in ("constant", "reference-change", "torque-step"):
         assert f"figures/case-{case}.png" in text
-    assert claims_study(json.loads(json.dumps({p[:-5]: json.loads(b) for p, b in first.items()}))) \
+    assert rounded(claims_study({p[:-5]: json.loads(b) for p, b in first.items()})) \
         == json.loads(first["claims.json"])
 
     # The report is rebuilt from the files alone: a second analyze and write after
