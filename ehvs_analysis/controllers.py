@@ -90,15 +90,18 @@ def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: 
 class DscGains:
     """Gains of the dynamic surface controller, eqs (25), (29), (33), SI units.
 
-    Defaults track all three paper cases at 10 kHz: 1.1 % overshoot and 0.10 s
+    Defaults track all three paper cases at 10 kHz: 2.1 % overshoot and 0.056 s
     settling on ``constant``, and after the unknown torque step the boundary layer's
-    steady error phi_1 dT/(J k1) = 0.3 * 0.7/(3.4e-3 * 400) = 0.15 rad/s (0.39 % of
+    steady error phi_1 dT/(J k1) = 0.6 * 0.7/(3.4e-3 * 800) = 0.15 rad/s (0.39 % of
     40 rad/s, inside the 0.5 % tracking bound). They start from MODEL.md's prototype
     (k1 = 400, k2 = 2e8, k3 = 2e-3, tau = 2 ms / 1 ms, phi = 2 rad/s, 2e5 Pa, 2e-7 m^2),
-    changed in three steps, each measured:
+    changed in steps, each measured:
 
-    * phi_1 narrowed from 2 to 0.3 rad/s: the prototype left 1.03 rad/s (2.6 %)
-      after the torque step.
+    * Speed layer steepened from k1/phi_1 = 200 to 1333 1/s: the prototype left
+      1.03 rad/s (2.6 %) after the torque step. Outside the layer the speed ramps at
+      k1, so k1 = 800 rad/s^2 with phi_1 = 0.6 rad/s (instead of 400 and 0.3: the same
+      layer slope and linear loop) halves the start-up time (settling 0.10 -> 0.056 s)
+      for 1 % more overshoot; k1 = 1200 overshoots 6 % on ``reference-change``.
     * Filters and pressure layer retuned on the linearized sampled loop
       (`ehvs_analysis.loop_transfer`) for 60 deg phase margin, the PID's target:
       tau_1 = 3 ms, tau_2 = 0.3 ms and a pressure-layer slope k2/phi_2 = 2000 1/s give
@@ -110,10 +113,10 @@ class DscGains:
       layer (58 % speed error with a 7 MPa plant, a runaway with 14 MPa); now the
       loop tracks from 5 to 21 MPa.
 
-    The price of the narrow speed layer is noise sensitivity: with 0.05 rad/s and
+    The price of the steep speed layer is noise sensitivity: with 0.05 rad/s and
     20 kPa of measurement noise the total variation of u is about 15 times the
-    prototype's. ``phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3, k2_pa_s=2e8,
-    phi_2_pa=2e5`` restores the prototype.
+    prototype's. ``k1_rad_s2=400, phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3,
+    k2_pa_s=2e8, phi_2_pa=2e5`` restores the prototype.
 
     Attributes
     ----------
@@ -136,13 +139,13 @@ class DscGains:
         nearly nothing.
     """
 
-    k1_rad_s2: float = 400.0
+    k1_rad_s2: float = 800.0
     k2_pa_s: float = 1e9
     k3_m2_s: float = 2e-3
     tau_1_s: float = 3e-3
     tau_2_s: float = 0.3e-3
     switching: str = "sat"
-    phi_1_rad_s: float = 0.3
+    phi_1_rad_s: float = 0.6
     phi_2_pa: float = 5e5
     phi_3_m2: float = 2e-7
     torque_nominal_nm: float = -0.7

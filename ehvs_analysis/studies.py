@@ -113,7 +113,7 @@ def chattering_runs() -> list[StudyRun]:
     runs = []
     noisy = dataclasses.replace(SCENARIOS["torque-step"], name="torque-step-noisy",
                                 omega_noise_std_rad_s=0.05, pressure_noise_std_pa=2e4, seed=1)
-    wide = {"phi_1_rad_s": 2.0, "tau_1_s": 2e-3, "tau_2_s": 1e-3, "k2_pa_s": 2e8, "phi_2_pa": 2e5}
+    wide = {"k1_rad_s2": 400.0, "phi_1_rad_s": 2.0, "tau_1_s": 2e-3, "tau_2_s": 1e-3, "k2_pa_s": 2e8, "phi_2_pa": 2e5}
     for sc in (SCENARIOS["constant"], noisy):
         for sw in SWITCHINGS:
             runs.append(StudyRun(f"studies/chattering/{sc.name}/dsc-{sw}.mcap",
