@@ -69,6 +69,10 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
             "depends on tuning" if settle_ok or rise_ok else "does not hold"),
         "numbers": {"settling_faster_everywhere": settle_ok, "rise_faster_everywhere": rise_ok,
                     "steps": faster},
+        "note": "Outside its boundary layer DSC accelerates at k1 (rad/s^2), so its rise time "
+                "is set by k1 and by the pressure the supply can give; the PI rises faster "
+                "on a larger first voltage and pays for it in overshoot and settling. Which "
+                "one is 'faster' depends on the measure and on both tunings.",
     })
 
     # 3. Markedly less overshoot.
@@ -81,6 +85,9 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                                                                  sp["overshoot_pct"]]
     marked = all(_num(d) <= _num(p) / 3.0 for d, p in os_pairs.values())
     claims.append({
+        "note": "The PI is tuned for 60 deg phase margin (MATLAB pidtune's default); its "
+                "start-up overshoot comes from the integrator charging while the speed "
+                "climbs from rest. A PI tuned for less overshoot would be slower.",
         "claim": "DSC has markedly less overshoot than PID.",
         "rule": "overshoot of every reference step: DSC at most a third of PID's "
                 "(pairs are [DSC, PID], %)",

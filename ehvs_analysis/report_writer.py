@@ -13,16 +13,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from .claims import CASES
-from .controllers import AdaptationGains, DscGains, KalmanGains, PidGains
-from .params import PlantParams
-from .run import Run
+from .run import Run, RunConfig
 from .scenarios import SCENARIOS
 
 __all__ = ["PNG_METADATA", "save_figure", "write_report"]
@@ -36,12 +31,17 @@ COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc
 PAPER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 
 
-def save_figure(fig: plt.Figure, path: Path) -> str:
+def _subplots(nrows: int, ncols: int, **kw: Any) -> tuple[Figure, Any]:
+    """A figure on matplotlib's Agg canvas, without pyplot (no global backend switch)."""
+    fig = Figure(figsize=kw.pop("figsize", (9, 6)))
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
+def save_figure(fig: Figure, path: Path) -> str:
     """Save a PNG without time or software stamps; return its path relative to reports/."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
     fig.savefig(tmp, format="png", dpi=110, metadata=PNG_METADATA)
-    plt.close(fig)
     tmp.replace(path)
     return f"figures/{path.name}"
 
@@ -79,7 +79,7 @@ def _estimates_of(path: Path) -> dict[str, dict[str, np.ndarray]]:
 def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np.ndarray]],
               path: Path) -> str:
     """Speed and reference, speed error, u, torque and its estimates for one paper case."""
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, axes = _subplots(4, 1, figsize=(9, 10), sharex=True)
     first = next(iter(runs.values()))
     t = first["t_s"]
     axes[0].plot(t, first["omega_ref_rad_s"], color=COLORS["reference"], lw=1.0, ls="--",
@@ -115,7 +115,7 @@ def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np
 
 def plot_chattering(runs: dict[str, Run], path: Path) -> str:
     """u and speed error in a steady 20 ms window for each switching function."""
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, axes = _subplots(2, 1, figsize=(9, 6), sharex=True)
     for rel, run in sorted(runs.items()):
         if run.scenario.name != "constant":
             continue
@@ -137,7 +137,7 @@ def plot_chattering(runs: dict[str, Run], path: Path) -> str:
 
 def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
     """V along the DSC-family runs, with the samples where it grows marked."""
-    fig, axes = plt.subplots(len(CASES), 1, figsize=(9, 8), sharex=False)
+    fig, axes = _subplots(len(CASES), 1, figsize=(9, 8), sharex=False)
     for ax, case in zip(axes, CASES, strict=True):
         for ctrl in ("dsc", "adaptive-dsc", "kf-dsc"):
             run = runs[f"{case}/{ctrl}.mcap"]
@@ -157,7 +157,7 @@ def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
 
 def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
     """The torque estimate of each adaptive-law variant, clean and with realistic noise."""
-    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    fig, axes = _subplots(2, 1, figsize=(9, 7), sharex=True)
     for rel, run in sorted(runs.items()):
         ax = axes[1] if "noisy" in run.scenario.name else axes[0]
         ax.plot(run["t_s"], run["torque_hat_nm"], lw=1.0, label=Path(rel).stem)
@@ -179,8 +179,8 @@ def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
 # Sections
 
 
-def _model_section() -> str:
-    p = PlantParams()
+def _model_section(config: RunConfig) -> str:
+    p = config.params
     assumed = {"supply_pressure_pa": "assumed (typical 7-21 MPa)",
                "oil_density_kg_m3": "assumed (mineral oil)",
                "max_voltage_v": "assumed (standard servo-valve input)"}
@@ -220,15 +220,30 @@ def _model_section() -> str:
     ])
 
 
-def _gains_section() -> str:
+def _gain_text(v: Any) -> str:
+    if v is None:
+        return "none (nominal torque)"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return _fmt(v, ".4g")
+
+
+def _gains_section(configs: dict[str, RunConfig]) -> str:
+    """Gains as the paper runs' stored configurations hold them."""
     def rows(obj: Any) -> list[list[str]]:
-        return [[f"`{f.name}`", _fmt(getattr(obj, f.name), ".4g")]
+        return [[f"`{f.name}`", _gain_text(getattr(obj, f.name))]
                 for f in dataclasses.fields(obj)]
 
-    parts = ["## Controllers and their default gains", ""]
-    for title, obj in (("DSC (`dsc.*`)", DscGains()), ("adaptive law (`adaptive.*`)",
-                       AdaptationGains()), ("PID (`pid.*`)", PidGains()),
-                       ("in-loop Kalman filter of kf-dsc (`kalman.*`)", KalmanGains())):
+    ad, pid, kf = configs["adaptive-dsc"].controller, configs["pid"].controller, configs["kf-dsc"].controller
+    st = configs["pid"].settings
+    parts = ["## Controllers and their gains", "",
+             f"As stored in the paper runs' configurations (`run_config.json` in each run file). "
+             f"Controller sample time {st.sample_time_s * 1e6:g} us, plant RK4 step "
+             f"{st.substep_s * 1e6:g} us. The rationale of each default is in the gains' "
+             "docstrings (`ehvs_analysis.controllers`).", ""]
+    for title, obj in (("DSC (`dsc.*`)", ad.dsc), ("adaptive law (`adaptive.*`)", ad.adaptive),
+                       ("PID (`pid.*`, tuned by `ehvs tune-pid`)", pid.pid),
+                       ("in-loop Kalman filter of kf-dsc (`kalman.*`)", kf.kalman)):
         parts += [f"**{title}**", "", _table(["field", "value"], rows(obj)), ""]
     return "\n".join(parts)
 
@@ -244,6 +259,8 @@ def _claims_section(data: dict[str, Any]) -> str:
         "(all from `reports/data/`).",
         "",
         _table(["claim", "verdict", "rule", "numbers"], rows),
+        "",
+        *[f"- *{c['claim']}* {c['note']}" for c in data["claims"]["claims"] if c.get("note")],
         "",
     ])
 
@@ -312,7 +329,8 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
 
 
 def _chattering_section(data: dict[str, Any], fig: str) -> str:
-    rows = [[r["scenario"], Path(r["run"]).stem, _fmt(r["phi_1_rad_s"]),
+    rows = [[r["scenario"], Path(r["run"]).stem,
+             "–" if r["switching"] == "sign" else _fmt(r["phi_1_rad_s"]),
              _fmt(r["u_total_variation_v"]), _fmt(r["u_tv_steady_v_per_s"]),
              _fmt(r["omega_ripple_pp_rad_s"]), _fmt(r["omega_rms_error_steady_rad_s"]),
              _fmt(r["final_error_pct"])]
@@ -562,8 +580,8 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
         "leaves open or gets wrong.",
         "",
         _claims_section(data),
-        _model_section(),
-        _gains_section(),
+        _model_section(paper["torque-step/pid.mcap"].config),
+        _gains_section({c: paper[f"torque-step/{c}.mcap"].config for c in PAPER}),
         "## The paper's cases",
         "",
     ]
