@@ -9,7 +9,6 @@ reinstalled only when ``pyproject.toml`` or ``constraints.txt`` change. That kee
 from __future__ import annotations
 
 import hashlib
-import os
 import sys
 from pathlib import Path
 
@@ -61,6 +60,7 @@ def lint(session: nox.Session) -> None:
 def simulate(session: nox.Session) -> None:
     """Simulate every paper case with every controller, and the studies' runs, into runs/."""
     python = _env(session)
+    session.log("simulating the paper cases x controllers and the studies' runs into runs/")
     session.run(python, "-m", "ehvs_analysis.report", "simulate", "--runs", RUNS, external=True)
 
 
@@ -68,6 +68,7 @@ def simulate(session: nox.Session) -> None:
 def analyze(session: nox.Session) -> None:
     """Margins, PID tuning, estimation, noise study and metrics from runs/ into reports/data/."""
     python = _env(session)
+    session.log("reading runs/ back: margins, PID tuning, estimation, studies -> reports/data/")
     session.run(python, "-m", "ehvs_analysis.report", "analyze", "--runs", RUNS,
                 "--data", DATA, external=True)
 
@@ -76,16 +77,26 @@ def analyze(session: nox.Session) -> None:
 def report(session: nox.Session) -> None:
     """Write reports/README.md and its figures from runs/ and reports/data/ alone."""
     python = _env(session)
+    session.log("drawing figures and writing reports/README.md from runs/ and reports/data/")
     session.run(python, "-m", "ehvs_analysis.report", "write", "--runs", RUNS, "--data", DATA,
                 "--out", "reports", external=True)
 
 
 @nox.session
 def benchmark(session: nox.Session) -> None:
-    """Time the closed loop against scipy and python-control; write reports/benchmark.md."""
+    """Time the closed loop against scipy and python-control; write reports/benchmark.md.
+
+    Timings depend on the machine, so they live outside the deterministic report.
+    """
     python = _env(session)
+    session.log("timing the closed loop three ways (this package, scipy, python-control)")
+    text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
+                       external=True, silent=True)
+    files = session.run(python, "benchmarks/bench_runfile.py", external=True, silent=True)
     out = ROOT / "reports" / "benchmark.md"
-    env = {k: v for k, v in os.environ.items()}
-    session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs, external=True,
-                env=env, stdout=out.open("w"))
+    out.write_text(
+        "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark`; not part of the "
+        "deterministic report.\n\n## Closed loop\n\n```\n" + str(text).strip()
+        + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
+    )
     session.log(out.read_text())

@@ -1,4 +1,4 @@
-"""The ``ehvs`` command line.
+"""ehvs: simulate, log, analyze and replay the electro-hydraulic velocity servo.
 
 Every verb turns bad input into one line on stderr and exit status 2; no traceback.
 """

@@ -39,8 +39,10 @@ __all__ = ["analyze_stage", "main", "simulate_stage", "write_stage"]
 
 
 def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
-    return tqdm(items, desc=desc, unit="run", file=sys.stderr, dynamic_ncols=True,
-                disable=None, leave=True)
+    # Shown in CI logs too (no TTY there), where it updates at most every 2 s.
+    tty = sys.stderr.isatty()
+    return tqdm(items, desc=desc, unit="step" if desc == "analyze" else "run", file=sys.stderr,
+                dynamic_ncols=tty, mininterval=0.1 if tty else 2.0, leave=True)
 
 
 def all_study_runs() -> dict[str, list[StudyRun]]:
