@@ -23,9 +23,12 @@ from .params import PlantParams, plant_coefficients
 
 __all__ = ["Equilibrium", "equilibrium", "plant_jacobian", "plant_rhs"]
 
-# LLVM fast-math without "nnan"/"ninf": reassociation and contraction speed the RK4
-# loop up by a third, while NaN/inf tests (divergence detection) keep their meaning.
-_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
+# No LLVM fast-math: with it (contraction into FMA, reassociation, approximate
+# functions) the compiled loop was a third faster, but its last bits depended on the
+# CPU it was compiled for (AVX-512 or not), so a report rebuilt on another machine
+# differed from the committed one. Plain IEEE arithmetic gives the same bits on every
+# x86-64 CPU (checked by building for the generic, Haswell and host targets).
+_FASTMATH = False
 
 # Index of each coefficient in the packed array of `plant_coefficients`.
 A1, A2, A4, A5, A6, A7, A8, J, PS, UMAX = range(10)

@@ -132,10 +132,11 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
                 rows[rel] = {
                     "scenario": r.scenario.name, "controller": r.controller.name,
                     "seed": r.scenario.seed, "samples": len(r), "status": r.status,
-                    "data_sha256_26bit": r.data_hash(26)[:16],
+                    "data_sha256": r.data_hash()[:16],
                 }
         return {"runs": rows, "libraries": _library_versions(),
-                "hash": "SHA-256 of the channels rounded to 26 mantissa bits (first 16 hex)"}
+                "hash": ("SHA-256 of the channels' float64 bytes, names sorted (first 16 hex "
+                         "digits)")}
 
     def estimation() -> dict[str, Any]:
         # Offline KF / EKF / UKF on the runs' measurements; traces written beside each run

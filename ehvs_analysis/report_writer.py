@@ -539,7 +539,7 @@ def _repro_section(data: dict[str, Any]) -> str:
     prov = data["provenance"]
     libs = _table(["library", "version"], sorted(prov["libraries"].items()))
     rows = [[f"`{rel}`", r["scenario"], r["controller"], r["seed"], r["samples"], r["status"],
-             f"`{r['data_sha256_26bit']}`"] for rel, r in sorted(prov["runs"].items())]
+             f"`{r['data_sha256']}`"] for rel, r in sorted(prov["runs"].items())]
     return "\n".join([
         "## Reproducibility",
         "",
@@ -547,8 +547,10 @@ def _repro_section(data: dict[str, Any]) -> str:
         "simulates into `runs/`, analyzes into `reports/data/`, writes this page). Two builds "
         "on the same code give byte-identical `reports/README.md` and `reports/data/`. Numbers "
         "in `reports/data/` are rounded to 4 significant digits. Each run's hash is the "
-        f"{prov['hash']}; compare a rebuild's `runs/` against it with "
-        "`ehvs runs runs/` / `load_run(path).data_hash(26)`.",
+        f"{prov['hash']}, the same as the `data_sha256` in each file's metadata: compare a "
+        "rebuild's `runs/` against it with `load_run(path).data_hash()`. The compiled loop "
+        "uses plain IEEE arithmetic (no fast-math), so any x86-64 CPU rebuilds the same bits; "
+        "on another architecture, `data_hash(26)` rounds each value to 26 mantissa bits first.",
         "",
         libs,
         "",

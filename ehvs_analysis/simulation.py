@@ -36,15 +36,12 @@ from .controllers import (
 )
 from .errors import ParameterError
 from .params import PlantParams, plant_coefficients
-from .plant import _rhs_tuple
+from .plant import _FASTMATH, _rhs_tuple
 from .run import CHANNELS, Run, RunConfig, SimSettings
 from .scenarios import Scenario, resolve_scenario
 
 __all__ = ["simulate"]
 
-# LLVM fast-math without "nnan"/"ninf": reassociation and contraction speed the RK4
-# loop up by a third, while NaN/inf tests (divergence detection) keep their meaning.
-_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 _NAMES = tuple(CHANNELS)
 _ROW = {name: i for i, name in enumerate(_NAMES)}

@@ -189,6 +189,29 @@ def test_deterministic(paper_runs):
         ("torque-step", "adaptive-dsc")].data_hash()
 
 
+_HASH_SCRIPT = """
+from ehvs_analysis import simulate
+for c in ("pid", "dsc", "adaptive-dsc", "kf-dsc"):
+    print(c, simulate("torque-step", c).data_hash())
+"""
+
+
+@pytest.mark.slow
+def test_bits_do_not_depend_on_the_cpu_target(paper_runs, tmp_path):
+    """The committed report is rebuilt on other machines: the compiled loop must give the
+    same bits whatever CPU numba compiles it for (no fast-math: FMA contraction and
+    reassociation made AVX-512 and generic x86-64 builds differ in the last bits)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", _HASH_SCRIPT], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    generic = dict(zip(out[::2], out[1::2], strict=True))
+    host = {c: simulate("torque-step", c).data_hash() for c in generic}
+    assert generic == host
+
 def test_bad_names_raise():
     with pytest.raises(ParameterError, match="allowed: constant"):
         simulate("nope", "dsc")
