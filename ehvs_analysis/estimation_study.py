@@ -146,7 +146,9 @@ def _comparison_dict(cmp: EstimationComparison) -> dict[str, Any]:
     """Per estimator: rate, per-segment scores keyed by segment start, NEES means.
 
     Torques to 1e-6 N m, times to 1e-6 s (the run's grid is 1e-4 s), NEES and NIS
-    to 1e-3 and 3 significant digits.
+    to 1e-3 and 3 significant digits; the NEES mean's 95 % band to 1e-2 (it rests on an
+    estimated effective sample size, whose FFT autocorrelation differs in the last bits
+    between CPUs).
     """
     out: dict[str, Any] = {}
     for e in cmp.estimators:
@@ -159,8 +161,8 @@ def _comparison_dict(cmp: EstimationComparison) -> dict[str, Any]:
                 "settle_time_s": _quantized(s.settle_time_s, 6),
                 "steady_std_nm": _quantized(s.steady_std_nm, 6),
             }
-        nees = {k: {"mean": _quantized(v.mean, 3, 3), "lower_95": _quantized(v.lower_95, 3, 3),
-                    "upper_95": _quantized(v.upper_95, 3, 3), "dof": v.dof,
+        nees = {k: {"mean": _quantized(v.mean, 3, 3), "lower_95": _quantized(v.lower_95, 2, 2),
+                    "upper_95": _quantized(v.upper_95, 2, 2), "dof": v.dof,
                     "fraction_below_95": _quantized(v.fraction_below_95, 3, 3),
                     "verdict": v.verdict}
                 for k, v in e.nees.items()}

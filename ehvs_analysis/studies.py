@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,29 +61,41 @@ class StudyRun:
         return Path(runs_dir) / self.relpath
 
 
-def rounded(obj: Any, sig: int = 4) -> Any:
+ERROR_RESOLUTION = 1e-9
+"""Smallest error written to the report's data: speed errors (rad/s, %), torque drifts and
+spreads below it are round-off (RK4 agrees with Radau to about 5e-11 rad/s; float64 at
+40 rad/s resolves 7e-15 rad/s) and are written as 0, identically on every machine."""
+
+_ERROR_KEY = re.compile(r"error|drift|late_std|tv_steady")
+
+
+def rounded(obj: Any, sig: int = 4, *, floor: float = 0.0) -> Any:
     """Round every float in a JSON-ready structure to ``sig`` significant digits.
 
     So that another machine's last-bit differences do not change the report's text.
-    NaN and inf become None.
+    NaN and inf become None. Under a key naming an error (``*error*``, ``*drift*``,
+    ``*late_std*``, ``*tv_steady*``), values below `ERROR_RESOLUTION` in magnitude
+    become 0.0 (``floor`` carries that down the tree).
     """
     if isinstance(obj, dict):
-        return {str(k): rounded(v, sig) for k, v in obj.items()}
+        return {str(k): rounded(v, sig, floor=ERROR_RESOLUTION
+                                if _ERROR_KEY.search(str(k)) else floor)
+                for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [rounded(v, sig) for v in obj]
+        return [rounded(v, sig, floor=floor) for v in obj]
     if isinstance(obj, bool | int | str) or obj is None:
         return obj
     if isinstance(obj, float | np.floating):
         x = float(obj)
         if not math.isfinite(x):
             return None
-        if x == 0.0:
+        if abs(x) < floor or x == 0.0:
             return 0.0
         return float(f"{x:.{sig}g}")
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.ndarray):
-        return rounded(obj.tolist(), sig)
+        return rounded(obj.tolist(), sig, floor=floor)
     raise TypeError(f"cannot round {type(obj).__name__}")
 
 

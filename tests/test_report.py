@@ -16,6 +16,18 @@ def test_rounded_is_deterministic_and_json_safe():
     json.dumps(rounded(data), allow_nan=False)
 
 
+
+def test_rounded_writes_round_off_errors_as_zero():
+    # Errors below the integrator's resolution are 0 on every machine; other tiny
+    # numbers (a Lyapunov share, a Nyquist point) keep their value.
+    data = {"steady_state_error_rad_s": -1.42e-13, "final_error_pct": {"dsc": 3e-14, "pid": 0.3},
+            "torque_hat_late_drift_nm_s": 5e-17, "v_share_x3": 1.2e-27,
+            "metrics": {"omega_rms_error_steady_rad_s": [2e-10, 2e-9]}}
+    assert rounded(data) == {"steady_state_error_rad_s": 0.0,
+                             "final_error_pct": {"dsc": 0.0, "pid": 0.3},
+                             "torque_hat_late_drift_nm_s": 0.0, "v_share_x3": 1.2e-27,
+                             "metrics": {"omega_rms_error_steady_rad_s": [0.0, 2e-9]}}
+
 @pytest.mark.slow
 def test_pipeline_rebuilds_byte_identical(tmp_path):
     runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
