@@ -190,7 +190,12 @@ def compute_metrics(run: Run) -> RunMetrics:
 
 
 def _fmt(v: float, spec: str) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+    # A leading space keeps columns apart however wide a number gets; beyond 1e5 the
+    # fixed-point spec gives way to 4 significant digits.
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    precision = "." + spec.split(".")[1]  # "9.4f" -> ".4f"; the caller right-aligns
+    return " " + format(v, ".4g" if abs(v) >= 1e5 else precision)
 
 
 def format_metrics_table(metrics: list[RunMetrics]) -> str:

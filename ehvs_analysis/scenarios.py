@@ -42,7 +42,14 @@ def parse_steps(text: str, field: str = "steps") -> Steps:
     return tuple(steps)
 
 
-def _check_steps(name: str, steps: Any, duration: float) -> Steps:
+OMEGA_LIMIT_RAD_S = 1e4
+"""Largest speed magnitude (rad/s) a reference may ask for; beyond it a run is declared
+diverged (the plant equations have no physical meaning there)."""
+TORQUE_LIMIT_NM = 1e4
+"""Largest torque magnitude (N m) of a profile; the motor's own D P_s is 7.5 N m."""
+
+
+def _check_steps(name: str, steps: Any, duration: float, limit: float, unit: str) -> Steps:
     if isinstance(steps, str):
         steps = parse_steps(steps, name)
     try:
@@ -64,6 +71,11 @@ def _check_steps(name: str, steps: Any, duration: float) -> Steps:
             raise ParameterError(
                 f"scenario.{name} step ({t:g}, {v:g}) is not finite or after duration_s = "
                 f"{duration:g}; allowed: finite values at times in [0, duration_s]"
+            )
+        if abs(v) > limit:
+            raise ParameterError(
+                f"scenario.{name} step ({t:g}, {v:g}) is out of range; allowed: values within "
+                f"+-{limit:g} {unit}"
             )
     return out
 
@@ -109,8 +121,10 @@ class Scenario:
         check_range("scenario", "duration_s", self.duration_s, 0.0, 3600.0)
         set_ = object.__setattr__
         set_(self, "duration_s", float(self.duration_s))
-        set_(self, "reference_steps", _check_steps("reference_steps", self.reference_steps, self.duration_s))
-        set_(self, "torque_steps", _check_steps("torque_steps", self.torque_steps, self.duration_s))
+        set_(self, "reference_steps", _check_steps(
+            "reference_steps", self.reference_steps, self.duration_s, OMEGA_LIMIT_RAD_S, "rad/s"))
+        set_(self, "torque_steps", _check_steps(
+            "torque_steps", self.torque_steps, self.duration_s, TORQUE_LIMIT_NM, "N m"))
         init = self.initial_state
         if isinstance(init, str):
             init = init.split(",")

@@ -38,7 +38,7 @@ from .errors import ParameterError
 from .params import PlantParams, plant_coefficients
 from .plant import _FASTMATH, _rhs_tuple
 from .run import CHANNELS, Run, RunConfig, SimSettings
-from .scenarios import Scenario, resolve_scenario
+from .scenarios import OMEGA_LIMIT_RAD_S, Scenario, resolve_scenario
 
 __all__ = ["simulate"]
 
@@ -50,7 +50,6 @@ _ROW = {name: i for i, name in enumerate(_NAMES)}
 
 # Plausibility bounds: beyond these the run is declared diverged (and the plant
 # equations have no physical meaning anyway).
-OMEGA_LIMIT_RAD_S = 1e4
 PRESSURE_LIMIT_FACTOR = 10.0
 
 

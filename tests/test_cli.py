@@ -42,6 +42,8 @@ def test_simulate_table_and_set(capsys, tmp_path, monkeypatch):
         (["simulate", "constant", "--set", "bogus"], "SECTION.FIELD=VALUE"),
         (["simulate", "constant", "--controller", "pid", "--set", "dsc.k1_rad_s2=1"], "no 'dsc'"),
         (["simulate", "constant", "--set", "scenario.reference_steps=1:40"], "start at time 0"),
+        (["simulate", "constant", "--set", "scenario.reference_steps=0:1e9"], "+-10000 rad/s"),
+        (["simulate", "constant", "--set", "scenario.torque_steps=0:-1e5"], "+-10000 N m"),
         (["simulate", "constant", "--set", "dsc.switching=relay"], "allowed: sign, sat, tanh"),
         (["simulate", "constant", "--set", "sim.sample_time_s=0.01",
           "--set", "sim.max_substep_s=0.01", "--controller", "dsc"], "t = "),
