@@ -518,6 +518,7 @@ def spawn_viewer(*, host: str = DEFAULT_HOST, port: int = DEFAULT_GRPC_PORT,
     RerunProcess
         ``_popen`` is None when an existing viewer was reused.
     """
+    _check_host(host)
     _check_port("port", port)
     url = _grpc_url(host, port)
     if _accepts(host, port):
@@ -555,6 +556,7 @@ def start_server(*, host: str = DEFAULT_HOST, port: int = DEFAULT_GRPC_PORT,
     timeout_s : float
         How long to wait for both ports to listen (s).
     """
+    _check_host(host)
     _check_port("port", port)
     _check_port("web_port", web_port)
     if port == web_port:
@@ -652,6 +654,16 @@ def _check_save_path(path: Path) -> None:
         raise EhvsError(f"Rerun recording {str(path)!r} must end in .rrd")
     if not path.parent.is_dir():
         raise EhvsError(f"cannot save {str(path)!r}: directory {str(path.parent)!r} does not exist")
+
+
+def _check_host(host: str) -> None:
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise EhvsError(f"host = {host!r} is not an IP address; allowed: an address of this "
+                        "machine, e.g. 127.0.0.1 (the default) or 0.0.0.0 (all interfaces)") from None
 
 
 def _check_port(name: str, port: int) -> None:
@@ -889,6 +901,7 @@ def replay(
     """
     if spawn and serve:
         raise EhvsError("--spawn and --serve both start a viewer; give one of them")
+    _check_host(host)
     _check_port("port", port)
     _check_port("web_port", web_port)
     if save is None and not spawn and not serve and paths:

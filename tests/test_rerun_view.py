@@ -289,6 +289,12 @@ def test_viewer_and_server_are_told_to_bind_localhost_by_default():
     assert rv._server_args("127.0.0.1", 9876, 9090)[1:3] == ["--bind", "127.0.0.1"]
 
 
+@pytest.mark.parametrize("fn", [rv.spawn_viewer, rv.start_server])
+def test_a_host_that_is_not_an_ip_address_is_refused_before_starting(fn):
+    with pytest.raises(EhvsError, match="is not an IP address; allowed: .*127.0.0.1"):
+        fn(host="999.1.1.1", port=free_port())
+
+
 @pytest.mark.slow
 def test_server_listens_on_localhost_only_and_stops():
     port, web_port = free_port(), free_port()
