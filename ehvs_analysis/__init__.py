@@ -5,6 +5,7 @@ controllers (``Dsc``, ``AdaptiveDsc``, ``Pid``, ``KfDsc``), simulation
 (``simulate`` -> ``Run``) and metrics (``compute_metrics``).
 """
 
+from . import _jit  # noqa: F401  - first: numba's cache stamped with all compiled sources
 from .controllers import (
     CONTROLLERS,
     AdaptationGains,

@@ -291,7 +291,7 @@ def test_viewer_and_server_are_told_to_bind_localhost_by_default():
 
 @pytest.mark.parametrize("fn", [rv.spawn_viewer, rv.start_server])
 def test_a_host_that_is_not_an_ip_address_is_refused_before_starting(fn):
-    with pytest.raises(EhvsError, match="is not an IP address; allowed: .*127.0.0.1"):
+    with pytest.raises(EhvsError, match=r"is not an IP address; allowed: .*127\.0\.0\.1"):
         fn(host="999.1.1.1", port=free_port())
 
 

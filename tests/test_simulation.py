@@ -221,3 +221,49 @@ def test_bad_names_raise():
         DscGains(switching="relay")
     with pytest.raises(ParameterError, match="start at time 0"):
         dataclasses.replace(SCENARIOS["constant"], reference_steps=((0.5, 40.0),))
+
+
+def test_compiled_functions_are_stamped_with_every_source_they_depend_on():
+    """numba checks a cache only against the function's own file; the package stamps
+    every compiled function with one digest of all `JIT_SOURCES` instead."""
+    import pathlib
+
+    from ehvs_analysis import _jit, controllers, estimation, plant, simulation
+
+    pkg = pathlib.Path(_jit.__file__).parent
+    jitted = {p.name for p in pkg.glob("*.py") if "cache=True" in p.read_text()}
+    assert jitted <= set(_jit.JIT_SOURCES)
+    for fn in (simulation._loop, controllers._controller_step, controllers._controller_update,
+               plant._rhs, estimation._step_map, estimation._step_map_jacobian):
+        assert fn._cache._impl.locator.get_source_stamp() == _jit.sources_digest()
+
+
+@pytest.mark.slow
+def test_editing_a_dependency_recompiles_the_loop(tmp_path):
+    """An edit of controllers.py alone (as an upgrade brings) must not leave a stale
+    simulation loop in the cache: the loop's index is rewritten on the next run."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    import ehvs_analysis
+
+    src = tmp_path / "ehvs_analysis"
+    shutil.copytree(os.path.dirname(ehvs_analysis.__file__), src,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["PYTHONPATH"] = str(tmp_path)
+    script = "from ehvs_analysis import simulate; print(simulate('constant', 'dsc').data_hash())"
+
+    def run() -> str:
+        return subprocess.run([sys.executable, "-c", script], env=env, cwd=tmp_path, check=True,
+                              capture_output=True, text=True).stdout.strip()
+
+    first = run()
+    (index,) = (src / "__pycache__").glob("simulation._loop-*.nbi")
+    before = index.read_bytes()
+    with open(src / "controllers.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert run() == first
+    assert index.read_bytes() != before  # re-stamped, i.e. compiled afresh
