@@ -101,7 +101,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -120,7 +120,7 @@ from scipy.stats import chi2
 from .errors import EhvsError, ParameterError, RunFileError
 from .params import PlantParams, check_range, plant_coefficients
 from .plant import _rhs
-from .run import Run
+from .run import ChannelAccess, Run
 
 __all__ = [
     "FILTERS",
@@ -557,7 +557,7 @@ def _step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no co
 
 
 @dataclass(eq=False)
-class TorqueEstimate:
+class TorqueEstimate(ChannelAccess):
     """An estimator's output on a run: channels at the filter rate.
 
     Attributes
@@ -596,20 +596,6 @@ class TorqueEstimate:
     noise: FilterNoiseModel | None = None
     run_name: str = ""
 
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.channels[name]
-        except KeyError:
-            raise KeyError(f"no channel {name!r}; allowed: {', '.join(self.channels)}") from None
-
-    def __contains__(self, name: object) -> bool:
-        return name in self.channels
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.channels)
-
-    def __len__(self) -> int:
-        return len(self.channels["t_s"])
 
 
 def _check_run(run: Run, names: tuple[str, ...]) -> None:

@@ -115,8 +115,30 @@ class RunConfig:
             raise ParameterError(f"run configuration is incomplete or malformed: {exc}") from None
 
 
+class ChannelAccess:
+    """``obj["omega_rad_s"]``, ``in``, iteration over names and ``len`` (samples) for
+    classes holding a ``channels`` dict of equal-length arrays with ``t_s`` among them."""
+
+    channels: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.channels[name]
+        except KeyError:
+            raise KeyError(f"no channel {name!r}; allowed: {', '.join(self.channels)}") from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.channels
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.channels)
+
+    def __len__(self) -> int:
+        return len(self.channels["t_s"])
+
+
 @dataclass(eq=False)
-class Run:
+class Run(ChannelAccess):
     """Channels of one simulation, with its configuration and outcome.
 
     Attributes
@@ -143,23 +165,6 @@ class Run:
     failure: str = ""
     counters: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, Any] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.channels[name]
-        except KeyError:
-            raise KeyError(
-                f"no channel {name!r}; allowed: {', '.join(self.channels)}"
-            ) from None
-
-    def __contains__(self, name: object) -> bool:
-        return name in self.channels
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.channels)
-
-    def __len__(self) -> int:
-        return len(self.channels["t_s"])
 
     @property
     def scenario(self) -> Scenario:
