@@ -63,8 +63,9 @@ class StudyRun:
 
 ERROR_RESOLUTION = 1e-9
 """Smallest error written to the report's data: speed errors (rad/s, %), torque drifts and
-spreads below it are round-off (RK4 agrees with Radau to about 5e-11 rad/s; float64 at
-40 rad/s resolves 7e-15 rad/s) and are written as 0, identically on every machine."""
+spreads below it are round-off, below what the integration resolves (RK4 and Radau agree
+to 4e-11 to 2e-7 rad/s; float64 at 40 rad/s resolves 7e-15 rad/s), and are written as 0,
+identically on every machine."""
 
 _ERROR_KEY = re.compile(r"error|drift|late_std|tv_steady")
 

@@ -40,10 +40,13 @@ def paper_runs():
      ("torque-step", "pid")],
 )
 def test_rk4_matches_radau_on_paper_cases(paper_runs, scenario, controller):
-    # Issue 2: max speed error <= 1e-3 rad/s at the default step (10 us RK4, 10 kHz).
+    # Issue 2 asks <= 1e-3 rad/s at the default step (10 us RK4, 10 kHz). Measured:
+    # 8e-8 (adaptive-dsc), 1.9e-7 (dsc, reference-change), 4e-11 (pid): the DSC loop's
+    # steep layers amplify the integrators' differences. 1e-6 keeps a 5x margin over the
+    # worst case and still fails for a plant coefficient off by 1e-5 relative.
     run = paper_runs[(scenario, controller)]
     omega_ref = reference_run(run)
-    assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-3
+    assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-6
 
 
 def test_rk4_matches_radau_short_window(paper_runs):
@@ -51,6 +54,19 @@ def test_rk4_matches_radau_short_window(paper_runs):
     run = paper_runs[("constant", "dsc")]
     omega_ref = reference_run(run, until_s=0.15)
     assert np.max(np.abs(omega_ref - run["omega_rad_s"][: len(omega_ref)])) <= 1e-6
+
+
+def test_rk4_matches_radau_across_steps():
+    # Fast, with a reference step and a torque step inside the window, so that the
+    # loop's step timing (which sample a change takes effect in) is checked too: the
+    # reference loop evaluates the profiles itself. A step one sample late is 0.02 rad/s.
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.12,
+                             reference_steps=((0.0, 40.0), (0.08, 45.0)),
+                             torque_steps=((0.0, -0.7), (0.05, -1.4)))
+    for c in ("adaptive-dsc", "pid"):
+        run = simulate(sc, c)
+        omega_ref = reference_run(run)
+        assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-6
 
 
 def test_channels_are_float64_at_controller_rate(paper_runs):
@@ -72,11 +88,12 @@ def test_every_controller_tracks_every_case(paper_runs, scenario, controller):
     m = compute_metrics(run)
     assert run.status == "ok"
     assert m.final_error_pct < 0.5
+    assert run.counters["saturated_samples"] == 0
 
 
 def test_dsc_keeps_boundary_layer_error_after_unknown_torque_step(paper_runs):
     # Inside the layer the speed loop is k1/phi_1 x1 = dT/J: the error is phi_1 dT / (J k1).
-    for phi in (0.3, 2.0):  # default and MODEL.md's prototype (1.03 rad/s)
+    for phi in (0.6, 2.0):  # the default and MODEL.md's prototype width
         g = DscGains(phi_1_rad_s=phi)
         run = simulate("torque-step", Dsc(dsc=g))
         seg = compute_metrics(run).segments[-1]
@@ -95,8 +112,11 @@ def test_adaptive_law_learns_torque_and_removes_error(paper_runs):
 def test_adaptive_no_worse_than_dsc_on_constant(paper_runs):
     m_a = compute_metrics(paper_runs[("constant", "adaptive-dsc")]).segments[0]
     m_d = compute_metrics(paper_runs[("constant", "dsc")]).segments[0]
-    assert m_a.overshoot_pct <= m_d.overshoot_pct + 0.5
-    assert m_a.settling_time_s <= m_d.settling_time_s * 1.05
+    # The gate holds That at its initial value while |x1| >= 1 rad/s, i.e. for nearly all
+    # of the start-up; what it adapts in the last 1 rad/s moves the response by little:
+    # measured 2.148 against 2.126 % overshoot and 0.0563 against 0.0562 s.
+    assert m_a.overshoot_pct == pytest.approx(m_d.overshoot_pct, abs=0.05)
+    assert m_a.settling_time_s == pytest.approx(m_d.settling_time_s, abs=2e-4)
 
 
 def test_ungated_paper_law_winds_up_at_start():
