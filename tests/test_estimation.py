@@ -92,25 +92,29 @@ def _steady(est, run, t0, t1):
 # --- the filters' construction, against independent numbers ---------------------------------
 
 
-def test_reduced_kf_covariance_converges_to_the_riccati_solution():
+@pytest.mark.parametrize("samples_per_step", [1, 5])
+def test_reduced_kf_covariance_converges_to_the_riccati_solution(samples_per_step):
     # Independent route: ZOH by scipy.signal, Q by quadrature of e^(Fs) Qc e^(F's), DARE.
+    # At D samples per filter step the pressure input is the mean of D measurements,
+    # whose noise variance is sigma_p^2 / D.
+    d = samples_per_step
     params = PlantParams()
     a1 = params.viscous_damping_nm_s_rad / params.inertia_kg_m2
     a2 = params.displacement_m3_rad / params.inertia_kg_m2
     jj = params.inertia_kg_m2
-    h, sw, sp = 1e-4, 0.05, 2e4
+    h, sw, sp = 1e-4 * d, 0.05, 2e4
     noise = FilterNoiseModel(omega_meas_std_rad_s=sw, pressure_meas_std_pa=sp)
     fc = np.array([[-a1, 1.0 / jj], [0.0, 0.0]])
     phi, gam, *_ = cont2discrete((fc, np.array([[a2], [0.0]]), np.eye(2), np.zeros((2, 1))), h)
     qc = np.diag([noise.omega_model_std_rad_s_sqrt_s**2, noise.torque_walk_std_nm_sqrt_s**2])
     q = quad_vec(lambda s: scipy.linalg.expm(fc * s) @ qc @ scipy.linalg.expm(fc * s).T, 0, h,
                  epsabs=1e-30, epsrel=1e-12)[0]
-    q += gam @ gam.T * sp**2
+    q += gam @ gam.T * sp**2 / d
     hm, r = np.array([[1.0, 0.0]]), np.array([[sw**2]])
     prior = scipy.linalg.solve_discrete_are(phi.T, hm.T, q, r)
     post = prior - prior @ hm.T @ np.linalg.inv(hm @ prior @ hm.T + r) @ hm @ prior
 
-    kf = TorqueKalmanFilter(params, noise, h, 1, 40.0)
+    kf = TorqueKalmanFilter(params, noise, h, d, 40.0)
     assert_allclose(kf.kf.F, phi, rtol=1e-12)
     assert_allclose(kf.kf.B, gam, rtol=1e-9)
     for _ in range(5000):  # the covariance does not depend on the data

@@ -57,3 +57,77 @@ def test_pipeline_rebuilds_byte_identical(tmp_path):
     write_stage(runs, data, out)
     assert (out / "README.md").read_text() == text
     assert {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")} == figs
+
+
+def _committed_data() -> dict:
+    from pathlib import Path
+
+    d = Path(__file__).parents[1] / "reports" / "data"
+    return {name: json.loads((d / f"{name}.json").read_text())
+            for name in ("metrics", "torque_learning", "lyapunov")}
+
+
+def _verdicts(data: dict) -> list[str]:
+    return [c["verdict"] for c in claims_study(data)["claims"]]
+
+
+def test_each_claim_rule_flips_at_its_threshold():
+    """Fast, no simulation: the committed data with one number moved across a rule's
+    threshold changes that claim's verdict, and only that one."""
+    import copy
+
+    base = _committed_data()
+    v0 = _verdicts(base)
+    assert v0 == ["holds", "depends on tuning", "holds", "holds", "holds", "holds",
+                  "does not hold"]
+
+    def moved(edit) -> list[str]:
+        data = copy.deepcopy(base)
+        edit(data)
+        return _verdicts(data)
+
+    m = "metrics"
+
+    def seg(data, run, kind, i=0):
+        return [s for s in data[m][run]["segments"] if s["kind"] == kind][i]
+
+    def track(pct):
+        return lambda d: d[m]["constant/pid.mcap"].update(final_error_pct=pct)
+
+    assert moved(track(0.49))[0] == "holds"
+    assert moved(track(0.51))[0] == "does not hold"
+
+    def slower_pid_rise(d):  # PI rising slower than DSC everywhere: DSC faster holds
+        for case in ("constant", "reference-change"):
+            for s in d[m][f"{case}/pid.mcap"]["segments"]:
+                if s["kind"] == "reference":
+                    s["rise_time_s"] = 1.0
+    assert moved(slower_pid_rise)[1] == "holds"
+
+    def os_third(factor):
+        return lambda d: seg(d, "constant/dsc.mcap", "reference").update(
+            overshoot_pct=factor * seg(d, "constant/pid.mcap", "reference")["overshoot_pct"])
+    assert moved(os_third(0.33))[2] == "holds"
+    assert moved(os_third(0.34))[2] == "depends on tuning"
+
+    def recovery(t):
+        return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(recovery_time_s=t)
+    assert moved(recovery(0.5))[3] == "holds"
+    assert moved(recovery(0.51))[3] == "does not hold"
+
+    def peak(x):
+        return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(peak_deviation_rad_s=x)
+    adaptive_peak = seg(base, "torque-step/adaptive-dsc.mcap", "torque")["peak_deviation_rad_s"]
+    assert moved(peak(adaptive_peak * 0.99))[4] == "does not hold"
+
+    def learned(x):
+        return lambda d: d["torque_learning"]["adaptive-dsc"].update(final_torque_hat_nm=x)
+    assert moved(learned(-1.387))[5] == "holds"
+    assert moved(learned(-1.385))[5] == "does not hold"
+
+    def no_growth(d):
+        for r in d["lyapunov"]["rows"]:
+            r["dv_dt_positive_fraction"] = 0.0
+    assert moved(no_growth)[6] == "holds"
+    # Each edit above changed one verdict only: spot-check one.
+    assert [a == b for a, b in zip(moved(track(0.51)), v0, strict=True)].count(False) == 1

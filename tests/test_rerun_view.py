@@ -357,7 +357,18 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
         with rv.LiveView([rv.run_prefix(r) for r in runs], connect=url) as live:
             for r in runs:
                 live.send(r)
-        time.sleep(0.5)  # let the receiver write what it got before it is stopped
+        # Let the receiver write what it got before it is stopped: poll the file until
+        # the last run's last series is complete (a loaded CI runner may be slow).
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            try:
+                got, _ = read_recording(received, streamed=True)
+            except Exception:  # a file still being written may not parse yet
+                got = {}
+            area = got.get("/torque-step/kf-dsc/valve/area")
+            if area is not None and area[1].size == len(runs[1]):
+                break
+            time.sleep(0.2)
     finally:
         receiver.stop()
     series, _ = read_recording(received, streamed=True)
