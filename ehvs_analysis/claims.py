@@ -139,6 +139,7 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     # 7. Lyapunov: dV/dt <= 0 everywhere (eq 36).
     rows = [r for r in data["lyapunov"]["rows"] if r["controller"] in ("dsc", "adaptive-dsc")]
     fr = {f"{r['scenario']}/{r['controller']}": r["dv_dt_positive_fraction"] for r in rows}
+    scaled = [100 * _num(r.get("dv_dt_positive_fraction_scaled")) for r in rows]
     claims.append({
         "claim": "dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
                  "(eqs 35-36), so the system is stable.",
@@ -147,6 +148,9 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "verdict": "holds" if all(_num(v) == 0.0 for v in fr.values()) else "does not hold",
         "numbers": {"dv_dt_positive_fraction": fr},
         "note": "The runs still converge: the proper result is uniform ultimate boundedness "
-                "for small filter constants (Swaroop et al. 2000), not V decreasing everywhere.",
+                "for small filter constants (Swaroop et al. 2000), not V decreasing everywhere. "
+                "In SI units x2 (Pa) carries all of V; with each error in units of its "
+                f"boundary layer V still grows in {min(scaled):.2g} to {max(scaled):.2g} % of "
+                "the samples, so the verdict does not rest on the units.",
     })
     return {"claims": claims}

@@ -362,6 +362,7 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
                      _fmt(None if r["dv_dt_positive_fraction_steady"] is None
                           else 100 * r["dv_dt_positive_fraction_steady"]),
                      _fmt(r["v_share_x2"]),
+                     _fmt(100 * r["dv_dt_positive_fraction_scaled"]),
                      "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s"])
     return "\n".join([
         "## Lyapunov check",
@@ -369,13 +370,16 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
         "V = (x1^2 + x2^2 + x3^2)/2 along each DSC-family run (SI units, as the paper writes "
         "it: x2 in Pa dominates). The paper's eq (36) says dV/dt <= 0 everywhere; the filter "
         "errors alpha_i - alpha_id and the cross terms it drops say otherwise. Samples where the "
-        "sampled V grows (by more than 1e-9 of its peak):",
+        "sampled V grows (by more than 1e-9 of its peak). The last but one column repeats the "
+        "test with each error in units of its boundary layer (x1/phi_1, x2/phi_2, x3/phi_3), "
+        "so that no term is lost to the choice of units:",
         "",
         f"![lyapunov]({fig})",
         "",
         _table(["case", "controller", "dV/dt > 0 (% of samples)",
                 f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
-                "elsewhere (%)", "share of V from x2", "largest growth episode"], rows),
+                "elsewhere (%)", "share of V from x2", "scaled V: dV/dt > 0 (%)",
+                "largest growth episode"], rows),
         "",
     ])
 

@@ -245,8 +245,9 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
 
     The paper claims dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0. The filter
     errors alpha_i - alpha_id and the cross terms it drops make V grow at times; this
-    reports the fraction of samples with dV/dt > 0 (round-off excluded), the share of V
-    carried by each term, and the largest growth episodes.
+    reports the fraction of samples with dV/dt > 0 (round-off excluded), the same for V
+    with each error scaled by its boundary-layer width, the share of V carried by each
+    term, and the largest growth episodes.
     """
     rows = []
     for rel, run in sorted(runs.items()):
@@ -267,6 +268,12 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         )[:3]
         x1, x2, x3 = run["x1"], run["x2"], run["x3"]
         total = np.sum(x1**2) + np.sum(x2**2) + np.sum(x3**2)
+        # The same test on V with each error in units of its boundary layer, so that the
+        # speed and valve errors count as much as the pressure error (in SI, x2 in Pa
+        # carries all of V): the verdict should not rest on the choice of units.
+        g = run.controller.dsc
+        vs = 0.5 * ((x1 / g.phi_1_rad_s) ** 2 + (x2 / g.phi_2_pa) ** 2 + (x3 / g.phi_3_m2) ** 2)
+        pos_scaled = np.diff(vs) > 1e-9 * np.nanmax(vs)
         # Where: growth during the first 0.2 s after a change vs the rest.
         change_times = sorted({s[0] for s in run.scenario.reference_steps}
                               | {s[0] for s in run.scenario.torque_steps})
@@ -278,6 +285,7 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
             "controller": run.controller.name,
             "scenario": run.scenario.name,
             "dv_dt_positive_fraction": float(np.mean(pos)),
+            "dv_dt_positive_fraction_scaled": float(np.mean(pos_scaled)),
             "dv_dt_positive_fraction_transients": float(np.mean(pos[near])) if near.any() else None,
             "dv_dt_positive_fraction_steady": float(np.mean(pos[~near])) if (~near).any() else None,
             "v_share_x1": float(np.sum(x1**2) / total),
