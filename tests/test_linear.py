@@ -435,6 +435,11 @@ def test_cli_margins_and_tune_pid(capsys):
     assert obj["margins"]["phase_margin_deg"] == pytest.approx(60.0, abs=1e-6)
     assert main(["tune-pid", "--crossover", "50"]) == 0
     assert "kp =" in capsys.readouterr().out
+    # A given crossover is met exactly, with the target phase margin there.
+    assert main(["tune-pid", "--crossover", "50", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["margins"]["crossover_rad_s"] == pytest.approx(50.0, rel=1e-9)
+    assert obj["margins"]["phase_margin_deg"] == pytest.approx(60.0, abs=1e-6)
 
 
 @pytest.mark.parametrize(
