@@ -50,6 +50,8 @@ def _write_runs(runs: list, args: argparse.Namespace) -> None:
     """Write each run to ``--out/SCENARIO/CONTROLLER.mcap`` and say where."""
     if args.no_write:
         return
+    if not args.out:
+        raise EhvsError("--out is empty; allowed: a folder (default runs) or --no-write")
     from .runfile import run_path, write_run
 
     for run in runs:
@@ -76,9 +78,23 @@ def _simulate_from_run(args: argparse.Namespace) -> int:
         raise EhvsError("--from-run takes scenario and controller from the file; "
                         "drop SCENARIO and --controller")
     source = load_run(args.from_run)
-    run = simulate(config=apply_overrides(source.config, args.set or []))
+    config = apply_overrides(source.config, args.set or [])
+    if args.set and not args.no_write and args.out:
+        from pathlib import Path
+
+        from .runfile import run_path
+
+        target = run_path(args.out, config.scenario.name, config.controller.name)
+        if Path(target).resolve() == Path(args.from_run).resolve():
+            raise EhvsError(f"--from-run {args.from_run} with --set would overwrite its source; "
+                            "allowed: --out another folder, or --no-write")
+    live = _open_rerun_live(args, config.scenario.name, [config.controller.name])
+    run = simulate(config=config)
+    if live is not None:
+        live.send(run)
     _print_metrics([run], args.json)
     _write_runs([run], args)
+    _close_rerun_live(live, args)
     if run.status != "ok":
         print(f"ehvs: error: {run.name}: {run.failure}", file=sys.stderr)
         return 2
@@ -94,7 +110,7 @@ def _simulate_from_run(args: argparse.Namespace) -> int:
 
 def _open_rerun_live(args: argparse.Namespace, scenario: str, controllers: list[str]):
     """The Rerun stream of ``--rerun/--rerun-save/--rerun-connect``, or None without them."""
-    if not (args.rerun or args.rerun_save or args.rerun_connect):
+    if not (args.rerun or args.rerun_save is not None or args.rerun_connect is not None):
         return None
     from .rerun_view import LiveView, entity_prefix
 
@@ -209,7 +225,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     else:
         print(format_comparison_table(comparison))
     if not args.no_write:
-        path = write_estimates(estimates, estimates_path(args.file), source=str(args.file))
+        path = write_estimates(estimates, estimates_path(args.file), source=str(args.file),
+                               source_sha256=run.data_hash())
         print(f"wrote {path}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
@@ -379,6 +396,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ehvs: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except MemoryError:
+        print("ehvs: error: out of memory; allowed: fewer samples (scenario.duration_s / "
+              "sim.sample_time_s) or a machine with more memory", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -323,6 +323,11 @@ class KalmanGains:
                                                      0.0, 1e9))
 
 
+SECTION_TYPES: dict[str, type] = {"dsc": DscGains, "adaptive": AdaptationGains,
+                                  "pid": PidGains, "kalman": KalmanGains, "model": PlantParams}
+"""The class of each gains section a controller may have."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class Controller:
     """Base of the controllers: a name and the model parameters they were designed on.
@@ -334,6 +339,14 @@ class Controller:
     name: ClassVar[str] = ""
     kind: ClassVar[int] = -1
     model: PlantParams | None = None
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v, cls = getattr(self, f.name), SECTION_TYPES[f.name]
+            if not (isinstance(v, cls) or (v is None and f.name == "model")):
+                extra = " or None (the true plant)" if f.name == "model" else ""
+                raise ParameterError(f"{self.name}.{f.name} is a {type(v).__name__}; "
+                                     f"allowed: a {cls.__name__}{extra}")
 
     def pack(self) -> np.ndarray:
         """Packed parameter vector for the compiled loop."""
@@ -456,13 +469,11 @@ def resolve_controller(controller: str | Controller) -> Controller:
 def controller_from_dict(d: dict[str, Any]) -> Controller:
     """Inverse of `Controller.to_dict`."""
     cls = CONTROLLERS[d["name"]]
-    section_types = {"dsc": DscGains, "adaptive": AdaptationGains, "pid": PidGains,
-                     "kalman": KalmanGains, "model": PlantParams}
     kwargs = {}
     for f in dataclasses.fields(cls):
         v = d.get(f.name)
         if v is not None:
-            kwargs[f.name] = section_types[f.name](**v)
+            kwargs[f.name] = SECTION_TYPES[f.name](**v)
     return cls(**kwargs)
 
 

@@ -599,6 +599,9 @@ class TorqueEstimate(ChannelAccess):
 
 
 def _check_run(run: Run, names: tuple[str, ...]) -> None:
+    if not isinstance(run, Run):
+        raise EstimationInputError(f"run is a {type(run).__name__}; allowed: a Run "
+                                   "(from simulate or load_run)")
     missing = [n for n in names if n not in run]
     if missing:
         raise EstimationInputError(
@@ -1177,7 +1180,7 @@ def estimates_path(run_file: str | os.PathLike[str]) -> Path:
 
 
 def write_estimates(estimates: Mapping[str, TorqueEstimate], path: str | os.PathLike[str], *,
-                    source: str = "") -> Path:
+                    source: str = "", source_sha256: str = "") -> Path:
     """Write estimate traces to an MCAP file of protobuf messages, atomically.
 
     One topic per estimator, ``/estimates/NAME``, message ``ehvs.TorqueEstimate``
@@ -1195,6 +1198,9 @@ def write_estimates(estimates: Mapping[str, TorqueEstimate], path: str | os.Path
         Output file (see `estimates_path`).
     source : str
         The run file the estimates came from (recorded in the metadata).
+    source_sha256 : str
+        That run's ``data_hash()``, so a replay can tell estimates of another
+        version of the run (rewritten since) from its own.
 
     Returns
     -------
@@ -1203,7 +1209,8 @@ def write_estimates(estimates: Mapping[str, TorqueEstimate], path: str | os.Path
     from .runfile import ProtobufMcapWriter
 
     path = Path(path)
-    meta = {"format": "ehvs-estimates/1", "source": str(source)}
+    meta = {"format": "ehvs-estimates/1", "source": str(source),
+            "source_sha256": str(source_sha256)}
     config = {}
     for name, est in estimates.items():
         meta[f"run.{name}"] = est.run_name

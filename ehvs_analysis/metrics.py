@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import ParameterError
 from .run import Run
 
 __all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table"]
@@ -134,6 +135,9 @@ def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: 
 
 def compute_metrics(run: Run) -> RunMetrics:
     """Compute the metrics of a run (see the module docstring for definitions)."""
+    if not isinstance(run, Run):
+        raise ParameterError(f"run is a {type(run).__name__}; allowed: a Run (from simulate "
+                             "or load_run)")
     cfg = run.config
     sc = cfg.scenario
     ts = cfg.settings.sample_time_s

@@ -50,7 +50,7 @@ def parse_override(text: str) -> tuple[str, str, str]:
     return section, name, value.strip()
 
 
-def _convert(cls: type, name: str, value: str) -> Any:
+def _convert(section: str, cls: type, name: str, value: str) -> Any:
     hint = get_type_hints(cls)[name]
     args = set(get_args(hint)) if get_origin(hint) in (Union, types.UnionType) else {hint}
     if type(None) in args and value.lower() in ("none", "null", ""):
@@ -61,12 +61,14 @@ def _convert(cls: type, name: str, value: str) -> Any:
         try:
             return int(value)
         except ValueError:
-            raise ParameterError(f"{name} = {value!r} is not an integer") from None
+            raise ParameterError(f"{section}.{name} = {value!r} is not an integer; allowed: "
+                                 "an integer, e.g. 3") from None
     if float in args:
         try:
             return float(value)
         except ValueError:
-            raise ParameterError(f"{name} = {value!r} is not a number") from None
+            raise ParameterError(f"{section}.{name} = {value!r} is not a number; allowed: "
+                                 "a number, e.g. 2.5e-3") from None
     return value  # tuples (step profiles, initial state) are parsed by the dataclass
 
 
@@ -82,7 +84,7 @@ def apply_overrides(
     changes: dict[str, dict[str, Any]] = {}
     for item in items:
         section, name, value = parse_override(item)
-        changes.setdefault(section, {})[name] = _convert(SECTIONS[section], name, value)
+        changes.setdefault(section, {})[name] = _convert(section, SECTIONS[section], name, value)
     sc, params, st, ctrl = config.scenario, config.params, config.settings, config.controller
     if "scenario" in changes:
         sc = dataclasses.replace(sc, **changes.pop("scenario"))
@@ -102,5 +104,11 @@ def apply_overrides(
         current = getattr(ctrl, section)
         if current is None:  # model=None means "the true plant": start from it
             current = params
-        ctrl = dataclasses.replace(ctrl, **{section: dataclasses.replace(current, **values)})
+        try:
+            new = dataclasses.replace(current, **values)
+        except ParameterError as exc:  # the model is a PlantParams, whose errors say plant.*
+            if section != "model":
+                raise
+            raise ParameterError(str(exc).replace("plant.", "model.", 1)) from None
+        ctrl = dataclasses.replace(ctrl, **{section: new})
     return RunConfig(scenario=sc, controller=ctrl, params=params, settings=st)

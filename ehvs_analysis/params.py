@@ -35,23 +35,45 @@ def check_range(
     The message names the owner, the field, the value and the allowed range, on
     one line.
     """
+    if isinstance(value, bool | str | bytes):  # float() would take True and "1e-3"
+        raise ParameterError(
+            f"{owner}.{name} = {_short(value)} is a {type(value).__name__}; allowed: a number in "
+            f"{_range_text(low, high, low_inclusive, high_inclusive)}"
+        )
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ParameterError(
-            f"{owner}.{name} = {value!r} is not a number; allowed: a number in "
+            f"{owner}.{name} = {_short(value)} is not a number; allowed: a number in "
             f"{_range_text(low, high, low_inclusive, high_inclusive)}"
         ) from None
     ok_low = v >= low if low_inclusive else v > low
     ok_high = v <= high if high_inclusive else v < high
     if math.isnan(v) or not (ok_low and ok_high):
         raise ParameterError(
-            f"{owner}.{name} = {value!r} is out of range; allowed: "
+            f"{owner}.{name} = {_short(value)} is out of range; allowed: "
             f"{_range_text(low, high, low_inclusive, high_inclusive)}"
         )
 
 
+def as_number(name: str, value: Any) -> float:
+    """``float(value)`` for a real number, else `ParameterError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ParameterError(f"{name} = {_short(value)} is a {type(value).__name__}; "
+                             "allowed: a number")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ParameterError(f"{name} = {_short(value)} is too large for a float") from None
+
+
+def _short(value: Any) -> str:
+    r = repr(value)
+    return r if len(r) <= 40 else r[:37] + "..."
+
+
 def _range_text(low: float, high: float, low_inc: bool, high_inc: bool) -> str:
+    low, high = low + 0.0, high + 0.0  # -0.0 prints as 0
     return f"{'[' if low_inc else '('}{low:g}, {high:g}{']' if high_inc else ')'}"
 
 
@@ -149,6 +171,8 @@ def plant_coefficients(params: PlantParams) -> np.ndarray:
         a1 = B/J, a2 = D_m/J, a4 = 2 beta D_m/V_0, a5 = 2 beta C_L/V_0,
         a6 = 2 beta C_d/(V_0 sqrt(rho)), a7 = 1/tau_sv, a8 = K_sv/tau_sv.
     """
+    if not isinstance(params, PlantParams):
+        raise ParameterError(f"params is a {type(params).__name__}; allowed: a PlantParams")
     p = params
     k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3
     return np.array(

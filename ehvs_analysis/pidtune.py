@@ -42,6 +42,7 @@ from scipy.optimize import brentq, minimize_scalar
 from .controllers import PidGains
 from .errors import ParameterError
 from .margins import Margins, _margins, _resolve_grid, default_grid, loop_response
+from .params import check_range
 
 __all__ = ["DERIVATIVE_FILTER_FACTOR", "ZERO_RATIO", "pid_controller", "pid_loop", "tune_pid"]
 
@@ -141,6 +142,8 @@ def tune_pid(
         raise ParameterError(
             f"phase_margin_deg = {phase_margin_deg!r} is out of range; allowed: (0, 90) deg"
         )
+    check_range("tune_pid", "min_gain_margin_db", min_gain_margin_db, 0.0, 60.0,
+                low_inclusive=True)
     _check_plant(plant)
     dt = _dt(plant)
     if crossover_rad_s is not None:

@@ -19,7 +19,8 @@ import numpy as np
 from numba import njit
 
 from .errors import ParameterError
-from .params import PlantParams, plant_coefficients
+from .params import PlantParams, as_number, plant_coefficients
+from .scenarios import OMEGA_LIMIT_RAD_S, TORQUE_LIMIT_NM
 
 __all__ = ["Equilibrium", "equilibrium", "plant_jacobian", "plant_rhs"]
 
@@ -95,7 +96,8 @@ def plant_rhs(
     if x.shape != (3,):
         raise ParameterError(f"state has shape {x.shape}; allowed: (3,) = (omega, p_L, A_sv)")
     out = np.empty(3)
-    _rhs(x[0], x[1], x[2], float(u_v), float(torque_nm), plant_coefficients(params), out)
+    _rhs(x[0], x[1], x[2], as_number("u_v", u_v), as_number("torque_nm", torque_nm),
+         plant_coefficients(params), out)
     return out
 
 
@@ -166,9 +168,13 @@ def equilibrium(
         direction) or the voltage needed exceeds u_max.
     """
     c = plant_coefficients(params)
-    w, tl = float(omega_rad_s), float(torque_nm)
+    w, tl = as_number("omega_rad_s", omega_rad_s), as_number("torque_nm", torque_nm)
     if not (math.isfinite(w) and math.isfinite(tl)):
         raise ParameterError(f"operating point ({w}, {tl}) is not finite; allowed: finite numbers")
+    if abs(w) > OMEGA_LIMIT_RAD_S or abs(tl) > TORQUE_LIMIT_NM:
+        raise ParameterError(f"operating point omega = {w:g} rad/s, T_L = {tl:g} N m; allowed: "
+                             f"|omega| <= {OMEGA_LIMIT_RAD_S:g} rad/s, |T_L| <= "
+                             f"{TORQUE_LIMIT_NM:g} N m")
     p = (c[A1] * w - tl / c[J]) / c[A2]
     q = c[A4] * w + c[A5] * p
     s = float(np.sign(q))

@@ -148,7 +148,8 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
             group = "paper" if rel.startswith("torque-step/") else "noise"
             run = runs_of(group)[rel]
             est = {f: estimate_torque(run, f) for f in ("kf", "ekf", "ukf")}
-            write_estimates(est, estimates_path(runs_dir / rel), source=rel)
+            write_estimates(est, estimates_path(runs_dir / rel), source=rel,
+                            source_sha256=run.data_hash())
             out[rel] = estimation_study._comparison_dict(compare_estimates(run, est))
         return out
 

@@ -603,8 +603,12 @@ class RecordingSinks:
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             _check_save_path(self.path)
-            fd, name = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial",
-                                        dir=self.path.parent)
+            try:
+                fd, name = tempfile.mkstemp(prefix=f".{self.path.name[:100]}.",
+                                            suffix=".partial", dir=self.path.parent)
+            except OSError as exc:
+                raise EhvsError(f"cannot save {str(self.path)!r}: "
+                                f"{exc.strerror or exc}") from None
             os.close(fd)
             self._tmp = Path(name)
             sinks.append(rr.FileSink(str(self._tmp)))
@@ -650,6 +654,8 @@ class RecordingSinks:
 
 
 def _check_save_path(path: Path) -> None:
+    if str(path) in ("", "."):
+        raise EhvsError("Rerun recording path is empty; allowed: a FILE.rrd")
     if path.suffix != ".rrd":
         raise EhvsError(f"Rerun recording {str(path)!r} must end in .rrd")
     if not path.parent.is_dir():
@@ -774,12 +780,14 @@ def _estimates_file(run_file: Path) -> Path:
     return run_file.with_name(f"{run_file.stem}.estimates.mcap")
 
 
-def _read_estimates(path: Path) -> dict[str, dict[str, np.ndarray]]:
+def _read_estimates(path: Path, run_sha256: str | None = None) -> dict[str, dict[str, np.ndarray]]:
     """The torque traces of an estimates file (`ehvs_analysis.estimation.write_estimates`).
 
     Read with the run-file reader rather than ``estimation.load_estimates``: importing
     the estimators (filterpy, scipy) costs 0.8 s, most of a replay's time budget.
     Topics ``/estimates/NAME`` with ``t_s`` and ``torque_hat_nm`` give ``NAME -> fields``.
+    With ``run_sha256``, estimates recorded for other data (the run file was rewritten
+    since) are left out, with a warning: they would overlay another run's estimate.
 
     Raises
     ------
@@ -790,6 +798,13 @@ def _read_estimates(path: Path) -> dict[str, dict[str, np.ndarray]]:
     from .runfile import read_protobuf_mcap
 
     contents = read_protobuf_mcap(path)
+    stored = contents.metadata.get("ehvs.estimates", {}).get("source_sha256")
+    if run_sha256 and stored and stored != run_sha256:
+        import sys
+
+        print(f"ehvs: warning: {path} was computed from other data than its run file (rewritten "
+              "since); not overlaid. Rerun `ehvs estimate` on the run", file=sys.stderr)
+        return {}
     out = {topic.removeprefix("/estimates/"): fields
            for topic, fields in contents.topics.items()
            if topic.startswith("/estimates/") and {"t_s", "torque_hat_nm"} <= set(fields)}
@@ -828,7 +843,9 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
     for f in files:
         run = load_run(f)
         est_file = _estimates_file(f)
-        loaded.append((f, run, _read_estimates(est_file) if est_file.is_file() else {}))
+        est = (_read_estimates(est_file, run.metadata.get("data_sha256"))
+               if est_file.is_file() else {})
+        loaded.append((f, run, est))
     one_scenario = len({r.scenario.name for _, r, _ in loaded}) == 1
     used_prefixes: set[str] = set()
     used_colors: set[Color] = set()
@@ -856,14 +873,18 @@ def default_save_path(paths: Sequence[str | os.PathLike[str]]) -> Path:
     """Where `replay` saves without a sink given: beside the first input.
 
     One run ``DIR/pid.mcap`` gives ``DIR/pid.rrd``; several give
-    ``DIR/pid+dsc+adaptive-dsc.rrd`` (``DIR`` of the first, stems in order).
+    ``DIR/pid+dsc+adaptive-dsc.rrd`` (``DIR`` of the first, stems in order), or
+    ``DIR/FIRST+N-more.rrd`` when the joined stems would make too long a file name.
     """
     stems: list[str] = []
     for raw in paths:
         stem = Path(raw).name.removesuffix(".mcap").removesuffix(".estimates")
         if stem not in stems:
             stems.append(stem)
-    return Path(paths[0]).parent / ("+".join(stems) + ".rrd")
+    name = "+".join(stems)
+    if len(name.encode()) > 200:  # file names stop at 255 bytes: count the runs instead
+        name = f"{stems[0]}+{len(stems) - 1}-more"
+    return Path(paths[0]).parent / (name + ".rrd")
 
 
 def replay(

@@ -79,6 +79,12 @@ class SimSettings:
         return self.sample_time_s / self.substeps
 
 
+MAX_SAMPLES = 10_000_000
+"""Most controller samples a run may have (1000 s at 10 kHz: 1.5 GB of float64 channels)."""
+MAX_SUBSTEPS = 1_000_000_000
+"""Most RK4 steps a run may take (about a minute of compiled loop)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class RunConfig:
     """Everything that determines a run: scenario, controller, plant, numerical settings."""
@@ -87,6 +93,37 @@ class RunConfig:
     controller: Controller
     params: PlantParams = PlantParams()
     settings: SimSettings = SimSettings()
+
+    def __post_init__(self) -> None:
+        for name, cls in (("scenario", Scenario), ("controller", Controller),
+                          ("params", PlantParams), ("settings", SimSettings)):
+            value = getattr(self, name)
+            if not isinstance(value, cls):
+                raise ParameterError(f"RunConfig.{name} is a {type(value).__name__}; allowed: "
+                                     f"a {cls.__name__}")
+        sc, ts = self.scenario, self.settings.sample_time_s
+        steps = sc.duration_s / ts
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 2:
+            raise ParameterError(
+                f"scenario.duration_s = {sc.duration_s:g} s is not a whole number (>= 2) of "
+                f"samples of sim.sample_time_s = {ts:g} s; allowed: a multiple of the sample time")
+        if round(steps) + 1 > MAX_SAMPLES:
+            raise ParameterError(
+                f"scenario.duration_s / sim.sample_time_s = {steps:.3g} samples; allowed: at most "
+                f"{MAX_SAMPLES:.0e} (about {MAX_SAMPLES * 8 * 19 / 1e9:.1f} GB of channels)")
+        if round(steps) * self.settings.substeps > MAX_SUBSTEPS:
+            raise ParameterError(
+                f"{round(steps) * self.settings.substeps:.3g} RK4 steps (sim.max_substep_s = "
+                f"{self.settings.max_substep_s:g} s over {sc.duration_s:g} s); allowed: at most "
+                f"{MAX_SUBSTEPS:.0e}")
+        for name in ("reference_steps", "torque_steps"):
+            for t, _ in getattr(sc, name)[1:]:
+                k = t / ts
+                if abs(k - round(k)) > 1e-6 * max(1.0, k) or t >= sc.duration_s:
+                    raise ParameterError(
+                        f"scenario.{name} time {t:g} s is not a sample time before the end; "
+                        f"allowed: multiples of sim.sample_time_s = {ts:g} s in (0, "
+                        f"duration_s = {sc.duration_s:g} s)")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form; `from_dict` inverts it exactly (floats round-trip through repr)."""

@@ -757,7 +757,27 @@ _NUMERIC_TYPES = {
 }
 
 
+def _as_path(path: Any) -> Path:
+    if not isinstance(path, str | os.PathLike) or "\0" in os.fspath(path):
+        raise RunFileError(f"path {path!r} is not a file path; allowed: a str or os.PathLike "
+                           "naming a file")
+    return Path(path)
+
+
+def _check_regular(path: Path) -> None:
+    """A FIFO or a device would block or never end: only regular files are read."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return  # the read that follows reports it
+    if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+        raise RunFileError(f"{path}: not a regular file; allowed: an MCAP file")
+
+
 def _read_bytes(path: Path) -> bytes:
+    _check_regular(path)
     try:
         return path.read_bytes()
     except FileNotFoundError:
@@ -799,7 +819,7 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
     RunFileError
         File missing, not MCAP, truncated (unless ``recover``), or corrupt.
     """
-    path = Path(path)
+    path = _as_path(path)
     buf = _read_bytes(path)
     if not buf.startswith(_MAGIC):
         raise RunFileError(f"{path}: not an MCAP file (no MCAP magic at its start)")
@@ -807,7 +827,7 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
     if not complete and not recover:
         raise RunFileError(
             f"{path}: truncated MCAP file (no footer/summary: its writer did not finish); "
-            "load_run(path, recover=True) or --recover reads the complete part"
+            "load_run(path, recover=True) or `ehvs metrics --recover` reads the complete part"
         )
     view = memoryview(buf)
     out = McapContents(path=path, complete=complete)
@@ -858,9 +878,10 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
             break
         try:
             on_record(opcode, view[pos + 9:end])
-        except (RunFileError, struct.error, UnicodeDecodeError) as exc:
+        except Exception as exc:  # mcap's parsers raise EndOfFile, struct.error, ValueError...
             if not recover:
-                raise RunFileError(f"{path}: corrupt record at byte {pos}: {exc}") from None
+                raise RunFileError(f"{path}: corrupt MCAP file: record at byte {pos} does not "
+                                   f"decode ({str(exc) or type(exc).__name__})") from None
             break
         pos = end
     if complete and not ended:
@@ -1032,7 +1053,9 @@ def write_run(run: Run, path: str | os.PathLike[str]) -> Path:
     Path
         ``path``.
     """
-    path = Path(path)
+    if not isinstance(run, Run):
+        raise RunFileError(f"run is a {type(run).__name__}; allowed: a Run")
+    path = _as_path(path)
     try:
         with ProtobufMcapWriter(path, package="ehvs") as w:
             w.add_metadata(RUN_METADATA_NAME, run_metadata(run))
@@ -1074,7 +1097,7 @@ def load_run(path: str | os.PathLike[str], recover: bool = False) -> Run:
         File missing, not MCAP, truncated (without ``recover``), or not a run
         file (another schema, missing topics, fields or configuration).
     """
-    path = Path(path)
+    path = _as_path(path)
     contents = read_protobuf_mcap(path, recover=recover)
     missing = [t for t in RUN_TOPICS if t not in contents.topics]
     if missing and not contents.complete and RUN_METADATA_NAME in contents.metadata:
@@ -1124,7 +1147,11 @@ def load_run(path: str | os.PathLike[str], recover: bool = False) -> Run:
         for f in fields:
             channels[f] = np.ascontiguousarray(contents.topics[topic][f][:n])
     channels = {name: channels[name] for name in CHANNELS}
-    counters = {k.removeprefix("counter."): int(v) for k, v in meta.items() if k.startswith("counter.")}
+    try:
+        counters = {k.removeprefix("counter."): int(v) for k, v in meta.items()
+                    if k.startswith("counter.")}
+    except ValueError:
+        raise RunFileError(f"{path}: corrupt metadata: a counter.* entry is not an integer") from None
     run = Run(channels=channels, config=config, status=meta.get("status", "ok"),
               failure=meta.get("failure", ""), counters=counters,
               metadata={**meta, "source_file": str(path)})
@@ -1170,6 +1197,7 @@ def read_run_info(path: str | os.PathLike[str]) -> RunFileInfo:
     path = Path(path)
     nan = math.nan
     try:
+        _check_regular(path)
         size = path.stat().st_size
         with open(path, "rb") as f:
             head = f.read(len(_MAGIC))
@@ -1193,13 +1221,17 @@ def read_run_info(path: str | os.PathLike[str]) -> RunFileInfo:
         duration = (stats.message_end_time - stats.message_start_time) * 1e-9 if stats and samples else 0.0
         return RunFileInfo(path, meta.get("scenario", "?"), meta.get("controller", "?"), duration,
                            int(samples), meta.get("status", "?"), size, failure=meta.get("failure", ""))
-    except (EhvsError, OSError) as exc:
+    except Exception as exc:  # EhvsError, OSError, and mcap's own on a corrupt file
+        error = str(exc) if isinstance(exc, EhvsError | OSError) else (
+            f"corrupt MCAP file ({str(exc)[:80] or type(exc).__name__})")
         return RunFileInfo(path, "?", "?", nan, 0, "invalid",
-                           path.stat().st_size if path.exists() else 0, error=str(exc))
+                           path.stat().st_size if path.exists() else 0, error=error)
 
 
 def list_runs(directory: str | os.PathLike[str]) -> list[RunFileInfo]:
     """`RunFileInfo` of every run file (``*.mcap`` except ``*.estimates.mcap``) under ``directory``."""
+    if not str(directory):
+        raise RunFileError("run folder is empty; allowed: a folder (default runs)")
     directory = Path(directory)
     if not directory.is_dir():
         raise RunFileError(f"{directory}: no such directory")

@@ -114,9 +114,11 @@ class Scenario:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name or any(c in self.name for c in "/\\ "):
+        if (not isinstance(self.name, str) or not self.name or self.name.startswith(".")
+                or any(c in "/\\" or c.isspace() or not c.isprintable() for c in self.name)):
             raise ParameterError(
-                f"scenario.name = {self.name!r}; allowed: a non-empty word without / \\ or spaces"
+                f"scenario.name = {self.name!r}; allowed: a non-empty word, not starting with "
+                "'.', without / \\ or white space (it names files and entity paths)"
             )
         check_range("scenario", "duration_s", self.duration_s, 0.0, 3600.0)
         set_ = object.__setattr__

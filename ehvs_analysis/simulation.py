@@ -171,6 +171,8 @@ def simulate(
             params=params if params is not None else PlantParams(),
             settings=settings if settings is not None else SimSettings(),
         )
+    elif not isinstance(config, RunConfig):
+        raise ParameterError(f"config is a {type(config).__name__}; allowed: a RunConfig")
     sc, ctrl, st = config.scenario, config.controller, config.settings
     n = round(sc.duration_s / st.sample_time_s) + 1
     t = np.arange(n) * st.sample_time_s
