@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Sequence
 
@@ -384,10 +385,25 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NUMERIC_OPTIONS = ("--speed", "--torque", "--phase-margin", "--crossover")
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?$|^-inf$", re.IGNORECASE)
+
+
+def _join_negative_numbers(argv: Sequence[str]) -> list[str]:
+    """``--torque -1e3`` as ``--torque=-1e3``: argparse takes ``-1e3`` for an option."""
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in _NUMERIC_OPTIONS and _NEGATIVE_NUMBER.match(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ehvs`` console script; returns the exit status."""
     parser = _build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_numbers(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.func(args))
     except EhvsError as exc:

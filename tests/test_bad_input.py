@@ -144,6 +144,10 @@ def test_a_fifo_or_device_is_refused_not_read_forever(tmp_path, capsys):
         (["simulate", "constant", "--controller", "pid", "--no-write",
           "--set", "sim.sample_time_s=0.3"], "not a whole number"),
         (["margins", "--speed", "1e308"], "|omega| <= 10000"),
+        # Negative numbers in exponent form are values, not options (argparse alone
+        # would say "expected one argument").
+        (["margins", "--torque", "-1e5"], "|T_L| <= 10000 N m"),
+        (["tune-pid", "--phase-margin", "-1e1"], "phase_margin_deg = -10.0"),
     ],
 )
 def test_cli_bad_paths_and_values(capsys, tmp_path, monkeypatch, argv, needle):
