@@ -282,7 +282,13 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None) -> rrb.
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[1.0, 1.0]),
-        rrb.TimePanel(timeline=TIMELINE),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        # The plots get the window; the blueprint tree, the selection panel and the
+        # streams open from the viewer's top-right buttons (seen in the web viewer at
+        # 1800x1100: open, the side panels took a third of the width and the streams
+        # a seventh of the height, and the legends no longer fitted their plots).
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
         auto_layout=False,
         auto_views=False,
     )
