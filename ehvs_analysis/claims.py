@@ -84,10 +84,20 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                 os_pairs[f"{case}@{sd['start_s']:g}s/{ctrl}"] = [sd["overshoot_pct"],
                                                                  sp["overshoot_pct"]]
     marked = all(_num(d) <= _num(p) / 3.0 for d, p in os_pairs.values())
+    note = ("The PI is tuned for 60 deg phase margin (MATLAB pidtune's default); its "
+            "start-up overshoot comes from the integrator charging while the speed "
+            "climbs from rest. A PI tuned for less overshoot would be slower.")
+    small = data.get("margins", {}).get("small_step", {})
+    if "dsc" in small and "pid" in small:
+        d, p = small["dsc"], small["pid"]
+        note += (f" The paper's steps are large: DSC leaves its boundary layer and ramps at k1. "
+                 f"For a small step that stays inside the layer ({d['step_rad_s']:g} rad/s) the "
+                 f"order reverses: DSC overshoots {_num(d['overshoot_pct']['nonlinear']):.3g} %, "
+                 f"the PI {_num(p['overshoot_pct']['nonlinear']):.3g} % for "
+                 f"{p['step_rad_s']:g} rad/s (section *Linear analysis*, small-signal check), "
+                 "so the claim holds for the paper's cases, not for every step.")
     claims.append({
-        "note": "The PI is tuned for 60 deg phase margin (MATLAB pidtune's default); its "
-                "start-up overshoot comes from the integrator charging while the speed "
-                "climbs from rest. A PI tuned for less overshoot would be slower.",
+        "note": note,
         "claim": "DSC has markedly less overshoot than PID.",
         "rule": "overshoot of every reference step: DSC at most a third of PID's "
                 "(pairs are [DSC, PID], %)",
