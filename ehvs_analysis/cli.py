@@ -402,6 +402,11 @@ def _join_negative_numbers(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ehvs`` console script; returns the exit status."""
+    import os
+
+    # The Rerun SDK logs its failures to stderr itself (coloured, several lines); the CLI
+    # reports each as its one line. RUST_LOG set by the user still wins.
+    os.environ.setdefault("RUST_LOG", "off")
     parser = _build_parser()
     args = parser.parse_args(_join_negative_numbers(sys.argv[1:] if argv is None else argv))
     try:

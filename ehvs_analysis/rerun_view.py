@@ -58,6 +58,7 @@ import contextlib
 import math
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -636,10 +637,13 @@ class RecordingSinks:
             return self.path if self._tmp is not None and self.path.exists() else None
         try:
             self.rec.flush()
-        except RuntimeError as exc:  # a gRPC sink failed: the viewer went away or never came
+        except RuntimeError as exc:  # a sink failed: the viewer went away, or the file's disk
             self.rec.disconnect()
+            full = self.path is not None and shutil.disk_usage(self.path.parent).free < 1 << 20
             self._discard()
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            if full:
+                raise EhvsError(f"cannot save {str(self.path)!r}: no space left on device") from None
             raise ViewerError(f"sending to Rerun failed: {first}") from None
         self.rec.disconnect()
         if self._tmp is None or not complete:
