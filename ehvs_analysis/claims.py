@@ -31,6 +31,46 @@ def _num(x: float | None) -> float:
     return float("nan") if x is None else float(x)
 
 
+def _integrated_error_note(data: dict[str, Any]) -> str:
+    """IAE of PI against DSC per case: the integrated error the claim's rule leaves out."""
+    parts = []
+    for case in CASES:
+        p, d = _m(data, case, "pid")["iae"], _m(data, case, "dsc")["iae"]
+        parts.append(f"{case} {_num(p):.3g} vs {_num(d):.3g} rad")
+    return ("On integrated error the order is the PI's (IAE, PI vs DSC: " + "; ".join(parts)
+            + "): the ramp at k1 accumulates error. ")
+
+
+def _bandwidth_note(data: dict[str, Any]) -> str:
+    loops = data.get("margins", {}).get("loops", {})
+    try:
+        wp = _num(loops["pid"]["margins"]["crossover_rad_s"])
+        wd = _num(loops["dsc"]["margins"]["crossover_rad_s"])
+    except KeyError:
+        return ""
+    return (f"The PI crosses over at {wp:.4g} rad/s, DSC at {wd:.4g} rad/s ({wd / wp:.2g} "
+            "times higher, with a pressure sensor and the plant model inside): much of the "
+            "factor is bandwidth. ")
+
+
+def _pid_form_note(data: dict[str, Any], what: str) -> str:
+    """The same comparison against the tuner's PID form (crossover 4.4 times higher)."""
+    design = data.get("margins", {}).get("pid_tuning", {}).get("designs", {}).get("PID")
+    if not design:
+        return ""
+    cases = design.get("paper_cases", {})
+    wc = _num(design.get("margins", {}).get("crossover_rad_s"))
+    if what == "settling":
+        s = _num(cases.get("constant", {}).get("settling_time_s"))
+        dsc = _num(_ref_segments(_m(data, "constant", "dsc"))[0]["settling_time_s"])
+        return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s, section *Linear "
+                f"analysis*) start-up settling is {s:.3g} s vs DSC {dsc:.3g} s: about a tie.")
+    peak = _num(cases.get("torque-step", {}).get("peak_deviation_rad_s"))
+    ad = _num(_torque_segment(_m(data, "torque-step", "adaptive-dsc"))["peak_deviation_rad_s"])
+    return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s) the peak deviation is "
+            f"{peak:.3g} rad/s, {peak / ad:.3g} times adaptive DSC's {ad:.3g} rad/s.")
+
+
 def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     """Verdicts on the paper's claims from the analyze stage's data files."""
     claims = []
@@ -72,7 +112,8 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "note": "Outside its boundary layer DSC accelerates at k1 (rad/s^2), so its rise time "
                 "is set by k1 and by the pressure the supply can give; the PI rises faster "
                 "on a larger first voltage and pays for it in overshoot and settling. Which "
-                "one is 'faster' depends on the measure and on both tunings.",
+                "one is 'faster' depends on the measure and on both tunings. "
+                + _integrated_error_note(data) + _pid_form_note(data, "settling"),
     })
 
     # 3. Markedly less overshoot.
@@ -84,9 +125,13 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                 os_pairs[f"{case}@{sd['start_s']:g}s/{ctrl}"] = [sd["overshoot_pct"],
                                                                  sp["overshoot_pct"]]
     marked = all(_num(d) <= _num(p) / 3.0 for d, p in os_pairs.values())
-    note = ("The PI is tuned for 60 deg phase margin (MATLAB pidtune's default); its "
-            "start-up overshoot comes from the integrator charging while the speed "
-            "climbs from rest. A PI tuned for less overshoot would be slower.")
+    tight = min(_num(p) / 3.0 - _num(d) for d, p in os_pairs.values())
+    note = ("The PI is tuned for 60 deg phase margin (MATLAB pidtune's default) and gets the "
+            "bare step; its start-up overshoot comes from the proportional kick and the "
+            "integrator charging while the speed climbs from rest. DSC in effect ramps the "
+            "reference at k1 outside its layer; a PI fed the same ramp, or with setpoint "
+            "weighting, would overshoot less (not run here). The closest pair is "
+            f"{tight:.2g} percentage points inside the one-third rule.")
     small = data.get("margins", {}).get("small_step", {})
     if "dsc" in small and "pid" in small:
         d, p = small["dsc"], small["pid"]
@@ -109,15 +154,17 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     ts_pid = _torque_segment(_m(data, "torque-step", "pid"))
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
     ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
-    rec = {"pid": ts_pid["recovery_time_s"], "adaptive-dsc": ts_ad["recovery_time_s"],
-           "dsc": ts_dsc["recovery_time_s"]}
+    rec = {"pid": ts_pid.get("recovery_10pct_s"), "adaptive-dsc": ts_ad.get("recovery_10pct_s"),
+           "dsc": ts_dsc.get("recovery_10pct_s")}
     quick = all(v is not None and v <= 0.5 for k, v in rec.items() if k != "dsc")
     claims.append({
         "claim": "After the unknown torque step, both adaptive DSC and PID recover quickly.",
-        "rule": "recovery time (|omega - ref| back within 2 % of the reference for good) "
-                "<= 0.5 s; 0 means the error never left the band",
+        "rule": "recovery time (|omega - ref| back within 10 % of its peak deviation for good, "
+                "a band tied to the disturbance) <= 0.5 s; None: never (an offset remains)",
         "verdict": "holds" if quick else "does not hold",
         "numbers": {"recovery_time_s": rec},
+        "note": "Non-adaptive DSC (shown for comparison; the claim is not about it) keeps the "
+                "boundary layer's offset phi_1 dT/(J k1) and never recovers by this band.",
     })
     peak = {"pid": ts_pid["peak_deviation_rad_s"], "adaptive-dsc": ts_ad["peak_deviation_rad_s"],
             "dsc": ts_dsc["peak_deviation_rad_s"]}
@@ -127,6 +174,7 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "verdict": "holds" if _num(peak["pid"]) > _num(peak["adaptive-dsc"]) else "does not hold",
         "numbers": {"peak_deviation_rad_s": peak,
                     "ratio_pid_to_adaptive": _num(peak["pid"]) / _num(peak["adaptive-dsc"])},
+        "note": _bandwidth_note(data) + _pid_form_note(data, "peak"),
     })
 
     # 6. The adaptive law takes the torque change in.
@@ -137,14 +185,40 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     t5 = adaptive.get("time_to_5pct_s")
     ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
+    paper_law = next((r for r in data.get("adaptation", {}).get("rows", [])
+                      if not r["noisy"] and r["variant"].startswith("paper law")), None)
     claims.append({
         "claim": "The adaptive law takes the torque change in.",
+        "note": "This is the law as run here: eq (40) adapting only while |x1| < 1 rad/s "
+                "(gated), gamma = 0.3. Inside the layer the estimate is an integrator on x1, so "
+                "it also absorbs what is not torque (model error, the start-up transient): it "
+                "removes the steady error whatever causes it. The paper's law as written is "
+                "the next row.",
         "rule": "estimate within 1 % of -1.4 N m at the end, within 5 % for good after the "
                 "step, and the steady speed error at most a tenth of non-adaptive DSC's",
         "verdict": "holds" if ok else "does not hold",
         "numbers": {"final_torque_hat_nm": learned, "time_to_5pct_s": t5,
                     "steady_state_error_rad_s": sse},
     })
+
+    if paper_law is not None:
+        ok = (_num(paper_law["final_error_pct"]) < TRACK_PCT
+              and _num(paper_law["startup_overshoot_pct"]) < 10.0)
+        claims.append({
+            "claim": "The adaptive law (40) as the paper writes it (adapting on every error) "
+                     "takes the torque change in.",
+            "rule": f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
+                    "< 10 %",
+            "verdict": "holds" if ok else "does not hold",
+            "numbers": {"paper_law": {k: paper_law[k] for k in (
+                "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
+                "peak_deviation_rad_s")}},
+            "note": "Adapting on the large start-up error winds the estimate up; the loop "
+                    "then oscillates and does not settle (section *The adaptive law*). It is "
+                    "not a matter of this gamma: MODEL.md's prototype (gamma = 0.03, gentler "
+                    "gains) saw the same wind-up, to -12 N m with 33 % overshoot. The default "
+                    "gate is this project's remedy.",
+        })
 
     # 7. Lyapunov: dV/dt <= 0 everywhere (eq 36).
     rows = [r for r in data["lyapunov"]["rows"] if r["controller"] in ("dsc", "adaptive-dsc")]

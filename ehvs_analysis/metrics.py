@@ -14,7 +14,10 @@ the reference minus the initial speed).
 * torque segments (the torque changes, the reference does not): ``peak_deviation``
   = max |omega - ref|, and ``recovery_time`` = time until |omega - ref| stays within
   2 % of the reference (the band a reference step of that size would get); NaN if
-  never. Their settling time is the recovery time.
+  never. Their settling time is the recovery time. ``recovery_10pct_s``: time until
+  |omega - ref| stays within 10 % of the peak deviation (a band tied to the
+  disturbance: a controller that keeps an offset of more than a tenth of its dip
+  never recovers by it); NaN if never.
 * steady-state error: mean of ``ref - omega`` over the last 10 % of the segment.
 
 Per run: IAE, ISE, ITAE of ``e = ref - omega`` (time from the run's start), total
@@ -55,6 +58,7 @@ class SegmentMetrics:
     steady_state_error_rad_s: float
     peak_deviation_rad_s: float
     recovery_time_s: float
+    recovery_10pct_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -120,16 +124,20 @@ def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: 
         t_in = nan
     else:
         t_in = float(tt[outside[-1] + 1] - tt[0])
+    rec10 = nan
     if kind == "reference":
         settling = t_in
     else:
         recovery = t_in
         settling = t_in
+        out10 = np.nonzero(np.abs(err) > 0.1 * peak)[0]
+        if out10.size and out10[-1] < len(err) - 1:
+            rec10 = float(tt[out10[-1] + 1] - tt[0])
     return SegmentMetrics(
         start_s=float(tt[0]), end_s=float(tt[-1] + ts), kind=kind, target_rad_s=target,
         step_rad_s=float(step), torque_nm=float(tq[i0]), rise_time_s=rise,
         overshoot_pct=overshoot, settling_time_s=settling, steady_state_error_rad_s=sse,
-        peak_deviation_rad_s=peak, recovery_time_s=recovery,
+        peak_deviation_rad_s=peak, recovery_time_s=recovery, recovery_10pct_s=rec10,
     )
 
 

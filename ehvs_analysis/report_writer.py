@@ -256,7 +256,13 @@ def _claims_section(data: dict[str, Any]) -> str:
         "## The paper's claims",
         "",
         "One row per claim; the verdict follows from the rule and the numbers shown "
-        "(all from `reports/data/`).",
+        "(all from `reports/data/`). The DSC judged here is the paper's design as this "
+        "project runs it: sat() boundary layers instead of sign() (section *Chattering* has "
+        "sign()), a floored radicand in eq (29), the valve area reconstructed from the "
+        "applied voltage, and the adaptive law gated (the paper's ungated law has its own "
+        "row). \"PID\" in the claims is the tuned PI (kd = 0) of section *Linear analysis*; "
+        "the notes below the table compare against the tuner's PID form too. The paper "
+        "cases are noise-free: the controllers' measurements equal the truth there.",
         "",
         _table(["claim", "verdict", "rule", "numbers"], rows),
         "",
@@ -278,7 +284,13 @@ def _claim_numbers(c: dict[str, Any]) -> str:
         return "; ".join(f"{k}: {_fmt(v[0])} vs {_fmt(v[1])} %" for k, v in n["overshoot_pct"].items()
                          if k.endswith("/dsc"))
     if "recovery_time_s" in n:
-        return ", ".join(f"{k} {_fmt(v)} s" for k, v in n["recovery_time_s"].items())
+        return ", ".join(f"{k} {'never' if v is None else _fmt(v) + ' s'}"
+                         for k, v in n["recovery_time_s"].items())
+    if "paper_law" in n:
+        p = n["paper_law"]
+        return (f"start-up overshoot {_fmt(p['startup_overshoot_pct'])} %, estimate down to "
+                f"{_fmt(p['torque_hat_min_nm'])} N m, final error {_fmt(p['final_error_pct'])} %, "
+                f"peak deviation {_fmt(p['peak_deviation_rad_s'])} rad/s")
     if "peak_deviation_rad_s" in n:
         p = n["peak_deviation_rad_s"]
         return (", ".join(f"{k} {_fmt(v)} rad/s" for k, v in p.items())

@@ -80,6 +80,8 @@ def test_torque_segment_peak_and_recovery():
     assert s.peak_deviation_rad_s == pytest.approx(a, rel=1e-6)  # the peak is on a sample
     back = brentq(lambda x: a * (x / tau) * math.exp(1 - x / tau) - 0.02 * REF, tau, 100 * tau)
     assert s.recovery_time_s == pytest.approx(back, abs=TS)
+    back10 = brentq(lambda x: (x / tau) * math.exp(1 - x / tau) - 0.1, tau, 100 * tau)
+    assert s.recovery_10pct_s == pytest.approx(back10, abs=TS)
 
 
 def test_chattering_saturation_and_lyapunov_growth():

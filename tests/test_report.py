@@ -64,7 +64,7 @@ def _committed_data() -> dict:
 
     d = Path(__file__).parents[1] / "reports" / "data"
     return {name: json.loads((d / f"{name}.json").read_text())
-            for name in ("metrics", "torque_learning", "lyapunov")}
+            for name in ("metrics", "torque_learning", "lyapunov", "adaptation", "margins")}
 
 
 def _verdicts(data: dict) -> list[str]:
@@ -79,7 +79,7 @@ def test_each_claim_rule_flips_at_its_threshold():
     base = _committed_data()
     v0 = _verdicts(base)
     assert v0 == ["holds", "depends on tuning", "holds", "holds", "holds", "holds",
-                  "does not hold"]
+                  "does not hold", "does not hold"]
 
     def moved(edit) -> list[str]:
         data = copy.deepcopy(base)
@@ -111,7 +111,7 @@ def test_each_claim_rule_flips_at_its_threshold():
     assert moved(os_third(0.34))[2] == "depends on tuning"
 
     def recovery(t):
-        return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(recovery_time_s=t)
+        return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(recovery_10pct_s=t)
     assert moved(recovery(0.5))[3] == "holds"
     assert moved(recovery(0.51))[3] == "does not hold"
 
@@ -125,9 +125,18 @@ def test_each_claim_rule_flips_at_its_threshold():
     assert moved(learned(-1.387))[5] == "holds"
     assert moved(learned(-1.385))[5] == "does not hold"
 
+    def paper_law(pct):
+        def edit(d):
+            row = next(r for r in d["adaptation"]["rows"]
+                       if not r["noisy"] and r["variant"].startswith("paper law"))
+            row.update(final_error_pct=pct, startup_overshoot_pct=5.0)
+        return edit
+    assert moved(paper_law(0.4))[6] == "holds"
+    assert moved(paper_law(0.6))[6] == "does not hold"
+
     def no_growth(d):
         for r in d["lyapunov"]["rows"]:
             r["dv_dt_positive_fraction"] = 0.0
-    assert moved(no_growth)[6] == "holds"
+    assert moved(no_growth)[7] == "holds"
     # Each edit above changed one verdict only: spot-check one.
     assert [a == b for a, b in zip(moved(track(0.51)), v0, strict=True)].count(False) == 1
