@@ -422,15 +422,28 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _robustness_section(data: dict[str, Any]) -> str:
+    def tracks(r: dict[str, Any]) -> str:
+        e = r["final_error_pct"]
+        return "–" if e is None else ("yes" if e < 0.5 else "**no**")
+
     rows = [[r["parameter"], _fmt(r["value"], ".4g"), r["controller"], r["status"],
              _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
-             _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["final_error_pct"]),
+             _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["final_error_pct"]), tracks(r),
              _fmt(100 * r["saturated_fraction"])]
             for r in data["robustness"]["rows"]]
+    srows = sorted(data["sample_rate"]["rows"], key=lambda r: (-r["rate_hz"], r["controller"]))
     sr = [[_fmt(r["rate_hz"], "d"), r["controller"], r["status"], _fmt(r["startup_overshoot_pct"]),
            _fmt(r["startup_settling_s"]), _fmt(r["torque_peak_deviation_rad_s"]),
-           _fmt(r["u_total_variation_v"]), _fmt(r["final_error_pct"])]
-          for r in sorted(data["sample_rate"]["rows"], key=lambda r: (-r["rate_hz"], r["controller"]))]
+           _fmt(r["u_total_variation_v"]), _fmt(r["u_change_per_sample_v"]),
+           _fmt(100 * r["saturated_fraction"]), _fmt(r["final_error_pct"]), tracks(r)]
+          for r in srows]
+    failing = sorted({f"{r['parameter']} = {_fmt(r['value'], '.4g')} ({r['controller']})"
+                      for r in data["robustness"]["rows"]
+                      if r["final_error_pct"] is not None and r["final_error_pct"] >= 0.5})
+    dsc_ok = [r["rate_hz"] for r in srows if r["controller"] == "dsc"
+              and r["u_change_per_sample_v"] < 0.1 and r["final_error_pct"] is not None
+              and r["final_error_pct"] < 0.5]
+    pid_tv = [r["u_change_per_sample_v"] for r in srows if r["controller"] == "pid"]
     return "\n".join([
         "## Robustness: assumed parameters and controller rate",
         "",
@@ -440,13 +453,25 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "",
         _table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
                 "settling (s)", "torque-step peak (rad/s)", "final error (%)",
-                "saturated (%)"], rows),
+                "tracks (< 0.5 %)", "saturated (%)"], rows),
+        "",
+        ("Outside the 0.5 % tracking rule of the claims: " + ", ".join(failing) + ". "
+         if failing else "Every row keeps the 0.5 % tracking rule of the claims. ")
+        + "\"status ok\" only means the run stayed finite and plausible.",
         "",
         "The same gains at lower controller rates (`torque-step`); MODEL.md's prototype found "
-        "that its DSC gains did not hold at 1 kHz:",
+        "that its DSC gains did not hold at 1 kHz. TV(u) per sample shows a limit cycle: "
+        "u swinging by volts from one sample to the next.",
         "",
         _table(["rate (Hz)", "controller", "status", "start-up overshoot (%)", "settling (s)",
-                "torque-step peak (rad/s)", "TV(u) (V)", "final error (%)"], sr),
+                "torque-step peak (rad/s)", "TV(u) (V)", "TV(u) per sample (V)", "saturated (%)",
+                "final error (%)", "tracks (< 0.5 %)"], sr),
+        "",
+        (f"The DSC gains need a controller rate of at least {min(dsc_ok):g} Hz here (u changes "
+         "by less than 0.1 V per sample and the error stays inside 0.5 %); below it u "
+         "limit-cycles. " if dsc_ok else "")
+        + (f"The PI's u changes by at most {max(pid_tv):.2g} V per sample at every rate."
+           if pid_tv else ""),
         "",
     ])
 

@@ -363,6 +363,8 @@ def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
             "startup_settling_s": m.segments[0].settling_time_s if ok else None,
             "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s if ok else None,
             "u_total_variation_v": m.u_total_variation_v,
+            "u_change_per_sample_v": m.u_total_variation_v / max(1, len(run) - 1),
+            "saturated_fraction": m.saturated_fraction,
             "final_error_pct": m.final_error_pct if ok else None,
         })
     return {"rows": rows}
