@@ -445,6 +445,8 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
     mmap = plot_margin_map(data, figdir / "margin-map.png")
     pl = data["plant"]
     rows = []
+    zeta = {name: _dominant_damping(lp.get("closed_loop_poles_rad_s", []))
+            for name, lp in data["loops"].items()}
     for name, lp in data["loops"].items():
         m = lp["margins"]
         rows.append([name, _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
@@ -452,7 +454,9 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
                      _f(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None else None),
                      _f(m["disk_margin"]["alpha"]), _f(m["disk_margin"]["gain_margin_db"]),
                      _f(m["disk_margin"]["phase_margin_deg"]),
+                     _f(m["disk_margin"].get("frequency_rad_s")), _f(zeta[name]),
                      "yes" if m["closed_loop_stable"] else "**no**"])
+    robust = _robustness_sentence(data["loops"], zeta, data["frequency_response"])
     tune = data["pid_tuning"]
     trows = []
     for form, dsg in tune["designs"].items():
@@ -497,7 +501,10 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "**Margins at the nominal point** (40 rad/s, -0.7 N m, 10 kHz)",
         "",
         _md_table(["loop", "GM dB", "w180 rad/s", "PM deg", "wc rad/s", "delay margin ms",
-                   "disk alpha", "disk GM dB", "disk PM deg", "closed loop stable"], rows),
+                   "disk alpha", "disk GM dB", "disk PM deg", "disk margin at rad/s",
+                   "dominant damping", "closed loop stable"], rows),
+        "",
+        robust,
         "",
         f"![Bode]({_rel(bode)})",
         "",
@@ -532,6 +539,54 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
 
 
 # ---------------------------------------------------------------------------
+
+
+def _dominant_damping(poles: list[list[float]]) -> float | None:
+    """Smallest damping ratio -Re(s)/|s| among the closed-loop poles (s-plane, rad/s)."""
+    z = [-re / math.hypot(re, im) for re, im in poles if im != 0.0 and math.hypot(re, im) > 0]
+    return min(z) if z else None
+
+
+def _pm_after_gain_drop(fr: dict[str, Any], name: str, drop_db: float) -> float | None:
+    """Phase margin if the loop gain fell by ``drop_db``: at the highest frequency of the
+    sweep where |L| = drop_db (phase interpolated linearly between the grid points)."""
+    mag = np.asarray(fr["loops"][name]["magnitude_db"]) - drop_db
+    ph = np.asarray(fr["loops"][name]["phase_deg"])
+    idx = np.flatnonzero((mag[:-1] >= 0.0) & (mag[1:] < 0.0))
+    if idx.size == 0:
+        return None
+    i = idx[-1]
+    f = mag[i] / (mag[i] - mag[i + 1])
+    return float(180.0 + ph[i] + f * (ph[i + 1] - ph[i]))
+
+
+def _robustness_sentence(loops: dict[str, Any], zeta: dict[str, float | None],
+                         fr: dict[str, Any]) -> str:
+    """Which loop is the more robust by the disk margin, in words, from the data."""
+    if not {"pid", "dsc"} <= set(loops):
+        return ""
+    dp, dd = loops["pid"]["margins"]["disk_margin"], loops["dsc"]["margins"]["disk_margin"]
+    better = "PI" if dp["alpha"] > dd["alpha"] else "DSC"
+    pm6 = {n: _pm_after_gain_drop(fr, n, 6.0) for n in ("pid", "dsc")}
+    mag = np.asarray(fr["loops"]["dsc"]["magnitude_db"])
+    ph = np.asarray(fr["loops"]["dsc"]["phase_deg"])
+    closest = float(np.min(180.0 + ph[mag > 0.0])) if np.any(mag > 0.0) else None
+    return (
+        f"By the disk margin, which allows gain and phase to change together, the {better} "
+        f"is the more robust loop: alpha {_f(dp['alpha'])} (PI) against {_f(dd['alpha'])} "
+        f"(DSC), a disk reaching +-{_f(dp['gain_margin_db'])} dB or "
+        f"+-{_f(dp['phase_margin_deg'])} deg against +-{_f(dd['gain_margin_db'])} dB or "
+        f"+-{_f(dd['phase_margin_deg'])} deg. The DSC's classical gain margin "
+        f"({_f(loops['dsc']['margins']['gain_margin_db'])} dB) is against a gain increase; "
+        "its |L| stays near 0 dB over a wide band below the crossover, where the phase comes "
+        f"within {_f(closest)} deg of -180, so a gain *reduction* costs it phase margin fast: "
+        "6 dB less "
+        f"loop gain leaves {_f(pm6['dsc'])} deg (PI: {_f(pm6['pid'])} deg). Its dominant "
+        f"closed-loop pair has damping {_f(zeta.get('dsc'))} (PI: {_f(zeta.get('pid'))}), "
+        "which is the small-step overshoot below. The two tables give the PI's crossover "
+        "from different frequency grids (this one a sweep, the tuning table the tuner's exact "
+        "solution)."
+    )
 
 
 def _form_comparison(tune: dict[str, Any]) -> str:
