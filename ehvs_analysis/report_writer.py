@@ -220,9 +220,14 @@ def _model_section(config: RunConfig) -> str:
     ])
 
 
-def _gain_text(v: Any) -> str:
+_NONE_MEANS = {"tracking_time_s": "none (kp/ki, the integral time)",
+               "initial_torque_nm": "none (the DSC's nominal torque)",
+               "model": "none (the true plant)"}
+
+
+def _gain_text(v: Any, name: str = "") -> str:
     if v is None:
-        return "none (nominal torque)"
+        return _NONE_MEANS.get(name, "none")
     if isinstance(v, float) and math.isinf(v):
         return "inf" if v > 0 else "-inf"
     return _fmt(v, ".4g")
@@ -231,7 +236,7 @@ def _gain_text(v: Any) -> str:
 def _gains_section(configs: dict[str, RunConfig]) -> str:
     """Gains as the paper runs' stored configurations hold them."""
     def rows(obj: Any) -> list[list[str]]:
-        return [[f"`{f.name}`", _gain_text(getattr(obj, f.name))]
+        return [[f"`{f.name}`", _gain_text(getattr(obj, f.name), f.name)]
                 for f in dataclasses.fields(obj)]
 
     ad, pid, kf = configs["adaptive-dsc"].controller, configs["pid"].controller, configs["kf-dsc"].controller
@@ -240,7 +245,22 @@ def _gains_section(configs: dict[str, RunConfig]) -> str:
              f"As stored in the paper runs' configurations (`run_config.json` in each run file). "
              f"Controller sample time {st.sample_time_s * 1e6:g} us, plant RK4 step "
              f"{st.substep_s * 1e6:g} us. The rationale of each default is in the gains' "
-             "docstrings (`ehvs_analysis.controllers`).", ""]
+             "docstrings (`ehvs_analysis.controllers`); in short:", "",
+             "- *PI*: `ehvs tune-pid`'s rule (section *Linear analysis*): 60 deg phase margin "
+             "at the crossover that maximizes the integral gain with >= 6 dB gain margin. "
+             "Back-calculation anti-windup with the integral time as tracking time; the paper "
+             "cases never saturate, the u_max = 3 and 5 V rows of *Robustness* do.",
+             "- *DSC*: from MODEL.md's prototype, in measured steps: the speed layer steepened "
+             "(k1/phi_1 from 200 to 1333 1/s) so that the torque step's offset stays inside "
+             "the 0.5 % tracking bound; k1 = 800 rad/s^2 for the start-up time; the filters "
+             "and the pressure layer set on the linearized sampled loop for the PI's 60 deg "
+             "phase margin; k2 five times larger at the same layer slope so that a 30 % "
+             "supply-pressure error does not saturate the layer. Tuned on the nominal "
+             "`constant` and `torque-step` cases and the linear loop; k2 was raised after the "
+             "supply-pressure sweep of *Robustness* showed the prototype's value failing at "
+             "+-30 %. Not tuned on the noise studies.",
+             "- *Adaptive law*: gamma for a 0.12 s learning time (rate gamma phi_1/(J^2 k1) = "
+             "19 1/s), gated at |x1| < 1 rad/s against start-up wind-up.", ""]
     for title, obj in (("DSC (`dsc.*`)", ad.dsc), ("adaptive law (`adaptive.*`)", ad.adaptive),
                        ("PID (`pid.*`, tuned by `ehvs tune-pid`)", pid.pid),
                        ("in-loop Kalman filter of kf-dsc (`kalman.*`)", kf.kalman)):
@@ -305,6 +325,13 @@ def _claim_numbers(c: dict[str, Any]) -> str:
     return ""
 
 
+def _recovery_text(s: dict[str, Any]) -> str:
+    if s["kind"] != "torque":
+        return "–"
+    v = s.get("recovery_10pct_s")
+    return "never" if v is None else _fmt(v)
+
+
 def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
     rows = []
     for ctrl in PAPER:
@@ -314,7 +341,7 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
                 ctrl, f"{_fmt(s['start_s'])} s {s['kind']}", _fmt(s["rise_time_s"]),
                 _fmt(s["overshoot_pct"]), _fmt(s["settling_time_s"]),
                 _fmt(s["steady_state_error_rad_s"]), _fmt(s["peak_deviation_rad_s"]),
-                _fmt(s["recovery_time_s"]),
+                _recovery_text(s),
             ])
     per_run = [[ctrl, _fmt(m["iae"]), _fmt(m["ise"]), _fmt(m["itae"]),
                 _fmt(m["u_total_variation_v"]), _fmt(m["u_max_abs_v"]),
@@ -332,7 +359,8 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
         f"![{case}]({fig})",
         "",
         _table(["controller", "segment", "rise 10-90 % (s)", "overshoot (%)", "settling 2 % (s)",
-                "steady error (rad/s)", "peak deviation (rad/s)", "recovery (s)"], rows),
+                "steady error (rad/s)", "peak deviation (rad/s)",
+                "recovery to 10 % of peak (s)"], rows),
         "",
         _table(["controller", "IAE", "ISE", "ITAE", "TV(u) (V)", "max |u| (V)", "saturated (%)",
                 "final error (%)"], per_run),
@@ -629,6 +657,16 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
         _model_section(paper["torque-step/pid.mcap"].config),
         _gains_section({c: paper[f"torque-step/{c}.mcap"].config for c in PAPER}),
         "## The paper's cases",
+        "",
+        "Noise-free (the controllers' measurements equal the truth), seed 0, 10 kHz. Metrics "
+        "(`ehvs_analysis.metrics`): each reference or torque change opens a segment; rise "
+        "time 10-90 % of the step; overshoot in % of the step; settling time from the "
+        "segment start until |omega - ref| stays within 2 % of the step (torque segments: "
+        "of the reference); steady error the mean of ref - omega over the segment's last "
+        "10 %; after a torque step the peak deviation, and recovery within 10 % of it. "
+        "IAE (rad), ISE (rad^2/s) and ITAE (rad s) of ref - omega over the run; TV(u) the "
+        "sum of |u[k+1] - u[k]|; final error |ref - omega| at the last sample, in % of "
+        "the reference.",
         "",
     ]
     adaptive_path = Path(runs_dir) / "torque-step" / "adaptive-dsc.mcap"
