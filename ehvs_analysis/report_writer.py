@@ -373,13 +373,16 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
              "–" if r["switching"] == "sign" else _fmt(r["phi_1_rad_s"]),
              _fmt(r["u_total_variation_v"]), _fmt(r["u_tv_steady_v_per_s"]),
              _fmt(r["omega_ripple_pp_rad_s"]), _fmt(r["omega_rms_error_steady_rad_s"]),
-             _fmt(r["final_error_pct"])]
+             _fmt(100 * r["saturated_fraction"]) if r.get("saturated_fraction") is not None
+             else "–", _fmt(r["final_error_pct"])]
             for r in data["chattering"]["rows"]]
     return "\n".join([
         "## Chattering: sign() against boundary layers",
         "",
         "DSC with the paper's sign() and with sat()/tanh() boundary layers, on `constant` and "
-        "on `torque-step` with measurement noise (omega sigma 0.05 rad/s, p_L sigma 20 kPa). "
+        "on `torque-step` with measurement noise (omega sigma 0.05 rad/s, p_L sigma 20 kPa: "
+        "this section's `torque-step-noisy`, milder than the estimation section's realistic "
+        "0.1 rad/s and 50 kPa). "
         "`dsc-sat-wide` is MODEL.md's prototype layer (phi_1 = 2 rad/s): less noise "
         "sensitivity, but a 1 rad/s error after the torque step.",
         "",
@@ -387,7 +390,7 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
         "",
         _table(["scenario", "variant", "phi_1 (rad/s)", "TV(u) whole run (V)",
                 "TV(u) steady (V/s)", "speed ripple p-p (rad/s)", "speed RMS error (rad/s)",
-                "final error (%)"], rows),
+                "saturated (%)", "final error (%)"], rows),
         "",
     ])
 
@@ -437,7 +440,7 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
         "(omega sigma 0.1 rad/s, p_L sigma 50 kPa). The paper's law adapts on every error and "
         "winds the estimate up during the start-up transient; gating (adapt only while "
         "|x1| < 1 rad/s) is the default remedy. Projection bounds the estimate; "
-        "sigma-modification leaks it towards the nominal torque, which bounds drift under "
+        "sigma-modification leaks it towards the nominal torque, meant to bound drift under "
         "noise at the price of a bias (here the 0.7 N m step is not fully learnt).",
         "",
         f"![adaptation]({fig})",
@@ -446,7 +449,36 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
                 "time to 5 % (s)", "mean 3-4 s (N m)", "std 3-4 s (N m)", "drift 3-4 s (N m/s)",
                 "final error (%)"], rows),
         "",
+        _adaptation_findings(data["adaptation"]["rows"]),
+        "",
     ])
+
+
+def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
+    """What the adaptation table shows, in words, from its own rows."""
+    by = {(r["noisy"], r["variant"]): r for r in rows}
+    try:
+        g, gp = by[(True, "gated (default)")], by[(True, "gated + projection [-3, 0] N m")]
+        gs, np_ = by[(True, "gated + sigma-mod 1/s")], by[(False, "no gate + projection [-3, 0] N m")]
+        gc, sc = by[(False, "gated (default)")], by[(False, "gated + sigma-mod 1/s")]
+    except KeyError:
+        return ""
+    same = all(g[k] == gp[k] for k in ("torque_hat_late_mean_nm", "torque_hat_late_std_nm",
+                                       "final_error_pct", "startup_overshoot_pct"))
+    return (
+        ("With the gate, projection never acts: its rows equal the gated default's. "
+         if same else "")
+        + f"Without the gate, projection stops the wind-up at its bound "
+        f"({_fmt(np_['torque_hat_min_nm'])} N m) but leaves {_fmt(np_['startup_overshoot_pct'])} % "
+        "start-up overshoot. Over these 4 s, sigma-modification (sigma = 1 1/s) changes the "
+        f"noisy estimate's drift from {_fmt(g['torque_hat_late_drift_nm_s'])} to "
+        f"{_fmt(gs['torque_hat_late_drift_nm_s'])} N m/s and its spread from "
+        f"{_fmt(g['torque_hat_late_std_nm'])} to {_fmt(gs['torque_hat_late_std_nm'])} N m: "
+        "nothing measurable; the gated law shows no drift to bound in this window. It costs "
+        f"a bias: the clean estimate ends at {_fmt(sc['torque_hat_late_mean_nm'])} N m, not "
+        f"{_fmt(gc['torque_hat_late_mean_nm'])}. The paper law's drift column is a line "
+        "fitted through its oscillation (std above 12 N m) and means nothing."
+    )
 
 
 def _robustness_section(data: dict[str, Any]) -> str:
