@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import AdaptiveDsc, KfDsc
+from .controllers import AdaptiveDsc, Dsc, KfDsc, Pid
 from .estimation import (
     EstimationComparison,
     TorqueEstimate,
@@ -99,7 +99,7 @@ def noise_study_runs() -> list[StudyRun]:
 
 
 def kf_dsc_runs() -> list[StudyRun]:
-    """kf-dsc and adaptive-dsc on the three cases, noiseless and with `KF_DSC_NOISE`.
+    """kf-dsc, adaptive-dsc, dsc and pid on the three cases, noiseless and with `KF_DSC_NOISE`.
 
     The noiseless runs are the paper runs (``CASE/CONTROLLER.mcap``, as
     `ehvs_analysis.studies.paper_runs` writes them); the noisy ones
@@ -109,7 +109,9 @@ def kf_dsc_runs() -> list[StudyRun]:
     for name, sc in SCENARIOS.items():
         noisy = dataclasses.replace(sc, name=f"{name}-noisy", omega_noise_std_rad_s=KF_DSC_NOISE[0],
                                     pressure_noise_std_pa=KF_DSC_NOISE[1], seed=NOISE_SEED)
-        for ctrl in (AdaptiveDsc(), KfDsc()):
+        # PI and DSC too: the same noise for every controller, so that the control effort
+        # (TV(u)) and the tracking under noise compare like for like.
+        for ctrl in (Pid(), Dsc(), AdaptiveDsc(), KfDsc()):
             runs.append(StudyRun(f"{name}/{ctrl.name}.mcap", RunConfig(scenario=sc, controller=ctrl)))
             runs.append(StudyRun(f"studies/estimation/{noisy.name}/{ctrl.name}.mcap",
                                  RunConfig(scenario=noisy, controller=ctrl)))

@@ -622,14 +622,36 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
         "",
         "`kf-dsc` replaces the adaptive law by a two-state Kalman filter (omega, T_L) running "
-        "in the controller at 10 kHz. Last segment of each run:",
+        "in the controller at 10 kHz. The PI and plain DSC run the same cases with the same "
+        "noise, so that control effort compares like for like. Last segment of each run:",
         "",
         _table(["case", "controller", "IAE", "TV(u) (V)", "peak deviation (rad/s)",
                 "steady error (rad/s)", "estimate RMSE (N m)", "estimate within 5 % after (s)"],
                krows),
         "",
+        _effort_sentence(kf),
+        "",
     ]
     return "\n".join(parts)
+
+
+def _effort_sentence(kf: dict[str, Any]) -> str:
+    """Control effort under noise, PI against the DSC family, from the kf-dsc table."""
+    noisy = [(s, e) for s, e in kf.items() if e.get("omega_std_rad_s")]
+    if not noisy or not all("pid" in e["controllers"] for _, e in noisy):
+        return ""
+    parts = []
+    for scen, e in noisy:
+        c = e["controllers"]
+        dsc_tv = [c[k]["u_total_variation_v"] for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
+        parts.append(f"{scen} {_fmt(c['pid']['u_total_variation_v'])} V against "
+                     f"{_fmt(min(dsc_tv))}-{_fmt(max(dsc_tv))} V")
+    s0 = noisy[0][1]
+    return (f"Under noise (omega sigma {_fmt(s0['omega_std_rad_s'])} rad/s, p_L sigma "
+            f"{_fmt(s0['pressure_std_pa'])} Pa) the PI's u moves far less than the DSC family's "
+            "(total variation over the run, PI against DSC family: " + "; ".join(parts)
+            + "): DSC's steep layers pass the speed and pressure noise on to the valve, the "
+            "price of its bandwidth.")
 
 
 def _rel(path: Path) -> str:
