@@ -508,8 +508,11 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "## Robustness: assumed parameters and controller rate",
         "",
         "The paper gives no supply pressure, oil density or voltage limit; MODEL.md assumes "
-        "10 MPa, 850 kg/m^3 and 10 V. Here the *true* plant takes other values while every "
-        "controller keeps the nominal values in its law (`torque-step`).",
+        "10 MPa, 850 kg/m^3 and 10 V. Of Table 1's values a real drive knows the effective "
+        "bulk modulus (entrained air), the valve gain and the load inertia least well; they "
+        "are swept by +-30 %, +-30 % and +-20 %. The *true* plant takes the other value while "
+        "every controller keeps the nominal values in its law (`torque-step`; the DSC's "
+        "valve-area reconstruction then runs on the wrong valve gain too).",
         "",
         _table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
                 "settling (s)", "torque-step peak (rad/s)", "final error (%)",

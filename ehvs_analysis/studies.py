@@ -167,16 +167,21 @@ ROBUSTNESS_SWEEP: dict[str, tuple[float, ...]] = {
     "supply_pressure_pa": (5e6, 7e6, 14e6, 21e6),
     "oil_density_kg_m3": (800.0, 900.0),
     "max_voltage_v": (5.0, 3.0),
+    # Table 1's values that a real drive knows least well: the effective bulk modulus
+    # (entrained air) and the valve gain +-30 %, the load inertia +-20 %.
+    "bulk_modulus_pa": (2.45e8, 4.55e8),
+    "valve_gain_m2_v": (2.961e-7, 5.499e-7),
+    "inertia_kg_m2": (2.72e-3, 4.08e-3),
 }
-"""The assumed parameters of MODEL.md and the true-plant values swept (controllers keep
-their nominal design model)."""
+"""The assumed parameters of MODEL.md and uncertain ones of Table 1, and the true-plant
+values swept (controllers keep their nominal design model)."""
 
 
 def robustness_runs() -> list[StudyRun]:
-    """The paper controllers on ``torque-step`` with the true plant's assumed values changed.
+    """The paper controllers on ``torque-step`` with the true plant off the nominal values.
 
-    Every controller keeps the nominal model (P_s = 10 MPa, rho = 850 kg/m^3,
-    u_max = 10 V) in its law; only the simulated plant changes.
+    Every controller keeps the nominal model (Table 1 and P_s = 10 MPa,
+    rho = 850 kg/m^3, u_max = 10 V) in its law; only the simulated plant changes.
     """
     runs = []
     nominal = PlantParams()
