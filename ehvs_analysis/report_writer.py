@@ -139,17 +139,25 @@ def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
     """V along the DSC-family runs, with the samples where it grows marked."""
     fig, axes = _subplots(len(CASES), 1, figsize=(9, 8), sharex=False)
     for ax, case in zip(axes, CASES, strict=True):
+        floors = []
         for ctrl in ("dsc", "adaptive-dsc", "kf-dsc"):
             run = runs[f"{case}/{ctrl}.mcap"]
             t, v = run["t_s"], run["lyapunov_v"]
-            ax.semilogy(t, np.maximum(v, 1e-30), color=COLORS[ctrl], lw=0.9, label=ctrl)
-            grow = np.diff(v) > 1e-9 * np.nanmax(v)
-            ax.plot(t[:-1][grow], np.maximum(v[:-1][grow], 1e-30), ".", ms=1.5,
-                    color=COLORS[ctrl], alpha=0.5)
+            # Below 1e-9 of its peak V is round-off (the growth test ignores it too):
+            # drawn at that floor instead of as a band of noise.
+            floor = 1e-9 * np.nanmax(v)
+            floors.append(floor)
+            ax.semilogy(t, np.maximum(v, floor), color=COLORS[ctrl], lw=0.9, label=ctrl)
+            grow = np.diff(v) > floor
+            ax.plot(t[1:][grow], np.maximum(v[1:][grow], floor), "o", ms=2.5, mec="none",
+                    color=COLORS[ctrl], alpha=0.8, zorder=5,
+                    label=f"{ctrl}: V grows ({int(grow.sum())} samples)")
+        ax.set_ylim(0.3 * min(floors), None)
         ax.set_ylabel("V (SI units)")
-        ax.set_title(f"{case}: V = (x1² + x2² + x3²)/2, dots where dV/dt > 0", fontsize=9)
+        ax.set_title(f"{case}: V = (x1² + x2² + x3²)/2, dots where it grows; "
+                     "below 1e-9 of its peak drawn at that floor", fontsize=9)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, ncol=2)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     return save_figure(fig, path)
@@ -157,17 +165,33 @@ def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
 
 def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
     """The torque estimate of each adaptive-law variant, clean and with realistic noise."""
-    fig, axes = _subplots(2, 1, figsize=(9, 7), sharex=True)
+    from .studies import ADAPTATION_VARIANTS, _slug
+
+    labels = {_slug(k): k for k in ADAPTATION_VARIANTS}
+    fig, axes = _subplots(3, 1, figsize=(9, 9.5), sharex=True)
+    first = next(iter(runs.values()))
     for rel, run in sorted(runs.items()):
-        ax = axes[1] if "noisy" in run.scenario.name else axes[0]
-        ax.plot(run["t_s"], run["torque_hat_nm"], lw=1.0, label=Path(rel).stem)
-    for ax, title in zip(axes, ("clean measurements", "omega sigma 0.1 rad/s, p_L sigma 50 kPa"),
-                         strict=True):
-        first = next(iter(runs.values()))
+        stem = Path(rel).stem
+        noisy = "noisy" in run.scenario.name
+        if stem.startswith("paper-law"):
+            # Its oscillation spans tens of N m: a panel of its own, estimate and speed error.
+            ax = axes[2]
+            ax.plot(run["t_s"], run["torque_hat_nm"], lw=0.8, color="C3" if noisy else "C0",
+                    label=f"{labels.get(stem, stem)}, {'noisy' if noisy else 'clean'}: T̂_L")
+            continue
+        ax = axes[1] if noisy else axes[0]
+        ax.plot(run["t_s"], run["torque_hat_nm"], lw=1.0, label=labels.get(stem, stem))
+    for ax, title in zip(axes[:2], ("clean measurements (the gated variants coincide; projection "
+                                    "never acts with the gate)",
+                                    "omega sigma 0.1 rad/s, p_L sigma 50 kPa"), strict=True):
         ax.plot(first["t_s"], first["torque_nm"], color="k", lw=1.5, label="true T_L")
-        ax.set_ylabel("torque estimate (N m)")
-        ax.set_ylim(-4, 0.5)
+        ax.set_ylim(-3.2, 0.2)
         ax.set_title(title, fontsize=9)
+    axes[2].plot(first["t_s"], first["torque_nm"], color="k", lw=1.5, label="true T_L")
+    axes[2].set_title("the paper's law (adapting on every error), full scale: it never settles",
+                      fontsize=9)
+    for ax in axes:
+        ax.set_ylabel("torque estimate (N m)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
     axes[-1].set_xlabel("time (s)")
