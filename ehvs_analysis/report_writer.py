@@ -76,39 +76,66 @@ def _estimates_of(path: Path) -> dict[str, dict[str, np.ndarray]]:
     return read_protobuf_mcap(est).topics
 
 
+LINESTYLES = {"pid": "-", "dsc": "-", "adaptive-dsc": "--", "kf-dsc": ":"}
+"""dsc solid and kf-dsc dotted: the two nearly coincide and one would hide the other."""
+
+
+def _case_windows(case: str, duration: float) -> list[tuple[str, float, float]]:
+    """The time windows of a case figure: the start-up, then the last change (or all)."""
+    sc = SCENARIOS[case]
+    changes = sorted({t for t, _ in sc.reference_steps[1:]} | {t for t, _ in sc.torque_steps[1:]})
+    windows = [("start-up", 0.0, 0.15)]
+    if changes:
+        tc = changes[-1]
+        windows.append((f"the change at {tc:g} s", tc - 0.01, tc + 0.15))
+    else:
+        windows.append(("whole run", 0.0, duration))
+    return windows
+
+
 def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np.ndarray]],
               path: Path) -> str:
-    """Speed and reference, speed error, u, torque and its estimates for one paper case."""
-    fig, axes = _subplots(4, 1, figsize=(9, 10), sharex=True)
+    """Speed and reference, speed error, u, torque and its estimates for one paper case,
+    zoomed on the start-up (left) and on the last change (right)."""
     first = next(iter(runs.values()))
     t = first["t_s"]
-    axes[0].plot(t, first["omega_ref_rad_s"], color=COLORS["reference"], lw=1.0, ls="--",
-                 label="reference")
-    for ctrl, run in runs.items():
-        c = COLORS[ctrl]
-        axes[0].plot(run["t_s"], run["omega_rad_s"], color=c, lw=1.1, label=ctrl)
-        axes[1].plot(run["t_s"], run["omega_rad_s"] - run["omega_ref_rad_s"], color=c, lw=1.0,
-                     label=ctrl)
-        axes[2].plot(run["t_s"], run["u_v"], color=c, lw=0.9, label=ctrl)
-        if ctrl in ("adaptive-dsc", "kf-dsc", "dsc"):
-            axes[3].plot(run["t_s"], run["torque_hat_nm"], color=c, lw=1.1,
-                         label=f"{ctrl} (in loop)")
-    axes[3].plot(t, first["torque_nm"], color=COLORS["true"], lw=1.5, label="true T_L")
-    for topic, fields in sorted(estimates.items()):
-        name = topic.rsplit("/", 1)[-1]
-        if "torque_hat_nm" in fields:
-            axes[3].plot(fields["t_s"], fields["torque_hat_nm"], color=COLORS.get(name, "#7f7f7f"),
-                         lw=1.0, ls=":", label=f"offline {name.upper()} (adaptive-dsc run)")
-    axes[0].set_ylabel("speed (rad/s)")
-    axes[1].set_ylabel("speed error (rad/s)")
-    axes[1].set_ylim(-3, 3)
-    axes[2].set_ylabel("valve voltage u (V)")
-    axes[3].set_ylabel("torque (N m)")
-    axes[3].set_xlabel("time (s)")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=7, ncol=2)
-    axes[0].set_title(f"case {case}: all controllers, 10 kHz")
+    windows = _case_windows(case, float(t[-1]))
+    fig, axes = _subplots(4, 2, figsize=(11, 10), sharex="col")
+    tq = first["torque_nm"]
+    for col, (title, t0, t1) in enumerate(windows):
+        ax = axes[:, col]
+        sel = (t >= t0) & (t <= t1)
+        ax[0].plot(t[sel], first["omega_ref_rad_s"][sel], color=COLORS["reference"], lw=1.0,
+                   ls="--", label="reference")
+        for ctrl, run in runs.items():
+            kw = {"color": COLORS[ctrl], "ls": LINESTYLES.get(ctrl, "-"),
+                  "lw": 1.6 if ctrl == "dsc" else 1.1}
+            ax[0].plot(t[sel], run["omega_rad_s"][sel], label=ctrl, **kw)
+            ax[1].plot(t[sel], (run["omega_rad_s"] - run["omega_ref_rad_s"])[sel], label=ctrl, **kw)
+            ax[2].plot(t[sel], run["u_v"][sel], label=ctrl, **kw)
+            if ctrl in ("adaptive-dsc", "kf-dsc", "dsc"):
+                ax[3].plot(t[sel], run["torque_hat_nm"][sel],
+                           label=f"{ctrl} (in loop{', nominal' if ctrl == 'dsc' else ''})", **kw)
+        ax[3].plot(t[sel], tq[sel], color=COLORS["true"], lw=1.5, label="true T_L")
+        for topic, fields in sorted(estimates.items()):
+            name = topic.rsplit("/", 1)[-1]
+            if "torque_hat_nm" in fields:
+                te = fields["t_s"]
+                m = (te >= t0) & (te <= t1)
+                ax[3].plot(te[m], fields["torque_hat_nm"][m], color=COLORS.get(name, "#7f7f7f"),
+                           lw=1.0, ls="-.", label=f"offline {name.upper()} (adaptive-dsc run)")
+        ax[0].set_title(f"case {case}: {title}", fontsize=10)
+        ax[1].set_ylim(-3, 3)
+        ax[3].set_ylim(float(np.min(tq)) - 0.4, float(np.max(tq)) + 0.4)
+        ax[3].set_xlabel("time (s)")
+        for a in ax:
+            a.grid(True, alpha=0.3)
+    axes[0, 0].set_ylabel("speed (rad/s)")
+    axes[1, 0].set_ylabel("speed error (rad/s, clipped at ±3)")
+    axes[2, 0].set_ylabel("valve voltage u (V)")
+    axes[3, 0].set_ylabel("torque (N m)")
+    for r in range(4):
+        axes[r, 1].legend(loc="best", fontsize=7, ncol=2)
     fig.tight_layout()
     return save_figure(fig, path)
 
