@@ -312,9 +312,10 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     names = list(levels[0]["estimators"]) if levels else []
     fig, ax = _figure(2, 2, (10.0, 6.5))
     panels = (
-        (ax[0, 0], "rmse_nm", f"RMSE after the step at {step} s (N m)", True),
+        (ax[0, 0], "rmse_nm", f"RMSE after the step at {step} s (N m)", False),
         (ax[0, 1], "settle_time_s", "time to stay within 5 % after the step (s)", True),
-        (ax[1, 0], "steady_std_nm", "steady-state std of the estimate (N m)", True),
+        (ax[1, 0], "steady_std_nm", "steady-state std of the estimate (N m; 0: noiseless)",
+         True),
     )
     for a, key, title, logy in panels:
         for name in names:
@@ -323,6 +324,8 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
         a.set_title(title, fontsize=10)
         if logy:
             a.set_yscale("symlog", linthresh=1e-4)
+        else:
+            a.set_ylim(0.0, None)
     a = ax[1, 1]
     for name in names:
         for window, style in (("torque_steady", "o-"), ("torque", "s:")):
@@ -334,7 +337,7 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
                        label=f"{_LABELS.get(name, name)}, {what}")
     a.axhline(1.0, color="k", lw=0.8, ls="--", label="honest (1 dof)")
     a.set_yscale("log")
-    a.set_title("torque NEES (mean; noiseless: ~0, not drawn)", fontsize=10)
+    a.set_title("torque NEES mean (steady window: noiseless ~0, not drawn)", fontsize=10)
     for a in ax.ravel():
         a.set_xticks(x, labels, fontsize=8)
         a.grid(True, alpha=0.3)
