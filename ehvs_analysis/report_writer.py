@@ -141,23 +141,39 @@ def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np
 
 
 def plot_chattering(runs: dict[str, Run], path: Path) -> str:
-    """u and speed error in a steady 20 ms window for each switching function."""
-    fig, axes = _subplots(2, 1, figsize=(9, 6), sharex=True)
+    """u and speed error in a steady 20 ms window for each switching function, noise-free
+    (left) and with measurement noise (right)."""
+    fig, axes = _subplots(2, 2, figsize=(11, 6), sharex="col")
+    styles = {"dsc-sign": ("-", 1.0), "dsc-sat": ("-", 1.4), "dsc-tanh": ("--", 1.2),
+              "dsc-sat-wide": (":", 1.6)}
+    scenarios = []
     for rel, run in sorted(runs.items()):
-        if run.scenario.name != "constant":
-            continue
-        sel = (run["t_s"] >= 0.5) & (run["t_s"] <= 0.52)
-        label = Path(rel).stem
-        axes[0].plot(run["t_s"][sel], run["u_v"][sel], lw=0.9, label=label)
-        axes[1].plot(run["t_s"][sel], (run["omega_rad_s"] - run["omega_ref_rad_s"])[sel], lw=0.9,
-                     label=label)
-    axes[0].set_ylabel("u (V)")
-    axes[1].set_ylabel("speed error (rad/s)")
-    axes[1].set_xlabel("time (s)")
-    for ax in axes:
+        name = run.scenario.name
+        if name not in scenarios:
+            scenarios.append(name)
+    scenarios = sorted(scenarios, key=lambda n: (n != "constant", n))[:2]
+    for col, scen in enumerate(scenarios):
+        for rel, run in sorted(runs.items()):
+            if run.scenario.name != scen:
+                continue
+            t = run["t_s"]
+            sel = (t >= 0.5) & (t <= 0.52)
+            label = Path(rel).stem
+            ls, lw = styles.get(label, ("-", 1.0))
+            axes[0, col].plot(t[sel], run["u_v"][sel], ls=ls, lw=lw, label=label)
+            axes[1, col].plot(t[sel], (run["omega_rad_s"] - run["omega_ref_rad_s"])[sel], ls=ls,
+                              lw=lw, label=label)
+        noise = next(r for r in runs.values() if r.scenario.name == scen).scenario
+        what = ("noise-free" if not noise.omega_noise_std_rad_s else
+                f"σω {noise.omega_noise_std_rad_s:g} rad/s, "
+                f"σp {noise.pressure_noise_std_pa / 1e3:g} kPa")
+        axes[0, col].set_title(f"{scen}, 0.50-0.52 s ({what})", fontsize=9)
+        axes[1, col].set_xlabel("time (s)")
+    axes[0, 0].set_ylabel("u (V)")
+    axes[1, 0].set_ylabel("speed error (rad/s)")
+    for ax in axes.ravel():
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[0].set_title("constant case, steady state: sign() against boundary layers")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -435,7 +451,9 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
         "this section's `torque-step-noisy`, milder than the estimation section's realistic "
         "0.1 rad/s and 50 kPa). "
         "`dsc-sat-wide` is MODEL.md's prototype layer (phi_1 = 2 rad/s): less noise "
-        "sensitivity, but a 1 rad/s error after the torque step.",
+        "sensitivity, but a 1 rad/s error after the torque step. The figure shows 20 ms; the "
+        "table's steady figures (ripple, RMS error) are over 0.5-1.0 s, TV(u) steady from "
+        "0.5 s to the end.",
         "",
         f"![chattering]({fig})",
         "",
@@ -629,8 +647,12 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "filterpy's extended and unscented filters over the full servo model (omega, p_L, "
         "A_sv, T_L). Q and R follow from the run's noise levels and a torque random walk of "
         "0.1 N m/sqrt(s); see `ehvs_analysis.estimation`. They are compared with the adaptive "
-        "law's estimate inside adaptive DSC. Scores after the torque step (1.0 s, to "
-        "-1.4 N m):",
+        "law's estimate inside adaptive DSC. The KF runs at the controller's 10 kHz, the EKF "
+        "at 2 kHz and the UKF at 1 kHz (decimated to stay well inside the 2 s budget per run; "
+        "`benchmarks/bench_estimation.py`: the EKF at 5 kHz gains 0.008 N m of RMSE). The "
+        "filters start knowing nothing (T_L = 0, sigma 1 N m), the adaptive law at the "
+        "nominal -0.7 N m. Scores after the torque step (1.0 s, to -1.4 N m); the peak "
+        "error there is the step itself (0.7 N m) for every estimator:",
         "",
         f"![estimates]({_rel(fig)})",
         "",
