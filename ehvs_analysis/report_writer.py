@@ -146,12 +146,8 @@ def plot_chattering(runs: dict[str, Run], path: Path) -> str:
     fig, axes = _subplots(2, 2, figsize=(11, 6), sharex="col")
     styles = {"dsc-sign": ("-", 1.0), "dsc-sat": ("-", 1.4), "dsc-tanh": ("--", 1.2),
               "dsc-sat-wide": (":", 1.6)}
-    scenarios = []
-    for rel, run in sorted(runs.items()):
-        name = run.scenario.name
-        if name not in scenarios:
-            scenarios.append(name)
-    scenarios = sorted(scenarios, key=lambda n: (n != "constant", n))[:2]
+    scenarios = sorted({run.scenario.name for run in runs.values()},
+                       key=lambda n: (n != "constant", n))[:2]
     for col, scen in enumerate(scenarios):
         for rel, run in sorted(runs.items()):
             if run.scenario.name != scen:
