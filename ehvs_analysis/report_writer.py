@@ -647,8 +647,10 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "at 2 kHz and the UKF at 1 kHz (decimated to stay well inside the 2 s budget per run; "
         "`benchmarks/bench_estimation.py`: the EKF at 5 kHz gains 0.008 N m of RMSE). The "
         "filters start knowing nothing (T_L = 0, sigma 1 N m), the adaptive law at the "
-        "nominal -0.7 N m. Scores after the torque step (1.0 s, to -1.4 N m); the peak "
-        "error there is the step itself (0.7 N m) for every estimator:",
+        "nominal -0.7 N m. Every noisy run is one noise realization (seed 1), so its "
+        "standard deviations and NEES carry sampling error of their own. Scores after the "
+        "torque step (1.0 s, to -1.4 N m); the peak error there is the step itself "
+        "(0.7 N m) for every estimator:",
         "",
         f"![estimates]({_rel(fig)})",
         "",
