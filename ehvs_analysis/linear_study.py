@@ -533,6 +533,10 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "",
         _md_table(["loop", "PM deg", "GM dB", "disk alpha", "stable"], orows),
         "",
+        "The DSC family's margins barely move across operating points because its law "
+        "inverts the plant model at each one (the controller carries the true model here); "
+        "what happens when the model is wrong is in section *Robustness*.",
+        "",
         f"![Margins across operating points]({_rel(mmap)})",
         "",
     ])

@@ -471,7 +471,8 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
                           else 100 * r["dv_dt_positive_fraction_steady"]),
                      _fmt(r["v_share_x2"]),
                      _fmt(100 * r["dv_dt_positive_fraction_scaled"]),
-                     "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s"])
+                     "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s, "
+                     f"by {_fmt(100 * ep['growth_of_peak'])} % of V's peak"])
     return "\n".join([
         "## Lyapunov check",
         "",

@@ -268,7 +268,9 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         starts, ends = edges[::2], edges[1::2]
         episodes = sorted(
             ({"start_s": float(t[s]), "duration_s": float((e - s) * ts),
-              "growth": float(v[e] - v[s])} for s, e in zip(starts, ends, strict=True)),
+              "growth": float(v[e] - v[s]),
+              "growth_of_peak": float((v[e] - v[s]) / np.nanmax(v))}
+             for s, e in zip(starts, ends, strict=True)),
             key=lambda d: -d["growth"],
         )[:3]
         x1, x2, x3 = run["x1"], run["x2"], run["x3"]
