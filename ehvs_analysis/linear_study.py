@@ -391,17 +391,32 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
         if pm is not None:
             ang = math.radians(pm - 180.0)
             ax.plot([math.cos(ang)], [math.sin(ang)], "o", color=col, ms=4)
+        # Direction of increasing frequency, halfway along the visible part of the curve.
+        vis = np.flatnonzero((re > -4.0) & (re < 1.5) & (np.abs(im) < 2.5))
+        if vis.size > 2:
+            k = vis[vis.size // 2]
+            ax.annotate("", xy=(re[k + 1], im[k + 1]), xytext=(re[k], im[k]),
+                        arrowprops={"arrowstyle": "->", "color": col, "lw": 1.2})
+        alpha = loops.get("margins", {}).get("disk_margin", {}).get("alpha")
+        if alpha is not None and name in ("pid", "dsc") and alpha < 2.0:
+            # The disk margin's exclusion disk (skew 0): L must stay outside the disk on
+            # [-b, -a] of the real axis, a = (1 - alpha/2)/(1 + alpha/2), b = 1/a.
+            a = (1.0 - alpha / 2.0) / (1.0 + alpha / 2.0)
+            c, r = -(a + 1.0 / a) / 2.0, (1.0 / a - a) / 2.0
+            ax.plot(c + r * np.cos(th), r * np.sin(th), color=col, ls="--", lw=0.9,
+                    label=f"{name}: disk margin alpha = {alpha:.3g}")
     ax.plot([-1], [0], "k+", ms=12, mew=2)
     ax.annotate("-1", (-1, 0), textcoords="offset points", xytext=(-14, 6))
-    ax.set_xlim(-2.5, 1.5)
-    ax.set_ylim(-2.0, 2.0)
+    ax.set_xlim(-4.0, 1.5)
+    ax.set_ylim(-2.5, 2.5)
     ax.set_aspect("equal")
     ax.axhline(0, color="0.8", lw=0.6)
     ax.axvline(0, color="0.8", lw=0.6)
     ax.set_xlabel("Re L")
     ax.set_ylabel("Im L")
-    ax.set_title("Nyquist (solid: w > 0, dotted: w < 0; dots: gain crossover)", fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Nyquist (solid: w > 0 with its direction, dotted: w < 0; dots: gain "
+                 "crossover;\ndashed: the disk each loop keeps clear of)", fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
     return _save(fig, path)
 
 
