@@ -153,7 +153,12 @@ def tune_pid(
             raise ParameterError(
                 f"crossover_rad_s = {crossover_rad_s!r}; allowed: 0 < wc < {nyq:g} rad/s"
             )
-        gains = _solve(plant, form, pm, wc)
+        try:
+            gains = _solve(plant, form, pm, wc)
+        except ParameterError as exc:  # a gain beyond PidGains' range
+            raise ParameterError(
+                f"a {pm:g} deg phase margin at {wc:g} rad/s needs {form} gains beyond their "
+                f"range ({exc}); allowed: a lower crossover") from None
         if gains is None:
             raise ParameterError(
                 f"a {pm:g} deg phase margin at {wc:g} rad/s needs a negative gain with a {form} "

@@ -133,6 +133,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
                     "scenario": r.scenario.name, "controller": r.controller.name,
                     "seed": r.scenario.seed, "samples": len(r), "status": r.status,
                     "data_sha256": r.data_hash()[:16],
+                    "counters": dict(sorted(r.counters.items())),
                 }
         return {"runs": rows, "libraries": _library_versions(),
                 "hash": ("SHA-256 of the channels' float64 bytes, names sorted (first 16 hex "

@@ -288,6 +288,28 @@ _NONE_MEANS = {"tracking_time_s": "none (kp/ki, the integral time)",
                "model": "none (the true plant)"}
 
 
+def _counters_paragraph(data: dict[str, Any]) -> str:
+    """How often the model's guards acted, over every run of the report (MODEL.md asks)."""
+    runs = data["provenance"]["runs"]
+
+    def where(key: str) -> tuple[int, list[str]]:
+        hits = {rel: r.get("counters", {}).get(key, 0) for rel, r in runs.items()}
+        hit = sorted(rel.removesuffix(".mcap") for rel, n in hits.items() if n)
+        return sum(hits.values()), hit
+
+    def text(n: int, hit: list[str], unit: str) -> str:
+        if not n:
+            return f"in 0 {unit}"
+        shown = ", ".join(f"`{h}`" for h in hit[:4]) + (f" and {len(hit) - 4} more"
+                                                        if len(hit) > 4 else "")
+        return f"in {n} {unit}, in {len(hit)} run(s): {shown}"
+
+    clipped, floored = where("plant_radicand_clipped"), where("controller_radicand_floored")
+    return (f"Over the {len(runs)} runs of this report the plant's orifice radicand "
+            f"P_s - p_L sign(A_sv) was clipped at 0 {text(*clipped, 'RK4 substeps')}, and the "
+            f"DSC's eq (29) radicand was floored {text(*floored, 'samples')}.\n")
+
+
 def _gain_text(v: Any, name: str = "") -> str:
     if v is None:
         return _NONE_MEANS.get(name, "none")
@@ -784,6 +806,7 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
         "",
         _claims_section(data),
         _model_section(paper["torque-step/pid.mcap"].config),
+        _counters_paragraph(data),
         _gains_section({c: paper[f"torque-step/{c}.mcap"].config for c in PAPER}),
         "## The paper's cases",
         "",

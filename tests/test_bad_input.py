@@ -148,6 +148,7 @@ def test_a_fifo_or_device_is_refused_not_read_forever(tmp_path, capsys):
         # would say "expected one argument").
         (["margins", "--torque", "-1e5"], "|T_L| <= 10000 N m"),
         (["tune-pid", "--phase-margin", "-1e1"], "phase_margin_deg = -10.0"),
+        (["tune-pid", "--crossover", "31415"], "allowed: a lower crossover"),
     ],
 )
 def test_cli_bad_paths_and_values(capsys, tmp_path, monkeypatch, argv, needle):
