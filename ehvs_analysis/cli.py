@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -402,8 +403,6 @@ def _join_negative_numbers(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ehvs`` console script; returns the exit status."""
-    import os
-
     # The Rerun SDK logs its failures to stderr itself (coloured, several lines); the CLI
     # reports each as its one line. RUST_LOG set by the user still wins.
     os.environ.setdefault("RUST_LOG", "off")
@@ -418,8 +417,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("ehvs: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): stop quietly
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except MemoryError:

@@ -42,7 +42,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from .errors import ParameterError
+from .errors import ParameterError, require_type
 from .params import PlantParams, check_range
 
 __all__ = [
@@ -342,11 +342,11 @@ class Controller:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            v, cls = getattr(self, f.name), SECTION_TYPES[f.name]
-            if not (isinstance(v, cls) or (v is None and f.name == "model")):
-                extra = " or None (the true plant)" if f.name == "model" else ""
-                raise ParameterError(f"{self.name}.{f.name} is a {type(v).__name__}; "
-                                     f"allowed: a {cls.__name__}{extra}")
+            v = getattr(self, f.name)
+            if f.name == "model" and v is None:
+                continue
+            require_type(f"{self.name}.{f.name}", v, SECTION_TYPES[f.name],
+                         hint=" or None (the true plant)" if f.name == "model" else "")
 
     def pack(self) -> np.ndarray:
         """Packed parameter vector for the compiled loop."""

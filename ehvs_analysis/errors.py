@@ -5,11 +5,14 @@ single line naming what is wrong and what is allowed; the CLI prints that line a
 exits with status 2.
 """
 
+from typing import Any
+
 __all__ = [
     "DivergenceError",
     "EhvsError",
     "ParameterError",
     "RunFileError",
+    "require_type",
 ]
 
 
@@ -27,3 +30,14 @@ class DivergenceError(EhvsError):
 
 class RunFileError(EhvsError):
     """A run file is missing, truncated, not MCAP, or of another schema."""
+
+
+def require_type(what: str, value: Any, cls: type, *, error: type[EhvsError] | None = None,
+                 hint: str = "") -> None:
+    """Raise ``error`` (default `ParameterError`) unless ``value`` is a ``cls``.
+
+    The message reads ``WHAT is a T; allowed: a CLS HINT``, on one line.
+    """
+    if not isinstance(value, cls):
+        raise (error or ParameterError)(
+            f"{what} is a {type(value).__name__}; allowed: a {cls.__name__}{hint}")

@@ -117,7 +117,7 @@ from filterpy.kalman import (
 from numba import njit
 from scipy.stats import chi2
 
-from .errors import EhvsError, ParameterError, RunFileError
+from .errors import EhvsError, ParameterError, RunFileError, require_type
 from .params import PlantParams, check_range, plant_coefficients
 from .plant import _rhs
 from .run import ChannelAccess, Run
@@ -599,9 +599,7 @@ class TorqueEstimate(ChannelAccess):
 
 
 def _check_run(run: Run, names: tuple[str, ...]) -> None:
-    if not isinstance(run, Run):
-        raise EstimationInputError(f"run is a {type(run).__name__}; allowed: a Run "
-                                   "(from simulate or load_run)")
+    require_type("run", run, Run, error=EstimationInputError, hint=" (from simulate or load_run)")
     missing = [n for n in names if n not in run]
     if missing:
         raise EstimationInputError(

@@ -34,10 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import require_type
 from .run import Run
 
-__all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table"]
+__all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
+           "growth_samples"]
 
 SETTLING_BAND = 0.02
 
@@ -141,11 +142,18 @@ def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: 
     )
 
 
+GROWTH_RESOLUTION = 1e-9
+"""Increments of a Lyapunov function below this fraction of its peak are round-off."""
+
+
+def growth_samples(v: np.ndarray) -> np.ndarray:
+    """``v[k+1] - v[k] > GROWTH_RESOLUTION * max(v)`` for each k: where V grows (length n - 1)."""
+    return np.diff(v) > GROWTH_RESOLUTION * np.nanmax(v)
+
+
 def compute_metrics(run: Run) -> RunMetrics:
     """Compute the metrics of a run (see the module docstring for definitions)."""
-    if not isinstance(run, Run):
-        raise ParameterError(f"run is a {type(run).__name__}; allowed: a Run (from simulate "
-                             "or load_run)")
+    require_type("run", run, Run, hint=" (from simulate or load_run)")
     cfg = run.config
     sc = cfg.scenario
     ts = cfg.settings.sample_time_s
@@ -177,9 +185,7 @@ def compute_metrics(run: Run) -> RunMetrics:
     if np.all(np.isnan(v)):
         dvpos = nan
     else:
-        # Ignore round-off: increments below 1e-9 of V's peak are not counted as growth.
-        dv = np.diff(v)
-        dvpos = float(np.mean(dv > 1e-9 * np.nanmax(v)))
+        dvpos = float(np.mean(growth_samples(v)))
     final_ref = float(ref[-1])
     final_err = float(ref[-1] - w[-1])
     return RunMetrics(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, require_type
 
 __all__ = ["PlantParams", "check_range", "plant_coefficients"]
 
@@ -171,8 +171,7 @@ def plant_coefficients(params: PlantParams) -> np.ndarray:
         a1 = B/J, a2 = D_m/J, a4 = 2 beta D_m/V_0, a5 = 2 beta C_L/V_0,
         a6 = 2 beta C_d/(V_0 sqrt(rho)), a7 = 1/tau_sv, a8 = K_sv/tau_sv.
     """
-    if not isinstance(params, PlantParams):
-        raise ParameterError(f"params is a {type(params).__name__}; allowed: a PlantParams")
+    require_type("params", params, PlantParams)
     p = params
     k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3
     return np.array(

@@ -24,18 +24,18 @@ from .scenarios import OMEGA_LIMIT_RAD_S, TORQUE_LIMIT_NM
 
 __all__ = ["Equilibrium", "equilibrium", "plant_jacobian", "plant_rhs"]
 
-# No LLVM fast-math: with it (contraction into FMA, reassociation, approximate
-# functions) the compiled loop was a third faster, but its last bits depended on the
-# CPU it was compiled for (AVX-512 or not), so a report rebuilt on another machine
-# differed from the committed one. Plain IEEE arithmetic gives the same bits on every
-# x86-64 CPU (checked by building for the generic, Haswell and host targets).
-_FASTMATH = False
+# The compiled kernels here and in simulation.py run without LLVM fast-math (numba's
+# default): with it (contraction into FMA, reassociation, approximate functions) their
+# last bits depended on the CPU they were compiled for (AVX-512 or not), so a report
+# rebuilt on another machine differed from the committed one. Plain IEEE arithmetic
+# gives the same bits on every x86-64 CPU (tests/test_simulation.py builds for the
+# generic target and compares).
 
 # Index of each coefficient in the packed array of `plant_coefficients`.
 A1, A2, A4, A5, A6, A7, A8, J, PS, UMAX = range(10)
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, inline="always", error_model="numpy")
 def _sign(x: float) -> float:
     if x > 0.0:
         return 1.0
@@ -44,7 +44,7 @@ def _sign(x: float) -> float:
     return 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, inline="always", error_model="numpy")
 def _rhs_tuple(w, p, a, u, tl, c):  # pragma: no cover - compiled
     """d/dt (omega, p_L, A_sv) and 1 if the radicand was clipped, as a tuple (registers only)."""
     s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
@@ -59,7 +59,7 @@ def _rhs_tuple(w, p, a, u, tl, c):  # pragma: no cover - compiled
     return dw, dp, da, clipped
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, error_model="numpy")
 def _rhs(w, p, a, u, tl, c, out):  # pragma: no cover - compiled
     """Write d/dt (omega, p_L, A_sv) into ``out``; return 1 if the radicand was clipped."""
     dw, dp, da, clipped = _rhs_tuple(w, p, a, u, tl, c)

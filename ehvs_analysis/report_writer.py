@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from .claims import CASES
+from .claims import CASES, TRACK_PCT
+from .metrics import GROWTH_RESOLUTION, growth_samples
 from .run import Run, RunConfig
-from .scenarios import SCENARIOS
+from .scenarios import SCENARIOS, Scenario
 
 __all__ = ["PNG_METADATA", "save_figure", "write_report"]
 
@@ -80,16 +81,15 @@ LINESTYLES = {"pid": "-", "dsc": "-", "adaptive-dsc": "--", "kf-dsc": ":"}
 """dsc solid and kf-dsc dotted: the two nearly coincide and one would hide the other."""
 
 
-def _case_windows(case: str, duration: float) -> list[tuple[str, float, float]]:
+def _case_windows(sc: Scenario) -> list[tuple[str, float, float]]:
     """The time windows of a case figure: the start-up, then the last change (or all)."""
-    sc = SCENARIOS[case]
     changes = sorted({t for t, _ in sc.reference_steps[1:]} | {t for t, _ in sc.torque_steps[1:]})
     windows = [("start-up", 0.0, 0.15)]
     if changes:
         tc = changes[-1]
         windows.append((f"the change at {tc:g} s", tc - 0.01, tc + 0.15))
     else:
-        windows.append(("whole run", 0.0, duration))
+        windows.append(("whole run", 0.0, sc.duration_s))
     return windows
 
 
@@ -99,7 +99,7 @@ def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np
     zoomed on the start-up (left) and on the last change (right)."""
     first = next(iter(runs.values()))
     t = first["t_s"]
-    windows = _case_windows(case, float(t[-1]))
+    windows = _case_windows(first.scenario)
     fig, axes = _subplots(4, 2, figsize=(11, 10), sharex="col")
     tq = first["torque_nm"]
     for col, (title, t0, t1) in enumerate(windows):
@@ -182,12 +182,12 @@ def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
         for ctrl in ("dsc", "adaptive-dsc", "kf-dsc"):
             run = runs[f"{case}/{ctrl}.mcap"]
             t, v = run["t_s"], run["lyapunov_v"]
-            # Below 1e-9 of its peak V is round-off (the growth test ignores it too):
-            # drawn at that floor instead of as a band of noise.
-            floor = 1e-9 * np.nanmax(v)
+            # Below GROWTH_RESOLUTION of its peak V is round-off (the growth test ignores
+            # it too): drawn at that floor instead of as a band of noise.
+            floor = GROWTH_RESOLUTION * np.nanmax(v)
             floors.append(floor)
             ax.semilogy(t, np.maximum(v, floor), color=COLORS[ctrl], lw=0.9, label=ctrl)
-            grow = np.diff(v) > floor
+            grow = growth_samples(v)
             ax.plot(t[1:][grow], np.maximum(v[1:][grow], floor), "o", ms=2.5, mec="none",
                     color=COLORS[ctrl], alpha=0.8, zorder=5,
                     label=f"{ctrl}: V grows ({int(grow.sum())} samples)")
@@ -213,7 +213,7 @@ def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
         stem = Path(rel).stem
         noisy = "noisy" in run.scenario.name
         if stem.startswith("paper-law"):
-            # Its oscillation spans tens of N m: a panel of its own, estimate and speed error.
+            # Its oscillation spans tens of N m: a panel of its own, at full scale.
             ax = axes[2]
             ax.plot(run["t_s"], run["torque_hat_nm"], lw=0.8, color="C3" if noisy else "C0",
                     label=f"{labels.get(stem, stem)}, {'noisy' if noisy else 'clean'}: T̂_L")
@@ -458,8 +458,7 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
              "–" if r["switching"] == "sign" else _fmt(r["phi_1_rad_s"]),
              _fmt(r["u_total_variation_v"]), _fmt(r["u_tv_steady_v_per_s"]),
              _fmt(r["omega_ripple_pp_rad_s"]), _fmt(r["omega_rms_error_steady_rad_s"]),
-             _fmt(100 * r["saturated_fraction"]) if r.get("saturated_fraction") is not None
-             else "–", _fmt(r["final_error_pct"])]
+             _fmt(100 * r["saturated_fraction"]), _fmt(r["final_error_pct"])]
             for r in data["chattering"]["rows"]]
     return "\n".join([
         "## Chattering: sign() against boundary layers",
@@ -572,7 +571,7 @@ def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
 def _robustness_section(data: dict[str, Any]) -> str:
     def tracks(r: dict[str, Any]) -> str:
         e = r["final_error_pct"]
-        return "–" if e is None else ("yes" if e < 0.5 else "**no**")
+        return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
 
     rows = [[r["parameter"], _fmt(r["value"], ".4g"), r["controller"], r["status"],
              _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
@@ -587,10 +586,10 @@ def _robustness_section(data: dict[str, Any]) -> str:
           for r in srows]
     failing = sorted({f"{r['parameter']} = {_fmt(r['value'], '.4g')} ({r['controller']})"
                       for r in data["robustness"]["rows"]
-                      if r["final_error_pct"] is not None and r["final_error_pct"] >= 0.5})
+                      if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
     dsc_ok = [r["rate_hz"] for r in srows if r["controller"] == "dsc"
               and r["u_change_per_sample_v"] < 0.1 and r["final_error_pct"] is not None
-              and r["final_error_pct"] < 0.5]
+              and r["final_error_pct"] < TRACK_PCT]
     pid_tv = [r["u_change_per_sample_v"] for r in srows if r["controller"] == "pid"]
     return "\n".join([
         "## Robustness: assumed parameters and controller rate",
@@ -604,10 +603,10 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "",
         _table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
                 "settling (s)", "torque-step peak (rad/s)", "final error (%)",
-                "tracks (< 0.5 %)", "saturated (%)"], rows),
+                f"tracks (< {TRACK_PCT:g} %)", "saturated (%)"], rows),
         "",
-        ("Outside the 0.5 % tracking rule of the claims: " + ", ".join(failing) + ". "
-         if failing else "Every row keeps the 0.5 % tracking rule of the claims. ")
+        (f"Outside the {TRACK_PCT:g} % tracking rule of the claims: " + ", ".join(failing) + ". "
+         if failing else f"Every row keeps the {TRACK_PCT:g} % tracking rule of the claims. ")
         + "\"status ok\" only means the run stayed finite and plausible.",
         "",
         "The same gains at lower controller rates (`torque-step`); MODEL.md's prototype found "
@@ -616,10 +615,10 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "",
         _table(["rate (Hz)", "controller", "status", "start-up overshoot (%)", "settling (s)",
                 "torque-step peak (rad/s)", "TV(u) (V)", "TV(u) per sample (V)", "saturated (%)",
-                "final error (%)", "tracks (< 0.5 %)"], sr),
+                "final error (%)", f"tracks (< {TRACK_PCT:g} %)"], sr),
         "",
         (f"The DSC gains need a controller rate of at least {min(dsc_ok):g} Hz here (u changes "
-         "by less than 0.1 V per sample and the error stays inside 0.5 %); below it u "
+         f"by less than 0.1 V per sample and the error stays inside {TRACK_PCT:g} %); below it u "
          "limit-cycles. " if dsc_ok else "")
         + (f"The PI's u changes by at most {max(pid_tv):.2g} V per sample at every rate."
            if pid_tv else ""),

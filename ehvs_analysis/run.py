@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .controllers import Controller, controller_from_dict
-from .errors import DivergenceError, ParameterError
+from .errors import DivergenceError, ParameterError, require_type
 from .params import PlantParams, check_range
 from .scenarios import Scenario
 
@@ -97,29 +97,30 @@ class RunConfig:
     def __post_init__(self) -> None:
         for name, cls in (("scenario", Scenario), ("controller", Controller),
                           ("params", PlantParams), ("settings", SimSettings)):
-            value = getattr(self, name)
-            if not isinstance(value, cls):
-                raise ParameterError(f"RunConfig.{name} is a {type(value).__name__}; allowed: "
-                                     f"a {cls.__name__}")
+            require_type(f"RunConfig.{name}", getattr(self, name), cls)
         sc, ts = self.scenario, self.settings.sample_time_s
-        steps = sc.duration_s / ts
-        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 2:
+
+        def on_grid(t: float) -> bool:  # a whole number of samples, to round-off
+            k = t / ts
+            return abs(k - round(k)) <= 1e-6 * max(1.0, k)
+
+        steps = round(sc.duration_s / ts)
+        if not on_grid(sc.duration_s) or steps < 2:
             raise ParameterError(
                 f"scenario.duration_s = {sc.duration_s:g} s is not a whole number (>= 2) of "
                 f"samples of sim.sample_time_s = {ts:g} s; allowed: a multiple of the sample time")
-        if round(steps) + 1 > MAX_SAMPLES:
+        if steps + 1 > MAX_SAMPLES:
             raise ParameterError(
                 f"scenario.duration_s / sim.sample_time_s = {steps:.3g} samples; allowed: at most "
                 f"{MAX_SAMPLES:.0e} (about {MAX_SAMPLES * 8 * 19 / 1e9:.1f} GB of channels)")
-        if round(steps) * self.settings.substeps > MAX_SUBSTEPS:
+        if steps * self.settings.substeps > MAX_SUBSTEPS:
             raise ParameterError(
-                f"{round(steps) * self.settings.substeps:.3g} RK4 steps (sim.max_substep_s = "
+                f"{steps * self.settings.substeps:.3g} RK4 steps (sim.max_substep_s = "
                 f"{self.settings.max_substep_s:g} s over {sc.duration_s:g} s); allowed: at most "
                 f"{MAX_SUBSTEPS:.0e}")
         for name in ("reference_steps", "torque_steps"):
             for t, _ in getattr(sc, name)[1:]:
-                k = t / ts
-                if abs(k - round(k)) > 1e-6 * max(1.0, k) or t >= sc.duration_s:
+                if not on_grid(t) or t >= sc.duration_s:
                     raise ParameterError(
                         f"scenario.{name} time {t:g} s is not a sample time before the end; "
                         f"allowed: multiples of sim.sample_time_s = {ts:g} s in (0, "

@@ -74,7 +74,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from .errors import EhvsError, RunFileError
+from .errors import EhvsError, RunFileError, require_type
 from .run import CHANNELS, Run, RunConfig
 
 __all__ = [
@@ -1053,8 +1053,7 @@ def write_run(run: Run, path: str | os.PathLike[str]) -> Path:
     Path
         ``path``.
     """
-    if not isinstance(run, Run):
-        raise RunFileError(f"run is a {type(run).__name__}; allowed: a Run")
+    require_type("run", run, Run, error=RunFileError)
     path = _as_path(path)
     try:
         with ProtobufMcapWriter(path, package="ehvs") as w:

@@ -34,9 +34,9 @@ from .controllers import (
     _controller_update,
     resolve_controller,
 )
-from .errors import ParameterError
+from .errors import ParameterError, require_type
 from .params import PlantParams, plant_coefficients
-from .plant import _FASTMATH, _rhs_tuple
+from .plant import _rhs_tuple
 from .run import CHANNELS, Run, RunConfig, SimSettings
 from .scenarios import OMEGA_LIMIT_RAD_S, Scenario, resolve_scenario
 
@@ -53,7 +53,7 @@ _ROW = {name: i for i, name in enumerate(_NAMES)}
 PRESSURE_LIMIT_FACTOR = 10.0
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, error_model="numpy")  # no fast-math: see plant.py
 def _loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, out, counters):  # pragma: no cover
     """Run ``n`` samples; fill ``out`` rows; return the index of the first bad sample or -1."""
     h = ts / n_sub
@@ -171,8 +171,8 @@ def simulate(
             params=params if params is not None else PlantParams(),
             settings=settings if settings is not None else SimSettings(),
         )
-    elif not isinstance(config, RunConfig):
-        raise ParameterError(f"config is a {type(config).__name__}; allowed: a RunConfig")
+    else:
+        require_type("config", config, RunConfig)
     sc, ctrl, st = config.scenario, config.controller, config.settings
     n = round(sc.duration_s / st.sample_time_s) + 1
     t = np.arange(n) * st.sample_time_s

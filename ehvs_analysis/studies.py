@@ -23,7 +23,7 @@ from .controllers import (
     Dsc,
     DscGains,
 )
-from .metrics import compute_metrics
+from .metrics import compute_metrics, growth_samples
 from .params import PlantParams
 from .run import Run, RunConfig, SimSettings
 from .scenarios import SCENARIOS, Scenario
@@ -260,8 +260,8 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         if np.all(np.isnan(v)):
             continue
         t = run["t_s"]
-        dv = np.diff(v)
-        pos = dv > 1e-9 * np.nanmax(v)
+        pos = growth_samples(v)
+        peak = np.nanmax(v)
         ts = run.config.settings.sample_time_s
         # Episodes: runs of consecutive growing samples.
         edges = np.flatnonzero(np.diff(np.concatenate(([0], pos.astype(int), [0]))))
@@ -269,7 +269,7 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         episodes = sorted(
             ({"start_s": float(t[s]), "duration_s": float((e - s) * ts),
               "growth": float(v[e] - v[s]),
-              "growth_of_peak": float((v[e] - v[s]) / np.nanmax(v))}
+              "growth_of_peak": float((v[e] - v[s]) / peak)}
              for s, e in zip(starts, ends, strict=True)),
             key=lambda d: -d["growth"],
         )[:3]
@@ -280,7 +280,7 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         # carries all of V): the verdict should not rest on the choice of units.
         g = run.controller.dsc
         vs = 0.5 * ((x1 / g.phi_1_rad_s) ** 2 + (x2 / g.phi_2_pa) ** 2 + (x3 / g.phi_3_m2) ** 2)
-        pos_scaled = np.diff(vs) > 1e-9 * np.nanmax(vs)
+        pos_scaled = growth_samples(vs)
         # Where: growth during the first 0.2 s after a change vs the rest.
         change_times = sorted({s[0] for s in run.scenario.reference_steps}
                               | {s[0] for s in run.scenario.torque_steps})

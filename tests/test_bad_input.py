@@ -92,7 +92,7 @@ def _cfg(**scenario):
 def test_run_configurations_that_cannot_run_as_meant_are_refused(make, needle):
     # Each of these was accepted once and then misreported a step, ran for days,
     # allocated tens of GB or failed at the writer.
-    with pytest.raises(EhvsError, match=None) as info:
+    with pytest.raises(EhvsError) as info:
         make()
     assert needle in str(info.value)
 

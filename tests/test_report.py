@@ -16,7 +16,6 @@ def test_rounded_is_deterministic_and_json_safe():
     json.dumps(rounded(data), allow_nan=False)
 
 
-
 def test_rounded_writes_round_off_errors_as_zero():
     # Errors below the integrator's resolution are 0 on every machine; other tiny
     # numbers (a Lyapunov share, a Nyquist point) keep their value.
@@ -27,6 +26,7 @@ def test_rounded_writes_round_off_errors_as_zero():
                              "final_error_pct": {"dsc": 0.0, "pid": 0.3},
                              "torque_hat_late_drift_nm_s": 0.0, "v_share_x3": 1.2e-27,
                              "metrics": {"omega_rms_error_steady_rad_s": [0.0, 2e-9]}}
+
 
 @pytest.mark.slow
 def test_pipeline_rebuilds_byte_identical(tmp_path):
@@ -81,10 +81,13 @@ def test_each_claim_rule_flips_at_its_threshold():
     assert v0 == ["holds", "depends on tuning", "holds", "holds", "holds", "holds",
                   "does not hold", "does not hold"]
 
-    def moved(edit) -> list[str]:
+    def verdict(edit, i: int) -> str:
+        """Claim i's verdict after ``edit``; every other claim's must be unchanged."""
         data = copy.deepcopy(base)
         edit(data)
-        return _verdicts(data)
+        v = _verdicts(data)
+        assert v[:i] + v[i + 1:] == v0[:i] + v0[i + 1:]
+        return v[i]
 
     m = "metrics"
 
@@ -94,36 +97,36 @@ def test_each_claim_rule_flips_at_its_threshold():
     def track(pct):
         return lambda d: d[m]["constant/pid.mcap"].update(final_error_pct=pct)
 
-    assert moved(track(0.49))[0] == "holds"
-    assert moved(track(0.51))[0] == "does not hold"
+    assert verdict(track(0.49), 0) == "holds"
+    assert verdict(track(0.51), 0) == "does not hold"
 
     def slower_pid_rise(d):  # PI rising slower than DSC everywhere: DSC faster holds
         for case in ("constant", "reference-change"):
             for s in d[m][f"{case}/pid.mcap"]["segments"]:
                 if s["kind"] == "reference":
                     s["rise_time_s"] = 1.0
-    assert moved(slower_pid_rise)[1] == "holds"
+    assert verdict(slower_pid_rise, 1) == "holds"
 
     def os_third(factor):
         return lambda d: seg(d, "constant/dsc.mcap", "reference").update(
             overshoot_pct=factor * seg(d, "constant/pid.mcap", "reference")["overshoot_pct"])
-    assert moved(os_third(0.33))[2] == "holds"
-    assert moved(os_third(0.34))[2] == "depends on tuning"
+    assert verdict(os_third(0.33), 2) == "holds"
+    assert verdict(os_third(0.34), 2) == "depends on tuning"
 
     def recovery(t):
         return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(recovery_10pct_s=t)
-    assert moved(recovery(0.5))[3] == "holds"
-    assert moved(recovery(0.51))[3] == "does not hold"
+    assert verdict(recovery(0.5), 3) == "holds"
+    assert verdict(recovery(0.51), 3) == "does not hold"
 
     def peak(x):
         return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(peak_deviation_rad_s=x)
     adaptive_peak = seg(base, "torque-step/adaptive-dsc.mcap", "torque")["peak_deviation_rad_s"]
-    assert moved(peak(adaptive_peak * 0.99))[4] == "does not hold"
+    assert verdict(peak(adaptive_peak * 0.99), 4) == "does not hold"
 
     def learned(x):
         return lambda d: d["torque_learning"]["adaptive-dsc"].update(final_torque_hat_nm=x)
-    assert moved(learned(-1.387))[5] == "holds"
-    assert moved(learned(-1.385))[5] == "does not hold"
+    assert verdict(learned(-1.387), 5) == "holds"
+    assert verdict(learned(-1.385), 5) == "does not hold"
 
     def paper_law(pct):
         def edit(d):
@@ -131,12 +134,10 @@ def test_each_claim_rule_flips_at_its_threshold():
                        if not r["noisy"] and r["variant"].startswith("paper law"))
             row.update(final_error_pct=pct, startup_overshoot_pct=5.0)
         return edit
-    assert moved(paper_law(0.4))[6] == "holds"
-    assert moved(paper_law(0.6))[6] == "does not hold"
+    assert verdict(paper_law(0.4), 6) == "holds"
+    assert verdict(paper_law(0.6), 6) == "does not hold"
 
     def no_growth(d):
         for r in d["lyapunov"]["rows"]:
             r["dv_dt_positive_fraction"] = 0.0
-    assert moved(no_growth)[7] == "holds"
-    # Each edit above changed one verdict only: spot-check one.
-    assert [a == b for a, b in zip(moved(track(0.51)), v0, strict=True)].count(False) == 1
+    assert verdict(no_growth, 7) == "holds"

@@ -229,8 +229,9 @@ def test_bits_do_not_depend_on_the_cpu_target(paper_runs, tmp_path):
     out = subprocess.run([sys.executable, "-c", _HASH_SCRIPT], env=env, check=True,
                          capture_output=True, text=True).stdout.split()
     generic = dict(zip(out[::2], out[1::2], strict=True))
-    host = {c: simulate("torque-step", c).data_hash() for c in generic}
+    host = {c: paper_runs[("torque-step", c)].data_hash() for c in generic}
     assert generic == host
+
 
 def test_bad_names_raise():
     with pytest.raises(ParameterError, match="allowed: constant"):
