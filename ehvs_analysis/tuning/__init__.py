@@ -1,0 +1,1 @@
+"""Multi-objective tuning of every controller family on the same objectives (placeholder)."""

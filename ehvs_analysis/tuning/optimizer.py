@@ -1,0 +1,298 @@
+"""NSGA-II over a family's gains, evaluated on an executor, seeded and resumable.
+
+Why pymoo's NSGA-II: four objectives and three constraints with expensive, noise-free,
+non-differentiable evaluations (each is 20 closed-loop simulations and a linearization)
+call for a population method that returns a whole front at once and handles
+constraints without penalty weights. NSGA-II does exactly that (Deb's feasibility-first
+tournament), is the reference algorithm of the field, and pymoo is its maintained,
+documented implementation with an ask-and-tell interface, so the evaluations can run on
+any executor (a local process pool or a Dask cluster) while the algorithm stays in this
+process. NSGA-III is meant for five objectives and more; four are still NSGA-II's range.
+
+Determinism: the algorithm draws from its own generator seeded with ``seed``; an
+evaluation is a pure function of its gains (`objectives.assess`); so the same seed,
+population and generations give the same front on any executor and with any number of
+workers.
+
+Resuming: after each generation the checkpoint (JSON, written to a temporary name and
+renamed) holds every evaluation so far. A run started on an existing checkpoint replays
+it: the algorithm is seeded afresh and each recorded generation is told its recorded
+results instead of being evaluated again; since the algorithm is deterministic it asks
+for exactly the recorded gains (checked, point by point), and then goes on. A stopped
+run continued this way, or a finished one extended to more generations, ends exactly
+where one uninterrupted run would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import EhvsError, ParameterError
+from .objectives import CONSTRAINTS, OBJECTIVES, assess
+from .space import GainBound, decode, encode, family_space
+
+__all__ = [
+    "DEFAULT_SEED",
+    "Front",
+    "FrontPoint",
+    "dominates",
+    "non_dominated",
+    "tune",
+    "tuning_document",
+    "write_tuning_json",
+]
+
+DEFAULT_SEED = 14
+"""Seed of the optimizer unless one is given."""
+CHECKPOINT_FORMAT = 1
+
+
+class MapExecutor(Protocol):
+    """What `tune` needs of an executor: an ordered ``map``."""
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]: ...
+
+
+@dataclass(frozen=True)
+class FrontPoint:
+    """One non-dominated, feasible set of gains and its objectives."""
+
+    gains: dict[str, float]
+    objectives: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"gains": {...}, "objectives": {...}}``, keys sorted."""
+        return {"gains": dict(sorted(self.gains.items())),
+                "objectives": {k: self.objectives[k] for k in OBJECTIVES}}
+
+
+@dataclass(frozen=True)
+class Front:
+    """A family's Pareto front and how it was found.
+
+    Attributes
+    ----------
+    family : str
+        The controller family.
+    bounds : tuple of GainBound
+        The search space (`space.FAMILIES`).
+    points : list of FrontPoint
+        Feasible, mutually non-dominated points of the final population, sorted by
+        the first objective.
+    generations, population, seed : int
+        The optimizer's settings.
+    evaluations : int
+        Evaluations made (replayed ones included).
+    feasible_evaluations : int
+        How many of them met every constraint.
+    """
+
+    family: str
+    bounds: tuple[GainBound, ...]
+    points: list[FrontPoint]
+    generations: int
+    population: int
+    seed: int
+    evaluations: int
+    feasible_evaluations: int
+    replayed_generations: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The family's entry of ``tuning.json``: bounds, objective names, front."""
+        return {
+            "bounds": {b.name: [b.low, b.high] for b in self.bounds},
+            "objectives": list(OBJECTIVES),
+            "front": [p.to_dict() for p in self.points],
+        }
+
+
+def dominates(a: Sequence[float], b: Sequence[float]) -> bool:
+    """Whether objective vector ``a`` Pareto-dominates ``b`` (all minimized)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.all(a <= b) and np.any(a < b))
+
+
+def non_dominated(f: np.ndarray) -> np.ndarray:
+    """Indices of the rows of ``f`` that no other row dominates (ties kept once)."""
+    f = np.asarray(f, dtype=float)
+    keep = []
+    seen: set[tuple[float, ...]] = set()
+    for i in range(len(f)):
+        if any(dominates(f[j], f[i]) for j in range(len(f)) if j != i):
+            continue
+        key = tuple(f[i])
+        if key in seen:
+            continue
+        seen.add(key)
+        keep.append(i)
+    return np.array(keep, dtype=np.int64)
+
+
+def _assess_job(item: tuple[str, dict[str, float]]) -> dict[str, Any]:
+    """Executor job: one evaluation, as plain data (picklable for any executor)."""
+    family, gains = item
+    a = assess(family, gains)
+    return {"objectives": a.objectives, "constraints": a.constraints}
+
+
+class _SerialExecutor:
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        return map(fn, items)
+
+
+def _problem(space: Sequence[GainBound]):
+    from pymoo.core.problem import Problem
+
+    lo, hi = zip(*(b.x_bounds for b in space), strict=True)
+    return Problem(n_var=len(space), n_obj=len(OBJECTIVES), n_ieq_constr=len(CONSTRAINTS),
+                   xl=np.array(lo), xu=np.array(hi))
+
+
+def _algorithm(space: Sequence[GainBound], population: int, seed: int):
+    from pymoo.algorithms.moo.nsga2 import NSGA2
+    from pymoo.core.termination import NoTermination
+
+    algo = NSGA2(pop_size=population, eliminate_duplicates=True, seed=seed)
+    algo.setup(_problem(space), termination=NoTermination())
+    return algo
+
+
+def _header(family: str, space: Sequence[GainBound], population: int, seed: int) -> dict[str, Any]:
+    from .. import __version__
+
+    return {"format": CHECKPOINT_FORMAT, "family": family, "population": population,
+            "seed": seed, "bounds": {b.name: [b.low, b.high, b.log] for b in space},
+            "objectives": list(OBJECTIVES), "constraints": list(CONSTRAINTS),
+            "package_version": __version__}
+
+
+def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, Any]]]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EhvsError(f"checkpoint {path} is unreadable ({exc}); allowed: a checkpoint "
+                        "written by ehvs tune, or delete it to start afresh") from None
+    if not isinstance(data, dict) or data.get("header") != header:
+        raise EhvsError(f"checkpoint {path} was written for other settings (family, population, "
+                        "seed, bounds or version); allowed: the same settings, or delete it")
+    return data["generations"]
+
+
+def _write_checkpoint(path: Path, header: dict[str, Any], gens: list[list[dict[str, Any]]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps({"header": header, "generations": gens}, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def tune(
+    family: str,
+    *,
+    generations: int,
+    population: int,
+    seed: int = DEFAULT_SEED,
+    executor: MapExecutor | None = None,
+    checkpoint: str | Path | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Front:
+    """Run NSGA-II on a family's gains and return its Pareto front.
+
+    Parameters
+    ----------
+    family : str
+        A name of `space.FAMILIES`.
+    generations : int
+        Generations, the initial population included (>= 1).
+    population : int
+        Individuals per generation (>= 4).
+    seed : int
+        The optimizer's seed.
+    executor : object with ``map(fn, items)``, optional
+        Where evaluations run (a local pool or a Dask client from
+        `ehvs_analysis.sweep.executors.open_executor`); default: in this process.
+    checkpoint : path, optional
+        JSON file holding every evaluation so far, rewritten after each generation;
+        an existing one is replayed and continued (module docstring).
+    progress : callable, optional
+        Called with the number of evaluations finished (or replayed) after each batch.
+
+    Returns
+    -------
+    Front
+    """
+    space = family_space(family)
+    for name, v, low in (("generations", generations, 1), ("population", population, 4)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ParameterError(f"{name} = {v!r}; allowed: an integer >= {low}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ParameterError(f"seed = {seed!r}; allowed: an integer >= 0")
+    executor = executor if executor is not None else _SerialExecutor()
+    header = _header(family, space, population, seed)
+    path = Path(checkpoint) if checkpoint is not None else None
+    logged = _read_checkpoint(path, header) if path is not None and path.exists() else []
+    algo = _algorithm(space, population, seed)
+    gens: list[list[dict[str, Any]]] = []
+    n_eval = n_feasible = 0
+    replayed = 0
+    for g in range(max(generations, 0)):
+        pop = algo.ask()
+        gains = [decode(family, x) for x in pop.get("X")]
+        pop.set("X", np.array([encode(family, gs) for gs in gains]))
+        if g < len(logged):
+            rows = logged[g]
+            if [r["gains"] for r in rows] != gains:
+                raise EhvsError(f"checkpoint {path} does not replay (generation {g + 1} differs: "
+                                "written by other code); allowed: delete it to start afresh")
+            replayed += 1
+        else:
+            results = list(executor.map(_assess_job, [(family, gs) for gs in gains]))
+            rows = [{"gains": gs, **r} for gs, r in zip(gains, results, strict=True)]
+        f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in rows])
+        c = np.array([[r["constraints"][k] for k in CONSTRAINTS] for r in rows])
+        pop.set("F", f, "G", c)
+        algo.tell(infills=pop)
+        gens.append(rows)
+        n_eval += len(rows)
+        n_feasible += int(np.sum(np.all(c <= 0.0, axis=1)))
+        if path is not None and g >= len(logged):
+            _write_checkpoint(path, header, gens)
+        if progress is not None:
+            progress(len(rows))
+    if path is not None and len(logged) > generations:
+        gens += logged[generations:]  # keep what a longer run found, for a later extension
+        _write_checkpoint(path, header, gens)
+    final = algo.pop
+    x, f, c = final.get("X"), final.get("F"), final.get("G")
+    ok = np.flatnonzero(np.all(c <= 0.0, axis=1))
+    idx = ok[non_dominated(f[ok])] if ok.size else ok
+    points = [FrontPoint(gains=decode(family, x[i]),
+                         objectives=dict(zip(OBJECTIVES, map(float, f[i]), strict=True)))
+              for i in idx]
+    points.sort(key=lambda p: tuple(p.objectives[k] for k in OBJECTIVES))
+    return Front(family=family, bounds=space, points=points, generations=generations,
+                 population=population, seed=seed, evaluations=n_eval,
+                 feasible_evaluations=n_feasible, replayed_generations=replayed)
+
+
+def tuning_document(fronts: Mapping[str, Front]) -> dict[str, Any]:
+    """``{"families": {FAMILY: {"bounds", "objectives", "front"}}}``, the shape of tuning.json."""
+    return {"families": {name: fronts[name].to_dict() for name in fronts}}
+
+
+def write_tuning_json(path: str | Path, fronts: Mapping[str, Front]) -> Path:
+    """Write `tuning_document` to ``path`` (temporary name, then renamed); return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(tuning_document(fronts), indent=1, sort_keys=True,
+                              allow_nan=False) + "\n")
+    os.replace(tmp, path)
+    return path
