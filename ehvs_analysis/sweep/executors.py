@@ -1,0 +1,216 @@
+"""Where the blocks of a sweep run: a local process pool, or a dask.distributed cluster.
+
+`open_executor` returns a context manager whose ``map(fn, items)`` runs ``fn`` on each
+item somewhere else and yields the results as they come. Nothing about a result may
+depend on where or in which order it was computed: callers derive every random number
+from their own seed and the item itself, so the local pool, one worker or a hundred
+give the same rows.
+
+* Local (the default): a `concurrent.futures.ProcessPoolExecutor` of ``workers``
+  processes (default: every core this process may use), started with ``spawn`` so a
+  worker never inherits threads or locks of the parent. Workers ignore SIGINT: a
+  Ctrl-C reaches the whole process group, and the parent, not the workers, decides
+  how to stop (it cancels what has not started and lets running items finish).
+* ``scheduler="tcp://HOST:PORT"``: a `distributed.Client` connected to a running
+  scheduler; its workers must be able to import this package. ``workers`` then
+  caps how many items are in flight (default: the cluster's thread count).
+
+Either way at most ``2 * workers`` items are submitted ahead of the results, so a
+million-item sweep does not queue a million futures, and an interrupt loses at most
+the items in flight.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import re
+import signal
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Protocol, TypeVar
+
+from ..errors import EhvsError
+
+__all__ = ["Executor", "ExecutorError", "open_executor"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+_SCHEDULER = re.compile(r"^tcp://[^\s/:]+:\d{1,5}$")
+CONNECT_TIMEOUT_S = 10.0
+"""How long to wait for a dask scheduler to answer before giving up (s)."""
+
+
+class ExecutorError(EhvsError):
+    """An executor cannot be opened (bad worker count, unreachable scheduler)."""
+
+
+class Executor(Protocol):
+    """What `open_executor` yields."""
+
+    workers: int
+    """How many items run at once."""
+    description: str
+    """One line saying where items run (for logs and metadata)."""
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        """``fn(item)`` for each item, in input order (``ordered``) or as completed."""
+        ...
+
+
+def _ignore_sigint() -> None:  # pragma: no cover - runs in the worker processes
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _bounded_map(submit: Callable[[Any], Any], wait_any: Callable[[set], set],
+                 cancel: Callable[[Any], None], result: Callable[[Any], Any],
+                 items: Iterable[Any], ahead: int, ordered: bool) -> Iterator[Any]:
+    """Keep at most ``ahead`` futures in flight; yield results in order or as completed.
+
+    On any exit (exhausted, an error, the consumer closing the generator on an
+    interrupt) the futures not yet started are cancelled.
+    """
+    it = iter(items)
+    pending: deque = deque()
+    try:
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < ahead:
+                try:
+                    pending.append(submit(next(it)))
+                except StopIteration:
+                    exhausted = True
+            if not pending:
+                return
+            if ordered:
+                fut = pending.popleft()
+                yield result(fut)
+            else:
+                done = wait_any(set(pending))
+                for fut in [f for f in pending if f in done]:
+                    pending.remove(fut)
+                    yield result(fut)
+    finally:
+        for fut in pending:
+            cancel(fut)
+
+
+class _LocalPool:
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.description = f"local process pool, {workers} worker{'s' * (workers != 1)}"
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_ignore_sigint)
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        return _bounded_map(
+            lambda item: self._pool.submit(fn, item),
+            lambda fs: wait(fs, return_when=FIRST_COMPLETED).done,
+            Future.cancel, Future.result, items, 2 * self.workers, ordered)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _DaskCluster:
+    def __init__(self, address: str, workers: int | None) -> None:
+        try:
+            from distributed import Client
+        except ImportError:  # pragma: no cover - declared dependency
+            raise ExecutorError("--scheduler needs dask.distributed; allowed: pip install "
+                                "'dask[distributed]', or no --scheduler (local pool)") from None
+        try:
+            self._client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise ExecutorError(
+                f"--scheduler {address}: no dask scheduler answered within "
+                f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}); allowed: the tcp://HOST:PORT "
+                "of a running `dask scheduler` with workers") from None
+        threads = sum(w.get("nthreads", 1)
+                      for w in self._client.scheduler_info().get("workers", {}).values())
+        if threads == 0:
+            self._client.close()
+            raise ExecutorError(f"--scheduler {address}: the scheduler has no workers; "
+                                "allowed: a scheduler with at least one `dask worker`")
+        self.workers = workers if workers is not None else threads
+        self.description = (f"dask cluster at {address}, {threads} worker thread"
+                            f"{'s' * (threads != 1)}")
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        from distributed import wait as dwait
+
+        return _bounded_map(
+            lambda item: self._client.submit(fn, item, pure=False),
+            lambda fs: dwait(list(fs), return_when="FIRST_COMPLETED").done,
+            lambda fut: fut.cancel(), lambda fut: fut.result(),
+            items, 2 * self.workers, ordered)
+
+    def close(self) -> None:
+        self._client.close()
+
+
+class _Opened:
+    """The context manager `open_executor` returns."""
+
+    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                    or workers < 1):
+            raise ExecutorError(f"--workers {workers!r}; allowed: an integer >= 1")
+        if scheduler is not None and not _SCHEDULER.match(str(scheduler)):
+            raise ExecutorError(f"--scheduler {scheduler!r}; allowed: tcp://HOST:PORT, e.g. "
+                                "tcp://127.0.0.1:8786")
+        self._workers, self._scheduler = workers, scheduler
+        self._impl: _LocalPool | _DaskCluster | None = None
+
+    def __enter__(self) -> Executor:
+        if self._scheduler is None:
+            self._impl = _LocalPool(self._workers or _available_cores())
+        else:
+            self._impl = _DaskCluster(self._scheduler, self._workers)
+        return self._impl
+
+    def __exit__(self, *exc: object) -> None:
+        if self._impl is not None:
+            self._impl.close()
+            self._impl = None
+
+
+def open_executor(workers: int | None = None, scheduler: str | None = None) -> _Opened:
+    """Open where work runs: a local process pool, or a dask cluster at ``scheduler``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local processes (default: every core available), or with ``scheduler`` the
+        most items in flight (default: the cluster's worker threads).
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a running dask.distributed scheduler.
+
+    Returns
+    -------
+    context manager
+        Yields an `Executor` (``.map(fn, items, ordered=True)``, ``.workers``,
+        ``.description``); leaving it cancels what has not started, waits for what
+        runs, and stops the local processes (a dask cluster is left running).
+        ``fn`` and the items must pickle: a module-level function, plain data.
+
+    Raises
+    ------
+    ExecutorError
+        A bad worker count or address (before anything starts), or a scheduler that
+        does not answer or has no workers.
+    """
+    return _Opened(workers, scheduler)
