@@ -18,6 +18,7 @@ from .metrics import compute_metrics, format_metrics_table
 from .overrides import apply_overrides
 from .run import RunConfig
 from .scenarios import SCENARIOS, resolve_scenario
+from .tuning.space import FAMILIES
 
 __all__ = ["main"]
 
@@ -298,6 +299,40 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .sweep.executors import open_executor
+    from .tuning.optimizer import check_settings, tune, write_tuning_json
+    from .tuning.study import Terminated, progress_bar, terminate_as_interrupt
+
+    check_settings(args.family, args.generations, args.population, args.seed)
+    out = Path(args.out or f"runs/tuning/{args.family}-front.json")
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out.with_name(
+        f"{out.stem}.checkpoint.json")
+    if args.fresh and checkpoint.exists():
+        checkpoint.unlink()
+    try:
+        with terminate_as_interrupt(), open_executor(args.workers, args.scheduler) as ex:
+            with progress_bar(args.generations * args.population, args.family) as bar:
+                front = tune(args.family, generations=args.generations,
+                             population=args.population, seed=args.seed, executor=ex,
+                             checkpoint=checkpoint, progress=bar.update)
+    except Terminated:
+        print(f"ehvs: terminated; {checkpoint} keeps every finished generation: the same "
+              "command continues", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print(f"ehvs: interrupted; {checkpoint} keeps every finished generation: the same "
+              "command continues", file=sys.stderr)
+        return 130
+    write_tuning_json(out, {args.family: front})
+    print(f"{args.family}: {len(front.points)} front points from {front.evaluations} evaluations "
+          f"({front.feasible_evaluations} feasible, {front.replayed_generations} generations "
+          f"replayed from {checkpoint}) on {ex.description}; wrote {out}")
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehvs", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -383,6 +418,29 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="operating external torque (default -0.7 N m)")
     p.add_argument("--json", action="store_true", help="gains and margins as one JSON object")
     p.set_defaults(func=_cmd_tune_pid)
+
+    p = sub.add_parser("tune", help="NSGA-II over a controller family's gains: its Pareto front "
+                                    "on four objectives (tracking, torque dip, effort, robustness)")
+    p.add_argument("family", choices=list(FAMILIES),
+                   help="controller family whose gains are tuned (bounds: ehvs_analysis.tuning)")
+    p.add_argument("--generations", type=int, default=25, metavar="N",
+                   help="generations, the initial one included (default 25)")
+    p.add_argument("--population", type=int, default=32, metavar="N",
+                   help="individuals per generation (default 32)")
+    p.add_argument("--seed", type=int, default=14, help="optimizer seed (default 14)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes (default: every core), or with --scheduler "
+                        "the most evaluations in flight")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="tcp://HOST:PORT of a dask.distributed scheduler to evaluate on")
+    p.add_argument("--out", default=None, metavar="FILE.json",
+                   help="where the front goes, in tuning.json's shape (default "
+                        "runs/tuning/FAMILY-front.json)")
+    p.add_argument("--checkpoint", default=None, metavar="FILE.json",
+                   help="evaluations so far, replayed to resume (default: OUT's name with "
+                        ".checkpoint.json)")
+    p.add_argument("--fresh", action="store_true", help="discard the checkpoint and start afresh")
+    p.set_defaults(func=_cmd_tune)
     return parser
 
 

@@ -1,1 +1,30 @@
-"""Multi-objective tuning of every controller family on the same objectives (placeholder)."""
+"""Every controller family tuned by one multi-objective optimizer on the same objectives.
+
+`evaluate` scores a family's gains on four objectives (tracking, disturbance rejection,
+valve effort under noise, robustness over a fixed plant set; `objectives`), `tune` runs
+NSGA-II over a family's bounds (`space.FAMILIES`) on an executor and returns its Pareto
+front (`optimizer`), and ``python -m ehvs_analysis.tuning`` writes every family's front
+to ``reports/data/tuning.json`` (`study`), which the report reads.
+"""
+
+from .objectives import CONSTRAINTS, OBJECTIVES, Assessment, assess, evaluate, plant_set
+from .optimizer import Front, FrontPoint, dominates, non_dominated, tune, write_tuning_json
+from .space import FAMILIES, GainBound, family_space
+
+__all__ = [
+    "CONSTRAINTS",
+    "FAMILIES",
+    "OBJECTIVES",
+    "Assessment",
+    "Front",
+    "FrontPoint",
+    "GainBound",
+    "assess",
+    "dominates",
+    "evaluate",
+    "family_space",
+    "non_dominated",
+    "plant_set",
+    "tune",
+    "write_tuning_json",
+]

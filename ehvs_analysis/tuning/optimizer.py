@@ -42,6 +42,7 @@ __all__ = [
     "DEFAULT_SEED",
     "Front",
     "FrontPoint",
+    "check_settings",
     "dominates",
     "non_dominated",
     "tune",
@@ -193,6 +194,17 @@ def _write_checkpoint(path: Path, header: dict[str, Any], gens: list[list[dict[s
     os.replace(tmp, path)
 
 
+def check_settings(family: str, generations: int, population: int,
+                   seed: int) -> tuple[GainBound, ...]:
+    """Raise `ParameterError` for a bad family or setting; return the family's bounds."""
+    space = family_space(family)
+    for name, v, low in (("generations", generations, 1), ("population", population, 4),
+                         ("seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ParameterError(f"--{name} {v!r}; allowed: an integer >= {low}")
+    return space
+
+
 def tune(
     family: str,
     *,
@@ -228,12 +240,7 @@ def tune(
     -------
     Front
     """
-    space = family_space(family)
-    for name, v, low in (("generations", generations, 1), ("population", population, 4)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < low:
-            raise ParameterError(f"{name} = {v!r}; allowed: an integer >= {low}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ParameterError(f"seed = {seed!r}; allowed: an integer >= 0")
+    space = check_settings(family, generations, population, seed)
     executor = executor if executor is not None else _SerialExecutor()
     header = _header(family, space, population, seed)
     path = Path(checkpoint) if checkpoint is not None else None

@@ -1,0 +1,140 @@
+"""The tuning study of the report: every family's front into ``reports/data/tuning.json``.
+
+``python -m ehvs_analysis.tuning --out reports/data/tuning.json`` (the ``nox -s tune``
+session) runs `optimizer.tune` for each family with `STUDY_SETTINGS` and `STUDY_SEED`,
+on a local process pool (or ``--scheduler tcp://HOST:PORT``), checkpointing each family
+under ``--checkpoints`` (default ``runs/tuning/``), so a stopped study continues where it
+stopped. The report reads the file and never reruns the optimization.
+
+Budget: a family's evaluation is 20 two- to three-second closed-loop runs and a
+linearization, 0.2 to 0.5 s on one core of the shared 2-core machine; 32 individuals for
+25 generations (800 evaluations) is about 2 to 4 minutes per family on 2 workers, within
+the 10-minute budget and the whole study well under 30 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..errors import EhvsError
+from .optimizer import Front, tune
+from .space import FAMILIES, family_space
+
+__all__ = ["STUDY_SEED", "STUDY_SETTINGS", "main", "progress_bar", "run_study",
+           "terminate_as_interrupt"]
+
+STUDY_SETTINGS: dict[str, tuple[int, int]] = {
+    "pid": (32, 25),
+    "dsc": (32, 25),
+    "adaptive-dsc": (32, 25),
+    "kf-dsc": (32, 25),
+}
+"""(population, generations) of each family in the report's study."""
+STUDY_SEED = 14
+"""The optimizer's seed in the report's study."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, turned into an interrupt so that ``with`` blocks close the executor."""
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises `Terminated` (the previous handler restored after)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Terminated
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def progress_bar(total: int, desc: str):
+    """A tqdm bar on stderr (on a terminal: live; in a log: a line every few seconds)."""
+    from tqdm import tqdm
+
+    tty = sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, unit="eval", file=sys.stderr, dynamic_ncols=tty,
+                mininterval=0.2 if tty else 5.0, leave=True)
+
+
+def run_study(out: str | Path, *, families: Sequence[str] | None = None,
+              workers: int | None = None, scheduler: str | None = None,
+              checkpoints: str | Path = "runs/tuning") -> Path:
+    """Tune each family with `STUDY_SETTINGS` and write ``out`` in the tuning.json shape.
+
+    Families not tuned this time keep their entry of an existing ``out``.
+    """
+    from ..sweep.executors import open_executor
+
+    names = list(families) if families else list(STUDY_SETTINGS)
+    for name in names:
+        family_space(name)
+    out = Path(out)
+    fronts: dict[str, Any] = {}
+    if out.exists():
+        try:
+            fronts = dict(json.loads(out.read_text())["families"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise EhvsError(f"{out} is not a tuning.json ({exc}); allowed: a file written by "
+                            "this study, or a new path") from None
+    with open_executor(workers, scheduler) as ex:
+        for name in names:
+            pop, gens = STUDY_SETTINGS[name]
+            with progress_bar(pop * gens, name) as bar:
+                front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
+                                    executor=ex, checkpoint=Path(checkpoints) / f"{name}.json",
+                                    progress=bar.update)
+            fronts[name] = front.to_dict()
+            print(f"{name}: {len(front.points)} front points from {front.evaluations} "
+                  f"evaluations ({front.feasible_evaluations} feasible)", file=sys.stderr)
+    doc = {"families": {k: fronts[k] for k in FAMILIES if k in fronts}}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial")
+    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    tmp.replace(out)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m ehvs_analysis.tuning [--out FILE] [--families F ...] [--workers N]
+    [--scheduler ADDRESS] [--checkpoints DIR]``."""
+    ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.tuning",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("reports/data/tuning.json"))
+    ap.add_argument("--families", nargs="+", choices=list(FAMILIES), default=None)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT")
+    ap.add_argument("--checkpoints", type=Path, default=Path("runs/tuning"))
+    args = ap.parse_args(argv)
+    try:
+        with terminate_as_interrupt():
+            path = run_study(args.out, families=args.families, workers=args.workers,
+                             scheduler=args.scheduler, checkpoints=args.checkpoints)
+    except EhvsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Terminated:
+        print("terminated; the checkpoints keep every finished generation: run again to "
+              "continue", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("interrupted; the checkpoints keep every finished generation: run again to "
+              "continue", file=sys.stderr)
+        return 130
+    print(f"wrote {path}")
+    return 0
