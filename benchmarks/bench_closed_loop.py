@@ -31,10 +31,20 @@ import control as ct
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ehvs_analysis import SCENARIOS, PlantParams, Run, simulate
-from ehvs_analysis.controllers import N_CSTATE, N_INTERNALS, _controller_step, _controller_update
-from ehvs_analysis.params import plant_coefficients
-from ehvs_analysis.plant import plant_rhs
+from ehvs_analysis import (
+    SCENARIOS,
+    PlantParams,
+    Run,
+    simulate,
+)
+from ehvs_analysis.controllers import (
+    N_CSTATE,
+    N_INTERNALS,
+    _controller_step,
+    _controller_update,
+)
+from ehvs_analysis.model.params import plant_coefficients
+from ehvs_analysis.model.plant import plant_rhs
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_loop import reference_run

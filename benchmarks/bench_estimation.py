@@ -16,7 +16,8 @@ import statistics
 import time
 
 from ehvs_analysis import SCENARIOS, simulate
-from ehvs_analysis.estimation import compare_estimates, estimate_torque
+from ehvs_analysis.estimation.compare import compare_estimates
+from ehvs_analysis.estimation.estimate import estimate_torque
 
 
 def main() -> None:

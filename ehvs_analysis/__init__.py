@@ -18,12 +18,27 @@ from .controllers import (
     Pid,
     PidGains,
 )
-from .errors import DivergenceError, EhvsError, ParameterError, RunFileError
-from .params import PlantParams
-from .plant import Equilibrium, equilibrium, plant_jacobian, plant_rhs
-from .run import CHANNELS, Run, RunConfig, SimSettings
-from .runfile import load_run, write_run
-from .scenarios import SCENARIOS, Scenario
+from .errors import (
+    DivergenceError,
+    EhvsError,
+    ParameterError,
+    RunFileError,
+)
+from .io.runfile import load_run, write_run
+from .model.params import PlantParams
+from .model.plant import (
+    Equilibrium,
+    equilibrium,
+    plant_jacobian,
+    plant_rhs,
+)
+from .model.scenarios import SCENARIOS, Scenario
+from .run import (
+    CHANNELS,
+    Run,
+    RunConfig,
+    SimSettings,
+)
 from .simulation import simulate
 
 __version__ = "0.1.0"
@@ -63,17 +78,17 @@ __all__ = [
 # Linear analysis, loaded on first use (PEP 562): it imports python-control, which
 # would otherwise add about a second to every `import ehvs_analysis` and CLI call.
 _LAZY = {
-    "linearize": "linearization",
-    "loop_transfer": "linearization",
-    "Margins": "margins",
-    "stability_margins": "margins",
-    "tune_pid": "pidtune",
+    "linearize": "analysis.linearization",
+    "loop_transfer": "analysis.linearization",
+    "Margins": "analysis.margins",
+    "stability_margins": "analysis.margins",
+    "tune_pid": "analysis.pidtune",
     "estimate_torque": "estimation",
     "TorqueEstimate": "estimation",
     "TorqueKalmanFilter": "estimation",
     "ServoKalmanFilter": "estimation",
     "FilterNoiseModel": "estimation",
-    "compute_metrics": "metrics",
+    "compute_metrics": "analysis.metrics",
 }
 """Names imported on first use: python-control and filterpy add about 1 s to start-up."""
 __all__ += list(_LAZY)

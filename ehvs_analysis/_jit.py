@@ -24,8 +24,9 @@ __all__ = ["JIT_SOURCES", "sources_digest"]
 
 _HERE = Path(__file__).resolve().parent
 
-JIT_SOURCES = ("params.py", "plant.py", "controllers.py", "simulation.py", "estimation.py",
-               "run.py", "scenarios.py", "_jit.py")
+JIT_SOURCES = ("model/params.py", "model/plant.py", "controllers.py", "simulation.py",
+               "estimation/filters.py", "estimation/noise.py", "run.py", "model/scenarios.py",
+               "_jit.py")
 """Files whose code or constants reach compiled functions."""
 
 
@@ -61,7 +62,7 @@ def _register() -> None:
             @classmethod
             def from_function(cls, py_func, py_file):
                 try:
-                    if Path(py_file).resolve().parent != _HERE:
+                    if _HERE not in Path(py_file).resolve().parents:
                         return None
                 except OSError:
                     return None

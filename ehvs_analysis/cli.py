@@ -12,12 +12,12 @@ import re
 import sys
 from collections.abc import Sequence
 
+from .analysis.metrics import compute_metrics, format_metrics_table
 from .controllers import CONTROLLERS, PAPER_CONTROLLERS
 from .errors import EhvsError
-from .metrics import compute_metrics, format_metrics_table
+from .model.scenarios import SCENARIOS, resolve_scenario
 from .overrides import apply_overrides
 from .run import RunConfig
-from .scenarios import SCENARIOS, resolve_scenario
 
 __all__ = ["main"]
 
@@ -54,7 +54,7 @@ def _write_runs(runs: list, args: argparse.Namespace) -> None:
         return
     if not args.out:
         raise EhvsError("--out is empty; allowed: a folder (default runs) or --no-write")
-    from .runfile import run_path, write_run
+    from .io.runfile import run_path, write_run
 
     for run in runs:
         path = write_run(run, run_path(args.out, run.scenario.name, run.controller.name))
@@ -73,7 +73,7 @@ def _print_metrics(runs: list, as_json: bool) -> None:
 
 def _simulate_from_run(args: argparse.Namespace) -> int:
     """``simulate --from-run FILE``: rerun a stored configuration (plus any --set)."""
-    from .runfile import load_run
+    from .io.runfile import load_run
     from .simulation import simulate
 
     if args.scenario is not None or args.controller is not None:
@@ -84,7 +84,7 @@ def _simulate_from_run(args: argparse.Namespace) -> int:
     if args.set and not args.no_write and args.out:
         from pathlib import Path
 
-        from .runfile import run_path
+        from .io.runfile import run_path
 
         target = run_path(args.out, config.scenario.name, config.controller.name)
         if Path(target).resolve() == Path(args.from_run).resolve():
@@ -184,7 +184,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_runs(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .runfile import format_run_table, list_runs
+    from .io.runfile import format_run_table, list_runs
 
     infos = list_runs(args.dir)
     if not infos:
@@ -195,7 +195,7 @@ def _cmd_runs(args: argparse.Namespace) -> int:
 
 
 def _cmd_metrics(args: argparse.Namespace) -> int:
-    from .runfile import load_run
+    from .io.runfile import load_run
 
     runs = []
     for path in args.files:
@@ -208,15 +208,11 @@ def _cmd_metrics(args: argparse.Namespace) -> int:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
-    from .estimation import (
-        FILTERS,
-        compare_estimates,
-        estimate_torque,
-        estimates_path,
-        format_comparison_table,
-        write_estimates,
-    )
-    from .runfile import load_run
+    from .estimation.compare import compare_estimates, format_comparison_table
+    from .estimation.estimate import estimate_torque
+    from .estimation.files import estimates_path, write_estimates
+    from .estimation.noise import FILTERS
+    from .io.runfile import load_run
 
     run = load_run(args.file)
     names = list(FILTERS) if args.filter == "all" else [args.filter]
@@ -248,8 +244,8 @@ _MARGINS_HEAD = (f"{'loop':<14}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s
 
 
 def _cmd_margins(args: argparse.Namespace) -> int:
-    from .linearization import linearize_controller, loop_transfer
-    from .margins import stability_margins
+    from .analysis.linearization import linearize_controller, loop_transfer
+    from .analysis.margins import stability_margins
 
     names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     rows = []
@@ -273,9 +269,9 @@ def _cmd_margins(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune_pid(args: argparse.Namespace) -> int:
-    from .linearization import linearize
-    from .margins import stability_margins
-    from .pidtune import pid_loop, tune_pid
+    from .analysis.linearization import linearize
+    from .analysis.margins import stability_margins
+    from .analysis.pidtune import pid_loop, tune_pid
 
     plant = linearize(args.speed, args.torque, sample_time_s=1e-4)
     gains = tune_pid(plant, form=args.form, phase_margin_deg=args.phase_margin,

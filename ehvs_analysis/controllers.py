@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from .errors import ParameterError, require_type
-from .params import PlantParams, check_range
+from .model.params import PlantParams, check_range
 
 __all__ = [
     "CONTROLLERS",

@@ -12,11 +12,16 @@ import dataclasses
 import types
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
-from .controllers import AdaptationGains, DscGains, KalmanGains, PidGains
+from .controllers import (
+    AdaptationGains,
+    DscGains,
+    KalmanGains,
+    PidGains,
+)
 from .errors import ParameterError
-from .params import PlantParams
+from .model.params import PlantParams
+from .model.scenarios import Scenario
 from .run import RunConfig, SimSettings
-from .scenarios import Scenario
 
 __all__ = ["SECTIONS", "apply_overrides", "parse_override"]
 

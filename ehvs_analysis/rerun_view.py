@@ -76,8 +76,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .analysis.metrics import compute_metrics
 from .errors import EhvsError
-from .metrics import compute_metrics
 from .run import Run
 
 __all__ = [
@@ -805,7 +805,7 @@ def _read_estimates(path: Path, run_sha256: str | None = None) -> dict[str, dict
         Not MCAP, truncated, corrupt, or without such topics.
     """
     from .errors import RunFileError
-    from .runfile import read_protobuf_mcap
+    from .io.mcap_protobuf import read_protobuf_mcap
 
     contents = read_protobuf_mcap(path)
     stored = contents.metadata.get("ehvs.estimates", {}).get("source_sha256")
@@ -838,7 +838,7 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
         A file is missing or not a run file.
     """
     from .errors import RunFileError
-    from .runfile import load_run
+    from .io.runfile import load_run
 
     files: list[Path] = []
     for raw in paths:

@@ -17,8 +17,8 @@ import numpy as np
 
 from .controllers import Controller, controller_from_dict
 from .errors import DivergenceError, ParameterError, require_type
-from .params import PlantParams, check_range
-from .scenarios import Scenario
+from .model.params import PlantParams, check_range
+from .model.scenarios import Scenario
 
 __all__ = ["CHANNELS", "Run", "RunConfig", "SimSettings"]
 

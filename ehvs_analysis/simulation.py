@@ -35,10 +35,15 @@ from .controllers import (
     resolve_controller,
 )
 from .errors import ParameterError, require_type
-from .params import PlantParams, plant_coefficients
-from .plant import _rhs_tuple
-from .run import CHANNELS, Run, RunConfig, SimSettings
-from .scenarios import OMEGA_LIMIT_RAD_S, Scenario, resolve_scenario
+from .model.params import PlantParams, plant_coefficients
+from .model.plant import _rhs_tuple
+from .model.scenarios import OMEGA_LIMIT_RAD_S, Scenario, resolve_scenario
+from .run import (
+    CHANNELS,
+    Run,
+    RunConfig,
+    SimSettings,
+)
 
 __all__ = ["simulate"]
 

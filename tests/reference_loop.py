@@ -13,8 +13,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ehvs_analysis import PlantParams, Run
-from ehvs_analysis.controllers import N_CSTATE, N_INTERNALS, _controller_step, _controller_update
-from ehvs_analysis.params import plant_coefficients
+from ehvs_analysis.controllers import (
+    N_CSTATE,
+    N_INTERNALS,
+    _controller_step,
+    _controller_update,
+)
+from ehvs_analysis.model.params import plant_coefficients
 
 # Tolerances: A_sv is ~1e-7 m^2, so solve_ivp's default atol (1e-6) would not resolve it.
 ATOL = np.array([1e-9, 1e-3, 1e-16])  # rad/s, Pa, m^2

@@ -28,9 +28,9 @@ from ehvs_analysis import (
     SimSettings,
     simulate,
 )
-from ehvs_analysis.metrics import compute_metrics
+from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.overrides import apply_overrides
-from ehvs_analysis.studies import rounded
+from ehvs_analysis.report.studies import rounded
 
 P = PlantParams()
 J = P.inertia_kg_m2

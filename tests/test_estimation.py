@@ -26,33 +26,30 @@ from ehvs_analysis import (
 )
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import EhvsError, ParameterError, RunFileError
-from ehvs_analysis.estimation import (
-    SERVO_SCALE,
-    EstimationInputError,
-    FilterNoiseModel,
-    TorqueKalmanFilter,
+from ehvs_analysis.estimation.compare import compare_estimates
+from ehvs_analysis.estimation.consistency import (
     _integrated_autocorrelation,
-    _step_map,
-    _step_map_jacobian,
-    _step_mean_pressure,
-    compare_estimates,
-    controller_estimate,
-    estimate_torque,
-    estimates_path,
-    load_estimates,
     nees_sequence,
     nees_summary,
-    write_estimates,
 )
-from ehvs_analysis.estimation_study import (
+from ehvs_analysis.estimation.estimate import (
+    _step_mean_pressure,
+    controller_estimate,
+    estimate_torque,
+)
+from ehvs_analysis.estimation.files import estimates_path, load_estimates, write_estimates
+from ehvs_analysis.estimation.filters import TorqueKalmanFilter, _step_map, _step_map_jacobian
+from ehvs_analysis.estimation.noise import SERVO_SCALE, EstimationInputError, FilterNoiseModel
+from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
+from ehvs_analysis.io.runfile import load_run, write_run
+from ehvs_analysis.model.params import plant_coefficients
+from ehvs_analysis.report.estimation_study import (
     noise_study,
     noise_study_runs,
     noise_study_scenarios,
     plot_estimates,
     plot_noise_study,
 )
-from ehvs_analysis.params import plant_coefficients
-from ehvs_analysis.runfile import ProtobufMcapWriter, load_run, write_run
 
 STEP_T = 1.0  # the torque-step case's change, -0.7 -> -1.4 N m
 

@@ -28,17 +28,17 @@ from ehvs_analysis import (
     plant_rhs,
     simulate,
 )
-from ehvs_analysis.cli import main
-from ehvs_analysis.linearization import (
+from ehvs_analysis.analysis.linearization import (
     STATE_SCALE,
     closed_loop_reference,
     linearize,
     linearize_controller,
     loop_transfer,
 )
-from ehvs_analysis.margins import stability_margins
-from ehvs_analysis.metrics import compute_metrics
-from ehvs_analysis.pidtune import pid_loop, tune_pid
+from ehvs_analysis.analysis.margins import stability_margins
+from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.analysis.pidtune import pid_loop, tune_pid
+from ehvs_analysis.cli import main
 
 P = PlantParams()
 TS = 1e-4
@@ -462,7 +462,7 @@ def test_cli_bad_input_is_one_line(capsys, argv, needle):
 
 @pytest.mark.slow
 def test_margins_study_is_json_ready_deterministic_and_plots(tmp_path):
-    from ehvs_analysis import linear_study
+    from ehvs_analysis.report import linear_study
 
     data = linear_study.margins_study()
     text = json.dumps(data, allow_nan=False, sort_keys=True)

@@ -12,8 +12,16 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from ehvs_analysis import CHANNELS, SCENARIOS, Dsc, PlantParams, Run, RunConfig, SimSettings
-from ehvs_analysis.metrics import compute_metrics
+from ehvs_analysis import (
+    CHANNELS,
+    SCENARIOS,
+    Dsc,
+    PlantParams,
+    Run,
+    RunConfig,
+    SimSettings,
+)
+from ehvs_analysis.analysis.metrics import compute_metrics
 
 TS = 1e-4
 REF = 40.0

@@ -8,7 +8,13 @@ import pytest
 from numpy.testing import assert_allclose
 from reference_loop import plant_f
 
-from ehvs_analysis import ParameterError, PlantParams, equilibrium, plant_jacobian, plant_rhs
+from ehvs_analysis import (
+    ParameterError,
+    PlantParams,
+    equilibrium,
+    plant_jacobian,
+    plant_rhs,
+)
 
 P = PlantParams()
 

@@ -5,9 +5,9 @@ import shutil
 
 import pytest
 
-from ehvs_analysis.claims import claims_study
-from ehvs_analysis.report import analyze_stage, simulate_stage, write_stage
-from ehvs_analysis.studies import rounded
+from ehvs_analysis.report.claims import claims_study
+from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
+from ehvs_analysis.report.studies import rounded
 
 
 def test_rounded_is_deterministic_and_json_safe():

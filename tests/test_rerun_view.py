@@ -23,10 +23,17 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from ehvs_analysis import SCENARIOS, AdaptiveDsc, EhvsError, KfDsc, Pid, simulate
+from ehvs_analysis import (
+    SCENARIOS,
+    AdaptiveDsc,
+    EhvsError,
+    KfDsc,
+    Pid,
+    simulate,
+)
 from ehvs_analysis import rerun_view as rv
+from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
-from ehvs_analysis.metrics import compute_metrics
 
 # Unit factors of the view, written out independently of the module's table.
 SERIES = {
@@ -208,8 +215,8 @@ def test_layout_is_embedded_with_every_panel_listing_every_run(runs, tmp_path):
 
 
 def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
-    from ehvs_analysis.estimation import TorqueEstimate, write_estimates
-    from ehvs_analysis.runfile import write_run
+    from ehvs_analysis.estimation.files import TorqueEstimate, write_estimates
+    from ehvs_analysis.io.runfile import write_run
 
     files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
     run = runs[0]
@@ -239,7 +246,7 @@ def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
 
 
 def test_replay_of_the_same_run_twice_gives_two_prefixes(runs, tmp_path):
-    from ehvs_analysis.runfile import write_run
+    from ehvs_analysis.io.runfile import write_run
 
     a = write_run(runs[2], tmp_path / "a" / "pid.mcap")
     b = write_run(runs[2], tmp_path / "b" / "pid.mcap")
@@ -326,7 +333,7 @@ def test_cli_simulate_saves_a_recording_with_the_run(tmp_path, capsys):
 
 
 def test_cli_replay_saves_and_reports(runs, tmp_path, capsys):
-    from ehvs_analysis.runfile import write_run
+    from ehvs_analysis.io.runfile import write_run
 
     f = write_run(runs[0], tmp_path / "torque-step" / "adaptive-dsc.mcap")
     assert main(["replay", str(f)]) == 0

@@ -29,21 +29,19 @@ from ehvs_analysis import (
     simulate,
     write_run,
 )
+from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
 from ehvs_analysis.controllers import resolve_controller
-from ehvs_analysis.metrics import compute_metrics
-from ehvs_analysis.params import PlantParams
-from ehvs_analysis.runfile import (
+from ehvs_analysis.io.mcap_protobuf import (
     CONFIG_ATTACHMENT_NAME,
     RUN_METADATA_NAME,
     RUN_TOPICS,
     ProtobufMcapWriter,
-    list_runs,
     message_class,
     read_protobuf_mcap,
-    read_run_info,
-    run_path,
 )
+from ehvs_analysis.io.runfile import list_runs, read_run_info, run_path
+from ehvs_analysis.model.params import PlantParams
 
 # A noisy case with a torque step: measurement channels differ from the true ones
 # and the seed matters, so reproduction is a real test.

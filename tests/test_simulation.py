@@ -23,7 +23,7 @@ from ehvs_analysis import (
     equilibrium,
     simulate,
 )
-from ehvs_analysis.metrics import compute_metrics
+from ehvs_analysis.analysis.metrics import compute_metrics
 
 PAPER = ("pid", "dsc", "adaptive-dsc")
 
@@ -249,13 +249,16 @@ def test_compiled_functions_are_stamped_with_every_source_they_depend_on():
     every compiled function with one digest of all `JIT_SOURCES` instead."""
     import pathlib
 
-    from ehvs_analysis import _jit, controllers, estimation, plant, simulation
+    from ehvs_analysis import _jit, controllers, simulation
+    from ehvs_analysis.estimation import filters
+    from ehvs_analysis.model import plant
 
     pkg = pathlib.Path(_jit.__file__).parent
-    jitted = {p.name for p in pkg.glob("*.py") if "cache=True" in p.read_text()}
+    jitted = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py")
+              if "cache=True" in p.read_text()}
     assert jitted <= set(_jit.JIT_SOURCES)
     for fn in (simulation._loop, controllers._controller_step, controllers._controller_update,
-               plant._rhs, estimation._step_map, estimation._step_map_jacobian):
+               plant._rhs, filters._step_map, filters._step_map_jacobian):
         assert fn._cache._impl.locator.get_source_stamp() == _jit.sources_digest()
 
 

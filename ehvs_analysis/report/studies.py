@@ -16,17 +16,17 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import (
+from ..analysis.metrics import compute_metrics, growth_samples
+from ..controllers import (
     CONTROLLERS,
     AdaptationGains,
     AdaptiveDsc,
     Dsc,
     DscGains,
 )
-from .metrics import compute_metrics, growth_samples
-from .params import PlantParams
-from .run import Run, RunConfig, SimSettings
-from .scenarios import SCENARIOS, Scenario
+from ..model.params import PlantParams
+from ..model.scenarios import SCENARIOS, Scenario
+from ..run import Run, RunConfig, SimSettings
 
 __all__ = [
     "ALL_CONTROLLERS",

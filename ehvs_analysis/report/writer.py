@@ -2,7 +2,7 @@
 
 Called by the ``write`` stage of `ehvs_analysis.report`. Every number in the text
 comes from a data file or a run file; the rules that turn numbers into verdicts live
-in `ehvs_analysis.claims`.
+in `ehvs_analysis.report.claims`.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
+from ..model.scenarios import SCENARIOS, Scenario
+from ..run import Run, RunConfig
 from .claims import CASES, TRACK_PCT
-from .metrics import GROWTH_RESOLUTION, growth_samples
-from .run import Run, RunConfig
-from .scenarios import SCENARIOS, Scenario
 
 __all__ = ["PNG_METADATA", "save_figure", "write_report"]
 
@@ -69,7 +69,7 @@ def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 def _estimates_of(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """Offline estimates stored beside a run (``FILE.estimates.mcap``), by topic."""
-    from .runfile import read_protobuf_mcap
+    from ..io.mcap_protobuf import read_protobuf_mcap
 
     est = path.with_name(path.stem + ".estimates.mcap")
     if not est.exists():
@@ -646,10 +646,10 @@ _EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak erro
 
 
 def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
-    from .estimation import estimates_path, load_estimates
+    from ..estimation.files import estimates_path, load_estimates
+    from ..io.runfile import load_run
     from .estimation_study import plot_estimates, plot_noise_study
-    from .report import REALISTIC_NOISE_RUN
-    from .runfile import load_run
+    from .pipeline import REALISTIC_NOISE_RUN
 
     run = load_run(Path(runs_dir) / REALISTIC_NOISE_RUN)
     est = load_estimates(estimates_path(Path(runs_dir) / REALISTIC_NOISE_RUN))
@@ -788,7 +788,7 @@ def _repro_section(data: dict[str, Any]) -> str:
 def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     """Draw every figure and write ``out_dir/README.md``; return its path."""
     from . import linear_study
-    from .report import _load, all_study_runs
+    from .pipeline import _load, all_study_runs
 
     out_dir = Path(out_dir)
     figdir = out_dir / "figures"

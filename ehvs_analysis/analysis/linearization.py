@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
-from .controllers import (
+from ..controllers import (
     KIND_ADSC,
     KIND_DSC,
     KIND_KFDSC,
@@ -71,9 +71,9 @@ from .controllers import (
     _controller_update,
     resolve_controller,
 )
-from .errors import ParameterError
-from .params import PlantParams, check_range, plant_coefficients
-from .plant import equilibrium, plant_jacobian
+from ..errors import ParameterError
+from ..model.params import PlantParams, check_range, plant_coefficients
+from ..model.plant import equilibrium, plant_jacobian
 
 __all__ = [
     "STATE_SCALE",

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError
+from ..errors import ParameterError
 from .params import check_range
 
 __all__ = ["SCENARIOS", "Scenario", "parse_steps", "resolve_scenario"]

@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import require_type
-from .run import Run
+from ..errors import require_type
+from ..run import Run
 
 __all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
            "growth_samples"]

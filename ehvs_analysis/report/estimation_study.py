@@ -1,6 +1,6 @@
 """Data products of the torque-estimation part of the report: noise study, kf-dsc check, figures.
 
-Like `ehvs_analysis.studies`, each study comes in two halves so that the report can
+Like `ehvs_analysis.report.studies`, each study comes in two halves so that the report can
 be rebuilt from ``runs/`` alone: ``*_runs()`` lists the configurations to simulate
 (as `StudyRun`, relative path under ``runs/`` and `RunConfig`), and the analysis
 function takes the runs *read back from their files* (or their paths) and returns
@@ -9,7 +9,7 @@ then to 4 significant digits (NEES to 1e-3 and 3), so round-off never shows.
 
 * Noise study (`noise_study`): the torque-step case with ``adaptive-dsc`` at
   `NOISE_LEVELS`, from noiseless to realistic; per level the KF, the EKF and the
-  adaptive law, scored by `ehvs_analysis.estimation.compare_estimates`.
+  adaptive law, scored by `ehvs_analysis.estimation.compare.compare_estimates`.
 * KF-DSC check (`kf_dsc_study`): ``kf-dsc`` against ``adaptive-dsc`` on the three
   paper cases, noiseless and with realistic noise: tracking metrics and the quality
   of each in-loop torque estimate.
@@ -30,18 +30,19 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import AdaptiveDsc, Dsc, KfDsc, Pid
-from .estimation import (
-    EstimationComparison,
-    TorqueEstimate,
-    compare_estimates,
-    controller_estimate,
-    estimate_torque,
+from ..analysis.metrics import compute_metrics
+from ..controllers import (
+    AdaptiveDsc,
+    Dsc,
+    KfDsc,
+    Pid,
 )
-from .metrics import compute_metrics
-from .params import PlantParams
-from .run import Run, RunConfig, SimSettings
-from .scenarios import SCENARIOS, Scenario
+from ..estimation.compare import EstimationComparison, compare_estimates
+from ..estimation.estimate import controller_estimate, estimate_torque
+from ..estimation.files import TorqueEstimate
+from ..model.params import PlantParams
+from ..model.scenarios import SCENARIOS, Scenario
+from ..run import Run, RunConfig, SimSettings
 from .studies import StudyRun
 
 __all__ = [
@@ -102,7 +103,7 @@ def kf_dsc_runs() -> list[StudyRun]:
     """kf-dsc, adaptive-dsc, dsc and pid on the three cases, noiseless and with `KF_DSC_NOISE`.
 
     The noiseless runs are the paper runs (``CASE/CONTROLLER.mcap``, as
-    `ehvs_analysis.studies.paper_runs` writes them); the noisy ones
+    `ehvs_analysis.report.studies.paper_runs` writes them); the noisy ones
     ``studies/estimation/CASE-noisy/CONTROLLER.mcap``.
     """
     runs = []
@@ -126,7 +127,7 @@ def _as_runs(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run]) -
         if isinstance(r, Run):
             out.append(r)
         else:
-            from .runfile import load_run
+            from ..io.runfile import load_run
 
             out.append(load_run(r))
     return out

@@ -23,8 +23,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from .errors import EhvsError
-from .run import Run
+from ..errors import EhvsError
+from ..run import Run
 from .studies import (
     StudyRun,
     adaptation_runs,
@@ -72,8 +72,8 @@ ESTIMATED_RUNS = ("torque-step/adaptive-dsc.mcap", REALISTIC_NOISE_RUN)
 
 def simulate_stage(runs_dir: Path) -> list[Path]:
     """Simulate and write every study run under ``runs_dir``; return the paths."""
-    from .runfile import write_run
-    from .simulation import simulate
+    from ..io.runfile import write_run
+    from ..simulation import simulate
 
     todo = list({sr.relpath: sr for group in all_study_runs().values() for sr in group}.values())
     paths = []
@@ -95,15 +95,15 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
-    from .runfile import load_run
+    from ..io.runfile import load_run
 
     return {sr.relpath: load_run(sr.path(runs_dir)) for sr in group}
 
 
 def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
+    from ..analysis.metrics import compute_metrics
     from . import estimation_study, linear_study
-    from .metrics import compute_metrics
     from .studies import (
         adaptation_study,
         chattering_study,
@@ -142,7 +142,9 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     def estimation() -> dict[str, Any]:
         # Offline KF / EKF / UKF on the runs' measurements; traces written beside each run
         # (FILE.estimates.mcap) for replay and the report's figure.
-        from .estimation import compare_estimates, estimate_torque, estimates_path, write_estimates
+        from ..estimation.compare import compare_estimates
+        from ..estimation.estimate import estimate_torque
+        from ..estimation.files import estimates_path, write_estimates
 
         out = {}
         for rel in ESTIMATED_RUNS:
@@ -205,7 +207,7 @@ def _read_data(data_dir: Path) -> dict[str, Any]:
 
 def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     """Draw the figures and write ``out_dir/README.md`` from runs/ and data/ alone."""
-    from .report_writer import write_report
+    from .writer import write_report
 
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",

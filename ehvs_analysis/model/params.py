@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError, require_type
+from ..errors import ParameterError, require_type
 
 __all__ = ["PlantParams", "check_range", "plant_coefficients"]
 

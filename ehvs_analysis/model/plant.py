@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import ParameterError
+from ..errors import ParameterError
 from .params import PlantParams, as_number, plant_coefficients
 from .scenarios import OMEGA_LIMIT_RAD_S, TORQUE_LIMIT_NM
 

@@ -24,12 +24,22 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import CONTROLLERS, PidGains, resolve_controller
-from .linearization import closed_loop_reference, linearize, linearize_controller, loop_transfer
-from .margins import FrequencyGrid, loop_response, stability_margins
-from .params import PlantParams
-from .pidtune import DERIVATIVE_FILTER_FACTOR, ZERO_RATIO, pid_loop, tune_pid
-from .plant import equilibrium
+from ..analysis.linearization import (
+    closed_loop_reference,
+    linearize,
+    linearize_controller,
+    loop_transfer,
+)
+from ..analysis.margins import FrequencyGrid, loop_response, stability_margins
+from ..analysis.pidtune import (
+    DERIVATIVE_FILTER_FACTOR,
+    ZERO_RATIO,
+    pid_loop,
+    tune_pid,
+)
+from ..controllers import CONTROLLERS, PidGains, resolve_controller
+from ..model.params import PlantParams
+from ..model.plant import equilibrium
 
 __all__ = [
     "BODE_POINTS",
@@ -198,10 +208,10 @@ def pid_tuning_study(params: PlantParams | None = None) -> dict[str, Any]:
     largest overshoot (%) and settling time (s) over its reference segments, and the
     peak deviation after the torque step (rad/s).
     """
-    from .controllers import Pid
-    from .metrics import compute_metrics
-    from .scenarios import SCENARIOS
-    from .simulation import simulate
+    from ..analysis.metrics import compute_metrics
+    from ..controllers import Pid
+    from ..model.scenarios import SCENARIOS
+    from ..simulation import simulate
 
     params = params if params is not None else PlantParams()
     plant = linearize(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, sample_time_s=SAMPLE_TIME_S)
@@ -256,8 +266,8 @@ def small_step_check(params: PlantParams | None = None) -> dict[str, Any]:
         responses in % of the step, overshoot (%) and 2 % settling time (s) of each,
         and the peak |x2|/phi_2 of the DSC family (< 1: inside the boundary layer).
     """
-    from .scenarios import SCENARIOS
-    from .simulation import simulate
+    from ..model.scenarios import SCENARIOS
+    from ..simulation import simulate
 
     params = params if params is not None else PlantParams()
     base_sc = dataclasses.replace(SCENARIOS["constant"], name="small-step-base",

@@ -39,10 +39,16 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from .controllers import PidGains
-from .errors import ParameterError
-from .margins import Margins, _margins, _resolve_grid, default_grid, loop_response
-from .params import check_range
+from ..controllers import PidGains
+from ..errors import ParameterError
+from ..model.params import check_range
+from .margins import (
+    Margins,
+    _margins,
+    _resolve_grid,
+    default_grid,
+    loop_response,
+)
 
 __all__ = ["DERIVATIVE_FILTER_FACTOR", "ZERO_RATIO", "pid_controller", "pid_loop", "tune_pid"]
 

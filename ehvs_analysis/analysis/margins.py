@@ -40,7 +40,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 __all__ = ["DiskMargin", "FrequencyGrid", "Margins", "default_grid", "loop_response",
            "stability_margins"]

@@ -1,0 +1,1 @@
+"""Analysis of runs and loops: metrics, linearization, stability margins, PID tuning."""

@@ -1,0 +1,227 @@
+"""`estimate_torque`: run a filter over a run's measurements; the in-loop estimates of a run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import (
+    ParameterError,
+    require_type,
+)
+from ..model.params import PlantParams, check_range
+from ..run import Run
+from .files import TorqueEstimate
+from .filters import ServoKalmanFilter, TorqueKalmanFilter
+from .noise import (
+    DEFAULT_RATE_HZ,
+    ESTIMATE_CHANNEL,
+    FILTERS,
+    MEASURED_CHANNELS,
+    REDUCED_STATES,
+    SERVO_SCALE,
+    SERVO_STATES,
+    EstimationInputError,
+    FilterNoiseModel,
+)
+
+
+def _check_run(run: Run, names: tuple[str, ...]) -> None:
+    require_type("run", run, Run, error=EstimationInputError, hint=" (from simulate or load_run)")
+    missing = [n for n in names if n not in run]
+    if missing:
+        raise EstimationInputError(
+            f"run {run.name} lacks channel(s) {', '.join(missing)}; an estimator needs "
+            f"{', '.join(names)}"
+        )
+    n = len(run["t_s"])
+    for name in names:
+        v = np.asarray(run[name])
+        if v.shape != (n,):
+            raise EstimationInputError(
+                f"run {run.name}: channel {name} has shape {v.shape}; allowed: ({n},) like t_s"
+            )
+        bad = np.nonzero(~np.isfinite(v))[0]
+        if bad.size:
+            t = run["t_s"][bad[0]] if np.isfinite(run["t_s"][bad[0]]) else math.nan
+            raise EstimationInputError(
+                f"run {run.name}: channel {name} holds {bad.size} NaN/inf value(s), the first "
+                f"at sample {bad[0]} (t = {t:.6g} s); allowed: finite values"
+            )
+    if n < 3:
+        raise EstimationInputError(
+            f"run {run.name} has {n} sample(s); allowed: at least 3 to estimate from"
+        )
+
+
+def _sample_time(run: Run) -> float:
+    t = np.asarray(run["t_s"], dtype=float)
+    dt = np.diff(t)
+    ts = float(np.median(dt))
+    if not (ts > 0.0) or np.max(np.abs(dt - ts)) > 1e-6 * ts + 1e-12:
+        raise EstimationInputError(
+            f"run {run.name}: t_s is not uniformly sampled (steps from {dt.min():.6g} to "
+            f"{dt.max():.6g} s); allowed: a constant sample time"
+        )
+    return ts
+
+
+def _model_of(run: Run, model: PlantParams | None) -> PlantParams:
+    if model is not None:
+        return model
+    ctrl_model = getattr(run.config.controller, "model", None)
+    return ctrl_model if ctrl_model is not None else run.config.params
+
+
+def estimate_torque(
+    run: Run,
+    filter: str = "kf",
+    *,
+    rate_hz: float | None = None,
+    noise: FilterNoiseModel | None = None,
+    model: PlantParams | None = None,
+    pressure_input: str = "trapezoid",
+) -> TorqueEstimate:
+    """Estimate the load torque of a run from its measurements.
+
+    Parameters
+    ----------
+    run : Run
+        A simulated or loaded run; uses ``t_s``, ``omega_meas_rad_s``,
+        ``p_load_meas_pa`` and (EKF/UKF) ``u_v`` only.
+    filter : {"kf", "ekf", "ukf"}
+        The reduced linear KF, or the EKF / UKF on the full servo model (see the
+        module docstring).
+    rate_hz : float, optional
+        Filter rate (Hz), at most the run's; rounded to a whole number of run samples
+        per step. Default: the run's rate (KF), 2 kHz (EKF), 1 kHz (UKF), or the run's
+        rate if lower.
+    noise : FilterNoiseModel, optional
+        Noise levels; sensor standard deviations left None come from the run's
+        scenario.
+    model : PlantParams, optional
+        The plant the filter believes in; default the controller's design model if it
+        has one, else the run's plant.
+    pressure_input : {"trapezoid", "hold"}
+        KF only: the pressure input over a step is the trapezoidal mean of the
+        measured pressures from the step's start to its end (the pressure taken as
+        piecewise linear: error O(h^2)), or the mean of those before its end (held:
+        O(h), a lag of half a sample).
+
+    Returns
+    -------
+    TorqueEstimate
+        Channels ``t_s``, ``torque_hat_nm``, ``torque_std_nm`` and the state estimates.
+
+    Raises
+    ------
+    EstimationInputError
+        If a needed channel is missing or holds NaN/inf, or t_s is not uniform.
+    ParameterError
+        If ``filter`` or ``rate_hz`` is not allowed.
+    """
+    if filter not in FILTERS:
+        raise ParameterError(f"filter = {filter!r}; allowed: {', '.join(FILTERS)}")
+    if pressure_input not in ("trapezoid", "hold"):
+        raise ParameterError(f"pressure_input = {pressure_input!r}; allowed: trapezoid, hold")
+    needed = MEASURED_CHANNELS[:3] if filter == "kf" else MEASURED_CHANNELS
+    _check_run(run, needed)
+    ts = _sample_time(run)
+    fs = 1.0 / ts
+    if rate_hz is None:
+        default = DEFAULT_RATE_HZ[filter]
+        rate = fs if default is None else min(default, fs)
+    else:
+        rate = rate_hz
+    check_range("estimator", "rate_hz", rate, 0.0, fs * (1.0 + 1e-9))
+    d = max(1, round(fs / float(rate)))
+    noise = (noise or FilterNoiseModel()).resolved(run)
+    plant = _model_of(run, model)
+    t = np.asarray(run["t_s"], dtype=float)
+    wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
+    pm = np.asarray(run["p_load_meas_pa"], dtype=float)
+    idx = np.arange(0, len(t), d)
+    m = len(idx)
+    if filter == "kf":
+        dim, names, scale = 2, REDUCED_STATES, np.ones(2)
+    else:
+        dim, names, scale = 4, SERVO_STATES, SERVO_SCALE.copy()
+    states = np.empty((m, dim))
+    covs = np.empty((m, dim, dim))
+    nis = np.full(m, np.nan)
+    if filter == "kf":
+        kf = TorqueKalmanFilter(plant, noise, d * ts, d, wm[0])
+        pbar = _step_mean_pressure(pm, idx, trapezoid=pressure_input == "trapezoid")
+        states[0], covs[0] = kf.state, kf.covariance
+        for j in range(1, m):
+            k0, k1 = idx[j - 1], idx[j]
+            kf.predict(float(pbar[j - 1]))
+            nis[j] = kf.update(float(wm[k1]))
+            states[j], covs[j] = kf.state, kf.covariance
+    else:
+        u = np.ascontiguousarray(run["u_v"], dtype=float)
+        sf = ServoKalmanFilter(plant, noise, ts, d, filter, (float(wm[0]), float(pm[0])))
+        states[0], covs[0] = sf.state, sf.covariance
+        for j in range(1, m):
+            k0, k1 = idx[j - 1], idx[j]
+            sf.predict(u[k0:k1])
+            nis[j] = sf.update(float(wm[k1]), float(pm[k1]))
+            states[j], covs[j] = sf.state, sf.covariance
+    it = names.index("torque_nm")
+    channels = {
+        "t_s": t[idx].copy(),
+        "torque_hat_nm": states[:, it].copy(),
+        "torque_std_nm": np.sqrt(np.maximum(covs[:, it, it], 0.0)),
+    }
+    for i, name in enumerate(names):
+        if name in ESTIMATE_CHANNEL:
+            channels[ESTIMATE_CHANNEL[name]] = states[:, i] * scale[i]
+    channels["nis"] = nis
+    return TorqueEstimate(
+        channels=channels, estimator=filter, rate_hz=fs / d, sample_index=idx,
+        state_names=names, state_scale=scale, states=states, covariances=covs,
+        noise=noise, run_name=run.name,
+    )
+
+
+def _step_mean_pressure(pm: np.ndarray, idx: np.ndarray, *, trapezoid: bool) -> np.ndarray:
+    """Mean measured pressure over each filter step [idx[j], idx[j+1]] (Pa)."""
+    c = np.concatenate([[0.0], np.cumsum(pm)])
+    k0, k1 = idx[:-1], idx[1:]
+    d = (k1 - k0).astype(float)
+    held = (c[k1] - c[k0]) / d  # samples k0 .. k1-1
+    if not trapezoid:
+        return held
+    return held + (pm[k1] - pm[k0]) / (2.0 * d)  # ends weighted 1/2
+
+
+IN_LOOP_ESTIMATORS = {"adaptive-dsc": "adaptive-law", "kf-dsc": "kf-dsc-loop"}
+"""Controllers whose ``torque_hat_nm`` is an estimate, and the estimator name it gets."""
+
+
+def controller_estimate(run: Run) -> TorqueEstimate | None:
+    """The controller's own torque estimate as a `TorqueEstimate`, or None.
+
+    ``adaptive-dsc`` (the adaptive law 40, no standard deviation: NaN) and ``kf-dsc``
+    (its in-loop Kalman filter, with ``torque_hat_std_nm``). PID and plain DSC hold no
+    estimate (NaN, or the fixed nominal torque) and give None.
+    """
+    name = IN_LOOP_ESTIMATORS.get(run.config.controller.name)
+    if name is None or "torque_hat_nm" not in run:
+        return None
+    t = np.asarray(run["t_s"], dtype=float)
+    that = np.asarray(run["torque_hat_nm"], dtype=float)
+    std = (np.asarray(run["torque_hat_std_nm"], dtype=float) if "torque_hat_std_nm" in run
+           else np.full(len(t), np.nan))
+    has_std = bool(np.all(np.isfinite(std)))
+    return TorqueEstimate(
+        channels={"t_s": t.copy(), "torque_hat_nm": that.copy(), "torque_std_nm": std.copy()},
+        estimator=name, rate_hz=1.0 / _sample_time(run), sample_index=np.arange(len(t)),
+        state_names=("torque_nm",) if has_std else (), state_scale=np.ones(1),
+        states=that[:, None].copy() if has_std else None,
+        covariances=(std**2)[:, None, None].copy() if has_std else None,
+        run_name=run.name,
+    )
+
+

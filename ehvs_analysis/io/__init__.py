@@ -1,0 +1,1 @@
+"""Files the package writes and reads: atomic output, protobuf MCAP, run files, provenance."""

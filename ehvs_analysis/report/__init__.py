@@ -1,0 +1,5 @@
+"""The report application: ``simulate`` -> ``analyze`` -> ``write`` into ``reports/``.
+
+It sits on top of the library (``ehvs_analysis``) and nothing in the library imports it.
+Run it with ``python -m ehvs_analysis.report STAGE`` (the nox sessions do).
+"""
