@@ -58,10 +58,10 @@ import numpy as np
 
 from ..controllers import CONTROLLERS, Controller
 from ..errors import ParameterError
+from ..model.params import PlantParams
+from ..model.scenarios import SCENARIOS
 from ..overrides import parse_override
-from ..params import PlantParams
 from ..run import RunConfig, SimSettings
-from ..scenarios import SCENARIOS
 
 __all__ = [
     "CONSTRAINTS",
@@ -262,7 +262,7 @@ class CaseResult:
 def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
     """Simulate each configuration and reduce it to a `CaseResult` (the one switch point
     between the public `simulate` and a batched engine)."""
-    from ..metrics import compute_metrics
+    from ..analysis.metrics import compute_metrics
     from ..simulation import simulate
 
     out = []
@@ -387,9 +387,9 @@ def _linear_check(ctrl: Controller) -> tuple[float, str]:
     min over `margins.default_grid` of 2 |1 + L| / |1 - L|, the balanced (skew 0) disk
     margin that `stability_margins` gets from python-control, without its per-point cost.
     """
+    from ..analysis.linearization import loop_transfer
+    from ..analysis.margins import default_grid, loop_response
     from ..errors import EhvsError
-    from ..linearization import loop_transfer
-    from ..margins import default_grid, loop_response
 
     try:
         loop = loop_transfer(ctrl, *OPERATING_POINT, sample_time_s=SimSettings().sample_time_s)
