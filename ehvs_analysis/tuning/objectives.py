@@ -14,7 +14,7 @@ four numbers, each to be minimized:
     the ``torque-step`` case with white noise of 0.1 rad/s on omega and 50 kPa on p_L
     (the report's realistic level, seed 1), in V.
 ``worst_iae_rad``
-    Robustness: the largest IAE of the ``torque-step`` case over `plant_set`, sixteen
+    Robustness: the largest IAE of the ``torque-step`` case over `plant_set`, eight
     plants drawn once (scrambled Sobol, seed `PLANT_SET_SEED`) from MODEL.md's plausible
     plant set, each with its own load after the step; the controller keeps the nominal
     model (it was designed on Table 1, not on the plant it meets).
@@ -76,15 +76,17 @@ __all__ = [
     "build_controller",
     "evaluate",
     "evaluation_configs",
+    "evaluation_fingerprint",
     "plant_set",
     "run_cases",
+    "score",
 ]
 
 OBJECTIVES: dict[str, str] = {
     "iae_rad": "tracking: IAE summed over the paper's three cases, nominal, noise-free (rad)",
     "torque_dip_rad_s": "disturbance rejection: peak |omega - ref| after the torque step (rad/s)",
     "tv_u_noise_v": "valve effort: TV(u) over torque-step with 0.1 rad/s and 50 kPa noise (V)",
-    "worst_iae_rad": "robustness: worst torque-step IAE over the fixed 16-plant set (rad)",
+    "worst_iae_rad": "robustness: worst torque-step IAE over the fixed 8-plant set (rad)",
 }
 """The objectives of `evaluate`, in order, each minimized, with their meaning and unit."""
 
@@ -108,7 +110,7 @@ NOISE_PRESSURE_PA = 5e4
 NOISE_SEED = 1
 """Realistic measurement noise (the top level of the report's noise study) and its seed."""
 PLANT_SET_SEED = 14
-PLANT_SET_SIZE = 16
+PLANT_SET_SIZE = 8
 """The Monte-Carlo plant set: scrambled Sobol points (scipy.stats.qmc), seed and count."""
 OPERATING_POINT = (40.0, -0.7)
 """(rad/s, N m) where the loop is linearized for the stability constraint."""
@@ -161,6 +163,26 @@ def plant_set() -> tuple[PlantCase, ...]:
         params = dataclasses.replace(nominal, **{k: _sig(v, 4) for k, v in fields.items()})
         cases.append(PlantCase(params=params, load_after_step_nm=_sig(load, 4)))
     return tuple(cases)
+
+
+def evaluation_fingerprint() -> str:
+    """SHA-256 (16 hex digits) of everything an evaluation depends on besides the gains and
+    the code: the plant set, the settings, the noise and the limits. A checkpoint records
+    it, so that one written under another definition is not replayed."""
+    import hashlib
+    import json
+
+    spec = {
+        "plants": [[c.params.to_dict(), c.load_after_step_nm] for c in plant_set()],
+        "settings": dataclasses.asdict(SimSettings()),
+        "noise": [NOISE_OMEGA_RAD_S, NOISE_PRESSURE_PA, NOISE_SEED],
+        "limits": [TRACK_PCT, SATURATION_LIMIT, FAILED_VALUE, SIGNIFICANT_DIGITS],
+        "operating_point": list(OPERATING_POINT),
+        "cases": [SCENARIOS[c].to_dict() for c in PAPER_CASES],
+        "objectives": list(OBJECTIVES), "constraints": list(CONSTRAINTS),
+    }
+    text = json.dumps(spec, sort_keys=True, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def build_controller(controller: str, gains: Mapping[str, float]) -> Controller:
@@ -350,34 +372,39 @@ def assess(controller: str, gains: Mapping[str, float]) -> Assessment:
     ctrl = build_controller(controller, gains)
     configs = evaluation_configs(ctrl)
     results = run_cases(configs)
-    paper, noisy, plants = results[:3], results[3], results[4:]
-    failures = [f"{c.scenario.name}" for c, r in zip(configs, results, strict=True) if not r.ok]
     alpha, linear_note = _linear_check(ctrl)
+    objectives, constraints = score(results, alpha)
+    failures = [c.scenario.name for c, r in zip(configs, results, strict=True) if not r.ok]
+    notes = [f"runs failed: {', '.join(failures)}"] if failures else []
+    if linear_note:
+        notes.append(linear_note)
+    return Assessment(controller=controller, gains=dict(gains), objectives=objectives,
+                      constraints=constraints, disk_margin=_sig(alpha), failure="; ".join(notes))
+
+
+def score(results: Sequence[CaseResult], disk_margin: float
+          ) -> tuple[dict[str, float], dict[str, float]]:
+    """(objectives, constraints) from the `CaseResult` of each run of `evaluation_configs`
+    (in its order) and the linearized loop's disk margin (0: unstable)."""
+    paper, noisy, plants = results[:3], results[3], results[4:]
 
     def val(r: CaseResult, x: float) -> float:
         return x if r.ok and math.isfinite(x) else FAILED_VALUE
 
     objectives = {
-        "iae_rad": sum(val(r, r.iae_rad) for r in paper) if all(r.ok for r in paper) else FAILED_VALUE,
+        "iae_rad": sum(val(r, r.iae_rad) for r in paper),
         "torque_dip_rad_s": val(paper[2], paper[2].torque_dip_rad_s),
         "tv_u_noise_v": val(noisy, noisy.tv_u_v),
         "worst_iae_rad": max(val(r, r.iae_rad) for r in plants),
     }
-    objectives = {k: min(_sig(v), FAILED_VALUE) for k, v in objectives.items()}
-    nominal = [*paper, noisy]
+    failed = sum(not r.ok for r in results)
     constraints = {
-        "stable": float(len(failures) + (0 if alpha > 0.0 else 1)),
+        "stable": float(failed + (0 if disk_margin > 0.0 else 1)),
         "tracks": max(val(r, r.final_error_pct) for r in paper) - TRACK_PCT,
-        "saturation": max(val(r, r.saturated_fraction) for r in nominal) - SATURATION_LIMIT,
+        "saturation": max(val(r, r.saturated_fraction) for r in [*paper, noisy]) - SATURATION_LIMIT,
     }
-    constraints = {k: _sig(v) for k, v in constraints.items()}
-    notes = []
-    if failures:
-        notes.append(f"runs failed: {', '.join(failures)}")
-    if linear_note:
-        notes.append(linear_note)
-    return Assessment(controller=controller, gains=dict(gains), objectives=objectives,
-                      constraints=constraints, disk_margin=_sig(alpha), failure="; ".join(notes))
+    return ({k: min(_sig(v), FAILED_VALUE) for k, v in objectives.items()},
+            {k: min(_sig(v), FAILED_VALUE) for k, v in constraints.items()})
 
 
 def _linear_check(ctrl: Controller) -> tuple[float, str]:

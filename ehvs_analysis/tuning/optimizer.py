@@ -35,7 +35,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..errors import EhvsError, ParameterError
-from .objectives import CONSTRAINTS, OBJECTIVES, assess
+from .objectives import CONSTRAINTS, OBJECTIVES, assess, evaluation_fingerprint
 from .space import GainBound, decode, encode, family_space
 
 __all__ = [
@@ -172,7 +172,7 @@ def _header(family: str, space: Sequence[GainBound], population: int, seed: int)
     return {"format": CHECKPOINT_FORMAT, "family": family, "population": population,
             "seed": seed, "bounds": {b.name: [b.low, b.high, b.log] for b in space},
             "objectives": list(OBJECTIVES), "constraints": list(CONSTRAINTS),
-            "package_version": __version__}
+            "package_version": __version__, "evaluation": evaluation_fingerprint()}
 
 
 def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, Any]]]:
@@ -183,7 +183,7 @@ def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, 
                         "written by ehvs tune, or delete it to start afresh") from None
     if not isinstance(data, dict) or data.get("header") != header:
         raise EhvsError(f"checkpoint {path} was written for other settings (family, population, "
-                        "seed, bounds or version); allowed: the same settings, or delete it")
+                        "seed, bounds, version or evaluation); allowed: the same settings, or delete it")
     return data["generations"]
 
 

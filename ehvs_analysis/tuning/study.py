@@ -6,10 +6,10 @@ on a local process pool (or ``--scheduler tcp://HOST:PORT``), checkpointing each
 under ``--checkpoints`` (default ``runs/tuning/``), so a stopped study continues where it
 stopped. The report reads the file and never reruns the optimization.
 
-Budget: a family's evaluation is 20 two- to three-second closed-loop runs and a
-linearization, 0.2 to 0.5 s on one core of the shared 2-core machine; 32 individuals for
-25 generations (800 evaluations) is about 2 to 4 minutes per family on 2 workers, within
-the 10-minute budget and the whole study well under 30 minutes.
+Budget: a family's evaluation is 12 two- to three-second closed-loop runs and a
+linearization, about 0.2 s of CPU on this 2-core machine; 24 individuals for 18
+generations (432 evaluations) take 2 to 6 minutes per family on 2 workers (the machine
+is shared), within the 10-minute budget, and the four families well under 30 minutes.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import contextlib
 import json
 import signal
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,10 @@ __all__ = ["STUDY_SEED", "STUDY_SETTINGS", "main", "progress_bar", "run_study",
            "terminate_as_interrupt"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
-    "pid": (32, 25),
-    "dsc": (32, 25),
-    "adaptive-dsc": (32, 25),
-    "kf-dsc": (32, 25),
+    "pid": (24, 18),
+    "dsc": (24, 18),
+    "adaptive-dsc": (24, 18),
+    "kf-dsc": (24, 18),
 }
 """(population, generations) of each family in the report's study."""
 STUDY_SEED = 14
@@ -95,13 +96,15 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
     with open_executor(workers, scheduler) as ex:
         for name in names:
             pop, gens = STUDY_SETTINGS[name]
+            start = time.perf_counter()
             with progress_bar(pop * gens, name) as bar:
                 front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
                                     executor=ex, checkpoint=Path(checkpoints) / f"{name}.json",
                                     progress=bar.update)
             fronts[name] = front.to_dict()
             print(f"{name}: {len(front.points)} front points from {front.evaluations} "
-                  f"evaluations ({front.feasible_evaluations} feasible)", file=sys.stderr)
+                  f"evaluations ({front.feasible_evaluations} feasible) in "
+                  f"{time.perf_counter() - start:.0f} s on {ex.description}", file=sys.stderr)
     doc = {"families": {k: fronts[k] for k in FAMILIES if k in fronts}}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial")
