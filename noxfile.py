@@ -83,6 +83,20 @@ def report(session: nox.Session) -> None:
 
 
 @nox.session
+def tune(session: nox.Session) -> None:
+    """Tune every controller family (NSGA-II, same objectives) into reports/data/tuning.json.
+
+    Not part of ``report``, which reads the committed file. Resumable: checkpoints under
+    runs/tuning/ are replayed. ``-- --families pid dsc`` re-tunes some; ``-- --scheduler
+    tcp://HOST:PORT`` evaluates on a dask cluster.
+    """
+    python = _env(session)
+    session.log("tuning pid, dsc, adaptive-dsc, kf-dsc (checkpoints in runs/tuning/)")
+    session.run(python, "-m", "ehvs_analysis.tuning", "--out", f"{DATA}/tuning.json",
+                "--checkpoints", f"{RUNS}/tuning", *session.posargs, external=True)
+
+
+@nox.session
 def benchmark(session: nox.Session) -> None:
     """Time the closed loop against scipy and python-control; write reports/benchmark.md.
 

@@ -103,7 +103,7 @@ def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
 def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
     from ..analysis.metrics import compute_metrics
-    from . import estimation_study, linear_study
+    from . import estimation_study, linear_study, tuning_study
     from .studies import (
         adaptation_study,
         chattering_study,
@@ -168,6 +168,8 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
+        # Reads the committed fronts (nox -s tune writes them); evaluates today's defaults.
+        ("tuning_study", lambda: tuning_study.tuning_study(tuning_study.read_tuning(data_dir))),
         ("provenance", provenance),
     ]
     written = []
@@ -212,7 +214,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
                "adaptation", "robustness", "sample_rate", "provenance", "claims",
-               "torque_learning", "kf_dsc"} - set(data)
+               "torque_learning", "kf_dsc", "tuning", "tuning_study"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

@@ -787,7 +787,7 @@ def _repro_section(data: dict[str, Any]) -> str:
 
 def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     """Draw every figure and write ``out_dir/README.md``; return its path."""
-    from . import linear_study
+    from . import linear_study, tuning_study
     from .pipeline import _load, all_study_runs
 
     out_dir = Path(out_dir)
@@ -834,6 +834,7 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     parts.append(_adaptation_section(
         data, plot_adaptation(_load(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
     parts.append(_robustness_section(data))
+    parts.append(tuning_study.report_section(data, figdir))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
     path = out_dir / "README.md"

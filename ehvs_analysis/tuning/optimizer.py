@@ -43,6 +43,8 @@ __all__ = [
     "Front",
     "FrontPoint",
     "check_settings",
+    "checkpoint_matches",
+    "code_fingerprint",
     "dominates",
     "non_dominated",
     "tune",
@@ -166,13 +168,38 @@ def _algorithm(space: Sequence[GainBound], population: int, seed: int):
     return algo
 
 
+def code_fingerprint() -> str:
+    """SHA-256 (16 hex digits) of the library's sources (the report application excluded):
+    a checkpoint written by other code is not replayed, since its results could differ."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root).as_posix()
+        if rel.startswith("report/"):
+            continue
+        h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def _header(family: str, space: Sequence[GainBound], population: int, seed: int) -> dict[str, Any]:
     from .. import __version__
 
-    return {"format": CHECKPOINT_FORMAT, "family": family, "population": population,
+    return {"code": code_fingerprint(), "format": CHECKPOINT_FORMAT, "family": family, "population": population,
             "seed": seed, "bounds": {b.name: [b.low, b.high, b.log] for b in space},
             "objectives": list(OBJECTIVES), "constraints": list(CONSTRAINTS),
             "package_version": __version__, "evaluation": evaluation_fingerprint()}
+
+
+def checkpoint_matches(path: str | Path, family: str, population: int, seed: int) -> bool:
+    """Whether the checkpoint at ``path`` was written with these settings and this code."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("header") == _header(
+        family, family_space(family), population, seed)
 
 
 def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, Any]]]:
@@ -183,7 +210,7 @@ def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, 
                         "written by ehvs tune, or delete it to start afresh") from None
     if not isinstance(data, dict) or data.get("header") != header:
         raise EhvsError(f"checkpoint {path} was written for other settings (family, population, "
-                        "seed, bounds, version or evaluation); allowed: the same settings, or delete it")
+                        "seed, bounds, version, evaluation or code); allowed: the same settings, or delete it")
     return data["generations"]
 
 

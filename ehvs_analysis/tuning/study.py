@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import EhvsError
-from .optimizer import Front, tune
+from .optimizer import Front, checkpoint_matches, tune
 from .space import FAMILIES, family_space
 
 __all__ = ["STUDY_SEED", "STUDY_SETTINGS", "main", "progress_bar", "run_study",
@@ -96,10 +96,15 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
     with open_executor(workers, scheduler) as ex:
         for name in names:
             pop, gens = STUDY_SETTINGS[name]
+            ck = Path(checkpoints) / f"{name}.json"
+            if ck.exists() and not checkpoint_matches(ck, name, pop, STUDY_SEED):
+                print(f"{name}: {ck} was written by other code or settings; starting afresh",
+                      file=sys.stderr)
+                ck.unlink()
             start = time.perf_counter()
             with progress_bar(pop * gens, name) as bar:
                 front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
-                                    executor=ex, checkpoint=Path(checkpoints) / f"{name}.json",
+                                    executor=ex, checkpoint=ck,
                                     progress=bar.update)
             fronts[name] = front.to_dict()
             print(f"{name}: {len(front.points)} front points from {front.evaluations} "

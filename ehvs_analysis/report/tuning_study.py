@@ -1,0 +1,326 @@
+"""The tuning study in the report: every family's Pareto front, today's defaults against it,
+and the paper's claims judged on the fronts at matched effort and robustness.
+
+The fronts come from ``reports/data/tuning.json``, which ``nox -s tune`` writes
+(`ehvs_analysis.tuning.study`); nothing here reruns the optimization. The analyze stage
+(`tuning_study`) evaluates today's default gains with the same `evaluate` (four runs of
+a second each per family) and re-assesses the proposed points for their constraints and
+disk margin; the write stage (`report_section`, `plot_fronts`) reads the result.
+
+Matched comparison: a *budget* bounds the valve effort (TV(u) under noise) and the
+robustness (worst IAE over the plant set); within it, each family's best tracking (IAE)
+and best disturbance rejection (torque dip) among its front points is what that family
+can do for that effort and robustness. A family with no front point inside a budget
+cannot be had for it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import EhvsError
+from ..tuning import OBJECTIVES, assess, dominates
+from ..tuning.objectives import PLANT_SET_SIZE
+from ..tuning.study import STUDY_SEED, STUDY_SETTINGS
+
+__all__ = ["plot_fronts", "read_tuning", "report_section", "tuning_study"]
+
+FAMILY_ORDER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
+LABELS = {"iae_rad": "IAE, paper cases (rad)", "torque_dip_rad_s": "torque dip (rad/s)",
+          "tv_u_noise_v": "TV(u) under noise (V)", "worst_iae_rad": "worst IAE, plant set (rad)"}
+SHORT = {"iae_rad": "IAE", "torque_dip_rad_s": "dip", "tv_u_noise_v": "TV(u)",
+         "worst_iae_rad": "worst IAE"}
+DSC_FAMILY = ("dsc", "adaptive-dsc", "kf-dsc")
+
+
+def read_tuning(data_dir: str | Path) -> dict[str, Any]:
+    """``data_dir/tuning.json``; `EhvsError` saying how to make it if it is missing."""
+    path = Path(data_dir) / "tuning.json"
+    try:
+        doc = json.loads(path.read_text())
+        doc["families"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise EhvsError(f"{path} is missing or not a tuning.json ({type(exc).__name__}); run "
+                        "the tuning study first: nox -s tune") from None
+    return doc
+
+
+def _objs(p: dict[str, Any]) -> np.ndarray:
+    return np.array([p["objectives"][k] for k in OBJECTIVES])
+
+
+def _families(tuning: dict[str, Any]) -> list[str]:
+    return [f for f in FAMILY_ORDER if f in tuning["families"]]
+
+
+def _within(front: list[dict[str, Any]], effort: float | None, worst: float | None
+            ) -> list[dict[str, Any]]:
+    return [p for p in front
+            if (effort is None or p["objectives"]["tv_u_noise_v"] <= effort)
+            and (worst is None or p["objectives"]["worst_iae_rad"] <= worst)]
+
+
+def _best(points: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
+    if not points:
+        return None
+    p = min(points, key=lambda q: (q["objectives"][key], tuple(_objs(q))))
+    return {"value": p["objectives"][key], "gains": p["gains"], "objectives": p["objectives"]}
+
+
+def tuning_study(tuning: dict[str, Any]) -> dict[str, Any]:
+    """Defaults against the fronts, proposals, coverage and the matched comparisons."""
+    names = _families(tuning)
+    fams = tuning["families"]
+    out: dict[str, Any] = {"families": {}, "coverage": {}, "budgets": [], "claims": []}
+    defaults: dict[str, dict[str, Any]] = {}
+    for name in names:
+        front = fams[name]["front"]
+        d = assess(name, {})
+        defaults[name] = d.objectives
+        dvec = np.array([d.objectives[k] for k in OBJECTIVES])
+        dom = [p for p in front if dominates(_objs(p), dvec)]
+        proposal = None
+        if dom:
+            # The dominating point with the largest smallest relative gain: better everywhere,
+            # by as much as possible in its least improved objective.
+            best = max(dom, key=lambda p: (float(np.min((dvec - _objs(p)) / dvec)), -_objs(p)[0]))
+            a = assess(name, best["gains"])
+            proposal = {
+                "gains": best["gains"], "objectives": best["objectives"],
+                "change_pct": {k: 100.0 * (best["objectives"][k] - d.objectives[k])
+                               / d.objectives[k] for k in OBJECTIVES},
+                "constraints": a.constraints, "disk_margin": a.disk_margin,
+            }
+        f = np.array([_objs(p) for p in front]) if front else np.zeros((0, len(OBJECTIVES)))
+        out["families"][name] = {
+            "front_size": len(front),
+            "defaults": {"objectives": d.objectives, "constraints": d.constraints,
+                         "feasible": d.feasible, "disk_margin": d.disk_margin},
+            "dominated_by": len(dom),
+            "proposal": proposal,
+            "ranges": {k: [float(f[:, i].min()), float(f[:, i].max())] if len(f) else None
+                       for i, k in enumerate(OBJECTIVES)},
+        }
+    for a in names:
+        out["coverage"][a] = {}
+        for b in names:
+            if a == b:
+                continue
+            fb = fams[b]["front"]
+            hit = sum(any(dominates(_objs(p), _objs(q)) for p in fams[a]["front"]) for q in fb)
+            out["coverage"][a][b] = hit / len(fb) if fb else None
+    robust = max(defaults[n]["worst_iae_rad"] for n in names)
+    efforts = []
+    if "pid" in defaults:
+        efforts.append(("today's PI effort", defaults["pid"]["tv_u_noise_v"]))
+    dscs = [n for n in DSC_FAMILY if n in names]
+    if "pid" in names and dscs:
+        lowest = max(min(p["objectives"]["tv_u_noise_v"] for p in fams[n]["front"])
+                     for n in ("pid", dscs[0]) if fams[n]["front"])
+        efforts.append(("the lowest effort both PID and DSC fronts reach", lowest))
+    if "dsc" in defaults:
+        efforts.append(("today's DSC effort", defaults["dsc"]["tv_u_noise_v"]))
+    for label, effort in efforts:
+        row: dict[str, Any] = {"label": label, "tv_u_noise_v": effort, "worst_iae_rad": robust,
+                               "families": {}}
+        for n in names:
+            pts = _within(fams[n]["front"], effort, robust)
+            row["families"][n] = {"points": len(pts), "best_iae": _best(pts, "iae_rad"),
+                                  "best_dip": _best(pts, "torque_dip_rad_s"),
+                                  "best_worst_iae_effort_only": _best(
+                                      _within(fams[n]["front"], effort, None), "worst_iae_rad")}
+        out["budgets"].append(row)
+    out["claims"] = _claims(out["budgets"], names)
+    out["settings"] = {"population_generations": {n: list(STUDY_SETTINGS[n]) for n in names},
+                       "seed": STUDY_SEED, "plant_set_size": PLANT_SET_SIZE}
+    return out
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b else float("inf")
+
+
+def _claims(budgets: list[dict[str, Any]], names: list[str]) -> list[dict[str, Any]]:
+    """The paper's claims at each budget where the families compared both have points."""
+    claims = []
+    specs = [
+        ("DSC tracks faster than PID (lower IAE)", "best_iae", "pid", "dsc"),
+        ("after the torque step PID deviates more than DSC (larger dip)", "best_dip", "pid", "dsc"),
+        ("after the torque step PID deviates more than adaptive DSC", "best_dip", "pid",
+         "adaptive-dsc"),
+        ("the adaptive law takes the load change in (adaptive DSC's worst IAE over the plant "
+         "set below DSC's, at the same effort)", "best_worst_iae_effort_only", "dsc",
+         "adaptive-dsc"),
+    ]
+    for text, key, worse, better in specs:
+        if worse not in names or better not in names:
+            continue
+        for b in budgets:
+            bw, bb = b["families"][worse][key], b["families"][better][key]
+            if bw is None or bb is None:
+                verdict, ratio = ("no point of "
+                                  + " or ".join(n for n, v in ((worse, bw), (better, bb)) if v is None)
+                                  + " within the budget"), None
+            else:
+                ratio = _ratio(bw["value"], bb["value"])
+                verdict = "holds" if bb["value"] < bw["value"] else "does not hold"
+            claims.append({"claim": text, "budget": b["label"], "metric": key,
+                           "worse": worse, "better": better, "verdict": verdict,
+                           "ratio": ratio,
+                           "values": [None if bw is None else bw["value"],
+                                      None if bb is None else bb["value"]]})
+    return claims
+
+
+# ---------------------------------------------------------------------------
+# Write stage
+
+
+def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> str:
+    """Pairwise projections of every family's front, defaults (stars) and proposals (rings)."""
+    from .writer import COLORS, _subplots, save_figure
+
+    names = _families(tuning)
+    keys = list(OBJECTIVES)
+    pairs = [(keys[i], keys[j]) for i in range(len(keys)) for j in range(i + 1, len(keys))]
+    fig, axes = _subplots(2, 3, figsize=(13, 8))
+    for ax, (kx, ky) in zip(axes.ravel(), pairs, strict=True):
+        for n in names:
+            front = tuning["families"][n]["front"]
+            c = COLORS.get(n, "#444444")
+            ax.scatter([p["objectives"][kx] for p in front], [p["objectives"][ky] for p in front],
+                       s=14, color=c, alpha=0.75, label=f"{n} front" if (kx, ky) == pairs[0] else None)
+            d = study["families"][n]["defaults"]["objectives"]
+            ax.scatter([d[kx]], [d[ky]], marker="*", s=170, color=c, edgecolor="black",
+                       linewidth=0.8, zorder=5,
+                       label=f"{n} today's default" if (kx, ky) == pairs[0] else None)
+            prop = study["families"][n]["proposal"]
+            if prop is not None:
+                ax.scatter([prop["objectives"][kx]], [prop["objectives"][ky]], marker="o", s=110,
+                           facecolor="none", edgecolor=c, linewidth=1.8, zorder=6)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(LABELS[kx])
+        ax.set_ylabel(LABELS[ky])
+        ax.grid(True, which="both", alpha=0.3)
+    fig.legend(loc="upper center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle("Pareto fronts, pairwise (every objective minimized; log axes). Rings: a front "
+                 "point proposed in place of today's default", y=0.93, fontsize=10)
+    fig.subplots_adjust(top=0.85, wspace=0.3, hspace=0.3)
+    return save_figure(fig, path)
+
+
+def _g(x: Any, spec: str = ".3g") -> str:
+    from .writer import _fmt
+
+    return _fmt(x, spec)
+
+
+def _gains_text(gains: dict[str, float]) -> str:
+    return ", ".join(f"`{k}={v:.4g}`" for k, v in sorted(gains.items()))
+
+
+def report_section(data: dict[str, Any], figdir: Path) -> str:
+    """The report's section on the tuning study (from tuning.json and tuning_study.json)."""
+    from .writer import _table
+
+    tuning, study = data["tuning"], data["tuning_study"]
+    names = _families(tuning)
+    fig = plot_fronts(tuning, study, Path(figdir) / "tuning-fronts.png")
+    fams = study["families"]
+    pg = study["settings"]["population_generations"]
+    bound_rows = []
+    for n in names:
+        for g, (lo, hi) in tuning["families"][n]["bounds"].items():
+            bound_rows.append([n, f"`{g}`", _g(lo, ".4g"), _g(hi, ".4g")])
+    size_rows = [[n, fams[n]["front_size"], f"{pg[n][0]} x {pg[n][1]}"]
+                 + [f"{_g(fams[n]['ranges'][k][0])} to {_g(fams[n]['ranges'][k][1])}"
+                    for k in OBJECTIVES] for n in names]
+    default_rows = []
+    for n in names:
+        d = fams[n]["defaults"]
+        default_rows.append([n] + [_g(d["objectives"][k]) for k in OBJECTIVES]
+                            + [_g(d["disk_margin"]), "yes" if d["feasible"] else "**no**",
+                               fams[n]["dominated_by"]])
+    parts = [
+        "## Tuning every family on the same objectives: Pareto fronts",
+        "",
+        "Every comparison above pits a PI tuned by a rule against a DSC tuned by hand. Here "
+        "each family is tuned by the same optimizer (pymoo's NSGA-II, seed "
+        f"{study['settings']['seed']}) on the same four objectives, all minimized "
+        "(`ehvs_analysis.tuning.evaluate`): **IAE** summed over the three paper cases "
+        "(noise-free, nominal plant); the **torque dip**, the peak |omega - ref| after the "
+        "torque step; the valve effort **TV(u)** over `torque-step` with realistic noise "
+        "(0.1 rad/s, 50 kPa, seed 1); and the **worst IAE** of `torque-step` over a fixed "
+        f"set of {study['settings']['plant_set_size']} plants drawn once (scrambled Sobol) from "
+        "MODEL.md's plausible ranges (bulk modulus and valve gain 0.7-1.3x, inertia "
+        "0.8-1.2x, leakage 0.5-2x, valve time constant 0.7-1.5 ms, supply 7-14 MPa, load "
+        "after the step -0.2 to -2.0 N m), the controllers keeping the nominal model. "
+        "Constraints: every run stays finite and the loop linearized at 40 rad/s is stable; "
+        f"every paper case ends within 0.5 % of its reference; no run is saturated for more "
+        "than 5 % of its samples. Gains searched on a log scale within these bounds (the "
+        "others keep their defaults; `ehvs_analysis.tuning.space` says why):",
+        "",
+        _table(["family", "gain", "low", "high"], bound_rows),
+        "",
+        f"![Pareto fronts]({fig})",
+        "",
+        "Front sizes (feasible, mutually non-dominated points of the final population; "
+        "population x generations) and the span of each objective on the front:",
+        "",
+        _table(["family", "points", "population x generations"]
+               + [LABELS[k] for k in OBJECTIVES], size_rows),
+        "",
+        "### Today's defaults against their fronts",
+        "",
+        _table(["family"] + [LABELS[k] for k in OBJECTIVES]
+               + ["disk margin alpha", "feasible", "front points dominating it"], default_rows),
+        "",
+    ]
+    for n in names:
+        prop = fams[n]["proposal"]
+        if prop is None:
+            parts.append(f"- **{n}**: no front point dominates today's default; it lies on or "
+                         "beyond the front's trade-off, and stays.")
+            continue
+        ch = ", ".join(f"{SHORT[k]} {prop['change_pct'][k]:+.0f} %" for k in OBJECTIVES)
+        parts.append(
+            f"- **{n}**: {fams[n]['dominated_by']} front points dominate today's default. "
+            f"Proposed (not switched): {_gains_text(prop['gains'])}. It changes {ch}; disk "
+            f"margin {_g(prop['disk_margin'])} (today {_g(fams[n]['defaults']['disk_margin'])}).")
+    parts += ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
+              "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
+              f"{_g(study['budgets'][0]['worst_iae_rad']) if study['budgets'] else '–'} rad, "
+              "the least robust of today's defaults); within it, each family's best IAE and "
+              "best torque dip among its front points (two points, possibly different).", ""]
+    brows = []
+    for b in study["budgets"]:
+        for n in names:
+            r = b["families"][n]
+            brows.append([b["label"], _g(b["tv_u_noise_v"]), n, r["points"],
+                          _g(r["best_iae"]["value"]) if r["best_iae"] else "none",
+                          _g(r["best_dip"]["value"]) if r["best_dip"] else "none",
+                          _g(r["best_worst_iae_effort_only"]["value"])
+                          if r["best_worst_iae_effort_only"] else "none"])
+    parts += [_table(["budget", "TV(u) at most (V)", "family", "front points within",
+                      "best IAE (rad)", "best dip (rad/s)", "best worst IAE, effort cap only (rad)"],
+                     brows), ""]
+    crow = []
+    for c in study["claims"]:
+        ratio = "–" if c["ratio"] is None else f"{c['ratio']:.3g}"
+        vals = " vs ".join(_g(v) for v in c["values"])
+        crow.append([c["claim"], c["budget"], f"{c['worse']} vs {c['better']}: {vals}", ratio,
+                     c["verdict"]])
+    parts += [_table(["claim", "budget", "values", f"ratio ({'worse'}/{'better'})", "verdict"],
+                     crow), ""]
+    cov = study["coverage"]
+    cov_rows = [[a] + [("–" if a == b else f"{100 * cov[a][b]:.0f} %") for b in names]
+                for a in names]
+    parts += ["Set coverage: the share of each column family's front that some point of the "
+              "row family's front dominates.", "",
+              _table(["front of", *names], cov_rows), ""]
+    return "\n".join(parts)
