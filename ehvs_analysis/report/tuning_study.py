@@ -119,9 +119,14 @@ def tuning_study(tuning: dict[str, Any]) -> dict[str, Any]:
         efforts.append(("today's PI effort", defaults["pid"]["tv_u_noise_v"]))
     dscs = [n for n in DSC_FAMILY if n in names]
     if "pid" in names and dscs:
-        lowest = max(min(p["objectives"]["tv_u_noise_v"] for p in fams[n]["front"])
-                     for n in ("pid", dscs[0]) if fams[n]["front"])
-        efforts.append(("the lowest effort both PID and DSC fronts reach", lowest))
+        # The least effort at which both the PID's and the DSC's fronts have a point as
+        # robust as the budget asks.
+        reach = [min((p["objectives"]["tv_u_noise_v"] for p in _within(fams[n]["front"], None,
+                                                                         robust)), default=None)
+                 for n in ("pid", dscs[0])]
+        if all(r is not None for r in reach):
+            efforts.append(("the least effort at which PID and DSC both have a point",
+                            max(reach)))
     if "dsc" in defaults:
         efforts.append(("today's DSC effort", defaults["dsc"]["tv_u_noise_v"]))
     for label, effort in efforts:
@@ -269,8 +274,9 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         "",
         f"![Pareto fronts]({fig})",
         "",
-        "Front sizes (feasible, mutually non-dominated points of the final population; "
-        "population x generations) and the span of each objective on the front:",
+        "Front sizes (feasible, mutually non-dominated points among all evaluations of the "
+        "run, the most crowded dropped beyond 40; population x generations) and the span of "
+        "each objective on the front:",
         "",
         _table(["family", "points", "population x generations"]
                + [LABELS[k] for k in OBJECTIVES], size_rows),

@@ -46,6 +46,8 @@ __all__ = [
     "checkpoint_matches",
     "code_fingerprint",
     "dominates",
+    "front_of",
+    "initial_population",
     "non_dominated",
     "tune",
     "tuning_document",
@@ -55,6 +57,9 @@ __all__ = [
 DEFAULT_SEED = 14
 """Seed of the optimizer unless one is given."""
 CHECKPOINT_FORMAT = 1
+MAX_FRONT_POINTS = 40
+"""Most points a front keeps (the least crowded, `front_of`): a dense enough front for the
+report's matched comparisons, few enough to re-evaluate every point in the tests."""
 
 
 class MapExecutor(Protocol):
@@ -87,8 +92,8 @@ class Front:
     bounds : tuple of GainBound
         The search space (`space.FAMILIES`).
     points : list of FrontPoint
-        Feasible, mutually non-dominated points of the final population, sorted by
-        the first objective.
+        Feasible, mutually non-dominated points among every evaluation of the run, at
+        most `MAX_FRONT_POINTS` (`front_of`), sorted by the objectives.
     generations, population, seed : int
         The optimizer's settings.
     evaluations : int
@@ -159,11 +164,35 @@ def _problem(space: Sequence[GainBound]):
                    xl=np.array(lo), xu=np.array(hi))
 
 
-def _algorithm(space: Sequence[GainBound], population: int, seed: int):
+def initial_population(family: str, population: int, seed: int) -> np.ndarray:
+    """The first generation: today's defaults (clipped into the bounds), then a Latin
+    hypercube (scipy.stats.qmc, seeded) over the rest of the space.
+
+    Starting from the defaults makes sure the search visits them, so that a front point
+    near them is found when one improves on them.
+    """
+    from scipy.stats import qmc
+
+    from .objectives import build_controller
+
+    space = family_space(family)
+    ctrl = build_controller(family, {})
+    default = {}
+    for b in space:
+        section, name = b.name.split(".", 1)
+        default[b.name] = min(max(float(getattr(getattr(ctrl, section), name)), b.low), b.high)
+    lo = np.array([b.x_bounds[0] for b in space])
+    hi = np.array([b.x_bounds[1] for b in space])
+    rest = qmc.LatinHypercube(d=len(space), seed=seed).random(population - 1)
+    return np.vstack([encode(family, default), lo + rest * (hi - lo)])
+
+
+def _algorithm(family: str, space: Sequence[GainBound], population: int, seed: int):
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.termination import NoTermination
 
-    algo = NSGA2(pop_size=population, eliminate_duplicates=True, seed=seed)
+    algo = NSGA2(pop_size=population, sampling=initial_population(family, population, seed),
+                 eliminate_duplicates=True, seed=seed)
     algo.setup(_problem(space), termination=NoTermination())
     return algo
 
@@ -241,6 +270,7 @@ def tune(
     executor: MapExecutor | None = None,
     checkpoint: str | Path | None = None,
     progress: Callable[[int], None] | None = None,
+    max_points: int = MAX_FRONT_POINTS,
 ) -> Front:
     """Run NSGA-II on a family's gains and return its Pareto front.
 
@@ -262,6 +292,8 @@ def tune(
         an existing one is replayed and continued (module docstring).
     progress : callable, optional
         Called with the number of evaluations finished (or replayed) after each batch.
+    max_points : int
+        Most points of the front (see `front_of`).
 
     Returns
     -------
@@ -272,7 +304,7 @@ def tune(
     header = _header(family, space, population, seed)
     path = Path(checkpoint) if checkpoint is not None else None
     logged = _read_checkpoint(path, header) if path is not None and path.exists() else []
-    algo = _algorithm(space, population, seed)
+    algo = _algorithm(family, space, population, seed)
     gens: list[list[dict[str, Any]]] = []
     n_eval = n_feasible = 0
     replayed = 0
@@ -300,20 +332,54 @@ def tune(
             _write_checkpoint(path, header, gens)
         if progress is not None:
             progress(len(rows))
+    points = front_of([r for rows in gens for r in rows], max_points)
     if path is not None and len(logged) > generations:
         gens += logged[generations:]  # keep what a longer run found, for a later extension
         _write_checkpoint(path, header, gens)
-    final = algo.pop
-    x, f, c = final.get("X"), final.get("F"), final.get("G")
-    ok = np.flatnonzero(np.all(c <= 0.0, axis=1))
-    idx = ok[non_dominated(f[ok])] if ok.size else ok
-    points = [FrontPoint(gains=decode(family, x[i]),
-                         objectives=dict(zip(OBJECTIVES, map(float, f[i]), strict=True)))
-              for i in idx]
-    points.sort(key=lambda p: tuple(p.objectives[k] for k in OBJECTIVES))
     return Front(family=family, bounds=space, points=points, generations=generations,
                  population=population, seed=seed, evaluations=n_eval,
                  feasible_evaluations=n_feasible, replayed_generations=replayed)
+
+
+def front_of(rows: Sequence[Mapping[str, Any]], max_points: int) -> list[FrontPoint]:
+    """The front of a set of evaluations: feasible, non-dominated, at most ``max_points``.
+
+    Every evaluation of the run counts (an archive), not only the final population, so a
+    point the population lost to crowding is not lost to the front. Beyond
+    ``max_points``, the most crowded point (smallest NSGA-II crowding distance, the
+    objectives normalized by their span on the front) is removed, one at a time with the
+    distances recomputed, which keeps the extremes and an even spread. Sorted by the
+    objectives, in order.
+    """
+    unique: dict[tuple[tuple[str, float], ...], Mapping[str, Any]] = {}
+    for r in rows:
+        if all(r["constraints"][k] <= 0.0 for k in CONSTRAINTS):
+            unique.setdefault(tuple(sorted(r["gains"].items())), r)
+    cand = list(unique.values())
+    f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in cand]).reshape(-1, len(OBJECTIVES))
+    keep = list(non_dominated(f)) if len(cand) else []
+    while len(keep) > max_points:
+        d = _crowding(f[keep])
+        keep.pop(int(np.flatnonzero(d == d.min())[-1]))
+    points = [FrontPoint(gains=dict(cand[i]["gains"]),
+                         objectives={k: float(cand[i]["objectives"][k]) for k in OBJECTIVES})
+              for i in keep]
+    points.sort(key=lambda p: (tuple(p.objectives[k] for k in OBJECTIVES),
+                               tuple(sorted(p.gains.items()))))
+    return points
+
+
+def _crowding(f: np.ndarray) -> np.ndarray:
+    """NSGA-II crowding distance of each row of ``f`` (inf at each objective's extremes)."""
+    n, m = f.shape
+    d = np.zeros(n)
+    for j in range(m):
+        order = np.argsort(f[:, j], kind="stable")
+        span = f[order[-1], j] - f[order[0], j]
+        d[order[0]] = d[order[-1]] = np.inf
+        if span > 0 and n > 2:
+            d[order[1:-1]] += (f[order[2:], j] - f[order[:-2], j]) / span
+    return d
 
 
 def tuning_document(fronts: Mapping[str, Front]) -> dict[str, Any]:
