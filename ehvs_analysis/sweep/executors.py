@@ -7,10 +7,15 @@ from their own seed and the item itself, so the local pool, one worker or a hund
 give the same rows.
 
 * Local (the default): a `concurrent.futures.ProcessPoolExecutor` of ``workers``
-  processes (default: every core this process may use), started with ``spawn`` so a
-  worker never inherits threads or locks of the parent. Workers ignore SIGINT: a
-  Ctrl-C reaches the whole process group, and the parent, not the workers, decides
-  how to stop (it cancels what has not started and lets running items finish).
+  processes (default: every core this process may use). They are forked when this
+  process runs no other thread, so they start at once with what the parent has
+  imported and compiled (warm the compiled code before opening the pool); otherwise
+  (another thread could hold a lock across the fork) they are spawned, which
+  re-imports the package in each (about a second) and needs the usual
+  ``if __name__ == "__main__":`` guard in a script. Workers ignore SIGINT and take
+  the default SIGTERM: a Ctrl-C reaches the whole process group, and the parent, not
+  the workers, decides how to stop (it cancels what has not started and lets
+  running items finish).
 * ``scheduler="tcp://HOST:PORT"``: a `distributed.Client` connected to a running
   scheduler; its workers must be able to import this package. ``workers`` then
   caps how many items are in flight (default: the cluster's thread count).
@@ -26,6 +31,7 @@ import multiprocessing
 import os
 import re
 import signal
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -61,8 +67,15 @@ class Executor(Protocol):
         ...
 
 
-def _ignore_sigint() -> None:  # pragma: no cover - runs in the worker processes
+def _worker_signals() -> None:  # pragma: no cover - runs in the worker processes
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a forked worker inherits the parent's
+
+
+def _start_method() -> str:
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
 
 
 def _available_cores() -> int:
@@ -108,10 +121,11 @@ def _bounded_map(submit: Callable[[Any], Any], wait_any: Callable[[set], set],
 class _LocalPool:
     def __init__(self, workers: int) -> None:
         self.workers = workers
+        self.start_method = _start_method()
         self.description = f"local process pool, {workers} worker{'s' * (workers != 1)}"
         self._pool = ProcessPoolExecutor(
-            max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_ignore_sigint)
+            max_workers=workers, mp_context=multiprocessing.get_context(self.start_method),
+            initializer=_worker_signals)
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:

@@ -1,0 +1,109 @@
+"""The rows of a sweep: unit points by the spec's method, mapped through each key's distribution.
+
+`unit_points` gives ``samples x len(vary)`` points in (0, 1): ``random`` from
+``np.random.default_rng(seed)`` (row i is draws ``i*d .. i*d+d-1`` of that stream,
+whatever ``samples`` is), ``sobol`` (scrambled, seeded; balanced for a power-of-2
+``samples``) and ``lhs`` (Latin hypercube, seeded) from `scipy.stats.qmc`, ``grid``
+the Cartesian product of each key's ``levels`` (the last key varies fastest).
+`draw` maps them by the inverse distribution function of each key:
+
+* ``uniform``: low + u (high - low); an integer field takes low..high inclusive.
+* ``loguniform``: exp(ln low + u (ln high - ln low)).
+* ``normal``: mean + std Phi^-1(u), truncated to [low, high] when given (the
+  inverse of the truncated distribution, so no draw is rejected or clipped).
+* ``lognormal``: median exp(sigma Phi^-1(u)), truncated likewise.
+* ``choice``: ``values[i]`` with probabilities ``weights`` (default equal).
+
+Everything is drawn in the parent, before a block runs anywhere, so the rows do not
+depend on the executor or the number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+from scipy.stats import qmc
+
+from .spec import SweepSpec, Vary
+
+__all__ = ["draw", "unit_points"]
+
+_EPS = 2.0**-53
+
+
+def unit_points(spec: SweepSpec) -> np.ndarray:
+    """Points in [0, 1) of shape ``(samples, len(spec.vary))`` by ``spec.method``."""
+    d, n = len(spec.vary), spec.samples
+    if d == 0:
+        return np.zeros((n, 0))
+    if spec.method == "random":
+        return np.random.default_rng(spec.seed).random((n, d))
+    if spec.method == "sobol":
+        with warnings.catch_warnings():  # balance is best at 2^m points; any count is valid
+            warnings.filterwarnings("ignore", message="The balance properties of Sobol",
+                                    category=UserWarning)
+            return qmc.Sobol(d, scramble=True, rng=np.random.default_rng(spec.seed)).random(n)
+    if spec.method == "lhs":
+        return qmc.LatinHypercube(d, rng=np.random.default_rng(spec.seed)).random(n)
+    axes = [np.array([0.5]) if v.levels == 1 else np.linspace(0.0, 1.0, v.levels)
+            for v in spec.vary]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def _inverse(v: Vary, u: np.ndarray) -> np.ndarray:
+    if v.dist == "uniform":
+        if v.integer:
+            return np.minimum(np.floor(v.low + u * (v.high - v.low + 1.0)), v.high)
+        return v.low + u * (v.high - v.low)
+    if v.dist == "loguniform":
+        a, b = math.log(v.low), math.log(v.high)
+        return np.exp(a + u * (b - a))
+    if v.dist in ("normal", "lognormal"):
+        log = v.dist == "lognormal"
+        m, s = (math.log(v.median), v.sigma) if log else (v.mean, v.std)
+
+        def z(x: float | None, inf: float) -> float:
+            return inf if x is None else ((math.log(x) if log else x) - m) / s
+
+        pa, pb = ndtr(z(v.low, -math.inf)), ndtr(z(v.high, math.inf))
+        p = np.clip(pa + u * (pb - pa), _EPS, 1.0 - _EPS)
+        x = m + s * ndtri(p)
+        if log:
+            x = np.exp(x)
+        # Round-off at the ends must not leave the truncation.
+        lo = -math.inf if v.low is None else v.low
+        hi = math.inf if v.high is None else v.high
+        return np.clip(x, lo, hi)
+    raise AssertionError(v.dist)  # pragma: no cover - choice is handled by draw
+
+
+def draw(spec: SweepSpec) -> dict[str, np.ndarray]:
+    """The value of each varied key for every sample: float, int64, or object (texts).
+
+    For a key with ``format`` the number drawn is returned (its text is
+    ``Vary.text``); for ``choice`` the chosen values themselves.
+    """
+    u = unit_points(spec)
+    out: dict[str, np.ndarray] = {}
+    for j, v in enumerate(spec.vary):
+        col = u[:, j]
+        if v.dist == "choice":
+            values = v.values or ()
+            w = np.array(v.weights if v.weights else [1.0] * len(values))
+            edges = np.cumsum(w) / np.sum(w)
+            idx = np.minimum(np.searchsorted(edges, col, side="right"), len(values) - 1)
+            if spec.method == "grid":
+                idx = np.rint(col * (len(values) - 1)).astype(np.int64)
+            if all(isinstance(x, int | float) for x in values):
+                arr = np.array(values, dtype=np.int64 if v.integer else float)
+            else:
+                arr = np.array(values, dtype=object)
+            out[v.key] = arr[idx]
+        else:
+            x = _inverse(v, col)
+            out[v.key] = x.astype(np.int64) if v.integer else x.astype(float)
+    return out
