@@ -26,7 +26,7 @@ _HERE = Path(__file__).resolve().parent
 
 JIT_SOURCES = ("model/params.py", "model/plant.py", "controllers.py", "simulation.py",
                "estimation/filters.py", "estimation/noise.py", "run.py", "model/scenarios.py",
-               "_jit.py")
+               "analysis/metrics.py", "sweep/engine.py", "_jit.py")
 """Files whose code or constants reach compiled functions."""
 
 

@@ -10,8 +10,11 @@ from typing import Any
 __all__ = [
     "DivergenceError",
     "EhvsError",
+    "ExecutorError",
     "ParameterError",
     "RunFileError",
+    "SpecError",
+    "StoreError",
     "require_type",
 ]
 
@@ -30,6 +33,18 @@ class DivergenceError(EhvsError):
 
 class RunFileError(EhvsError):
     """A run file is missing, truncated, not MCAP, or of another schema."""
+
+
+class SpecError(EhvsError):
+    """A sweep specification is unreadable or names something not allowed."""
+
+
+class StoreError(EhvsError):
+    """A sweep folder holds another sweep or something else, or its files are damaged."""
+
+
+class ExecutorError(EhvsError):
+    """Work cannot be sent anywhere: a bad worker count, an unreachable scheduler."""
 
 
 def require_type(what: str, value: Any, cls: type, *, error: type[EhvsError] | None = None,

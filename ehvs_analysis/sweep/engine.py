@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..metrics import GROWTH_RESOLUTION, SETTLING_BAND, RunMetrics, SegmentMetrics
-from ..params import plant_coefficients
+from ..analysis.metrics import GROWTH_RESOLUTION, SETTLING_BAND, RunMetrics, SegmentMetrics
+from ..model.params import plant_coefficients
+from ..model.scenarios import OMEGA_LIMIT_RAD_S
 from ..run import CHANNELS, RunConfig
-from ..scenarios import OMEGA_LIMIT_RAD_S
 from ..simulation import (
     PRESSURE_LIMIT_FACTOR,
     R_REF,
@@ -476,8 +476,8 @@ def warm_up() -> None:
     import dataclasses
 
     from ..controllers import Pid
+    from ..model.scenarios import SCENARIOS
     from ..run import SimSettings
-    from ..scenarios import SCENARIOS
 
     sc = dataclasses.replace(SCENARIOS["constant"], duration_s=2e-4, omega_noise_std_rad_s=1e-3)
     run_block([RunConfig(scenario=sc, controller=Pid(), settings=SimSettings())], 1)

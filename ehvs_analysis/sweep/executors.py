@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol, TypeVar
 
-from ..errors import EhvsError
+from ..errors import ExecutorError
 
 __all__ = ["Executor", "ExecutorError", "open_executor"]
 
@@ -48,9 +48,6 @@ _SCHEDULER = re.compile(r"^tcp://[^\s/:]+:\d{1,5}$")
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a dask scheduler to answer before giving up (s)."""
 
-
-class ExecutorError(EhvsError):
-    """An executor cannot be opened (bad worker count, unreachable scheduler)."""
 
 
 class Executor(Protocol):

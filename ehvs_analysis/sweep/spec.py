@@ -44,10 +44,10 @@ from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 from ..controllers import CONTROLLERS
-from ..errors import EhvsError
+from ..errors import EhvsError, SpecError
+from ..model.scenarios import SCENARIOS
 from ..overrides import SECTIONS, apply_overrides, parse_override
 from ..run import RunConfig
-from ..scenarios import SCENARIOS
 
 __all__ = ["DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary", "load_spec",
            "parse_spec"]
@@ -65,9 +65,6 @@ TOP_KEYS = ("scenario", "controllers", "samples", "seed", "method", "block_size"
 MAX_SAMPLES = 100_000_000
 MAX_BLOCK = 100_000
 
-
-class SpecError(EhvsError):
-    """A sweep specification is unreadable or names something not allowed (one line)."""
 
 
 @dataclass(frozen=True)

@@ -28,20 +28,18 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import EhvsError
-from ..runfile import _git_state, _package_version, atomic_output
+from ..errors import StoreError
+from ..io.atomic import atomic_output
+from ..io.provenance import _git_state, _package_version
 from .spec import SweepSpec
 
-__all__ = ["SweepStore", "StoreError", "read_results"]
+__all__ = ["StoreError", "SweepStore", "read_results"]
 
 MANIFEST = "sweep.json"
 RESULTS = "results.parquet"
 BLOCKS = "blocks"
 WORST = "worst"
 
-
-class StoreError(EhvsError):
-    """A sweep folder holds something else, or its files are damaged (one line)."""
 
 
 def read_results(path: str | Path) -> pa.Table:
