@@ -282,24 +282,31 @@ class CaseResult:
 
 
 def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
-    """Simulate each configuration and reduce it to a `CaseResult` (the one switch point
-    between the public `simulate` and a batched engine)."""
-    from ..analysis.metrics import compute_metrics
-    from ..simulation import simulate
+    """Simulate the configurations and reduce each to a `CaseResult`.
 
+    One compiled call for the whole list (`ehvs_analysis.sweep.engine.run_block`: the loop
+    of `simulate` and the arithmetic of `compute_metrics`, the same bits); the one place
+    that turns configurations into metrics.
+    """
+    from ..sweep.engine import run_block
+
+    n_seg = 3  # the paper cases have at most three segments
+    block = run_block(list(configs), n_seg)
+    m, seg = block.metrics, block.segments
     out = []
-    for cfg in configs:
-        run = simulate(config=cfg)
-        if run.status != "ok":
+    for i, status in enumerate(block.status):
+        if status != "ok":
             nan = math.nan
             out.append(CaseResult(False, nan, nan, nan, nan, nan))
             continue
-        m = compute_metrics(run)
-        dips = [s.peak_deviation_rad_s for s in m.segments if s.kind == "torque"]
+        dips = [seg[f"seg{j}.peak_deviation_rad_s"][i] for j in range(n_seg)
+                if seg[f"seg{j}.kind"][i] == "torque"]
         out.append(CaseResult(
-            ok=True, iae_rad=m.iae, torque_dip_rad_s=dips[-1] if dips else math.nan,
-            tv_u_v=m.u_total_variation_v, final_error_pct=m.final_error_pct,
-            saturated_fraction=m.saturated_fraction,
+            ok=True, iae_rad=float(m["iae"][i]),
+            torque_dip_rad_s=float(dips[-1]) if dips else math.nan,
+            tv_u_v=float(m["u_total_variation_v"][i]),
+            final_error_pct=float(m["final_error_pct"][i]),
+            saturated_fraction=float(m["saturated_fraction"][i]),
         ))
     return out
 
