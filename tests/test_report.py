@@ -2,12 +2,15 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
 from ehvs_analysis.report.claims import claims_study
 from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
 from ehvs_analysis.report.studies import rounded
+
+TUNING_JSON = Path(__file__).parents[1] / "reports" / "data" / "tuning.json"
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -32,6 +35,8 @@ def test_rounded_writes_round_off_errors_as_zero():
 def test_pipeline_rebuilds_byte_identical(tmp_path):
     runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
     simulate_stage(runs)
+    data.mkdir()
+    shutil.copy(TUNING_JSON, data)  # an input (nox -s tune writes it), not a product
     analyze_stage(runs, data)
     first = {p.name: p.read_bytes() for p in data.glob("*.json")}
     readme = write_stage(runs, data, out)
@@ -52,6 +57,8 @@ def test_pipeline_rebuilds_byte_identical(tmp_path):
     # removing everything but runs/ gives the same bytes.
     shutil.rmtree(data)
     shutil.rmtree(out)
+    data.mkdir()
+    shutil.copy(TUNING_JSON, data)
     analyze_stage(runs, data)
     assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
     write_stage(runs, data, out)

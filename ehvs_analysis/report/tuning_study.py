@@ -229,6 +229,40 @@ def _gains_text(gains: dict[str, float]) -> str:
     return ", ".join(f"`{k}={v:.4g}`" for k, v in sorted(gains.items()))
 
 
+def _times(a: float, b: float) -> str:
+    """'N times lower' wording for a < b."""
+    return f"{b / a:.2g} times" if a > 0 else "infinitely"
+
+
+def _matched_sentences(study: dict[str, Any], names: list[str]) -> str:
+    """The matched comparison of PID and DSC in words, one sentence per budget."""
+    out = []
+    for b in study["budgets"]:
+        fam = b["families"]
+        if "pid" not in fam or "dsc" not in fam:
+            continue
+        p, d = fam["pid"], fam["dsc"]
+        head = (f"At TV(u) <= {_g(b['tv_u_noise_v'])} V ({b['label']}) and worst IAE <= "
+                f"{_g(b['worst_iae_rad'])} rad")
+        if p["best_iae"] is None or d["best_iae"] is None:
+            missing = " and ".join(n for n, r in (("PID", p), ("DSC", d)) if r["best_iae"] is None)
+            out.append(f"{head}, {missing} has no front point: it cannot be had for that effort "
+                       "and robustness.")
+            continue
+        pi, di = p["best_iae"]["value"], d["best_iae"]["value"]
+        pd, dd = p["best_dip"]["value"], d["best_dip"]["value"]
+        iae = (f"PID's best IAE is {_g(pi)} rad against DSC's {_g(di)} (PID "
+               f"{_times(pi, di)} lower)" if pi < di else
+               f"DSC's best IAE is {_g(di)} rad against PID's {_g(pi)} (DSC {_times(di, pi)} "
+               "lower)")
+        dip = (f"DSC's best torque dip is {_g(dd)} rad/s against PID's {_g(pd)} (DSC "
+               f"{_times(dd, pd)} smaller)" if dd < pd else
+               f"PID's best torque dip is {_g(pd)} rad/s against DSC's {_g(dd)} (PID "
+               f"{_times(pd, dd)} smaller)")
+        out.append(f"{head}, {iae}, and {dip}.")
+    return " ".join(out)
+
+
 def report_section(data: dict[str, Any], figdir: Path) -> str:
     """The report's section on the tuning study (from tuning.json and tuning_study.json)."""
     from .writer import _table
@@ -321,8 +355,9 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         vals = " vs ".join(_g(v) for v in c["values"])
         crow.append([c["claim"], c["budget"], f"{c['worse']} vs {c['better']}: {vals}", ratio,
                      c["verdict"]])
-    parts += [_table(["claim", "budget", "values", f"ratio ({'worse'}/{'better'})", "verdict"],
-                     crow), ""]
+    parts += [_table(["claim", "budget", "values (first vs second)", "ratio (first / second)",
+                      "verdict"], crow), ""]
+    parts += [_matched_sentences(study, names), ""]
     cov = study["coverage"]
     cov_rows = [[a] + [("–" if a == b else f"{100 * cov[a][b]:.0f} %") for b in names]
                 for a in names]
