@@ -17,6 +17,7 @@ cannot be had for it.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -187,6 +188,8 @@ def _claims(budgets: list[dict[str, Any]], names: list[str]) -> list[dict[str, A
 
 def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> str:
     """Pairwise projections of every family's front, defaults (stars) and proposals (rings)."""
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
     from .writer import COLORS, _subplots, save_figure
 
     names = _families(tuning)
@@ -207,8 +210,13 @@ def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> st
             if prop is not None:
                 ax.scatter([prop["objectives"][kx]], [prop["objectives"][ky]], marker="o", s=110,
                            facecolor="none", edgecolor=c, linewidth=1.8, zorder=6)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+        for axis, scale, key in ((ax.xaxis, ax.set_xscale, kx), (ax.yaxis, ax.set_yscale, ky)):
+            scale("log")
+            vals = [p["objectives"][key] for n in names for p in tuning["families"][n]["front"]]
+            wide = bool(vals) and math.log10(max(vals) / min(vals)) > 2.5
+            axis.set_major_locator(LogLocator(base=10.0, subs=(1.0,) if wide else (1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FormatStrFormatter("%g"))
+            axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(LABELS[kx])
         ax.set_ylabel(LABELS[ky])
         ax.grid(True, which="both", alpha=0.3)
