@@ -36,6 +36,8 @@ LABELS = {"iae_rad": "IAE, paper cases (rad)", "torque_dip_rad_s": "torque dip (
 SHORT = {"iae_rad": "IAE", "torque_dip_rad_s": "dip", "tv_u_noise_v": "TV(u)",
          "worst_iae_rad": "worst IAE"}
 DSC_FAMILY = ("dsc", "adaptive-dsc", "kf-dsc")
+MATCH = 1.1
+"""A budget's caps are today's values times this: matched to within 10 %."""
 
 
 def read_tuning(data_dir: str | Path) -> dict[str, Any]:
@@ -114,10 +116,10 @@ def tuning_study(tuning: dict[str, Any]) -> dict[str, Any]:
             fb = fams[b]["front"]
             hit = sum(any(dominates(_objs(p), _objs(q)) for p in fams[a]["front"]) for q in fb)
             out["coverage"][a][b] = hit / len(fb) if fb else None
-    robust = max(defaults[n]["worst_iae_rad"] for n in names)
+    robust = MATCH * max(defaults[n]["worst_iae_rad"] for n in names)
     efforts = []
     if "pid" in defaults:
-        efforts.append(("today's PI effort", defaults["pid"]["tv_u_noise_v"]))
+        efforts.append(("today's PI effort + 10 %", MATCH * defaults["pid"]["tv_u_noise_v"]))
     dscs = [n for n in DSC_FAMILY if n in names]
     if "pid" in names and dscs:
         # The least effort at which both the PID's and the DSC's fronts have a point as
@@ -129,7 +131,7 @@ def tuning_study(tuning: dict[str, Any]) -> dict[str, Any]:
             efforts.append(("the least effort at which PID and DSC both have a point",
                             max(reach)))
     if "dsc" in defaults:
-        efforts.append(("today's DSC effort", defaults["dsc"]["tv_u_noise_v"]))
+        efforts.append(("today's DSC effort + 10 %", MATCH * defaults["dsc"]["tv_u_noise_v"]))
     for label, effort in efforts:
         row: dict[str, Any] = {"label": label, "tv_u_noise_v": effort, "worst_iae_rad": robust,
                                "families": {}}
@@ -253,9 +255,10 @@ def _matched_sentences(study: dict[str, Any], names: list[str]) -> str:
         head = (f"At TV(u) <= {_g(b['tv_u_noise_v'])} V ({b['label']}) and worst IAE <= "
                 f"{_g(b['worst_iae_rad'])} rad")
         if p["best_iae"] is None or d["best_iae"] is None:
-            missing = " and ".join(n for n, r in (("PID", p), ("DSC", d)) if r["best_iae"] is None)
-            out.append(f"{head}, {missing} has no front point: it cannot be had for that effort "
-                       "and robustness.")
+            missing = [n for n, r in (("PID", p), ("DSC", d)) if r["best_iae"] is None]
+            who = "neither PID nor DSC has a" if len(missing) == 2 else f"{missing[0]} has no"
+            out.append(f"{head}, {who} front point: that family cannot be had for that effort "
+                       "and robustness together.")
             continue
         pi, di = p["best_iae"]["value"], d["best_iae"]["value"]
         pd, dd = p["best_dip"]["value"], d["best_dip"]["value"]
@@ -317,8 +320,10 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         f"![Pareto fronts]({fig})",
         "",
         "Front sizes (feasible, mutually non-dominated points among all evaluations of the "
-        "run, the most crowded dropped beyond 40; population x generations) and the span of "
-        "each objective on the front:",
+        "run, the most crowded dropped beyond 48; population x generations) and the span of "
+        "each objective on the front. A front from 432 evaluations approximates what a family "
+        "can do: a verdict below that a family loses may change with a longer search; one it "
+        "wins stands, since the winning point exists.",
         "",
         _table(["family", "points", "population x generations"]
                + [LABELS[k] for k in OBJECTIVES], size_rows),
@@ -343,8 +348,11 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
     parts += ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
               "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
               f"{_g(study['budgets'][0]['worst_iae_rad']) if study['budgets'] else '–'} rad, "
-              "the least robust of today's defaults); within it, each family's best IAE and "
-              "best torque dip among its front points (two points, possibly different).", ""]
+              "the least robust of today's defaults + 10 %); within it, each family's best IAE "
+              "and best torque dip among its front points (two points, possibly different). "
+              "The paper's claims are read as the best each family can do within the same "
+              "budget; IAE stands for speed (the paper's settling and overshoot are not "
+              "objectives here).", ""]
     brows = []
     for b in study["budgets"]:
         for n in names:

@@ -57,7 +57,7 @@ __all__ = [
 DEFAULT_SEED = 14
 """Seed of the optimizer unless one is given."""
 CHECKPOINT_FORMAT = 1
-MAX_FRONT_POINTS = 40
+MAX_FRONT_POINTS = 48
 """Most points a front keeps (the least crowded, `front_of`): a dense enough front for the
 report's matched comparisons, few enough to re-evaluate every point in the tests."""
 
@@ -346,10 +346,10 @@ def front_of(rows: Sequence[Mapping[str, Any]], max_points: int) -> list[FrontPo
 
     Every evaluation of the run counts (an archive), not only the final population, so a
     point the population lost to crowding is not lost to the front. Beyond
-    ``max_points``, the most crowded point (smallest NSGA-II crowding distance, the
-    objectives normalized by their span on the front) is removed, one at a time with the
-    distances recomputed, which keeps the extremes and an even spread. Sorted by the
-    objectives, in order.
+    ``max_points``, the most crowded point (smallest NSGA-II crowding distance over the
+    log10 of the objectives, which span decades, normalized by their span on the front)
+    is removed, one at a time with the distances recomputed, which keeps the extremes and
+    a spread even per decade. Sorted by the objectives, in order.
     """
     unique: dict[tuple[tuple[str, float], ...], Mapping[str, Any]] = {}
     for r in rows:
@@ -358,8 +358,9 @@ def front_of(rows: Sequence[Mapping[str, Any]], max_points: int) -> list[FrontPo
     cand = list(unique.values())
     f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in cand]).reshape(-1, len(OBJECTIVES))
     keep = list(non_dominated(f)) if len(cand) else []
+    logf = np.log10(np.maximum(f, 1e-300))
     while len(keep) > max_points:
-        d = _crowding(f[keep])
+        d = _crowding(logf[keep])
         keep.pop(int(np.flatnonzero(d == d.min())[-1]))
     points = [FrontPoint(gains=dict(cand[i]["gains"]),
                          objectives={k: float(cand[i]["objectives"][k]) for k in OBJECTIVES})
