@@ -190,10 +190,14 @@ def test_resumed_and_extended_runs_equal_one_uninterrupted_run(tmp_path, monkeyp
 
 
 @pytest.mark.slow
-def test_same_front_on_a_process_pool_as_in_process(pool):
+def test_same_front_in_process_on_a_pool_and_on_a_dask_cluster(pool, dask_cluster):
+    from ehvs_analysis.sweep.executors import open_executor
+
     serial = tune("dsc", generations=1, population=4, seed=5)
     pooled = tune("dsc", generations=1, population=4, seed=5, executor=pool)
-    assert serial.points == pooled.points and serial.evaluations == 4
+    with open_executor(scheduler=dask_cluster) as ex:
+        dask = tune("dsc", generations=1, population=4, seed=5, executor=ex)
+    assert serial.points == pooled.points == dask.points and serial.evaluations == 4
 
 
 def test_committed_tuning_json_has_the_issue_shape(committed):
