@@ -213,8 +213,9 @@ def code_fingerprint() -> str:
 
 
 def _header(family: str, space: Sequence[GainBound], population: int, seed: int) -> dict[str, Any]:
-    from .. import __version__
+    from importlib.metadata import version
 
+    __version__ = version("ehvs-analysis")
     return {"code": code_fingerprint(), "format": CHECKPOINT_FORMAT, "family": family, "population": population,
             "seed": seed, "bounds": {b.name: [b.low, b.high, b.log] for b in space},
             "objectives": list(OBJECTIVES), "constraints": list(CONSTRAINTS),
