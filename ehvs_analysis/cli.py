@@ -294,6 +294,64 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Stopped(BaseException):
+    """SIGINT or SIGTERM during a sweep (raised once; further ones are ignored while it stops)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``ehvs sweep SPEC.toml --out DIR``: run or continue a sweep; SIGINT/SIGTERM stop it cleanly."""
+    import signal
+
+    from .sweep.runner import run_sweep
+    from .sweep.spec import load_spec
+    from .sweep.worst import write_worst
+
+    if args.worst < 0:
+        raise EhvsError(f"--worst {args.worst}; allowed: an integer >= 0")
+    spec = load_spec(args.spec)
+    committed = [0, spec.runs]
+
+    def stop(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _Stopped(signum)
+
+    def on_commit(done: int, total: int) -> None:
+        committed[:] = [done, total]
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                           force=args.force, on_commit=on_commit)
+    except _Stopped as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"ehvs: sweep stopped by {name}: {committed[0]} of {committed[1]} runs committed "
+              f"in {args.out}; the same command continues", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    status = result.table.column("status").to_pylist()
+    counts = ", ".join(f"{status.count(k)} {k}" for k in ("ok", "failed", "invalid")
+                       if status.count(k) or k == "ok")
+    if result.ran:
+        print(f"wrote {result.path}: {result.runs} rows ({counts}); {result.ran} runs in "
+              f"{result.elapsed_s:.1f} s ({result.ran / max(result.elapsed_s, 1e-9):.0f} runs/s) "
+              f"on {result.where}")
+    else:
+        print(f"{result.path} is complete: {result.runs} rows ({counts})")
+    if args.worst:
+        from pathlib import Path
+
+        for path in write_worst(spec, result.table, args.worst, Path(args.out) / "worst"):
+            print(f"wrote {path}")
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehvs", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -379,6 +437,22 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="operating external torque (default -0.7 N m)")
     p.add_argument("--json", action="store_true", help="gains and margins as one JSON object")
     p.set_defaults(func=_cmd_tune_pid)
+
+    p = sub.add_parser("sweep", help="run a spec's plants x controllers in compiled blocks into "
+                                     "DIR/results.parquet (resumable)")
+    p.add_argument("spec", metavar="SPEC.toml", help="the sweep specification (see README: Sweeps)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="the sweep's folder: results.parquet, committed blocks, worst/")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local processes (default: all cores), or with --scheduler the most "
+                        "blocks in flight")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the blocks on a dask.distributed cluster at tcp://HOST:PORT")
+    p.add_argument("--worst", type=int, default=0, metavar="K",
+                   help="re-simulate the K worst rows per controller into DIR/worst/ (MCAP)")
+    p.add_argument("--force", action="store_true",
+                   help="replace another spec's sweep in DIR")
+    p.set_defaults(func=_cmd_sweep)
     return parser
 
 

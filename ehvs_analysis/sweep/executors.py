@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import queue
 import re
 import signal
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Protocol, TypeVar
 
 from ..errors import ExecutorError
@@ -82,34 +83,44 @@ def _available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _bounded_map(submit: Callable[[Any], Any], wait_any: Callable[[set], set],
-                 cancel: Callable[[Any], None], result: Callable[[Any], Any],
-                 items: Iterable[Any], ahead: int, ordered: bool) -> Iterator[Any]:
+def _bounded_map(submit: Callable[[Any], Any], cancel: Callable[[Any], None],
+                 result: Callable[[Any], Any], items: Iterable[Any], ahead: int,
+                 ordered: bool) -> Iterator[Any]:
     """Keep at most ``ahead`` futures in flight; yield results in order or as completed.
 
-    On any exit (exhausted, an error, the consumer closing the generator on an
-    interrupt) the futures not yet started are cancelled.
+    Completion is signalled through each future's done-callback into a queue (the
+    same for concurrent.futures and dask futures, and a wait that a signal handler
+    can interrupt). On any exit (exhausted, an error, the consumer closing the
+    generator on an interrupt) the futures not yet started are cancelled.
     """
     it = iter(items)
     pending: deque = deque()
+    done: queue.SimpleQueue = queue.SimpleQueue()
     try:
         exhausted = False
         while True:
             while not exhausted and len(pending) < ahead:
                 try:
-                    pending.append(submit(next(it)))
+                    fut = submit(next(it))
                 except StopIteration:
                     exhausted = True
+                    break
+                fut.add_done_callback(done.put)
+                pending.append(fut)
             if not pending:
                 return
             if ordered:
                 fut = pending.popleft()
-                yield result(fut)
             else:
-                done = wait_any(set(pending))
-                for fut in [f for f in pending if f in done]:
-                    pending.remove(fut)
-                    yield result(fut)
+                while True:
+                    try:
+                        fut = done.get(timeout=0.2)
+                    except queue.Empty:
+                        continue
+                    if fut in pending:
+                        break
+                pending.remove(fut)
+            yield result(fut)
     finally:
         for fut in pending:
             cancel(fut)
@@ -126,10 +137,8 @@ class _LocalPool:
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:
-        return _bounded_map(
-            lambda item: self._pool.submit(fn, item),
-            lambda fs: wait(fs, return_when=FIRST_COMPLETED).done,
-            Future.cancel, Future.result, items, 2 * self.workers, ordered)
+        return _bounded_map(lambda item: self._pool.submit(fn, item), Future.cancel,
+                            Future.result, items, 2 * self.workers, ordered)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -161,13 +170,9 @@ class _DaskCluster:
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:
-        from distributed import wait as dwait
-
-        return _bounded_map(
-            lambda item: self._client.submit(fn, item, pure=False),
-            lambda fs: dwait(list(fs), return_when="FIRST_COMPLETED").done,
-            lambda fut: fut.cancel(), lambda fut: fut.result(),
-            items, 2 * self.workers, ordered)
+        return _bounded_map(lambda item: self._client.submit(fn, item, pure=False),
+                            lambda fut: fut.cancel(), lambda fut: fut.result(),
+                            items, 2 * self.workers, ordered)
 
     def close(self) -> None:
         self._client.close()

@@ -212,6 +212,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     -------
     SweepResult
     """
+    executor = open_executor(workers, scheduler)  # checks its arguments before anything runs
     n_blocks = math.ceil(spec.samples / spec.block_size)
     store = SweepStore(out, spec, n_blocks)
     store.open(force=force)
@@ -239,7 +240,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     if todo:
         if scheduler is None:
             warm_up()  # before the fork: the local workers inherit the compiled engine
-        with open_executor(workers, scheduler) as ex:
+        with executor as ex:
             where = ex.description
             bar = _Progress(spec.runs, committed, progress, where) if progress else None
             try:

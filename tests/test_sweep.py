@@ -1,0 +1,327 @@
+"""Sweeps end to end: rows equal `ehvs simulate`, executors agree, SIGTERM then resume, bad specs."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from ehvs_analysis.cli import main
+from ehvs_analysis.errors import SpecError, StoreError
+from ehvs_analysis.io.runfile import load_run
+from ehvs_analysis.sweep.engine import RUN_METRICS, SEGMENT_METRICS, _pairwise_sum
+from ehvs_analysis.sweep.runner import run_sweep
+from ehvs_analysis.sweep.sampling import draw
+from ehvs_analysis.sweep.spec import load_spec, parse_spec
+
+# Short torque-step runs (1.2 s, the step at 1.0 s) over plant, load, gains and noise
+# seed; one valve time constant in four makes RK4 unstable (h/tau = 5 > 2.8: failed
+# rows), and an untruncated normal on the inertia draws some negative ones (invalid).
+SPEC = """
+scenario = "torque-step"
+controllers = ["pid", "adaptive-dsc"]
+samples = 40
+seed = 9173
+method = "{method}"
+block_size = 8
+
+[set]
+"scenario.duration_s" = 1.2
+"scenario.omega_noise_std_rad_s" = 0.05
+"sim.max_substep_s" = 1e-4
+
+[vary."plant.bulk_modulus_pa"]
+dist = "uniform"
+low = 2.45e8
+high = 4.55e8
+
+[vary."plant.inertia_kg_m2"]
+dist = "normal"
+mean = 3.4e-3
+std = 2.5e-3
+
+[vary."scenario.torque_steps"]
+dist = "uniform"
+low = -2.0
+high = -0.2
+format = "0:-0.7,1.0:{{}}"
+
+[vary."plant.valve_time_constant_s"]
+dist = "choice"
+values = [1e-3, 7e-4, 1.5e-3, 2e-5]
+
+[vary."pid.kp"]
+dist = "lognormal"
+median = 0.1725
+sigma = 0.3
+
+[vary."scenario.seed"]
+dist = "uniform"
+low = 0
+high = 1000
+"""
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("spec") / "sweep.toml"
+    path.write_text(SPEC.format(method="sobol"))
+    return path
+
+
+@pytest.fixture(scope="module")
+def local(spec_file, tmp_path_factory):
+    """The reference sweep: the local pool, two workers."""
+    return run_sweep(load_spec(spec_file), tmp_path_factory.mktemp("local"), workers=2,
+                     progress=None)
+
+
+def test_pairwise_sum_is_numpys_to_the_bit():
+    rng = np.random.default_rng(3)
+    for n in [*range(0, 300), 1023, 8191, 8193, 20001, 100_003]:
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert _pairwise_sum(a, 0, n) == np.sum(a), n
+
+
+def test_rows_cover_every_sample_and_controller_with_status(local):
+    t = local.table
+    assert t.num_rows == 80 and local.ran == 80
+    assert t.column("sample").to_pylist() == [i // 2 for i in range(80)]
+    assert t.column("controller").to_pylist() == ["pid", "adaptive-dsc"] * 40
+    status = t.column("status").to_pylist()
+    failure = t.column("failure").to_pylist()
+    assert {"ok", "failed", "invalid"} <= set(status)
+    for s, f in zip(status, failure, strict=True):
+        assert (s == "ok") == (f == "")
+    tau = np.array(t.column("plant.valve_time_constant_s").to_pylist())
+    bad = np.array(status) == "failed"
+    assert np.all(tau[bad] == 2e-5)
+    j = np.array(t.column("plant.inertia_kg_m2").to_pylist())
+    assert np.all((np.array(status) == "invalid") == (j <= 0))
+    assert "plant.inertia_kg_m2" in failure[status.index("invalid")]
+    meta = pq.read_schema(local.path).metadata
+    assert json.loads(meta[b"ehvs.spec"])["samples"] == 40
+    assert meta[b"ehvs.spec_sha256"].decode() == load_spec_hash(local.path)
+    assert meta[b"ehvs.version"] and b"ehvs.git_commit" in meta
+
+
+def same_rows(a, b) -> bool:
+    """Equal column names and values to the bit (NaN included)."""
+    if a.column_names != b.column_names or a.num_rows != b.num_rows:
+        return False
+    for name in a.column_names:
+        x, y = a.column(name), b.column(name)
+        if x.type != y.type:
+            return False
+        if pa.types.is_floating(x.type):
+            if not np.array_equal(x.to_numpy().view(np.int64), y.to_numpy().view(np.int64)):
+                return False
+        elif x.to_pylist() != y.to_pylist():
+            return False
+    return True
+
+
+def load_spec_hash(path: Path) -> str:
+    return json.loads((path.parent / "sweep.json").read_text())["spec_sha256"]
+
+
+@pytest.mark.slow
+def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
+    spec = load_spec(spec_file)
+    rows = local.table.to_pylist()
+    rng = np.random.default_rng(int(time.time_ns() % 2**32))
+    picks = [r for r in rows if r["status"] == "failed"][:1]
+    picks += [rows[i] for i in rng.choice(len(rows), 6, replace=False)
+              if rows[i]["status"] != "invalid"]
+    for row in picks:
+        c = row["controller"]
+        sets = []
+        for key, text in spec.fixed:
+            sets += ["--set", f"{key}={text}"]
+        for v in spec.vary:
+            if spec.applies(v.key, c):
+                sets += ["--set", f"{v.key}={row[v.key] if v.format else v.text(row[v.key])}"]
+        code = main(["simulate", spec.scenario, "--controller", c, "--json", "--no-write", *sets])
+        out = json.loads(capsys.readouterr().out)
+        assert code == (0 if row["status"] == "ok" else 2)
+        assert out["status"] == row["status"]
+        for name in RUN_METRICS:
+            want = math.nan if out[name] is None else out[name]
+            assert row[name] == want or (math.isnan(row[name]) and math.isnan(want)), (row, name)
+        for i, seg in enumerate(out["segments"]):
+            assert row[f"seg{i}.kind"] == seg["kind"]
+            for name in SEGMENT_METRICS:
+                want = math.nan if seg[name] is None else seg[name]
+                got = row[f"seg{i}.{name}"]
+                assert got == want or (math.isnan(got) and math.isnan(want)), (row, i, name)
+        assert len(out["segments"]) == (2 if row["status"] == "ok" else 1)
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_path):
+    res = run_sweep(load_spec(spec_file), tmp_path, scheduler=dask_cluster, progress=None)
+    assert "dask" in res.where
+    assert same_rows(res.table, local.table)
+
+
+def test_worker_count_does_not_change_rows(local, spec_file, tmp_path):
+    res = run_sweep(load_spec(spec_file), tmp_path, workers=1, progress=None)
+    assert same_rows(res.table, local.table)
+
+
+def test_same_command_again_is_complete_and_another_spec_is_refused(local, spec_file):
+    again = run_sweep(load_spec(spec_file), local.path.parent, progress=None)
+    assert again.ran == 0 and same_rows(again.table, local.table)
+    other = parse_spec({**_spec_dict(spec_file), "seed": 1})
+    with pytest.raises(StoreError, match=r"holds another sweep .*allowed: another --out, or --force"):
+        run_sweep(other, local.path.parent, progress=None)
+
+
+def _spec_dict(path):
+    import tomllib
+
+    return tomllib.loads(Path(path).read_text())
+
+
+@pytest.mark.slow
+def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
+    spec = tmp_path / "long.toml"
+    spec.write_text(SPEC.format(method="random").replace("samples = 40", "samples = 600")
+                    .replace('controllers = ["pid", "adaptive-dsc"]', 'controllers = ["pid"]'))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "ehvs_analysis", "sweep", str(spec), "--out", str(out),
+           "--workers", "1"]
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list((out / "blocks").glob("block-*.parquet"))) < 3:
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = log.read_text()
+    assert proc.returncode == 143, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("ehvs: sweep stopped by SIGTERM: ") and "the same command continues" in last
+    assert "Traceback" not in err
+    blocks = sorted((out / "blocks").iterdir())
+    assert not (out / "results.parquet").exists()
+    assert all(p.name.startswith("block-") for p in blocks)  # no temporary left
+    for p in blocks:
+        pq.read_table(p)  # every block under a final name is whole
+    assert len(blocks) < 75
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "ehvs sweep: " in done.stderr  # progress lines (not a terminal)
+    resumed = pq.read_table(out / "results.parquet")
+    fresh = run_sweep(load_spec(spec), tmp_path / "fresh", workers=2, progress=None)
+    assert resumed.num_rows == 600
+    assert same_rows(resumed, fresh.table)
+
+
+@pytest.mark.slow
+def test_worst_runs_are_written_and_replayable(local, spec_file, capsys):
+    out = local.path.parent  # complete: nothing runs again, the worst are re-simulated
+    assert main(["sweep", str(spec_file), "--out", str(out), "--worst", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "is complete: 80 rows" in printed
+    files = sorted((out / "worst").rglob("*.mcap"))
+    assert {p.parent.name for p in files} == {"pid", "adaptive-dsc"}
+    assert len(files) == 4 and str(files[0]) in printed
+    rows = {(r["sample"], r["controller"]): r for r in local.table.to_pylist()}
+    for p in files:
+        run = load_run(p)
+        row = rows[(int(p.stem.split("-")[1]), p.parent.name)]
+        assert run.status == row["status"] == "failed"  # 1 in 4 diverge: they rank first
+
+
+@pytest.mark.parametrize(("edit", "match"), [
+    ({"scenario": "nope"}, "scenario = 'nope'; allowed: constant"),
+    ({"controllers": ["pid", "lqr"]}, "controllers = .*allowed: a list of distinct names"),
+    ({"method": "halton"}, "method = 'halton'; allowed: random, sobol, lhs, grid"),
+    ({"samples": 0}, "samples = 0; allowed: an integer > 0"),
+    ({"colour": 1}, "unknown key 'colour'; allowed: scenario"),
+    ({"set": {"plant.inertia": 1.0}}, 'plant has no field .inertia.; allowed: inertia_kg_m2'),
+    ({"set": {"plant.bulk_modulus_pa": -1.0}}, "plant.bulk_modulus_pa = -1.0 is out of range"),
+    ({"set": {"plant.inertia_kg_m2": 3e-3}}, "is both in \\[set\\] and \\[vary\\]"),
+    ({"vary": {"plant.bulk_modulus_pa": {"dist": "beta"}}}, "dist = 'beta'; allowed: uniform"),
+    ({"vary": {"plant.bulk_modulus_pa": {"dist": "uniform", "low": 1.0}}}, "needs 'high'"),
+    ({"vary": {"plant.bulk_modulus_pa": {"dist": "uniform", "low": 1e8, "high": 2e12}}},
+     r'\[vary."plant.bulk_modulus_pa"\] at 2000000000000.0 with pid: .*out of range'),
+    ({"vary": {"plant.bulk_modulus_pa": {"dist": "normal", "mean": 1e8, "sd": 1.0}}},
+     "unknown key 'sd' for dist = 'normal'; allowed: dist, mean, std, low, high"),
+    ({"vary": {"dsc.k1_rad_s2": {"dist": "uniform", "low": 1.0, "high": 2.0}}},
+     '"dsc.k1_rad_s2" reaches none of pid'),
+    ({"vary": {"scenario.torque_steps": {"dist": "uniform", "low": 1.0, "high": 2.0}}},
+     'scenario.torque_steps is not a number; allowed: dist = "choice"'),
+    ({"method": "grid"}, 'method = "grid" needs levels'),
+])
+def test_bad_spec_is_one_line_naming_the_key(edit, match):
+    base = {"scenario": "torque-step", "controllers": ["pid"], "samples": 4, "seed": 1,
+            "method": "random",
+            "vary": {"plant.inertia_kg_m2": {"dist": "uniform", "low": 3e-3, "high": 4e-3}}}
+    data = {**base, **edit}
+    with pytest.raises(SpecError, match=match) as info:
+        parse_spec(data)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_spec_from_the_cli_exits_2_before_anything_is_written(tmp_path, capsys):
+    spec = tmp_path / "bad.toml"
+    spec.write_text('scenario = "torque-step"\ncontrollers = ["pid"]\nsamples = 3\nseed = 1\n'
+                    'method = "random"\n[vary."plant.bulk_modulus_pa"]\ndist = "uniform"\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "needs 'low'" in err
+    assert not (tmp_path / "o").exists()
+    spec.write_text("scenario = [")
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
+    assert "not a TOML file" in capsys.readouterr().err
+    good = tmp_path / "good.toml"
+    good.write_text(SPEC.format(method="random"))
+    assert main(["sweep", str(good), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    assert "--workers 0; allowed: an integer >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_sampling_methods_and_distributions(spec_file):
+    base = _spec_dict(spec_file)
+    for method in ("random", "sobol", "lhs"):
+        spec = parse_spec({**base, "method": method})
+        v = draw(spec)
+        b = v["plant.bulk_modulus_pa"]
+        assert np.all((b >= 2.45e8) & (b <= 4.55e8)) and b.std() > 4e7
+        assert set(np.unique(v["plant.valve_time_constant_s"])) <= {1e-3, 7e-4, 1.5e-3, 2e-5}
+        s = v["scenario.seed"]
+        assert s.dtype == np.int64 and s.min() >= 0 and s.max() <= 1000
+        assert np.any(v["plant.inertia_kg_m2"] < 0)  # untruncated: some are not plants
+    # Row i of "random" depends on the seed and i only, not on how many samples.
+    a = draw(parse_spec({**base, "method": "random"}))
+    b = draw(parse_spec({**base, "method": "random", "samples": 80}))
+    for k in a:
+        assert np.array_equal(a[k], b[k][:40])
+    grid = parse_spec({"scenario": "constant", "controllers": ["pid"], "samples": 6, "seed": 0,
+                       "method": "grid", "vary": {
+                           "plant.inertia_kg_m2": {"dist": "uniform", "low": 3e-3, "high": 4e-3,
+                                                   "levels": 3},
+                           "pid.kp": {"dist": "choice", "values": [0.1, 0.2]}}})
+    g = draw(grid)
+    assert g["plant.inertia_kg_m2"].tolist() == [3e-3, 3e-3, 3.5e-3, 3.5e-3, 4e-3, 4e-3]
+    assert g["pid.kp"].tolist() == [0.1, 0.2] * 3
+    trunc = parse_spec({**base, "vary": {"plant.inertia_kg_m2": {
+        "dist": "normal", "mean": 3.4e-3, "std": 0.34e-3, "low": 2.72e-3, "high": 4.08e-3}}})
+    j = draw(trunc)["plant.inertia_kg_m2"]
+    assert j.min() >= 2.72e-3 and j.max() <= 4.08e-3 and abs(np.median(j) - 3.4e-3) < 1e-4
