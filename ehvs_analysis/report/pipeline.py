@@ -80,6 +80,9 @@ def simulate_stage(runs_dir: Path) -> list[Path]:
     for sr in _progress(todo, "simulate"):
         run = simulate(config=sr.config)
         paths.append(write_run(run, sr.path(runs_dir)))
+    from .sweep_study import run_robustness_sweep
+
+    paths.append(run_robustness_sweep(runs_dir))
     return paths
 
 
@@ -103,7 +106,7 @@ def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
 def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
     from ..analysis.metrics import compute_metrics
-    from . import estimation_study, linear_study
+    from . import estimation_study, linear_study, sweep_study
     from .studies import (
         adaptation_study,
         chattering_study,
@@ -168,6 +171,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
+        ("sweep", lambda: sweep_study.sweep_study(runs_dir)),
         ("provenance", provenance),
     ]
     written = []
@@ -177,6 +181,9 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         written.append(path)
     from .claims import claims_study
 
+    path = data_dir / "robustness-sweep.toml"
+    path.write_text(sweep_study.SPEC_TOML)
+    written.append(path)
     path = data_dir / "claims.json"
     _write_json(path, claims_study(_read_data(data_dir)))
     written.append(path)
@@ -212,7 +219,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
                "adaptation", "robustness", "sample_rate", "provenance", "claims",
-               "torque_learning", "kf_dsc"} - set(data)
+               "torque_learning", "kf_dsc", "sweep"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

@@ -834,6 +834,9 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     parts.append(_adaptation_section(
         data, plot_adaptation(_load(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
     parts.append(_robustness_section(data))
+    from .sweep_study import report_section as sweep_section
+
+    parts.append(sweep_section(data["sweep"], runs_dir, figdir))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
     path = out_dir / "README.md"
