@@ -93,10 +93,13 @@ def benchmark(session: nox.Session) -> None:
     text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
                        external=True, silent=True)
     files = session.run(python, "benchmarks/bench_runfile.py", external=True, silent=True)
+    session.log("timing 10,000-run sweeps: local pool and a 2-worker dask cluster")
+    sweeps = session.run(python, "benchmarks/bench_sweep.py", external=True, silent=True)
     out = ROOT / "reports" / "benchmark.md"
     out.write_text(
         "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark`; not part of the "
         "deterministic report.\n\n## Closed loop\n\n```\n" + str(text).strip()
         + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
+        + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
     )
     session.log(out.read_text())
