@@ -50,10 +50,12 @@ def tests(session: nox.Session) -> None:
 
 @nox.session
 def lint(session: nox.Session) -> None:
-    """Ruff over the package, tests, benchmarks and this file."""
+    """Ruff over the package, tests, benchmarks and this file; the import layers (import-linter)."""
     python = _env(session)
     session.run(python, "-m", "ruff", "check", "ehvs_analysis", "tests", "benchmarks",
                 "noxfile.py", external=True)
+    bindir = Path(python).parent
+    session.run(str(bindir / "lint-imports"), "--no-cache", external=True)
 
 
 @nox.session

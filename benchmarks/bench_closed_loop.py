@@ -2,7 +2,7 @@
 
 The loop: the ``constant`` paper case (40 rad/s from rest, T_L = -0.7 N m) under the
 default DSC at 10 kHz with zero-order hold. All three ways run the *same* controller
-law (the package's compiled ``_controller_step``/``_controller_update``) at the same
+law (the package's compiled ``controller_step``/``controller_update``) at the same
 samples; they differ in how the plant is integrated between samples:
 
 1. ehvs-analysis: ``simulate()`` - compiled loop, fixed-step RK4 (10 us).
@@ -37,12 +37,7 @@ from ehvs_analysis import (
     Run,
     simulate,
 )
-from ehvs_analysis.controllers import (
-    N_CSTATE,
-    N_INTERNALS,
-    _controller_step,
-    _controller_update,
-)
+from ehvs_analysis._kernels import N_CSTATE, N_INTERNALS, controller_step, controller_update
 from ehvs_analysis.model.params import plant_coefficients
 from ehvs_analysis.model.plant import plant_rhs
 
@@ -66,9 +61,9 @@ def sampled_loop(run: Run, n: int, integrate) -> np.ndarray:
     omega = np.empty(n)
     for k in range(n):
         omega[k] = x[0]
-        u_cmd = _controller_step(ctrl.kind, cp, cm, cs, x[0], x[1], ref[k], ts, internals)
+        u_cmd = controller_step(int(ctrl.kind), cp, cm, cs, x[0], x[1], ref[k], ts, internals)
         u = min(max(u_cmd, -umax), umax)
-        _controller_update(ctrl.kind, cp, cm, cs, x[0], ref[k], u_cmd, u, ts)
+        controller_update(int(ctrl.kind), cp, cm, cs, x[0], ref[k], u_cmd, u, ts)
         x = integrate(k * ts, ts, x, u, float(tq[k]))
     return omega
 

@@ -24,7 +24,8 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from ehvs_analysis import load_run, simulate, write_run
-from ehvs_analysis.io.mcap_protobuf import RUN_TOPICS, message_class, read_protobuf_mcap
+from ehvs_analysis.io.mcap_protobuf import message_class, read_protobuf_mcap
+from ehvs_analysis.io.runfile import RUN_TOPICS
 
 
 def _best(times: list[float]) -> str:

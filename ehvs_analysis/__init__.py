@@ -5,7 +5,6 @@ controllers (``Dsc``, ``AdaptiveDsc``, ``Pid``, ``KfDsc``), simulation
 (``simulate`` -> ``Run``) and metrics (``compute_metrics``).
 """
 
-from . import _jit  # noqa: F401  - first: numba's cache stamped with all compiled sources
 from .controllers import (
     CONTROLLERS,
     AdaptationGains,
@@ -24,6 +23,7 @@ from .errors import (
     ParameterError,
     RunFileError,
 )
+from .io.provenance import package_version as _package_version
 from .io.runfile import load_run, write_run
 from .model.params import PlantParams
 from .model.plant import (
@@ -41,7 +41,8 @@ from .run import (
 )
 from .simulation import simulate
 
-__version__ = "0.1.0"
+__version__ = _package_version()
+"""The installed version (package metadata)."""
 
 __all__ = [
     "CHANNELS",

@@ -1,7 +1,7 @@
 """Digital speed controllers: DSC (section III.B), adaptive DSC (III.C), PID, and KF-DSC.
 
 Gains are frozen keyword-only dataclasses in SI units; controllers are frozen
-dataclasses that bundle gains. The compiled per-sample law is `_controller_step`
+dataclasses that bundle gains. The compiled per-sample law is `ehvs_analysis._kernels.controller_step`
 (numba), called by the simulation loop and usable on its own (the linear analysis
 differentiates it). Every controller sees only the sampled measurements of
 omega and p_L (noise included) and the reference, never the true state or torque.
@@ -40,8 +40,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
+from ._kernels import CP, N_CPARAMS, SWITCHING, Kind
 from .errors import ParameterError, require_type
 from .model.params import PlantParams, check_range
 
@@ -59,26 +59,6 @@ __all__ = [
     "resolve_controller",
 ]
 
-SWITCHING = ("sign", "sat", "tanh")
-
-# Controller kinds in the compiled loop.
-KIND_PID, KIND_DSC, KIND_ADSC, KIND_KFDSC = 0, 1, 2, 3
-
-# Layout of the packed controller parameter vector.
-(P_K1, P_K2, P_K3, P_TAU1, P_TAU2, P_SW, P_PHI1, P_PHI2, P_PHI3, P_TNOM, P_RFLOOR) = range(11)
-(P_GAMMA, P_GATE, P_TMIN, P_TMAX, P_SIGMA, P_T0) = range(11, 17)
-(P_KP, P_KI, P_KD, P_TF, P_KAW) = range(20, 25)
-(P_KF_QT, P_KF_QW, P_KF_R, P_KF_SP, P_KF_P0T) = range(30, 35)
-N_CPARAMS = 40
-
-# Layout of the controller state vector.
-(S_ALPHA1, S_ALPHA2, S_AHAT, S_THAT, S_INIT, S_INTEG, S_DFILT, S_WPREV) = range(8)
-(S_KF_W, S_KF_T, S_KF_P00, S_KF_P01, S_KF_P11, S_KF_PPREV) = range(8, 14)
-N_CSTATE = 16
-
-# Layout of the per-sample internals the step writes (besides u_cmd).
-(I_X1, I_X2, I_X3, I_ALPHA1, I_ALPHA2, I_V, I_THAT, I_AHAT, I_THAT_STD, I_FLOORED) = range(10)
-N_INTERNALS = 10
 
 
 def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: Any) -> float:
@@ -337,7 +317,7 @@ class Controller:
     """
 
     name: ClassVar[str] = ""
-    kind: ClassVar[int] = -1
+    kind: ClassVar[Kind] = -1
     model: PlantParams | None = None
 
     def __post_init__(self) -> None:
@@ -362,13 +342,13 @@ class Controller:
 
 
 def _pack_dsc(g: DscGains, out: np.ndarray) -> None:
-    out[P_K1], out[P_K2], out[P_K3] = g.k1_rad_s2, g.k2_pa_s, g.k3_m2_s
-    out[P_TAU1], out[P_TAU2] = g.tau_1_s, g.tau_2_s
-    out[P_SW] = SWITCHING.index(g.switching)
-    out[P_PHI1], out[P_PHI2], out[P_PHI3] = g.phi_1_rad_s, g.phi_2_pa, g.phi_3_m2
-    out[P_TNOM] = g.torque_nominal_nm
-    out[P_RFLOOR] = g.radicand_floor_pa
-    out[P_T0] = g.torque_nominal_nm
+    out[CP.K1], out[CP.K2], out[CP.K3] = g.k1_rad_s2, g.k2_pa_s, g.k3_m2_s
+    out[CP.TAU1], out[CP.TAU2] = g.tau_1_s, g.tau_2_s
+    out[CP.SWITCHING] = SWITCHING.index(g.switching)
+    out[CP.PHI1], out[CP.PHI2], out[CP.PHI3] = g.phi_1_rad_s, g.phi_2_pa, g.phi_3_m2
+    out[CP.TORQUE_NOMINAL] = g.torque_nominal_nm
+    out[CP.RADICAND_FLOOR] = g.radicand_floor_pa
+    out[CP.TORQUE_INITIAL] = g.torque_nominal_nm
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -376,7 +356,7 @@ class Dsc(Controller):
     """Dynamic surface control with the nominal torque in a3 (section III.B)."""
 
     name: ClassVar[str] = "dsc"
-    kind: ClassVar[int] = KIND_DSC
+    kind: ClassVar[Kind] = Kind.DSC
     dsc: DscGains = DscGains()
 
     def pack(self) -> np.ndarray:
@@ -390,7 +370,7 @@ class AdaptiveDsc(Controller):
     """DSC with the adaptive external-torque law (40) (section III.C)."""
 
     name: ClassVar[str] = "adaptive-dsc"
-    kind: ClassVar[int] = KIND_ADSC
+    kind: ClassVar[Kind] = Kind.ADSC
     dsc: DscGains = DscGains()
     adaptive: AdaptationGains = AdaptationGains()
 
@@ -398,9 +378,9 @@ class AdaptiveDsc(Controller):
         cp = np.zeros(N_CPARAMS)
         _pack_dsc(self.dsc, cp)
         a = self.adaptive
-        cp[P_GAMMA], cp[P_GATE] = a.gamma, a.gate_rad_s
-        cp[P_TMIN], cp[P_TMAX], cp[P_SIGMA] = a.torque_min_nm, a.torque_max_nm, a.sigma_1_s
-        cp[P_T0] = self.dsc.torque_nominal_nm if a.initial_torque_nm is None else a.initial_torque_nm
+        cp[CP.GAMMA], cp[CP.GATE] = a.gamma, a.gate_rad_s
+        cp[CP.TORQUE_MIN], cp[CP.TORQUE_MAX], cp[CP.SIGMA] = a.torque_min_nm, a.torque_max_nm, a.sigma_1_s
+        cp[CP.TORQUE_INITIAL] = self.dsc.torque_nominal_nm if a.initial_torque_nm is None else a.initial_torque_nm
         return cp
 
 
@@ -413,7 +393,7 @@ class KfDsc(Controller):
     """
 
     name: ClassVar[str] = "kf-dsc"
-    kind: ClassVar[int] = KIND_KFDSC
+    kind: ClassVar[Kind] = Kind.KFDSC
     dsc: DscGains = DscGains()
     kalman: KalmanGains = KalmanGains()
 
@@ -421,9 +401,9 @@ class KfDsc(Controller):
         cp = np.zeros(N_CPARAMS)
         _pack_dsc(self.dsc, cp)
         k = self.kalman
-        cp[P_KF_QT], cp[P_KF_QW] = k.torque_rate_std_nm_s, k.omega_process_std_rad_s2
-        cp[P_KF_R], cp[P_KF_SP] = k.omega_meas_std_rad_s, k.pressure_meas_std_pa
-        cp[P_KF_P0T] = k.torque_initial_std_nm
+        cp[CP.KF_TORQUE_WALK], cp[CP.KF_OMEGA_PROCESS] = k.torque_rate_std_nm_s, k.omega_process_std_rad_s2
+        cp[CP.KF_OMEGA_MEAS], cp[CP.KF_PRESSURE_MEAS] = k.omega_meas_std_rad_s, k.pressure_meas_std_pa
+        cp[CP.KF_TORQUE_P0] = k.torque_initial_std_nm
         return cp
 
 
@@ -432,14 +412,14 @@ class Pid(Controller):
     """The PID baseline (the paper gives no gains; see `PidGains`)."""
 
     name: ClassVar[str] = "pid"
-    kind: ClassVar[int] = KIND_PID
+    kind: ClassVar[Kind] = Kind.PID
     pid: PidGains = PidGains()
 
     def pack(self) -> np.ndarray:
         cp = np.zeros(N_CPARAMS)
         g = self.pid
-        cp[P_KP], cp[P_KI], cp[P_KD], cp[P_TF] = g.kp, g.ki, g.kd, g.tf_s
-        cp[P_KAW] = g.anti_windup_gain_1_s
+        cp[CP.KP], cp[CP.KI], cp[CP.KD], cp[CP.TF] = g.kp, g.ki, g.kd, g.tf_s
+        cp[CP.KAW] = g.anti_windup_gain_1_s
         return cp
 
 
@@ -475,151 +455,3 @@ def controller_from_dict(d: dict[str, Any]) -> Controller:
         if v is not None:
             kwargs[f.name] = SECTION_TYPES[f.name](**v)
     return cls(**kwargs)
-
-
-# ---------------------------------------------------------------------------
-# Compiled control law
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _switch(x: float, phi: float, mode: float) -> float:
-    if mode == 0.0:
-        if x > 0.0:
-            return 1.0
-        if x < 0.0:
-            return -1.0
-        return 0.0
-    if mode == 1.0:
-        y = x / phi
-        return 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
-    return math.tanh(x / phi)
-
-
-@njit(cache=True, error_model="numpy")
-def _controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no cover
-    """One controller sample: return u_cmd (before saturation) and fill ``internals``.
-
-    ``cm`` is the packed model (`plant_coefficients` of the controller's model),
-    ``cs`` the mutable controller state (reset to zeros before a run), ``w`` and
-    ``p`` the measured speed and pressure, ``ref`` the speed reference. The caller
-    applies the saturation and then calls `_controller_update` with the held u.
-    """
-    a1, a2, a4, a5, a6, a7, a8, jj, ps = cm[0], cm[1], cm[2], cm[3], cm[4], cm[5], cm[6], cm[7], cm[8]
-    nan = math.nan
-    if kind == KIND_PID:
-        e = ref - w
-        if cs[S_INIT] == 0.0:
-            cs[S_WPREV] = w
-            cs[S_INIT] = 1.0
-        tf = cp[P_TF]
-        # Backward-Euler derivative filter on the measurement: no kick on reference steps.
-        cs[S_DFILT] = (tf * cs[S_DFILT] - cp[P_KD] * (w - cs[S_WPREV])) / (tf + ts)
-        cs[S_WPREV] = w
-        u = cp[P_KP] * e + cs[S_INTEG] + cs[S_DFILT]
-        internals[I_X1] = w - ref
-        for i in (I_X2, I_X3, I_ALPHA1, I_ALPHA2, I_V, I_THAT, I_AHAT, I_THAT_STD):
-            internals[i] = nan
-        internals[I_FLOORED] = 0.0
-        return u
-
-    # DSC family: the torque the law uses in a3.
-    if cs[S_INIT] == 0.0:
-        cs[S_THAT] = cp[P_T0]
-        cs[S_KF_T] = cp[P_T0]
-        cs[S_KF_W] = w
-        cs[S_KF_P00] = cp[P_KF_R] ** 2
-        cs[S_KF_P01] = 0.0
-        cs[S_KF_P11] = cp[P_KF_P0T] ** 2
-    that_std = nan
-    if kind == KIND_KFDSC:
-        # Measurement update of the (omega, T_L) Kalman filter with the measured speed.
-        r = max(cp[P_KF_R] ** 2, 1e-12)
-        s = cs[S_KF_P00] + r
-        k0 = cs[S_KF_P00] / s
-        k1 = cs[S_KF_P01] / s
-        innov = w - cs[S_KF_W]
-        cs[S_KF_W] += k0 * innov
-        cs[S_KF_T] += k1 * innov
-        p00, p01, p11 = cs[S_KF_P00], cs[S_KF_P01], cs[S_KF_P11]
-        cs[S_KF_P00] = (1.0 - k0) * p00
-        cs[S_KF_P01] = (1.0 - k0) * p01
-        cs[S_KF_P11] = p11 - k1 * p01
-        cs[S_THAT] = cs[S_KF_T]
-        that_std = math.sqrt(max(cs[S_KF_P11], 0.0))
-    that = cs[S_THAT] if kind != KIND_DSC else cp[P_TNOM]
-    mode = cp[P_SW]
-    ahat = cs[S_AHAT]
-
-    x1 = w - ref
-    alpha1d = (a1 * w - that / jj - cp[P_K1] * _switch(x1, cp[P_PHI1], mode)) / a2
-    if cs[S_INIT] == 0.0:
-        cs[S_ALPHA1] = alpha1d
-    dalpha1 = (alpha1d - cs[S_ALPHA1]) / cp[P_TAU1]
-    x2 = p - cs[S_ALPHA1]
-    sgn = 1.0 if ahat > 0.0 else (-1.0 if ahat < 0.0 else 0.0)
-    rad = ps - p * sgn
-    floored = 0.0
-    if rad < cp[P_RFLOOR]:
-        rad = cp[P_RFLOOR]
-        floored = 1.0
-    alpha2d = (a4 * w + a5 * p + dalpha1 - cp[P_K2] * _switch(x2, cp[P_PHI2], mode)) / (
-        a6 * math.sqrt(rad)
-    )
-    if cs[S_INIT] == 0.0:
-        cs[S_ALPHA2] = alpha2d
-        cs[S_INIT] = 1.0
-    dalpha2 = (alpha2d - cs[S_ALPHA2]) / cp[P_TAU2]
-    x3 = ahat - cs[S_ALPHA2]
-    u = (a7 * ahat + dalpha2 - cp[P_K3] * _switch(x3, cp[P_PHI3], mode)) / a8
-
-    internals[I_X1] = x1
-    internals[I_X2] = x2
-    internals[I_X3] = x3
-    internals[I_ALPHA1] = cs[S_ALPHA1]
-    internals[I_ALPHA2] = cs[S_ALPHA2]
-    internals[I_V] = 0.5 * (x1 * x1 + x2 * x2 + x3 * x3)
-    internals[I_THAT] = that
-    internals[I_AHAT] = ahat
-    internals[I_THAT_STD] = that_std
-    internals[I_FLOORED] = floored
-    # Filter targets for the update after the hold value is known.
-    cs[S_KF_PPREV] = p
-    cs[14] = alpha1d
-    cs[15] = alpha2d
-    return u
-
-
-@njit(cache=True, error_model="numpy")
-def _controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
-    """Advance the controller's states over one sample with the held voltage ``u_held``."""
-    a1, a2, a7, a8, jj = cm[0], cm[1], cm[5], cm[6], cm[7]
-    if kind == KIND_PID:
-        e = ref - w
-        cs[S_INTEG] += ts * (cp[P_KI] * e + cp[P_KAW] * (u_held - u_cmd))
-        return
-    # Filters (19), exact ZOH step towards their targets.
-    cs[S_ALPHA1] += (1.0 - math.exp(-ts / cp[P_TAU1])) * (cs[14] - cs[S_ALPHA1])
-    cs[S_ALPHA2] += (1.0 - math.exp(-ts / cp[P_TAU2])) * (cs[15] - cs[S_ALPHA2])
-    # Valve-area observer: model (7) under the zero-order hold, exact.
-    ea = math.exp(-a7 * ts)
-    cs[S_AHAT] = ea * cs[S_AHAT] + (1.0 - ea) * (a8 / a7) * u_held
-    if kind == KIND_ADSC:
-        x1 = w - ref
-        dth = 0.0
-        if abs(x1) < cp[P_GATE]:
-            dth = cp[P_GAMMA] * x1 / jj
-        dth -= cp[P_SIGMA] * (cs[S_THAT] - cp[P_T0])
-        th = cs[S_THAT] + ts * dth
-        th = min(max(th, cp[P_TMIN]), cp[P_TMAX])
-        cs[S_THAT] = th
-    elif kind == KIND_KFDSC:
-        # Time update of the (omega, T_L) filter with the measured pressure as input.
-        f00 = 1.0 - a1 * ts
-        f01 = ts / jj
-        cs[S_KF_W] = f00 * cs[S_KF_W] + f01 * cs[S_KF_T] + a2 * ts * cs[S_KF_PPREV]
-        p00, p01, p11 = cs[S_KF_P00], cs[S_KF_P01], cs[S_KF_P11]
-        qw = (a2 * ts * cp[P_KF_SP]) ** 2 + (cp[P_KF_QW] * ts) ** 2
-        qt = cp[P_KF_QT] ** 2 * ts
-        cs[S_KF_P00] = f00 * f00 * p00 + 2.0 * f00 * f01 * p01 + f01 * f01 * p11 + qw
-        cs[S_KF_P01] = f00 * p01 + f01 * p11
-        cs[S_KF_P11] = p11 + qt

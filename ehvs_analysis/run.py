@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ._kernels import Row
 from .controllers import Controller, controller_from_dict
 from .errors import DivergenceError, ParameterError, require_type
 from .model.params import PlantParams, check_range
@@ -43,7 +44,9 @@ CHANNELS: dict[str, str] = {
     "p_load_meas_pa": "measured load pressure the controller saw, noise included (Pa)",
     "valve_area_hat_m2": "controller's valve-area reconstruction (m^2); NaN for PID",
 }
-"""Channel names of a `Run` and what each holds."""
+"""Channel names of a `Run` and what each holds, in the order of the loop's `Row` layout."""
+if tuple(CHANNELS) != tuple(Row.__members__):  # pragma: no cover - a layout edit gone wrong
+    raise ImportError("run.CHANNELS and _kernels.Row name different channels or orders")
 
 
 @dataclass(frozen=True, kw_only=True)

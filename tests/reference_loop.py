@@ -13,12 +13,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ehvs_analysis import PlantParams, Run
-from ehvs_analysis.controllers import (
-    N_CSTATE,
-    N_INTERNALS,
-    _controller_step,
-    _controller_update,
-)
+from ehvs_analysis._kernels import N_CSTATE, N_INTERNALS, controller_step, controller_update
 from ehvs_analysis.model.params import plant_coefficients
 
 # Tolerances: A_sv is ~1e-7 m^2, so solve_ivp's default atol (1e-6) would not resolve it.
@@ -63,9 +58,9 @@ def reference_run(run: Run, until_s: float | None = None) -> np.ndarray:
         t = k * ts
         omega[k] = x[0]
         ref = float(sc.reference_at(np.array([t]))[0])
-        u_cmd = _controller_step(ctrl.kind, cp, cm, cs, x[0], x[1], ref, ts, internals)
+        u_cmd = controller_step(int(ctrl.kind), cp, cm, cs, x[0], x[1], ref, ts, internals)
         u = min(max(u_cmd, -umax), umax)
-        _controller_update(ctrl.kind, cp, cm, cs, x[0], ref, u_cmd, u, ts)
+        controller_update(int(ctrl.kind), cp, cm, cs, x[0], ref, u_cmd, u, ts)
         tl = float(sc.torque_at(np.array([t]))[0])
         sol = solve_ivp(f, (t, t + ts), x, method="Radau", args=(u, tl), rtol=RTOL, atol=ATOL)
         x = sol.y[:, -1]

@@ -24,6 +24,7 @@ from ehvs_analysis import (
     plant_rhs,
     simulate,
 )
+from ehvs_analysis._kernels import step_map, step_map_jacobian
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import EhvsError, ParameterError, RunFileError
 from ehvs_analysis.estimation.compare import compare_estimates
@@ -38,7 +39,7 @@ from ehvs_analysis.estimation.estimate import (
     estimate_torque,
 )
 from ehvs_analysis.estimation.files import estimates_path, load_estimates, write_estimates
-from ehvs_analysis.estimation.filters import TorqueKalmanFilter, _step_map, _step_map_jacobian
+from ehvs_analysis.estimation.filters import TorqueKalmanFilter
 from ehvs_analysis.estimation.noise import SERVO_SCALE, EstimationInputError, FilterNoiseModel
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
 from ehvs_analysis.io.runfile import load_run, write_run
@@ -129,7 +130,7 @@ def test_step_map_matches_radau_on_the_plant_equations():
     x0 = np.array([30.0, 0.8e6, 5e-7])
     torque = -0.9
     out = np.empty(4)
-    _step_map(np.array([x0[0], x0[1] / 1e6, x0[2] * 1e6, torque]), u, ts, 1, c, out)
+    step_map(np.array([x0[0], x0[1] / 1e6, x0[2] * 1e6, torque]), u, ts, 1, c, out)
     x = x0.copy()
     for uk in u:
         sol = solve_ivp(lambda _t, s, uk=uk: plant_rhs(s, uk, torque, params), (0.0, ts), x,
@@ -155,7 +156,7 @@ def test_step_map_jacobian_matches_the_analytic_one_at_equilibrium():
     d, ts = 5, 1e-4
     x = eq.state / s[:3]
     out, jac, work = np.empty(4), np.empty((4, 4)), np.empty((9, 4))
-    _step_map_jacobian(np.array([*x, eq.torque_nm]), np.full(d, eq.u_v), ts, 1, c,
+    step_map_jacobian(np.array([*x, eq.torque_nm]), np.full(d, eq.u_v), ts, 1, c,
                        np.array([1e-4, 1e-5, 1e-5, 1e-4]), out, jac, work)
     assert_allclose(out, [*x, eq.torque_nm], rtol=1e-7)  # it is an equilibrium
     # RK4 truncation (lambda h = 0.1 for the valve pole: ~1e-7) and central differences.

@@ -32,15 +32,15 @@ from ehvs_analysis import (
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
 from ehvs_analysis.controllers import resolve_controller
-from ehvs_analysis.io.mcap_protobuf import (
+from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter, message_class, read_protobuf_mcap
+from ehvs_analysis.io.runfile import (
     CONFIG_ATTACHMENT_NAME,
     RUN_METADATA_NAME,
     RUN_TOPICS,
-    ProtobufMcapWriter,
-    message_class,
-    read_protobuf_mcap,
+    list_runs,
+    read_run_info,
+    run_path,
 )
-from ehvs_analysis.io.runfile import list_runs, read_run_info, run_path
 from ehvs_analysis.model.params import PlantParams
 
 # A noisy case with a torque step: measurement channels differ from the true ones

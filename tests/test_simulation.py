@@ -244,28 +244,25 @@ def test_bad_names_raise():
         dataclasses.replace(SCENARIOS["constant"], reference_steps=((0.5, 40.0),))
 
 
-def test_compiled_functions_are_stamped_with_every_source_they_depend_on():
-    """numba checks a cache only against the function's own file; the package stamps
-    every compiled function with one digest of all `JIT_SOURCES` instead."""
+def test_every_compiled_function_lives_in_the_kernels_module():
+    """numba checks a cached function only against its own file: with every compiled
+    function in `_kernels.py` (which imports nothing of the package) that rule is exact."""
     import pathlib
 
-    from ehvs_analysis import _jit, controllers, simulation
-    from ehvs_analysis.estimation import filters
-    from ehvs_analysis.model import plant
+    import ehvs_analysis
+    from ehvs_analysis import _kernels
 
-    pkg = pathlib.Path(_jit.__file__).parent
+    pkg = pathlib.Path(ehvs_analysis.__file__).parent
     jitted = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py")
-              if "cache=True" in p.read_text()}
-    assert jitted <= set(_jit.JIT_SOURCES)
-    for fn in (simulation._loop, controllers._controller_step, controllers._controller_update,
-               plant._rhs, filters._step_map, filters._step_map_jacobian):
-        assert fn._cache._impl.locator.get_source_stamp() == _jit.sources_digest()
+              if "from numba" in p.read_text() or "import numba" in p.read_text()}
+    assert jitted == {"_kernels.py"}
+    assert "from ." not in pathlib.Path(_kernels.__file__).read_text()
 
 
 @pytest.mark.slow
 def test_editing_a_dependency_recompiles_the_loop(tmp_path):
-    """An edit of controllers.py alone (as an upgrade brings) must not leave a stale
-    simulation loop in the cache: the loop's index is rewritten on the next run."""
+    """An edit of the kernels (as an upgrade brings) must not leave a stale simulation
+    loop in the cache: the loop's index is rewritten on the next run."""
     import os
     import shutil
     import subprocess
@@ -285,9 +282,9 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                               capture_output=True, text=True).stdout.strip()
 
     first = run()
-    (index,) = (src / "__pycache__").glob("simulation._loop-*.nbi")
+    (index,) = (src / "__pycache__").glob("_kernels.closed_loop-*.nbi")
     before = index.read_bytes()
-    with open(src / "controllers.py", "a") as f:
+    with open(src / "_kernels.py", "a") as f:
         f.write("\n# an edit\n")
     assert run() == first
     assert index.read_bytes() != before  # re-stamped, i.e. compiled afresh

@@ -20,7 +20,7 @@ The controllers run at a sample time Ts and hold u in between (zero-order hold).
 loop models are therefore *discrete-time*: the plant is discretized exactly for the
 hold (``ZOH``, matrix exponential), and the controller is the small-signal model of
 the very law the simulation runs, obtained by differentiating the compiled per-sample
-functions ``_controller_step`` + ``_controller_update`` (central differences in scaled
+functions ``_kernels.controller_step`` + ``controller_update`` (central differences in scaled
 units, about the controller's own steady state). The sample-and-hold delay is then
 exact, not a Pade approximation. The measurement at sample k is taken at t_k and u_k is
 applied at once (no computation delay), as in `simulation.simulate`.
@@ -46,31 +46,8 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
-from ..controllers import (
-    KIND_ADSC,
-    KIND_DSC,
-    KIND_KFDSC,
-    KIND_PID,
-    N_CSTATE,
-    N_INTERNALS,
-    S_AHAT,
-    S_ALPHA1,
-    S_ALPHA2,
-    S_DFILT,
-    S_INIT,
-    S_INTEG,
-    S_KF_P00,
-    S_KF_P01,
-    S_KF_P11,
-    S_KF_T,
-    S_KF_W,
-    S_THAT,
-    S_WPREV,
-    Controller,
-    _controller_step,
-    _controller_update,
-    resolve_controller,
-)
+from .._kernels import CS, N_CSTATE, N_INTERNALS, Kind, controller_step, controller_update
+from ..controllers import Controller, resolve_controller
 from ..errors import ParameterError
 from ..model.params import PlantParams, check_range, plant_coefficients
 from ..model.plant import equilibrium, plant_jacobian
@@ -96,20 +73,20 @@ CONTROLLER_INPUTS = ("omega_meas_rad_s", "p_meas_mpa", "omega_ref_rad_s", "u_app
 # rewritten from the inputs every sample, or (Kalman covariance) independent of the
 # signals and frozen at their converged value.
 _DSC_STATES = (
-    (S_ALPHA1, "alpha_1_mpa", "alpha_1_pa", 1e6),
-    (S_ALPHA2, "alpha_2_mm2", "alpha_2_m2", 1e-6),
-    (S_AHAT, "valve_area_hat_mm2", "valve_area_hat_m2", 1e-6),
+    (CS.ALPHA1, "alpha_1_mpa", "alpha_1_pa", 1e6),
+    (CS.ALPHA2, "alpha_2_mm2", "alpha_2_m2", 1e-6),
+    (CS.AHAT, "valve_area_hat_mm2", "valve_area_hat_m2", 1e-6),
 )
 _STATES = {
-    KIND_PID: (
-        (S_INTEG, "integral_v", "integral_v", 1.0),
-        (S_DFILT, "derivative_v", "derivative_v", 1.0),
-        (S_WPREV, "omega_prev_rad_s", "omega_prev_rad_s", 1.0),
+    Kind.PID: (
+        (CS.INTEG, "integral_v", "integral_v", 1.0),
+        (CS.DFILT, "derivative_v", "derivative_v", 1.0),
+        (CS.WPREV, "omega_prev_rad_s", "omega_prev_rad_s", 1.0),
     ),
-    KIND_DSC: _DSC_STATES,
-    KIND_ADSC: (*_DSC_STATES, (S_THAT, "torque_hat_nm", "torque_hat_nm", 1.0)),
-    KIND_KFDSC: (*_DSC_STATES, (S_KF_W, "kf_omega_rad_s", "kf_omega_rad_s", 1.0),
-               (S_KF_T, "kf_torque_nm", "kf_torque_nm", 1.0)),
+    Kind.DSC: _DSC_STATES,
+    Kind.ADSC: (*_DSC_STATES, (CS.THAT, "torque_hat_nm", "torque_hat_nm", 1.0)),
+    Kind.KFDSC: (*_DSC_STATES, (CS.KF_W, "kf_omega_rad_s", "kf_omega_rad_s", 1.0),
+               (CS.KF_T, "kf_torque_nm", "kf_torque_nm", 1.0)),
 }
 # Input SI sizes of one scaled unit: omega, p (MPa), reference, applied u.
 _INPUT_SCALE = np.array([1.0, 1e6, 1.0, 1.0])
@@ -253,37 +230,37 @@ def linearize_controller(
             "boundary layer is linearized"
         )
     eq = equilibrium(omega_rad_s, torque_nm, params)
-    kind = ctrl.kind
+    kind = int(ctrl.kind)
     cp = ctrl.pack()
     cm = plant_coefficients(ctrl.model if ctrl.model is not None else params)
     states = _STATES[kind]
-    if kind == KIND_PID:
+    if kind == Kind.PID:
         g = ctrl.pid
-        keep = [S_INTEG] if g.ki > 0.0 else []
+        keep = [CS.INTEG] if g.ki > 0.0 else []
         if g.kd > 0.0:
-            keep += [S_DFILT, S_WPREV]
+            keep += [CS.DFILT, CS.WPREV]
         states = tuple(s for s in states if s[0] in keep)
     idx = np.array([s[0] for s in states], dtype=np.int64)
     scale = np.array([s[3] for s in states])
     base = np.zeros(N_CSTATE)
-    base[S_INIT] = 1.0
-    if kind == KIND_KFDSC:
-        base[[S_KF_P00, S_KF_P01, S_KF_P11]] = _kalman_covariance(ctrl, cp, cm, ts)
+    base[CS.INIT] = 1.0
+    if kind == Kind.KFDSC:
+        base[[CS.KF_P00, CS.KF_P01, CS.KF_P11]] = _kalman_covariance(ctrl, cp, cm, ts)
 
     def law(xc: np.ndarray, inputs: np.ndarray) -> tuple[float, np.ndarray]:
         """(u_cmd, next state) from scaled state and scaled inputs (w, p, ref, u_applied)."""
         cs = base.copy()
         cs[idx] = xc * scale
         w, p, ref, u_held = inputs * _INPUT_SCALE
-        u = _controller_step(kind, cp, cm, cs, w, p, ref, ts, np.zeros(N_INTERNALS))
-        _controller_update(kind, cp, cm, cs, w, ref, u, u_held, ts)
+        u = controller_step(kind, cp, cm, cs, w, p, ref, ts, np.zeros(N_INTERNALS))
+        controller_update(kind, cp, cm, cs, w, ref, u, u_held, ts)
         return float(u), cs[idx] / scale
 
     w_eq, p_eq = eq.omega_rad_s, eq.p_load_pa / STATE_SCALE[1]
     guess = {
-        S_ALPHA1: eq.p_load_pa, S_ALPHA2: eq.valve_area_m2, S_AHAT: eq.valve_area_m2,
-        S_THAT: torque_nm, S_KF_W: w_eq, S_KF_T: torque_nm,
-        S_INTEG: eq.u_v, S_DFILT: 0.0, S_WPREV: w_eq,
+        CS.ALPHA1: eq.p_load_pa, CS.ALPHA2: eq.valve_area_m2, CS.AHAT: eq.valve_area_m2,
+        CS.THAT: torque_nm, CS.KF_W: w_eq, CS.KF_T: torque_nm,
+        CS.INTEG: eq.u_v, CS.DFILT: 0.0, CS.WPREV: w_eq,
     }
     x0 = np.array([guess[i] for i in idx]) / scale
     xc, ref = _steady_state(ctrl.name, law, x0, w_eq, p_eq, eq.u_v)
@@ -480,13 +457,13 @@ def _kalman_covariance(ctrl: Controller, cp: np.ndarray, cm: np.ndarray, ts: flo
     cs = np.zeros(N_CSTATE)
     internals = np.zeros(N_INTERNALS)
     w, p = 40.0, 1e6
-    _controller_step(ctrl.kind, cp, cm, cs, w, p, w, ts, internals)
-    _controller_update(ctrl.kind, cp, cm, cs, w, w, 0.0, 0.0, ts)
-    prev = cs[[S_KF_P00, S_KF_P01, S_KF_P11]].copy()
+    controller_step(int(ctrl.kind), cp, cm, cs, w, p, w, ts, internals)
+    controller_update(int(ctrl.kind), cp, cm, cs, w, w, 0.0, 0.0, ts)
+    prev = cs[[CS.KF_P00, CS.KF_P01, CS.KF_P11]].copy()
     for _ in range(200_000):
-        _controller_step(ctrl.kind, cp, cm, cs, w, p, w, ts, internals)
-        _controller_update(ctrl.kind, cp, cm, cs, w, w, 0.0, 0.0, ts)
-        now = cs[[S_KF_P00, S_KF_P01, S_KF_P11]]
+        controller_step(int(ctrl.kind), cp, cm, cs, w, p, w, ts, internals)
+        controller_update(int(ctrl.kind), cp, cm, cs, w, w, 0.0, 0.0, ts)
+        now = cs[[CS.KF_P00, CS.KF_P01, CS.KF_P11]]
         if np.all(np.abs(now - prev) <= 1e-13 * np.abs(now) + 1e-300):
             return now.copy()
         prev = now.copy()

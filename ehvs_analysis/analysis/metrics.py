@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import require_type
+from ..io.json_safe import json_safe
 from ..run import Run
 
 __all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
@@ -84,17 +85,7 @@ class RunMetrics:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; NaN becomes None."""
-        return _clean(asdict(self))
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+        return json_safe(asdict(self))
 
 
 def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: int, i1: int,

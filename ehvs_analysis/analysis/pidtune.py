@@ -5,7 +5,7 @@ Controller forms, exactly those the digital PID runs (`controllers`):
 * continuous plant: ``C(s) = kp + ki/s + kd s/(tf_s s + 1)``;
 * discrete plant with sample time Ts: ``C(z) = kp + ki Ts/(z - 1) + kd (1 - 1/z)/(tf_s + Ts - tf_s/z)``,
   the forward-Euler integral and the backward-Euler filtered derivative of
-  ``_controller_step``/``_controller_update``. Tuning the zero-order-hold model of the
+  ``_kernels.controller_step``/``controller_update``. Tuning the zero-order-hold model of the
   plant (`linearization.linearize` with ``sample_time_s``) with this form therefore
   gives the margins the digital loop actually has, sample-and-hold delay included.
 

@@ -25,7 +25,7 @@ time). The true channels (``torque_nm``, ``omega_rad_s``, ``p_load_pa``,
 ``"ekf"`` / ``"ukf"`` - `ServoKalmanFilter`, nonlinear, on the full servo model
     States (omega, p_L, A_sv, T_L) in scaled units (rad/s, MPa, mm^2, N m), so the
     covariance is well conditioned (in SI the scales differ by 1e13). The process
-    model is the plant's own compiled right-hand side (`ehvs_analysis.model.plant._rhs`,
+    model is the plant's own compiled right-hand side (`ehvs_analysis._kernels.rhs`,
     eqs 5-7 with the orifice law), integrated by RK4 (steps <= 100 us) over every
     controller sample of the filter step with that sample's held voltage, so the
     input is exact. The torque is a random walk. Measurements: omega and p_L. The

@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from ..io.json_safe import json_safe
 from ..run import Run
 from .consistency import NeesSummary, _change_times, nees_summary
-from .estimate import _check_run, controller_estimate, estimate_torque
-from .files import TorqueEstimate, _clean
+from .estimate import check_run, controller_estimate, estimate_torque
+from .files import TorqueEstimate
 from .noise import SETTLE_BAND, STEADY_FRACTION
 
 # ---------------------------------------------------------------------------
@@ -50,9 +51,9 @@ class EstimatorReport:
         return {
             "estimator": self.estimator,
             "rate_hz": self.rate_hz,
-            "segments": [_clean(asdict(s)) for s in self.segments],
+            "segments": [json_safe(asdict(s)) for s in self.segments],
             "nees": {k: v.to_dict() for k, v in self.nees.items()},
-            "nis_mean": _clean(self.nis_mean),
+            "nis_mean": json_safe(self.nis_mean),
         }
 
 
@@ -144,7 +145,7 @@ def compare_estimates(
     -------
     EstimationComparison
     """
-    _check_run(run, ("t_s", "torque_nm"))
+    check_run(run, ("t_s", "torque_nm"))
     if estimates is None:
         estimates = {f: estimate_torque(run, f) for f in ("kf", "ekf")}
     items = dict(estimates)

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from ..io.json_safe import json_safe
 from ..run import Run
-from .files import TorqueEstimate, _clean
+from .files import TorqueEstimate
 from .noise import EstimationInputError
 
 # ---------------------------------------------------------------------------
@@ -67,7 +68,7 @@ class NeesSummary:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN as None)."""
-        d = _clean(asdict(self))
+        d = json_safe(asdict(self))
         d["verdict"] = self.verdict
         return d
 

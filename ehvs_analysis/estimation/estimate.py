@@ -27,7 +27,7 @@ from .noise import (
 )
 
 
-def _check_run(run: Run, names: tuple[str, ...]) -> None:
+def check_run(run: Run, names: tuple[str, ...]) -> None:
     require_type("run", run, Run, error=EstimationInputError, hint=" (from simulate or load_run)")
     missing = [n for n in names if n not in run]
     if missing:
@@ -126,7 +126,7 @@ def estimate_torque(
     if pressure_input not in ("trapezoid", "hold"):
         raise ParameterError(f"pressure_input = {pressure_input!r}; allowed: trapezoid, hold")
     needed = MEASURED_CHANNELS[:3] if filter == "kf" else MEASURED_CHANNELS
-    _check_run(run, needed)
+    check_run(run, needed)
     ts = _sample_time(run)
     fs = 1.0 / ts
     if rate_hz is None:

@@ -16,13 +16,12 @@ from filterpy.kalman import (
     MerweScaledSigmaPoints,
     UnscentedKalmanFilter,
 )
-from numba import njit
 
+from .._kernels import step_map, step_map_jacobian
 from ..errors import (
     ParameterError,
 )
 from ..model.params import PlantParams, plant_coefficients
-from ..model.plant import _rhs
 from .noise import RK4_MAX_STEP_S, SERVO_SCALE, FilterNoiseModel
 
 
@@ -175,7 +174,7 @@ class ServoKalmanFilter:
 
     def _ukf_fx(self, x: np.ndarray, dt: float) -> np.ndarray:
         out = np.empty(4)
-        _step_map(np.ascontiguousarray(x, dtype=float), self._u, self.sample_time_s, self.n_sub,
+        step_map(np.ascontiguousarray(x, dtype=float), self._u, self.sample_time_s, self.n_sub,
                   self.c, out)
         return out
 
@@ -190,7 +189,7 @@ class ServoKalmanFilter:
         self._u = np.ascontiguousarray(u_held_v, dtype=float)
         f = self.filter
         x = np.ascontiguousarray(np.ravel(f.x), dtype=float)
-        _step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self._fd_step,
+        step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self._fd_step,
                            self._next, self._jac, self._work)
         phi = self._jac
         q = 0.5 * self.step_s * (phi @ self.qc @ phi.T + self.qc)
@@ -261,48 +260,3 @@ def _van_loan_q(fc: np.ndarray, qc: np.ndarray, h: float) -> np.ndarray:
     phi = em[n:, n:].T
     q = phi @ em[:n, n:]
     return 0.5 * (q + q.T)
-
-
-@njit(cache=True)
-def _step_map(x, u, ts, n_sub, c, out):  # pragma: no cover - compiled
-    """Scaled state after len(u) samples of ``ts``, u[i] held over sample i.
-
-    Each sample is integrated by ``n_sub`` RK4 steps of ``ts / n_sub``.
-    """
-    w, p, a, tl = x[0], x[1] * 1e6, x[2] * 1e-6, x[3]
-    h = ts / n_sub
-    k1 = np.empty(3)
-    k2 = np.empty(3)
-    k3 = np.empty(3)
-    k4 = np.empty(3)
-    for i in range(u.shape[0]):
-        ui = u[i]
-        for _ in range(n_sub):
-            _rhs(w, p, a, ui, tl, c, k1)
-            _rhs(w + 0.5 * h * k1[0], p + 0.5 * h * k1[1], a + 0.5 * h * k1[2], ui, tl, c, k2)
-            _rhs(w + 0.5 * h * k2[0], p + 0.5 * h * k2[1], a + 0.5 * h * k2[2], ui, tl, c, k3)
-            _rhs(w + h * k3[0], p + h * k3[1], a + h * k3[2], ui, tl, c, k4)
-            w += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            p += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            a += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-    out[0] = w
-    out[1] = p * 1e-6
-    out[2] = a * 1e6
-    out[3] = tl
-
-
-@njit(cache=True)
-def _step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no cover - compiled
-    """`_step_map` into ``out`` and its Jacobian by central differences into ``jac``."""
-    _step_map(x, u, ts, n_sub, c, out)
-    xp = x.copy()
-    for j in range(4):
-        xp[j] = x[j] + dx[j]
-        _step_map(xp, u, ts, n_sub, c, work[2 * j])
-        xp[j] = x[j] - dx[j]
-        _step_map(xp, u, ts, n_sub, c, work[2 * j + 1])
-        xp[j] = x[j]
-        for i in range(4):
-            jac[i, j] = (work[2 * j, i] - work[2 * j + 1, i]) / (2.0 * dx[j])
-
-

@@ -44,31 +44,13 @@ from mcap.records import (
 
 from ..errors import RunFileError
 from .atomic import atomic_output
-from .provenance import _package_version
+from .provenance import package_version
 
-RUN_TOPICS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "/servo/state": ("ServoState", ("omega_rad_s", "p_load_pa", "valve_area_m2", "torque_nm")),
-    "/servo/reference": ("ServoReference", ("omega_ref_rad_s",)),
-    "/servo/command": ("ServoCommand", ("u_cmd_v", "u_v")),
-    "/controller/internals": (
-        "ControllerInternals",
-        ("x1", "x2", "x3", "alpha_1", "alpha_2", "lyapunov_v", "torque_hat_nm",
-         "torque_hat_std_nm", "valve_area_hat_m2"),
-    ),
-    "/servo/measurement": ("ServoMeasurement", ("omega_meas_rad_s", "p_load_meas_pa")),
-}
-"""Topic -> (message type in package ``ehvs``, its channel fields after ``t_s``)."""
-
-RUN_METADATA_NAME = "ehvs.run"
-CONFIG_ATTACHMENT_NAME = "run_config.json"
-FORMAT_VERSION = "ehvs-run/1"
 TIME_FIELD = "t_s"
 
-_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 _MSG_HEADER = 31  # opcode 1, length 8, channel 2, sequence 4, log_time 8, publish_time 8
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-_LIBRARIES = ("numpy", "scipy", "numba", "control", "mcap", "mcap-protobuf-support",
-              "protobuf", "zstandard")
 
 
 
@@ -235,7 +217,7 @@ class ProtobufMcapWriter:
         self.package = package
         self.chunk_size_bytes = int(chunk_size_bytes)
         self._compressor = zstandard.ZstdCompressor(level=compression_level)
-        self._library = library or f"ehvs-analysis/{_package_version()}"
+        self._library = library or f"ehvs-analysis/{package_version()}"
         self._stack: contextlib.ExitStack | None = None
         self._f: IO[bytes] | None = None
         self._pos = 0
@@ -256,7 +238,7 @@ class ProtobufMcapWriter:
         stack = contextlib.ExitStack()
         self._f = stack.enter_context(atomic_output(self.path))
         self._stack = stack
-        self._emit(_MAGIC + _record(Header(profile="", library=self._library)))
+        self._emit(MCAP_MAGIC + _record(Header(profile="", library=self._library)))
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
@@ -464,7 +446,7 @@ class ProtobufMcapWriter:
                          zlib.crc32(summary))
         self._emit(summary + _record(Footer(summary_start=summary_start,
                                             summary_offset_start=summary_offset_start,
-                                            summary_crc=crc)) + _MAGIC)
+                                            summary_crc=crc)) + MCAP_MAGIC)
         self._finished = True
 
 
@@ -660,14 +642,14 @@ _NUMERIC_TYPES = {
 }
 
 
-def _as_path(path: Any) -> Path:
+def as_path(path: Any) -> Path:
     if not isinstance(path, str | os.PathLike) or "\0" in os.fspath(path):
         raise RunFileError(f"path {path!r} is not a file path; allowed: a str or os.PathLike "
                            "naming a file")
     return Path(path)
 
 
-def _check_regular(path: Path) -> None:
+def check_regular_file(path: Path) -> None:
     """A FIFO or a device would block or never end: only regular files are read."""
     import stat
 
@@ -680,7 +662,7 @@ def _check_regular(path: Path) -> None:
 
 
 def _read_bytes(path: Path) -> bytes:
-    _check_regular(path)
+    check_regular_file(path)
     try:
         return path.read_bytes()
     except FileNotFoundError:
@@ -691,13 +673,13 @@ def _read_bytes(path: Path) -> bytes:
         raise RunFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
-_TAIL = 29 + len(_MAGIC)  # footer record (opcode, length, 20-byte body), then the magic
+FOOTER_TAIL_BYTES = 29 + len(MCAP_MAGIC)  # footer record (opcode, length, 20-byte body), then the magic
 
 
-def _has_footer(tail: bytes) -> bool:
-    """Whether bytes ending a file (at least its last `_TAIL`) end with a footer and the magic."""
-    return (len(tail) >= _TAIL and tail.endswith(_MAGIC) and tail[-_TAIL] == Opcode.FOOTER
-            and struct.unpack_from("<Q", tail, len(tail) - _TAIL + 1)[0] == 20)
+def has_footer(tail: bytes) -> bool:
+    """Whether bytes ending a file (at least its last `FOOTER_TAIL_BYTES`) end with a footer and the magic."""
+    return (len(tail) >= FOOTER_TAIL_BYTES and tail.endswith(MCAP_MAGIC) and tail[-FOOTER_TAIL_BYTES] == Opcode.FOOTER
+            and struct.unpack_from("<Q", tail, len(tail) - FOOTER_TAIL_BYTES + 1)[0] == 20)
 
 
 def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -> McapContents:
@@ -722,11 +704,11 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
     RunFileError
         File missing, not MCAP, truncated (unless ``recover``), or corrupt.
     """
-    path = _as_path(path)
+    path = as_path(path)
     buf = _read_bytes(path)
-    if not buf.startswith(_MAGIC):
+    if not buf.startswith(MCAP_MAGIC):
         raise RunFileError(f"{path}: not an MCAP file (no MCAP magic at its start)")
-    complete = len(buf) >= len(_MAGIC) + _TAIL and _has_footer(buf)
+    complete = len(buf) >= len(MCAP_MAGIC) + FOOTER_TAIL_BYTES and has_footer(buf)
     if not complete and not recover:
         raise RunFileError(
             f"{path}: truncated MCAP file (no footer/summary: its writer did not finish); "
@@ -769,7 +751,7 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
             ch, _, lt = struct.unpack_from("<HIQ", body, 0)
             pieces.setdefault(ch, _ChannelPieces()).add_one(lt, body[22:])
 
-    pos, n = len(_MAGIC), len(buf)
+    pos, n = len(MCAP_MAGIC), len(buf)
     ended = False
     while pos + 9 <= n:
         opcode, length = struct.unpack_from("<BQ", buf, pos)
@@ -810,7 +792,7 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
     return out
 
 
-def _read_summary(path: Path, stream: IO[bytes]) -> tuple[Any, Any]:
+def read_summary(path: Path, stream: IO[bytes]) -> tuple[Any, Any]:
     """Parse footer and summary with mcap's seeking reader."""
     from mcap.reader import SeekingReader
 
@@ -823,7 +805,7 @@ def _read_summary(path: Path, stream: IO[bytes]) -> tuple[Any, Any]:
 
 
 def _check_statistics(path: Path, buf: bytes, pieces: dict[int, _ChannelPieces]) -> None:
-    _, summary = _read_summary(path, io.BytesIO(buf))
+    _, summary = read_summary(path, io.BytesIO(buf))
     if summary is None or summary.statistics is None:
         return
     for ch, expected in summary.statistics.channel_message_counts.items():

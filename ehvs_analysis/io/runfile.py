@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,15 +49,16 @@ import numpy as np
 from ..errors import EhvsError, RunFileError, require_type
 from ..run import CHANNELS, Run, RunConfig
 from .mcap_protobuf import (
-    _TAIL,
+    FOOTER_TAIL_BYTES,
+    MCAP_MAGIC,
     ProtobufMcapWriter,
-    _as_path,
-    _check_regular,
-    _has_footer,
-    _read_summary,
+    as_path,
+    check_regular_file,
+    has_footer,
     read_protobuf_mcap,
+    read_summary,
 )
-from .provenance import _git_state, _library_versions, _package_version
+from .provenance import git_state, library_versions, package_version
 
 RUN_TOPICS: dict[str, tuple[str, tuple[str, ...]]] = {
     "/servo/state": ("ServoState", ("omega_rad_s", "p_load_pa", "valve_area_m2", "torque_nm")),
@@ -78,11 +78,6 @@ CONFIG_ATTACHMENT_NAME = "run_config.json"
 FORMAT_VERSION = "ehvs-run/1"
 TIME_FIELD = "t_s"
 
-_MAGIC = b"\x89MCAP0\r\n"
-_MSG_HEADER = 31  # opcode 1, length 8, channel 2, sequence 4, log_time 8, publish_time 8
-_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-_LIBRARIES = ("numpy", "scipy", "numba", "control", "mcap", "mcap-protobuf-support",
-              "protobuf", "zstandard")
 
 
 
@@ -153,11 +148,11 @@ def run_metadata(run: Run) -> dict[str, str]:
     for section, values in sections.items():
         for k, v in values.items():
             m[f"{section}.{k}"] = _text(v)
-    commit, dirty = _git_state()
-    m["ehvs_analysis_version"] = _package_version()
+    commit, dirty = git_state()
+    m["ehvs_analysis_version"] = package_version()
     m["git_commit"] = commit
     m["git_dirty"] = dirty
-    for lib, version in _library_versions():
+    for lib, version in library_versions():
         m[f"version.{lib}"] = version
     return m
 
@@ -179,7 +174,7 @@ def write_run(run: Run, path: str | os.PathLike[str]) -> Path:
         ``path``.
     """
     require_type("run", run, Run, error=RunFileError)
-    path = _as_path(path)
+    path = as_path(path)
     try:
         with ProtobufMcapWriter(path, package="ehvs") as w:
             w.add_metadata(RUN_METADATA_NAME, run_metadata(run))
@@ -221,7 +216,7 @@ def load_run(path: str | os.PathLike[str], recover: bool = False) -> Run:
         File missing, not MCAP, truncated (without ``recover``), or not a run
         file (another schema, missing topics, fields or configuration).
     """
-    path = _as_path(path)
+    path = as_path(path)
     contents = read_protobuf_mcap(path, recover=recover)
     missing = [t for t in RUN_TOPICS if t not in contents.topics]
     if missing and not contents.complete and RUN_METADATA_NAME in contents.metadata:
@@ -321,18 +316,18 @@ def read_run_info(path: str | os.PathLike[str]) -> RunFileInfo:
     path = Path(path)
     nan = math.nan
     try:
-        _check_regular(path)
+        check_regular_file(path)
         size = path.stat().st_size
         with open(path, "rb") as f:
-            head = f.read(len(_MAGIC))
-            if head != _MAGIC:
+            head = f.read(len(MCAP_MAGIC))
+            if head != MCAP_MAGIC:
                 raise RunFileError("not an MCAP file")
-            f.seek(max(0, size - _TAIL))
-            if size < len(_MAGIC) + _TAIL or not _has_footer(f.read()):
+            f.seek(max(0, size - FOOTER_TAIL_BYTES))
+            if size < len(MCAP_MAGIC) + FOOTER_TAIL_BYTES or not has_footer(f.read()):
                 return RunFileInfo(path, "?", "?", nan, 0, "truncated", size,
                                    error="no footer (interrupted writer); try --recover")
             f.seek(0)
-            reader, summary = _read_summary(path, f)
+            reader, summary = read_summary(path, f)
             meta = {}
             for record in reader.iter_metadata():
                 if record.name == RUN_METADATA_NAME:

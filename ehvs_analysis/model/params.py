@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .._kernels import N_PC, PC
 from ..errors import ParameterError, require_type
 
 __all__ = ["PlantParams", "check_range", "plant_coefficients"]
@@ -167,24 +168,22 @@ def plant_coefficients(params: PlantParams) -> np.ndarray:
     Returns
     -------
     ndarray, shape (10,)
-        ``[a1, a2, a4, a5, a6, a7, a8, J, P_s, u_max]`` with
+        ``[a1, a2, a4, a5, a6, a7, a8, J, P_s, u_max]`` (the `PC` layout) with
         a1 = B/J, a2 = D_m/J, a4 = 2 beta D_m/V_0, a5 = 2 beta C_L/V_0,
         a6 = 2 beta C_d/(V_0 sqrt(rho)), a7 = 1/tau_sv, a8 = K_sv/tau_sv.
     """
     require_type("params", params, PlantParams)
     p = params
     k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3
-    return np.array(
-        [
-            p.viscous_damping_nm_s_rad / p.inertia_kg_m2,
-            p.displacement_m3_rad / p.inertia_kg_m2,
-            k * p.displacement_m3_rad,
-            k * p.leakage_m5_n_s,
-            k * p.discharge_coefficient / math.sqrt(p.oil_density_kg_m3),
-            1.0 / p.valve_time_constant_s,
-            p.valve_gain_m2_v / p.valve_time_constant_s,
-            p.inertia_kg_m2,
-            p.supply_pressure_pa,
-            p.max_voltage_v,
-        ]
-    )
+    c = np.empty(N_PC)
+    c[PC.A1] = p.viscous_damping_nm_s_rad / p.inertia_kg_m2
+    c[PC.A2] = p.displacement_m3_rad / p.inertia_kg_m2
+    c[PC.A4] = k * p.displacement_m3_rad
+    c[PC.A5] = k * p.leakage_m5_n_s
+    c[PC.A6] = k * p.discharge_coefficient / math.sqrt(p.oil_density_kg_m3)
+    c[PC.A7] = 1.0 / p.valve_time_constant_s
+    c[PC.A8] = p.valve_gain_m2_v / p.valve_time_constant_s
+    c[PC.J] = p.inertia_kg_m2
+    c[PC.PS] = p.supply_pressure_pa
+    c[PC.UMAX] = p.max_voltage_v
+    return c

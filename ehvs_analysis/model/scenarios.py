@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .._kernels import OMEGA_LIMIT_RAD_S
 from ..errors import ParameterError
 from .params import check_range
 
@@ -42,9 +43,6 @@ def parse_steps(text: str, field: str = "steps") -> Steps:
     return tuple(steps)
 
 
-OMEGA_LIMIT_RAD_S = 1e4
-"""Largest speed magnitude (rad/s) a reference may ask for; beyond it a run is declared
-diverged (the plant equations have no physical meaning there)."""
 TORQUE_LIMIT_NM = 1e4
 """Largest torque magnitude (N m) of a profile; the motor's own D P_s is 7.5 N m."""
 

@@ -145,7 +145,7 @@ def _quantized(x: float, decimals: int, sig: int = 4) -> float | None:
     return 0.0 if y == 0.0 else float(f"{y:.{sig}g}")
 
 
-def _comparison_dict(cmp: EstimationComparison) -> dict[str, Any]:
+def comparison_dict(cmp: EstimationComparison) -> dict[str, Any]:
     """Per estimator: rate, per-segment scores keyed by segment start, NEES means.
 
     Torques to 1e-6 N m, times to 1e-6 s (the run's grid is 1e-4 s), NEES and NIS
@@ -198,7 +198,7 @@ def noise_study(
         ``steady_std_nm``), ``nees`` (torque and state, all/steady: mean, 95 %
         interval, verdict) and ``nis_mean``. ``step_time_s``, ``band``, ``filters``.
         Floats rounded to a resolution, then 4 significant digits (see
-        `_comparison_dict`), NaN as None: the same runs give the same dict.
+        `comparison_dict`), NaN as None: the same runs give the same dict.
     """
     levels = []
     step_t = math.nan
@@ -212,7 +212,7 @@ def noise_study(
             "omega_std_rad_s": sc.omega_noise_std_rad_s,
             "pressure_std_pa": sc.pressure_noise_std_pa,
             "run": run.name,
-            "estimators": _comparison_dict(cmp),
+            "estimators": comparison_dict(cmp),
         })
     levels.sort(key=lambda d: (d["omega_std_rad_s"], d["pressure_std_pa"]))
     return {"step_time_s": step_t, "band": 0.05, "filters": list(filters), "levels": levels}

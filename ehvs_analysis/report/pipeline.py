@@ -17,22 +17,17 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Iterable, Sequence
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
 from ..errors import EhvsError
+from ..io.provenance import library_versions
 from ..run import Run
+from .runsets import ESTIMATED_RUNS, all_study_runs, load_runs
 from .studies import (
-    StudyRun,
-    adaptation_runs,
-    chattering_runs,
-    paper_runs,
-    robustness_runs,
     rounded,
-    sample_rate_runs,
 )
 
 __all__ = ["analyze_stage", "main", "simulate_stage", "write_stage"]
@@ -43,27 +38,6 @@ def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
     tty = sys.stderr.isatty()
     return tqdm(items, desc=desc, unit="step" if desc == "analyze" else "run", file=sys.stderr,
                 dynamic_ncols=tty, mininterval=0.1 if tty else 2.0, leave=True)
-
-
-def all_study_runs() -> dict[str, list[StudyRun]]:
-    """Every run the report needs, by study."""
-    from .estimation_study import kf_dsc_runs, noise_study_runs
-
-    return {
-        "paper": paper_runs(),
-        "chattering": chattering_runs(),
-        "adaptation": adaptation_runs(),
-        "robustness": robustness_runs(),
-        "sample_rate": sample_rate_runs(),
-        "noise": noise_study_runs(),
-        "kf_dsc": kf_dsc_runs(),
-    }
-
-
-REALISTIC_NOISE_RUN = "studies/estimation/torque-step-noise-w0.1-p50000/adaptive-dsc.mcap"
-"""The torque-step run with realistic noise (omega 0.1 rad/s, p_L 50 kPa) of the noise study."""
-ESTIMATED_RUNS = ("torque-step/adaptive-dsc.mcap", REALISTIC_NOISE_RUN)
-"""Runs whose offline Kalman estimates are written beside them and compared in the report."""
 
 
 # ---------------------------------------------------------------------------
@@ -94,12 +68,6 @@ def _write_json(path: Path, obj: Any) -> None:
     tmp.replace(path)
 
 
-def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
-    from ..io.runfile import load_run
-
-    return {sr.relpath: load_run(sr.path(runs_dir)) for sr in group}
-
-
 def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
     from ..analysis.metrics import compute_metrics
@@ -119,7 +87,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
 
     def runs_of(name: str) -> dict[str, Run]:
         if name not in loaded:
-            loaded[name] = _load(runs_dir, groups[name])
+            loaded[name] = load_runs(runs_dir, groups[name])
         return loaded[name]
 
     def paper_metrics() -> dict[str, Any]:
@@ -135,7 +103,8 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
                     "data_sha256": r.data_hash()[:16],
                     "counters": dict(sorted(r.counters.items())),
                 }
-        return {"runs": rows, "libraries": _library_versions(),
+        return {"runs": rows, "libraries": dict(library_versions(REPORT_LIBRARIES, python="minor",
+                                                             missing="not installed")),
                 "hash": ("SHA-256 of the channels' float64 bytes, names sorted (first 16 hex "
                          "digits)")}
 
@@ -153,7 +122,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
             est = {f: estimate_torque(run, f) for f in ("kf", "ekf", "ukf")}
             write_estimates(est, estimates_path(runs_dir / rel), source=rel,
                             source_sha256=run.data_hash())
-            out[rel] = estimation_study._comparison_dict(compare_estimates(run, est))
+            out[rel] = estimation_study.comparison_dict(compare_estimates(run, est))
         return out
 
     steps = [
@@ -183,15 +152,9 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     return written
 
 
-def _library_versions() -> dict[str, str]:
-    out = {"python": ".".join(map(str, sys.version_info[:2]))}
-    for lib in ("numpy", "scipy", "numba", "control", "filterpy", "mcap", "protobuf",
-                "rerun-sdk", "matplotlib"):
-        try:
-            out[lib] = importlib_metadata.version(lib)
-        except importlib_metadata.PackageNotFoundError:
-            out[lib] = "not installed"
-    return out
+REPORT_LIBRARIES = ("numpy", "scipy", "numba", "control", "filterpy", "mcap", "protobuf",
+                    "rerun-sdk", "matplotlib")
+"""The libraries whose versions the report's provenance records."""
 
 
 def _read_data(data_dir: Path) -> dict[str, Any]:

@@ -147,7 +147,7 @@ ADAPTATION_VARIANTS: dict[str, AdaptationGains] = {
 }
 
 
-def _slug(text: str) -> str:
+def label_slug(text: str) -> str:
     return "".join(ch if ch.isalnum() else "-" for ch in text.lower()).strip("-").replace("--", "-")
 
 
@@ -158,7 +158,7 @@ def adaptation_runs() -> list[StudyRun]:
         sc = dataclasses.replace(SCENARIOS["torque-step"], name=f"torque-step-4s-{tag}",
                                  duration_s=4.0, seed=2, **(REALISTIC_NOISE if noise else {}))
         for label, gains in ADAPTATION_VARIANTS.items():
-            runs.append(StudyRun(f"studies/adaptation/{sc.name}/{_slug(label)}.mcap",
+            runs.append(StudyRun(f"studies/adaptation/{sc.name}/{label_slug(label)}.mcap",
                                  _cfg(sc, AdaptiveDsc(adaptive=gains))))
     return runs
 
@@ -306,7 +306,7 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
 def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
     """Estimate drift and tracking per adaptive-law variant, clean and noisy."""
     rows = []
-    labels = {_slug(k): k for k in ADAPTATION_VARIANTS}
+    labels = {label_slug(k): k for k in ADAPTATION_VARIANTS}
     for rel, run in sorted(runs.items()):
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
         m = compute_metrics(run)

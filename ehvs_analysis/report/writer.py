@@ -204,9 +204,9 @@ def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
 
 def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
     """The torque estimate of each adaptive-law variant, clean and with realistic noise."""
-    from .studies import ADAPTATION_VARIANTS, _slug
+    from .studies import ADAPTATION_VARIANTS, label_slug
 
-    labels = {_slug(k): k for k in ADAPTATION_VARIANTS}
+    labels = {label_slug(k): k for k in ADAPTATION_VARIANTS}
     fig, axes = _subplots(3, 1, figsize=(9, 9.5), sharex=True)
     first = next(iter(runs.values()))
     for rel, run in sorted(runs.items()):
@@ -649,7 +649,7 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     from ..estimation.files import estimates_path, load_estimates
     from ..io.runfile import load_run
     from .estimation_study import plot_estimates, plot_noise_study
-    from .pipeline import REALISTIC_NOISE_RUN
+    from .runsets import REALISTIC_NOISE_RUN
 
     run = load_run(Path(runs_dir) / REALISTIC_NOISE_RUN)
     est = load_estimates(estimates_path(Path(runs_dir) / REALISTIC_NOISE_RUN))
@@ -788,12 +788,12 @@ def _repro_section(data: dict[str, Any]) -> str:
 def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     """Draw every figure and write ``out_dir/README.md``; return its path."""
     from . import linear_study
-    from .pipeline import _load, all_study_runs
+    from .runsets import all_study_runs, load_runs
 
     out_dir = Path(out_dir)
     figdir = out_dir / "figures"
     groups = all_study_runs()
-    paper = _load(runs_dir, groups["paper"])
+    paper = load_runs(runs_dir, groups["paper"])
     parts = [
         "# ehvs-analysis report: DSC with adaptive torque against PID on an "
         "electro-hydraulic velocity servo",
@@ -829,10 +829,10 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     parts.append(linear_study.report_section(data["margins"], figdir))
     parts.append(_estimation_section(runs_dir, data, figdir))
     parts.append(_chattering_section(
-        data, plot_chattering(_load(runs_dir, groups["chattering"]), figdir / "chattering.png")))
+        data, plot_chattering(load_runs(runs_dir, groups["chattering"]), figdir / "chattering.png")))
     parts.append(_lyapunov_section(data, plot_lyapunov(paper, figdir / "lyapunov.png")))
     parts.append(_adaptation_section(
-        data, plot_adaptation(_load(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
+        data, plot_adaptation(load_runs(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
     parts.append(_robustness_section(data))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"

@@ -1,0 +1,78 @@
+"""The package's shape: no import cycle, the report application on top, a true Layout section."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import grimp
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def graph():
+    return grimp.build_graph("ehvs_analysis", cache_dir=None)
+
+
+def _cycle(graph) -> list[str] | None:
+    """A cycle of module imports (each module imports the next), or None. Imports of the
+    root package itself (``from .. import x``) are left out: every module is inside it."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph.find_modules_directly_imported_by(m)):
+            if n == "ehvs_analysis":
+                continue
+            if state.get(n) == 1:
+                return [*stack[stack.index(n):], n]
+            if n not in state and (found := visit(n)):
+                return found
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph.modules):
+        if m not in state and (found := visit(m)):
+            return found
+    return None
+
+
+def test_no_import_cycle_anywhere_in_the_package(graph):
+    assert _cycle(graph) is None
+
+
+def test_the_cycle_finder_finds_a_planted_cycle(graph):
+    graph.add_import(importer="ehvs_analysis.model.params", imported="ehvs_analysis.run",
+                     line_number=1, line_contents="planted")
+    try:
+        assert _cycle(graph) is not None
+    finally:
+        graph.remove_import(importer="ehvs_analysis.model.params", imported="ehvs_analysis.run")
+
+
+def test_nothing_outside_the_report_application_imports_it(graph):
+    app = {m for m in graph.modules if m == "ehvs_analysis.report" or m.startswith("ehvs_analysis.report.")}
+    for m in sorted(graph.modules - app - {"ehvs_analysis"}):
+        assert not (graph.find_modules_directly_imported_by(m) & app), m
+
+
+def test_readme_layout_lists_every_file_of_the_package():
+    """The README's Layout section names each module of the package, and nothing that is gone."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Layout", 1)[1].split("\n## ", 1)[0]
+    tree = section.split("```\n", 2)[1]
+    listed, folders = set(), []
+    for line in tree.splitlines()[1:]:  # below "ehvs_analysis/"
+        depth = (len(line) - len(line.lstrip())) // 2 - 1
+        name = line.split()[0]
+        folders[depth:] = [name.rstrip("/")] if name.endswith("/") else []
+        if name.endswith(".py"):
+            listed.add("/".join([*folders[:depth], name]))
+    pkg = ROOT / "ehvs_analysis"
+    files = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py") if "__pycache__" not in p.parts}
+    assert files - listed == set(), "not in the README's Layout"
+    assert listed - files == set(), "in the README's Layout, but not in the package"
