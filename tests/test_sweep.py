@@ -13,10 +13,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from ehvs_analysis._kernels import pairwise_sum
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import SpecError, StoreError
 from ehvs_analysis.io.runfile import load_run
-from ehvs_analysis.sweep.engine import RUN_METRICS, SEGMENT_METRICS, _pairwise_sum
+from ehvs_analysis.sweep.engine import RUN_METRICS, SEGMENT_METRICS
 from ehvs_analysis.sweep.runner import run_sweep
 from ehvs_analysis.sweep.sampling import draw
 from ehvs_analysis.sweep.spec import load_spec, parse_spec
@@ -87,7 +88,7 @@ def test_pairwise_sum_is_numpys_to_the_bit():
     rng = np.random.default_rng(3)
     for n in [*range(0, 300), 1023, 8191, 8193, 20001, 100_003]:
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
-        assert _pairwise_sum(a, 0, n) == np.sum(a), n
+        assert pairwise_sum(a, 0, n) == np.sum(a), n
 
 
 def test_rows_cover_every_sample_and_controller_with_status(local):

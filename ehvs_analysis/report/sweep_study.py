@@ -252,9 +252,33 @@ def _claims(per: dict[str, dict[str, np.ndarray]]) -> list[dict[str, Any]]:
 _COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c"}
 
 
-def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> str:
-    from .writer import _subplots, save_figure
+def _subplots(nrows: int, ncols: int, figsize: tuple[float, float]) -> tuple[Any, Any]:
+    from matplotlib.figure import Figure
 
+    fig = Figure(figsize=figsize)  # Agg canvas, no pyplot (as the writer's figures)
+    return fig, fig.subplots(nrows, ncols)
+
+
+def _save(fig: Any, path: Path) -> str:
+    """PNG without time or software stamps (bytes depend on the drawing only)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+    tmp.replace(path)
+    return f"figures/{path.name}"
+
+
+def _fmt(x: Any, spec: str) -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def _table(headers: list[str], rows: list[list[Any]]) -> str:
+    cell = [[str(c).replace("|", "\\|") for c in r] for r in [headers, *rows]]
+    return "\n".join(["| " + " | ".join(cell[0]) + " |", "|" + "---|" * len(headers)]
+                     + ["| " + " | ".join(r) + " |" for r in cell[1:]])
+
+
+def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> str:
     fig, axes = _subplots(2, 2, figsize=(9, 6.5))
     for ax, (key, (text, lim)) in zip(axes.ravel(), LIMITS.items(), strict=True):
         data = {c: rows[key].astype(float)[rows["status"] == "ok"] for c, rows in per.items()}
@@ -275,14 +299,12 @@ def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> st
         ax.set_ylabel("plants")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return _save(fig, path)
 
 
 def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[str, float]],
               path: Path) -> tuple[str, dict[str, list[str]]]:
     from matplotlib.colors import LogNorm
-
-    from .writer import _subplots, save_figure
 
     fig, axes = _subplots(1, 3, figsize=(12, 4))
     top = {}
@@ -304,7 +326,7 @@ def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[s
         ax.set_ylabel(PARAM_LABELS[best[1]], fontsize=8)
         ax.set_title(f"{c}: IAE (rad) over its two most influential", fontsize=9)
     fig.colorbar(sc, ax=list(axes), shrink=0.9, label="IAE (rad)")
-    return save_figure(fig, path), top
+    return _save(fig, path), top
 
 
 def _pct(x: float) -> str:
@@ -313,8 +335,6 @@ def _pct(x: float) -> str:
 
 def report_section(data: dict[str, Any], runs_dir: Path, figdir: Path) -> str:
     """The report's robustness-sweep section (figures drawn into ``figdir``)."""
-    from .writer import _fmt, _table
-
     table = read_results(Path(runs_dir) / SWEEP_DIR)
     per = _by_controller(_columns(table))
     dist = _plot_distributions(per, figdir / "sweep-distributions.png")
