@@ -21,7 +21,7 @@ from .errors import DivergenceError, ParameterError, require_type
 from .model.params import PlantParams, check_range
 from .model.scenarios import Scenario
 
-__all__ = ["CHANNELS", "Run", "RunConfig", "SimSettings"]
+__all__ = ["CHANNELS", "SPEED_ERROR_BUDGET_RAD_S", "Run", "RunConfig", "SimSettings"]
 
 CHANNELS: dict[str, str] = {
     "t_s": "simulation time at the controller sample (s)",
@@ -59,11 +59,19 @@ class SimSettings:
         Controller sample time (zero-order hold in between). Default 100 us (10 kHz).
     max_substep_s : float
         Largest RK4 step of the plant between samples; the step used is
-        ``sample_time_s / ceil(sample_time_s / max_substep_s)``.
+        ``sample_time_s / ceil(sample_time_s / max_substep_s)``. Default 100 us: one
+        RK4 step per 10 kHz sample, the largest step that keeps the speed within
+        `SPEED_ERROR_BUDGET_RAD_S` of a Radau reference (scipy, rtol 1e-10) on every
+        paper case and controller. Measured max |omega - omega_Radau| (rad/s), all
+        12 cases x controllers, at 100 / 50 / 25 / 10 us: 2.4e-5 / 2.2e-6 / 2.1e-6 /
+        1.9e-7 (worst: reference-change with PID at 100 us; DSC family at most 1.1e-5);
+        at the corner of the plausible plant set (beta 1.3x, J 0.8x, tau_sv 0.7 ms, P_s
+        14 MPa) 2.8e-6. One step per sample costs about a quarter of ten (3.3 vs 13 ms
+        per 2 s case) and is what makes sweeps of thousands of runs cheap.
     """
 
     sample_time_s: float = 1e-4
-    max_substep_s: float = 1e-5
+    max_substep_s: float = 1e-4
 
     def __post_init__(self) -> None:
         check_range("sim", "sample_time_s", self.sample_time_s, 1e-7, 1.0)
@@ -80,6 +88,13 @@ class SimSettings:
     def substep_s(self) -> float:
         """The RK4 step actually used (s)."""
         return self.sample_time_s / self.substeps
+
+
+SPEED_ERROR_BUDGET_RAD_S = 1e-4
+"""Accuracy budget of the default integration step: the largest |omega - omega_Radau|
+(rad/s) allowed on any paper case and controller. 1e-4 rad/s is 2.5e-6 of 40 rad/s,
+1/2000 of the 0.5 % tracking band and 1/500 of the speed sensor noise the noise study
+assumes (0.05 rad/s): below anything a verdict of the report rests on."""
 
 
 MAX_SAMPLES = 10_000_000

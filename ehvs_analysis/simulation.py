@@ -54,7 +54,7 @@ def simulate(
     params : PlantParams, optional
         The true plant (default: Table 1 and MODEL.md's assumed values).
     settings : SimSettings, optional
-        Sample time and RK4 step (default 10 kHz, 10 us).
+        Sample time and RK4 step (default 10 kHz, one 100 us RK4 step per sample).
     config : RunConfig, optional
         A complete configuration instead of the four above (as stored in a run
         file); reproduces that run bit for bit.

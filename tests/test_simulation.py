@@ -24,6 +24,7 @@ from ehvs_analysis import (
     simulate,
 )
 from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.run import SPEED_ERROR_BUDGET_RAD_S
 
 PAPER = ("pid", "dsc", "adaptive-dsc")
 
@@ -33,27 +34,41 @@ def paper_runs():
     return {(s, c): simulate(s, c) for s in SCENARIOS for c in (*PAPER, "kf-dsc")}
 
 
+FINE = SimSettings(max_substep_s=1e-5)
+"""Ten RK4 steps per sample: the sensitivity check (a plant coefficient off by 1e-5 relative
+already fails 1e-6), since the default step's budget alone is loose enough to hide it."""
+
+
+def _radau_errors(run, until_s=None):
+    """Max |omega - omega_Radau| of ``run`` (default step) and of the same run at `FINE`."""
+    omega_ref = reference_run(run, until_s)
+    fine = simulate(config=dataclasses.replace(run.config, settings=FINE))
+    n = len(omega_ref)
+    return (np.max(np.abs(omega_ref - run["omega_rad_s"][:n])),
+            np.max(np.abs(omega_ref - fine["omega_rad_s"][:n])))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "controller"),
-    [("constant", "adaptive-dsc"), ("reference-change", "dsc"), ("torque-step", "adaptive-dsc"),
-     ("torque-step", "pid")],
+    [("reference-change", "pid"), ("constant", "adaptive-dsc"), ("reference-change", "kf-dsc"),
+     ("torque-step", "dsc")],
 )
 def test_rk4_matches_radau_on_paper_cases(paper_runs, scenario, controller):
-    # Issue 2 asks <= 1e-3 rad/s at the default step (10 us RK4, 10 kHz). Measured:
-    # 8e-8 (adaptive-dsc), 1.9e-7 (dsc, reference-change), 4e-11 (pid): the DSC loop's
-    # steep layers amplify the integrators' differences. 1e-6 keeps a 5x margin over the
-    # worst case and still fails for a plant coefficient off by 1e-5 relative.
-    run = paper_runs[(scenario, controller)]
-    omega_ref = reference_run(run)
-    assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-6
+    # The default step (one 100 us RK4 step per 10 kHz sample) is chosen by the budget
+    # SPEED_ERROR_BUDGET_RAD_S = 1e-4 rad/s on every paper case and controller. Measured
+    # over all 12: at most 2.4e-5 (reference-change, PID: the worst, tested here), 1.1e-5
+    # (adaptive DSC), 5.5e-6 (kf-dsc), 3.1e-6 (DSC). At 10 us: at most 1.9e-7.
+    default, fine = _radau_errors(paper_runs[(scenario, controller)])
+    assert default <= SPEED_ERROR_BUDGET_RAD_S
+    assert fine <= 1e-6
 
 
 def test_rk4_matches_radau_short_window(paper_runs):
     # The fast-suite version of the check above: first 0.15 s (the start-up transient).
-    run = paper_runs[("constant", "dsc")]
-    omega_ref = reference_run(run, until_s=0.15)
-    assert np.max(np.abs(omega_ref - run["omega_rad_s"][: len(omega_ref)])) <= 1e-6
+    default, fine = _radau_errors(paper_runs[("constant", "adaptive-dsc")], until_s=0.15)
+    assert default <= SPEED_ERROR_BUDGET_RAD_S
+    assert fine <= 1e-6
 
 
 def test_rk4_matches_radau_across_steps():
@@ -64,9 +79,9 @@ def test_rk4_matches_radau_across_steps():
                              reference_steps=((0.0, 40.0), (0.08, 45.0)),
                              torque_steps=((0.0, -0.7), (0.05, -1.4)))
     for c in ("adaptive-dsc", "pid"):
-        run = simulate(sc, c)
-        omega_ref = reference_run(run)
-        assert np.max(np.abs(omega_ref - run["omega_rad_s"])) <= 1e-6
+        default, fine = _radau_errors(simulate(sc, c))
+        assert default <= SPEED_ERROR_BUDGET_RAD_S
+        assert fine <= 1e-6
 
 
 def test_channels_are_float64_at_controller_rate(paper_runs):
@@ -150,9 +165,15 @@ def test_steady_state_matches_equilibrium(paper_runs):
 
 
 def test_valve_observer_reconstructs_true_area(paper_runs):
+    # Exact ZOH discretization of the same linear valve against RK4's: at the default
+    # step (h/tau_sv = 0.1) they differ by RK4's truncation, (h/tau)^5/120 = 8e-8 of a
+    # change per step over about tau/h steps (measured 4.5e-7 of the peak area); at ten
+    # steps per sample by round-off only.
     run = paper_runs[("reference-change", "dsc")]
-    # Exact ZOH discretization of the same linear valve: equal to RK4 round-off.
-    assert_allclose(run["valve_area_hat_m2"], run["valve_area_m2"], rtol=0, atol=1e-13)
+    peak = np.max(np.abs(run["valve_area_m2"]))
+    assert_allclose(run["valve_area_hat_m2"], run["valve_area_m2"], rtol=0, atol=1e-6 * peak)
+    fine = simulate(config=dataclasses.replace(run.config, settings=FINE))
+    assert_allclose(fine["valve_area_hat_m2"], fine["valve_area_m2"], rtol=0, atol=1e-13)
 
 
 def test_noise_is_seeded_and_has_the_stated_std():

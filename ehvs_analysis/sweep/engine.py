@@ -189,7 +189,7 @@ def run_block(configs: list[RunConfig], n_segments: int) -> BlockResult:
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the block entry point, with a two-sample run.
+    """Compile the block entry point (or read it back out of numba's on-disk cache): a two-sample run.
 
     Processes forked afterwards inherit the compiled code instead of loading it each.
     """
