@@ -30,7 +30,7 @@ import pyarrow.parquet as pq
 
 from ..errors import StoreError
 from ..io.atomic import atomic_output
-from ..io.provenance import _git_state, _package_version
+from ..io.provenance import git_state, package_version
 from .spec import SweepSpec
 
 __all__ = ["StoreError", "SweepStore", "read_results"]
@@ -151,12 +151,12 @@ class SweepStore:
         """Join the blocks into ``results.parquet`` (atomically) and remove them."""
         tables = [pq.read_table(self.block_path(i)) for i in range(self.n_blocks)]
         table = pa.concat_tables(tables) if tables else pa.table({})
-        commit, dirty = _git_state()
+        commit, dirty = git_state()
         meta = dict(table.schema.metadata or {})
         meta.update({
             b"ehvs.spec": json.dumps(self.spec.to_dict(), sort_keys=True).encode(),
             b"ehvs.spec_sha256": self.spec.hash.encode(),
-            b"ehvs.version": _package_version().encode(),
+            b"ehvs.version": package_version().encode(),
             b"ehvs.git_commit": commit.encode(),
             b"ehvs.git_dirty": dirty.encode(),
         })
