@@ -1,62 +1,71 @@
 """ehvs-analysis: dynamic surface control of an electro-hydraulic velocity servo.
 
-Model (``PlantParams``, ``plant_rhs``, ``equilibrium``), scenarios (``SCENARIOS``),
-controllers (``Dsc``, ``AdaptiveDsc``, ``Pid``, ``KfDsc``), simulation
-(``simulate`` -> ``Run``) and metrics (``compute_metrics``).
+The user-facing names, by the way data flows:
+
+- the model: `PlantParams`, `Scenario`, `SCENARIOS`;
+- the controllers and their gains: `Dsc`, `AdaptiveDsc`, `Pid`, `KfDsc`, `DscGains`,
+  `AdaptationGains`, `PidGains`, `KalmanNoise`;
+- simulation: `simulate` -> `Run` (with its `RunConfig`, `SimSettings`);
+- run files: `write_run`, `load_run`;
+- analysis: `compute_metrics`, `linearize`, `stability_margins`, `tune_pid`;
+- estimation: `estimate_torque`;
+- errors: `EhvsError` (every error of the package) and `ParameterError`.
+
+Everything else lives in its module (``ehvs_analysis.model.plant.plant_rhs``,
+``ehvs_analysis.analysis.margins.Margins``, ...). The analysis and estimation names are
+imported on first use: python-control and filterpy add about a second to start-up.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
 from .controllers import (
-    CONTROLLERS,
     AdaptationGains,
     AdaptiveDsc,
-    Controller,
     Dsc,
     DscGains,
-    KalmanGains,
+    KalmanNoise,
     KfDsc,
     Pid,
     PidGains,
 )
-from .errors import (
-    DivergenceError,
-    EhvsError,
-    ParameterError,
-    RunFileError,
-)
+from .errors import EhvsError, ParameterError
 from .io.provenance import package_version as _package_version
 from .io.runfile import load_run, write_run
 from .model.params import PlantParams
-from .model.plant import (
-    Equilibrium,
-    equilibrium,
-    plant_jacobian,
-    plant_rhs,
-)
 from .model.scenarios import SCENARIOS, Scenario
-from .run import (
-    CHANNELS,
-    Run,
-    RunConfig,
-    SimSettings,
-)
+from .run import Run, RunConfig, SimSettings
 from .simulation import simulate
+
+if TYPE_CHECKING:
+    from .analysis.linearization import linearize
+    from .analysis.margins import stability_margins
+    from .analysis.metrics import compute_metrics
+    from .analysis.pidtune import tune_pid
+    from .estimation.estimate import estimate_torque
 
 __version__ = _package_version()
 """The installed version (package metadata)."""
 
+_LAZY = {
+    "compute_metrics": "analysis.metrics",
+    "linearize": "analysis.linearization",
+    "stability_margins": "analysis.margins",
+    "tune_pid": "analysis.pidtune",
+    "estimate_torque": "estimation.estimate",
+}
+"""Names imported on first use (PEP 562), by module."""
+
 __all__ = [
-    "CHANNELS",
-    "CONTROLLERS",
     "SCENARIOS",
     "AdaptationGains",
     "AdaptiveDsc",
-    "Controller",
-    "DivergenceError",
     "Dsc",
     "DscGains",
     "EhvsError",
-    "Equilibrium",
-    "KalmanGains",
+    "KalmanNoise",
     "KfDsc",
     "ParameterError",
     "Pid",
@@ -64,40 +73,27 @@ __all__ = [
     "PlantParams",
     "Run",
     "RunConfig",
-    "RunFileError",
     "Scenario",
     "SimSettings",
     "__version__",
-    "equilibrium",
+    "compute_metrics",
+    "estimate_torque",
+    "linearize",
     "load_run",
-    "plant_jacobian",
-    "plant_rhs",
     "simulate",
+    "stability_margins",
+    "tune_pid",
     "write_run",
 ]
-
-# Linear analysis, loaded on first use (PEP 562): it imports python-control, which
-# would otherwise add about a second to every `import ehvs_analysis` and CLI call.
-_LAZY = {
-    "linearize": "analysis.linearization",
-    "loop_transfer": "analysis.linearization",
-    "Margins": "analysis.margins",
-    "stability_margins": "analysis.margins",
-    "tune_pid": "analysis.pidtune",
-    "estimate_torque": "estimation",
-    "TorqueEstimate": "estimation",
-    "TorqueKalmanFilter": "estimation",
-    "ServoKalmanFilter": "estimation",
-    "FilterNoiseModel": "estimation",
-    "compute_metrics": "analysis.metrics",
-}
-"""Names imported on first use: python-control and filterpy add about 1 s to start-up."""
-__all__ += list(_LAZY)
 
 
 def __getattr__(name: str):  # PEP 562 lazy attributes
     if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -52,7 +52,7 @@ __all__ = [
     "Controller",
     "Dsc",
     "DscGains",
-    "KalmanGains",
+    "KalmanNoise",
     "KfDsc",
     "Pid",
     "PidGains",
@@ -260,26 +260,19 @@ class PidGains:
 
 
 @dataclass(frozen=True, kw_only=True)
-class KalmanGains:
-    """Noise model of the in-loop torque Kalman filter of `KfDsc`.
+class KalmanNoise:
+    """Noise levels the in-loop torque Kalman filter of `KfDsc` assumes (its Q and R).
 
     The filter's model is eq (5) with the *measured* pressure as input and the
     torque as a random walk: states (omega, T_L), measurement omega.
 
     Attributes
     ----------
-    torque_rate_std_nm_s : float
-        Random-walk intensity of T_L: Q_T = torque_rate_std^2 * Ts, so its unit is
-        N m/sqrt(s) (the torque's variance grows by torque_rate_std^2 per second).
-        Default 0.1, as the offline filters of `ehvs_analysis.estimation`. The first
-        default, 20, let the estimate follow the speed noise. Torque-step case with
-        omega and p_L noise of 0.1 rad/s and 50 kPa (issue 5 check, DSC defaults of
-        tau_1 3 ms, tau_2 0.3 ms): at 20 the estimate's standard deviation was
-        0.41 N m (58 % of 0.7 N m) and TV(u) 35.8 kV, 48 % above adaptive-dsc's; at 0.1
-        it is 0.006 N m, within 5 % of -1.4 N m 19 ms after the step (noiseless
-        18 ms, was 0.8 ms), TV(u) 24.3 kV as adaptive-dsc's 24.2 kV, IAE 2.499 (was
-        2.512). The price is the speed's dip at the step: 0.377 rad/s (was 0.269;
-        adaptive-dsc 0.380).
+    torque_walk_std_nm_sqrt_s : float
+        Random-walk intensity of T_L in N m/sqrt(s) (Q_T = this^2 Ts: the torque's
+        variance grows by this^2 per second), the same quantity and default (0.1) as the
+        offline filters' `FilterNoiseModel.torque_walk_std_nm_sqrt_s`; docs/model.md
+        says how the default was chosen.
     omega_process_std_rad_s2 : float
         Model error of d omega/dt (unmodelled friction, pressure varying within a sample).
     omega_meas_std_rad_s : float
@@ -291,7 +284,7 @@ class KalmanGains:
         Initial standard deviation of the torque estimate.
     """
 
-    torque_rate_std_nm_s: float = 0.1
+    torque_walk_std_nm_sqrt_s: float = 0.1
     omega_process_std_rad_s2: float = 20.0
     omega_meas_std_rad_s: float = 0.05
     pressure_meas_std_pa: float = 2e4
@@ -304,7 +297,7 @@ class KalmanGains:
 
 
 SECTION_TYPES: dict[str, type] = {"dsc": DscGains, "adaptive": AdaptationGains,
-                                  "pid": PidGains, "kalman": KalmanGains, "model": PlantParams}
+                                  "pid": PidGains, "kalman": KalmanNoise, "model": PlantParams}
 """The class of each gains section a controller may have."""
 
 
@@ -388,20 +381,20 @@ class AdaptiveDsc(Controller):
 class KfDsc(Controller):
     """DSC using an in-loop Kalman estimate of the torque in place of the adaptive law.
 
-    Beyond the paper. The filter (see `KalmanGains`) runs at the controller rate
+    Beyond the paper. The filter (see `KalmanNoise`) runs at the controller rate
     on omega_meas with p_meas as input; its torque estimate enters a3.
     """
 
     name: ClassVar[str] = "kf-dsc"
     kind: ClassVar[Kind] = Kind.KFDSC
     dsc: DscGains = DscGains()
-    kalman: KalmanGains = KalmanGains()
+    kalman: KalmanNoise = KalmanNoise()
 
     def pack(self) -> np.ndarray:
         cp = np.zeros(N_CPARAMS)
         _pack_dsc(self.dsc, cp)
         k = self.kalman
-        cp[CP.KF_TORQUE_WALK], cp[CP.KF_OMEGA_PROCESS] = k.torque_rate_std_nm_s, k.omega_process_std_rad_s2
+        cp[CP.KF_TORQUE_WALK], cp[CP.KF_OMEGA_PROCESS] = k.torque_walk_std_nm_sqrt_s, k.omega_process_std_rad_s2
         cp[CP.KF_OMEGA_MEAS], cp[CP.KF_PRESSURE_MEAS] = k.omega_meas_std_rad_s, k.pressure_meas_std_pa
         cp[CP.KF_TORQUE_P0] = k.torque_initial_std_nm
         return cp
@@ -453,5 +446,8 @@ def controller_from_dict(d: dict[str, Any]) -> Controller:
     for f in dataclasses.fields(cls):
         v = d.get(f.name)
         if v is not None:
+            if f.name == "kalman" and "torque_rate_std_nm_s" in v:  # the name before 0.2
+                v = dict(v)
+                v["torque_walk_std_nm_sqrt_s"] = v.pop("torque_rate_std_nm_s")
             kwargs[f.name] = SECTION_TYPES[f.name](**v)
     return cls(**kwargs)

@@ -15,7 +15,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 from .controllers import (
     AdaptationGains,
     DscGains,
-    KalmanGains,
+    KalmanNoise,
     PidGains,
 )
 from .errors import ParameterError
@@ -32,7 +32,7 @@ SECTIONS: dict[str, type] = {
     "dsc": DscGains,
     "adaptive": AdaptationGains,
     "pid": PidGains,
-    "kalman": KalmanGains,
+    "kalman": KalmanNoise,
     "model": PlantParams,
 }
 

@@ -16,13 +16,14 @@ from ehvs_analysis import (
     Pid,
     PlantParams,
     RunConfig,
-    RunFileError,
     SimSettings,
     load_run,
     simulate,
     write_run,
 )
 from ehvs_analysis.cli import main
+from ehvs_analysis.errors import RunFileError
+from ehvs_analysis.model import plant
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +50,11 @@ def _one_line_exit_2(capsys, argv, needle):
         (lambda: PlantParams(inertia_kg_m2=True), "is a bool"),
         (lambda: PlantParams(inertia_kg_m2="0.003"), "is a str"),
         (lambda: PlantParams(supply_pressure_pa=10**400), "supply_pressure_pa"),
-        (lambda: e.equilibrium(None, -0.7), "omega_rad_s = None"),
-        (lambda: e.equilibrium(40.0, -0.7, "x"), "allowed: a PlantParams"),
-        (lambda: e.equilibrium(1e308, -0.7), "|omega| <= 10000 rad/s"),
+        (lambda: plant.equilibrium(None, -0.7), "omega_rad_s = None"),
+        (lambda: plant.equilibrium(40.0, -0.7, "x"), "allowed: a PlantParams"),
+        (lambda: plant.equilibrium(1e308, -0.7), "|omega| <= 10000 rad/s"),
         (lambda: e.linearize("a", -0.7), "omega_rad_s = 'a' is a str"),
-        (lambda: e.plant_rhs(np.zeros(3), "x", 0.0), "u_v = 'x'"),
+        (lambda: plant.plant_rhs(np.zeros(3), "x", 0.0), "u_v = 'x'"),
         (lambda: load_run(None), "not a file path"),
         (lambda: load_run("a\0b"), "not a file path"),
         (lambda: e.estimate_torque("x"), "allowed: a Run"),

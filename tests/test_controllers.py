@@ -19,7 +19,7 @@ from ehvs_analysis import (
     AdaptiveDsc,
     Dsc,
     DscGains,
-    KalmanGains,
+    KalmanNoise,
     KfDsc,
     Pid,
     PidGains,
@@ -126,15 +126,15 @@ def test_committed_report_metrics_equal_what_the_code_computes():
 def test_kf_dsc_covariance_converges_to_the_riccati_solution():
     """The in-loop (omega, T_L) filter is linear and time-invariant: its covariance does
     not depend on the data and converges to the discrete algebraic Riccati solution of
-    the model in KalmanGains' docstring (F = [[1 - a1 ts, ts/J], [0, 1]], H = [1, 0],
+    the model in KalmanNoise' docstring (F = [[1 - a1 ts, ts/J], [0, 1]], H = [1, 0],
     Q = diag((a2 ts sigma_p)^2 + (q_w ts)^2, q_T^2 ts), R = sigma_w^2)."""
-    k = KalmanGains()
+    k = KalmanNoise()
     a1 = P.viscous_damping_nm_s_rad / J
     a2 = P.displacement_m3_rad / J
     f = np.array([[1.0 - a1 * TS, TS / J], [0.0, 1.0]])
     h = np.array([[1.0, 0.0]])
     q = np.diag([(a2 * TS * k.pressure_meas_std_pa) ** 2 + (k.omega_process_std_rad_s2 * TS) ** 2,
-                 k.torque_rate_std_nm_s**2 * TS])
+                 k.torque_walk_std_nm_sqrt_s**2 * TS])
     r = np.array([[k.omega_meas_std_rad_s**2]])
     prior = scipy.linalg.solve_discrete_are(f.T, h.T, q, r)
     post = prior - prior @ h.T @ np.linalg.inv(h @ prior @ h.T + r) @ h @ prior

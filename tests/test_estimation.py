@@ -19,9 +19,6 @@ from ehvs_analysis import (
     Run,
     Scenario,
     SimSettings,
-    equilibrium,
-    plant_jacobian,
-    plant_rhs,
     simulate,
 )
 from ehvs_analysis._kernels import step_map, step_map_jacobian
@@ -44,6 +41,7 @@ from ehvs_analysis.estimation.noise import SERVO_SCALE, EstimationInputError, Fi
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
 from ehvs_analysis.io.runfile import load_run, write_run
 from ehvs_analysis.model.params import plant_coefficients
+from ehvs_analysis.model.plant import equilibrium, plant_jacobian, plant_rhs
 from ehvs_analysis.report.estimation_study import (
     noise_study,
     noise_study_runs,

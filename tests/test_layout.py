@@ -76,3 +76,21 @@ def test_readme_layout_lists_every_file_of_the_package():
     files = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py") if "__pycache__" not in p.parts}
     assert files - listed == set(), "not in the README's Layout"
     assert listed - files == set(), "in the README's Layout, but not in the package"
+
+
+def test_public_api_is_small_and_lazy_names_are_visible():
+    import subprocess
+    import sys
+    from importlib import metadata
+
+    import ehvs_analysis
+
+    assert 20 <= len(ehvs_analysis.__all__) <= 26
+    assert set(ehvs_analysis.__all__) <= set(dir(ehvs_analysis))
+    for name in ehvs_analysis.__all__:
+        assert getattr(ehvs_analysis, name) is not None, name
+    assert ehvs_analysis.__version__ == metadata.version("ehvs-analysis")
+    # The lazy names are not imported by `import ehvs_analysis` (python-control, filterpy).
+    code = "import sys, ehvs_analysis; print('control' in sys.modules, 'filterpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]

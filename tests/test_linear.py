@@ -24,8 +24,6 @@ from ehvs_analysis import (
     Pid,
     PidGains,
     PlantParams,
-    equilibrium,
-    plant_rhs,
     simulate,
 )
 from ehvs_analysis.analysis.linearization import (
@@ -39,6 +37,7 @@ from ehvs_analysis.analysis.margins import stability_margins
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.analysis.pidtune import pid_loop, tune_pid
 from ehvs_analysis.cli import main
+from ehvs_analysis.model.plant import equilibrium, plant_rhs
 
 P = PlantParams()
 TS = 1e-4

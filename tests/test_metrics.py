@@ -13,7 +13,6 @@ import pytest
 from scipy.optimize import brentq
 
 from ehvs_analysis import (
-    CHANNELS,
     SCENARIOS,
     Dsc,
     PlantParams,
@@ -22,6 +21,7 @@ from ehvs_analysis import (
     SimSettings,
 )
 from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.run import CHANNELS
 
 TS = 1e-4
 REF = 40.0

@@ -8,13 +8,8 @@ import pytest
 from numpy.testing import assert_allclose
 from reference_loop import plant_f
 
-from ehvs_analysis import (
-    ParameterError,
-    PlantParams,
-    equilibrium,
-    plant_jacobian,
-    plant_rhs,
-)
+from ehvs_analysis import ParameterError, PlantParams
+from ehvs_analysis.model.plant import equilibrium, plant_jacobian, plant_rhs
 
 P = PlantParams()
 

@@ -21,9 +21,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from ehvs_analysis import (
-    CHANNELS,
     RunConfig,
-    RunFileError,
     Scenario,
     load_run,
     simulate,
@@ -32,6 +30,7 @@ from ehvs_analysis import (
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
 from ehvs_analysis.controllers import resolve_controller
+from ehvs_analysis.errors import RunFileError
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter, message_class, read_protobuf_mcap
 from ehvs_analysis.io.runfile import (
     CONFIG_ATTACHMENT_NAME,
@@ -42,6 +41,7 @@ from ehvs_analysis.io.runfile import (
     run_path,
 )
 from ehvs_analysis.model.params import PlantParams
+from ehvs_analysis.run import CHANNELS
 
 # A noisy case with a torque step: measurement channels differ from the true ones
 # and the seed matters, so reproduction is a real test.

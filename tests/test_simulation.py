@@ -8,11 +8,9 @@ from numpy.testing import assert_allclose
 from reference_loop import reference_run
 
 from ehvs_analysis import (
-    CHANNELS,
     SCENARIOS,
     AdaptationGains,
     AdaptiveDsc,
-    DivergenceError,
     Dsc,
     DscGains,
     ParameterError,
@@ -20,10 +18,12 @@ from ehvs_analysis import (
     PidGains,
     PlantParams,
     SimSettings,
-    equilibrium,
     simulate,
 )
 from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.errors import DivergenceError
+from ehvs_analysis.model.plant import equilibrium
+from ehvs_analysis.run import CHANNELS
 
 PAPER = ("pid", "dsc", "adaptive-dsc")
 
