@@ -194,7 +194,7 @@ def build_controller(controller: str, gains: Mapping[str, float]) -> Controller:
         A name of `CONTROLLERS`.
     gains : mapping of str to float
         Values keyed by their ``--set`` names (``"pid.kp"``, ``"dsc.k1_rad_s2"``,
-        ``"adaptive.gamma"``, ``"kalman.torque_rate_std_nm_s"``...); a gain not named
+        ``"adaptive.gamma"``, ``"kalman.torque_walk_std_nm_sqrt_s"``...); a gain not named
         keeps its default.
 
     Raises

@@ -93,7 +93,7 @@ FAMILIES: dict[str, tuple[GainBound, ...]] = {
     ),
     "kf-dsc": (
         *_DSC,
-        GainBound("kalman.torque_rate_std_nm_s", 0.01, 10.0),
+        GainBound("kalman.torque_walk_std_nm_sqrt_s", 0.01, 10.0),
         GainBound("kalman.omega_meas_std_rad_s", 0.01, 1.0),
     ),
 }
