@@ -1,10 +1,10 @@
 """Cost of the tuning study: one evaluation three ways, and evaluations per second on a pool.
 
-Side by side in one run: an evaluation's 12 closed-loop runs through the public
+Side by side in one run: an evaluation's 20 closed-loop runs through the public
 `simulate` + `compute_metrics` (one Python call each) and through the batched engine
 (`run_block`, one compiled call, what `evaluate` uses), then `evaluate` whole (runs and
 linearization) serially and on the local process pool with 1 and 2 workers. The family
-time at the report's settings (24 x 18 = 432 evaluations) follows from the pool's rate;
+time at the report's settings (32 x 25 = 800 evaluations) follows from the pool's rate;
 the budget (issue 14) is 10 minutes per family on 2 cores.
 
 Usage: ``python benchmarks/bench_tuning.py [--evaluations 16] [--family dsc]``

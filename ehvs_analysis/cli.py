@@ -477,10 +477,10 @@ def _build_parser() -> argparse.ArgumentParser:
                                     "on four objectives (tracking, torque dip, effort, robustness)")
     p.add_argument("family", choices=list(FAMILIES),
                    help="controller family whose gains are tuned (bounds: ehvs_analysis.tuning)")
-    p.add_argument("--generations", type=int, default=18, metavar="N",
-                   help="generations, the initial one included (default 18, as the report)")
-    p.add_argument("--population", type=int, default=24, metavar="N",
-                   help="individuals per generation (default 24, as the report)")
+    p.add_argument("--generations", type=int, default=25, metavar="N",
+                   help="generations, the initial one included (default 25, as the report)")
+    p.add_argument("--population", type=int, default=32, metavar="N",
+                   help="individuals per generation (default 32, as the report)")
     p.add_argument("--seed", type=int, default=14, help="optimizer seed (default 14)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="local worker processes (default: every core), or with --scheduler "

@@ -88,7 +88,7 @@ def test_missing_gains_take_their_defaults_and_numbers_repeat():
 
 def test_plant_set_is_fixed_and_inside_the_plausible_ranges():
     plants = plant_set()
-    assert len(plants) == 8
+    assert len(plants) == 16
     nominal = PlantParams()
     for c in plants:
         p = c.params

@@ -321,7 +321,8 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         "",
         "Front sizes (feasible, mutually non-dominated points among all evaluations of the "
         "run, the most crowded dropped beyond 48; population x generations) and the span of "
-        "each objective on the front. A front from 432 evaluations approximates what a family "
+        f"each objective on the front. A front from {pg[names[0]][0] * pg[names[0]][1]} "
+        "evaluations approximates what a family "
         "can do: a verdict below that a family loses may change with a longer search; one it "
         "wins stands, since the winning point exists.",
         "",

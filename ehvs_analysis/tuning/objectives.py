@@ -14,7 +14,7 @@ four numbers, each to be minimized:
     the ``torque-step`` case with white noise of 0.1 rad/s on omega and 50 kPa on p_L
     (the report's realistic level, seed 1), in V.
 ``worst_iae_rad``
-    Robustness: the largest IAE of the ``torque-step`` case over `plant_set`, eight
+    Robustness: the largest IAE of the ``torque-step`` case over `plant_set`, sixteen
     plants drawn once (scrambled Sobol, seed `PLANT_SET_SEED`) from MODEL.md's plausible
     plant set, each with its own load after the step; the controller keeps the nominal
     model (it was designed on Table 1, not on the plant it meets).
@@ -86,7 +86,7 @@ OBJECTIVES: dict[str, str] = {
     "iae_rad": "tracking: IAE summed over the paper's three cases, nominal, noise-free (rad)",
     "torque_dip_rad_s": "disturbance rejection: peak |omega - ref| after the torque step (rad/s)",
     "tv_u_noise_v": "valve effort: TV(u) over torque-step with 0.1 rad/s and 50 kPa noise (V)",
-    "worst_iae_rad": "robustness: worst torque-step IAE over the fixed 8-plant set (rad)",
+    "worst_iae_rad": "robustness: worst torque-step IAE over the fixed 16-plant set (rad)",
 }
 """The objectives of `evaluate`, in order, each minimized, with their meaning and unit."""
 
@@ -110,7 +110,7 @@ NOISE_PRESSURE_PA = 5e4
 NOISE_SEED = 1
 """Realistic measurement noise (the top level of the report's noise study) and its seed."""
 PLANT_SET_SEED = 14
-PLANT_SET_SIZE = 8
+PLANT_SET_SIZE = 16
 """The Monte-Carlo plant set: scrambled Sobol points (scipy.stats.qmc), seed and count."""
 OPERATING_POINT = (40.0, -0.7)
 """(rad/s, N m) where the loop is linearized for the stability constraint."""

@@ -6,10 +6,11 @@ on a local process pool (or ``--scheduler tcp://HOST:PORT``), checkpointing each
 under ``--checkpoints`` (default ``runs/tuning/``), so a stopped study continues where it
 stopped. The report reads the file and never reruns the optimization.
 
-Budget: a family's evaluation is 12 two- to three-second closed-loop runs and a
-linearization, about 0.2 s of CPU on this 2-core machine; 24 individuals for 18
-generations (432 evaluations) take 2 to 6 minutes per family on 2 workers (the machine
-is shared), within the 10-minute budget, and the four families well under 30 minutes.
+Budget: a family's evaluation is 20 two- to three-second closed-loop runs (one batched
+call) and a linearization, about 0.1 s of CPU on this 2-core machine at the default
+step; 32 individuals for 25 generations (800 evaluations) take 1 to 4 minutes per family
+on 2 workers (the machine is shared), within the 10-minute budget, and the four families
+well under 30 minutes.
 """
 
 from __future__ import annotations
@@ -32,10 +33,10 @@ __all__ = ["STUDY_SEED", "STUDY_SETTINGS", "main", "progress_bar", "run_study",
            "terminate_as_interrupt"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
-    "pid": (24, 18),
-    "dsc": (24, 18),
-    "adaptive-dsc": (24, 18),
-    "kf-dsc": (24, 18),
+    "pid": (32, 25),
+    "dsc": (32, 25),
+    "adaptive-dsc": (32, 25),
+    "kf-dsc": (32, 25),
 }
 """(population, generations) of each family in the report's study."""
 STUDY_SEED = 14
