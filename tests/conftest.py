@@ -9,9 +9,13 @@ sys.path.insert(0, str(Path(__file__).parent))
 import pytest
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def dask_cluster():
-    """The address of a real dask scheduler with 2 single-thread worker processes on 127.0.0.1."""
+    """The address of a real dask scheduler with 2 single-thread worker processes on 127.0.0.1.
+
+    Module-scoped, and used by the last tests of a module: while its threads run, a local
+    pool spawns its workers instead of forking them (slower to start).
+    """
     from distributed import LocalCluster
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

@@ -165,13 +165,6 @@ def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
         assert len(out["segments"]) == (2 if row["status"] == "ok" else 1)
 
 
-@pytest.mark.slow
-def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_path):
-    res = run_sweep(load_spec(spec_file), tmp_path, scheduler=dask_cluster, progress=None)
-    assert "dask" in res.where
-    assert same_rows(res.table, local.table)
-
-
 def test_worker_count_does_not_change_rows(local, spec_file, tmp_path):
     res = run_sweep(load_spec(spec_file), tmp_path, workers=1, progress=None)
     assert same_rows(res.table, local.table)
@@ -326,3 +319,10 @@ def test_sampling_methods_and_distributions(spec_file):
         "dist": "normal", "mean": 3.4e-3, "std": 0.34e-3, "low": 2.72e-3, "high": 4.08e-3}}})
     j = draw(trunc)["plant.inertia_kg_m2"]
     assert j.min() >= 2.72e-3 and j.max() <= 4.08e-3 and abs(np.median(j) - 3.4e-3) < 1e-4
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_path):
+    res = run_sweep(load_spec(spec_file), tmp_path, scheduler=dask_cluster, progress=None)
+    assert "dask" in res.where
+    assert same_rows(res.table, local.table)
