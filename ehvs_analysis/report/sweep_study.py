@@ -252,10 +252,11 @@ def _claims(per: dict[str, dict[str, np.ndarray]]) -> list[dict[str, Any]]:
 _COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c"}
 
 
-def _subplots(nrows: int, ncols: int, figsize: tuple[float, float]) -> tuple[Any, Any]:
+def _subplots(nrows: int, ncols: int, figsize: tuple[float, float],
+              layout: str | None = None) -> tuple[Any, Any]:
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize)  # Agg canvas, no pyplot (as the writer's figures)
+    fig = Figure(figsize=figsize, layout=layout)  # Agg canvas, no pyplot (as the writer's)
     return fig, fig.subplots(nrows, ncols)
 
 
@@ -290,7 +291,11 @@ def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> st
             bins = np.geomspace(lo, max(hi, lo * 10), 40)
             ax.set_xscale("log")
         else:
+            # The few plants far out (a lost loop) go into the last bin, so that the bulk
+            # and the limit stay readable.
+            hi = min(hi, max(3.0 * lim, float(np.quantile(allv, 0.99))))
             bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 40)
+            ax.set_xlim(lo, hi)
         for c, v in data.items():
             ax.hist(np.clip(v[np.isfinite(v)], bins[0], bins[-1]), bins=bins, histtype="step",
                     color=_COLORS[c], label=c)
@@ -306,7 +311,7 @@ def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[s
               path: Path) -> tuple[str, dict[str, list[str]]]:
     from matplotlib.colors import LogNorm
 
-    fig, axes = _subplots(1, 3, figsize=(12, 4))
+    fig, axes = _subplots(1, 3, figsize=(12, 4), layout="constrained")
     top = {}
     iae = np.concatenate([r["iae"].astype(float) for r in per.values()])
     iae = iae[np.isfinite(iae) & (iae > 0)]
@@ -324,8 +329,8 @@ def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[s
                        marker="x", color="r", s=12, label="failed")
         ax.set_xlabel(PARAM_LABELS[best[0]], fontsize=8)
         ax.set_ylabel(PARAM_LABELS[best[1]], fontsize=8)
-        ax.set_title(f"{c}: IAE (rad) over its two most influential", fontsize=9)
-    fig.colorbar(sc, ax=list(axes), shrink=0.9, label="IAE (rad)")
+        ax.set_title(c, fontsize=10)
+    fig.colorbar(sc, ax=list(axes), shrink=0.9, label="IAE (rad); x: diverged")
     return _save(fig, path), top
 
 
