@@ -137,7 +137,8 @@ def load_spec_hash(path: Path) -> str:
 def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
     spec = load_spec(spec_file)
     rows = local.table.to_pylist()
-    rng = np.random.default_rng(int(time.time_ns() % 2**32))
+    seed = int(time.time_ns() % 2**32)  # other rows each time; the seed is in any failure
+    rng = np.random.default_rng(seed)
     picks = [r for r in rows if r["status"] == "failed"][:1]
     picks += [rows[i] for i in rng.choice(len(rows), 6, replace=False)
               if rows[i]["status"] != "invalid"]
@@ -155,13 +156,13 @@ def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
         assert out["status"] == row["status"]
         for name in RUN_METRICS:
             want = math.nan if out[name] is None else out[name]
-            assert row[name] == want or (math.isnan(row[name]) and math.isnan(want)), (row, name)
+            assert row[name] == want or (math.isnan(row[name]) and math.isnan(want)), (seed, row, name)
         for i, seg in enumerate(out["segments"]):
             assert row[f"seg{i}.kind"] == seg["kind"]
             for name in SEGMENT_METRICS:
                 want = math.nan if seg[name] is None else seg[name]
                 got = row[f"seg{i}.{name}"]
-                assert got == want or (math.isnan(got) and math.isnan(want)), (row, i, name)
+                assert got == want or (math.isnan(got) and math.isnan(want)), (seed, row, i, name)
         assert len(out["segments"]) == (2 if row["status"] == "ok" else 1)
 
 

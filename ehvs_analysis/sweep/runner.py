@@ -237,6 +237,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     t0 = time.monotonic()
     ran = 0
     where = ""
+    if on_commit is not None:
+        on_commit(committed, spec.runs)
     if todo:
         if scheduler is None:
             warm_up()  # before the fork: the local workers inherit the compiled engine
