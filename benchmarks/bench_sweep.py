@@ -21,7 +21,9 @@ Usage: ``python benchmarks/bench_sweep.py [--samples 5000]``
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -68,24 +70,31 @@ def main() -> None:
     configs = [spec.config(c) for c in spec.controllers]
     cores = len(os.sched_getaffinity(0))
 
+    load0 = os.getloadavg()[0]
     n_single = 40
     simulate(config=configs[0])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n_single):
         compute_metrics(simulate(config=configs[i % 2]))
     per_simulate = (time.perf_counter() - t0) / n_single
+    cpu_simulate = (time.process_time() - c0) / n_single
 
     block = [configs[i % 2] for i in range(64)]
     run_block(block[:2], 2)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(3):
         run_block(block, 2)
     per_engine = (time.perf_counter() - t0) / (3 * len(block))
+    cpu_engine = (time.process_time() - c0) / (3 * len(block))
+
+    def cpu_all() -> float:  # this process and every child it has reaped (pool workers)
+        me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+        return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_all()
         local = run_sweep(spec, Path(tmp) / "local", progress=None)
-        wall_local = time.perf_counter() - t0
+        wall_local, cpu_local = time.perf_counter() - t0, cpu_all() - c0
         from distributed import LocalCluster
 
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -98,19 +107,22 @@ def main() -> None:
 
     runs = spec.runs
     print(f"sweep: {spec.scenario}, {spec.samples} plants x {len(spec.controllers)} controllers "
-          f"= {runs} runs of 2 s at 10 kHz; {cores} cores; load average "
-          f"{os.getloadavg()[0]:.2f} at the end")
-    print(f"{'way':<34}{'wall s':>9}{'runs/s':>9}{'per run ms':>12}{'ratio':>8}")
-    rows = [("simulate + compute_metrics (1 core)", per_simulate * runs, per_simulate),
-            ("engine run_block (1 core)", per_engine * runs, per_engine),
-            (f"ehvs sweep, local pool ({cores} proc)", wall_local, wall_local / runs),
-            ("ehvs sweep, dask 2 workers", wall_dask, wall_dask / runs)]
-    for name, wall, per in rows:
-        est = " (est.)" if "1 core" in name else ""
-        print(f"{name:<34}{wall:>9.2f}{runs / wall:>9.0f}{per * 1e3:>12.3f}"
-              f"{per_simulate / per:>8.2f}{est}")
-    print(f"local pool {'within' if wall_local <= 20 else 'OVER'} the 20 s target; dask rows "
-          f"{'identical to' if same else 'DIFFER from'} the local pool's")
+          f"= {runs} runs of 2 s at 10 kHz; {cores} cores; load average {load0:.2f} before, "
+          f"{os.getloadavg()[0]:.2f} after (other processes share the cores)")
+    print(f"{'way':<38}{'wall s':>9}{'runs/s':>9}{'ms/run':>9}{'ratio':>7}{'CPU ms/run':>12}")
+    rows = [("simulate + compute_metrics, 1 proc", per_simulate * runs, cpu_simulate),
+            ("engine run_block, 1 proc", per_engine * runs, cpu_engine),
+            (f"ehvs sweep, local pool, {cores} proc", wall_local, cpu_local / runs),
+            ("ehvs sweep, dask, 2 workers", wall_dask, math.nan)]
+    for name, wall, cpu in rows:
+        est = "  (x runs, est.)" if "1 proc" in name else ""
+        print(f"{name:<38}{wall:>9.2f}{runs / wall:>9.0f}{wall / runs * 1e3:>9.3f}"
+              f"{per_simulate * runs / wall:>7.2f}{cpu * 1e3:>12.3f}{est}")
+    idle = cpu_local / cores
+    print(f"local pool: {wall_local:.1f} s wall ({'within' if wall_local <= 20 else 'OVER'} the "
+          f"20 s target); its {cpu_local:.1f} CPU s over {cores} idle cores would be {idle:.1f} s")
+    print(f"dask rows {'identical to' if same else 'DIFFER from'} the local pool's "
+          f"({local.table.num_rows} rows, every column, to the bit)")
 
 
 if __name__ == "__main__":
