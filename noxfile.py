@@ -43,9 +43,10 @@ def _env(session: nox.Session) -> str:
 
 @nox.session
 def tests(session: nox.Session) -> None:
-    """Run the test suite (slow end-to-end tests included; ``-- -m 'not slow'`` skips them)."""
+    """Run the test suite on every core (slow end-to-end tests included; ``-- -m 'not slow'``
+    skips them; any arguments replace the defaults)."""
     python = _env(session)
-    session.run(python, "-m", "pytest", *(session.posargs or ["-q"]), external=True)
+    session.run(python, "-m", "pytest", *(session.posargs or ["-q", "-n", "auto"]), external=True)
 
 
 @nox.session

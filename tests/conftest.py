@@ -1,6 +1,1 @@
-"""Shared fixtures: the tests import the reference loop beside them."""
-
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).parent))
+"""Shared fixtures of the test suite (the reference loop beside it is on pytest's pythonpath)."""

@@ -1,0 +1,49 @@
+"""Numbers and tables as text: one number formatter and one Markdown table for the package.
+
+`format_number` is what every table (the CLI's, the report's) prints for a value: a
+missing or non-finite value is an en dash, a negative zero loses its sign, booleans are
+yes/no. `markdown_table` escapes the "|" that would end a cell early.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["MISSING", "format_number", "markdown_table"]
+
+MISSING = "–"
+"""What a table shows for a value that is missing, NaN or infinite."""
+
+_NEGATIVE_ZERO = re.compile(r"-(?=0(\.0*)?(e[+-]?\d+)?%?$)")
+
+
+def format_number(x: Any, spec: str = ".4g", *, missing: str = MISSING) -> str:
+    """``x`` formatted with ``spec`` (e.g. ".3g", ".4f"); None, NaN and infinities give
+    ``missing``; True/False give yes/no; "-0.000" is written "0.000"; text passes through."""
+    if x is None:
+        return missing
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int | float):
+        if isinstance(x, float) and not math.isfinite(x):
+            return missing
+        return _NEGATIVE_ZERO.sub("", format(x, spec))
+    try:  # numpy scalars
+        v = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return format_number(v, spec, missing=missing)
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A GitHub Markdown table; cells are ``str(cell)`` with "|" escaped."""
+    def cell(c: Any) -> str:
+        return str(c).replace("|", "\\|")
+
+    out = ["| " + " | ".join(cell(h) for h in headers) + " |",
+           "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
