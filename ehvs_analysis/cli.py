@@ -10,6 +10,7 @@ import json
 import os
 import re
 import sys
+import warnings
 from collections.abc import Sequence
 
 from .analysis.metrics import compute_metrics, format_metrics_table
@@ -233,49 +234,63 @@ def _margins_row(name: str, m) -> str:
     def f(x: float, spec: str = ".4g") -> str:
         return "-" if x != x or x in (float("inf"), float("-inf")) else format(x, spec)
 
-    return (f"{name:<14}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
+    return (f"{name:<30}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
             f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
             f"{f(m.delay_margin_s * 1e3):>10}{f(m.disk_margin.alpha):>8}"
             f"{'yes' if m.closed_loop_stable else 'NO':>8}")
 
 
-_MARGINS_HEAD = (f"{'loop':<14}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s':>10}"
+_MARGINS_HEAD = (f"{'loop':<30}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s':>10}"
                  f"{'DM ms':>10}{'disk a':>8}{'stable':>8}")
 
 
 def _cmd_margins(args: argparse.Namespace) -> int:
-    from .analysis.linearization import linearize_controller, loop_transfer
-    from .analysis.margins import stability_margins
+    from .analysis.break_points import break_point_margins
+    from .analysis.linearization import linearize_controller
 
     names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     rows = []
     for name in names:
         lin = linearize_controller(name, args.speed, args.torque)
-        m = stability_margins(loop_transfer(name, args.speed, args.torque))
-        rows.append((name, lin, m))
+        rows.append((name, lin, break_point_margins(name, args.speed, args.torque)))
     if args.json:
-        for name, lin, m in rows:
+        for name, lin, bp in rows:
             print(json.dumps({"controller": name, "omega_rad_s": args.speed,
                               "torque_nm": args.torque, "reference_rad_s": lin.reference_rad_s,
-                              "margins": m.to_dict()}, sort_keys=True))
+                              "margins": bp.margins["plant-input"].to_dict(), **bp.to_dict()},
+                             sort_keys=True))
         return 0
-    print(f"loop broken at the plant input; {args.speed:g} rad/s, {args.torque:g} N m, "
-          "10 kHz digital loop (exact zero-order hold)")
+    print(f"{args.speed:g} rad/s, {args.torque:g} N m, 10 kHz digital loop (exact zero-order "
+          "hold); each loop cut at one break point, the others closed")
     print(_MARGINS_HEAD)
     print("-" * len(_MARGINS_HEAD))
-    for name, _, m in rows:
-        print(_margins_row(name, m))
+    for name, _, bp in rows:
+        for point, m in bp.margins.items():
+            mark = " <- worst" if point == bp.worst else ""
+            print(_margins_row(f"{name} @ {point}", m) + mark)
+        if bp.multiloop is not None:
+            ml = bp.multiloop
+            print(f"{name} @ both sensors at once: multi-loop disk margin alpha = {ml.alpha:.4g} "
+                  f"(+-{ml.gain_margin_db:.3g} dB, +-{ml.phase_margin_deg:.3g} deg; conservative "
+                  f"singular-value bound {ml.alpha_singular_value_bound:.4g})")
     return 0
 
 
 def _cmd_tune_pid(args: argparse.Namespace) -> int:
     from .analysis.linearization import linearize
     from .analysis.margins import stability_margins
-    from .analysis.pidtune import pid_loop, tune_pid
+    from .analysis.pidtune import PhaseMarginNotMetWarning, pid_loop, tune_pid
 
     plant = linearize(args.speed, args.torque, sample_time_s=1e-4)
-    gains = tune_pid(plant, form=args.form, phase_margin_deg=args.phase_margin,
-                     crossover_rad_s=args.crossover)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PhaseMarginNotMetWarning)
+        gains = tune_pid(plant, form=args.form, phase_margin_deg=args.phase_margin,
+                         crossover_rad_s=args.crossover)
+    for w in caught:  # the target was out of reach: the best design, said on stderr
+        if issubclass(w.category, PhaseMarginNotMetWarning):
+            print(f"warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     m = stability_margins(pid_loop(plant, gains))
     out = {"form": args.form, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd,
            "tf_s": gains.tf_s if gains.kd > 0 else None, "margins": m.to_dict()}

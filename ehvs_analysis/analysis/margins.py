@@ -16,9 +16,14 @@ Definitions (python-control's negative-feedback convention, return difference 1 
 * gain crossover: |L| = 1. Phase margin: 180 deg + arg L there, wrapped to
   (-180, 180]; with several crossovers, the one closest to 0 (as python-control).
 * phase crossover: L crosses the negative real axis. Gain margin: -20 log10 |L| there,
-  in dB; with several, the one whose |L| is closest to 1 (as python-control). For a
-  discrete loop the Nyquist frequency pi/dt counts as a phase crossover if L is
-  negative there.
+  in dB; with several, the one whose |L| is closest to 1 (as python-control). w = 0
+  counts as a phase crossover when the static gain L(0) is finite and negative, as in
+  python-control: for an open-loop unstable loop such as 2/(s - 1) the gain margin is
+  then negative (-6.02 dB: the loop needs a gain above 0.5). For a discrete loop the
+  Nyquist frequency pi/dt counts as a phase crossover if L is negative there.
+* every crossing: `Margins` lists all gain crossovers with their phase margins and all
+  phase crossovers with their gain margins, sorted by frequency (python-control's
+  ``returnall``); the scalar fields are the worst of each, as above.
 * delay margin: the smallest extra delay at the plant input that destabilizes the
   loop, min over gain crossovers of (phase margin mod 360, in rad) / crossover.
   For a discrete loop an added delay of k samples multiplies L by exp(-j w k dt)
@@ -118,6 +123,13 @@ class Margins:
         The loop's sample time (s); None for a continuous loop.
     grid_rad_s : FrequencyGrid
         The grid on which crossings were bracketed and the disk margin evaluated.
+    gain_margins_db, phase_crossovers_rad_s : tuple of float
+        Every phase crossover (w = 0 included when L(0) is finite and negative) and
+        the gain margin there, by increasing frequency (python-control's
+        ``returnall``); ``gain_margin_db`` is the one closest to 0 dB.
+    phase_margins_deg, crossovers_rad_s : tuple of float
+        Every gain crossover and the phase margin there, by increasing frequency;
+        ``phase_margin_deg`` is the one closest to 0.
     """
 
     gain_margin_db: float
@@ -129,6 +141,10 @@ class Margins:
     closed_loop_stable: bool
     sample_time_s: float | None
     grid_rad_s: FrequencyGrid
+    gain_margins_db: tuple[float, ...] = ()
+    phase_crossovers_rad_s: tuple[float, ...] = ()
+    phase_margins_deg: tuple[float, ...] = ()
+    crossovers_rad_s: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; an infinite margin or an absent frequency becomes None."""
@@ -250,6 +266,10 @@ def _margins(loop: ct.LTI, dt: float | None, grid: FrequencyGrid, w: np.ndarray,
             w180.append(x)
     w180 += [float(w[i]) for i in np.flatnonzero((im == 0.0) & (resp.real < 0))
              if 0 < i < len(w) - 1]
+    # w = 0: a phase crossover if the static gain is finite and negative (python-control).
+    static = _static_gain(loop, dt)
+    if math.isfinite(static) and static < 0.0:
+        w180.insert(0, 0.0)
     if dt is not None and w[-1] >= _nyquist(dt) * (1 - 1e-9):
         end = one(math.pi / dt)
         if end.real < 0 and (not w180 or w180[-1] < w[-2]):
@@ -267,11 +287,14 @@ def _margins(loop: ct.LTI, dt: float | None, grid: FrequencyGrid, w: np.ndarray,
     else:
         pm, wc, dm = math.inf, math.nan, math.inf if stable else 0.0
     if w180:
-        gms = np.array([-20.0 * math.log10(abs(one(x))) for x in w180])
+        gms = np.array([-20.0 * math.log10(abs(static if x == 0.0 else one(x))) for x in w180])
         k = int(np.argmin(np.abs(gms)))
         gm, wpc = float(gms[k]), float(w180[k])
     else:
+        gms = np.array([])
         gm, wpc = math.inf, math.nan
+    order_c = np.argsort(wcs, kind="stable") if wcs else np.array([], dtype=int)
+    order_p = np.argsort(w180, kind="stable") if w180 else np.array([], dtype=int)
 
     nan = math.nan
     disk = _disk_margin(loop, w) if with_disk else DiskMargin(nan, nan, nan, nan)
@@ -285,6 +308,10 @@ def _margins(loop: ct.LTI, dt: float | None, grid: FrequencyGrid, w: np.ndarray,
         closed_loop_stable=stable,
         sample_time_s=dt,
         grid_rad_s=grid,
+        gain_margins_db=tuple(float(gms[i]) for i in order_p),
+        phase_crossovers_rad_s=tuple(float(w180[i]) for i in order_p),
+        phase_margins_deg=tuple(float(pms[i]) for i in order_c) if wcs else (),
+        crossovers_rad_s=tuple(float(wcs[i]) for i in order_c),
     )
 
 
@@ -366,6 +393,30 @@ def _zeros(loop: ct.LTI) -> np.ndarray:
     with np.errstate(all="ignore"):
         z = eigvals(big, e)
     return z[np.isfinite(z)]
+
+
+def _static_gain(loop: ct.LTI, dt: float | None) -> float:
+    """L at w = 0 (s = 0, or z = 1 for a discrete loop); inf with a pole there."""
+    s0 = 1.0 if dt is not None else 0.0
+    if isinstance(loop, ct.TransferFunction):
+        num, den = np.asarray(loop.num[0][0], float), np.asarray(loop.den[0][0], float)
+        d0 = float(np.polyval(den, s0))
+        n0 = float(np.polyval(num, s0))
+        roots = np.roots(den)
+        if (abs(d0) <= 1e-12 * float(np.sum(np.abs(den)))
+                or np.min(np.abs(roots - s0), initial=math.inf)
+                <= 1e-8 * max(1.0, float(np.max(np.abs(roots), initial=0.0)))):
+            return math.inf  # a pole at w = 0: an integrator
+        return n0 / d0
+    sys = loop if isinstance(loop, ct.StateSpace) else ct.ss(loop)
+    a, b, c, d = sys.A, sys.B, sys.C, sys.D
+    if a.size == 0:
+        return float(d[0, 0])
+    m = s0 * np.eye(a.shape[0]) - a
+    eig = np.linalg.eigvals(a)
+    if np.min(np.abs(eig - s0)) <= 1e-8 * max(1.0, float(np.max(np.abs(eig)))):
+        return math.inf  # a pole at w = 0: an integrator
+    return float((c @ np.linalg.solve(m, b))[0, 0] + d[0, 0])
 
 
 def _closed_loop_stable(loop: ct.LTI, dt: float | None) -> bool:

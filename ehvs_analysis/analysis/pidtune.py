@@ -20,6 +20,14 @@ Given a crossover wc the gains solve ``C(wc) G(wc) = exp(j (PM - 180 deg))`` exa
   (``tf_s = 1/(10 wc)``), leaving Td to set the phase (smallest Td that reaches it,
   the least derivative action: least noise gain) and kp the magnitude.
 
+When the target phase margin cannot be reached at the asked crossover with positive
+gains, the best design there is returned instead, as MATLAB's pidtune does, with a
+`PhaseMarginNotMetWarning` that says the margin reached: the target is moved to 1 deg
+inside the range the form can reach at wc (a PI's phase lies strictly between that of
+its integral term and 0, reached only as ki -> 0 or kp -> 0), and solved exactly. For
+1/(s+1)^3 at 1 rad/s (plant phase -135 deg, so a PI reaches at most 45 deg) this gives
+kp = 2.83, ki = 0.0494, PM = 44 deg, MATLAB's Kp = 2.83, Ki = 0.0495, PM = 44.0 deg.
+
 Without a crossover, it is chosen by maximizing the integral gain ki along the curve
 of designs that have exactly the target phase margin, subject to a gain margin of at
 least ``min_gain_margin_db`` (6 dB) and a stable closed loop. This is the MIGO idea of
@@ -34,6 +42,7 @@ vanish, ki -> 0, and the loop becomes a P controller with a slow integral tail.
 from __future__ import annotations
 
 import math
+import warnings
 
 import control as ct
 import numpy as np
@@ -50,7 +59,8 @@ from .margins import (
     loop_response,
 )
 
-__all__ = ["DERIVATIVE_FILTER_FACTOR", "ZERO_RATIO", "pid_controller", "pid_loop", "tune_pid"]
+__all__ = ["DERIVATIVE_FILTER_FACTOR", "REACH_MARGIN_DEG", "ZERO_RATIO", "PhaseMarginNotMetWarning",
+           "pid_controller", "pid_loop", "tune_pid"]
 
 DERIVATIVE_FILTER_FACTOR = 10.0
 """PID derivative filter pole = this times the crossover: tf_s = 1/(10 wc)."""
@@ -58,6 +68,14 @@ ZERO_RATIO = 4.0
 """PID integral time over derivative time, Ti = 4 Td: the ideal PID's zeros coincide."""
 MIN_GAIN_MARGIN_DB = 6.0
 FORMS = ("PI", "PID")
+REACH_MARGIN_DEG = 1.0
+"""How far inside the reachable phase range the best design is put when the target is
+out of reach at the asked crossover (deg): the range's ends need a zero gain."""
+
+
+class PhaseMarginNotMetWarning(UserWarning):
+    """`tune_pid` could not reach the target phase margin at the asked crossover and
+    returned the best design there; the message gives the phase margin reached."""
 
 
 def pid_controller(gains: PidGains, sample_time_s: float | None = None) -> ct.StateSpace:
@@ -131,11 +149,18 @@ def tune_pid(
         kp, ki, kd, tf_s (tf_s is 1/(10 wc) for a PID; for a PI the controllers'
         default, unused since kd = 0).
 
+    Warns
+    -----
+    PhaseMarginNotMetWarning
+        The target phase margin is out of the form's reach at the given crossover; the
+        best design there is returned (module docstring) and the message says the phase
+        margin it has.
+
     Raises
     ------
     ParameterError
         Unknown form, phase margin out of range, a non-proper or non-SISO plant, a
-        crossover where the margin cannot be reached with positive gains, no
+        crossover where no positive phase margin can be reached with positive gains, no
         crossover meeting the constraints, or a tuned loop that is unstable.
     """
     if form not in FORMS:
@@ -159,12 +184,21 @@ def tune_pid(
             raise ParameterError(
                 f"crossover_rad_s = {crossover_rad_s!r}; allowed: 0 < wc < {nyq:g} rad/s"
             )
+        reached = _reachable_margin(plant, form, pm, wc)
+        target = pm if reached is None else reached
         try:
-            gains = _solve(plant, form, pm, wc)
+            gains = _solve(plant, form, target, wc) if target > 0.0 else None
         except ParameterError as exc:  # a gain beyond PidGains' range
             raise ParameterError(
-                f"a {pm:g} deg phase margin at {wc:g} rad/s needs {form} gains beyond their "
+                f"a {target:g} deg phase margin at {wc:g} rad/s needs {form} gains beyond their "
                 f"range ({exc}); allowed: a lower crossover") from None
+        if gains is not None and reached is not None:
+            warnings.warn(
+                f"a {pm:g} deg phase margin is out of a {form}'s reach at {wc:g} rad/s (the "
+                f"plant's phase there is {_plant_phase_deg(plant, wc):.4g} deg); returned the "
+                f"best design there: phase margin {reached:.4g} deg (kp = {gains.kp:.4g}, "
+                f"ki = {gains.ki:.4g}" + (f", kd = {gains.kd:.4g}" if gains.kd else "") + ")",
+                PhaseMarginNotMetWarning, stacklevel=2)
         if gains is None:
             raise ParameterError(
                 f"a {pm:g} deg phase margin at {wc:g} rad/s needs a negative gain with a {form} "
@@ -172,7 +206,7 @@ def tune_pid(
                 + (f"phase is between {pm - 180:g} and {pm - 90:g} deg" if form == "PI" else
                    f"phase is within the PID's reach (inside {pm - 270:g} to {pm - 90:g} deg)")
             )
-        _check_stable(plant, gains, pm, wc)
+        _check_stable(plant, gains, target, wc)
         return gains
     return _auto(plant, form, pm, float(min_gain_margin_db))
 
@@ -254,6 +288,45 @@ def _solve(plant: ct.LTI, form: str, pm: float, wc: float) -> PidGains | None:
             return PidGains(kp=float(kp), ki=float(kp / (ZERO_RATIO * td)), kd=float(kp * td),
                             tf_s=float(tf))
     return None
+
+
+def _plant_phase_deg(plant: ct.LTI, wc: float) -> float:
+    """arg G(j wc) in deg, unwrapped along frequency from 1e-6 wc (where it is taken in
+    (-180, 180]): the phase the loop really has, turns included."""
+    w = np.geomspace(1e-6 * wc, wc, 2000)
+    ph = np.unwrap(np.angle(loop_response(plant, w)))
+    return float(np.degrees(ph[-1] - ph[0] + np.angle(np.exp(1j * ph[0]))))
+
+
+def _reachable_margin(plant: ct.LTI, form: str, pm: float, wc: float) -> float | None:
+    """None if ``pm`` is reachable at ``wc`` with positive gains; else the best phase
+    margin there, `REACH_MARGIN_DEG` inside the reachable range (may be <= 0).
+
+    The controller's phase at wc spans an open interval: for a PI from the integral
+    term's phase (kp -> 0) to 0 (ki -> 0); for the PID form of `_solve` the range of its
+    phase over the derivative time. The phase margin is 180 deg + arg G + arg C.
+    """
+    dt = _dt(plant)
+    g = complex(loop_response(plant, np.array([wc]))[0])
+    if not np.isfinite(g) or abs(g) == 0.0:
+        return None
+    hi = _integral_response(wc, dt)
+    if form == "PI":
+        lo_c, hi_c = float(np.angle(hi)), 0.0
+    else:
+        tf = 1.0 / (DERIVATIVE_FILTER_FACTOR * wc)
+        tds = np.logspace(-4, 3, 701) / wc
+        ang = np.unwrap(np.angle(1.0 + hi / (ZERO_RATIO * tds)
+                                 + tds * _derivative_response(wc, dt, tf)))
+        lo_c, hi_c = float(np.min(ang)), float(np.max(ang))
+    # The controller phase needed, against the plant's unwrapped phase: a loop whose
+    # phase has turned past -180 deg once more cannot be helped by a PI's lag or lead.
+    want = math.radians(pm - 180.0 - _plant_phase_deg(plant, wc))
+    if lo_c < want < hi_c:
+        return None
+    edge = math.radians(REACH_MARGIN_DEG)
+    best = min(max(want, lo_c + edge), hi_c - edge)
+    return pm + math.degrees(best - want)
 
 
 def _wrap(x: np.ndarray | float) -> np.ndarray | float:
