@@ -106,12 +106,16 @@ class DscGains:
       (`ehvs_analysis.loop_transfer`) for 60 deg phase margin, the PID's target:
       tau_1 = 3 ms, tau_2 = 0.3 ms and a pressure-layer slope k2/phi_2 = 2000 1/s give
       60 deg, 23 dB gain margin and 0.9 ms delay margin at 40 rad/s (the prototype's
-      filters with the narrow layer had 18 deg).
+      filters with the narrow layer had 18 deg). That is the loop cut at the plant
+      input; cut at the speed sensor the same loop has 23 deg (10.7 dB, disk alpha
+      0.39), at the pressure sensor it is conditionally stable (a 5.6 dB loss of
+      sensor gain destabilizes it): `analysis.break_points`.
     * That slope taken with five times the authority, k2 = 1e9 Pa/s, phi_2 = 5e5 Pa
       (the same linear loop): k2 bounds the flow-model error the pressure loop can
       absorb. With k2 = 2e8 a 30 % error in the assumed supply pressure saturated the
-      layer (58 % speed error with a 7 MPa plant, a runaway with 14 MPa); now the
-      loop tracks from 5 to 21 MPa.
+      layer (58 % speed error with a 7 MPa plant, a runaway with 14 MPa); now it
+      tracks from 7 to 21 MPa within the 0.5 % rule, and at 5 MPa it misses it by a
+      little (0.54 %, the boundary-layer offset grown with the weaker supply).
 
     The price of the steep speed layer is noise sensitivity: with 0.05 rad/s and
     20 kPa of measurement noise the total variation of u is about 15 times the
@@ -175,8 +179,8 @@ class AdaptationGains:
     gamma : float
         Adaptation gain in d That/dt = gamma x1 / J (units N m kg m^2 / rad). Inside
         the boundary layer x1 = phi_1 (T_L - That)/(J k1), so the estimate converges
-        at the rate gamma phi_1/(J^2 k1): 19 1/s with the defaults (5 % of a 0.7 N m
-        step learnt in 0.12 s).
+        at the rate gamma phi_1/(J^2 k1): 19 1/s with the defaults (after 0.12 s the
+        estimate is within 5 % of the new torque, i.e. 10 % of a 0.7 N m step is left).
     gate_rad_s : float
         Adapt only while |x1| < gate_rad_s; ``inf`` adapts on every error (the
         paper's law, which winds the estimate up while the speed error is large
@@ -224,9 +228,10 @@ class AdaptationGains:
 class PidGains:
     """Parallel PID on the speed error (V per rad/s), derivative on the measurement.
 
-    ``u = kp e + ki int(e) - kd s/(tf_s s + 1) omega_meas``, with back-calculation
-    anti-windup ``d int/dt += (u_sat - u_cmd)/(kp tracking_time_s)`` ... scaled so that
-    ``tracking_time_s`` is the time constant of the integrator's reset.
+    ``u = kp e + I - kd s/(tf_s s + 1) omega_meas``, the integrator I in volts, with
+    back-calculation anti-windup ``dI/dt = ki e + (u_sat - u_cmd)/tracking_time_s``
+    (`anti_windup_gain_1_s` = 1/T_t): ``tracking_time_s`` is the time constant of the
+    integrator's reset.
 
     The defaults are `ehvs_analysis.tune_pid`'s result at the nominal operating
     point (40 rad/s, -0.7 N m) for 60 deg phase margin, PI form (kd = 0), tuned on the

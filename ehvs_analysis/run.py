@@ -190,7 +190,8 @@ class Run(ChannelAccess):
     failure : str
         Why it failed (empty when ok), naming the time.
     counters : dict of str to int
-        ``plant_radicand_clipped`` (RK4 substeps where P_s - p_L sign(A_sv) < 0),
+        ``plant_radicand_clipped`` (RK4 stage evaluations, four per substep, where
+        P_s - p_L sign(A_sv) < 0),
         ``controller_radicand_floored`` (samples where eq 29's radicand was floored),
         ``saturated_samples`` (samples with |u_cmd| > u_max).
     metadata : dict

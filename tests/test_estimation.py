@@ -334,6 +334,15 @@ def test_nees_on_the_torque_step_says_what_it_should(noisy_run, noisy_estimates)
         assert 0.1 < nees["torque_steady"].mean < 1.0
         st = nees["state_steady"]
         assert 0.1 * st.dof < st.mean < st.upper_95
+        # The whole run's verdict comes from the 0.3 s after the step: the review's
+        # count (issue 11) puts 97 to 99.6 % of all samples inside the single-sample
+        # 95 % band (chi-square 1 dof: 3.84), and outside that window the mean is not
+        # overconfident.
+        assert 0.97 <= nees["torque"].fraction_below_95 <= 0.996
+        after, outside = nees["torque_after_step"], nees["torque_outside_step"]
+        assert after.samples + outside.samples == nees["torque"].samples
+        assert after.verdict == "overconfident" and after.mean > nees["torque"].mean
+        assert outside.verdict != "overconfident" and outside.mean < 1.0
 
 
 # --- the comparison ---------------------------------------------------------------------------

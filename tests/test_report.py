@@ -64,7 +64,8 @@ def _committed_data() -> dict:
 
     d = Path(__file__).parents[1] / "reports" / "data"
     return {name: json.loads((d / f"{name}.json").read_text())
-            for name in ("metrics", "torque_learning", "lyapunov", "adaptation", "margins")}
+            for name in ("metrics", "torque_learning", "lyapunov", "adaptation", "margins",
+                         "gamma_sweep", "chattering")}
 
 
 def _verdicts(data: dict) -> list[str]:
@@ -78,8 +79,8 @@ def test_each_claim_rule_flips_at_its_threshold():
 
     base = _committed_data()
     v0 = _verdicts(base)
-    assert v0 == ["holds", "depends on tuning", "holds", "holds", "holds", "holds",
-                  "does not hold", "does not hold"]
+    assert v0 == ["holds", "holds", "does not hold", "holds", "holds", "holds", "holds",
+                  "depends on tuning", "holds", "does not hold", "does not hold", "holds"]
 
     def verdict(edit, i: int) -> str:
         """Claim i's verdict after ``edit``; every other claim's must be unchanged."""
@@ -105,39 +106,60 @@ def test_each_claim_rule_flips_at_its_threshold():
             for s in d[m][f"{case}/pid.mcap"]["segments"]:
                 if s["kind"] == "reference":
                     s["rise_time_s"] = 1.0
-    assert verdict(slower_pid_rise, 1) == "holds"
+    assert verdict(slower_pid_rise, 2) == "holds"
+
+    def slower_dsc_settling(d):  # one DSC step settling after the PI's: depends on tuning
+        seg(d, "constant/dsc.mcap", "reference").update(settling_time_s=1.0)
+    assert verdict(slower_dsc_settling, 1) == "depends on tuning"
 
     def os_third(factor):
         return lambda d: seg(d, "constant/dsc.mcap", "reference").update(
             overshoot_pct=factor * seg(d, "constant/pid.mcap", "reference")["overshoot_pct"])
-    assert verdict(os_third(0.33), 2) == "holds"
-    assert verdict(os_third(0.34), 2) == "depends on tuning"
+    assert verdict(os_third(0.33), 3) == "holds"
+    assert verdict(os_third(0.34), 3) == "depends on tuning"
 
     def recovery(t):
         return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(recovery_10pct_s=t)
-    assert verdict(recovery(0.5), 3) == "holds"
-    assert verdict(recovery(0.51), 3) == "does not hold"
+    assert verdict(recovery(0.5), 4) == "holds"
+    assert verdict(recovery(0.51), 4) == "does not hold"
 
     def peak(x):
         return lambda d: seg(d, "torque-step/pid.mcap", "torque").update(peak_deviation_rad_s=x)
     adaptive_peak = seg(base, "torque-step/adaptive-dsc.mcap", "torque")["peak_deviation_rad_s"]
-    assert verdict(peak(adaptive_peak * 0.99), 4) == "does not hold"
+    assert verdict(peak(adaptive_peak * 0.99), 5) == "does not hold"
 
     def learned(x):
         return lambda d: d["torque_learning"]["adaptive-dsc"].update(final_torque_hat_nm=x)
-    assert verdict(learned(-1.387), 5) == "holds"
-    assert verdict(learned(-1.385), 5) == "does not hold"
+    assert verdict(learned(-1.387), 6) == "holds"
+    assert verdict(learned(-1.385), 6) == "does not hold"
 
-    def paper_law(pct):
+    def ungated(pct):  # the paper's law at every gamma of the sweep
         def edit(d):
-            row = next(r for r in d["adaptation"]["rows"]
-                       if not r["noisy"] and r["variant"].startswith("paper law"))
-            row.update(final_error_pct=pct, startup_overshoot_pct=5.0)
+            for r in d["gamma_sweep"]["rows"]:
+                r.update(final_error_pct=pct, startup_overshoot_pct=5.0)
         return edit
-    assert verdict(paper_law(0.4), 6) == "holds"
-    assert verdict(paper_law(0.6), 6) == "does not hold"
+    assert verdict(ungated(0.49), 7) == "holds"
+    assert verdict(ungated(0.51), 7) == "does not hold"
 
-    def no_growth(d):
-        for r in d["lyapunov"]["rows"]:
-            r["dv_dt_positive_fraction"] = 0.0
-    assert verdict(no_growth, 7) == "holds"
+    def sign_rms(x):
+        def edit(d):
+            row = next(r for r in d["chattering"]["rows"]
+                       if r["switching"] == "sign" and r["scenario"] == "constant")
+            row["omega_rms_error_steady_rad_s"] = x
+        return edit
+    assert verdict(sign_rms(0.19), 8) == "holds"  # 0.475 % of 40 rad/s
+    assert verdict(sign_rms(0.21), 8) == "does not hold"
+
+    def no_growth(key):
+        def edit(d):
+            for r in d["lyapunov"]["rows"]:
+                if key in r:
+                    r[key] = 0.0
+        return edit
+    assert verdict(no_growth("dv_dt_positive_fraction"), 9) == "holds"
+    assert verdict(no_growth("dva_dt_positive_fraction"), 10) == "holds"
+
+    def kf_final(pct):
+        return lambda d: d[m]["torque-step/kf-dsc.mcap"].update(final_error_pct=pct)
+    assert verdict(kf_final(0.49), 11) == "holds"
+    assert verdict(kf_final(0.51), 11) == "does not hold"

@@ -36,8 +36,9 @@ structured singular value for a diagonal complex perturbation.
 
 Method: for two complex scalar blocks mu equals its D-scaled upper bound,
 ``mu(M) = min_{d > 0} sigma_max(diag(1, d) M diag(1, 1/d))`` (Packard and Doyle 1993,
-the cases 2S + F <= 3), so the D-scaled bound, minimized over d at each grid frequency,
-is mu itself and the alpha here is exact on the grid. The unscaled bound
+the cases 2S + F <= 3), so the D-scaled bound, minimized over d at each grid frequency
+(in closed form for 2x2, `_mu_upper`), is mu itself and the alpha here is exact on the
+grid. The unscaled bound
 ``1 / max_w sigma_max(S - I/2)`` is also given, labelled conservative: it allows full
 (coupled) perturbations, so it can only be smaller.
 """
@@ -50,7 +51,6 @@ from typing import Any
 
 import control as ct
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from ..errors import ParameterError
 from ..model.params import PlantParams
@@ -180,7 +180,11 @@ def break_points_of(controller, omega_rad_s: float = 40.0, torque_nm: float = -0
                     params: PlantParams | None = None,
                     sample_time_s: float = 1e-4) -> tuple[str, ...]:
     """The break points a controller has: the plant input and each sensor it reads."""
-    _, _, (_, k_b, _, dy) = _parts(controller, omega_rad_s, torque_nm, params, sample_time_s)
+    return _points(_parts(controller, omega_rad_s, torque_nm, params, sample_time_s))
+
+
+def _points(parts) -> tuple[str, ...]:
+    _, _, (_, k_b, _, dy) = parts
     used = [bp for bp, i in _SENSOR.items() if np.any(k_b[:, i]) or np.any(dy[:, i])]
     return ("plant-input", *used)
 
@@ -193,8 +197,11 @@ def sensor_loop(controller, omega_rad_s: float = 40.0, torque_nm: float = -0.7,
     pressure (negative-feedback convention, return difference ``I + L``).
     """
     params = params if params is not None else PlantParams()
-    lin, plant, (k_a, k_b, cc, dy) = _parts(controller, omega_rad_s, torque_nm, params,
-                                            sample_time_s)
+    return _sensor_loop(_parts(controller, omega_rad_s, torque_nm, params, sample_time_s))
+
+
+def _sensor_loop(parts) -> ct.StateSpace:
+    lin, plant, (k_a, k_b, cc, dy) = parts
     ap, bp, cp_ = plant.A, plant.B, plant.C
     n_c = k_a.shape[0]
     a = np.block([[ap, bp @ cc], [np.zeros((n_c, ap.shape[0])), k_a]])
@@ -235,8 +242,11 @@ def break_point_loop(controller, break_point: str = "plant-input", omega_rad_s: 
         raise ParameterError(f"break_point = {break_point!r}; allowed: "
                              + ", ".join(repr(b) for b in BREAK_POINTS))
     params = params if params is not None else PlantParams()
-    lin, plant, (k_a, k_b, cc, dy) = _parts(controller, omega_rad_s, torque_nm, params,
-                                            sample_time_s)
+    return _loop(_parts(controller, omega_rad_s, torque_nm, params, sample_time_s), break_point)
+
+
+def _loop(parts, break_point: str) -> ct.StateSpace:
+    lin, plant, (k_a, k_b, cc, dy) = parts
     ap, bp, cp_ = plant.A, plant.B, plant.C
     n_p, n_c = ap.shape[0], k_a.shape[0]
     states = [*PLANT_STATES, *lin.system.state_labels]
@@ -247,9 +257,9 @@ def break_point_loop(controller, break_point: str = "plant-input", omega_rad_s: 
         return ct.ss(a, b, c, np.zeros((1, 1)), lin.sample_time_s, inputs=["u_v"],
                      outputs=["minus_u_cmd_v"], states=states, name=f"loop_{lin.name}")
     i = _SENSOR[break_point]
-    if not (np.any(k_b[:, i]) or np.any(dy[:, i])):
+    if break_point not in _points(parts):
         raise ParameterError(f"{lin.name} does not read the {break_point.split('-')[0]} "
-                             f"sensor; allowed: {', '.join(break_points_of(controller))}")
+                             f"sensor; allowed: {', '.join(_points(parts))}")
     keep = np.eye(2)
     keep[i, i] = 0.0  # the other sensor stays connected
     e = np.zeros((2, 1))
@@ -298,7 +308,7 @@ def multiloop_disk_margin(loop: ct.LTI, omega_grid: np.ndarray | FrequencyGrid |
     sens = ct.ss(sys.A - sys.B @ inv @ sys.C, sys.B @ inv, -inv @ sys.C, inv, sys.dt)
     m = _mimo_response(sens, w) - 0.5 * eye[None]
     sv = np.linalg.svd(m, compute_uv=False)[:, 0]
-    mu = np.array([_mu_upper(mk) for mk in m])
+    mu = _mu_upper(m)
     k = int(np.argmax(mu))
     stable = _mimo_closed_loop_stable(sys, dt)
     alpha = 1.0 / mu[k] if stable else 0.0
@@ -317,16 +327,15 @@ def break_point_margins(controller, omega_rad_s: float = 40.0, torque_nm: float 
     """`margins.stability_margins` at every break point the controller has, the worst
     (smallest disk alpha) named, and the multi-loop disk margin at both sensors."""
     params = params if params is not None else PlantParams()
-    points = break_points_of(controller, omega_rad_s, torque_nm, params, sample_time_s)
-    first = break_point_loop(controller, "plant-input", omega_rad_s, torque_nm, params,
-                             sample_time_s)
-    grid = default_grid(first)
+    parts = _parts(controller, omega_rad_s, torque_nm, params, sample_time_s)
+    points = _points(parts)
+    grid = default_grid(_loop(parts, "plant-input"))
     out, unstable = {}, {}
     for bp in points:
-        loop = first if bp == "plant-input" else break_point_loop(
-            controller, bp, omega_rad_s, torque_nm, params, sample_time_s)
+        loop = _loop(parts, bp)
         out[bp] = stability_margins(loop, omega_grid=grid)
-        unstable[bp] = int(np.sum(np.abs(np.linalg.eigvals(loop.A)) > 1.0))
+        # Outside the unit circle by more than round-off (the PI's integrator sits on it).
+        unstable[bp] = int(np.sum(np.abs(np.linalg.eigvals(loop.A)) > 1.0 + 1e-9))
     # Ties (the PID's single-sensor loop is the same at its input and at its sensor)
     # go to the earlier break point.
     least = min(out[bp].disk_margin.alpha for bp in points)
@@ -334,9 +343,7 @@ def break_point_margins(controller, omega_rad_s: float = 40.0, torque_nm: float 
     sensors = tuple(bp for bp in points if bp in _SENSOR)
     multi = None
     if len(sensors) == 2:
-        multi = multiloop_disk_margin(
-            sensor_loop(controller, omega_rad_s, torque_nm, params, sample_time_s), grid,
-            loops=sensors)
+        multi = multiloop_disk_margin(_sensor_loop(parts), grid, loops=sensors)
     name = controller if isinstance(controller, str) else controller.name
     return BreakPointMargins(controller=name, margins=out, worst=worst, multiloop=multi,
                              open_loop_unstable_poles=unstable)
@@ -356,26 +363,23 @@ def _mimo_response(sys: ct.StateSpace, w: np.ndarray) -> np.ndarray:
     return c[None] @ x + d[None]
 
 
-def _mu_upper(m: np.ndarray) -> float:
-    """min over positive diagonal D of sigma_max(D M D^-1): mu itself for <= 3 scalar blocks."""
-    n = m.shape[0]
-    if n == 1:
-        return float(abs(m[0, 0]))
-    if n != 2:
-        raise ParameterError(f"the multi-loop disk margin is implemented for 2 loops; got {n}")
+def _mu_upper(m: np.ndarray) -> np.ndarray:
+    """min over positive diagonal D of sigma_max(D M D^-1), for a stack of 2x2 matrices
+    (shape (k, 2, 2)): mu itself for two scalar blocks (module docstring).
 
-    def sv(logd: float) -> float:
-        d = math.exp(logd)
-        scaled = np.array([[m[0, 0], m[0, 1] / d], [m[1, 0] * d, m[1, 1]]])
-        return float(np.linalg.svd(scaled, compute_uv=False)[0])
-
-    # sigma_max(D M D^-1) is quasi-convex in log d; its optimum balances the off-diagonals.
-    a01, a10 = abs(m[0, 1]), abs(m[1, 0])
-    if a01 == 0.0 or a10 == 0.0:
-        return float(max(abs(m[0, 0]), abs(m[1, 1])))
-    centre = 0.5 * math.log(a01 / a10)
-    res = minimize_scalar(sv, bracket=(centre - 1.0, centre + 1.0), tol=1e-10)
-    return float(min(res.fun, sv(centre)))
+    For 2x2, sigma_max^2 = (F + sqrt(F^2 - 4 |det M|^2))/2 with F the squared Frobenius
+    norm; det is unchanged by the scaling, so the optimum minimizes F:
+    d^2 = |m01|/|m10|, F = |m00|^2 + |m11|^2 + 2 |m01| |m10|.
+    """
+    if m.shape[1:] == (1, 1):
+        return np.abs(m[:, 0, 0])
+    if m.shape[1:] != (2, 2):
+        raise ParameterError(f"the multi-loop disk margin is implemented for 2 loops; got "
+                             f"{m.shape[1]}")
+    f = (np.abs(m[:, 0, 0]) ** 2 + np.abs(m[:, 1, 1]) ** 2
+         + 2.0 * np.abs(m[:, 0, 1]) * np.abs(m[:, 1, 0]))
+    det2 = np.abs(m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]) ** 2
+    return np.sqrt((f + np.sqrt(np.maximum(f * f - 4.0 * det2, 0.0))) / 2.0)
 
 
 def _disk_gain_phase(alpha: float) -> tuple[float, float]:

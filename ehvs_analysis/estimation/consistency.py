@@ -143,14 +143,17 @@ def nees_summary(
         An estimate with states and covariances.
     transient_s : float
         Window after t = 0 and after each reference or torque change left out of the
-        ``"steady"`` means (s).
+        ``"steady"`` means (s); the same window after each torque step (t > 0) is the
+        ``"after_step"`` window, and everything else the ``"outside_step"`` one, so
+        that what the unmodelled step does to the whole-run mean shows apart.
 
     Returns
     -------
     dict
-        Keys ``torque``, ``torque_steady``, ``state``, ``state_steady`` (only those
-        that apply: an estimate without covariance gives an empty dict; the adaptive
-        law has none).
+        Keys ``torque``, ``torque_steady``, ``torque_after_step``,
+        ``torque_outside_step``, and the same four for ``state`` (only those that
+        apply: an estimate without covariance gives an empty dict; the adaptive law has
+        none; a run without a torque step has no ``after_step``).
     """
     out: dict[str, NeesSummary] = {}
     if est.states is None or "torque_nm" not in est.state_names:
@@ -159,13 +162,19 @@ def nees_summary(
     steady = np.ones(len(t), dtype=bool)
     for tc in _change_times(run):
         steady &= ~((t >= tc - 1e-12) & (t < tc + transient_s))
+    after = np.zeros(len(t), dtype=bool)
+    for tc in sorted({float(s[0]) for s in run.config.scenario.torque_steps if s[0] > 0}):
+        after |= (t >= tc - 1e-12) & (t < tc + transient_s)
     groups = {"torque": ("torque_nm",)}
     if len(est.state_names) > 1:
         groups["state"] = est.state_names
+    windows = [("", np.ones(len(t), dtype=bool), "all"), ("_steady", steady, "steady")]
+    if after.any():
+        windows += [("_after_step", after, "after_step"), ("_outside_step", ~after,
+                                                             "outside_step")]
     for key, states in groups.items():
         seq = nees_sequence(run, est, states)
-        for suffix, mask, window in (("", np.ones(len(t), dtype=bool), "all"),
-                                     ("_steady", steady, "steady")):
+        for suffix, mask, window in windows:
             s = _nees_window(seq[mask], states, window)
             if s is not None:
                 out[key + suffix] = s

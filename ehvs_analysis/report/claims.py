@@ -42,15 +42,26 @@ def _integrated_error_note(data: dict[str, Any]) -> str:
 
 
 def _bandwidth_note(data: dict[str, Any]) -> str:
+    """Crossovers at each loop's worst break point (the margins the report leads with)."""
     loops = data.get("margins", {}).get("loops", {})
     try:
         wp = _num(loops["pid"]["margins"]["crossover_rad_s"])
         wd = _num(loops["dsc"]["margins"]["crossover_rad_s"])
+        bp = loops["pid"].get("break_point", "plant-input"), loops["dsc"].get("break_point",
+                                                                              "plant-input")
     except KeyError:
         return ""
-    return (f"The PI crosses over at {wp:.4g} rad/s, DSC at {wd:.4g} rad/s ({wd / wp:.2g} "
-            "times higher, with a pressure sensor and the plant model inside): much of the "
-            "factor is bandwidth. ")
+    return (f"At their worst break points (PI: {bp[0]}, DSC: {bp[1]}) the PI crosses over at "
+            f"{wp:.4g} rad/s, DSC at {wd:.4g} rad/s ({wd / wp:.2g} times higher, with a "
+            "pressure sensor and the plant model inside): much of the factor is bandwidth. ")
+
+
+def _structural_offset_pct(phi_1: float, k1: float, step_nm: float = 0.7,
+                           ref_rad_s: float = 40.0) -> float:
+    """The non-adaptive DSC's boundary-layer offset phi_1 dT/(J k1), % of the reference."""
+    from ..model.params import PlantParams
+
+    return 100.0 * phi_1 * step_nm / (PlantParams().inertia_kg_m2 * k1) / ref_rad_s
 
 
 def _pid_form_note(data: dict[str, Any], what: str) -> str:
@@ -71,6 +82,42 @@ def _pid_form_note(data: dict[str, Any], what: str) -> str:
             f"{peak:.3g} rad/s, {peak / ad:.3g} times adaptive DSC's {ad:.3g} rad/s.")
 
 
+def _tracking_note(finals: dict[str, float]) -> str:
+    from ..controllers import DscGains
+
+    g = DscGains()
+    dsc = max((v for k, v in finals.items() if k.endswith("/dsc")), default=float("nan"))
+    return (f"Plain DSC passes ({dsc:.3g} %) because its speed layer phi_1 was narrowed to "
+            f"{g.phi_1_rad_s:g} rad/s to meet this very {TRACK_PCT:g} % rule: after the torque "
+            "step it keeps the boundary layer's offset phi_1 dT/(J k1) = "
+            f"{_structural_offset_pct(g.phi_1_rad_s, g.k1_rad_s2):.3g} %, a structural error, "
+            "not a tracking one. With the prototype's layer (phi_1 = 2 rad/s, k1 = 400) it is "
+            f"{_structural_offset_pct(2.0, 400.0):.2g} % and the row fails. The PI and "
+            "adaptive DSC have integral action and no such offset.")
+
+
+def _gamma_note(sweep: list[dict[str, Any]], passes: dict[str, bool], lim: float) -> str:
+    def row(r: dict[str, Any]) -> str:
+        return (f"gamma {r['gamma']:g}: overshoot {_num(r['startup_overshoot_pct']):.3g} %, "
+                f"final error {_num(r['final_error_pct']):.2g} %, learning time constant "
+                f"{_num(r['learning_time_constant_s']):.2g} s")
+
+    ok = [r for r in sweep if passes[f"{r['gamma']:g}"]]
+    text = "; ".join(row(r) for r in sweep) + ". "
+    if ok:
+        fast = max(ok, key=lambda r: r["gamma"])
+        text += (f"The trade-off: the ungated law passes only at gamma <= {fast['gamma']:g}, "
+                 "where it learns slowly (time constant J^2 k1/(gamma phi_1)); the passes are "
+                 "partly luck: the start-up wind-up had already pushed the estimate to "
+                 f"{_num(fast['torque_hat_at_step_nm']):.3g} N m before the step to -1.4 N m. "
+                 "A larger gamma learns fast but winds up on the start-up error and "
+                 "oscillates. The gate (the row above) gets both: gamma 0.3 without the "
+                 "wind-up.")
+    else:
+        text += "No gamma of the sweep passes: the wind-up wins at every one."
+    return text
+
+
 def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     """Verdicts on the paper's claims from the analyze stage's data files."""
     claims = []
@@ -86,6 +133,7 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "verdict": "holds" if all(v < TRACK_PCT for v in finals.values()) else "does not hold",
         "numbers": {"worst_run": worst, "worst_final_error_pct": finals[worst],
                     "final_error_pct": finals},
+        "note": _tracking_note(finals),
     })
 
     # 2. DSC is faster than PID.
@@ -99,21 +147,35 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     "settling_s": [sd["settling_time_s"], sp["settling_time_s"]],
                     "rise_s": [sd["rise_time_s"], sp["rise_time_s"]],
                 }
-    settle_ok = all(_num(v["settling_s"][0]) < _num(v["settling_s"][1]) for v in faster.values())
-    rise_ok = all(_num(v["rise_s"][0]) < _num(v["rise_s"][1]) for v in faster.values())
+    settle = {k: _num(v["settling_s"][1]) / _num(v["settling_s"][0]) for k, v in faster.items()}
+    rise = {k: _num(v["rise_s"][1]) / _num(v["rise_s"][0]) for k, v in faster.items()}
+    settle_ok = all(r > 1.0 for r in settle.values())
+    rise_ok = all(r > 1.0 for r in rise.values())
     claims.append({
-        "claim": "DSC responds faster than PID.",
-        "rule": "2 % settling time and 10-90 % rise time of every reference step, DSC vs PID "
-                "(pairs are [DSC, PID])",
-        "verdict": "holds" if settle_ok and rise_ok else (
-            "depends on tuning" if settle_ok or rise_ok else "does not hold"),
-        "numbers": {"settling_faster_everywhere": settle_ok, "rise_faster_everywhere": rise_ok,
-                    "steps": faster},
-        "note": "Outside its boundary layer DSC accelerates at k1 (rad/s^2), so its rise time "
-                "is set by k1 and by the pressure the supply can give; the PI rises faster "
-                "on a larger first voltage and pays for it in overshoot and settling. Which "
-                "one is 'faster' depends on the measure and on both tunings. "
+        "claim": "DSC settles faster than PID (the paper's wording: a shorter settling time).",
+        "rule": "2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
+                "ratio PID/DSC)",
+        "verdict": "holds" if settle_ok else (
+            "depends on tuning" if any(r > 1.0 for r in settle.values()) else "does not hold"),
+        "numbers": {"settling_ratio_pid_to_dsc": settle,
+                    "steps": {k: {"settling_s": v["settling_s"]} for k, v in faster.items()}},
+        "note": "Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
+                "its layer without overshoot, so it settles sooner. "
                 + _integrated_error_note(data) + _pid_form_note(data, "settling"),
+    })
+    claims.append({
+        "claim": "DSC rises faster than PID (10-90 % rise time; not the paper's measure, "
+                 "checked because \"faster\" could mean it).",
+        "rule": "10-90 % rise time of every reference step, DSC below PID (pairs are "
+                "[DSC, PID]; ratio PID/DSC)",
+        "verdict": "holds" if rise_ok else (
+            "depends on tuning" if any(r > 1.0 for r in rise.values()) else "does not hold"),
+        "numbers": {"rise_ratio_pid_to_dsc": rise,
+                    "steps": {k: {"rise_s": v["rise_s"]} for k, v in faster.items()}},
+        "note": "The PI rises faster on a larger first voltage and pays for it in overshoot "
+                "and settling; DSC's rise is set by k1 and by the pressure the supply can "
+                "give. Which controller is 'faster' depends on the measure: DSC on settling, "
+                "the PI on rise, in every pair.",
     })
 
     # 3. Markedly less overshoot.
@@ -201,7 +263,27 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     "steady_state_error_rad_s": sse},
     })
 
-    if paper_law is not None:
+    sweep = data.get("gamma_sweep", {}).get("rows", [])
+    if sweep:
+        lim = data["gamma_sweep"].get("overshoot_limit_pct", 10.0)
+        passes = {f"{r['gamma']:g}": (_num(r["final_error_pct"]) < TRACK_PCT
+                                      and _num(r["startup_overshoot_pct"]) < lim) for r in sweep}
+        verdict = ("holds" if all(passes.values()) else
+                   "depends on tuning" if any(passes.values()) else "does not hold")
+        claims.append({
+            "claim": "The adaptive law (40) as the paper writes it (adapting on every error) "
+                     "takes the torque change in.",
+            "rule": f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
+                    f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
+                    "or at none",
+            "verdict": verdict,
+            "numbers": {"by_gamma": {f"{r['gamma']:g}": {k: r[k] for k in (
+                "startup_overshoot_pct", "final_error_pct", "torque_hat_min_nm",
+                "torque_hat_at_step_nm", "time_to_5pct_s", "learning_time_constant_s")}
+                for r in sweep}, "passes": passes},
+            "note": _gamma_note(sweep, passes, lim),
+        })
+    elif paper_law is not None:
         ok = (_num(paper_law["final_error_pct"]) < TRACK_PCT
               and _num(paper_law["startup_overshoot_pct"]) < 10.0)
         claims.append({
@@ -213,28 +295,87 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
             "numbers": {"paper_law": {k: paper_law[k] for k in (
                 "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
                 "peak_deviation_rad_s")}},
-            "note": "Adapting on the large start-up error winds the estimate up; the loop "
-                    "then oscillates and does not settle (section *The adaptive law*). It is "
-                    "not a matter of this gamma: MODEL.md's prototype (gamma = 0.03, gentler "
-                    "gains) saw the same wind-up, to -12 N m with 33 % overshoot. The default "
-                    "gate is this project's remedy.",
         })
 
-    # 7. Lyapunov: dV/dt <= 0 everywhere (eq 36).
+    # The paper's own switching law, sign() (every other DSC row is about sat()).
+    sign = next((r for r in data.get("chattering", {}).get("rows", [])
+                 if r["switching"] == "sign" and r["scenario"] == "constant"), None)
+    if sign is not None:
+        rms_pct = 100.0 * _num(sign["omega_rms_error_steady_rad_s"]) / 40.0
+        window = data["chattering"].get("steady_window_s", [0.5, 1.0])
+        claims.append({
+            "claim": "The paper's DSC as written, with sign() switching, tracks the reference "
+                     "(case constant).",
+            "rule": f"RMS speed error over the steady window {window[0]:g}-{window[1]:g} s "
+                    f"< {TRACK_PCT} % of the reference (its last sample is a point on a "
+                    "chattering trace)",
+            "verdict": "holds" if rms_pct < TRACK_PCT else "does not hold",
+            "numbers": {"rms_error_pct": rms_pct, **{k: sign[k] for k in (
+                "omega_rms_error_steady_rad_s", "omega_ripple_pp_rad_s", "u_total_variation_v",
+                "saturated_fraction", "final_error_pct")}},
+            "note": (f"It tracks on average only: u chatters between the limits (TV(u) "
+                     f"{_num(sign['u_total_variation_v']):.3g} V over the run against tens of "
+                     f"volts with sat(), {100 * _num(sign['saturated_fraction']):.3g} % of the "
+                     f"samples saturated) and the speed ripples by "
+                     f"{_num(sign['omega_ripple_pp_rad_s']):.2g} rad/s peak to peak; its final "
+                     f"error is {_num(sign['final_error_pct']):.2g} %. A valve would not "
+                     "survive it; every other DSC row is the boundary-layer version "
+                     "(section *Chattering*)."),
+        })
+
+    # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
     rows = [r for r in data["lyapunov"]["rows"] if r["controller"] in ("dsc", "adaptive-dsc")]
     fr = {f"{r['scenario']}/{r['controller']}": r["dv_dt_positive_fraction"] for r in rows}
     scaled = [100 * _num(r.get("dv_dt_positive_fraction_scaled")) for r in rows]
     claims.append({
         "claim": "dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
-                 "(eqs 35-36), so the system is stable.",
+                 "(eqs 35-36).",
         "rule": "fraction of samples where the sampled V = (x1^2 + x2^2 + x3^2)/2 grows; "
                 "the claim needs 0",
         "verdict": "holds" if all(_num(v) == 0.0 for v in fr.values()) else "does not hold",
         "numbers": {"dv_dt_positive_fraction": fr},
-        "note": "The runs still converge: the proper result is uniform ultimate boundedness "
-                "for small filter constants (Swaroop et al. 2000), not V decreasing everywhere. "
-                "In SI units x2 (Pa) carries all of V; with each error in units of its "
-                f"boundary layer V still grows in {min(scaled):.2g} to {max(scaled):.2g} % of "
-                "the samples, so the verdict does not rest on the units.",
+        "note": "The filter errors alpha_i - alpha_id and the cross terms the derivation drops "
+                "make V grow right after each change. In SI units x2 (Pa) carries all of V; "
+                f"with each error in units of its boundary layer V still grows in "
+                f"{min(scaled):.2g} to {max(scaled):.2g} % of the samples, so the verdict "
+                "does not rest on the units.",
+    })
+    ad_rows = [r for r in data["lyapunov"]["rows"] if "dva_dt_positive_fraction" in r]
+    if ad_rows:
+        fa = {f"{r['scenario']}/{r['controller']}": r["dva_dt_positive_fraction"]
+              for r in ad_rows}
+        f1 = {f"{r['scenario']}/{r['controller']}": r["dv1a_dt_positive_fraction"]
+              for r in ad_rows}
+        claims.append({
+            "claim": "With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
+                     "(the adaptive case's Lyapunov function, eq 38 with the square MODEL.md "
+                     "restores).",
+            "rule": "fraction of samples where it grows along the adaptive-DSC runs; the "
+                    "claim needs 0",
+            "verdict": "holds" if all(_num(v) == 0.0 for v in fa.values()) else "does not hold",
+            "numbers": {"dva_dt_positive_fraction": fa, "dv1a_dt_positive_fraction": f1},
+            "note": ("In SI units x2 (Pa) dominates V and the torque term is small beside it, so "
+                     "the whole function grows where V does. "
+                     "Its speed part x1^2/2 + (That_L - T_L)^2/(2 gamma), where the law's cross "
+                     f"term is meant to cancel, grows in {100 * min(f1.values()):.2g} to "
+                     f"{100 * max(f1.values()):.2g} % of the samples: the gate (no adaptation "
+                     "while |x1| >= 1 rad/s) and the torque steps themselves break the "
+                     "cancellation, and the rest of V grows as in the row above."),
+        })
+    family = ("dsc", "adaptive-dsc", "kf-dsc")
+    conv = {f"{c}/{ctrl}": _num(_m(data, c, ctrl)["final_error_pct"])
+            for c in CASES for ctrl in family if f"{c}/{ctrl}.mcap" in data["metrics"]}
+    status = {k: _m(data, *k.split("/"))["status"] for k in conv}
+    claims.append({
+        "claim": "... so the closed loop is stable (the conclusion the paper draws from eq 36).",
+        "rule": f"every DSC-family paper run stays finite and ends within {TRACK_PCT} % of "
+                "the reference (the claim needs all)",
+        "verdict": "holds" if all(status[k] == "ok" and v < TRACK_PCT for k, v in conv.items())
+        else "does not hold",
+        "numbers": {"final_error_pct": conv, "worst_run": max(conv, key=conv.get)},
+        "note": "Not refuted by the row above: the runs converge although V grows at times. "
+                "The proper result is uniform ultimate boundedness for small filter constants "
+                "(Swaroop et al. 2000), not V decreasing everywhere; the linearized loops' "
+                "closed-loop poles (section *Linear analysis*) agree.",
     })
     return {"claims": claims}

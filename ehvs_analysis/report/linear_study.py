@@ -11,8 +11,11 @@ draws from that dict alone, so a report can be rebuilt from the JSON file:
   nominal design;
 * `report_section(data, figdir)`: the report's markdown section (draws the three figures).
 
-All loops are the digital ones at 10 kHz (`linearization.loop_transfer`: discrete,
-exact zero-order hold, broken at the plant input), margins by `margins.stability_margins`.
+All loops are the digital ones at 10 kHz (discrete, exact zero-order hold), cut at each
+break point in turn (`break_points`: the plant input and each sensor the controller
+reads); the tables give every break point and the multi-loop disk margin at both
+sensors, the figures and the margin map each loop's worst break point (smallest disk
+margin alpha), named. Margins by `margins.stability_margins`.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis.break_points import break_point_loop, break_point_margins
 from ..analysis.linearization import (
     closed_loop_reference,
     linearize,
@@ -84,14 +88,16 @@ COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc
 CONVENTIONS = (
     "Loops are digital (10 kHz): the plant discretized exactly for the zero-order hold and "
     "the controller's compiled per-sample law differentiated about its steady state, so the "
-    "sample-and-hold delay is exact (no Pade). The loop is broken at the plant input, after "
-    "the controller's output stage; the DSC's valve-area observer and the PID's anti-windup "
+    "sample-and-hold delay is exact (no Pade). Each loop is cut at one break point at a "
+    "time: the plant input (after the controller's output stage) or a sensor (speed, "
+    "pressure), the others closed; the DSC's valve-area observer and the PID's anti-windup "
     "see the controller's own output and stay inside the controller. DSC switching is "
     "linearized by its boundary-layer slope 1/phi (sign() has none). States are scaled "
     "(p_L in MPa, A_sv in mm^2). Margins: negative feedback, return difference 1 + L; "
-    "gain margin at the negative-real-axis crossing whose |L| is closest to 1, phase margin "
-    "at the gain crossover closest to -1; delay margin PM/wc (exact for whole-sample delays); "
-    "disk margin: python-control disk_margins, skew 0."
+    "gain margin at the negative-real-axis crossing whose |L| is closest to 1 (w = 0 "
+    "included when L(0) is negative, as python-control), phase margin at the gain crossover "
+    "closest to -1; every crossing is listed; delay margin PM/wc (exact for whole-sample "
+    "delays); disk margin: python-control disk_margins, skew 0."
 )
 PID_RULE = (
     "Digital PI/PID of the simulation (forward-Euler integral, backward-Euler filtered "
@@ -147,19 +153,41 @@ def plant_summary(params: PlantParams | None = None) -> dict[str, Any]:
     })
 
 
+def _worst_point_dict(bp) -> dict[str, Any]:
+    """The break-point entries of a row: the worst point's name, every point's margins."""
+    return {
+        "break_point": bp.worst,
+        "break_points": {k: _rounded({**m.to_dict(),
+                                      "open_loop_unstable_poles": bp.open_loop_unstable_poles[k]})
+                         for k, m in bp.margins.items()},
+        "multiloop_disk_margin": (None if bp.multiloop is None
+                                  else _rounded(bp.multiloop.to_dict())),
+    }
+
+
 def nominal_loops(params: PlantParams | None = None) -> dict[str, Any]:
-    """Margins and closed-loop poles of every controller's loop at the nominal point."""
+    """Margins and closed-loop poles of every controller's loop at the nominal point.
+
+    Per loop: ``margins`` at its worst break point (smallest disk margin alpha, named
+    in ``break_point``), ``break_points`` (the margins at each: plant input and every
+    sensor the controller reads, one loop cut at a time), ``multiloop_disk_margin``
+    (both sensors perturbed at once; None with one sensor), the delay margin in samples,
+    the closed-loop poles.
+    """
     params = params if params is not None else PlantParams()
     out = {}
     for name in LOOP_CONTROLLERS:
+        bp = break_point_margins(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
+                                 SAMPLE_TIME_S)
+        m = bp.margins[bp.worst]
         loop = loop_transfer(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, SAMPLE_TIME_S)
-        m = stability_margins(loop)
         cl = closed_loop_reference(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
                                    SAMPLE_TIME_S)
         s = np.log(cl.poles().astype(complex)) / SAMPLE_TIME_S
         s = s[np.lexsort((s.imag, np.abs(s)))]
         out[name] = {
             "margins": _rounded(m.to_dict()),
+            **_worst_point_dict(bp),
             "delay_margin_samples": _sig(m.delay_margin_s / SAMPLE_TIME_S),
             "closed_loop_poles_rad_s": [[_sig(p.real), _sig(p.imag)] for p in s],
             "states": list(loop.state_labels),
@@ -174,9 +202,11 @@ def margin_table(params: PlantParams | None = None) -> dict[str, Any]:
     -------
     dict
         ``speeds_rad_s``, ``torques_nm`` and ``rows``: one row per (controller, speed,
-        torque) with the margins, the reference that holds the point (the non-adaptive
-        DSC keeps a boundary-layer error where the torque is not its nominal one) and
-        whether the closed loop is stable.
+        torque) with the margins at the loop's worst break point there (named in
+        ``break_point``), the plant-input phase margin beside them, the multi-loop disk
+        margin at both sensors (None for the PID), the reference that holds the point
+        (the non-adaptive DSC keeps a boundary-layer error where the torque is not its
+        nominal one) and whether the closed loop is stable.
     """
     params = params if params is not None else PlantParams()
     rows = []
@@ -184,16 +214,21 @@ def margin_table(params: PlantParams | None = None) -> dict[str, Any]:
         for w in SPEEDS_RAD_S:
             for tq in TORQUES_NM:
                 lin = linearize_controller(name, w, tq, params, SAMPLE_TIME_S)
-                m = stability_margins(loop_transfer(name, w, tq, params, SAMPLE_TIME_S))
+                bp = break_point_margins(name, w, tq, params, SAMPLE_TIME_S)
+                m = bp.margins[bp.worst]
                 rows.append(_rounded({
                     "controller": name, "omega_rad_s": w, "torque_nm": tq,
                     "reference_rad_s": lin.reference_rad_s,
+                    "break_point": bp.worst,
                     "gain_margin_db": m.gain_margin_db,
                     "phase_crossover_rad_s": m.phase_crossover_rad_s,
                     "phase_margin_deg": m.phase_margin_deg,
                     "crossover_rad_s": m.crossover_rad_s,
                     "delay_margin_s": m.delay_margin_s,
                     "disk_margin_alpha": m.disk_margin.alpha,
+                    "plant_input_phase_margin_deg": bp.margins["plant-input"].phase_margin_deg,
+                    "multiloop_disk_margin_alpha": (None if bp.multiloop is None
+                                                    else bp.multiloop.alpha),
                     "closed_loop_stable": m.closed_loop_stable,
                 }))
     return {"speeds_rad_s": list(SPEEDS_RAD_S), "torques_nm": list(TORQUES_NM), "rows": rows}
@@ -302,13 +337,14 @@ def small_step_check(params: PlantParams | None = None) -> dict[str, Any]:
 
 
 def frequency_response_data(params: PlantParams | None = None) -> dict[str, Any]:
-    """Bode and Nyquist data of every nominal loop on a common grid.
+    """Bode and Nyquist data of every nominal loop, at its worst break point, on a common grid.
 
     Returns
     -------
     dict
         ``grid`` (min, max, points: logarithmic from 0.1 rad/s to the Nyquist frequency
-        pi/Ts), ``omega_rad_s`` and, per loop, ``magnitude_db``, ``phase_deg`` (unwrapped,
+        pi/Ts), ``omega_rad_s`` and, per loop, ``break_point`` (the worst one, where the
+        loop is cut), ``magnitude_db``, ``phase_deg`` (unwrapped,
         starting in (-360, 0]), ``real``, ``imag``, and the crossings to mark.
     """
     params = params if params is not None else PlantParams()
@@ -317,12 +353,16 @@ def frequency_response_data(params: PlantParams | None = None) -> dict[str, Any]
     w = np.minimum(grid.values(), np.nextafter(w_max, 0.0))
     loops = {}
     for name in LOOP_CONTROLLERS:
-        loop = loop_transfer(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, SAMPLE_TIME_S)
+        worst = break_point_margins(name, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
+                                    SAMPLE_TIME_S).worst
+        loop = break_point_loop(name, worst, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
+                                SAMPLE_TIME_S)
         resp = loop_response(loop, w)
         phase = np.unwrap(np.angle(resp))
         phase -= 2 * math.pi * math.ceil(phase[0] / (2 * math.pi))
         m = stability_margins(loop)
         loops[name] = {
+            "break_point": worst,
             "magnitude_db": _sig_list(20 * np.log10(np.abs(resp))),
             "phase_deg": _sig_list(np.degrees(phase)),
             "real": _sig_list(resp.real),
@@ -354,7 +394,8 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
         mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
         wc, pm = lp["crossover_rad_s"], lp["phase_margin_deg"]
         w180, gm = lp["phase_crossover_rad_s"], lp["gain_margin_db"]
-        label = f"{name}: PM {_f(pm)} deg at {_f(wc)} rad/s, GM {_f(gm)} dB at {_f(w180)} rad/s"
+        label = (f"{name} @ {lp.get('break_point', 'plant-input')}: PM {_f(pm)} deg at "
+                 f"{_f(wc)} rad/s, GM {_f(gm)} dB at {_f(w180)} rad/s")
         ax_m.semilogx(w, mag, color=col, label=label)
         ax_p.semilogx(w, ph, color=col)
         if wc is not None and pm is not None:
@@ -376,8 +417,8 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     ax_p.set_xlabel("frequency (rad/s)")
     ax_m.set_ylim(-80, 80)
     ax_m.legend(loc="lower left", fontsize=7)
-    ax_m.set_title("Loop transfer at the plant input, 40 rad/s, -0.7 N m, 10 kHz digital loop"
-                   " (bars: margins)", fontsize=10)
+    ax_m.set_title("Loop transfer at each loop's worst break point, 40 rad/s, -0.7 N m, 10 kHz "
+                   "digital loop (bars: margins)", fontsize=10)
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
     ax_p.set_xlim(w[0], w[-1])
@@ -394,7 +435,7 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
     for name, lp in fr["loops"].items():
         col = COLORS.get(name, "k")
         re, im = np.array(lp["real"]), np.array(lp["imag"])
-        ax.plot(re, im, color=col, label=name)
+        ax.plot(re, im, color=col, label=f"{name} @ {lp.get('break_point', 'plant-input')}")
         ax.plot(re, -im, color=col, ls=":", lw=0.8)
         loops = data["loops"].get(name, {})
         pm = loops.get("margins", {}).get("phase_margin_deg")
@@ -424,8 +465,9 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
     ax.axvline(0, color="0.8", lw=0.6)
     ax.set_xlabel("Re L")
     ax.set_ylabel("Im L")
-    ax.set_title("Nyquist (solid: w > 0 with its direction, dotted: w < 0; dots: gain "
-                 "crossover;\ndashed: the disk each loop keeps clear of)", fontsize=9)
+    ax.set_title("Nyquist at each loop's worst break point (solid: w > 0 with its direction, "
+                 "dotted: w < 0;\ndots: gain crossover; dashed: the disk each loop keeps clear "
+                 "of)", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     return _save(fig, path)
 
@@ -456,8 +498,10 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
     handles += [Line2D([], [], color="0.3", ls=styles.get(tq, "-"), label=f"{tq:g} N m")
                 for tq in table["torques_nm"]]
     axes[0].legend(handles=handles, fontsize=7, ncol=2, loc="best")
-    fig.suptitle("Margins across operating points (gains fixed at the 40 rad/s, -0.7 N m design)",
-                 fontsize=10)
+    points = sorted({f"{r['controller']}: {r['break_point']}" for r in rows
+                     if r.get("break_point")})
+    fig.suptitle("Margins across operating points at each loop's worst break point (gains fixed "
+                 "at the 40 rad/s, -0.7 N m design)\n" + "; ".join(points), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -472,15 +516,26 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
     rows = []
     zeta = {name: _dominant_damping(lp.get("closed_loop_poles_rad_s", []))
             for name, lp in data["loops"].items()}
+    mrows = []
     for name, lp in data["loops"].items():
-        m = lp["margins"]
-        rows.append([name, _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
-                     _f(m["phase_margin_deg"]), _f(m["crossover_rad_s"]),
-                     _f(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None else None),
-                     _f(m["disk_margin"]["alpha"]), _f(m["disk_margin"]["gain_margin_db"]),
-                     _f(m["disk_margin"]["phase_margin_deg"]),
-                     _f(m["disk_margin"].get("frequency_rad_s")), _f(zeta[name]),
-                     "yes" if m["closed_loop_stable"] else "**no**"])
+        for point, m in lp["break_points"].items():
+            worst = point == lp["break_point"]
+            rows.append([name, f"**{point}** (worst)" if worst else point,
+                         _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
+                         _f(m["phase_margin_deg"]), _f(m["crossover_rad_s"]),
+                         _f(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None
+                            else None),
+                         _f(m["disk_margin"]["alpha"]), _f(m["disk_margin"]["gain_margin_db"]),
+                         _f(m["disk_margin"]["phase_margin_deg"]),
+                         _f(m["disk_margin"].get("frequency_rad_s")),
+                         _crossings(m), str(m.get("open_loop_unstable_poles", 0)),
+                         "yes" if m["closed_loop_stable"] else "**no**"])
+        ml = lp.get("multiloop_disk_margin")
+        if ml is not None:
+            mrows.append([name, " + ".join(ml["loops"]), _f(ml["alpha"]),
+                          _f(ml["gain_margin_db"]), _f(ml["phase_margin_deg"]),
+                          _f(ml["frequency_rad_s"]), _f(ml["alpha_singular_value_bound"]),
+                          _f(zeta[name])])
     robust = _robustness_sentence(data["loops"], zeta, data["frequency_response"])
     tune = data["pid_tuning"]
     trows = []
@@ -508,8 +563,15 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         pms = [r["phase_margin_deg"] for r in rs if r["phase_margin_deg"] is not None]
         gms = [r["gain_margin_db"] for r in rs if r["gain_margin_db"] is not None]
         als = [r["disk_margin_alpha"] for r in rs if r["disk_margin_alpha"] is not None]
-        orows.append([name, f"{_f(min(pms))} to {_f(max(pms))}", f"{_f(min(gms))} to {_f(max(gms))}",
+        pis = [r["plant_input_phase_margin_deg"] for r in rs
+               if r.get("plant_input_phase_margin_deg") is not None]
+        mls = [r["multiloop_disk_margin_alpha"] for r in rs
+               if r.get("multiloop_disk_margin_alpha") is not None]
+        orows.append([name, ", ".join(sorted({r["break_point"] for r in rs})),
+                      f"{_f(min(pms))} to {_f(max(pms))}", f"{_f(min(gms))} to {_f(max(gms))}",
                       f"{_f(min(als))} to {_f(max(als))}",
+                      f"{_f(min(pis))} to {_f(max(pis))}" if pis else "–",
+                      f"{_f(min(mls))} to {_f(max(mls))}" if mls else "–",
                       "all" if all(r["closed_loop_stable"] for r in rs) else "**not all**"])
     eq = pl["equilibrium"]
     return "\n".join([
@@ -523,11 +585,32 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "",
         data["conventions"],
         "",
-        "**Margins at the nominal point** (40 rad/s, -0.7 N m, 10 kHz)",
+        "**Margins at the nominal point** (40 rad/s, -0.7 N m, 10 kHz), at every break "
+        "point: the loop cut at the plant input, at the speed sensor or at the pressure "
+        "sensor, the other connections closed. A gain or phase margin at a sensor is what "
+        "that sensor's gain or phase may change by. The worst break point (smallest disk "
+        "margin alpha) is in bold; the figures below and the margin map show the loops "
+        "there. Crossings: every phase crossing's gain margin (dB), by frequency, the "
+        "listed GM being the one closest to 0 dB. A negative GM is a *lower* gain margin: "
+        "a loss of that much gain destabilizes; it comes with open-loop unstable poles "
+        "(the loop is conditionally stable).",
         "",
-        _md_table(["loop", "GM dB", "w180 rad/s", "PM deg", "wc rad/s", "delay margin ms",
-                   "disk alpha", "disk GM dB", "disk PM deg", "disk margin at rad/s",
-                   "dominant damping", "closed loop stable"], rows),
+        _md_table(["loop", "break point", "GM dB", "w180 rad/s", "PM deg", "wc rad/s",
+                   "delay margin ms", "disk alpha", "disk GM dB", "disk PM deg",
+                   "disk margin at rad/s", "all GMs dB", "open-loop unstable poles",
+                   "closed loop stable"], rows),
+        "",
+        "**Both sensors at once** (multi-loop disk margin): independent, simultaneous gain "
+        "and phase changes at the speed and the pressure sensor, each inside the disk of "
+        "size alpha (skew 0). Method: alpha = 1/max over frequency of mu(S - I/2) for a "
+        "diagonal complex perturbation, mu computed by D-scaling, which is exact for two "
+        "scalar blocks. The singular-value column is 1/max sigma_max(S - I/2): "
+        "**conservative** (a lower bound on alpha, it allows coupled perturbations), "
+        "given for comparison only.",
+        "",
+        _md_table(["loop", "sensors", "multi-loop disk alpha", "disk GM dB (both at once)",
+                   "disk PM deg (both at once)", "at rad/s",
+                   "singular-value bound (conservative)", "dominant damping"], mrows),
         "",
         robust,
         "",
@@ -552,11 +635,12 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
                    "OS % nonlinear", "settle s linear", "settle s nonlinear", "peak x2/phi2"],
                   srows),
         "",
-        "**Across operating points** (speeds "
+        "**Across operating points**, at each loop's worst break point there (speeds "
         f"{', '.join(_f(s) for s in data['operating_points']['speeds_rad_s'])} rad/s x torques "
         f"{', '.join(_f(t) for t in data['operating_points']['torques_nm'])} N m, gains fixed):",
         "",
-        _md_table(["loop", "PM deg", "GM dB", "disk alpha", "stable"], orows),
+        _md_table(["loop", "worst break point", "PM deg", "GM dB", "disk alpha",
+                   "PM deg at the plant input", "multi-loop disk alpha", "stable"], orows),
         "",
         "The DSC family's margins barely move across operating points because its law "
         "inverts the plant model at each one (the controller carries the true model here); "
@@ -589,33 +673,58 @@ def _pm_after_gain_drop(fr: dict[str, Any], name: str, drop_db: float) -> float 
     return float(180.0 + ph[i] + f * (ph[i + 1] - ph[i]))
 
 
+def _crossings(m: dict[str, Any]) -> str:
+    gms = m.get("gain_margins_db") or []
+    return ", ".join(_f(g) for g in gms) if gms else "–"
+
+
 def _robustness_sentence(loops: dict[str, Any], zeta: dict[str, float | None],
                          fr: dict[str, Any]) -> str:
-    """Which loop is the more robust by the disk margin, in words, from the data."""
+    """What the break points say about the PI against the DSC, in words, from the data."""
     if not {"pid", "dsc"} <= set(loops):
         return ""
-    dp, dd = loops["pid"]["margins"]["disk_margin"], loops["dsc"]["margins"]["disk_margin"]
-    better = "PI" if dp["alpha"] > dd["alpha"] else "DSC"
+    pid, dsc = loops["pid"], loops["dsc"]
+    bp = dsc["break_points"]
+    pi_in = bp["plant-input"]
+    pr = bp.get("pressure-sensor")
+    mp, md = pid["margins"], dsc["margins"]
+    ml = dsc.get("multiloop_disk_margin")
     pm6 = {n: _pm_after_gain_drop(fr, n, 6.0) for n in ("pid", "dsc")}
-    mag = np.asarray(fr["loops"]["dsc"]["magnitude_db"])
-    ph = np.asarray(fr["loops"]["dsc"]["phase_deg"])
-    closest = float(np.min(180.0 + ph[mag > 0.0])) if np.any(mag > 0.0) else None
-    return (
-        f"By the disk margin, which allows gain and phase to change together, the {better} "
-        f"is the more robust loop: alpha {_f(dp['alpha'])} (PI) against {_f(dd['alpha'])} "
-        f"(DSC), a disk reaching +-{_f(dp['gain_margin_db'])} dB or "
-        f"+-{_f(dp['phase_margin_deg'])} deg against +-{_f(dd['gain_margin_db'])} dB or "
-        f"+-{_f(dd['phase_margin_deg'])} deg. The DSC's classical gain margin "
-        f"({_f(loops['dsc']['margins']['gain_margin_db'])} dB) is against a gain increase; "
-        "its |L| stays near 0 dB over a wide band below the crossover, where the phase comes "
-        f"within {_f(closest)} deg of -180, so a gain *reduction* costs it phase margin fast: "
-        "6 dB less "
-        f"loop gain leaves {_f(pm6['dsc'])} deg (PI: {_f(pm6['pid'])} deg). Its dominant "
-        f"closed-loop pair has damping {_f(zeta.get('dsc'))} (PI: {_f(zeta.get('pid'))}), "
-        "which is the small-step overshoot below. The two tables give the PI's crossover "
-        "from different frequency grids (this one a sweep, the tuning table the tuner's exact "
-        "solution)."
+    text = (
+        f"The DSC was tuned for the PI's 60 deg at the plant input, and has it there "
+        f"({_f(pi_in['phase_margin_deg'])} deg, GM {_f(pi_in['gain_margin_db'])} dB, disk "
+        f"alpha {_f(pi_in['disk_margin']['alpha'])}). Its worst break point is the "
+        f"{dsc['break_point'].replace('-', ' ')}: phase margin {_f(md['phase_margin_deg'])} deg "
+        f"at {_f(md['crossover_rad_s'])} rad/s, gain margin {_f(md['gain_margin_db'])} dB, "
+        f"disk alpha {_f(md['disk_margin']['alpha'])} (+-{_f(md['disk_margin']['gain_margin_db'])}"
+        f" dB or +-{_f(md['disk_margin']['phase_margin_deg'])} deg). The PI reads one sensor, "
+        f"so its loop is the same at its input and at its sensor: "
+        f"{_f(mp['phase_margin_deg'])} deg, alpha {_f(mp['disk_margin']['alpha'])}. "
+        "\"DSC tuned to the PI's 60 deg\" therefore holds at one break point only; by the "
+        "disk margin at the worst break point the PI is the more robust loop. "
     )
+    if pr is not None:
+        text += (
+            f"At the pressure sensor the DSC's loop, with only the speed sensor closed, has "
+            f"{pr.get('open_loop_unstable_poles', 0)} open-loop unstable poles: it is "
+            f"conditionally stable, and a loss of {_f(-pr['gain_margin_db'])} dB of "
+            f"pressure-sensor gain destabilizes it (disk alpha {_f(pr['disk_margin']['alpha'])}). "
+        )
+    if ml is not None:
+        text += (
+            f"Both sensors perturbed at once leave alpha {_f(ml['alpha'])}: +-"
+            f"{_f(ml['gain_margin_db'])} dB or +-{_f(ml['phase_margin_deg'])} deg in both "
+            "sensors together (the conservative singular-value bound says "
+            f"{_f(ml['alpha_singular_value_bound'])}). "
+        )
+    text += (
+        f"At the worst break points, 6 dB less loop gain leaves {_f(pm6['dsc'])} deg (DSC) "
+        f"and {_f(pm6['pid'])} deg (PI) of phase margin. The DSC's dominant closed-loop pair "
+        f"has damping {_f(zeta.get('dsc'))} (PI: {_f(zeta.get('pid'))}), which is the "
+        "small-step overshoot below. The two tables give the PI's crossover from different "
+        "frequency grids (this one a sweep, the tuning table the tuner's exact solution)."
+    )
+    return text
 
 
 def _form_comparison(tune: dict[str, Any]) -> str:

@@ -29,6 +29,7 @@ from .studies import (
     StudyRun,
     adaptation_runs,
     chattering_runs,
+    gamma_sweep_runs,
     paper_runs,
     robustness_runs,
     rounded,
@@ -53,6 +54,7 @@ def all_study_runs() -> dict[str, list[StudyRun]]:
         "paper": paper_runs(),
         "chattering": chattering_runs(),
         "adaptation": adaptation_runs(),
+        "gamma_sweep": gamma_sweep_runs(),
         "robustness": robustness_runs(),
         "sample_rate": sample_rate_runs(),
         "noise": noise_study_runs(),
@@ -107,6 +109,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     from .studies import (
         adaptation_study,
         chattering_study,
+        gamma_sweep_study,
         lyapunov_study,
         robustness_study,
         sample_rate_study,
@@ -166,6 +169,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("lyapunov", lambda: lyapunov_study(runs_of("paper"))),
         ("torque_learning", lambda: torque_learning_study(runs_of("paper"))),
         ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
+        ("gamma_sweep", lambda: gamma_sweep_study(runs_of("gamma_sweep"))),
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
         ("provenance", provenance),
@@ -211,7 +215,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
 
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
-               "adaptation", "robustness", "sample_rate", "provenance", "claims",
+               "adaptation", "gamma_sweep", "robustness", "sample_rate", "provenance", "claims",
                "torque_learning", "kf_dsc"} - set(data)
     if missing:
         raise EhvsError(

@@ -35,6 +35,8 @@ __all__ = [
     "adaptation_study",
     "chattering_runs",
     "chattering_study",
+    "gamma_sweep_runs",
+    "gamma_sweep_study",
     "lyapunov_study",
     "paper_runs",
     "robustness_runs",
@@ -163,6 +165,21 @@ def adaptation_runs() -> list[StudyRun]:
     return runs
 
 
+GAMMA_SWEEP = (0.3, 0.03, 0.01, 0.003)
+"""Adaptation gains for the paper's ungated law (40): the default 0.3 and MODEL.md's
+prototype 0.03, then slower."""
+
+
+def gamma_sweep_runs() -> list[StudyRun]:
+    """The paper's ungated law (40) on the clean 4 s ``torque-step`` at each `GAMMA_SWEEP`."""
+    sc = dataclasses.replace(SCENARIOS["torque-step"], name="torque-step-4s-clean",
+                             duration_s=4.0, seed=2)
+    return [StudyRun(f"studies/gamma-sweep/gamma={g:g}.mcap",
+                     _cfg(sc, AdaptiveDsc(adaptive=AdaptationGains(gamma=g,
+                                                                   gate_rad_s=math.inf))))
+            for g in GAMMA_SWEEP]
+
+
 ROBUSTNESS_SWEEP: dict[str, tuple[float, ...]] = {
     "supply_pressure_pa": (5e6, 7e6, 14e6, 21e6),
     "oil_density_kg_m3": (800.0, 900.0),
@@ -200,15 +217,32 @@ def robustness_runs() -> list[StudyRun]:
 SAMPLE_RATES_HZ = (10_000, 5_000, 2_000, 1_000)
 
 
+RETUNED_RATE_HZ = 2_000
+"""The rate at which the DSC family is rerun with the wider valve-area layer
+(`rate_limit.RETUNED_PHI3_M2`)."""
+WINDOW_S = 0.2
+"""Tracking at a lower rate is judged on the worst sample of the run's last 0.2 s, not
+on its last sample: a limit cycle's last sample is luck."""
+
+
 def sample_rate_runs() -> list[StudyRun]:
-    """The paper controllers on ``torque-step`` at lower controller rates (same gains)."""
-    return [
+    """The paper controllers on ``torque-step`` at lower controller rates (same gains), and
+    the DSC family at `RETUNED_RATE_HZ` with the valve-area layer widened to
+    `rate_limit.RETUNED_PHI3_M2` (everything else the same)."""
+    from ..analysis.rate_limit import RETUNED_PHI3_M2, with_phi3
+
+    runs = [
         StudyRun(f"studies/sample-rate/{hz}hz/{c}.mcap",
                  _cfg(SCENARIOS["torque-step"], CONTROLLERS[c](),
                       settings=SimSettings(sample_time_s=1.0 / hz)))
         for hz in SAMPLE_RATES_HZ
         for c in ("pid", "dsc", "adaptive-dsc")
     ]
+    runs += [StudyRun(f"studies/sample-rate/{RETUNED_RATE_HZ}hz-phi3={RETUNED_PHI3_M2:g}/{c}.mcap",
+                      _cfg(SCENARIOS["torque-step"], with_phi3(c, RETUNED_PHI3_M2),
+                           settings=SimSettings(sample_time_s=1.0 / RETUNED_RATE_HZ)))
+             for c in ("dsc", "adaptive-dsc")]
+    return runs
 
 
 # ---------------------------------------------------------------------------
@@ -287,10 +321,22 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         near = np.zeros_like(pos)
         for tc in change_times:
             near |= (t[:-1] >= tc) & (t[:-1] < tc + 0.2)
+        adaptive = {}
+        ad = getattr(run.controller, "adaptive", None)
+        if ad is not None and ad.gamma > 0:
+            # The adaptive case's own function (MODEL.md): V + (That - T_L)^2/(2 gamma), and
+            # its speed part x1^2/2 + (That - T_L)^2/(2 gamma), where the adaptive law's
+            # cross term is meant to cancel.
+            dt2 = (run["torque_hat_nm"] - run["torque_nm"]) ** 2 / (2.0 * ad.gamma)
+            adaptive = {
+                "dva_dt_positive_fraction": float(np.mean(growth_samples(v + dt2))),
+                "dv1a_dt_positive_fraction": float(np.mean(growth_samples(0.5 * x1**2 + dt2))),
+            }
         rows.append({
             "run": rel,
             "controller": run.controller.name,
             "scenario": run.scenario.name,
+            **adaptive,
             "dv_dt_positive_fraction": float(np.mean(pos)),
             "dv_dt_positive_fraction_scaled": float(np.mean(pos_scaled)),
             "dv_dt_positive_fraction_transients": float(np.mean(pos[near])) if near.any() else None,
@@ -356,15 +402,28 @@ def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
 
 
 def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
-    """Tracking at lower controller rates with the 10 kHz gains."""
+    """Tracking at lower controller rates with the 10 kHz gains, and the linearized limit.
+
+    Per run: the valve-area layer phi_3 (None for the PID), the usual metrics, and the
+    error over the last `WINDOW_S` of the run (mean and worst |ref - omega| in % of the
+    reference), on which the tracking verdict rests. ``linear``: `rate_limit.rate_limit_study`.
+    """
+    from ..analysis.rate_limit import rate_limit_study
+
     rows = []
     for rel, run in sorted(runs.items()):
         m = compute_metrics(run)
         ok = run.status == "ok"
+        t = run["t_s"]
+        last = t >= t[-1] - WINDOW_S
+        err = 100.0 * np.abs(run["omega_ref_rad_s"][last] - run["omega_rad_s"][last]) / np.abs(
+            run["omega_ref_rad_s"][last])
+        dsc = getattr(run.controller, "dsc", None)
         rows.append({
             "run": rel,
             "rate_hz": round(1.0 / run.config.settings.sample_time_s),
             "controller": run.controller.name,
+            "phi_3_m2": None if dsc is None else dsc.phi_3_m2,
             "status": run.status,
             "startup_overshoot_pct": m.segments[0].overshoot_pct if ok else None,
             "startup_settling_s": m.segments[0].settling_time_s if ok else None,
@@ -373,8 +432,38 @@ def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
             "u_change_per_sample_v": m.u_total_variation_v / max(1, len(run) - 1),
             "saturated_fraction": m.saturated_fraction,
             "final_error_pct": m.final_error_pct if ok else None,
+            "window_mean_error_pct": float(np.mean(err)) if ok else None,
+            "window_max_error_pct": float(np.max(err)) if ok else None,
         })
-    return {"rows": rows}
+    return {"rows": rows, "window_s": WINDOW_S,
+            "linear": rate_limit_study(tuple(float(r) for r in SAMPLE_RATES_HZ))}
+
+
+def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
+    """The ungated law over `GAMMA_SWEEP`: overshoot, final error, learning time.
+
+    ``learning_time_constant_s`` is the closed form J^2 k1/(gamma phi_1): inside the
+    boundary layer x1 = phi_1 (T_L - That)/(J k1) and dThat/dt = gamma x1/J.
+    """
+    rows = []
+    for rel, run in sorted(runs.items(), key=lambda kv: -kv[1].controller.adaptive.gamma):
+        m = compute_metrics(run)
+        g, d = run.controller.adaptive, run.controller.dsc
+        t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
+        before = t < 1.0
+        rows.append({
+            "run": rel,
+            "gamma": g.gamma,
+            "startup_overshoot_pct": m.segments[0].overshoot_pct,
+            "final_error_pct": m.final_error_pct,
+            "torque_hat_min_nm": float(np.min(th)),
+            "torque_hat_at_step_nm": float(th[before][-1]),
+            "time_to_5pct_s": _time_to_stay_within(t, th, tq, 1.0),
+            "learning_time_constant_s": (run.config.params.inertia_kg_m2 ** 2 * d.k1_rad_s2
+                                         / (g.gamma * d.phi_1_rad_s)),
+            "peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
+        })
+    return {"rows": rows, "overshoot_limit_pct": 10.0}
 
 
 def _time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: float,

@@ -306,7 +306,7 @@ def _counters_paragraph(data: dict[str, Any]) -> str:
 
     clipped, floored = where("plant_radicand_clipped"), where("controller_radicand_floored")
     return (f"Over the {len(runs)} runs of this report the plant's orifice radicand "
-            f"P_s - p_L sign(A_sv) was clipped at 0 {text(*clipped, 'RK4 substeps')}, and the "
+            f"P_s - p_L sign(A_sv) was clipped at 0 {text(*clipped, 'RK4 stage evaluations (four per substep)')}, and the "
             f"DSC's eq (29) radicand was floored {text(*floored, 'samples')}.\n")
 
 
@@ -339,8 +339,9 @@ def _gains_section(configs: dict[str, RunConfig]) -> str:
              "(k1/phi_1 from 200 to 1333 1/s) so that the torque step's offset stays inside "
              "the 0.5 % tracking bound; k1 = 800 rad/s^2 for the start-up time; the filters "
              "and the pressure layer set on the linearized sampled loop for the PI's 60 deg "
-             "phase margin; k2 five times larger at the same layer slope so that a 30 % "
-             "supply-pressure error does not saturate the layer. Tuned on the nominal "
+             "phase margin at the plant input (its worst break point, the speed sensor, "
+             "keeps far less: section *Linear analysis*); k2 five times larger at the same "
+             "layer slope so that a 30 % supply-pressure error does not saturate the layer. Tuned on the nominal "
              "`constant` and `torque-step` cases and the linear loop; k2 was raised after the "
              "supply-pressure sweep of *Robustness* showed the prototype's value failing at "
              "+-30 %. Not tuned on the noise studies.",
@@ -378,24 +379,40 @@ def _claims_section(data: dict[str, Any]) -> str:
 
 def _claim_numbers(c: dict[str, Any]) -> str:
     n = c["numbers"]
-    if "worst_run" in n:
+    if "worst_run" in n and "worst_final_error_pct" in n:
         return f"worst: {n['worst_run']} at {_fmt(n['worst_final_error_pct'])} %"
-    if "steps" in n:
-        parts = [f"{k}: settle {_fmt(v['settling_s'][0])} vs {_fmt(v['settling_s'][1])} s, "
-                 f"rise {_fmt(v['rise_s'][0])} vs {_fmt(v['rise_s'][1])} s"
-                 for k, v in n["steps"].items() if "/dsc" in k and "adaptive" not in k]
-        return "; ".join(parts)
+    if "worst_run" in n and "final_error_pct" in n:
+        return (f"worst: {n['worst_run']} at {_fmt(n['final_error_pct'][n['worst_run']])} %, "
+                f"all {len(n['final_error_pct'])} runs finite")
+    for key, what in (("settling_ratio_pid_to_dsc", "settling_s"), ("rise_ratio_pid_to_dsc",
+                                                                      "rise_s")):
+        if key in n:
+            ratios = n[key].values()
+            pairs = "; ".join(f"{k}: {_fmt(v[what][0])} vs {_fmt(v[what][1])} s"
+                              for k, v in n["steps"].items() if k.endswith("/dsc"))
+            return (f"PID/DSC {_fmt(min(ratios))} to {_fmt(max(ratios))} over "
+                    f"{len(n[key])} pairs; " + pairs)
     if "overshoot_pct" in n:
         return "; ".join(f"{k}: {_fmt(v[0])} vs {_fmt(v[1])} %" for k, v in n["overshoot_pct"].items()
                          if k.endswith("/dsc"))
     if "recovery_time_s" in n:
         return ", ".join(f"{k} {'never' if v is None else _fmt(v) + ' s'}"
                          for k, v in n["recovery_time_s"].items())
+    if "by_gamma" in n:
+        return "; ".join(f"gamma {g}: overshoot {_fmt(r['startup_overshoot_pct'])} %, final "
+                         f"{_fmt(r['final_error_pct'])} %, tau {_fmt(r['learning_time_constant_s'])} s"
+                         f" ({'passes' if n['passes'][g] else 'fails'})"
+                         for g, r in n["by_gamma"].items())
     if "paper_law" in n:
         p = n["paper_law"]
         return (f"start-up overshoot {_fmt(p['startup_overshoot_pct'])} %, estimate down to "
                 f"{_fmt(p['torque_hat_min_nm'])} N m, final error {_fmt(p['final_error_pct'])} %, "
                 f"peak deviation {_fmt(p['peak_deviation_rad_s'])} rad/s")
+    if "rms_error_pct" in n:
+        return (f"RMS error {_fmt(n['rms_error_pct'])} % ({_fmt(n['omega_rms_error_steady_rad_s'])} "
+                f"rad/s), ripple {_fmt(n['omega_ripple_pp_rad_s'])} rad/s p-p, TV(u) "
+                f"{_fmt(n['u_total_variation_v'])} V, {_fmt(100 * n['saturated_fraction'])} % "
+                f"saturated, final error {_fmt(n['final_error_pct'])} %")
     if "peak_deviation_rad_s" in n:
         p = n["peak_deviation_rad_s"]
         return (", ".join(f"{k} {_fmt(v)} rad/s" for k, v in p.items())
@@ -405,6 +422,8 @@ def _claim_numbers(c: dict[str, Any]) -> str:
         return (f"That_L = {_fmt(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
                 f"{_fmt(n['time_to_5pct_s'])} s; steady error {_fmt(s['adaptive-dsc'])} rad/s "
                 f"vs DSC {_fmt(s['dsc'])} rad/s")
+    if "dva_dt_positive_fraction" in n:
+        return ", ".join(f"{k}: {_fmt(100 * v)} %" for k, v in n["dva_dt_positive_fraction"].items())
     if "dv_dt_positive_fraction" in n:
         return ", ".join(f"{k}: {_fmt(100 * v)} %" for k, v in n["dv_dt_positive_fraction"].items())
     return ""
@@ -492,6 +511,10 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
                           else 100 * r["dv_dt_positive_fraction_steady"]),
                      _fmt(r["v_share_x2"]),
                      _fmt(100 * r["dv_dt_positive_fraction_scaled"]),
+                     _fmt(None if r.get("dva_dt_positive_fraction") is None
+                          else 100 * r["dva_dt_positive_fraction"]),
+                     _fmt(None if r.get("dv1a_dt_positive_fraction") is None
+                          else 100 * r["dv1a_dt_positive_fraction"]),
                      "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s, "
                      f"by {_fmt(100 * ep['growth_of_peak'])} % of V's peak"])
     return "\n".join([
@@ -502,13 +525,17 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
         "errors alpha_i - alpha_id and the cross terms it drops say otherwise. Samples where the "
         "sampled V grows (by more than 1e-9 of its peak). The last but one column repeats the "
         "test with each error in units of its boundary layer (x1/phi_1, x2/phi_2, x3/phi_3), "
-        "so that no term is lost to the choice of units:",
+        "so that no term is lost to the choice of units. For adaptive DSC the next two columns "
+        "check the adaptive case's own function V + (That_L - T_L)^2/(2 gamma) and its speed "
+        "part, where the law's cross term is meant to cancel:",
         "",
         f"![lyapunov]({fig})",
         "",
         _table(["case", "controller", "dV/dt > 0 (% of samples)",
                 f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
                 "elsewhere (%)", "share of V from x2", "scaled V: dV/dt > 0 (%)",
+                "V + (That - T)^2/(2 gamma) grows (%)",
+                "x1^2/2 + (That - T)^2/(2 gamma) grows (%)",
                 "largest growth episode"], rows),
         "",
     ])
@@ -538,7 +565,38 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
         "",
         _adaptation_findings(data["adaptation"]["rows"]),
         "",
+        *_gamma_sweep_part(data.get("gamma_sweep")),
     ])
+
+
+def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
+    """The paper's ungated law over gamma: table and trade-off, from the data."""
+    if not sweep or not sweep.get("rows"):
+        return []
+    lim = sweep.get("overshoot_limit_pct", 10.0)
+    rows = [[_fmt(r["gamma"]), _fmt(r["startup_overshoot_pct"]), _fmt(r["final_error_pct"]),
+             _fmt(r["torque_hat_min_nm"]), _fmt(r["torque_hat_at_step_nm"]),
+             _fmt(r["learning_time_constant_s"]), _fmt(r["time_to_5pct_s"]),
+             "yes" if (r["final_error_pct"] < TRACK_PCT and r["startup_overshoot_pct"] < lim)
+             else "**no**"]
+            for r in sweep["rows"]]
+    return [
+        "**The paper's ungated law over gamma** (clean, 4 s, no gate, no projection). The "
+        "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
+        "x1 = phi_1 (T_L - That)/(J k1), and the law integrates gamma x1/J.",
+        "",
+        _table(["gamma", "start-up overshoot (%)", "final error (%)", "min estimate (N m)",
+                "estimate at the step (N m)", "learning time constant (s)",
+                "time to 5 % after the step (s)",
+                f"passes (final < {TRACK_PCT:g} %, overshoot < {lim:g} %)"], rows),
+        "",
+        "The trade-off: a large gamma learns the torque in a fraction of a second but "
+        "adapts on the start-up error too, winds the estimate up and leaves the loop "
+        "oscillating; a small gamma keeps the start-up clean but takes seconds to learn a "
+        "torque change (and passes partly by luck: the start-up wind-up had already moved "
+        "the estimate towards the new torque before the step). The gate gets both.",
+        "",
+    ]
 
 
 def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
@@ -578,18 +636,33 @@ def _robustness_section(data: dict[str, Any]) -> str:
              _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["final_error_pct"]), tracks(r),
              _fmt(100 * r["saturated_fraction"])]
             for r in data["robustness"]["rows"]]
-    srows = sorted(data["sample_rate"]["rows"], key=lambda r: (-r["rate_hz"], r["controller"]))
-    sr = [[_fmt(r["rate_hz"], "d"), r["controller"], r["status"], _fmt(r["startup_overshoot_pct"]),
-           _fmt(r["startup_settling_s"]), _fmt(r["torque_peak_deviation_rad_s"]),
-           _fmt(r["u_total_variation_v"]), _fmt(r["u_change_per_sample_v"]),
-           _fmt(100 * r["saturated_fraction"]), _fmt(r["final_error_pct"]), tracks(r)]
+    sdata = data["sample_rate"]
+    window = sdata.get("window_s", 0.2)
+
+    def window_tracks(r: dict[str, Any]) -> str:
+        e = r.get("window_max_error_pct")
+        return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
+
+    srows = sorted(sdata["rows"], key=lambda r: (-r["rate_hz"], r["controller"],
+                                                 r.get("phi_3_m2") or 0.0))
+    sr = [[_fmt(r["rate_hz"], "d"), r["controller"],
+           "–" if r.get("phi_3_m2") is None else _fmt(r["phi_3_m2"]), r["status"],
+           _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
+           _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["u_total_variation_v"]),
+           _fmt(r["u_change_per_sample_v"]), _fmt(100 * r["saturated_fraction"]),
+           _fmt(r["final_error_pct"]), _fmt(r.get("window_mean_error_pct")),
+           _fmt(r.get("window_max_error_pct")), window_tracks(r)]
           for r in srows]
     failing = sorted({f"{r['parameter']} = {_fmt(r['value'], '.4g')} ({r['controller']})"
                       for r in data["robustness"]["rows"]
                       if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
+    default_phi3 = max((r["phi_3_m2"] for r in srows if r["controller"] == "dsc"
+                        and r.get("phi_3_m2") is not None and r["rate_hz"] == 10_000),
+                       default=None)
     dsc_ok = [r["rate_hz"] for r in srows if r["controller"] == "dsc"
-              and r["u_change_per_sample_v"] < 0.1 and r["final_error_pct"] is not None
-              and r["final_error_pct"] < TRACK_PCT]
+              and r.get("phi_3_m2") == default_phi3
+              and r["u_change_per_sample_v"] < 0.1 and r.get("window_max_error_pct") is not None
+              and r["window_max_error_pct"] < TRACK_PCT]
     pid_tv = [r["u_change_per_sample_v"] for r in srows if r["controller"] == "pid"]
     return "\n".join([
         "## Robustness: assumed parameters and controller rate",
@@ -611,11 +684,16 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "",
         "The same gains at lower controller rates (`torque-step`); MODEL.md's prototype found "
         "that its DSC gains did not hold at 1 kHz. TV(u) per sample shows a limit cycle: "
-        "u swinging by volts from one sample to the next.",
+        "u swinging by volts from one sample to the next. A limit cycle's last sample is "
+        f"luck, so tracking is judged on the last {window:g} s: the worst |ref - omega| "
+        "there (the mean beside it). The last rows rerun the DSC family at "
+        "2 kHz with a wider valve-area layer phi_3, every other gain the same.",
         "",
-        _table(["rate (Hz)", "controller", "status", "start-up overshoot (%)", "settling (s)",
-                "torque-step peak (rad/s)", "TV(u) (V)", "TV(u) per sample (V)", "saturated (%)",
-                "final error (%)", f"tracks (< {TRACK_PCT:g} %)"], sr),
+        _table(["rate (Hz)", "controller", "phi_3 (m^2)", "status", "start-up overshoot (%)",
+                "settling (s)", "torque-step peak (rad/s)", "TV(u) (V)", "TV(u) per sample (V)",
+                "saturated (%)", "final error (%)", f"mean error, last {window:g} s (%)",
+                f"worst error, last {window:g} s (%)",
+                f"tracks (worst < {TRACK_PCT:g} %)"], sr),
         "",
         (f"The DSC gains need a controller rate of at least {min(dsc_ok):g} Hz here (u changes "
          f"by less than 0.1 V per sample and the error stays inside {TRACK_PCT:g} %); below it u "
@@ -623,26 +701,83 @@ def _robustness_section(data: dict[str, Any]) -> str:
         + (f"The PI's u changes by at most {max(pid_tv):.2g} V per sample at every rate."
            if pid_tv else ""),
         "",
+        _rate_limit_text(sdata),
+        "",
     ])
 
 
+def _rate_limit_text(sdata: dict[str, Any]) -> str:
+    """The linearized rate limit, its cause and the retuned layer, from the data."""
+    lin = sdata.get("linear")
+    if not lin:
+        return ""
+    d, r = lin["default"], lin["retuned"]
+    q = d["observer_factor"]
+    rates = sorted(q, key=float, reverse=True)
+    retuned = [row for row in sdata["rows"] if row.get("phi_3_m2") == r["phi_3_m2"]
+               and row["controller"] == "dsc"]
+    run = (f" On the nonlinear plant at {retuned[0]['rate_hz']:g} Hz it runs with TV(u) "
+           f"{_fmt(retuned[0]['u_total_variation_v'])} V, {_fmt(retuned[0]['startup_overshoot_pct'])} "
+           f"% start-up overshoot and {_fmt(retuned[0]['startup_settling_s'])} s settling, "
+           f"worst error in the last window {_fmt(retuned[0]['window_max_error_pct'])} % "
+           "(the table's last rows)." if retuned else "")
+    return (
+        f"**Why the DSC needs its rate.** The linearized closed loop at 40 rad/s loses "
+        f"stability below {_fmt(d['linear_limit_hz'], '.4g')} Hz. The cause is one loop inside "
+        "the controller: the valve-area observer Ahat+ = e Ahat + (1 - e)(a8/a7) u, "
+        "e = exp(-a7 Ts), fed by eq (33)'s u = (a7 Ahat + dalpha2 - k3 x3/phi3)/a8, multiplies "
+        "Ahat at every sample by q = 1 - (1 - exp(-a7 Ts)) k3/(a7 phi3) ("
+        + ", ".join(f"{_fmt(q[k], '.3g')} at {float(k) / 1e3:g} kHz" for k in rates)
+        + f"), which crosses -1 at {_fmt(d['observer_limit_hz'], '.4g')} Hz: the ratio "
+        "k3/phi3 (the slope of the valve-area layer) against the valve's a7, not the DSC as "
+        f"a whole. With phi3 = {_fmt(r['phi_3_m2'])} m^2 instead of {_fmt(d['phi_3_m2'])} the "
+        f"same gains give q = {_fmt(r['observer_factor'].get('2000'), '.3g')} at 2 kHz; the "
+        f"observer's limit drops to {_fmt(r['observer_limit_hz'], '.4g')} Hz and the whole "
+        f"loop's to {_fmt(r['linear_limit_hz'], '.4g')} Hz." + run
+    )
+
+
 def _estimator_rows(cmp: dict[str, Any], seg: str) -> list[list[str]]:
+    def nees_text(n: dict[str, Any]) -> str:
+        return "–" if not n else f"{_fmt(n['mean'])} ({n['verdict']})"
+
     rows = []
     for name, e in cmp.items():
         s = e["segments"].get(seg, {})
-        nees = e["nees"].get("torque", {})
-        nees_s = e["nees"].get("torque_steady", {})
+        nees = e["nees"]
+        whole = nees.get("torque", {})
         rows.append([name, _fmt(e["rate_hz"], ".4g"), _fmt(s.get("rmse_nm")), _fmt(s.get("bias_nm")),
                      _fmt(s.get("peak_error_nm")), _fmt(s.get("settle_time_s")),
-                     _fmt(s.get("steady_std_nm")),
-                     "–" if not nees else f"{_fmt(nees['mean'])} ({nees['verdict']})",
-                     "–" if not nees_s else f"{_fmt(nees_s['mean'])} ({nees_s['verdict']})"])
+                     _fmt(s.get("steady_std_nm")), nees_text(whole),
+                     "–" if not whole else _fmt(100 * whole["fraction_below_95"]),
+                     nees_text(nees.get("torque_after_step", {})),
+                     nees_text(nees.get("torque_outside_step", {})),
+                     nees_text(nees.get("torque_steady", {}))])
     return rows
 
 
 _EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak error (N m)",
                 "within 5 % after (s)", "steady std (N m)", "torque NEES, whole run",
-                "torque NEES, away from changes"]
+                "samples inside the 95 % band (%)", "torque NEES, 0.3 s after the step",
+                "torque NEES, outside that window", "torque NEES, away from changes"]
+
+
+def _nees_sentence(cmp: dict[str, Any]) -> str:
+    """Where the whole-run NEES verdicts come from, in words, from the table's data."""
+    inside = [100 * e["nees"]["torque"]["fraction_below_95"] for e in cmp.values()
+              if e["nees"].get("torque")]
+    after = [e["nees"]["torque_after_step"]["mean"] for e in cmp.values()
+             if e["nees"].get("torque_after_step")]
+    outside = [e["nees"]["torque_outside_step"]["mean"] for e in cmp.values()
+               if e["nees"].get("torque_outside_step")]
+    if not (inside and after and outside):
+        return ""
+    return (f"With realistic noise, {_fmt(min(inside))} to {_fmt(max(inside))} % of the "
+            "samples lie inside the single-sample 95 % band (chi-square, 1 dof): the "
+            "whole-run \"overconfident\" comes from the 0.3 s right after the unmodelled "
+            f"step (NEES means {_fmt(min(after))} to {_fmt(max(after))} there), not from the "
+            f"run; outside that window the means are {_fmt(min(outside))} to "
+            f"{_fmt(max(outside))}.")
 
 
 def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
@@ -685,10 +820,11 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "",
         _table(_EST_HEADERS, _estimator_rows(cmp["torque-step/adaptive-dsc.mcap"], "1")),
         "",
-        "NEES near 1 means the filter's covariance matches its actual errors. Over the whole "
-        "run the step is a rare event for a random-walk model, so the filters are "
-        "overconfident right after it; away from changes the true torque is constant while "
-        "the model lets it drift, so they are pessimistic. Both are what the model implies.",
+        "NEES near 1 means the filter's covariance matches its actual errors. The step is a "
+        "rare event for a random-walk model, so the filters are overconfident right after "
+        "it, and that window alone sets the whole run's verdict; away from changes the true "
+        "torque is constant while the model lets it drift, so they are pessimistic. Both are "
+        "what the model implies. " + _nees_sentence(cmp[REALISTIC_NOISE_RUN]),
         "",
         "### Noise study",
         "",
