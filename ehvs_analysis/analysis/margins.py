@@ -154,6 +154,8 @@ class Margins:
 def _finite_or_none(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_none(v) for v in obj]
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
