@@ -53,6 +53,7 @@ import control as ct
 import numpy as np
 
 from ..errors import ParameterError
+from ..io.json_safe import json_safe
 from ..model.params import PlantParams
 from .linearization import MEASURED_OUTPUTS, PLANT_STATES, linearize, linearize_controller
 from .margins import FrequencyGrid, Margins, _resolve_grid, default_grid, stability_margins
@@ -112,7 +113,7 @@ class MultiloopDiskMargin:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; an infinite margin becomes None."""
-        return _finite_or_none(asdict(self))
+        return json_safe(asdict(self))
 
 
 @dataclass(frozen=True)
@@ -153,16 +154,6 @@ class BreakPointMargins:
             "worst_break_point": self.worst,
             "multiloop_disk_margin": None if self.multiloop is None else self.multiloop.to_dict(),
         }
-
-
-def _finite_or_none(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite_or_none(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _parts(controller, omega_rad_s, torque_nm, params, sample_time_s):
