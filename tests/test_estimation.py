@@ -19,9 +19,6 @@ from ehvs_analysis import (
     Run,
     Scenario,
     SimSettings,
-    equilibrium,
-    plant_jacobian,
-    plant_rhs,
     simulate,
 )
 from ehvs_analysis._kernels import step_map, step_map_jacobian
@@ -44,6 +41,7 @@ from ehvs_analysis.estimation.noise import SERVO_SCALE, EstimationInputError, Fi
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
 from ehvs_analysis.io.runfile import load_run, write_run
 from ehvs_analysis.model.params import plant_coefficients
+from ehvs_analysis.model.plant import equilibrium, plant_jacobian, plant_rhs
 from ehvs_analysis.report.estimation_study import (
     noise_study,
     noise_study_runs,
@@ -335,6 +333,15 @@ def test_nees_on_the_torque_step_says_what_it_should(noisy_run, noisy_estimates)
         assert 0.1 < nees["torque_steady"].mean < 1.0
         st = nees["state_steady"]
         assert 0.1 * st.dof < st.mean < st.upper_95
+        # The whole run's verdict comes from the 0.3 s after the step: the review's
+        # count (issue 11) puts 97 to 99.6 % of all samples inside the single-sample
+        # 95 % band (chi-square 1 dof: 3.84), and outside that window the mean is not
+        # overconfident.
+        assert 0.97 <= nees["torque"].fraction_below_95 <= 0.996
+        after, outside = nees["torque_after_step"], nees["torque_outside_step"]
+        assert after.samples + outside.samples == nees["torque"].samples
+        assert after.verdict == "overconfident" and after.mean > nees["torque"].mean
+        assert outside.verdict != "overconfident" and outside.mean < 1.0
 
 
 # --- the comparison ---------------------------------------------------------------------------
