@@ -137,7 +137,8 @@ def load_spec_hash(path: Path) -> str:
 def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
     spec = load_spec(spec_file)
     rows = local.table.to_pylist()
-    rng = np.random.default_rng(int(time.time_ns() % 2**32))
+    seed = int(time.time_ns() % 2**32)  # other rows each time; the seed is in any failure
+    rng = np.random.default_rng(seed)
     picks = [r for r in rows if r["status"] == "failed"][:1]
     picks += [rows[i] for i in rng.choice(len(rows), 6, replace=False)
               if rows[i]["status"] != "invalid"]
@@ -155,21 +156,14 @@ def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
         assert out["status"] == row["status"]
         for name in RUN_METRICS:
             want = math.nan if out[name] is None else out[name]
-            assert row[name] == want or (math.isnan(row[name]) and math.isnan(want)), (row, name)
+            assert row[name] == want or (math.isnan(row[name]) and math.isnan(want)), (seed, row, name)
         for i, seg in enumerate(out["segments"]):
             assert row[f"seg{i}.kind"] == seg["kind"]
             for name in SEGMENT_METRICS:
                 want = math.nan if seg[name] is None else seg[name]
                 got = row[f"seg{i}.{name}"]
-                assert got == want or (math.isnan(got) and math.isnan(want)), (row, i, name)
+                assert got == want or (math.isnan(got) and math.isnan(want)), (seed, row, i, name)
         assert len(out["segments"]) == (2 if row["status"] == "ok" else 1)
-
-
-@pytest.mark.slow
-def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_path):
-    res = run_sweep(load_spec(spec_file), tmp_path, scheduler=dask_cluster, progress=None)
-    assert "dask" in res.where
-    assert same_rows(res.table, local.table)
 
 
 def test_worker_count_does_not_change_rows(local, spec_file, tmp_path):
@@ -326,3 +320,10 @@ def test_sampling_methods_and_distributions(spec_file):
         "dist": "normal", "mean": 3.4e-3, "std": 0.34e-3, "low": 2.72e-3, "high": 4.08e-3}}})
     j = draw(trunc)["plant.inertia_kg_m2"]
     assert j.min() >= 2.72e-3 and j.max() <= 4.08e-3 and abs(np.median(j) - 3.4e-3) < 1e-4
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_path):
+    res = run_sweep(load_spec(spec_file), tmp_path, scheduler=dask_cluster, progress=None)
+    assert "dask" in res.where
+    assert same_rows(res.table, local.table)

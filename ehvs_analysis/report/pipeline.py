@@ -78,6 +78,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     from .studies import (
         adaptation_study,
         chattering_study,
+        gamma_sweep_study,
         lyapunov_study,
         robustness_study,
         sample_rate_study,
@@ -138,6 +139,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("lyapunov", lambda: lyapunov_study(runs_of("paper"))),
         ("torque_learning", lambda: torque_learning_study(runs_of("paper"))),
         ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
+        ("gamma_sweep", lambda: gamma_sweep_study(runs_of("gamma_sweep"))),
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
         ("sweep", lambda: sweep_study.sweep_study(runs_dir)),
@@ -183,8 +185,9 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
 
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
-               "adaptation", "robustness", "sample_rate", "provenance", "claims",
-               "torque_learning", "kf_dsc", "sweep", "tuning", "tuning_study"} - set(data)
+               "adaptation", "gamma_sweep", "robustness", "sample_rate", "provenance", "claims",
+               "torque_learning", "kf_dsc", "sweep", "tuning",
+               "tuning_study"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

@@ -307,7 +307,7 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         "torque step; the valve effort **TV(u)** over `torque-step` with realistic noise "
         "(0.1 rad/s, 50 kPa, seed 1); and the **worst IAE** of `torque-step` over a fixed "
         f"set of {study['settings']['plant_set_size']} plants drawn once (scrambled Sobol) from "
-        "MODEL.md's plausible ranges (bulk modulus and valve gain 0.7-1.3x, inertia "
+        "docs/model.md's plausible ranges (bulk modulus and valve gain 0.7-1.3x, inertia "
         "0.8-1.2x, leakage 0.5-2x, valve time constant 0.7-1.5 ms, supply 7-14 MPa, load "
         "after the step -0.2 to -2.0 N m), the controllers keeping the nominal model. "
         "Constraints: every run stays finite and the loop linearized at 40 rad/s is stable; "

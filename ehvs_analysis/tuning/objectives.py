@@ -15,7 +15,7 @@ four numbers, each to be minimized:
     (the report's realistic level, seed 1), in V.
 ``worst_iae_rad``
     Robustness: the largest IAE of the ``torque-step`` case over `plant_set`, sixteen
-    plants drawn once (scrambled Sobol, seed `PLANT_SET_SEED`) from MODEL.md's plausible
+    plants drawn once (scrambled Sobol, seed `PLANT_SET_SEED`) from docs/model.md's plausible
     plant set, each with its own load after the step; the controller keeps the nominal
     model (it was designed on Table 1, not on the plant it meets).
 
@@ -117,7 +117,7 @@ OPERATING_POINT = (40.0, -0.7)
 
 PAPER_CASES = ("constant", "reference-change", "torque-step")
 
-# MODEL.md, "The plausible plant set": field, low, high, log-uniform.
+# docs/model.md, "The plausible plant set": field, low, high, log-uniform.
 _PLANT_RANGES = (
     ("bulk_modulus_pa", 0.7, 1.3, False),
     ("valve_gain_m2_v", 0.7, 1.3, False),
@@ -139,7 +139,7 @@ class PlantCase:
 
 @functools.cache
 def plant_set() -> tuple[PlantCase, ...]:
-    """The fixed Monte-Carlo plant set, drawn once from MODEL.md's plausible ranges.
+    """The fixed Monte-Carlo plant set, drawn once from docs/model.md's plausible ranges.
 
     `PLANT_SET_SIZE` scrambled Sobol points (seed `PLANT_SET_SEED`) over seven
     independent dimensions: bulk modulus and valve gain 0.7x to 1.3x, inertia 0.8x to
