@@ -463,9 +463,10 @@ def test_cli_bad_input_is_one_line(capsys, argv, needle):
 def test_margins_study_is_json_ready_deterministic_and_plots(tmp_path):
     from ehvs_analysis.report import linear_study
 
-    data = linear_study.margins_study()
+    runs = {sr.relpath: simulate(config=sr.config) for sr in linear_study.linear_runs()}
+    data = linear_study.margins_study(runs)
     text = json.dumps(data, allow_nan=False, sort_keys=True)
-    assert text == json.dumps(linear_study.margins_study(), allow_nan=False, sort_keys=True)
+    assert text == json.dumps(linear_study.margins_study(runs), allow_nan=False, sort_keys=True)
     rows = data["operating_points"]["rows"]
     assert len(rows) == len(LOOPS) * 5 * 3
     assert all(r["closed_loop_stable"] for r in rows)

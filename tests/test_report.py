@@ -29,7 +29,9 @@ def test_rounded_writes_round_off_errors_as_zero():
 
 
 @pytest.mark.slow
-def test_pipeline_rebuilds_byte_identical(tmp_path):
+def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
+    from ehvs_analysis import simulation
+
     runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
     simulate_stage(runs)
     analyze_stage(runs, data)
@@ -49,9 +51,14 @@ def test_pipeline_rebuilds_byte_identical(tmp_path):
         == json.loads(first["claims.json"])
 
     # The report is rebuilt from the files alone: a second analyze and write after
-    # removing everything but runs/ gives the same bytes.
+    # removing everything but runs/ gives the same bytes, and neither simulates.
     shutil.rmtree(data)
     shutil.rmtree(out)
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("the analyze and write stages must read runs/, not simulate")
+
+    monkeypatch.setattr(simulation, "closed_loop", no_simulation)
     analyze_stage(runs, data)
     assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
     write_stage(runs, data, out)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,9 @@ from ..analysis.pidtune import (
 from ..controllers import CONTROLLERS, PidGains, resolve_controller
 from ..model.params import PlantParams
 from ..model.plant import equilibrium
+from ..model.scenarios import SCENARIOS, Scenario
+from ..run import Run, RunConfig, SimSettings
+from .studies import StudyRun
 
 __all__ = [
     "BODE_POINTS",
@@ -54,6 +58,7 @@ __all__ = [
     "SPEEDS_RAD_S",
     "TORQUES_NM",
     "frequency_response_data",
+    "linear_runs",
     "margin_table",
     "margins_study",
     "nominal_loops",
@@ -115,8 +120,11 @@ PID_RULE = (
 # Data
 
 
-def margins_study(params: PlantParams | None = None) -> dict[str, Any]:
+def margins_study(runs: Mapping[str, Run], params: PlantParams | None = None) -> dict[str, Any]:
     """Everything the report's linear-analysis section shows, as a JSON-ready dict.
+
+    ``runs`` are the nonlinear runs it compares with (`linear_runs`, read back from
+    ``runs/``), by relative path.
 
     Keys: ``conventions`` (text), ``operating_point``, ``plant`` (`plant_summary`),
     ``loops`` (`nominal_loops`), ``operating_points`` (`margin_table`), ``pid_tuning``
@@ -132,8 +140,8 @@ def margins_study(params: PlantParams | None = None) -> dict[str, Any]:
         "plant": plant_summary(params),
         "loops": nominal_loops(params),
         "operating_points": margin_table(params),
-        "pid_tuning": pid_tuning_study(params),
-        "small_step": small_step_check(params),
+        "pid_tuning": pid_tuning_study(runs, params),
+        "small_step": small_step_check(runs, params),
         "frequency_response": frequency_response_data(params),
     }
 
@@ -234,7 +242,53 @@ def margin_table(params: PlantParams | None = None) -> dict[str, Any]:
     return {"speeds_rad_s": list(SPEEDS_RAD_S), "torques_nm": list(TORQUES_NM), "rows": rows}
 
 
-def pid_tuning_study(params: PlantParams | None = None) -> dict[str, Any]:
+def _pid_designs(params: PlantParams) -> dict[str, PidGains]:
+    """The PI and PID designs at the nominal point (`tune_pid`), by form."""
+    plant = linearize(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, sample_time_s=SAMPLE_TIME_S)
+    return {form: tune_pid(plant, form=form, phase_margin_deg=PID_PHASE_MARGIN_DEG)
+            for form in ("PI", "PID")}
+
+
+def _pid_run_path(form: str, case: str) -> str:
+    return f"studies/pid-tuning/{form.lower()}/{case}.mcap"
+
+
+def _small_step_paths(name: str) -> tuple[str, str]:
+    return (f"studies/small-step/{name}/base.mcap", f"studies/small-step/{name}/step.mcap")
+
+
+def _small_step_scenarios(name: str) -> tuple[Scenario, Scenario]:
+    base = dataclasses.replace(SCENARIOS["constant"], name="small-step-base",
+                               duration_s=SMALL_STEP_AT_S + SMALL_STEP_WINDOW_S)
+    step = dataclasses.replace(
+        base, name="small-step",
+        reference_steps=((0.0, NOMINAL_SPEED_RAD_S),
+                         (SMALL_STEP_AT_S, NOMINAL_SPEED_RAD_S + SMALL_STEP_RAD_S[name])))
+    return base, step
+
+
+def linear_runs(params: PlantParams | None = None) -> list[StudyRun]:
+    """The nonlinear runs the linear-analysis section compares with: each PID design
+    (PI, PID) in the three paper cases, and each loop's small-step pair (without and
+    with the step)."""
+    from ..controllers import Pid
+
+    params = params if params is not None else PlantParams()
+    out = []
+    for form, gains in _pid_designs(params).items():
+        for case in SCENARIOS:
+            out.append(StudyRun(_pid_run_path(form, case), RunConfig(
+                scenario=SCENARIOS[case], controller=Pid(pid=gains), params=params,
+                settings=SimSettings())))
+    for name in LOOP_CONTROLLERS:
+        ctrl = resolve_controller(name)
+        for rel, sc in zip(_small_step_paths(name), _small_step_scenarios(name), strict=True):
+            out.append(StudyRun(rel, RunConfig(scenario=sc, controller=ctrl, params=params,
+                                               settings=SimSettings())))
+    return out
+
+
+def pid_tuning_study(runs: Mapping[str, Run], params: PlantParams | None = None) -> dict[str, Any]:
     """The PID tuning at the nominal point: PI and PID designs, margins, paper cases.
 
     The PI design is the ``pid`` controller's default (`PidGains`); the PID design is
@@ -244,19 +298,15 @@ def pid_tuning_study(params: PlantParams | None = None) -> dict[str, Any]:
     peak deviation after the torque step (rad/s).
     """
     from ..analysis.metrics import compute_metrics
-    from ..controllers import Pid
-    from ..model.scenarios import SCENARIOS
-    from ..simulation import simulate
 
     params = params if params is not None else PlantParams()
     plant = linearize(NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params, sample_time_s=SAMPLE_TIME_S)
     designs = {}
-    for form in ("PI", "PID"):
-        gains = tune_pid(plant, form=form, phase_margin_deg=PID_PHASE_MARGIN_DEG)
+    for form, gains in _pid_designs(params).items():
         m = stability_margins(pid_loop(plant, gains))
         cases = {}
         for case in SCENARIOS:
-            run = simulate(case, Pid(pid=gains), params=params)
+            run = runs[_pid_run_path(form, case)]
             mt = compute_metrics(run)
             refs = [s for s in mt.segments if s.kind == "reference"]
             cases[case] = _rounded({
@@ -286,7 +336,7 @@ def pid_tuning_study(params: PlantParams | None = None) -> dict[str, Any]:
     }
 
 
-def small_step_check(params: PlantParams | None = None) -> dict[str, Any]:
+def small_step_check(runs: Mapping[str, Run], params: PlantParams | None = None) -> dict[str, Any]:
     """Nonlinear loop against its linear prediction for a small reference step at 40 rad/s.
 
     Each controller runs ``constant`` (from rest) with the reference raised by a small
@@ -301,23 +351,13 @@ def small_step_check(params: PlantParams | None = None) -> dict[str, Any]:
         responses in % of the step, overshoot (%) and 2 % settling time (s) of each,
         and the peak |x2|/phi_2 of the DSC family (< 1: inside the boundary layer).
     """
-    from ..model.scenarios import SCENARIOS
-    from ..simulation import simulate
-
     params = params if params is not None else PlantParams()
-    base_sc = dataclasses.replace(SCENARIOS["constant"], name="small-step-base",
-                                  duration_s=SMALL_STEP_AT_S + SMALL_STEP_WINDOW_S)
     k0 = round(SMALL_STEP_AT_S / SAMPLE_TIME_S)
     out = {}
     for name in LOOP_CONTROLLERS:
         step = SMALL_STEP_RAD_S[name]
-        step_sc = dataclasses.replace(
-            base_sc, name="small-step",
-            reference_steps=((0.0, NOMINAL_SPEED_RAD_S),
-                             (SMALL_STEP_AT_S, NOMINAL_SPEED_RAD_S + step)))
         ctrl = resolve_controller(name)
-        base = simulate(base_sc, ctrl, params=params)
-        run = simulate(step_sc, ctrl, params=params)
+        base, run = (runs[rel] for rel in _small_step_paths(name))
         nl = (run["omega_rad_s"] - base["omega_rad_s"])[k0:] / step
         cl = closed_loop_reference(ctrl, NOMINAL_SPEED_RAD_S, NOMINAL_TORQUE_NM, params,
                                    SAMPLE_TIME_S)

@@ -128,7 +128,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
 
     steps = [
         ("metrics", paper_metrics),
-        ("margins", linear_study.margins_study),
+        ("margins", lambda: linear_study.margins_study(runs_of("linear"))),
         ("estimation", estimation),
         ("noise_study", lambda: estimation_study.noise_study(runs_of("noise"))),
         ("kf_dsc", lambda: estimation_study.kf_dsc_study(runs_of("kf_dsc"))),

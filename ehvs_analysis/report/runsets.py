@@ -7,6 +7,7 @@ from pathlib import Path
 from ..io.runfile import load_run
 from ..run import Run
 from .estimation_study import kf_dsc_runs, noise_study_runs
+from .linear_study import linear_runs
 from .studies import (
     StudyRun,
     adaptation_runs,
@@ -31,6 +32,7 @@ def all_study_runs() -> dict[str, list[StudyRun]]:
         "sample_rate": sample_rate_runs(),
         "noise": noise_study_runs(),
         "kf_dsc": kf_dsc_runs(),
+        "linear": linear_runs(),
     }
 
 
