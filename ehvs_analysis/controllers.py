@@ -6,7 +6,7 @@ dataclasses that bundle gains. The compiled per-sample law is `ehvs_analysis._ke
 differentiates it). Every controller sees only the sampled measurements of
 omega and p_L (noise included) and the reference, never the true state or torque.
 
-What the paper leaves open, and what is done here (MODEL.md stands over the paper):
+What the paper leaves open, and what is done here (docs/model.md stands over the paper):
 
 * The valve area A_sv, which eqs (29) and (33) need, is not measured. The
   controller reconstructs it with an internal copy of the valve model (7) driven by
@@ -70,37 +70,9 @@ def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: 
 class DscGains:
     """Gains of the dynamic surface controller, eqs (25), (29), (33), SI units.
 
-    Defaults track all three paper cases at 10 kHz: 2.1 % overshoot and 0.056 s
-    settling on ``constant``, and after the unknown torque step the boundary layer's
-    steady error phi_1 dT/(J k1) = 0.6 * 0.7/(3.4e-3 * 800) = 0.15 rad/s (0.39 % of
-    40 rad/s, inside the 0.5 % tracking bound). They start from MODEL.md's prototype
-    (k1 = 400, k2 = 2e8, k3 = 2e-3, tau = 2 ms / 1 ms, phi = 2 rad/s, 2e5 Pa, 2e-7 m^2),
-    changed in steps, each measured:
-
-    * Speed layer steepened from k1/phi_1 = 200 to 1333 1/s: the prototype left
-      1.03 rad/s (2.6 %) after the torque step. Outside the layer the speed ramps at
-      k1, so k1 = 800 rad/s^2 with phi_1 = 0.6 rad/s (instead of 400 and 0.3: the same
-      layer slope and linear loop) halves the start-up time (settling 0.10 -> 0.056 s)
-      for 1 % more overshoot; k1 = 1200 overshoots 6 % on ``reference-change``.
-    * Filters and pressure layer retuned on the linearized sampled loop
-      (`ehvs_analysis.loop_transfer`) for 60 deg phase margin, the PID's target:
-      tau_1 = 3 ms, tau_2 = 0.3 ms and a pressure-layer slope k2/phi_2 = 2000 1/s give
-      60 deg, 23 dB gain margin and 0.9 ms delay margin at 40 rad/s (the prototype's
-      filters with the narrow layer had 18 deg). That is the loop cut at the plant
-      input; cut at the speed sensor the same loop has 23 deg (10.7 dB, disk alpha
-      0.39), at the pressure sensor it is conditionally stable (a 5.6 dB loss of
-      sensor gain destabilizes it): `analysis.break_points`.
-    * That slope taken with five times the authority, k2 = 1e9 Pa/s, phi_2 = 5e5 Pa
-      (the same linear loop): k2 bounds the flow-model error the pressure loop can
-      absorb. With k2 = 2e8 a 30 % error in the assumed supply pressure saturated the
-      layer (58 % speed error with a 7 MPa plant, a runaway with 14 MPa); now it
-      tracks from 7 to 21 MPa within the 0.5 % rule, and at 5 MPa it misses it by a
-      little (0.54 %, the boundary-layer offset grown with the weaker supply).
-
-    The price of the steep speed layer is noise sensitivity: with 0.05 rad/s and
-    20 kPa of measurement noise the total variation of u is about 15 times the
-    prototype's. ``k1_rad_s2=400, phi_1_rad_s=2, tau_1_s=2e-3, tau_2_s=1e-3,
-    k2_pa_s=2e8, phi_2_pa=2e5`` restores the prototype.
+    The defaults track all three paper cases at 10 kHz (2.1 % overshoot and 0.056 s
+    settling on ``constant``). They were tuned from the first prototype (docs/model.md)
+    in measured steps, which the report's section on the controllers gives with numbers.
 
     Attributes
     ----------
@@ -213,14 +185,9 @@ class PidGains:
     (`anti_windup_gain_1_s` = 1/T_t): ``tracking_time_s`` is the time constant of the
     integrator's reset.
 
-    The defaults are `ehvs_analysis.tune_pid`'s result at the nominal operating
-    point (40 rad/s, -0.7 N m) for 60 deg phase margin, PI form (kd = 0), tuned on the
-    zero-order-hold plant at 10 kHz: the crossover, 94.2 rad/s, maximizes ki at that
-    phase margin (gain margin 21.4 dB, disk margin alpha 1.06, delay margin 11 ms).
-    A small step about 40 rad/s overshoots 11 %; the start-up from rest 15 % (the
-    integral charges while the speed climbs from 0). The PID form of the same rule,
-    ``kp=0.816, ki=57.5, kd=2.89e-3, tf_s=2.41e-4``, crosses over at 416 rad/s with
-    74 times the high-frequency (noise) gain and a quarter of the delay margin.
+    The defaults are `ehvs_analysis.tune_pid`'s PI for 60 deg phase margin at the nominal
+    point (40 rad/s, -0.7 N m, 10 kHz ZOH plant), the crossover that maximizes ki; the
+    report's PID-tuning section compares it with the PID form.
 
     Attributes
     ----------

@@ -52,7 +52,7 @@ def simulate(
         ``"pid"``, ``"dsc"``, ``"adaptive-dsc"``, ``"kf-dsc"`` (default gains) or a
         controller object.
     params : PlantParams, optional
-        The true plant (default: Table 1 and MODEL.md's assumed values).
+        The true plant (default: Table 1 and docs/model.md's assumed values).
     settings : SimSettings, optional
         Sample time and RK4 step (default 10 kHz, 10 us).
     config : RunConfig, optional

@@ -22,7 +22,7 @@ RTOL = 1e-10
 
 
 def plant_f(params: PlantParams):
-    """The plant of MODEL.md written out again from the physical parameters."""
+    """The plant of docs/model.md written out again from the physical parameters."""
     p = params
     j = p.inertia_kg_m2
     k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3

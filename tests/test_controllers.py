@@ -1,7 +1,7 @@
 """The control laws against what they are specified to do, from their equations.
 
 Each expected value below is derived from the paper's equations and the gains'
-definitions (MODEL.md, the gains' docstrings), not from the package's code: an
+definitions (docs/model.md, the gains' docstrings), not from the package's code: an
 analytic rate or steady state, an exact discretization identity, a Riccati solution.
 """
 

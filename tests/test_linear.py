@@ -1,6 +1,6 @@
 """Linear analysis: linearization, digital loop transfers, margins, PID tuning.
 
-Reference numbers: MODEL.md's linearization at 40 rad/s, -0.7 N m; MATLAB's documented
+Reference numbers: docs/model.md's linearization at 40 rad/s, -0.7 N m; MATLAB's documented
 pidtune result for 1/(s+1)^3; an independent brute-force frequency sweep for the
 margins; whole-sample delays inserted into the loop for the delay margin; the
 nonlinear simulation for the small-signal models.
@@ -59,7 +59,7 @@ def nominal_plant():
 
 
 def test_linearization_matches_model_md():
-    # MODEL.md: poles -14.965, -281.41, -1000 rad/s; DC gain 37.86 (rad/s)/V;
+    # docs/model.md: poles -14.965, -281.41, -1000 rad/s; DC gain 37.86 (rad/s)/V;
     # sqrt(a2 a4) = 64.9 rad/s (all given to the digits compared here).
     g = linearize(40.0, -0.7, P)
     assert_allclose(np.sort(g.poles().real), [-1000.0, -281.41, -14.965], rtol=5e-5)

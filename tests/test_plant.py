@@ -1,4 +1,4 @@
-"""The plant against MODEL.md's reference point and against independent computations."""
+"""The plant against docs/model.md's reference point and against independent computations."""
 
 import dataclasses
 import math
@@ -22,7 +22,7 @@ def test_table1_defaults_and_assumed_values():
 
 
 def test_equilibrium_matches_model_md_reference_point():
-    # MODEL.md: p_L = 0.93340 MPa, A_sv = 5.7897e-7 m^2, u = 1.36873 V (5 significant digits).
+    # docs/model.md: p_L = 0.93340 MPa, A_sv = 5.7897e-7 m^2, u = 1.36873 V (5 significant digits).
     eq = equilibrium(40.0, -0.7, P)
     assert_allclose(eq.p_load_pa, 0.93340e6, rtol=1e-5)
     assert_allclose(eq.valve_area_m2, 5.7897e-7, rtol=1e-4)

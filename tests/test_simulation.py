@@ -93,7 +93,7 @@ def test_every_controller_tracks_every_case(paper_runs, scenario, controller):
 
 def test_dsc_keeps_boundary_layer_error_after_unknown_torque_step(paper_runs):
     # Inside the layer the speed loop is k1/phi_1 x1 = dT/J: the error is phi_1 dT / (J k1).
-    for phi in (0.6, 2.0):  # the default and MODEL.md's prototype width
+    for phi in (0.6, 2.0):  # the default and the first prototype's (docs/model.md) width
         g = DscGains(phi_1_rad_s=phi)
         run = simulate("torque-step", Dsc(dsc=g))
         seg = compute_metrics(run).segments[-1]

@@ -5,7 +5,7 @@ Scaling
 Every model here is in scaled units, because the SI model spans thirteen decades
 (p_L ~ 1e6 Pa, A_sv ~ 1e-7 m^2, a6 ~ 6e11) and python-control then loses it (with
 slycot, its state-space to transfer-function conversion returns 0/1 and the margins
-come out infinite without an error; MODEL.md, numerical traps). The plant state is
+come out infinite without an error; docs/model.md, numerical traps). The plant state is
 
     x = (omega [rad/s], p_L [MPa], A_sv [mm^2]) = T x_SI,  T = diag(1, 1e-6, 1e6),
 

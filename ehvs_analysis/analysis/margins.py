@@ -5,7 +5,7 @@ linear solve per frequency) or ``num(jw)/den(jw)`` (transfer function), with
 ``z = exp(j w dt)`` in place of ``jw`` for a discrete loop. Nothing is converted
 between representations, so the result does not depend on whether slycot is
 installed (with slycot, python-control turns a badly scaled state-space model into
-a 0/1 transfer function and reports infinite margins; MODEL.md, numerical traps).
+a 0/1 transfer function and reports infinite margins; docs/model.md, numerical traps).
 Crossings are bracketed on a dense logarithmic grid and refined by Brent's method
 on the exact response, so their accuracy does not depend on the grid spacing; a
 crossing narrower than two grid points can be missed, which is why the grid is

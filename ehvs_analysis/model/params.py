@@ -1,7 +1,7 @@
 """Physical parameters of the electro-hydraulic velocity servo.
 
 Values come from the paper's Table 1; the ones the paper does not give are marked
-*assumed* and documented in ``../shared/MODEL.md`` (supply pressure, oil density,
+*assumed* and documented in ``docs/model.md`` (supply pressure, oil density,
 valve voltage limit). The field names are a public interface: the CLI's
 ``--set plant.FIELD=VALUE`` uses them.
 """

@@ -4,7 +4,7 @@ One equation set serves everything: `ehvs_analysis._kernels.rhs_tuple` is compil
 numba and called by the simulation loop; `plant_rhs` is its public wrapper, used by the tests, the
 reference solution and the linearization.
 
-Corrections to the paper (MODEL.md): the pressure equation keeps the orifice law's
+Corrections to the paper (docs/model.md): the pressure equation keeps the orifice law's
 ``sign(A_sv)`` (the paper's eq 6 drops it, which is wrong for a closing valve), and a
 radicand ``P_s - p_L sign(A_sv)`` below zero is clipped to 0 and counted rather than
 square-rooted.

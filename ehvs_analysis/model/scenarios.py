@@ -1,4 +1,4 @@
-"""The paper's three test cases (section IV) as data, exactly as MODEL.md fixes them.
+"""The paper's three test cases (section IV) as data, exactly as docs/model.md fixes them.
 
 A scenario is a frozen dataclass; change a field with ``dataclasses.replace`` or
 from the CLI with ``--set scenario.FIELD=VALUE``. Reference and torque profiles are
@@ -194,7 +194,7 @@ SCENARIOS: dict[str, Scenario] = {
         torque_steps=((0.0, -0.7), (1.0, -1.4)),
     ),
 }
-"""The paper's cases 1-3 (MODEL.md table), from rest, T_L = -0.7 N m unless said."""
+"""The paper's cases 1-3 (docs/model.md table), from rest, T_L = -0.7 N m unless said."""
 
 
 def resolve_scenario(scenario: str | Scenario) -> Scenario:

@@ -348,7 +348,7 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
               for r in ad_rows}
         claims.append({
             "claim": "With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
-                     "(the adaptive case's Lyapunov function, eq 38 with the square MODEL.md "
+                     "(the adaptive case's Lyapunov function, eq 38 with the square docs/model.md "
                      "restores).",
             "rule": "fraction of samples where it grows along the adaptive-DSC runs; the "
                     "claim needs 0",

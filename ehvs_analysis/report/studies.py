@@ -166,7 +166,7 @@ def adaptation_runs() -> list[StudyRun]:
 
 
 GAMMA_SWEEP = (0.3, 0.03, 0.01, 0.003)
-"""Adaptation gains for the paper's ungated law (40): the default 0.3 and MODEL.md's
+"""Adaptation gains for the paper's ungated law (40): the default 0.3 and docs/model.md's
 prototype 0.03, then slower."""
 
 
@@ -190,7 +190,7 @@ ROBUSTNESS_SWEEP: dict[str, tuple[float, ...]] = {
     "valve_gain_m2_v": (2.961e-7, 5.499e-7),
     "inertia_kg_m2": (2.72e-3, 4.08e-3),
 }
-"""The assumed parameters of MODEL.md and uncertain ones of Table 1, and the true-plant
+"""The assumed parameters of docs/model.md and uncertain ones of Table 1, and the true-plant
 values swept (controllers keep their nominal design model)."""
 
 
@@ -324,7 +324,7 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         adaptive = {}
         ad = getattr(run.controller, "adaptive", None)
         if ad is not None and ad.gamma > 0:
-            # The adaptive case's own function (MODEL.md): V + (That - T_L)^2/(2 gamma), and
+            # The adaptive case's own function (docs/model.md): V + (That - T_L)^2/(2 gamma), and
             # its speed part x1^2/2 + (That - T_L)^2/(2 gamma), where the adaptive law's
             # cross term is meant to cancel.
             dt2 = (run["torque_hat_nm"] - run["torque_nm"]) ** 2 / (2.0 * ad.gamma)
