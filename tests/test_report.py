@@ -10,7 +10,8 @@ from ehvs_analysis.report.claims import claims_study
 from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
 from ehvs_analysis.report.studies import rounded
 
-TUNING_JSON = Path(__file__).parents[1] / "reports" / "data" / "tuning.json"
+TUNING_FILES = [Path(__file__).parents[1] / "reports" / "data" / name
+                for name in ("tuning.json", "tuning_assessments.json")]
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -32,11 +33,14 @@ def test_rounded_writes_round_off_errors_as_zero():
 
 
 @pytest.mark.slow
-def test_pipeline_rebuilds_byte_identical(tmp_path):
+def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
+    from ehvs_analysis import simulation
+
     runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
     simulate_stage(runs)
     data.mkdir()
-    shutil.copy(TUNING_JSON, data)  # an input (nox -s tune writes it), not a product
+    for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
+        shutil.copy(f, data)
     analyze_stage(runs, data)
     first = {p.name: p.read_bytes() for p in data.glob("*.json")}
     readme = write_stage(runs, data, out)
@@ -54,11 +58,17 @@ def test_pipeline_rebuilds_byte_identical(tmp_path):
         == json.loads(first["claims.json"])
 
     # The report is rebuilt from the files alone: a second analyze and write after
-    # removing everything but runs/ gives the same bytes.
+    # removing everything but runs/ gives the same bytes, and neither simulates.
     shutil.rmtree(data)
     shutil.rmtree(out)
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("the analyze and write stages must read runs/, not simulate")
+
+    monkeypatch.setattr(simulation, "closed_loop", no_simulation)
     data.mkdir()
-    shutil.copy(TUNING_JSON, data)
+    for f in TUNING_FILES:
+        shutil.copy(f, data)
     analyze_stage(runs, data)
     assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
     write_stage(runs, data, out)

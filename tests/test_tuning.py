@@ -220,6 +220,25 @@ def test_committed_tuning_json_has_the_issue_shape(committed):
                 assert i == j or not dominates(f[i], f[j]), (family, i, j)
 
 
+def _close(a, b):
+    """Equal structures, floats to the rounding of the objectives."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_close, a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return a == pytest.approx(b, rel=REL, abs=1e-12)
+    return a == b
+
+
+def test_committed_assessments_are_what_the_study_writes(committed):
+    from ehvs_analysis.tuning.study import ASSESSMENTS_NAME, defaults_against_fronts
+
+    stored = json.loads((TUNING_JSON.parent / ASSESSMENTS_NAME).read_text())
+    assert _close(json.loads(json.dumps(defaults_against_fronts(committed))), stored)
+    assert stored["pid"]["defaults"]["gains"] == {}
+
+
 @pytest.mark.slow
 def test_every_committed_front_point_reevaluates_to_its_objectives(committed, pool):
     items = [(fam, p) for fam, e in committed["families"].items() for p in e["front"]]

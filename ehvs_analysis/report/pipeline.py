@@ -131,7 +131,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
 
     steps = [
         ("metrics", paper_metrics),
-        ("margins", linear_study.margins_study),
+        ("margins", lambda: linear_study.margins_study(runs_of("linear"))),
         ("estimation", estimation),
         ("noise_study", lambda: estimation_study.noise_study(runs_of("noise"))),
         ("kf_dsc", lambda: estimation_study.kf_dsc_study(runs_of("kf_dsc"))),
@@ -143,8 +143,9 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
         ("sweep", lambda: sweep_study.sweep_study(runs_dir)),
-        # Reads the committed fronts (nox -s tune writes them); evaluates today's defaults.
-        ("tuning_study", lambda: tuning_study.tuning_study(tuning_study.read_tuning(data_dir))),
+        # Reads the committed fronts and assessments (nox -s tune writes them).
+        ("tuning_study", lambda: tuning_study.tuning_study(
+            tuning_study.read_tuning(data_dir), tuning_study.read_assessments(data_dir))),
         ("provenance", provenance),
     ]
     written = []
@@ -187,7 +188,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
                "adaptation", "gamma_sweep", "robustness", "sample_rate", "provenance", "claims",
                "torque_learning", "kf_dsc", "sweep", "tuning",
-               "tuning_study"} - set(data)
+               "tuning_assessments", "tuning_study"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

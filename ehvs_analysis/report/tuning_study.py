@@ -1,11 +1,11 @@
 """The tuning study in the report: every family's Pareto front, today's defaults against it,
 and the paper's claims judged on the fronts at matched effort and robustness.
 
-The fronts come from ``reports/data/tuning.json``, which ``nox -s tune`` writes
-(`ehvs_analysis.tuning.study`); nothing here reruns the optimization. The analyze stage
-(`tuning_study`) evaluates today's default gains with the same `evaluate` (four runs of
-a second each per family) and re-assesses the proposed points for their constraints and
-disk margin; the write stage (`report_section`, `plot_fronts`) reads the result.
+The fronts come from ``reports/data/tuning.json`` and today's defaults and the proposed
+points, assessed, from ``tuning_assessments.json`` beside it; ``nox -s tune`` writes both
+(`ehvs_analysis.tuning.study`). Nothing here reruns the optimization or simulates: the
+analyze stage (`tuning_study`) compares, the write stage (`report_section`,
+`plot_fronts`) draws and writes.
 
 Matched comparison: a *budget* bounds the valve effort (TV(u) under noise) and the
 robustness (worst IAE over the plant set); within it, each family's best tracking (IAE)
@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import EhvsError
-from ..tuning import OBJECTIVES, assess, dominates
+from ..tuning import OBJECTIVES, dominates
 from ..tuning.objectives import PLANT_SET_SIZE
 from ..tuning.study import STUDY_SEED, STUDY_SETTINGS
 
-__all__ = ["plot_fronts", "read_tuning", "report_section", "tuning_study"]
+__all__ = ["plot_fronts", "read_assessments", "read_tuning", "report_section", "tuning_study"]
 
 FAMILY_ORDER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 LABELS = {"iae_rad": "IAE, paper cases (rad)", "torque_dip_rad_s": "torque dip (rad/s)",
@@ -74,36 +74,46 @@ def _best(points: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
     return {"value": p["objectives"][key], "gains": p["gains"], "objectives": p["objectives"]}
 
 
-def tuning_study(tuning: dict[str, Any]) -> dict[str, Any]:
-    """Defaults against the fronts, proposals, coverage and the matched comparisons."""
+def read_assessments(data_dir: str | Path) -> dict[str, Any]:
+    """``data_dir/tuning_assessments.json`` (written by ``nox -s tune`` beside tuning.json)."""
+    from ..tuning.study import ASSESSMENTS_NAME
+
+    path = Path(data_dir) / ASSESSMENTS_NAME
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EhvsError(f"{path} is missing or unreadable ({type(exc).__name__}); run the "
+                        "tuning study first: nox -s tune") from None
+
+
+def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[str, Any]:
+    """Defaults against the fronts, proposals, coverage and the matched comparisons (from the
+    two files alone: nothing is simulated here)."""
     names = _families(tuning)
     fams = tuning["families"]
     out: dict[str, Any] = {"families": {}, "coverage": {}, "budgets": [], "claims": []}
     defaults: dict[str, dict[str, Any]] = {}
     for name in names:
         front = fams[name]["front"]
-        d = assess(name, {})
-        defaults[name] = d.objectives
-        dvec = np.array([d.objectives[k] for k in OBJECTIVES])
-        dom = [p for p in front if dominates(_objs(p), dvec)]
+        a = assessments[name]
+        d = a["defaults"]
+        defaults[name] = d["objectives"]
         proposal = None
-        if dom:
-            # The dominating point with the largest smallest relative gain: better everywhere,
-            # by as much as possible in its least improved objective.
-            best = max(dom, key=lambda p: (float(np.min((dvec - _objs(p)) / dvec)), -_objs(p)[0]))
-            a = assess(name, best["gains"])
+        if a["proposal"] is not None:
+            p = a["proposal"]
             proposal = {
-                "gains": best["gains"], "objectives": best["objectives"],
-                "change_pct": {k: 100.0 * (best["objectives"][k] - d.objectives[k])
-                               / d.objectives[k] for k in OBJECTIVES},
-                "constraints": a.constraints, "disk_margin": a.disk_margin,
+                "gains": p["gains"], "objectives": p["objectives"],
+                "change_pct": {k: 100.0 * (p["objectives"][k] - d["objectives"][k])
+                               / d["objectives"][k] for k in OBJECTIVES},
+                "constraints": p["constraints"], "disk_margin": p["disk_margin"],
             }
         f = np.array([_objs(p) for p in front]) if front else np.zeros((0, len(OBJECTIVES)))
         out["families"][name] = {
             "front_size": len(front),
-            "defaults": {"objectives": d.objectives, "constraints": d.constraints,
-                         "feasible": d.feasible, "disk_margin": d.disk_margin},
-            "dominated_by": len(dom),
+            "defaults": {"objectives": d["objectives"], "constraints": d["constraints"],
+                         "feasible": all(v <= 0.0 for v in d["constraints"].values()),
+                         "disk_margin": d["disk_margin"]},
+            "dominated_by": a["dominated_by"],
             "proposal": proposal,
             "ranges": {k: [float(f[:, i].min()), float(f[:, i].max())] if len(f) else None
                        for i, k in enumerate(OBJECTIVES)},

@@ -4,7 +4,9 @@
 session) runs `optimizer.tune` for each family with `STUDY_SETTINGS` and `STUDY_SEED`,
 on a local process pool (or ``--scheduler tcp://HOST:PORT``), checkpointing each family
 under ``--checkpoints`` (default ``runs/tuning/``), so a stopped study continues where it
-stopped. The report reads the file and never reruns the optimization.
+stopped. Beside it, ``tuning_assessments.json`` holds today's default gains of each
+family and the front point proposed in their place, assessed (`defaults_against_fronts`).
+The report reads both files and never reruns the optimization or a simulation.
 
 Budget: a family's evaluation is 20 two- to three-second closed-loop runs (one batched
 call) and a linearization, about 0.1 s of CPU on this 2-core machine at the default
@@ -25,12 +27,15 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import EhvsError
-from .optimizer import Front, checkpoint_matches, tune
+from .objectives import OBJECTIVES, assess
+from .optimizer import Front, checkpoint_matches, dominates, tune
 from .space import FAMILIES, family_space
 
-__all__ = ["STUDY_SEED", "STUDY_SETTINGS", "main", "progress_bar", "run_study",
-           "terminate_as_interrupt"]
+__all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
+           "progress_bar", "run_study", "terminate_as_interrupt"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
     "pid": (32, 25),
@@ -112,10 +117,47 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
                   f"evaluations ({front.feasible_evaluations} feasible) in "
                   f"{time.perf_counter() - start:.0f} s on {ex.description}", file=sys.stderr)
     doc = {"families": {k: fronts[k] for k in FAMILIES if k in fronts}}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(out)
+    _write(out, doc)
+    _write(out.with_name(ASSESSMENTS_NAME), defaults_against_fronts(doc))
+    return out
+
+
+def _least_gain(p: dict[str, Any], dvec: np.ndarray) -> tuple[float, str]:
+    """(smallest relative improvement of p over the defaults, its gains as text for ties)."""
+    f = np.array([p["objectives"][k] for k in OBJECTIVES])
+    return float(np.min((dvec - f) / dvec)), json.dumps(p["gains"], sort_keys=True)
+
+
+ASSESSMENTS_NAME = "tuning_assessments.json"
+"""Written beside tuning.json: today's defaults and the proposed front points, assessed."""
+
+
+def _write(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def defaults_against_fronts(doc: dict[str, Any]) -> dict[str, Any]:
+    """Today's default gains of each family assessed, and the front point proposed instead.
+
+    A front point is proposed where some dominate the defaults: among those, the one whose
+    least improved objective improves most (relative to the default), so it is better
+    everywhere by as much as possible. It is assessed again for its constraints and disk
+    margin. Nothing is switched: the report states the proposal.
+    """
+    out: dict[str, Any] = {}
+    for name, entry in doc["families"].items():
+        d = assess(name, {})
+        dvec = np.array([d.objectives[k] for k in OBJECTIVES])
+        dom = [p for p in entry["front"]
+               if dominates(np.array([p["objectives"][k] for k in OBJECTIVES]), dvec)]
+        proposal = None
+        if dom:
+            best = max(dom, key=lambda p, dv=dvec: _least_gain(p, dv))
+            proposal = assess(name, best["gains"]).to_dict()
+        out[name] = {"defaults": d.to_dict(), "dominated_by": len(dom), "proposal": proposal}
     return out
 
 
