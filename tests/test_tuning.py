@@ -105,9 +105,10 @@ def test_plant_set_is_fixed_and_inside_the_plausible_ranges():
 
 
 def test_unstable_gains_get_objectives_that_say_so():
-    a = assess("pid", {"pid.kp": 2.0, "pid.ki": 200.0})
-    assert all(math.isfinite(v) for v in [*a.objectives.values(), *a.constraints.values()])
-    assert a.constraints["stable"] >= 1 and not a.feasible
+    a = assess("pid", {"pid.kp": 2.0, "pid.ki": 200.0})  # a limit cycle at the valve's stops
+    assert a.objectives == dict.fromkeys(OBJECTIVES, FAILED_VALUE)
+    assert all(math.isfinite(v) for v in a.constraints.values())
+    assert a.constraints["stable"] >= 1 and not a.feasible and a.disk_margin == 0.0
     assert "unstable" in a.failure
 
 
@@ -119,8 +120,12 @@ def test_failed_runs_score_as_failed_never_nan():
                    "tv_u_noise_v": 100.0, "worst_iae_rad": FAILED_VALUE}
     assert con["stable"] == 2.0 and con["tracks"] == FAILED_VALUE
     obj, con = score([ok] * 6, disk_margin=0.0)
+    assert obj == dict.fromkeys(OBJECTIVES, FAILED_VALUE)
     assert con == {"stable": 1.0, "tracks": pytest.approx(0.1 - 0.5),
                    "saturation": pytest.approx(-0.05)}
+    obj, con = score([ok] * 6, disk_margin=0.5)
+    assert obj == {"iae_rad": 3.0, "torque_dip_rad_s": 0.5, "tv_u_noise_v": 100.0,
+                   "worst_iae_rad": 1.0} and con["stable"] == 0.0
 
 
 @pytest.mark.parametrize(("controller", "gains", "needle"), [

@@ -33,10 +33,13 @@ and three constraints, each feasible when <= 0 (`assess` returns them):
     max over the paper cases and the noisy case of the fraction of samples with
     |u_cmd| > u_max, minus `SATURATION_LIMIT` (5 %: no sustained saturation).
 
-Failing gains do not raise and give no NaN: an objective whose run failed is
+Unstable or failing gains do not raise and give no NaN: their objectives say so with
 `FAILED_VALUE` (1e9, far above any real value: a stalled motor's IAE over the paper's
-7 s is about 300 rad, the worst chattering TV(u) about 4e5 V), and ``stable`` counts
-the failures. Objectives and constraints are rounded to `SIGNIFICANT_DIGITS`, so that
+7 s is about 300 rad, the worst chattering TV(u) about 4e5 V). Every objective takes it
+when the linearized loop is unstable (the saturated valve may then keep the runs bounded,
+in a limit cycle whose numbers mean nothing); an objective takes it when a run it uses
+failed; ``stable`` counts both. NSGA-II compares infeasible points by their constraint
+violation alone, so these values never steer the search. Objectives and constraints are rounded to `SIGNIFICANT_DIGITS`, so that
 last-bit differences between CPUs never show; the same gains give the same numbers
 in any process and on any executor (every run is a deterministic function of its
 configuration, the noise seeded).
@@ -364,7 +367,7 @@ def evaluate(controller: str, gains: dict[str, float]) -> dict[str, float]:
     -------
     dict of str to float
         The `OBJECTIVES` (module docstring), each to be minimized; `FAILED_VALUE` where
-        a run failed. Never NaN.
+        a run failed, and in every one if the linearized loop is unstable. Never NaN.
 
     Raises
     ------
@@ -404,6 +407,8 @@ def score(results: Sequence[CaseResult], disk_margin: float
         "tv_u_noise_v": val(noisy, noisy.tv_u_v),
         "worst_iae_rad": max(val(r, r.iae_rad) for r in plants),
     }
+    if disk_margin <= 0.0:
+        objectives = dict.fromkeys(objectives, FAILED_VALUE)
     failed = sum(not r.ok for r in results)
     constraints = {
         "stable": float(failed + (0 if disk_margin > 0.0 else 1)),
