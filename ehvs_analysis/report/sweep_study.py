@@ -23,6 +23,8 @@ import pyarrow as pa
 from ..sweep.spec import SweepSpec, parse_spec
 from ..sweep.store import read_results
 from ..sweep.worst import worst_rows
+from ..tables import format_number as _fmt
+from ..tables import markdown_table as _table
 
 __all__ = ["LIMITS", "SPEC_TOML", "SWEEP_DIR", "report_section", "robustness_spec",
            "run_robustness_sweep", "sweep_study"]
@@ -267,16 +269,6 @@ def _save(fig: Any, path: Path) -> str:
     fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
     tmp.replace(path)
     return f"figures/{path.name}"
-
-
-def _fmt(x: Any, spec: str) -> str:
-    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
-
-
-def _table(headers: list[str], rows: list[list[Any]]) -> str:
-    cell = [[str(c).replace("|", "\\|") for c in r] for r in [headers, *rows]]
-    return "\n".join(["| " + " | ".join(cell[0]) + " |", "|" + "---|" * len(headers)]
-                     + ["| " + " | ".join(r) + " |" for r in cell[1:]])
 
 
 def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> str:
