@@ -2,7 +2,7 @@
 
 `SPEC_TOML` is the sweep (the same file ``ehvs sweep`` takes; the analyze stage writes
 a copy to ``reports/data/robustness-sweep.toml``): the torque-step case, 1,024 plants
-drawn by a scrambled Sobol sequence over MODEL.md's plausible plant set, each run
+drawn by a scrambled Sobol sequence over the plausible plant set of docs/model.md, each run
 with PID, DSC and adaptive DSC, whose design model stays nominal (``model.*`` pinned
 to Table 1's values: the point is how each design copes with a plant it was not
 designed on). The simulate stage runs it into ``runs/sweeps/robustness/``; the
@@ -33,7 +33,7 @@ SWEEP_DIR = "sweeps/robustness"
 """The sweep's folder under ``runs/``."""
 
 SPEC_TOML = """\
-# The report's robustness sweep: MODEL.md's plausible plant set ("Table 1's uncertainty").
+# The report's robustness sweep: the plausible plant set of docs/model.md ("Table 1's uncertainty").
 scenario = "torque-step"
 controllers = ["pid", "dsc", "adaptive-dsc"]
 samples = 1024
@@ -362,8 +362,9 @@ def report_section(data: dict[str, Any], runs_dir: Path, figdir: Path) -> str:
         "## Robustness over the plausible plants (sweep)",
         "",
         f"`ehvs sweep` over {data['samples']} plants (scrambled Sobol, seed {data['seed']}) of "
-        "MODEL.md's plausible set, each run with PID, DSC and adaptive DSC on the torque-step "
-        f"case ({data['runs']} runs); the controllers keep their nominal design model. Ranges "
+        "the plausible plant set (docs/model.md), each run with PID, DSC and adaptive DSC on "
+        f"the torque-step case ({data['runs']} runs); the controllers keep their nominal design "
+        "model. Ranges "
         f"(independent): {'; '.join(ranges)}. The spec is "
         "`reports/data/robustness-sweep.toml`; `ehvs sweep reports/data/robustness-sweep.toml "
         "--out DIR` gives the same rows.",
