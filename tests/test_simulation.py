@@ -50,14 +50,15 @@ def _radau_errors(run, until_s=None):
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "controller"),
-    [("reference-change", "pid"), ("constant", "adaptive-dsc"), ("reference-change", "kf-dsc"),
+    [("reference-change", "pid"), ("constant", "adaptive-dsc"), ("torque-step", "kf-dsc"),
      ("torque-step", "dsc")],
 )
 def test_rk4_matches_radau_on_paper_cases(paper_runs, scenario, controller):
     # The default step (one 100 us RK4 step per 10 kHz sample) is chosen by the budget
     # SPEED_ERROR_BUDGET_RAD_S = 1e-4 rad/s on every paper case and controller. Measured
     # over all 12: at most 2.4e-5 (reference-change, PID: the worst, tested here), 1.1e-5
-    # (adaptive DSC), 5.5e-6 (kf-dsc), 3.1e-6 (DSC). At 10 us: at most 1.9e-7.
+    # (adaptive DSC), 5.5e-6 (kf-dsc), 3.1e-6 (DSC). At 10 us: at most 1.9e-7. Four cases
+    # (one of 3 s), each controller once, keep the Radau references to about a minute.
     default, fine = _radau_errors(paper_runs[(scenario, controller)])
     assert default <= SPEED_ERROR_BUDGET_RAD_S
     assert fine <= 1e-6
