@@ -12,6 +12,7 @@ import re
 import sys
 from collections.abc import Sequence
 
+from . import interrupt
 from .analysis.metrics import compute_metrics, format_metrics_table
 from .controllers import CONTROLLERS, PAPER_CONTROLLERS
 from .errors import EhvsError
@@ -29,8 +30,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+CONTROLLER_CHOICES = (*CONTROLLERS, "paper", "all")
+"""``--controller`` of every verb: one controller, ``paper`` (the paper's pid, dsc and
+adaptive-dsc) or ``all`` (every controller: those and kf-dsc)."""
+
+
 def _controller_names(choice: str) -> list[str]:
-    return list(PAPER_CONTROLLERS) if choice == "all" else [choice]
+    if choice == "paper":
+        return list(PAPER_CONTROLLERS)
+    return list(CONTROLLERS) if choice == "all" else [choice]
+
+
+def _check_simulate_flags(args: argparse.Namespace) -> None:
+    """Refuse flags that contradict each other, before anything runs."""
+    from .overrides import check_distinct
+
+    if args.no_write and args.out is not None:
+        raise EhvsError(f"--no-write writes no file, so --out {args.out} has no effect; "
+                        "give one of them")
+    if args.out is None:
+        args.out = "runs"
+    check_distinct(args.set or [])
 
 
 def _check_sections_apply(names: list[str], items: list[str]) -> None:
@@ -90,12 +110,20 @@ def _simulate_from_run(args: argparse.Namespace) -> int:
         if Path(target).resolve() == Path(args.from_run).resolve():
             raise EhvsError(f"--from-run {args.from_run} with --set would overwrite its source; "
                             "allowed: --out another folder, or --no-write")
+    if args.set:
+        print(f"ehvs: note: --set changes the configuration stored in {args.from_run}: this is a "
+              "new run, not a bit-for-bit reproduction of it", file=sys.stderr)
     live = _open_rerun_live(args, config.scenario.name, [config.controller.name])
-    run = simulate(config=config)
-    if live is not None:
-        live.send(run)
-    _print_metrics([run], args.json)
-    _write_runs([run], args)
+    try:
+        run = simulate(config=config)
+        if live is not None:
+            live.send(run)
+        _print_metrics([run], args.json)
+        _write_runs([run], args)
+    except BaseException:
+        if live is not None:
+            live.close(complete=False)  # no partial .rrd; a viewer spawned for it stops
+        raise
     _close_rerun_live(live, args)
     if run.status != "ok":
         print(f"ehvs: error: {run.name}: {run.failure}", file=sys.stderr)
@@ -114,11 +142,20 @@ def _open_rerun_live(args: argparse.Namespace, scenario: str, controllers: list[
     """The Rerun stream of ``--rerun/--rerun-save/--rerun-connect``, or None without them."""
     if not (args.rerun or args.rerun_save is not None or args.rerun_connect is not None):
         return None
-    from .rerun_view import LiveView, entity_prefix
+    from .viewer import LiveView, entity_prefix
 
-    return LiveView([entity_prefix(scenario, c) for c in controllers], spawn=args.rerun,
+    live = LiveView([entity_prefix(scenario, c) for c in controllers], spawn=args.rerun,
                     save=args.rerun_save, connect=args.rerun_connect,
                     recording_name=f"simulate {scenario}: {', '.join(controllers)}")
+    _say_if_reused(live.viewer)
+    return live
+
+
+def _say_if_reused(viewer) -> None:
+    """One line on stderr when --rerun/--spawn found a viewer listening instead of starting one."""
+    if viewer is not None and viewer.reused:
+        print(f"ehvs: a Rerun viewer already listens at {viewer.grpc_url}: sending there "
+              "(not starting one)", file=sys.stderr)
 
 
 def _close_rerun_live(live, args: argparse.Namespace) -> None:
@@ -133,7 +170,7 @@ def _close_rerun_live(live, args: argparse.Namespace) -> None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from .rerun_view import replay, serve_until_interrupted
+    from .viewer import replay, serve_until_interrupted
 
     result = replay(args.files, save=args.save, spawn=args.spawn, serve=args.serve,
                     host=args.host, port=args.port, web_port=args.web_port)
@@ -141,6 +178,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if result.saved is not None:
         print(f"wrote {result.saved} (open it with: rerun {result.saved})")
     if args.spawn:
+        _say_if_reused(result.viewer)
         print(f"sent to the Rerun viewer at {result.viewer.grpc_url}")
     if args.serve:
         print(f"serving until Ctrl-C: web viewer {result.viewer.web_url} ; "
@@ -150,30 +188,38 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    _check_simulate_flags(args)
     if args.from_run is not None:
         return _simulate_from_run(args)
     if args.scenario is None:
         raise EhvsError(f"simulate needs a SCENARIO ({', '.join(SCENARIOS)}) or --from-run FILE.mcap")
-    names = _controller_names(args.controller or "all")
+    names = _controller_names(args.controller or "paper")
     scenario = resolve_scenario(args.scenario)
     if len(names) > 1:
         _check_sections_apply(names, args.set or [])
     failed = []
     results = []
+    # Every configuration validated before the first run starts.
+    configs = [apply_overrides(RunConfig(scenario=scenario, controller=CONTROLLERS[name]()),
+                               args.set or [], skip_missing_sections=len(names) > 1)
+               for name in names]
     live = _open_rerun_live(args, scenario.name, names)
-    for name in names:
-        config = RunConfig(scenario=scenario, controller=CONTROLLERS[name]())
-        config = apply_overrides(config, args.set or [], skip_missing_sections=len(names) > 1)
+    try:
         from .simulation import simulate
 
-        run = simulate(config=config)
-        results.append(run)
+        for config in configs:
+            run = simulate(config=config)
+            results.append(run)
+            if live is not None:
+                live.send(run)
+            if run.status != "ok":
+                failed.append(f"{run.name}: {run.failure}")
+        _print_metrics(results, args.json)
+        _write_runs(results, args)
+    except BaseException:
         if live is not None:
-            live.send(run)
-        if run.status != "ok":
-            failed.append(f"{run.name}: {run.failure}")
-    _print_metrics(results, args.json)
-    _write_runs(results, args)
+            live.close(complete=False)  # no partial .rrd; a viewer spawned for it stops
+        raise
     _close_rerun_live(live, args)
     if failed:
         print(f"ehvs: error: {'; '.join(failed)}", file=sys.stderr)
@@ -184,13 +230,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_runs(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .io.runfile import format_run_table, list_runs
+    from .io.runfile import format_run_table, list_runs, run_info_dict
 
     infos = list_runs(args.dir)
+    base = Path(args.dir) if Path(args.dir).is_dir() else None
+    if args.json:
+        for info in infos:
+            print(json.dumps(run_info_dict(info, base), sort_keys=True))
+        return 0
     if not infos:
         print(f"no run files under {args.dir}")
         return 0
-    print(format_run_table(infos, relative_to=Path(args.dir)))
+    print(format_run_table(infos, relative_to=base))
     return 0
 
 
@@ -230,8 +281,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _margins_row(name: str, m) -> str:
-    def f(x: float, spec: str = ".4g") -> str:
-        return "-" if x != x or x in (float("inf"), float("-inf")) else format(x, spec)
+    def f(x: float, spec: str = ".4g") -> str:  # x + 0.0: -0.0 prints as 0
+        return "-" if x != x or x in (float("inf"), float("-inf")) else format(x + 0.0, spec)
 
     return (f"{name:<14}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
             f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
@@ -247,7 +298,7 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     from .analysis.linearization import linearize_controller, loop_transfer
     from .analysis.margins import stability_margins
 
-    names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    names = _controller_names(args.controller)
     rows = []
     for name in names:
         lin = linearize_controller(name, args.speed, args.torque)
@@ -295,14 +346,22 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from importlib import metadata
+
     parser = _Parser(prog="ehvs", description=__doc__.splitlines()[0])
+    try:
+        version = metadata.version("ehvs-analysis")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        from . import __version__ as version
+    parser.add_argument("--version", action="version", version=f"ehvs {version}")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="simulate a paper case and print its metrics")
     p.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)} (or --from-run)")
-    p.add_argument("--controller", default=None, choices=[*CONTROLLERS, "all"],
-                   help="controller to run (default all = the paper's pid, dsc, adaptive-dsc)")
-    p.add_argument("--out", default="runs", metavar="DIR",
+    p.add_argument("--controller", default=None, choices=CONTROLLER_CHOICES,
+                   help="controller to run: one, paper (the default: the paper's pid, dsc, "
+                        "adaptive-dsc) or all (every controller, kf-dsc too)")
+    p.add_argument("--out", default=None, metavar="DIR",
                    help="write each run to DIR/SCENARIO/CONTROLLER.mcap (default: runs)")
     p.add_argument("--no-write", action="store_true", help="print metrics only, write no file")
     p.add_argument("--from-run", metavar="FILE.mcap",
@@ -337,7 +396,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("runs", help="list the run files in a folder (from their summaries)")
-    p.add_argument("dir", nargs="?", default="runs", help="folder to search (default: runs)")
+    p.add_argument("dir", nargs="?", default="runs",
+                   help="folder to search (default: runs), or one run file")
+    p.add_argument("--json", action="store_true", help="one JSON object per run file")
     p.set_defaults(func=_cmd_runs)
 
     p = sub.add_parser("metrics", help="compute the metrics of run files")
@@ -358,8 +419,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_estimate)
 
     p = sub.add_parser("margins", help="gain, phase, delay and disk margins of each digital loop")
-    p.add_argument("--controller", default="all", choices=[*CONTROLLERS, "all"],
-                   help="loop to analyse (all = every controller)")
+    p.add_argument("--controller", default="all", choices=CONTROLLER_CHOICES,
+                   help="loop to analyse: one, paper (pid, dsc, adaptive-dsc) or all (the "
+                        "default: every controller, kf-dsc too)")
     p.add_argument("--speed", type=float, default=40.0, metavar="RAD_S",
                    help="operating speed (default 40 rad/s)")
     p.add_argument("--torque", type=float, default=-0.7, metavar="NM",
@@ -404,13 +466,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("RUST_LOG", "off")
     parser = _build_parser()
     args = parser.parse_args(_join_negative_numbers(sys.argv[1:] if argv is None else argv))
+    # SIGINT, SIGTERM and SIGHUP unwind like Ctrl-C: temporaries removed, the Rerun
+    # processes ehvs started stopped, exit 128 + the signal's number (see interrupt).
+    with interrupt.handling():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args))
     except EhvsError as exc:
         print(f"ehvs: error: {exc}", file=sys.stderr)
         return 2
+    except interrupt.Interrupted as exc:
+        return exc.report()
     except KeyboardInterrupt:
-        print("ehvs: interrupted", file=sys.stderr)
+        print("ehvs: interrupted by SIGINT; stopped, no partial file or process left",
+              file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

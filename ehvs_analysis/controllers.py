@@ -204,7 +204,14 @@ class AdaptationGains:
         object.__setattr__(self, "gamma", _finite(o, "gamma", self.gamma, 0.0, 1e6, low_inclusive=True))
         object.__setattr__(self, "gate_rad_s", _finite(o, "gate_rad_s", self.gate_rad_s, 0.0, math.inf))
         for name in ("torque_min_nm", "torque_max_nm"):
-            v = float(getattr(self, name))
+            raw = getattr(self, name)
+            try:
+                if isinstance(raw, bool | str | bytes):  # float() would take True and "1e3"
+                    raise TypeError
+                v = float(raw)
+            except (TypeError, ValueError):
+                raise ParameterError(f"adaptive.{name} = {raw!r:.40} is a {type(raw).__name__}; "
+                                     "allowed: a number or +-inf") from None
             if math.isnan(v):
                 raise ParameterError(f"adaptive.{name} = nan; allowed: a number or +-inf")
             object.__setattr__(self, name, v)

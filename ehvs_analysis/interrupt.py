@@ -77,8 +77,8 @@ class Interrupted(KeyboardInterrupt):
     def report(self, prog: str = "ehvs") -> int:
         """Print the one line ``PROG: interrupted by SIGNAL`` on stderr; return `exit_status`."""
         with contextlib.suppress(OSError, ValueError):
-            print(f"{prog}: interrupted by {self.signal_name}; nothing half-written was kept",
-                  file=sys.stderr, flush=True)
+            print(f"{prog}: interrupted by {self.signal_name}; stopped, no partial file or "
+                  "process left", file=sys.stderr, flush=True)
         return self.exit_status
 
 

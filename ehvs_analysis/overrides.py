@@ -23,7 +23,7 @@ from .model.params import PlantParams
 from .model.scenarios import Scenario
 from .run import RunConfig, SimSettings
 
-__all__ = ["SECTIONS", "apply_overrides", "parse_override"]
+__all__ = ["SECTIONS", "apply_overrides", "check_distinct", "parse_override"]
 
 SECTIONS: dict[str, type] = {
     "scenario": Scenario,
@@ -53,6 +53,21 @@ def parse_override(text: str) -> tuple[str, str, str]:
             f"--set {text!r}: {section} has no field {name!r}; allowed: {', '.join(fields)}"
         )
     return section, name, value.strip()
+
+
+def check_distinct(items: list[str]) -> None:
+    """Raise `ParameterError` if two items set the same ``SECTION.FIELD``.
+
+    `apply_overrides` lets the last one win (a sweep may layer values on a base); on
+    the command line a key given twice is a mistake, so the CLI refuses it.
+    """
+    seen: dict[tuple[str, str], str] = {}
+    for item in items:
+        section, name, value = parse_override(item)
+        if (section, name) in seen:
+            raise ParameterError(f"--set {section}.{name} is given twice ({seen[section, name]!r} "
+                                 f"and {value!r}); give it once")
+        seen[section, name] = value
 
 
 def _convert(section: str, cls: type, name: str, value: str) -> Any:
@@ -96,7 +111,13 @@ def apply_overrides(
     if "plant" in changes:
         params = dataclasses.replace(params, **changes.pop("plant"))
     if "sim" in changes:
-        st = dataclasses.replace(st, **changes.pop("sim"))
+        sim = changes.pop("sim")
+        st = dataclasses.replace(st, **sim)
+        if "max_substep_s" in sim and st.max_substep_s > st.sample_time_s:
+            raise ParameterError(
+                f"sim.max_substep_s = {st.max_substep_s:g} s is longer than sim.sample_time_s = "
+                f"{st.sample_time_s:g} s (the plant steps once per sample at most); allowed: at "
+                "most the sample time")
     ctrl_fields = {f.name for f in dataclasses.fields(ctrl)}
     for section, values in changes.items():
         if section not in ctrl_fields:

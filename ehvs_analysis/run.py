@@ -80,7 +80,9 @@ class SimSettings:
 
 
 MAX_SAMPLES = 10_000_000
-"""Most controller samples a run may have (1000 s at 10 kHz: 1.5 GB of float64 channels)."""
+"""Most sample intervals a run may have, ``scenario.duration_s / sim.sample_time_s``: the one
+limit on a run's length (1000 s at 10 kHz, 1.5 GB of float64 channels; a run holds one
+sample more than it has intervals, the one at t = 0)."""
 MAX_SUBSTEPS = 1_000_000_000
 """Most RK4 steps a run may take (about a minute of compiled loop)."""
 
@@ -105,14 +107,15 @@ class RunConfig:
             return abs(k - round(k)) <= 1e-6 * max(1.0, k)
 
         steps = round(sc.duration_s / ts)
+        if steps > MAX_SAMPLES:  # before the grid test: 1e9 s is on no float grid
+            raise ParameterError(
+                f"scenario.duration_s = {sc.duration_s:g} s is {steps:.3g} samples of "
+                f"sim.sample_time_s = {ts:g} s; allowed: at most {MAX_SAMPLES:.0e} samples, "
+                f"duration_s <= {MAX_SAMPLES * ts:g} s at this sample time")
         if not on_grid(sc.duration_s) or steps < 2:
             raise ParameterError(
                 f"scenario.duration_s = {sc.duration_s:g} s is not a whole number (>= 2) of "
                 f"samples of sim.sample_time_s = {ts:g} s; allowed: a multiple of the sample time")
-        if steps + 1 > MAX_SAMPLES:
-            raise ParameterError(
-                f"scenario.duration_s / sim.sample_time_s = {steps:.3g} samples; allowed: at most "
-                f"{MAX_SAMPLES:.0e} (about {MAX_SAMPLES * 8 * 19 / 1e9:.1f} GB of channels)")
         if steps * self.settings.substeps > MAX_SUBSTEPS:
             raise ParameterError(
                 f"{steps * self.settings.substeps:.3g} RK4 steps (sim.max_substep_s = "

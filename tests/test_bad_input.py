@@ -169,7 +169,7 @@ def test_from_run_keeps_its_source_and_takes_the_rerun_flags(run_file, tmp_path,
 
 
 def test_replay_leaves_out_estimates_of_a_rewritten_run(tmp_path, capsys):
-    from ehvs_analysis.rerun_view import replay_runs
+    from ehvs_analysis.viewer import replay_runs
 
     f = write_run(simulate("torque-step", "pid"), tmp_path / "torque-step" / "pid.mcap")
     assert main(["estimate", str(f), "--filter", "kf"]) == 0
@@ -181,7 +181,7 @@ def test_replay_leaves_out_estimates_of_a_rewritten_run(tmp_path, capsys):
 
 
 def test_long_default_replay_names_are_shortened(tmp_path):
-    from ehvs_analysis.rerun_view import default_save_path
+    from ehvs_analysis.viewer import default_save_path
 
     paths = [tmp_path / f"run_with_a_long_name_{i}.mcap" for i in range(30)]
     p = default_save_path(paths)

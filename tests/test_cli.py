@@ -12,7 +12,8 @@ def test_simulate_json_one_object_per_run(capsys, tmp_path, monkeypatch):
     assert main(["simulate", "torque-step", "--controller", "all", "--json"]) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip()]
     objs = [json.loads(ln) for ln in lines]
-    assert [o["controller"] for o in objs] == ["pid", "dsc", "adaptive-dsc"]
+    # all = every controller, in simulate as in margins; paper = the paper's three
+    assert [o["controller"] for o in objs] == ["pid", "dsc", "adaptive-dsc", "kf-dsc"]
     for o in objs:
         for key in ("iae", "ise", "itae", "u_total_variation_v", "u_max_abs_v",
                     "saturated_fraction", "dv_dt_positive_fraction", "final_error_pct", "segments"):

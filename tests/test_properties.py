@@ -14,6 +14,7 @@ The tests derandomize (a fixed seed per test), so the suite is the same on every
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 
@@ -32,8 +33,8 @@ from ehvs_analysis import (
     SimSettings,
     simulate,
 )
+from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.errors import RunFileError
-from ehvs_analysis.metrics import compute_metrics
 from ehvs_analysis.overrides import SECTIONS, apply_overrides, parse_override
 from ehvs_analysis.run import Run
 
@@ -145,7 +146,7 @@ def test_scenario_and_step_profiles_any_values(duration, ref, torque, noise, see
         return
     assert 0.0 < sc.duration_s and math.isfinite(sc.duration_s)
     times = [t for t, _ in sc.reference_steps]
-    assert times[0] == 0.0 and all(a < b for a, b in zip(times, times[1:], strict=False))
+    assert times[0] == 0.0 and all(a < b for a, b in itertools.pairwise(times))
     assert isinstance(sc.seed, int) and sc.seed >= 0
 
 
@@ -169,9 +170,9 @@ def test_gains_and_settings_any_values(data):
 def test_a_fractional_seed_stays_an_error():
     """--set scenario.seed=7.5 is refused (a lenient int(float(...)) would take it as 7)."""
     for value in ("7.5", "1e0.5", "-1", "true"):
-        with pytest.raises(EhvsError, match="scenario.seed"):
+        with pytest.raises(EhvsError, match=r"scenario\.seed"):
             apply_overrides(CONFIGS["pid"], [f"scenario.seed={value}"])
-    with pytest.raises(EhvsError, match="scenario.seed"):
+    with pytest.raises(EhvsError, match=r"scenario\.seed"):
         dataclasses.replace(SCENARIOS["constant"], seed=7.5)
     assert apply_overrides(CONFIGS["pid"], ["scenario.seed=7"]).scenario.seed == 7
 
@@ -265,7 +266,7 @@ def mutate(data: bytes, edits) -> bytes:
 @given(edits=MUTATIONS)
 def test_run_file_reader_on_mutated_bytes(files, edits):
     from ehvs_analysis import load_run
-    from ehvs_analysis.runfile import read_run_info
+    from ehvs_analysis.io.runfile import read_run_info
 
     good, _, d = files
     bad = mutate(good, edits)

@@ -31,9 +31,10 @@ from ehvs_analysis import (
     Pid,
     simulate,
 )
-from ehvs_analysis import rerun_view as rv
+from ehvs_analysis import viewer as rv
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
+from ehvs_analysis.viewer import processes as rvp
 
 # Unit factors of the view, written out independently of the module's table.
 SERIES = {
@@ -55,7 +56,8 @@ SERIES = {
 PANELS = {
     "Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
     "Valve voltage u (V)", "Torque: true against estimates (N m)", "log10 V",
-    "Lyapunov V (SI)",
+    "Lyapunov V (SI)", "ω measured (rad/s)", "p_L measured, α1 desired (MPa)",
+    "Â_v reconstructed (mm²)", "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)",
 }
 
 
@@ -185,7 +187,11 @@ def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     assert omega["SeriesLines:names"] == [["adaptive-dsc ω (rad/s)"]]
     r, g, b = rv.CONTROLLER_COLORS["adaptive-dsc"]
     assert omega["SeriesLines:colors"] == [[(r << 24) | (g << 16) | (b << 8) | 0xFF]]
-    assert static["/torque-step/pid/speed/measured"]["SeriesLines:visible_series"] == [[False]]
+    # min-max aggregation: a one-sample voltage spike keeps its height at any zoom
+    assert static["/torque-step/pid/valve/u"]["SeriesLines:aggregation_policy"] == [[5]]
+    assert rr.components.AggregationPolicy.MinMax.value == 5
+    # the true torque and the reference are one light line per scenario, unlabelled by run
+    assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true (N m)"]]
     assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [
         ["kf-dsc T̂_L in-loop KF (N m)"]]
 
@@ -209,9 +215,16 @@ def test_layout_is_embedded_with_every_panel_listing_every_run(runs, tmp_path):
         "torque-step/adaptive-dsc", "torque-step/kf-dsc", "torque-step/pid"}
     for r in runs:
         p = rv.run_prefix(r)
-        for rule in ("speed/**", "pressure/**", "valve/area", "valve/u", "torque/**",
-                     "lyapunov/V", "lyapunov/log10_V"):
+        for rule in ("speed/omega", "speed/measured", "pressure/p_load", "pressure/measured",
+                     "pressure/alpha_1", "valve/area", "valve/area_hat", "valve/u",
+                     "valve/u_cmd", "torque/controller", "torque/**", "lyapunov/V",
+                     "lyapunov/log10_V"):
             assert f"+ {p}/{rule}" in queries
+    # one reference and one true torque for the scenario: the first run's
+    assert [q for q in queries if q.endswith("/speed/reference")] == [
+        "+ /torque-step/adaptive-dsc/speed/reference"]
+    assert [q for q in queries if q.endswith("/torque/true")] == [
+        "+ /torque-step/adaptive-dsc/torque/true"]
 
 
 def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
@@ -238,7 +251,7 @@ def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
     np.testing.assert_array_equal(v, run["torque_nm"][idx] + 0.01)
     _, hi = series["/torque-step/adaptive-dsc/torque/kf_hi"]
     np.testing.assert_allclose(hi - v, 0.1, rtol=1e-12)
-    assert "offline torque estimates: kf" in static["/torque-step/adaptive-dsc/metrics"][
+    assert "- offline torque estimates: kf" in static["/torque-step/adaptive-dsc/metrics"][
         "TextDocument:text"][0][0]
     # the file's channels, not just the simulation's, come back: load_run is exact
     _, omega = series["/torque-step/pid/speed/omega"]
@@ -292,8 +305,8 @@ def test_viewer_and_server_are_told_to_bind_localhost_by_default():
 
     for fn in (rv.spawn_viewer, rv.start_server, rv.replay):
         assert inspect.signature(fn).parameters["host"].default == "127.0.0.1"
-    assert rv._viewer_args("127.0.0.1", 9876, False)[1:3] == ["--bind", "127.0.0.1"]
-    assert rv._server_args("127.0.0.1", 9876, 9090)[1:3] == ["--bind", "127.0.0.1"]
+    assert rvp._viewer_args("127.0.0.1", 9876, False)[1:3] == ["--bind", "127.0.0.1"]
+    assert rvp._server_args("127.0.0.1", 9876, 9090)[1:3] == ["--bind", "127.0.0.1"]
 
 
 @pytest.mark.parametrize("fn", [rv.spawn_viewer, rv.start_server])
@@ -356,7 +369,7 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
     port = free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     received = tmp_path / "received.rrd"
-    receiver = rv._start_rerun(["--save", str(received), f"--port={port}", "--bind", "127.0.0.1"],
+    receiver = rvp._start_rerun(["--save", str(received), f"--port={port}", "--bind", "127.0.0.1"],
                                "127.0.0.1", [port], url, None, 30.0)
     try:
         assert main(["simulate", "constant", "--controller", "pid", "--no-write",

@@ -71,21 +71,22 @@ def test_a_signal_to_replay_serve_leaves_no_process_and_no_port(short_run_file, 
         line = proc.stdout.readline()  # printed once the server listens and has the runs
         while line and "serving until" not in line:
             line = proc.stdout.readline()
-        assert "serving until" in line, proc.stderr.read()
+        assert "serving until" in line, proc.communicate()[1]
         assert listening(port) and listening(web_port)
         children = psutil.Process(proc.pid).children(recursive=True)
         assert children, "the server is a child process of ehvs"
         # The server is in a session of its own: the signal reaches ehvs only.
         assert all(os.getsid(c.pid) != os.getsid(proc.pid) for c in children)
         proc.send_signal(sig)
-        code = proc.wait(timeout=30)
+        _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    err = proc.stderr.read().strip()
-    assert code == status, err
+            proc.communicate()
+    err = err.strip()
+    assert proc.returncode == status, err
     assert len(err.splitlines()) == 1 and signal.Signals(sig).name in err, err
-    gone, alive = psutil.wait_procs(children, timeout=10)
+    _gone, alive = psutil.wait_procs(children, timeout=10)
     assert not alive, f"left running: {alive}"
     assert not listening(port) and not listening(web_port)
 
@@ -101,16 +102,17 @@ def test_killing_a_long_simulate_while_it_writes_leaves_no_file(tmp_path):
     try:
         # Wait for the writer's temporary to appear, then stop ehvs in the middle of writing.
         while not (folder.is_dir() and any(p.name.endswith(".partial") for p in folder.iterdir())):
-            assert proc.poll() is None, proc.stderr.read()
+            assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < deadline, "the run file was never being written"
             time.sleep(0.002)
         proc.send_signal(signal.SIGTERM)
-        code = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    err = proc.stderr.read().strip()
-    assert code == 143, err
+            proc.communicate()
+    err = err.strip()
+    assert proc.returncode == 143, err
     assert err.splitlines()[-1].startswith("ehvs: interrupted by SIGTERM"), err
     assert len([ln for ln in err.splitlines() if ln.startswith("ehvs:")]) == 1, err
     assert list(folder.iterdir()) == [], "a partial run file or temporary was left"
@@ -119,7 +121,7 @@ def test_killing_a_long_simulate_while_it_writes_leaves_no_file(tmp_path):
 _WRITER = textwrap.dedent("""
     import dataclasses, sys
     from ehvs_analysis import SCENARIOS, simulate, write_run
-    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.5)
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.5, torque_steps=((0.0, -0.7), (0.25, -1.4)))
     run = simulate(sc, sys.argv[1])
     print("ready", flush=True)
     sys.stdin.readline()  # both start writing together
@@ -140,9 +142,11 @@ def test_two_processes_writing_one_run_path_leave_one_whole_run(tmp_path):
     for p in procs:
         p.stdin.write("go\n")
         p.stdin.flush()
-    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    for p in procs:
+        p.communicate(timeout=120)
+    assert [p.returncode for p in procs] == [0, 0]
     run = load_run(target)  # whole: it reads back, footer and summary included
-    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.5)
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.5, torque_steps=((0.0, -0.7), (0.25, -1.4)))
     expected = {c: simulate(sc, c).data_hash() for c in ("pid", "dsc")}
     assert run.data_hash() == expected[run.controller.name]
     assert leftovers(tmp_path) == []
@@ -150,7 +154,7 @@ def test_two_processes_writing_one_run_path_leave_one_whole_run(tmp_path):
 
 _JSON_WRITER = textwrap.dedent("""
     import sys
-    from ehvs_analysis.report import _write_json
+    from ehvs_analysis.report.pipeline import _write_json
     obj = {"writer": sys.argv[1], "values": list(range(20000))}
     for _ in range(40):
         _write_json(__import__("pathlib").Path(sys.argv[2]), obj)
@@ -165,8 +169,8 @@ def test_two_report_stages_writing_one_data_file_leave_one_whole_file(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     procs = [subprocess.Popen([sys.executable, "-c", _JSON_WRITER, w, str(target)], env=env,
                               stderr=subprocess.PIPE, text=True) for w in ("a", "b")]
-    codes = [p.wait(timeout=120) for p in procs]
-    assert codes == [0, 0], [p.stderr.read() for p in procs]
+    errs = [p.communicate(timeout=120)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs
     data = json.loads(target.read_text())
     assert data["writer"] in {"a", "b"} and len(data["values"]) == 20000
     assert leftovers(tmp_path) == []

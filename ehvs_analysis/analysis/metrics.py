@@ -213,7 +213,10 @@ def _fmt(v: float, spec: str) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
     precision = "." + spec.split(".")[1]  # "9.4f" -> ".4f"; the caller right-aligns
-    return " " + format(v, ".4g" if abs(v) >= 1e5 else precision)
+    text = format(v, ".4g" if abs(v) >= 1e5 else precision)
+    if text.startswith("-") and float(text) == 0.0:  # a tiny negative: 0.0000, not -0.0000
+        text = text[1:]
+    return " " + text
 
 
 def format_metrics_table(metrics: list[RunMetrics]) -> str:

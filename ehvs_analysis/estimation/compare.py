@@ -62,10 +62,14 @@ class EstimationComparison:
 
     run_name: str
     estimators: list[EstimatorReport]
+    noise_free: bool = False
+    """The run's measurements carry no noise: the filters' assumed noise is absent, so
+    their NEES (and its verdicts) measure model error, not consistency."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN as None)."""
-        return {"run": self.run_name, "estimators": [e.to_dict() for e in self.estimators]}
+        return {"run": self.run_name, "estimators": [e.to_dict() for e in self.estimators],
+                "noise_free": self.noise_free}
 
     def report(self, estimator: str) -> EstimatorReport:
         """The report of one estimator by name."""
@@ -166,11 +170,19 @@ def compare_estimates(
             estimator=name, rate_hz=float(est.rate_hz), segments=segs,
             nees=nees_summary(run, est, transient_s=transient_s), nis_mean=nis_mean,
         ))
-    return EstimationComparison(run_name=run.name, estimators=reports)
+    sc = run.config.scenario
+    return EstimationComparison(run_name=run.name, estimators=reports,
+                                noise_free=sc.omega_noise_std_rad_s == 0.0
+                                and sc.pressure_noise_std_pa == 0.0)
 
 
 def _fmt(v: float, spec: str) -> str:
-    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    text = format(v, spec)
+    if "-" in text and float(text) == 0.0:  # a tiny negative rounded to -0.0000
+        text = text.replace("-", "+" if "+" in spec else " ")
+    return text
 
 
 def format_comparison_table(comparison: EstimationComparison) -> str:
@@ -205,6 +217,9 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
                 f"{f'[{s.lower_95:.3g}, {s.upper_95:.3g}]':>20}{s.fraction_below_95:>9.3f}"
                 f"  {s.verdict}"
             )
+    if comparison.noise_free:
+        lines.append("note: the run is noise-free, while the filters assume measurement noise; "
+                     "their NEES measures model error here, so the verdicts say little")
     return "\n".join(lines)
 
 

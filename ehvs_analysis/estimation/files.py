@@ -110,7 +110,9 @@ def write_estimates(estimates: Mapping[str, TorqueEstimate], path: str | os.Path
     path : path-like
         Output file (see `estimates_path`).
     source : str
-        The run file the estimates came from (recorded in the metadata).
+        The run file the estimates came from. Its file name is recorded (the estimates
+        file sits beside it), not the path as typed, so the CLI and the report write
+        the same bytes for the same run.
     source_sha256 : str
         That run's ``data_hash()``, so a replay can tell estimates of another
         version of the run (rewritten since) from its own.
@@ -122,14 +124,16 @@ def write_estimates(estimates: Mapping[str, TorqueEstimate], path: str | os.Path
     from ..io.mcap_protobuf import ProtobufMcapWriter
 
     path = Path(path)
-    meta = {"format": "ehvs-estimates/1", "source": str(source),
+    meta = {"format": "ehvs-estimates/1", "source": Path(str(source)).name if source else "",
             "source_sha256": str(source_sha256)}
     config = {}
     for name, est in estimates.items():
+        # 1 / (k Ts) is 10000.0000000011 in floating point: 10 significant digits say 10000
+        rate = f"{float(est.rate_hz):.10g}"
         meta[f"run.{name}"] = est.run_name
-        meta[f"rate_hz.{name}"] = repr(float(est.rate_hz))
+        meta[f"rate_hz.{name}"] = rate
         meta[f"estimator.{name}"] = est.estimator
-        config[name] = {"estimator": est.estimator, "rate_hz": float(est.rate_hz),
+        config[name] = {"estimator": est.estimator, "rate_hz": float(rate),
                         "run": est.run_name,
                         "noise": est.noise.to_dict() if est.noise is not None else None}
     try:
@@ -168,7 +172,13 @@ def load_estimates(path: str | os.PathLike[str]) -> dict[str, TorqueEstimate]:
 
     contents = read_protobuf_mcap(path)
     meta = contents.metadata.get(ESTIMATES_METADATA_NAME, {})
-    config = json.loads(contents.attachments.get(ESTIMATES_ATTACHMENT_NAME, b"{}") or b"{}")
+    try:  # an attachment's CRC may be zero (unchecked): its bytes can be anything
+        config = json.loads(contents.attachments.get(ESTIMATES_ATTACHMENT_NAME, b"{}") or b"{}")
+        if not isinstance(config, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise RunFileError(f"{path}: attachment {ESTIMATES_ATTACHMENT_NAME} is corrupt "
+                           f"({str(exc).splitlines()[0][:80]}); not an ehvs estimates file") from None
     out: dict[str, TorqueEstimate] = {}
     for topic, fields in contents.topics.items():
         if not topic.startswith(ESTIMATES_TOPIC_PREFIX):
@@ -181,12 +191,19 @@ def load_estimates(path: str | os.PathLike[str]) -> dict[str, TorqueEstimate]:
         that = np.ascontiguousarray(fields["torque_hat_nm"])
         std = np.ascontiguousarray(fields["torque_std_nm"])
         cfg = config.get(name, {})
-        noise = FilterNoiseModel(**cfg["noise"]) if cfg.get("noise") else None
+        try:
+            noise = (FilterNoiseModel(**cfg["noise"])
+                     if isinstance(cfg, dict) and cfg.get("noise") else None)
+            rate_hz = float(meta.get(f"rate_hz.{name}", "nan"))
+        except (TypeError, ValueError) as exc:
+            raise RunFileError(f"{path}: estimator {name!r} has a corrupt noise model or rate "
+                               f"({str(exc).splitlines()[0][:80]}); not an ehvs estimates "
+                               "file") from None
         out[name] = TorqueEstimate(
             channels={"t_s": np.ascontiguousarray(fields["t_s"]), "torque_hat_nm": that,
                       "torque_std_nm": std},
             estimator=meta.get(f"estimator.{name}", name),
-            rate_hz=float(meta.get(f"rate_hz.{name}", "nan")),
+            rate_hz=rate_hz,
             sample_index=np.rint(fields["run_sample_index"]).astype(np.int64),
             state_names=("torque_nm",), state_scale=np.ones(1),
             states=that[:, None].copy(), covariances=(std**2)[:, None, None].copy(),

@@ -353,26 +353,52 @@ def read_run_info(path: str | os.PathLike[str]) -> RunFileInfo:
 
 
 def list_runs(directory: str | os.PathLike[str]) -> list[RunFileInfo]:
-    """`RunFileInfo` of every run file (``*.mcap`` except ``*.estimates.mcap``) under ``directory``."""
+    """`RunFileInfo` of every run file (``*.mcap`` except ``*.estimates.mcap``) under
+    ``directory``, or of ``directory`` itself when it is a run file."""
     if not str(directory):
-        raise RunFileError("run folder is empty; allowed: a folder (default runs)")
+        raise RunFileError("run folder is empty; allowed: a folder (default runs) or a run file")
     directory = Path(directory)
+    if directory.is_file():
+        return [read_run_info(directory)]
     if not directory.is_dir():
-        raise RunFileError(f"{directory}: no such directory")
+        raise RunFileError(f"{directory}: no such folder or file; allowed: a folder of run "
+                           "files (default runs) or a FILE.mcap")
     files = sorted(p for p in directory.rglob("*.mcap")
                    if not p.name.startswith(".") and not p.name.endswith(".estimates.mcap"))
     return [read_run_info(p) for p in files]
 
 
+def run_info_dict(info: RunFileInfo, relative_to: Path | None = None) -> dict[str, object]:
+    """`RunFileInfo` as a JSON-ready dict (``file`` relative to ``relative_to``; NaN as None)."""
+    rel = (info.path.relative_to(relative_to)
+           if relative_to and info.path.is_relative_to(relative_to) else info.path)
+    return {"file": str(rel), "scenario": info.scenario, "controller": info.controller,
+            "duration_s": None if math.isnan(info.duration_s) else info.duration_s,
+            "samples": info.samples, "status": info.status, "size_bytes": info.size_bytes,
+            "failure": info.failure, "error": info.error}
+
+
 def format_run_table(infos: Sequence[RunFileInfo], relative_to: Path | None = None) -> str:
-    """A fixed-width table of run files: scenario, controller, duration, samples, status, size."""
-    head = f"{'scenario':<18}{'controller':<14}{'duration s':>10}{'samples':>9}  {'status':<10}{'size':>9}  file"
-    lines = [head, "-" * len(head)]
+    """A table of run files: scenario, controller, duration, samples, status, size, file.
+
+    Each column is as wide as its widest entry, with two spaces between columns, so
+    long scenario names never run into the next column.
+    """
+    head = ("scenario", "controller", "duration s", "samples", "status", "size", "file")
+    right = (False, False, True, True, False, True, False)
+    rows = []
     for i in infos:
-        rel = i.path.relative_to(relative_to) if relative_to and i.path.is_relative_to(relative_to) else i.path
-        dur = "-" if math.isnan(i.duration_s) else f"{i.duration_s:.4f}"
+        d = run_info_dict(i, relative_to)
         size = f"{i.size_bytes / 1e6:.2f} MB" if i.size_bytes >= 1e5 else f"{i.size_bytes / 1e3:.1f} kB"
         note = f"  ({i.error})" if i.error else ""
-        lines.append(f"{i.scenario:<18}{i.controller:<14}{dur:>10}{i.samples:>9}  {i.status:<10}"
-                     f"{size:>9}  {rel}{note}")
-    return "\n".join(lines)
+        rows.append((i.scenario, i.controller, "-" if d["duration_s"] is None else
+                     f"{i.duration_s:.4f}", str(i.samples), i.status, size, f"{d['file']}{note}"))
+    widths = [max(len(r[k]) for r in [head, *rows]) for k in range(len(head) - 1)]
+
+    def line(cells: Sequence[str]) -> str:
+        out = [c.rjust(w) if r else c.ljust(w)
+               for c, w, r in zip(cells[:-1], widths, right[:-1], strict=True)]
+        return "  ".join([*out, cells[-1]]).rstrip()
+
+    text = line(head)
+    return "\n".join([text, "-" * len(text), *(line(r) for r in rows)])

@@ -120,7 +120,9 @@ class Scenario:
                 f"scenario.name = {self.name!r}; allowed: a non-empty word, not starting with "
                 "'.', without / \\ or white space (it names files and entity paths)"
             )
-        check_range("scenario", "duration_s", self.duration_s, 0.0, 3600.0)
+        # Finite and positive; how long a run may be is one limit, on its sample count,
+        # checked where the sample time is known (RunConfig: 1000 s at 10 kHz).
+        check_range("scenario", "duration_s", self.duration_s, 0.0, math.inf, high_inclusive=False)
         set_ = object.__setattr__
         set_(self, "duration_s", float(self.duration_s))
         set_(self, "reference_steps", _check_steps(

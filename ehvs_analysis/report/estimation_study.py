@@ -282,14 +282,11 @@ def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, Any
 
 
 def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        fig.savefig(tmp, format="png", dpi=110, metadata=_PNG_METADATA)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_output(path) as f:
+        fig.savefig(f, format="png", dpi=110, metadata=_PNG_METADATA)
     return path
 
 

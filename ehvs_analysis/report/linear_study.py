@@ -712,13 +712,11 @@ def _save(fig, path: str | Path) -> Path:
     """Save a PNG with no software or time stamp, via a temporary name."""
     plt = _pyplot()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
+    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
+
     try:
-        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
-        tmp.replace(path)
+        with atomic_output(path) as f:
+            fig.savefig(f, format="png", dpi=110, metadata={"Software": None})
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return path

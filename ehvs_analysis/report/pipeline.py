@@ -88,10 +88,11 @@ def simulate_stage(runs_dir: Path) -> list[Path]:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(rounded(obj), indent=1, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(path)
+    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
+
+    text = json.dumps(rounded(obj), indent=1, sort_keys=True, allow_nan=False) + "\n"
+    with atomic_output(path) as f:
+        f.write(text.encode())
 
 
 def _load(runs_dir: Path, group: list[StudyRun]) -> dict[str, Run]:
@@ -221,8 +222,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     return write_report(runs_dir, data, out_dir)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m ehvs_analysis.report {simulate,analyze,write}``."""
+def _main(argv: Sequence[str] | None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.report",
                                  description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="stage", required=True)
@@ -248,6 +248,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m ehvs_analysis.report {simulate,analyze,write}``.
+
+    SIGINT, SIGTERM and SIGHUP stop a stage cleanly (`ehvs_analysis.interrupt`): every
+    file is written through a temporary, so none is left half-written under its name;
+    exit 130, 143 or 129 with one line.
+    """
+    from .. import interrupt
+
+    with interrupt.handling():
+        try:
+            return _main(argv)
+        except interrupt.Interrupted as exc:
+            return exc.report("python -m ehvs_analysis.report")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -40,10 +40,10 @@ def _subplots(nrows: int, ncols: int, **kw: Any) -> tuple[Figure, Any]:
 
 def save_figure(fig: Figure, path: Path) -> str:
     """Save a PNG without time or software stamps; return its path relative to reports/."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    fig.savefig(tmp, format="png", dpi=110, metadata=PNG_METADATA)
-    tmp.replace(path)
+    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
+
+    with atomic_output(path) as f:
+        fig.savefig(f, format="png", dpi=110, metadata=PNG_METADATA)
     return f"figures/{path.name}"
 
 
@@ -837,7 +837,8 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
     path = out_dir / "README.md"
-    tmp = path.with_name(".README.md.partial")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from ..io.atomic import atomic_output
+
+    with atomic_output(path) as f:
+        f.write(text.encode())
     return path

@@ -361,16 +361,14 @@ def start_server(*, host: str = DEFAULT_HOST, port: int = DEFAULT_GRPC_PORT,
 def serve_until_interrupted(server: RerunProcess) -> int:
     """Wait until Ctrl-C, SIGTERM or SIGHUP (then stop the server) or until it exits.
 
-    Returns 0 when the server exited by itself with status 0, else its status; an
-    interruption stops the server and is re-raised (`ehvs_analysis.interrupt`
-    turns it into the exit status), except a plain Ctrl-C without the handlers
-    installed, which returns 0 as before.
+    Returns the server's status when it exited by itself, 0 after Ctrl-C (the
+    documented way to end it). SIGTERM and SIGHUP (`ehvs_analysis.interrupt`) stop the
+    server and are re-raised, so ehvs exits 143 or 129.
     """
     try:
         return server.wait()
-    except interrupt.Interrupted:
+    except KeyboardInterrupt as exc:  # Ctrl-C is how a server is meant to end: status 0
         server.stop()
-        raise
-    except KeyboardInterrupt:
-        server.stop()
+        if isinstance(exc, interrupt.Interrupted) and exc.signum != signal.SIGINT:
+            raise
         return 0

@@ -72,8 +72,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ..analysis.metrics import compute_metrics
 from ..errors import EhvsError
-from ..metrics import compute_metrics
 from ..run import Run
 from .processes import (
     DEFAULT_GRPC_PORT,

@@ -96,7 +96,7 @@ def _read_estimates(path: Path, run_sha256: str | None = None) -> dict[str, dict
         Not MCAP, truncated, corrupt, or without such topics.
     """
     from ..errors import RunFileError
-    from ..runfile import read_protobuf_mcap
+    from ..io.mcap_protobuf import read_protobuf_mcap
 
     contents = read_protobuf_mcap(path)
     stored = contents.metadata.get("ehvs.estimates", {}).get("source_sha256")
@@ -127,7 +127,7 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
         A file is missing or not a run file.
     """
     from ..errors import RunFileError
-    from ..runfile import load_run
+    from ..io.runfile import load_run
 
     files: list[Path] = []
     for raw in paths:
