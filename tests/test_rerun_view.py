@@ -398,3 +398,57 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="RRD file has no footer")
         assert RrdReader(received).blueprints()  # the layout came along
+
+
+def test_colours_are_the_reports():
+    """pid is red in the report and in Rerun (it was orange here); the filters' hues too."""
+    from ehvs_analysis.report.writer import COLORS
+
+    def rgb(code):
+        return tuple(int(code[i:i + 2], 16) for i in (1, 3, 5))
+
+    for name, color in rv.CONTROLLER_COLORS.items():
+        assert color == rgb(COLORS[name]), name
+    assert rv.CONTROLLER_COLORS["pid"] == (214, 39, 40)
+    assert rv.ESTIMATE_COLORS["kf"] == rgb(COLORS["kf"])
+    assert rv.ESTIMATE_COLORS["ukf"] == rgb(COLORS["ukf"])
+
+
+def test_replay_plots_leave_room_above_the_data_for_their_legends(runs, tmp_path):
+    """Seen in the web viewer: legends covered the traces; now each main plot's y axis spans
+    its data with the top third or more free, where the legend (top left) sits."""
+    from ehvs_analysis.io.runfile import write_run
+
+    files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
+    result = rv.replay(files, save=tmp_path / "r.rrd")
+    reader = RrdReader(result.saved)
+    (bp,) = reader.blueprints()
+    names, ranges = {}, {}
+    for chunk in reader.stream(store=bp):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names[chunk.entity_path] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "ScalarAxis:range" in rb.schema.names:
+            ranges[chunk.entity_path.removesuffix("/ScalarAxis")] = tuple(
+                rb.column("ScalarAxis:range").to_pylist()[-1][0])
+    by_name = {names[k]: v for k, v in ranges.items()}
+    drawn = {  # plot -> (what it draws, legend lines)
+        "Speed ω against reference (rad/s)": (
+            np.concatenate([r[c] for r in runs for c in ("omega_rad_s", "omega_ref_rad_s")]), 4),
+        "Load pressure p_L (MPa)": (np.concatenate([r["p_load_pa"] * 1e-6 for r in runs]), 3),
+        "Valve voltage u (V)": (np.concatenate([r["u_v"] for r in runs]), 3),
+    }
+    for name, (values, lines) in drawn.items():
+        lo, hi = by_name[name]
+        top = float(np.nanmax(values))
+        assert lo <= float(np.nanmin(values)) and top < hi, name
+        assert (hi - top) / (hi - lo) >= min(0.8, 0.1 * lines + 0.1), name
+
+
+def test_metrics_header_fields_are_a_list_not_one_run_on_line(runs):
+    text = rv.metrics_markdown(runs[0])
+    lines = text.splitlines()
+    for field in ("- status: ok", "- samples: 3001", "- duration: 0.300 s",
+                  "- sample time Ts: 100 µs"):
+        assert field in lines
+    assert not any(" · " in ln for ln in lines)

@@ -99,7 +99,7 @@ class RerunProcess:
     _popen: subprocess.Popen[bytes] | None
     reused: bool = field(default=False)
 
-    def stop(self, timeout_s: float = 5.0) -> None:
+    def stop(self, timeout_s: float = 2.0) -> None:
         """End the process group this module started (no-op if it is gone or was reused).
 
         Ctrl-C first (SIGINT: rerun finishes what it writes), then SIGTERM, then SIGKILL,
@@ -159,7 +159,7 @@ def _signal_owned() -> None:
                 os.killpg(proc.pid, signal.SIGINT)
 
 
-def stop_owned(timeout_s: float = 5.0) -> None:
+def stop_owned(timeout_s: float = 2.0) -> None:
     """Stop every owned process (`RerunProcess.stop`); run at the interpreter's exit."""
     for proc in owned_processes():
         proc.stop(timeout_s)

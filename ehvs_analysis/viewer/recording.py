@@ -43,8 +43,9 @@ drawn with min-max aggregation, so a spike of one sample (the valve voltage's) k
 its height at any zoom.
 
 Colours are the report's (`CONTROLLER_COLORS`, `ESTIMATE_COLORS`), except what the
-report draws in black: the reference and the true torque are light grey here, on
-the viewer's dark background.
+report draws in black: the reference and the true torque are mid grey here (the
+true torque wide, so it shows around the estimates drawn over it), visible on the
+viewer's dark theme and on the web viewer's light one.
 
 The layout (`layout`) is a blueprint in code: speed against reference, load
 pressure, valve area and voltage, true torque against the estimates, the Lyapunov
@@ -131,8 +132,10 @@ _EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
     (127, 127, 127),
 )
-_REFERENCE_GRAY: Color = (170, 170, 170)
-_TRUE_TORQUE: Color = (235, 235, 235)
+# Mid greys: the native viewer is dark, the web viewer follows the browser's light or
+# dark theme; black (the report's) or white would vanish on one of them.
+_REFERENCE_GRAY: Color = (150, 150, 150)
+_TRUE_TORQUE: Color = (128, 128, 128)
 
 _PA_TO_MPA = 1e-6
 _M2_TO_MM2 = 1e6
@@ -164,7 +167,8 @@ _RUN_SERIES: tuple[_Series, ...] = (
     _Series("valve/area_hat", "valve_area_hat_m2", _M2_TO_MM2, "Â_v reconstructed (mm²)", 0.5),
     _Series("valve/u", "u_v", 1.0, "u held (V)"),
     _Series("valve/u_cmd", "u_cmd_v", 1.0, "u_cmd before saturation (V)", 0.5, width=1.0),
-    _Series("torque/true", "torque_nm", 1.0, "T_L true (N m)", width=2.0, fixed=_TRUE_TORQUE),
+    # Wide, so it shows around an estimate drawn on top of it.
+    _Series("torque/true", "torque_nm", 1.0, "T_L true (N m)", width=4.0, fixed=_TRUE_TORQUE),
     _Series("lyapunov/V", "lyapunov_v", 1.0, "V (SI)"),
 )
 
@@ -230,7 +234,8 @@ _TORQUE_BANDS = "Torque estimates ±2σ (N m)"
 _ONCE = {"speed/reference", "torque/true"}
 _RANGE_KEYS = {"speed": ("omega_rad_s", "omega_ref_rad_s"), "pressure": ("p_load_pa",),
                "area": ("valve_area_m2",), "voltage": ("u_v",), "torque": ("torque_nm",
-                                                                            "torque_hat_nm")}
+                                                                            "torque_hat_nm"),
+               "log10_V": ("lyapunov_v",)}
 _RANGE_SCALE = {"p_load_pa": _PA_TO_MPA, "valve_area_m2": _M2_TO_MM2}
 
 
@@ -238,13 +243,16 @@ def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
                 ) -> dict[str, tuple[float, float]]:
     """Finite (min, max) of what each main plot draws (its unit), over all runs.
 
-    Keys: ``speed``, ``pressure``, ``area``, ``voltage``, ``torque``; give it to
+    Keys: ``speed``, ``pressure``, ``area``, ``voltage``, ``torque``, ``log10_V``; give it to
     `layout` so the legend gets room above the traces.
     """
     out: dict[str, tuple[float, float]] = {}
     for key, channels in _RANGE_KEYS.items():
         parts = [np.asarray(r[c], dtype=float) * _RANGE_SCALE.get(c, 1.0)
                  for r in runs for c in channels if c in r]
+        if key == "log10_V":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                parts = [np.log10(np.where(p > 0.0, p, np.nan)) for p in parts]
         if key == "torque":
             parts += [np.asarray(e["torque_hat_nm"], dtype=float)
                       for est in estimates for e in est.values()]
@@ -255,7 +263,16 @@ def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
     return out
 
 
-def _legend_axis(span: tuple[float, float] | None, entries: int) -> rrb.ScalarAxis | None:
+_LEGEND_LINE_PX = 22  # a legend line in the viewer, and the legend box's margins below
+_LEGEND_BOX_PX = 30
+_PLOT_PX = {"left": 190, "torque": 330}
+"""Height of a plot's axis area at the viewer's default size (1800 x 1100 web viewer:
+a quarter of the height per left plot, 1.2 / 3 of it for the torque plot, less the tab
+bar and the time axis), measured on the screenshots the layout was tuned on."""
+
+
+def _legend_axis(span: tuple[float, float] | None, entries: int,
+                 plot_px: float = _PLOT_PX["left"]) -> rrb.ScalarAxis | None:
     """A y axis whose top part is left free for a legend of ``entries`` lines."""
     if span is None:
         return None
@@ -265,9 +282,8 @@ def _legend_axis(span: tuple[float, float] | None, entries: int) -> rrb.ScalarAx
         return None
     if height <= 0.0:
         height = max(abs(hi), 1.0) * 0.1
-    # At the viewer's default size (a quarter of a 1100 px window per plot, about
-    # 200 px of axis) a legend line takes about 8 % of it: reserve that per entry.
-    free = min(0.75, 0.1 + 0.08 * entries)
+    # The legend box's share of the plot's height, reserved above the data.
+    free = min(0.8, (_LEGEND_LINE_PX * entries + _LEGEND_BOX_PX) / plot_px)
     pad = 0.05 * height
     return rrb.ScalarAxis(range=(lo - pad, hi + pad + height * free / (1.0 - free)))
 
@@ -322,7 +338,8 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     def plot(name: str, groups: Sequence[str], key: str | None = None,
              entries: int | None = None) -> rrb.TimeSeriesView:
         items = contents(groups)
-        axis = _legend_axis(ranges.get(key or ""), len(items) if entries is None else entries)
+        axis = _legend_axis(ranges.get(key or ""), len(items) if entries is None else entries,
+                            _PLOT_PX["torque" if key == "torque" else "left"])
         return rrb.TimeSeriesView(
             name=name,
             origin="/",
@@ -352,7 +369,7 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     right = rrb.Vertical(
         torque,
         rrb.Tabs(
-            plot("log10 V", ["lyapunov/log10_V"]),
+            plot("log10 V", ["lyapunov/log10_V"], "log10_V"),
             plot("Lyapunov V (SI)", ["lyapunov/V"]),
             name="Lyapunov function",
         ),
