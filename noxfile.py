@@ -48,6 +48,26 @@ def tests(session: nox.Session) -> None:
     session.run(python, "-m", "pytest", *(session.posargs or ["-q"]), external=True)
 
 
+@nox.session(name="tests-latest")
+def tests_latest(session: nox.Session) -> None:
+    """Run the suite against the newest versions ``pyproject.toml``'s bounds allow.
+
+    A fresh environment of its own, ``.nox/latest-env``, installed without
+    ``constraints.txt`` (``--upgrade-strategy eager``), so a release inside the bounds
+    that breaks ehvs shows here before a user finds it; the versions used are logged.
+    """
+    bindir = "Scripts" if sys.platform == "win32" else "bin"
+    venv = ROOT / ".nox" / "latest-env"
+    python = str(venv / bindir / "python")
+    session.run(sys.executable, "-m", "venv", "--clear", str(venv), external=True)
+    session.run(python, "-m", "pip", "install", "-q", "--upgrade", "pip", external=True)
+    session.run(python, "-m", "pip", "install", "-q", "--upgrade", "--upgrade-strategy", "eager",
+                "-e", ".[test]", external=True)
+    session.run(python, "-m", "pip", "list", "--format=freeze", "--exclude-editable",
+                external=True)
+    session.run(python, "-m", "pytest", *(session.posargs or ["-q"]), external=True)
+
+
 @nox.session
 def lint(session: nox.Session) -> None:
     """Ruff over the package, tests, benchmarks and this file."""

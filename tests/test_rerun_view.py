@@ -452,3 +452,24 @@ def test_metrics_header_fields_are_a_list_not_one_run_on_line(runs):
                   "- sample time Ts: 100 µs"):
         assert field in lines
     assert not any(" · " in ln for ln in lines)
+
+
+@pytest.mark.slow
+def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_path, capsys):
+    from ehvs_analysis.io.runfile import write_run
+
+    f = write_run(runs[2], tmp_path / "torque-step" / "pid.mcap")
+    port = free_port()
+    viewer = rv.spawn_viewer(port=port, headless=True)
+    try:
+        assert not viewer.reused and viewer.owned  # started here: it ends with ehvs
+        again = rv.spawn_viewer(port=port, headless=True)
+        assert again.reused and again.pid == -1 and not again.owned
+        assert main(["replay", str(f), "--spawn", "--port", str(port)]) == 0
+        err = capsys.readouterr().err
+        assert err == (f"ehvs: a Rerun viewer already listens at rerun+http://127.0.0.1:{port}"
+                       "/proxy: sending there (not starting one)\n")
+    finally:
+        viewer.stop()
+    assert not viewer.owned
+    assert psutil.Process().children(recursive=True) == []

@@ -74,6 +74,12 @@ def _model_of(run: Run, model: PlantParams | None) -> PlantParams:
     return ctrl_model if ctrl_model is not None else run.config.params
 
 
+def _rate(hz: float) -> float:
+    """A rate from a sample time, to 10 significant digits: 1 / 1e-4 s measured from the
+    run's time stamps is 10000.0000000011 Hz; the rate is 10000 Hz."""
+    return float(f"{hz:.10g}")
+
+
 def estimate_torque(
     run: Run,
     filter: str = "kf",
@@ -179,7 +185,7 @@ def estimate_torque(
             channels[ESTIMATE_CHANNEL[name]] = states[:, i] * scale[i]
     channels["nis"] = nis
     return TorqueEstimate(
-        channels=channels, estimator=filter, rate_hz=fs / d, sample_index=idx,
+        channels=channels, estimator=filter, rate_hz=_rate(fs / d), sample_index=idx,
         state_names=names, state_scale=scale, states=states, covariances=covs,
         noise=noise, run_name=run.name,
     )
@@ -217,7 +223,7 @@ def controller_estimate(run: Run) -> TorqueEstimate | None:
     has_std = bool(np.all(np.isfinite(std)))
     return TorqueEstimate(
         channels={"t_s": t.copy(), "torque_hat_nm": that.copy(), "torque_std_nm": std.copy()},
-        estimator=name, rate_hz=1.0 / _sample_time(run), sample_index=np.arange(len(t)),
+        estimator=name, rate_hz=_rate(1.0 / _sample_time(run)), sample_index=np.arange(len(t)),
         state_names=("torque_nm",) if has_std else (), state_scale=np.ones(1),
         states=that[:, None].copy() if has_std else None,
         covariances=(std**2)[:, None, None].copy() if has_std else None,

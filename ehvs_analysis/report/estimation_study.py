@@ -406,7 +406,11 @@ def plot_estimates(run: Run, estimates: Mapping[str, TorqueEstimate],
         a.set_ylim(float(np.min(tq)) - 0.3 * span, float(np.max(tq)) + 0.3 * span)
     ax[1, 0].set_xlabel("t (s)")
     ax[0, 0].legend(fontsize=8, loc="best")
+    # The grey band is drawn in the zoom only: its legend entry goes there, not above.
+    handles, labels = ax[1, 0].get_legend_handles_labels()
+    ax[1, 0].legend(handles[:1], labels[:1], fontsize=8, loc="best")
     sc = run.config.scenario
     ax[0, 0].set_title(f"{run.name}: σω = {sc.omega_noise_std_rad_s:g} rad/s, "
-                       f"σp = {sc.pressure_noise_std_pa / 1e3:g} kPa (bands: ±2σ)", fontsize=10)
+                       f"σp = {sc.pressure_noise_std_pa / 1e3:g} kPa (coloured bands: each "
+                       "estimate's ±2σ)", fontsize=10)
     return _save(fig, path)
