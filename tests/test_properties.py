@@ -24,7 +24,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ehvs_analysis import (
-    CONTROLLERS,
     SCENARIOS,
     EhvsError,
     PlantParams,
@@ -34,6 +33,7 @@ from ehvs_analysis import (
     simulate,
 )
 from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.controllers import CONTROLLERS
 from ehvs_analysis.errors import RunFileError
 from ehvs_analysis.overrides import SECTIONS, apply_overrides, parse_override
 from ehvs_analysis.run import Run
@@ -153,9 +153,9 @@ def test_scenario_and_step_profiles_any_values(duration, ref, torque, noise, see
 @cases(1200)
 @given(st.data())
 def test_gains_and_settings_any_values(data):
-    from ehvs_analysis import AdaptationGains, DscGains, KalmanGains, PidGains
+    from ehvs_analysis import AdaptationGains, DscGains, KalmanNoise, PidGains
 
-    cls = data.draw(st.sampled_from([DscGains, AdaptationGains, PidGains, KalmanGains,
+    cls = data.draw(st.sampled_from([DscGains, AdaptationGains, PidGains, KalmanNoise,
                                      SimSettings]))
     fields = [f.name for f in dataclasses.fields(cls)]
     chosen = data.draw(st.lists(st.sampled_from(fields), min_size=1, max_size=3, unique=True))
