@@ -174,3 +174,32 @@ def test_two_report_stages_writing_one_data_file_leave_one_whole_file(tmp_path):
     data = json.loads(target.read_text())
     assert data["writer"] in {"a", "b"} and len(data["values"]) == 20000
     assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_a_signal_to_a_report_stage_leaves_whole_files_only(tmp_path):
+    """SIGTERM to ``python -m ehvs_analysis.report simulate`` once its first runs are written:
+    exit 143, one line, every run file under its name whole, no temporary."""
+    runs = tmp_path / "runs"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "ehvs_analysis.report", "simulate", "--runs",
+                             str(runs)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    try:
+        while len(list(runs.rglob("*.mcap"))) < 2:
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, "no run file was written"
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("python -m ehvs_analysis.report: interrupted by SIGTERM"), err
+    assert leftovers(tmp_path) == []
+    for f in runs.rglob("*.mcap"):
+        load_run(f)  # whole: reads back
