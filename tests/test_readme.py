@@ -41,8 +41,8 @@ def test_replay_default_name_after_the_report_is_the_one_the_readme_gives():
 def test_the_rerun_sdk_versions_named_are_the_bounds():
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
     (spec,) = [d for d in deps if d.startswith("rerun-sdk")]
-    low, high = re.fullmatch(r"rerun-sdk>=(\d+\.\d+),<(\d+)\.(\d+)", spec).group(1, 2, 3)
-    newest = f"{high}.{int(_) - 1}" if (_ := re.fullmatch(r"rerun-sdk>=\d+\.\d+,<\d+\.(\d+)", spec).group(1)) else None
+    low, major, minor = re.fullmatch(r"rerun-sdk>=(\d+\.\d+),<(\d+)\.(\d+)", spec).groups()
+    newest = f"{major}.{int(minor) - 1}"  # <0.47: the newest allowed minor is 0.46
     assert f"rerun-sdk {low} to {newest}" in README
     pinned = re.search(r"^rerun-sdk==(\S+)$", (ROOT / "constraints.txt").read_text(), re.M).group(1)
     assert f"built with {pinned}" in README
