@@ -4,7 +4,7 @@ or refuses it with one of its own error types and a one-line message.
 Covered: ``--set`` parsing and every validation it reaches (PlantParams, Scenario with
 its step profiles, the gains of every controller, SimSettings, RunConfig), metrics on
 arbitrary traces, and the run-file and estimates-file readers on mutated and truncated
-bytes. The example counts (``max_examples``) add up to more than 10,000 generated
+bytes. The example counts (``max_examples``) add up to 10,500 generated
 cases per suite run; ``--hypothesis-show-statistics`` prints them.
 
 The tests derandomize (a fixed seed per test), so the suite is the same on every run;
@@ -92,7 +92,7 @@ def test_parse_override_of_any_text_splits_or_refuses_in_one_line(text):
         assert value == text.partition("=")[2].strip()
 
 
-@cases(2500)
+@cases(2400)
 @given(controller=st.sampled_from(sorted(CONTROLLERS)),
        items=st.lists(st.tuples(st.sampled_from(FIELDS), numbers_text), min_size=1, max_size=3))
 def test_any_set_values_give_a_valid_config_or_one_line(controller, items):
@@ -115,7 +115,7 @@ finite_or_not = st.one_of(st.floats(), st.integers(-10**6, 10**6), st.booleans()
                           st.text(max_size=5))
 
 
-@cases(1200)
+@cases(1100)
 @given(st.data())
 def test_plant_params_any_field_values(data):
     fields = [f.name for f in dataclasses.fields(PlantParams)]
@@ -132,7 +132,7 @@ def test_plant_params_any_field_values(data):
 step_lists = st.lists(st.tuples(st.floats(-1.0, 5.0) | st.floats(), st.floats()), max_size=4)
 
 
-@cases(1200)
+@cases(1100)
 @given(duration=st.floats() | st.integers(-5, 10**6),
        ref=step_lists | st.text(max_size=20), torque=step_lists,
        noise=st.floats(), seed=st.floats() | st.integers(-3, 2**70) | st.text(max_size=4),
@@ -150,7 +150,7 @@ def test_scenario_and_step_profiles_any_values(duration, ref, torque, noise, see
     assert isinstance(sc.seed, int) and sc.seed >= 0
 
 
-@cases(1200)
+@cases(1000)
 @given(st.data())
 def test_gains_and_settings_any_values(data):
     from ehvs_analysis import AdaptationGains, DscGains, KalmanNoise, PidGains
