@@ -20,6 +20,7 @@ from .errors import EhvsError
 from .model.scenarios import SCENARIOS, resolve_scenario
 from .overrides import apply_overrides
 from .run import RunConfig
+from .tables import format_number
 
 __all__ = ["main"]
 
@@ -282,8 +283,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _margins_row(name: str, m) -> str:
-    def f(x: float, spec: str = ".4g") -> str:  # x + 0.0: -0.0 prints as 0
-        return "-" if x != x or x in (float("inf"), float("-inf")) else format(x + 0.0, spec)
+    def f(x: float, spec: str = ".4g") -> str:
+        return format_number(x, spec)
 
     return (f"{name:<30}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
             f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"

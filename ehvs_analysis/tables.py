@@ -18,11 +18,13 @@ MISSING = "–"
 """What a table shows for a value that is missing, NaN or infinite."""
 
 _NEGATIVE_ZERO = re.compile(r"-(?=0(\.0*)?(e[+-]?\d+)?%?$)")
+_WIDTH = re.compile(r"(.?[<>=^])?[+\- ]?0?[1-9]")
 
 
 def format_number(x: Any, spec: str = ".4g", *, missing: str = MISSING) -> str:
     """``x`` formatted with ``spec`` (e.g. ".3g", ".4f"); None, NaN and infinities give
-    ``missing``; True/False give yes/no; "-0.000" is written "0.000"; text passes through."""
+    ``missing``; True/False give yes/no; "-0.000" is written "0.000" ("+0.000" with a
+    "+" spec); text passes through."""
     if x is None:
         return missing
     if isinstance(x, bool):
@@ -30,7 +32,9 @@ def format_number(x: Any, spec: str = ".4g", *, missing: str = MISSING) -> str:
     if isinstance(x, int | float):
         if isinstance(x, float) and not math.isfinite(x):
             return missing
-        return _NEGATIVE_ZERO.sub("", format(x, spec))
+        # A sign lost keeps its place in a fixed-width spec ("8.4f"), so columns stay aligned.
+        keep = "+" if "+" in spec else (" " if _WIDTH.match(spec) else "")
+        return _NEGATIVE_ZERO.sub(keep, format(x, spec))
     try:  # numpy scalars
         v = float(x)
     except (TypeError, ValueError):

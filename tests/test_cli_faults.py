@@ -168,7 +168,7 @@ def test_version(capsys):
 def test_tables_print_no_negative_zero():
     from ehvs_analysis.analysis.metrics import _fmt as metrics_fmt
     from ehvs_analysis.cli import _margins_row
-    from ehvs_analysis.estimation.compare import _fmt as compare_fmt
+    from ehvs_analysis.tables import format_number as compare_fmt
 
     assert metrics_fmt(-1e-12, "9.4f").strip() == "0.0000"
     assert metrics_fmt(-0.5, "9.4f").strip() == "-0.5000"

@@ -15,6 +15,10 @@ from ehvs_analysis.tables import MISSING, format_number, markdown_table
     (-0.00051, ".3f", "-0.001"),   # a real negative keeps it
     (-0.0, ".2e", "0.00e+00"),
     (-0.0, ".1f", "0.0"),
+    (-1e-9, "+.3f", "+0.000"),
+    (-1e-9, "8.4f", "  0.0000"),  # the width kept: columns stay aligned
+    (-1e-9, "+9.4f", "  +0.0000"),
+    (-0.5, "+.3f", "-0.500"),
     (np.float32(2.5), ".2f", "2.50"),
     (3, "d", "3"),
     (True, ".3g", "yes"),

@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import require_type
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..tables import format_number
 
 __all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
            "growth_samples"]
@@ -201,13 +202,9 @@ def compute_metrics(run: Run) -> RunMetrics:
 def _fmt(v: float, spec: str) -> str:
     # A leading space keeps columns apart however wide a number gets; beyond 1e5 the
     # fixed-point spec gives way to 4 significant digits.
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
     precision = "." + spec.split(".")[1]  # "9.4f" -> ".4f"; the caller right-aligns
-    text = format(v, ".4g" if abs(v) >= 1e5 else precision)
-    if text.startswith("-") and float(text) == 0.0:  # a tiny negative: 0.0000, not -0.0000
-        text = text[1:]
-    return " " + text
+    big = v is not None and math.isfinite(v) and abs(v) >= 1e5
+    return " " + format_number(v, ".4g" if big else precision)
 
 
 def format_metrics_table(metrics: list[RunMetrics]) -> str:

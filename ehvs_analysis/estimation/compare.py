@@ -11,6 +11,7 @@ import numpy as np
 
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..tables import format_number
 from .consistency import NeesSummary, _change_times, nees_summary
 from .estimate import check_run, controller_estimate, estimate_torque
 from .files import TorqueEstimate
@@ -177,15 +178,6 @@ def compare_estimates(
                                 and sc.pressure_noise_std_pa == 0.0)
 
 
-def _fmt(v: float, spec: str) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    text = format(v, spec)
-    if "-" in text and float(text) == 0.0:  # a tiny negative rounded to -0.0000
-        text = text.replace("-", "+" if "+" in spec else " ")
-    return text
-
-
 def format_comparison_table(comparison: EstimationComparison) -> str:
     """Fixed-width text: per segment, each estimator's scores; then NEES per estimator."""
     head = (f"{'segment':>13} {'true T':>7} {'estimator':<13}{'RMSE':>8}{'bias':>9}{'peak':>8}"
@@ -200,9 +192,9 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
                     continue
                 lines.append(
                     f"{s.start_s:>6.3f}-{s.end_s:<6.3f} {s.torque_nm:>7.3f} {e.estimator:<13}"
-                    f"{_fmt(s.rmse_nm, '8.4f'):>8}{_fmt(s.bias_nm, '+9.4f'):>9}"
-                    f"{_fmt(s.peak_error_nm, '8.3f'):>8}{_fmt(s.settle_time_s, '9.4f'):>9}"
-                    f"{_fmt(s.steady_std_nm, '9.5f'):>9}"
+                    f"{format_number(s.rmse_nm, '8.4f'):>8}{format_number(s.bias_nm, '+9.4f'):>9}"
+                    f"{format_number(s.peak_error_nm, '8.3f'):>8}{format_number(s.settle_time_s, '9.4f'):>9}"
+                    f"{format_number(s.steady_std_nm, '9.5f'):>9}"
                 )
     lines.append("")
     head2 = (f"{'estimator':<13}{'rate Hz':>8} {'NEES of':<8}{'window':<8}{'mean':>10}"

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..errors import EhvsError, RunFileError, require_type
 from ..run import CHANNELS, Run, RunConfig
+from ..tables import MISSING
 from .mcap_protobuf import (
     FOOTER_TAIL_BYTES,
     MCAP_MAGIC,
@@ -386,7 +387,7 @@ def format_run_table(infos: Sequence[RunFileInfo], relative_to: Path | None = No
         d = run_info_dict(i, relative_to)
         size = f"{i.size_bytes / 1e6:.2f} MB" if i.size_bytes >= 1e5 else f"{i.size_bytes / 1e3:.1f} kB"
         note = f"  ({i.error})" if i.error else ""
-        rows.append((i.scenario, i.controller, "-" if d["duration_s"] is None else
+        rows.append((i.scenario, i.controller, MISSING if d["duration_s"] is None else
                      f"{i.duration_s:.4f}", str(i.samples), i.status, size, f"{d['file']}{note}"))
     widths = [max(len(r[k]) for r in [head, *rows]) for k in range(len(head) - 1)]
 

@@ -47,6 +47,8 @@ from ..model.params import PlantParams
 from ..model.plant import equilibrium
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig, SimSettings
+from ..tables import format_number as fmt
+from ..tables import markdown_table
 from .studies import StudyRun
 
 __all__ = [
@@ -434,8 +436,8 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
         mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
         wc, pm = lp["crossover_rad_s"], lp["phase_margin_deg"]
         w180, gm = lp["phase_crossover_rad_s"], lp["gain_margin_db"]
-        label = (f"{name} @ {lp.get('break_point', 'plant-input')}: PM {_f(pm)} deg at "
-                 f"{_f(wc)} rad/s, GM {_f(gm)} dB at {_f(w180)} rad/s")
+        label = (f"{name} @ {lp.get('break_point', 'plant-input')}: PM {fmt(pm)} deg at "
+                 f"{fmt(wc)} rad/s, GM {fmt(gm)} dB at {fmt(w180)} rad/s")
         ax_m.semilogx(w, mag, color=col, label=label)
         ax_p.semilogx(w, ph, color=col)
         if wc is not None and pm is not None:
@@ -561,40 +563,40 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         for point, m in lp["break_points"].items():
             worst = point == lp["break_point"]
             rows.append([name, f"**{point}** (worst)" if worst else point,
-                         _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
-                         _f(m["phase_margin_deg"]), _f(m["crossover_rad_s"]),
-                         _f(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None
+                         fmt(m["gain_margin_db"]), fmt(m["phase_crossover_rad_s"]),
+                         fmt(m["phase_margin_deg"]), fmt(m["crossover_rad_s"]),
+                         fmt(m["delay_margin_s"] * 1e3 if m["delay_margin_s"] is not None
                             else None),
-                         _f(m["disk_margin"]["alpha"]), _f(m["disk_margin"]["gain_margin_db"]),
-                         _f(m["disk_margin"]["phase_margin_deg"]),
-                         _f(m["disk_margin"].get("frequency_rad_s")),
+                         fmt(m["disk_margin"]["alpha"]), fmt(m["disk_margin"]["gain_margin_db"]),
+                         fmt(m["disk_margin"]["phase_margin_deg"]),
+                         fmt(m["disk_margin"].get("frequency_rad_s")),
                          _crossings(m), str(m.get("open_loop_unstable_poles", 0)),
                          "yes" if m["closed_loop_stable"] else "**no**"])
         ml = lp.get("multiloop_disk_margin")
         if ml is not None:
-            mrows.append([name, " + ".join(ml["loops"]), _f(ml["alpha"]),
-                          _f(ml["gain_margin_db"]), _f(ml["phase_margin_deg"]),
-                          _f(ml["frequency_rad_s"]), _f(ml["alpha_singular_value_bound"]),
-                          _f(zeta[name])])
+            mrows.append([name, " + ".join(ml["loops"]), fmt(ml["alpha"]),
+                          fmt(ml["gain_margin_db"]), fmt(ml["phase_margin_deg"]),
+                          fmt(ml["frequency_rad_s"]), fmt(ml["alpha_singular_value_bound"]),
+                          fmt(zeta[name])])
     robust = _robustness_sentence(data["loops"], zeta, data["frequency_response"])
     tune = data["pid_tuning"]
     trows = []
     for form, dsg in tune["designs"].items():
         g, m = dsg["gains"], dsg["margins"]
         cases = dsg["paper_cases"]
-        trows.append([form, _f(g["kp"]), _f(g["ki"]), _f(g["kd"]), _f(g["tf_s"]),
-                      _f(m["crossover_rad_s"]), _f(m["phase_margin_deg"]), _f(m["gain_margin_db"]),
-                      _f(m["disk_margin"]["alpha"]), _f(dsg["noise_gain_v_per_rad_s"]),
-                      _f(cases["constant"]["overshoot_pct"]),
-                      _f(cases["constant"]["settling_time_s"]),
-                      _f(cases["torque-step"]["peak_deviation_rad_s"]),
-                      _f(max(c["final_error_pct"] for c in cases.values()))])
+        trows.append([form, fmt(g["kp"]), fmt(g["ki"]), fmt(g["kd"]), fmt(g["tf_s"]),
+                      fmt(m["crossover_rad_s"]), fmt(m["phase_margin_deg"]), fmt(m["gain_margin_db"]),
+                      fmt(m["disk_margin"]["alpha"]), fmt(dsg["noise_gain_v_per_rad_s"]),
+                      fmt(cases["constant"]["overshoot_pct"]),
+                      fmt(cases["constant"]["settling_time_s"]),
+                      fmt(cases["torque-step"]["peak_deviation_rad_s"]),
+                      fmt(max(c["final_error_pct"] for c in cases.values()))])
     srows = []
     for name, s in data["small_step"].items():
-        srows.append([name, _f(s["step_rad_s"]), _f(s["max_difference_pct_of_step"]),
-                      _f(s["overshoot_pct"]["linear"]), _f(s["overshoot_pct"]["nonlinear"]),
-                      _f(s["settling_time_s"]["linear"]), _f(s["settling_time_s"]["nonlinear"]),
-                      _f(s.get("peak_x2_over_phi2"))])
+        srows.append([name, fmt(s["step_rad_s"]), fmt(s["max_difference_pct_of_step"]),
+                      fmt(s["overshoot_pct"]["linear"]), fmt(s["overshoot_pct"]["nonlinear"]),
+                      fmt(s["settling_time_s"]["linear"]), fmt(s["settling_time_s"]["nonlinear"]),
+                      fmt(s.get("peak_x2_over_phi2"))])
     span = {}
     for r in data["operating_points"]["rows"]:
         span.setdefault(r["controller"], []).append(r)
@@ -608,20 +610,20 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         mls = [r["multiloop_disk_margin_alpha"] for r in rs
                if r.get("multiloop_disk_margin_alpha") is not None]
         orows.append([name, ", ".join(sorted({r["break_point"] for r in rs})),
-                      f"{_f(min(pms))} to {_f(max(pms))}", f"{_f(min(gms))} to {_f(max(gms))}",
-                      f"{_f(min(als))} to {_f(max(als))}",
-                      f"{_f(min(pis))} to {_f(max(pis))}" if pis else "–",
-                      f"{_f(min(mls))} to {_f(max(mls))}" if mls else "–",
+                      f"{fmt(min(pms))} to {fmt(max(pms))}", f"{fmt(min(gms))} to {fmt(max(gms))}",
+                      f"{fmt(min(als))} to {fmt(max(als))}",
+                      f"{fmt(min(pis))} to {fmt(max(pis))}" if pis else "–",
+                      f"{fmt(min(mls))} to {fmt(max(mls))}" if mls else "–",
                       "all" if all(r["closed_loop_stable"] for r in rs) else "**not all**"])
     eq = pl["equilibrium"]
     return "\n".join([
         "## Linear analysis: margins of the digital loops",
         "",
-        f"Plant at 40 rad/s, -0.7 N m: p_L = {_f(eq['p_load_mpa'])} MPa, "
-        f"A_sv = {_f(eq['valve_area_mm2'])} mm^2, u = {_f(eq['u_v'])} V; poles "
-        f"{', '.join(_f(p) for p in pl['poles_rad_s'])} rad/s, DC gain "
-        f"{_f(pl['dc_gain_rad_s_per_v'])} (rad/s)/V, sqrt(a2 a4) = "
-        f"{_f(pl['hydraulic_natural_frequency_rad_s'])} rad/s.",
+        f"Plant at 40 rad/s, -0.7 N m: p_L = {fmt(eq['p_load_mpa'])} MPa, "
+        f"A_sv = {fmt(eq['valve_area_mm2'])} mm^2, u = {fmt(eq['u_v'])} V; poles "
+        f"{', '.join(fmt(p) for p in pl['poles_rad_s'])} rad/s, DC gain "
+        f"{fmt(pl['dc_gain_rad_s_per_v'])} (rad/s)/V, sqrt(a2 a4) = "
+        f"{fmt(pl['hydraulic_natural_frequency_rad_s'])} rad/s.",
         "",
         data["conventions"],
         "",
@@ -635,7 +637,7 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "a loss of that much gain destabilizes; it comes with open-loop unstable poles "
         "(the loop is conditionally stable).",
         "",
-        _md_table(["loop", "break point", "GM dB", "w180 rad/s", "PM deg", "wc rad/s",
+        markdown_table(["loop", "break point", "GM dB", "w180 rad/s", "PM deg", "wc rad/s",
                    "delay margin ms", "disk alpha", "disk GM dB", "disk PM deg",
                    "disk margin at rad/s", "all GMs dB", "open-loop unstable poles",
                    "closed loop stable"], rows),
@@ -648,7 +650,7 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "**conservative** (a lower bound on alpha, it allows coupled perturbations), "
         "given for comparison only.",
         "",
-        _md_table(["loop", "sensors", "multi-loop disk alpha", "disk GM dB (both at once)",
+        markdown_table(["loop", "sensors", "multi-loop disk alpha", "disk GM dB (both at once)",
                    "disk PM deg (both at once)", "at rad/s",
                    "singular-value bound (conservative)", "dominant damping"], mrows),
         "",
@@ -662,7 +664,7 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         f"is the {tune['default_form']} design; {_form_comparison(tune)} Paper cases rerun on the "
         "nonlinear plant:",
         "",
-        _md_table(["form", "kp V/(rad/s)", "ki V/rad", "kd V s^2/rad", "tf s", "wc rad/s",
+        markdown_table(["form", "kp V/(rad/s)", "ki V/rad", "kd V s^2/rad", "tf s", "wc rad/s",
                    "PM deg", "GM dB", "disk alpha", "HF gain V/(rad/s)", "start-up OS %",
                    "start-up settle s", "torque-step peak dev rad/s", "worst final error %"],
                   trows),
@@ -671,15 +673,15 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "1.0 s (minus the same run without the step) against the linear closed loop's "
         "step response.",
         "",
-        _md_table(["loop", "step rad/s", "max difference % of step", "OS % linear",
+        markdown_table(["loop", "step rad/s", "max difference % of step", "OS % linear",
                    "OS % nonlinear", "settle s linear", "settle s nonlinear", "peak x2/phi2"],
                   srows),
         "",
         "**Across operating points**, at each loop's worst break point there (speeds "
-        f"{', '.join(_f(s) for s in data['operating_points']['speeds_rad_s'])} rad/s x torques "
-        f"{', '.join(_f(t) for t in data['operating_points']['torques_nm'])} N m, gains fixed):",
+        f"{', '.join(fmt(s) for s in data['operating_points']['speeds_rad_s'])} rad/s x torques "
+        f"{', '.join(fmt(t) for t in data['operating_points']['torques_nm'])} N m, gains fixed):",
         "",
-        _md_table(["loop", "worst break point", "PM deg", "GM dB", "disk alpha",
+        markdown_table(["loop", "worst break point", "PM deg", "GM dB", "disk alpha",
                    "PM deg at the plant input", "multi-loop disk alpha", "stable"], orows),
         "",
         "The DSC family's margins barely move across operating points because its law "
@@ -715,7 +717,7 @@ def _pm_after_gain_drop(fr: dict[str, Any], name: str, drop_db: float) -> float 
 
 def _crossings(m: dict[str, Any]) -> str:
     gms = m.get("gain_margins_db") or []
-    return ", ".join(_f(g) for g in gms) if gms else "–"
+    return ", ".join(fmt(g) for g in gms) if gms else "–"
 
 
 def _robustness_sentence(loops: dict[str, Any], zeta: dict[str, float | None],
@@ -732,14 +734,14 @@ def _robustness_sentence(loops: dict[str, Any], zeta: dict[str, float | None],
     pm6 = {n: _pm_after_gain_drop(fr, n, 6.0) for n in ("pid", "dsc")}
     text = (
         f"The DSC was tuned for the PI's 60 deg at the plant input, and has it there "
-        f"({_f(pi_in['phase_margin_deg'])} deg, GM {_f(pi_in['gain_margin_db'])} dB, disk "
-        f"alpha {_f(pi_in['disk_margin']['alpha'])}). Its worst break point is the "
-        f"{dsc['break_point'].replace('-', ' ')}: phase margin {_f(md['phase_margin_deg'])} deg "
-        f"at {_f(md['crossover_rad_s'])} rad/s, gain margin {_f(md['gain_margin_db'])} dB, "
-        f"disk alpha {_f(md['disk_margin']['alpha'])} (+-{_f(md['disk_margin']['gain_margin_db'])}"
-        f" dB or +-{_f(md['disk_margin']['phase_margin_deg'])} deg). The PI reads one sensor, "
+        f"({fmt(pi_in['phase_margin_deg'])} deg, GM {fmt(pi_in['gain_margin_db'])} dB, disk "
+        f"alpha {fmt(pi_in['disk_margin']['alpha'])}). Its worst break point is the "
+        f"{dsc['break_point'].replace('-', ' ')}: phase margin {fmt(md['phase_margin_deg'])} deg "
+        f"at {fmt(md['crossover_rad_s'])} rad/s, gain margin {fmt(md['gain_margin_db'])} dB, "
+        f"disk alpha {fmt(md['disk_margin']['alpha'])} (+-{fmt(md['disk_margin']['gain_margin_db'])}"
+        f" dB or +-{fmt(md['disk_margin']['phase_margin_deg'])} deg). The PI reads one sensor, "
         f"so its loop is the same at its input and at its sensor: "
-        f"{_f(mp['phase_margin_deg'])} deg, alpha {_f(mp['disk_margin']['alpha'])}. "
+        f"{fmt(mp['phase_margin_deg'])} deg, alpha {fmt(mp['disk_margin']['alpha'])}. "
         "\"DSC tuned to the PI's 60 deg\" therefore holds at one break point only; by the "
         "disk margin at the worst break point the PI is the more robust loop. "
     )
@@ -747,20 +749,20 @@ def _robustness_sentence(loops: dict[str, Any], zeta: dict[str, float | None],
         text += (
             f"At the pressure sensor the DSC's loop, with only the speed sensor closed, has "
             f"{pr.get('open_loop_unstable_poles', 0)} open-loop unstable poles: it is "
-            f"conditionally stable, and a loss of {_f(-pr['gain_margin_db'])} dB of "
-            f"pressure-sensor gain destabilizes it (disk alpha {_f(pr['disk_margin']['alpha'])}). "
+            f"conditionally stable, and a loss of {fmt(-pr['gain_margin_db'])} dB of "
+            f"pressure-sensor gain destabilizes it (disk alpha {fmt(pr['disk_margin']['alpha'])}). "
         )
     if ml is not None:
         text += (
-            f"Both sensors perturbed at once leave alpha {_f(ml['alpha'])}: +-"
-            f"{_f(ml['gain_margin_db'])} dB or +-{_f(ml['phase_margin_deg'])} deg in both "
+            f"Both sensors perturbed at once leave alpha {fmt(ml['alpha'])}: +-"
+            f"{fmt(ml['gain_margin_db'])} dB or +-{fmt(ml['phase_margin_deg'])} deg in both "
             "sensors together (the conservative singular-value bound says "
-            f"{_f(ml['alpha_singular_value_bound'])}). "
+            f"{fmt(ml['alpha_singular_value_bound'])}). "
         )
     text += (
-        f"At the worst break points, 6 dB less loop gain leaves {_f(pm6['dsc'])} deg (DSC) "
-        f"and {_f(pm6['pid'])} deg (PI) of phase margin. The DSC's dominant closed-loop pair "
-        f"has damping {_f(zeta.get('dsc'))} (PI: {_f(zeta.get('pid'))}), which is the "
+        f"At the worst break points, 6 dB less loop gain leaves {fmt(pm6['dsc'])} deg (DSC) "
+        f"and {fmt(pm6['pid'])} deg (PI) of phase margin. The DSC's dominant closed-loop pair "
+        f"has damping {fmt(zeta.get('dsc'))} (PI: {fmt(zeta.get('pid'))}), which is the "
         "small-step overshoot below. The two tables give the PI's crossover from different "
         "frequency grids (this one a sweep, the tuning table the tuner's exact solution)."
     )
@@ -828,20 +830,6 @@ def _rounded(obj: Any) -> Any:
     if isinstance(obj, str | bool) or obj is None:
         return obj
     return _sig(obj)
-
-
-def _f(x: Any) -> str:
-    if x is None:
-        return "–"
-    if isinstance(x, float | int):
-        return format(x, ".4g")
-    return str(x)
-
-
-def _md_table(headers: list[str], rows: list[list[str]]) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(row) + " |" for row in rows]
-    return "\n".join(out)
 
 
 def _rel(path: Path) -> str:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from matplotlib.figure import Figure
 from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig
+from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT
 
 __all__ = ["PNG_METADATA", "save_figure", "write_report"]
@@ -47,20 +47,10 @@ def save_figure(fig: Figure, path: Path) -> str:
     return f"figures/{path.name}"
 
 
-def _fmt(x: Any, spec: str = ".3g") -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "–"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, int | float):
-        return format(x, spec)
-    return str(x)
 
-
-def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
-    return "\n".join(out)
+def fmt(x: Any, spec: str = ".3g") -> str:
+    """A number as the report's prose and tables print it (3 significant digits)."""
+    return format_number(x, spec)
 
 
 # ---------------------------------------------------------------------------
@@ -247,7 +237,7 @@ def _model_section(config: RunConfig) -> str:
     assumed = {"supply_pressure_pa": "assumed (typical 7-21 MPa)",
                "oil_density_kg_m3": "assumed (mineral oil)",
                "max_voltage_v": "assumed (standard servo-valve input)"}
-    rows = [[f"`{f.name}`", _fmt(getattr(p, f.name), ".4g"), assumed.get(f.name, "Table 1")]
+    rows = [[f"`{f.name}`", fmt(getattr(p, f.name), ".4g"), assumed.get(f.name, "Table 1")]
             for f in dataclasses.fields(p)]
     rows.append(["T_L nominal (scenarios, controllers)", "-0.7 N m",
                  "Table 1 gives 0.7 N m; eq (4) counts T_L along the rotation, so a resisting "
@@ -274,7 +264,7 @@ def _model_section(config: RunConfig) -> str:
         "- the paper's stability argument drops the filter errors; the runs are checked "
         "numerically instead (section *Lyapunov check*).",
         "",
-        _table(["parameter (`PlantParams`)", "value (SI)", "source"], rows),
+        markdown_table(["parameter (`PlantParams`)", "value (SI)", "source"], rows),
         "",
         "Controllers are digital at 10 kHz with zero-order hold and see only the measured "
         "omega and p_L. The valve area the DSC law needs is reconstructed from the applied "
@@ -315,7 +305,7 @@ def _gain_text(v: Any, name: str = "") -> str:
         return _NONE_MEANS.get(name, "none")
     if isinstance(v, float) and math.isinf(v):
         return "inf" if v > 0 else "-inf"
-    return _fmt(v, ".4g")
+    return fmt(v, ".4g")
 
 
 def _gains_section(configs: dict[str, RunConfig]) -> str:
@@ -350,7 +340,7 @@ def _gains_section(configs: dict[str, RunConfig]) -> str:
     for title, obj in (("DSC (`dsc.*`)", ad.dsc), ("adaptive law (`adaptive.*`)", ad.adaptive),
                        ("PID (`pid.*`, tuned by `ehvs tune-pid`)", pid.pid),
                        ("in-loop Kalman filter of kf-dsc (`kalman.*`)", kf.kalman)):
-        parts += [f"**{title}**", "", _table(["field", "value"], rows(obj)), ""]
+        parts += [f"**{title}**", "", markdown_table(["field", "value"], rows(obj)), ""]
     return "\n".join(parts)
 
 
@@ -370,7 +360,7 @@ def _claims_section(data: dict[str, Any]) -> str:
         "the notes below the table compare against the tuner's PID form too. The paper "
         "cases are noise-free: the controllers' measurements equal the truth there.",
         "",
-        _table(["claim", "verdict", "rule", "numbers"], rows),
+        markdown_table(["claim", "verdict", "rule", "numbers"], rows),
         "",
         *[f"- *{c['claim']}* {c['note']}" for c in data["claims"]["claims"] if c.get("note")],
         "",
@@ -380,52 +370,52 @@ def _claims_section(data: dict[str, Any]) -> str:
 def _claim_numbers(c: dict[str, Any]) -> str:
     n = c["numbers"]
     if "worst_run" in n and "worst_final_error_pct" in n:
-        return f"worst: {n['worst_run']} at {_fmt(n['worst_final_error_pct'])} %"
+        return f"worst: {n['worst_run']} at {fmt(n['worst_final_error_pct'])} %"
     if "worst_run" in n and "final_error_pct" in n:
-        return (f"worst: {n['worst_run']} at {_fmt(n['final_error_pct'][n['worst_run']])} %, "
+        return (f"worst: {n['worst_run']} at {fmt(n['final_error_pct'][n['worst_run']])} %, "
                 f"all {len(n['final_error_pct'])} runs finite")
     for key, what in (("settling_ratio_pid_to_dsc", "settling_s"), ("rise_ratio_pid_to_dsc",
                                                                       "rise_s")):
         if key in n:
             ratios = n[key].values()
-            pairs = "; ".join(f"{k}: {_fmt(v[what][0])} vs {_fmt(v[what][1])} s"
+            pairs = "; ".join(f"{k}: {fmt(v[what][0])} vs {fmt(v[what][1])} s"
                               for k, v in n["steps"].items() if k.endswith("/dsc"))
-            return (f"PID/DSC {_fmt(min(ratios))} to {_fmt(max(ratios))} over "
+            return (f"PID/DSC {fmt(min(ratios))} to {fmt(max(ratios))} over "
                     f"{len(n[key])} pairs; " + pairs)
     if "overshoot_pct" in n:
-        return "; ".join(f"{k}: {_fmt(v[0])} vs {_fmt(v[1])} %" for k, v in n["overshoot_pct"].items()
+        return "; ".join(f"{k}: {fmt(v[0])} vs {fmt(v[1])} %" for k, v in n["overshoot_pct"].items()
                          if k.endswith("/dsc"))
     if "recovery_time_s" in n:
-        return ", ".join(f"{k} {'never' if v is None else _fmt(v) + ' s'}"
+        return ", ".join(f"{k} {'never' if v is None else fmt(v) + ' s'}"
                          for k, v in n["recovery_time_s"].items())
     if "by_gamma" in n:
-        return "; ".join(f"gamma {g}: overshoot {_fmt(r['startup_overshoot_pct'])} %, final "
-                         f"{_fmt(r['final_error_pct'])} %, tau {_fmt(r['learning_time_constant_s'])} s"
+        return "; ".join(f"gamma {g}: overshoot {fmt(r['startup_overshoot_pct'])} %, final "
+                         f"{fmt(r['final_error_pct'])} %, tau {fmt(r['learning_time_constant_s'])} s"
                          f" ({'passes' if n['passes'][g] else 'fails'})"
                          for g, r in n["by_gamma"].items())
     if "paper_law" in n:
         p = n["paper_law"]
-        return (f"start-up overshoot {_fmt(p['startup_overshoot_pct'])} %, estimate down to "
-                f"{_fmt(p['torque_hat_min_nm'])} N m, final error {_fmt(p['final_error_pct'])} %, "
-                f"peak deviation {_fmt(p['peak_deviation_rad_s'])} rad/s")
+        return (f"start-up overshoot {fmt(p['startup_overshoot_pct'])} %, estimate down to "
+                f"{fmt(p['torque_hat_min_nm'])} N m, final error {fmt(p['final_error_pct'])} %, "
+                f"peak deviation {fmt(p['peak_deviation_rad_s'])} rad/s")
     if "rms_error_pct" in n:
-        return (f"RMS error {_fmt(n['rms_error_pct'])} % ({_fmt(n['omega_rms_error_steady_rad_s'])} "
-                f"rad/s), ripple {_fmt(n['omega_ripple_pp_rad_s'])} rad/s p-p, TV(u) "
-                f"{_fmt(n['u_total_variation_v'])} V, {_fmt(100 * n['saturated_fraction'])} % "
-                f"saturated, final error {_fmt(n['final_error_pct'])} %")
+        return (f"RMS error {fmt(n['rms_error_pct'])} % ({fmt(n['omega_rms_error_steady_rad_s'])} "
+                f"rad/s), ripple {fmt(n['omega_ripple_pp_rad_s'])} rad/s p-p, TV(u) "
+                f"{fmt(n['u_total_variation_v'])} V, {fmt(100 * n['saturated_fraction'])} % "
+                f"saturated, final error {fmt(n['final_error_pct'])} %")
     if "peak_deviation_rad_s" in n:
         p = n["peak_deviation_rad_s"]
-        return (", ".join(f"{k} {_fmt(v)} rad/s" for k, v in p.items())
-                + f" (PID/adaptive = {_fmt(n['ratio_pid_to_adaptive'])})")
+        return (", ".join(f"{k} {fmt(v)} rad/s" for k, v in p.items())
+                + f" (PID/adaptive = {fmt(n['ratio_pid_to_adaptive'])})")
     if "final_torque_hat_nm" in n:
         s = n["steady_state_error_rad_s"]
-        return (f"That_L = {_fmt(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
-                f"{_fmt(n['time_to_5pct_s'])} s; steady error {_fmt(s['adaptive-dsc'])} rad/s "
-                f"vs DSC {_fmt(s['dsc'])} rad/s")
+        return (f"That_L = {fmt(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
+                f"{fmt(n['time_to_5pct_s'])} s; steady error {fmt(s['adaptive-dsc'])} rad/s "
+                f"vs DSC {fmt(s['dsc'])} rad/s")
     if "dva_dt_positive_fraction" in n:
-        return ", ".join(f"{k}: {_fmt(100 * v)} %" for k, v in n["dva_dt_positive_fraction"].items())
+        return ", ".join(f"{k}: {fmt(100 * v)} %" for k, v in n["dva_dt_positive_fraction"].items())
     if "dv_dt_positive_fraction" in n:
-        return ", ".join(f"{k}: {_fmt(100 * v)} %" for k, v in n["dv_dt_positive_fraction"].items())
+        return ", ".join(f"{k}: {fmt(100 * v)} %" for k, v in n["dv_dt_positive_fraction"].items())
     return ""
 
 
@@ -433,7 +423,7 @@ def _recovery_text(s: dict[str, Any]) -> str:
     if s["kind"] != "torque":
         return "–"
     v = s.get("recovery_10pct_s")
-    return "never" if v is None else _fmt(v)
+    return "never" if v is None else fmt(v)
 
 
 def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
@@ -442,14 +432,14 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
         m = data["metrics"][f"{case}/{ctrl}.mcap"]
         for s in m["segments"]:
             rows.append([
-                ctrl, f"{_fmt(s['start_s'])} s {s['kind']}", _fmt(s["rise_time_s"]),
-                _fmt(s["overshoot_pct"]), _fmt(s["settling_time_s"]),
-                _fmt(s["steady_state_error_rad_s"]), _fmt(s["peak_deviation_rad_s"]),
+                ctrl, f"{fmt(s['start_s'])} s {s['kind']}", fmt(s["rise_time_s"]),
+                fmt(s["overshoot_pct"]), fmt(s["settling_time_s"]),
+                fmt(s["steady_state_error_rad_s"]), fmt(s["peak_deviation_rad_s"]),
                 _recovery_text(s),
             ])
-    per_run = [[ctrl, _fmt(m["iae"]), _fmt(m["ise"]), _fmt(m["itae"]),
-                _fmt(m["u_total_variation_v"]), _fmt(m["u_max_abs_v"]),
-                _fmt(100 * m["saturated_fraction"]), _fmt(m["final_error_pct"])]
+    per_run = [[ctrl, fmt(m["iae"]), fmt(m["ise"]), fmt(m["itae"]),
+                fmt(m["u_total_variation_v"]), fmt(m["u_max_abs_v"]),
+                fmt(100 * m["saturated_fraction"]), fmt(m["final_error_pct"])]
                for ctrl in PAPER for m in [data["metrics"][f"{case}/{ctrl}.mcap"]]]
     sc = SCENARIOS[case]
     desc = (f"reference {', '.join(f'{v:g} rad/s from {t:g} s' for t, v in sc.reference_steps)}; "
@@ -462,11 +452,11 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
         "",
         f"![{case}]({fig})",
         "",
-        _table(["controller", "segment", "rise 10-90 % (s)", "overshoot (%)", "settling 2 % (s)",
+        markdown_table(["controller", "segment", "rise 10-90 % (s)", "overshoot (%)", "settling 2 % (s)",
                 "steady error (rad/s)", "peak deviation (rad/s)",
                 "recovery to 10 % of peak (s)"], rows),
         "",
-        _table(["controller", "IAE", "ISE", "ITAE", "TV(u) (V)", "max |u| (V)", "saturated (%)",
+        markdown_table(["controller", "IAE", "ISE", "ITAE", "TV(u) (V)", "max |u| (V)", "saturated (%)",
                 "final error (%)"], per_run),
         "",
     ])
@@ -474,10 +464,10 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
 
 def _chattering_section(data: dict[str, Any], fig: str) -> str:
     rows = [[r["scenario"], Path(r["run"]).stem,
-             "–" if r["switching"] == "sign" else _fmt(r["phi_1_rad_s"]),
-             _fmt(r["u_total_variation_v"]), _fmt(r["u_tv_steady_v_per_s"]),
-             _fmt(r["omega_ripple_pp_rad_s"]), _fmt(r["omega_rms_error_steady_rad_s"]),
-             _fmt(100 * r["saturated_fraction"]), _fmt(r["final_error_pct"])]
+             "–" if r["switching"] == "sign" else fmt(r["phi_1_rad_s"]),
+             fmt(r["u_total_variation_v"]), fmt(r["u_tv_steady_v_per_s"]),
+             fmt(r["omega_ripple_pp_rad_s"]), fmt(r["omega_rms_error_steady_rad_s"]),
+             fmt(100 * r["saturated_fraction"]), fmt(r["final_error_pct"])]
             for r in data["chattering"]["rows"]]
     return "\n".join([
         "## Chattering: sign() against boundary layers",
@@ -493,7 +483,7 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
         "",
         f"![chattering]({fig})",
         "",
-        _table(["scenario", "variant", "phi_1 (rad/s)", "TV(u) whole run (V)",
+        markdown_table(["scenario", "variant", "phi_1 (rad/s)", "TV(u) whole run (V)",
                 "TV(u) steady (V/s)", "speed ripple p-p (rad/s)", "speed RMS error (rad/s)",
                 "saturated (%)", "final error (%)"], rows),
         "",
@@ -504,19 +494,19 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
     rows = []
     for r in data["lyapunov"]["rows"]:
         ep = r["episodes"][0] if r["episodes"] else None
-        rows.append([r["scenario"], r["controller"], _fmt(100 * r["dv_dt_positive_fraction"]),
-                     _fmt(None if r["dv_dt_positive_fraction_transients"] is None
+        rows.append([r["scenario"], r["controller"], fmt(100 * r["dv_dt_positive_fraction"]),
+                     fmt(None if r["dv_dt_positive_fraction_transients"] is None
                           else 100 * r["dv_dt_positive_fraction_transients"]),
-                     _fmt(None if r["dv_dt_positive_fraction_steady"] is None
+                     fmt(None if r["dv_dt_positive_fraction_steady"] is None
                           else 100 * r["dv_dt_positive_fraction_steady"]),
-                     _fmt(r["v_share_x2"]),
-                     _fmt(100 * r["dv_dt_positive_fraction_scaled"]),
-                     _fmt(None if r.get("dva_dt_positive_fraction") is None
+                     fmt(r["v_share_x2"]),
+                     fmt(100 * r["dv_dt_positive_fraction_scaled"]),
+                     fmt(None if r.get("dva_dt_positive_fraction") is None
                           else 100 * r["dva_dt_positive_fraction"]),
-                     _fmt(None if r.get("dv1a_dt_positive_fraction") is None
+                     fmt(None if r.get("dv1a_dt_positive_fraction") is None
                           else 100 * r["dv1a_dt_positive_fraction"]),
-                     "–" if ep is None else f"{_fmt(ep['start_s'])} s for {_fmt(ep['duration_s'])} s, "
-                     f"by {_fmt(100 * ep['growth_of_peak'])} % of V's peak"])
+                     "–" if ep is None else f"{fmt(ep['start_s'])} s for {fmt(ep['duration_s'])} s, "
+                     f"by {fmt(100 * ep['growth_of_peak'])} % of V's peak"])
     return "\n".join([
         "## Lyapunov check",
         "",
@@ -531,7 +521,7 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
         "",
         f"![lyapunov]({fig})",
         "",
-        _table(["case", "controller", "dV/dt > 0 (% of samples)",
+        markdown_table(["case", "controller", "dV/dt > 0 (% of samples)",
                 f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
                 "elsewhere (%)", "share of V from x2", "scaled V: dV/dt > 0 (%)",
                 "V + (That - T)^2/(2 gamma) grows (%)",
@@ -542,10 +532,10 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _adaptation_section(data: dict[str, Any], fig: str) -> str:
-    rows = [["noisy" if r["noisy"] else "clean", r["variant"], _fmt(r["startup_overshoot_pct"]),
-             _fmt(r["torque_hat_min_nm"]), _fmt(r["time_to_5pct_s"]),
-             _fmt(r["torque_hat_late_mean_nm"]), _fmt(r["torque_hat_late_std_nm"]),
-             _fmt(r["torque_hat_late_drift_nm_s"]), _fmt(r["final_error_pct"])]
+    rows = [["noisy" if r["noisy"] else "clean", r["variant"], fmt(r["startup_overshoot_pct"]),
+             fmt(r["torque_hat_min_nm"]), fmt(r["time_to_5pct_s"]),
+             fmt(r["torque_hat_late_mean_nm"]), fmt(r["torque_hat_late_std_nm"]),
+             fmt(r["torque_hat_late_drift_nm_s"]), fmt(r["final_error_pct"])]
             for r in sorted(data["adaptation"]["rows"], key=lambda r: (r["noisy"], r["variant"]))]
     return "\n".join([
         "## The adaptive law: wind-up, projection, sigma-modification",
@@ -559,7 +549,7 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
         "",
         f"![adaptation]({fig})",
         "",
-        _table(["measurements", "variant", "start-up overshoot (%)", "min estimate (N m)",
+        markdown_table(["measurements", "variant", "start-up overshoot (%)", "min estimate (N m)",
                 "time to 5 % (s)", "mean 3-4 s (N m)", "std 3-4 s (N m)", "drift 3-4 s (N m/s)",
                 "final error (%)"], rows),
         "",
@@ -574,9 +564,9 @@ def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
     if not sweep or not sweep.get("rows"):
         return []
     lim = sweep.get("overshoot_limit_pct", 10.0)
-    rows = [[_fmt(r["gamma"]), _fmt(r["startup_overshoot_pct"]), _fmt(r["final_error_pct"]),
-             _fmt(r["torque_hat_min_nm"]), _fmt(r["torque_hat_at_step_nm"]),
-             _fmt(r["learning_time_constant_s"]), _fmt(r["time_to_5pct_s"]),
+    rows = [[fmt(r["gamma"]), fmt(r["startup_overshoot_pct"]), fmt(r["final_error_pct"]),
+             fmt(r["torque_hat_min_nm"]), fmt(r["torque_hat_at_step_nm"]),
+             fmt(r["learning_time_constant_s"]), fmt(r["time_to_5pct_s"]),
              "yes" if (r["final_error_pct"] < TRACK_PCT and r["startup_overshoot_pct"] < lim)
              else "**no**"]
             for r in sweep["rows"]]
@@ -585,7 +575,7 @@ def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
         "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
         "x1 = phi_1 (T_L - That)/(J k1), and the law integrates gamma x1/J.",
         "",
-        _table(["gamma", "start-up overshoot (%)", "final error (%)", "min estimate (N m)",
+        markdown_table(["gamma", "start-up overshoot (%)", "final error (%)", "min estimate (N m)",
                 "estimate at the step (N m)", "learning time constant (s)",
                 "time to 5 % after the step (s)",
                 f"passes (final < {TRACK_PCT:g} %, overshoot < {lim:g} %)"], rows),
@@ -614,14 +604,14 @@ def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
         ("With the gate, projection never acts: its rows equal the gated default's. "
          if same else "")
         + f"Without the gate, projection stops the wind-up at its bound "
-        f"({_fmt(np_['torque_hat_min_nm'])} N m) but leaves {_fmt(np_['startup_overshoot_pct'])} % "
+        f"({fmt(np_['torque_hat_min_nm'])} N m) but leaves {fmt(np_['startup_overshoot_pct'])} % "
         "start-up overshoot. Over these 4 s, sigma-modification (sigma = 1 1/s) changes the "
-        f"noisy estimate's drift from {_fmt(g['torque_hat_late_drift_nm_s'])} to "
-        f"{_fmt(gs['torque_hat_late_drift_nm_s'])} N m/s and its spread from "
-        f"{_fmt(g['torque_hat_late_std_nm'])} to {_fmt(gs['torque_hat_late_std_nm'])} N m: "
+        f"noisy estimate's drift from {fmt(g['torque_hat_late_drift_nm_s'])} to "
+        f"{fmt(gs['torque_hat_late_drift_nm_s'])} N m/s and its spread from "
+        f"{fmt(g['torque_hat_late_std_nm'])} to {fmt(gs['torque_hat_late_std_nm'])} N m: "
         "nothing measurable; the gated law shows no drift to bound in this window. It costs "
-        f"a bias: the clean estimate ends at {_fmt(sc['torque_hat_late_mean_nm'])} N m, not "
-        f"{_fmt(gc['torque_hat_late_mean_nm'])}. The paper law's drift column is a line "
+        f"a bias: the clean estimate ends at {fmt(sc['torque_hat_late_mean_nm'])} N m, not "
+        f"{fmt(gc['torque_hat_late_mean_nm'])}. The paper law's drift column is a line "
         "fitted through its oscillation (std above 12 N m) and means nothing."
     )
 
@@ -631,10 +621,10 @@ def _robustness_section(data: dict[str, Any]) -> str:
         e = r["final_error_pct"]
         return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
 
-    rows = [[r["parameter"], _fmt(r["value"], ".4g"), r["controller"], r["status"],
-             _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
-             _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["final_error_pct"]), tracks(r),
-             _fmt(100 * r["saturated_fraction"])]
+    rows = [[r["parameter"], fmt(r["value"], ".4g"), r["controller"], r["status"],
+             fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
+             fmt(r["torque_peak_deviation_rad_s"]), fmt(r["final_error_pct"]), tracks(r),
+             fmt(100 * r["saturated_fraction"])]
             for r in data["robustness"]["rows"]]
     sdata = data["sample_rate"]
     window = sdata.get("window_s", 0.2)
@@ -645,15 +635,15 @@ def _robustness_section(data: dict[str, Any]) -> str:
 
     srows = sorted(sdata["rows"], key=lambda r: (-r["rate_hz"], r["controller"],
                                                  r.get("phi_3_m2") or 0.0))
-    sr = [[_fmt(r["rate_hz"], "d"), r["controller"],
-           "–" if r.get("phi_3_m2") is None else _fmt(r["phi_3_m2"]), r["status"],
-           _fmt(r["startup_overshoot_pct"]), _fmt(r["startup_settling_s"]),
-           _fmt(r["torque_peak_deviation_rad_s"]), _fmt(r["u_total_variation_v"]),
-           _fmt(r["u_change_per_sample_v"]), _fmt(100 * r["saturated_fraction"]),
-           _fmt(r["final_error_pct"]), _fmt(r.get("window_mean_error_pct")),
-           _fmt(r.get("window_max_error_pct")), window_tracks(r)]
+    sr = [[fmt(r["rate_hz"], "d"), r["controller"],
+           "–" if r.get("phi_3_m2") is None else fmt(r["phi_3_m2"]), r["status"],
+           fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
+           fmt(r["torque_peak_deviation_rad_s"]), fmt(r["u_total_variation_v"]),
+           fmt(r["u_change_per_sample_v"]), fmt(100 * r["saturated_fraction"]),
+           fmt(r["final_error_pct"]), fmt(r.get("window_mean_error_pct")),
+           fmt(r.get("window_max_error_pct")), window_tracks(r)]
           for r in srows]
-    failing = sorted({f"{r['parameter']} = {_fmt(r['value'], '.4g')} ({r['controller']})"
+    failing = sorted({f"{r['parameter']} = {fmt(r['value'], '.4g')} ({r['controller']})"
                       for r in data["robustness"]["rows"]
                       if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
     default_phi3 = max((r["phi_3_m2"] for r in srows if r["controller"] == "dsc"
@@ -674,7 +664,7 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "every controller keeps the nominal values in its law (`torque-step`; the DSC's "
         "valve-area reconstruction then runs on the wrong valve gain too).",
         "",
-        _table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
+        markdown_table(["parameter", "true value", "controller", "status", "start-up overshoot (%)",
                 "settling (s)", "torque-step peak (rad/s)", "final error (%)",
                 f"tracks (< {TRACK_PCT:g} %)", "saturated (%)"], rows),
         "",
@@ -689,7 +679,7 @@ def _robustness_section(data: dict[str, Any]) -> str:
         "there (the mean beside it). The last rows rerun the DSC family at "
         "2 kHz with a wider valve-area layer phi_3, every other gain the same.",
         "",
-        _table(["rate (Hz)", "controller", "phi_3 (m^2)", "status", "start-up overshoot (%)",
+        markdown_table(["rate (Hz)", "controller", "phi_3 (m^2)", "status", "start-up overshoot (%)",
                 "settling (s)", "torque-step peak (rad/s)", "TV(u) (V)", "TV(u) per sample (V)",
                 "saturated (%)", "final error (%)", f"mean error, last {window:g} s (%)",
                 f"worst error, last {window:g} s (%)",
@@ -717,39 +707,39 @@ def _rate_limit_text(sdata: dict[str, Any]) -> str:
     retuned = [row for row in sdata["rows"] if row.get("phi_3_m2") == r["phi_3_m2"]
                and row["controller"] == "dsc"]
     run = (f" On the nonlinear plant at {retuned[0]['rate_hz']:g} Hz it runs with TV(u) "
-           f"{_fmt(retuned[0]['u_total_variation_v'])} V, {_fmt(retuned[0]['startup_overshoot_pct'])} "
-           f"% start-up overshoot and {_fmt(retuned[0]['startup_settling_s'])} s settling, "
-           f"worst error in the last window {_fmt(retuned[0]['window_max_error_pct'])} % "
+           f"{fmt(retuned[0]['u_total_variation_v'])} V, {fmt(retuned[0]['startup_overshoot_pct'])} "
+           f"% start-up overshoot and {fmt(retuned[0]['startup_settling_s'])} s settling, "
+           f"worst error in the last window {fmt(retuned[0]['window_max_error_pct'])} % "
            "(the table's last rows)." if retuned else "")
     return (
         f"**Why the DSC needs its rate.** The linearized closed loop at 40 rad/s loses "
-        f"stability below {_fmt(d['linear_limit_hz'], '.4g')} Hz. The cause is one loop inside "
+        f"stability below {fmt(d['linear_limit_hz'], '.4g')} Hz. The cause is one loop inside "
         "the controller: the valve-area observer Ahat+ = e Ahat + (1 - e)(a8/a7) u, "
         "e = exp(-a7 Ts), fed by eq (33)'s u = (a7 Ahat + dalpha2 - k3 x3/phi3)/a8, multiplies "
         "Ahat at every sample by q = 1 - (1 - exp(-a7 Ts)) k3/(a7 phi3) ("
-        + ", ".join(f"{_fmt(q[k], '.3g')} at {float(k) / 1e3:g} kHz" for k in rates)
-        + f"), which crosses -1 at {_fmt(d['observer_limit_hz'], '.4g')} Hz: the ratio "
+        + ", ".join(f"{fmt(q[k], '.3g')} at {float(k) / 1e3:g} kHz" for k in rates)
+        + f"), which crosses -1 at {fmt(d['observer_limit_hz'], '.4g')} Hz: the ratio "
         "k3/phi3 (the slope of the valve-area layer) against the valve's a7, not the DSC as "
-        f"a whole. With phi3 = {_fmt(r['phi_3_m2'])} m^2 instead of {_fmt(d['phi_3_m2'])} the "
-        f"same gains give q = {_fmt(r['observer_factor'].get('2000'), '.3g')} at 2 kHz; the "
-        f"observer's limit drops to {_fmt(r['observer_limit_hz'], '.4g')} Hz and the whole "
-        f"loop's to {_fmt(r['linear_limit_hz'], '.4g')} Hz." + run
+        f"a whole. With phi3 = {fmt(r['phi_3_m2'])} m^2 instead of {fmt(d['phi_3_m2'])} the "
+        f"same gains give q = {fmt(r['observer_factor'].get('2000'), '.3g')} at 2 kHz; the "
+        f"observer's limit drops to {fmt(r['observer_limit_hz'], '.4g')} Hz and the whole "
+        f"loop's to {fmt(r['linear_limit_hz'], '.4g')} Hz." + run
     )
 
 
 def _estimator_rows(cmp: dict[str, Any], seg: str) -> list[list[str]]:
     def nees_text(n: dict[str, Any]) -> str:
-        return "–" if not n else f"{_fmt(n['mean'])} ({n['verdict']})"
+        return "–" if not n else f"{fmt(n['mean'])} ({n['verdict']})"
 
     rows = []
     for name, e in cmp.items():
         s = e["segments"].get(seg, {})
         nees = e["nees"]
         whole = nees.get("torque", {})
-        rows.append([name, _fmt(e["rate_hz"], ".4g"), _fmt(s.get("rmse_nm")), _fmt(s.get("bias_nm")),
-                     _fmt(s.get("peak_error_nm")), _fmt(s.get("settle_time_s")),
-                     _fmt(s.get("steady_std_nm")), nees_text(whole),
-                     "–" if not whole else _fmt(100 * whole["fraction_below_95"]),
+        rows.append([name, fmt(e["rate_hz"], ".4g"), fmt(s.get("rmse_nm")), fmt(s.get("bias_nm")),
+                     fmt(s.get("peak_error_nm")), fmt(s.get("settle_time_s")),
+                     fmt(s.get("steady_std_nm")), nees_text(whole),
+                     "–" if not whole else fmt(100 * whole["fraction_below_95"]),
                      nees_text(nees.get("torque_after_step", {})),
                      nees_text(nees.get("torque_outside_step", {})),
                      nees_text(nees.get("torque_steady", {}))])
@@ -772,12 +762,12 @@ def _nees_sentence(cmp: dict[str, Any]) -> str:
                if e["nees"].get("torque_outside_step")]
     if not (inside and after and outside):
         return ""
-    return (f"With realistic noise, {_fmt(min(inside))} to {_fmt(max(inside))} % of the "
+    return (f"With realistic noise, {fmt(min(inside))} to {fmt(max(inside))} % of the "
             "samples lie inside the single-sample 95 % band (chi-square, 1 dof): the "
             "whole-run \"overconfident\" comes from the 0.3 s right after the unmodelled "
-            f"step (NEES means {_fmt(min(after))} to {_fmt(max(after))} there), not from the "
-            f"run; outside that window the means are {_fmt(min(outside))} to "
-            f"{_fmt(max(outside))}.")
+            f"step (NEES means {fmt(min(after))} to {fmt(max(after))} there), not from the "
+            f"run; outside that window the means are {fmt(min(outside))} to "
+            f"{fmt(max(outside))}.")
 
 
 def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
@@ -813,12 +803,12 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "",
         "**torque-step with realistic noise** (omega sigma 0.1 rad/s, p_L sigma 50 kPa):",
         "",
-        _table(_EST_HEADERS, _estimator_rows(cmp[REALISTIC_NOISE_RUN], "1")),
+        markdown_table(_EST_HEADERS, _estimator_rows(cmp[REALISTIC_NOISE_RUN], "1")),
         "",
         "**torque-step without noise** (R at the sensor-resolution floor, so NEES means "
         "little here):",
         "",
-        _table(_EST_HEADERS, _estimator_rows(cmp["torque-step/adaptive-dsc.mcap"], "1")),
+        markdown_table(_EST_HEADERS, _estimator_rows(cmp["torque-step/adaptive-dsc.mcap"], "1")),
         "",
         "NEES near 1 means the filter's covariance matches its actual errors. The step is a "
         "rare event for a random-walk model, so the filters are overconfident right after "
@@ -835,10 +825,10 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     for lv in data["noise_study"]["levels"]:
         for name, e in lv["estimators"].items():
             s = e["segments"].get("1", {})
-            rows.append([_fmt(lv["omega_std_rad_s"]), _fmt(lv["pressure_std_pa"]), name,
-                         _fmt(s.get("rmse_nm")), _fmt(s.get("settle_time_s")),
-                         _fmt(s.get("steady_std_nm"))])
-    parts += [_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
+            rows.append([fmt(lv["omega_std_rad_s"]), fmt(lv["pressure_std_pa"]), name,
+                         fmt(s.get("rmse_nm")), fmt(s.get("settle_time_s")),
+                         fmt(s.get("steady_std_nm"))])
+    parts += [markdown_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
                       "within 5 % after (s)", "steady std (N m)"], rows), ""]
     kf = data["kf_dsc"]
     krows = []
@@ -846,10 +836,10 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         for ctrl, c in entry["controllers"].items():
             last = list(c["segments"].values())[-1]
             est_last = list(c["estimate"].values())[-1] if c["estimate"] else {}
-            krows.append([scen, ctrl, _fmt(c["iae"]), _fmt(c["u_total_variation_v"]),
-                          _fmt(last.get("peak_deviation_rad_s")),
-                          _fmt(last.get("steady_state_error_rad_s")),
-                          _fmt(est_last.get("rmse_nm")), _fmt(est_last.get("settle_time_s"))])
+            krows.append([scen, ctrl, fmt(c["iae"]), fmt(c["u_total_variation_v"]),
+                          fmt(last.get("peak_deviation_rad_s")),
+                          fmt(last.get("steady_state_error_rad_s")),
+                          fmt(est_last.get("rmse_nm")), fmt(est_last.get("settle_time_s"))])
     parts += [
         "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
         "",
@@ -857,7 +847,7 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "in the controller at 10 kHz. The PI and plain DSC run the same cases with the same "
         "noise, so that control effort compares like for like. Last segment of each run:",
         "",
-        _table(["case", "controller", "IAE", "TV(u) (V)", "peak deviation (rad/s)",
+        markdown_table(["case", "controller", "IAE", "TV(u) (V)", "peak deviation (rad/s)",
                 "steady error (rad/s)", "estimate RMSE (N m)", "estimate within 5 % after (s)"],
                krows),
         "",
@@ -876,11 +866,11 @@ def _effort_sentence(kf: dict[str, Any]) -> str:
     for scen, e in noisy:
         c = e["controllers"]
         dsc_tv = [c[k]["u_total_variation_v"] for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
-        parts.append(f"{scen} {_fmt(c['pid']['u_total_variation_v'])} V against "
-                     f"{_fmt(min(dsc_tv))}-{_fmt(max(dsc_tv))} V")
+        parts.append(f"{scen} {fmt(c['pid']['u_total_variation_v'])} V against "
+                     f"{fmt(min(dsc_tv))}-{fmt(max(dsc_tv))} V")
     s0 = noisy[0][1]
-    return (f"Under noise (omega sigma {_fmt(s0['omega_std_rad_s'])} rad/s, p_L sigma "
-            f"{_fmt(s0['pressure_std_pa'])} Pa) the PI's u moves far less than the DSC family's "
+    return (f"Under noise (omega sigma {fmt(s0['omega_std_rad_s'])} rad/s, p_L sigma "
+            f"{fmt(s0['pressure_std_pa'])} Pa) the PI's u moves far less than the DSC family's "
             "(total variation over the run, PI against DSC family: " + "; ".join(parts)
             + "): DSC's steep layers pass the speed and pressure noise on to the valve, the "
             "price of its bandwidth.")
@@ -892,7 +882,7 @@ def _rel(path: Path) -> str:
 
 def _repro_section(data: dict[str, Any]) -> str:
     prov = data["provenance"]
-    libs = _table(["library", "version"], sorted(prov["libraries"].items()))
+    libs = markdown_table(["library", "version"], sorted(prov["libraries"].items()))
     rows = [[f"`{rel}`", r["scenario"], r["controller"], r["seed"], r["samples"], r["status"],
              f"`{r['data_sha256']}`"] for rel, r in sorted(prov["runs"].items())]
     return "\n".join([
@@ -914,7 +904,7 @@ def _repro_section(data: dict[str, Any]) -> str:
         "",
         "<details><summary>Runs and their data hashes</summary>",
         "",
-        _table(["run file", "scenario", "controller", "seed", "samples", "status", "hash"], rows),
+        markdown_table(["run file", "scenario", "controller", "seed", "samples", "status", "hash"], rows),
         "",
         "</details>",
         "",

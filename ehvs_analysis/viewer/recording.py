@@ -76,6 +76,7 @@ import rerun.blueprint as rrb
 from ..analysis.metrics import compute_metrics
 from ..errors import EhvsError
 from ..run import Run
+from ..tables import format_number
 from .processes import (
     DEFAULT_GRPC_PORT,
     DEFAULT_HOST,
@@ -493,10 +494,10 @@ def metrics_markdown(run: Run, *, estimates: Mapping[str, object] | None = None)
         "",
         "| IAE | ISE | ITAE | TV(u) V | max \\|u\\| V | saturated % | dV/dt>0 % | final error % |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|",
-        f"| {_num(m.iae, '.4f')} | {_num(m.ise, '.4f')} | {_num(m.itae, '.4f')} "
-        f"| {_num(m.u_total_variation_v, '.2f')} | {_num(m.u_max_abs_v, '.3f')} "
-        f"| {_num(100 * m.saturated_fraction, '.2f')} "
-        f"| {_num(100 * m.dv_dt_positive_fraction, '.2f')} | {_num(m.final_error_pct, '.4f')} |",
+        f"| {format_number(m.iae, '.4f')} | {format_number(m.ise, '.4f')} | {format_number(m.itae, '.4f')} "
+        f"| {format_number(m.u_total_variation_v, '.2f')} | {format_number(m.u_max_abs_v, '.3f')} "
+        f"| {format_number(100 * m.saturated_fraction, '.2f')} "
+        f"| {format_number(100 * m.dv_dt_positive_fraction, '.2f')} | {format_number(m.final_error_pct, '.4f')} |",
         "",
         "### Segments",
         "",
@@ -506,16 +507,14 @@ def metrics_markdown(run: Run, *, estimates: Mapping[str, object] | None = None)
     ]
     for s in m.segments:
         lines.append(
-            f"| {s.start_s:.3f} | {s.kind} | {_num(s.target_rad_s, '.2f')} "
-            f"| {_num(s.rise_time_s, '.4f')} | {_num(s.overshoot_pct, '.2f')} "
-            f"| {_num(s.settling_time_s, '.4f')} | {_num(s.steady_state_error_rad_s, '.4f')} "
-            f"| {_num(s.peak_deviation_rad_s, '.3f')} |"
+            f"| {s.start_s:.3f} | {s.kind} | {format_number(s.target_rad_s, '.2f')} "
+            f"| {format_number(s.rise_time_s, '.4f')} | {format_number(s.overshoot_pct, '.2f')} "
+            f"| {format_number(s.settling_time_s, '.4f')} | {format_number(s.steady_state_error_rad_s, '.4f')} "
+            f"| {format_number(s.peak_deviation_rad_s, '.3f')} |"
         )
     return "\n".join(lines) + "\n"
 
 
-def _num(v: float, spec: str) -> str:
-    return "–" if v is None or not math.isfinite(v) else format(v, spec)
 
 
 def _shade(rgb: Color, mix: float) -> Color:
