@@ -11,6 +11,7 @@ import numpy as np
 
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..tables import format_number
 from .consistency import NeesSummary, _change_times, nees_summary
 from .estimate import check_run, controller_estimate, estimate_torque
 from .files import TorqueEstimate
@@ -63,10 +64,14 @@ class EstimationComparison:
 
     run_name: str
     estimators: list[EstimatorReport]
+    noise_free: bool = False
+    """The run's measurements carry no noise: the filters' assumed noise is absent, so
+    their NEES (and its verdicts) measure model error, not consistency."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN as None)."""
-        return {"run": self.run_name, "estimators": [e.to_dict() for e in self.estimators]}
+        return {"run": self.run_name, "estimators": [e.to_dict() for e in self.estimators],
+                "noise_free": self.noise_free}
 
     def report(self, estimator: str) -> EstimatorReport:
         """The report of one estimator by name."""
@@ -167,11 +172,10 @@ def compare_estimates(
             estimator=name, rate_hz=float(est.rate_hz), segments=segs,
             nees=nees_summary(run, est, transient_s=transient_s), nis_mean=nis_mean,
         ))
-    return EstimationComparison(run_name=run.name, estimators=reports)
-
-
-def _fmt(v: float, spec: str) -> str:
-    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+    sc = run.config.scenario
+    return EstimationComparison(run_name=run.name, estimators=reports,
+                                noise_free=sc.omega_noise_std_rad_s == 0.0
+                                and sc.pressure_noise_std_pa == 0.0)
 
 
 def format_comparison_table(comparison: EstimationComparison) -> str:
@@ -188,9 +192,9 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
                     continue
                 lines.append(
                     f"{s.start_s:>6.3f}-{s.end_s:<6.3f} {s.torque_nm:>7.3f} {e.estimator:<13}"
-                    f"{_fmt(s.rmse_nm, '8.4f'):>8}{_fmt(s.bias_nm, '+9.4f'):>9}"
-                    f"{_fmt(s.peak_error_nm, '8.3f'):>8}{_fmt(s.settle_time_s, '9.4f'):>9}"
-                    f"{_fmt(s.steady_std_nm, '9.5f'):>9}"
+                    f"{format_number(s.rmse_nm, '8.4f'):>8}{format_number(s.bias_nm, '+9.4f'):>9}"
+                    f"{format_number(s.peak_error_nm, '8.3f'):>8}{format_number(s.settle_time_s, '9.4f'):>9}"
+                    f"{format_number(s.steady_std_nm, '9.5f'):>9}"
                 )
     lines.append("")
     head2 = (f"{'estimator':<13}{'rate Hz':>8} {'NEES of':<8}{'window':<8}{'mean':>10}"
@@ -206,6 +210,9 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
                 f"{f'[{s.lower_95:.3g}, {s.upper_95:.3g}]':>20}{s.fraction_below_95:>9.3f}"
                 f"  {s.verdict}"
             )
+    if comparison.noise_free:
+        lines.append("note: the run is noise-free, while the filters assume measurement noise; "
+                     "their NEES measures model error here, so the verdicts say little")
     return "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""The paper's three test cases (section IV) as data, exactly as MODEL.md fixes them.
+"""The paper's three test cases (section IV) as data, exactly as docs/model.md fixes them.
 
 A scenario is a frozen dataclass; change a field with ``dataclasses.replace`` or
 from the CLI with ``--set scenario.FIELD=VALUE``. Reference and torque profiles are
@@ -118,7 +118,9 @@ class Scenario:
                 f"scenario.name = {self.name!r}; allowed: a non-empty word, not starting with "
                 "'.', without / \\ or white space (it names files and entity paths)"
             )
-        check_range("scenario", "duration_s", self.duration_s, 0.0, 3600.0)
+        # Finite and positive; how long a run may be is one limit, on its sample count,
+        # checked where the sample time is known (RunConfig: 1000 s at 10 kHz).
+        check_range("scenario", "duration_s", self.duration_s, 0.0, math.inf, high_inclusive=False)
         set_ = object.__setattr__
         set_(self, "duration_s", float(self.duration_s))
         set_(self, "reference_steps", _check_steps(
@@ -194,7 +196,7 @@ SCENARIOS: dict[str, Scenario] = {
         torque_steps=((0.0, -0.7), (1.0, -1.4)),
     ),
 }
-"""The paper's cases 1-3 (MODEL.md table), from rest, T_L = -0.7 N m unless said."""
+"""The paper's cases 1-3 (docs/model.md table), from rest, T_L = -0.7 N m unless said."""
 
 
 def resolve_scenario(scenario: str | Scenario) -> Scenario:
