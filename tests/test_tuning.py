@@ -296,7 +296,7 @@ def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_p
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
-    assert err.strip().splitlines()[-1].startswith("ehvs: terminated")
+    assert err.strip().splitlines()[-1].startswith("ehvs: tune stopped by SIGTERM")
     assert not out.exists()
     done = len(json.loads(ck.read_text())["generations"])
     assert 1 <= done <= 3

@@ -12,9 +12,9 @@ give the same rows.
   imported and compiled (warm the compiled code before opening the pool); otherwise
   (another thread could hold a lock across the fork) they are spawned, which
   re-imports the package in each (about a second) and needs the usual
-  ``if __name__ == "__main__":`` guard in a script. Workers ignore SIGINT and take
-  the default SIGTERM: a Ctrl-C reaches the whole process group, and the parent, not
-  the workers, decides how to stop (it cancels what has not started and lets
+  ``if __name__ == "__main__":`` guard in a script. Workers ignore SIGINT and SIGHUP
+  and take the default SIGTERM: a Ctrl-C or a closed terminal reaches the whole
+  process group, and the parent, not the workers, decides how to stop (it cancels what has not started and lets
   running items finish).
 * ``scheduler="tcp://HOST:PORT"``: a `distributed.Client` connected to a running
   scheduler; its workers must be able to import this package. ``workers`` then
@@ -66,8 +66,11 @@ class Executor(Protocol):
 
 
 def _worker_signals() -> None:  # pragma: no cover - runs in the worker processes
+    # A forked worker inherits the parent's handlers; the parent decides how to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a forked worker inherits the parent's
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _start_method() -> str:

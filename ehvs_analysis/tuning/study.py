@@ -18,12 +18,10 @@ well under 30 minutes.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import signal
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +33,7 @@ from .optimizer import Front, checkpoint_matches, dominates, tune
 from .space import FAMILIES, family_space
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
-           "progress_bar", "run_study", "terminate_as_interrupt"]
+           "progress_bar", "run_study"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
     "pid": (32, 25),
@@ -46,28 +44,6 @@ STUDY_SETTINGS: dict[str, tuple[int, int]] = {
 """(population, generations) of each family in the report's study."""
 STUDY_SEED = 14
 """The optimizer's seed in the report's study."""
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, turned into an interrupt so that ``with`` blocks close the executor."""
-
-
-@contextlib.contextmanager
-def terminate_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises `Terminated` (the previous handler restored after)."""
-
-    def handler(signum: int, frame: Any) -> None:
-        raise Terminated
-
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def progress_bar(total: int, desc: str):
@@ -172,20 +148,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT")
     ap.add_argument("--checkpoints", type=Path, default=Path("runs/tuning"))
     args = ap.parse_args(argv)
+    from .. import interrupt
+
     try:
-        with terminate_as_interrupt():
+        with interrupt.handling():
             path = run_study(args.out, families=args.families, workers=args.workers,
                              scheduler=args.scheduler, checkpoints=args.checkpoints)
     except EhvsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except Terminated:
-        print("terminated; the checkpoints keep every finished generation: run again to "
+    except KeyboardInterrupt as exc:  # interrupt.Interrupted for SIGINT, SIGTERM, SIGHUP
+        print("stopped; the checkpoints keep every finished generation: run again to "
               "continue", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print("interrupted; the checkpoints keep every finished generation: run again to "
-              "continue", file=sys.stderr)
-        return 130
+        return interrupt.exit_status(exc)
     print(f"wrote {path}")
     return 0
