@@ -42,6 +42,7 @@ from ..estimation.estimate import controller_estimate, estimate_torque
 from ..estimation.files import TorqueEstimate
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
+from ..palette import ESTIMATOR_COLORS
 from ..run import Run, RunConfig, SimSettings
 from .studies import StudyRun
 
@@ -72,8 +73,6 @@ STUDY_FILTERS = ("kf", "ekf")
 """Offline estimators of the noise study (the UKF matches the EKF at equal rate)."""
 
 _PNG_METADATA = {"Software": None}
-_COLORS = {"kf": "#1f77b4", "ekf": "#ff7f0e", "ukf": "#8c564b", "adaptive-law": "#2ca02c",
-           "kf-dsc-loop": "#9467bd"}
 _LABELS = {"kf": "KF (reduced, p as input)", "ekf": "EKF (full servo model)",
            "ukf": "UKF (full servo model)", "adaptive-law": "adaptive law (40)",
            "kf-dsc-loop": "kf-dsc in-loop KF"}
@@ -318,7 +317,7 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     for a, key, title, logy in panels:
         for name in names:
             y = [_get(lv, name, "segments", step, key) for lv in levels]
-            a.plot(x, y, "o-", color=_COLORS.get(name), label=_LABELS.get(name, name))
+            a.plot(x, y, "o-", color=ESTIMATOR_COLORS.get(name), label=_LABELS.get(name, name))
         a.set_title(title, fontsize=10)
         if logy:
             a.set_yscale("symlog", linthresh=1e-4)
@@ -331,7 +330,7 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
             y[~(y > 0.0)] = np.nan  # noiseless runs: R is the resolution floor, NEES ~ 0
             if np.any(np.isfinite(y)):
                 what = "steady" if window.endswith("steady") else "whole run"
-                a.plot(x, y, style, color=_COLORS.get(name),
+                a.plot(x, y, style, color=ESTIMATOR_COLORS.get(name),
                        label=f"{_LABELS.get(name, name)}, {what}")
     a.axhline(1.0, color="k", lw=0.8, ls="--", label="honest (1 dof)")
     a.set_yscale("log")
@@ -391,7 +390,7 @@ def plot_estimates(run: Run, estimates: Mapping[str, TorqueEstimate],
         for name, est in items.items():
             te = est["t_s"]
             s = (te >= lo) & (te <= hi)
-            color = _COLORS.get(name)
+            color = ESTIMATOR_COLORS.get(name)
             a.plot(te[s], est["torque_hat_nm"][s], color=color, lw=0.8,
                    label=_LABELS.get(name, name))
             std = est["torque_std_nm"][s]

@@ -46,6 +46,7 @@ from ..controllers import CONTROLLERS, PidGains, resolve_controller
 from ..model.params import PlantParams
 from ..model.plant import equilibrium
 from ..model.scenarios import SCENARIOS, Scenario
+from ..palette import CONTROLLER_COLORS
 from ..run import Run, RunConfig, SimSettings
 from ..tables import format_number as fmt
 from ..tables import markdown_table
@@ -90,7 +91,6 @@ SMALL_STEP_AT_S = 1.0
 SMALL_STEP_WINDOW_S = 0.5
 SETTLING_BAND = 0.02
 
-COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc": "#9467bd"}
 
 CONVENTIONS = (
     "Loops are digital (10 kHz): the plant discretized exactly for the zero-order hold and "
@@ -432,7 +432,7 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     w = np.array(fr["omega_rad_s"])
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5))
     for name, lp in fr["loops"].items():
-        col = COLORS.get(name, "k")
+        col = CONTROLLER_COLORS.get(name, "k")
         mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
         wc, pm = lp["crossover_rad_s"], lp["phase_margin_deg"]
         w180, gm = lp["phase_crossover_rad_s"], lp["gain_margin_db"]
@@ -475,7 +475,7 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
     th = np.linspace(0, 2 * math.pi, 361)
     ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
     for name, lp in fr["loops"].items():
-        col = COLORS.get(name, "k")
+        col = CONTROLLER_COLORS.get(name, "k")
         re, im = np.array(lp["real"]), np.array(lp["imag"])
         ax.plot(re, im, color=col, label=f"{name} @ {lp.get('break_point', 'plant-input')}")
         ax.plot(re, -im, color=col, ls=":", lw=0.8)
@@ -529,13 +529,13 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
                 sel = [r for r in rows if r["controller"] == name and r["torque_nm"] == tq]
                 x = [r["omega_rad_s"] for r in sel]
                 y = [np.nan if r[key] is None else r[key] for r in sel]
-                ax.plot(x, y, styles.get(tq, "-"), color=COLORS.get(name, "k"), marker=".")
+                ax.plot(x, y, styles.get(tq, "-"), color=CONTROLLER_COLORS.get(name, "k"), marker=".")
         ax.set_xlabel("speed (rad/s)")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color=COLORS.get(n, "k"), label=n)
+    handles = [Line2D([], [], color=CONTROLLER_COLORS.get(n, "k"), label=n)
                for n in dict.fromkeys(r["controller"] for r in rows)]
     handles += [Line2D([], [], color="0.3", ls=styles.get(tq, "-"), label=f"{tq:g} N m")
                 for tq in table["torques_nm"]]

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 
 from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
 from ..model.scenarios import SCENARIOS, Scenario
+from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
 from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT
@@ -26,9 +27,8 @@ __all__ = ["PNG_METADATA", "save_figure", "write_report"]
 PNG_METADATA = {"Software": None}
 """PNG text chunks: none, so a figure's bytes depend only on what is drawn."""
 
-COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc": "#9467bd",
-          "reference": "#000000", "true": "#000000", "kf": "#ff7f0e", "ekf": "#8c564b",
-          "ukf": "#e377c2"}
+COLORS = {**CONTROLLER_COLORS, **ESTIMATOR_COLORS, "reference": REFERENCE_COLOR, "true": TRUE_COLOR}
+"""The package's colour table (`ehvs_analysis.palette`) with the figures' two black lines."""
 PAPER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 
 

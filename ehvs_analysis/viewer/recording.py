@@ -73,8 +73,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .. import palette
 from ..analysis.metrics import compute_metrics
 from ..errors import EhvsError
+from ..palette import rgb
 from ..run import Run
 from ..tables import format_number
 from .processes import (
@@ -112,22 +114,12 @@ TIMELINE = "sim_time"
 Color = tuple[int, int, int]
 
 
-def _hex(code: str) -> Color:
-    return tuple(int(code[i:i + 2], 16) for i in (1, 3, 5))  # type: ignore[return-value]
+CONTROLLER_COLORS: dict[str, Color] = {k: rgb(v) for k, v in palette.CONTROLLER_COLORS.items()}
+"""Base colour of each controller's series (RGB), the report's (`ehvs_analysis.palette`);
+a run's details are shades."""
 
-
-CONTROLLER_COLORS: dict[str, Color] = {
-    "pid": _hex("#d62728"),
-    "dsc": _hex("#1f77b4"),
-    "adaptive-dsc": _hex("#2ca02c"),
-    "kf-dsc": _hex("#9467bd"),
-}
-"""Base colour of each controller's series (RGB), the report's; a run's details are shades."""
-
-ESTIMATE_COLORS: dict[str, Color] = {"kf": _hex("#ff7f0e"), "ekf": _hex("#c49c94"),
-                                     "ukf": _hex("#e377c2")}
-"""Colour of each offline estimate, the report's hues (ekf's brown lightened for a dark
-background); the same for every run, as in the report."""
+ESTIMATE_COLORS: dict[str, Color] = {k: rgb(palette.ESTIMATOR_COLORS[k]) for k in ("kf", "ekf", "ukf")}
+"""Colour of each offline estimate, the report's; the same for every run."""
 
 _EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
