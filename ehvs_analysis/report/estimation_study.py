@@ -44,6 +44,7 @@ from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import ESTIMATOR_COLORS
 from ..run import Run, RunConfig, SimSettings
+from .figures import new_figure, save_png
 from .studies import StudyRun
 
 __all__ = [
@@ -72,7 +73,6 @@ NOISE_SEED = 1
 STUDY_FILTERS = ("kf", "ekf")
 """Offline estimators of the noise study (the UKF matches the EKF at equal rate)."""
 
-_PNG_METADATA = {"Software": None}
 _LABELS = {"kf": "KF (reduced, p as input)", "ekf": "EKF (full servo model)",
            "ukf": "UKF (full servo model)", "adaptive-law": "adaptive law (40)",
            "kf-dsc-loop": "kf-dsc in-loop KF"}
@@ -270,25 +270,6 @@ def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run
 # Figures
 
 
-def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, Any]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False)
-    return fig, axes
-
-
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
-    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
-
-    path = Path(path)
-    with atomic_output(path) as f:
-        fig.savefig(f, format="png", dpi=110, metadata=_PNG_METADATA)
-    return path
-
-
 def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
     """Figure of `noise_study`'s result: four panels against the noise level.
 
@@ -307,7 +288,7 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     labels = [f"σω={lv['omega_std_rad_s']:g}\nσp={lv['pressure_std_pa'] / 1e3:g} kPa"
               for lv in levels]
     names = list(levels[0]["estimators"]) if levels else []
-    fig, ax = _figure(2, 2, (10.0, 6.5))
+    fig, ax = new_figure(2, 2, figsize=(10.0, 6.5), layout="constrained", squeeze=False)
     panels = (
         (ax[0, 0], "rmse_nm", f"RMSE after the step at {step} s (N m)", False),
         (ax[0, 1], "settle_time_s", "time to stay within 5 % after the step (s)", True),
@@ -342,7 +323,7 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     ax[1, 1].legend(fontsize=8)
     fig.suptitle("torque-step, adaptive-dsc: torque estimates against measurement noise",
                  fontsize=11)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _get(level: Mapping[str, Any], *keys: str) -> Any:
@@ -379,7 +360,7 @@ def plot_estimates(run: Run, estimates: Mapping[str, TorqueEstimate],
         items[own.estimator] = own
     steps = run.config.scenario.torque_steps
     tc = float(steps[-1][0]) if len(steps) > 1 else float(t[0])
-    fig, ax = _figure(2, 1, (9.0, 6.5))
+    fig, ax = new_figure(2, 1, figsize=(9.0, 6.5), layout="constrained", squeeze=False)
     for a, (lo, hi) in zip(ax[:, 0], ((float(t[0]), float(t[-1])),
                                       (tc - 0.05 * zoom_s, tc + zoom_s)), strict=True):
         sel = (t >= lo) & (t <= hi)
@@ -412,4 +393,4 @@ def plot_estimates(run: Run, estimates: Mapping[str, TorqueEstimate],
     ax[0, 0].set_title(f"{run.name}: σω = {sc.omega_noise_std_rad_s:g} rad/s, "
                        f"σp = {sc.pressure_noise_std_pa / 1e3:g} kPa (coloured bands: each "
                        "estimate's ±2σ)", fontsize=10)
-    return _save(fig, path)
+    return save_png(fig, path)

@@ -50,6 +50,7 @@ from ..palette import CONTROLLER_COLORS
 from ..run import Run, RunConfig, SimSettings
 from ..tables import format_number as fmt
 from ..tables import markdown_table
+from .figures import new_figure, save_png
 from .studies import StudyRun
 
 __all__ = [
@@ -427,10 +428,9 @@ def frequency_response_data(params: PlantParams | None = None) -> dict[str, Any]
 
 def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     """Bode diagram of every loop from ``margins_study()`` data; margins marked. Returns the path."""
-    plt = _pyplot()
     fr = data["frequency_response"]
     w = np.array(fr["omega_rad_s"])
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5))
+    fig, (ax_m, ax_p) = new_figure(2, 1, sharex=True, figsize=(8, 6.5))
     for name, lp in fr["loops"].items():
         col = CONTROLLER_COLORS.get(name, "k")
         mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
@@ -464,14 +464,13 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
     ax_p.set_xlim(w[0], w[-1])
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
     """Nyquist curves of every loop near -1, unit circle and -1 marked. Returns the path."""
-    plt = _pyplot()
     fr = data["frequency_response"]
-    fig, ax = plt.subplots(figsize=(6.5, 6))
+    fig, ax = new_figure(figsize=(6.5, 6))
     th = np.linspace(0, 2 * math.pi, 361)
     ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
     for name, lp in fr["loops"].items():
@@ -511,16 +510,15 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
                  "dotted: w < 0;\ndots: gain crossover; dashed: the disk each loop keeps clear "
                  "of)", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
     """Phase, gain and disk margins across operating points, gains fixed. Returns the path."""
-    plt = _pyplot()
     table = data["operating_points"]
     rows = table["rows"]
     styles = dict(zip(table["torques_nm"], ("-", "--", ":"), strict=False))
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    fig, axes = new_figure(1, 3, figsize=(12, 4))
     keys = (("phase_margin_deg", "phase margin (deg)"), ("gain_margin_db", "gain margin (dB)"),
             ("disk_margin_alpha", "disk margin alpha"))
     for ax, (key, label) in zip(axes, keys, strict=True):
@@ -545,7 +543,7 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
     fig.suptitle("Margins across operating points at each loop's worst break point (gains fixed "
                  "at the 40 rad/s, -0.7 N m design)\n" + "; ".join(points), fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def report_section(data: dict[str, Any], figdir: str | Path) -> str:
@@ -834,26 +832,3 @@ def _rounded(obj: Any) -> Any:
 
 def _rel(path: Path) -> str:
     return f"figures/{path.name}"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | Path) -> Path:
-    """Save a PNG with no software or time stamp, via a temporary name."""
-    plt = _pyplot()
-    path = Path(path)
-    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
-
-    try:
-        with atomic_output(path) as f:
-            fig.savefig(f, format="png", dpi=110, metadata={"Software": None})
-    finally:
-        plt.close(fig)
-    return path

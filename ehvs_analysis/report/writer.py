@@ -21,30 +21,19 @@ from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE
 from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT
+from .figures import new_figure, save_png
 
-__all__ = ["PNG_METADATA", "save_figure", "write_report"]
+__all__ = ["save_figure", "write_report"]
 
-PNG_METADATA = {"Software": None}
-"""PNG text chunks: none, so a figure's bytes depend only on what is drawn."""
 
 COLORS = {**CONTROLLER_COLORS, **ESTIMATOR_COLORS, "reference": REFERENCE_COLOR, "true": TRUE_COLOR}
 """The package's colour table (`ehvs_analysis.palette`) with the figures' two black lines."""
 PAPER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 
 
-def _subplots(nrows: int, ncols: int, **kw: Any) -> tuple[Figure, Any]:
-    """A figure on matplotlib's Agg canvas, without pyplot (no global backend switch)."""
-    fig = Figure(figsize=kw.pop("figsize", (9, 6)))
-    return fig, fig.subplots(nrows, ncols, **kw)
-
-
 def save_figure(fig: Figure, path: Path) -> str:
-    """Save a PNG without time or software stamps; return its path relative to reports/."""
-    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
-
-    with atomic_output(path) as f:
-        fig.savefig(f, format="png", dpi=110, metadata=PNG_METADATA)
-    return f"figures/{path.name}"
+    """Save a figure of the report (`figures.save_png`); return its path relative to reports/."""
+    return f"figures/{save_png(fig, path).name}"
 
 
 
@@ -90,7 +79,7 @@ def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np
     first = next(iter(runs.values()))
     t = first["t_s"]
     windows = _case_windows(first.scenario)
-    fig, axes = _subplots(4, 2, figsize=(11, 10), sharex="col")
+    fig, axes = new_figure(4, 2, figsize=(11, 10), sharex="col")
     tq = first["torque_nm"]
     for col, (title, t0, t1) in enumerate(windows):
         ax = axes[:, col]
@@ -133,7 +122,7 @@ def plot_case(case: str, runs: dict[str, Run], estimates: dict[str, dict[str, np
 def plot_chattering(runs: dict[str, Run], path: Path) -> str:
     """u and speed error in a steady 20 ms window for each switching function, noise-free
     (left) and with measurement noise (right)."""
-    fig, axes = _subplots(2, 2, figsize=(11, 6), sharex="col")
+    fig, axes = new_figure(2, 2, figsize=(11, 6), sharex="col")
     styles = {"dsc-sign": ("-", 1.0), "dsc-sat": ("-", 1.4), "dsc-tanh": ("--", 1.2),
               "dsc-sat-wide": (":", 1.6)}
     scenarios = sorted({run.scenario.name for run in runs.values()},
@@ -166,7 +155,7 @@ def plot_chattering(runs: dict[str, Run], path: Path) -> str:
 
 def plot_lyapunov(runs: dict[str, Run], path: Path) -> str:
     """V along the DSC-family runs, with the samples where it grows marked."""
-    fig, axes = _subplots(len(CASES), 1, figsize=(9, 8), sharex=False)
+    fig, axes = new_figure(len(CASES), 1, figsize=(9, 8), sharex=False)
     for ax, case in zip(axes, CASES, strict=True):
         floors = []
         for ctrl in ("dsc", "adaptive-dsc", "kf-dsc"):
@@ -197,7 +186,7 @@ def plot_adaptation(runs: dict[str, Run], path: Path) -> str:
     from .studies import ADAPTATION_VARIANTS, label_slug
 
     labels = {label_slug(k): k for k in ADAPTATION_VARIANTS}
-    fig, axes = _subplots(3, 1, figsize=(9, 9.5), sharex=True)
+    fig, axes = new_figure(3, 1, figsize=(9, 9.5), sharex=True)
     first = next(iter(runs.values()))
     for rel, run in sorted(runs.items()):
         stem = Path(rel).stem

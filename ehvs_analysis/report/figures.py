@@ -1,0 +1,37 @@
+"""The report's figure idiom: matplotlib figures on the Agg canvas (no pyplot, no global
+backend switch), saved as PNG without time or software stamps, atomically."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..io.atomic import atomic_output
+
+__all__ = ["DPI", "PNG_METADATA", "new_figure", "save_png"]
+
+PNG_METADATA = {"Software": None}
+"""PNG text chunks: none, so a figure's bytes depend only on what is drawn."""
+
+DPI = 110
+"""Resolution of every figure of the report."""
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float],
+               layout: str | None = None, **subplots: Any) -> tuple[Figure, Any]:
+    """A figure and its axes (``Figure.subplots(nrows, ncols, **subplots)``) on an Agg canvas."""
+    fig = Figure(figsize=figsize, layout=layout)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **subplots)
+
+
+def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    """Write ``fig`` to ``path`` as PNG (a unique temporary renamed when whole); return the path."""
+    path = Path(path)
+    with atomic_output(path) as f:
+        fig.savefig(f, format="png", dpi=DPI, metadata=PNG_METADATA)
+    return path
