@@ -82,7 +82,7 @@ def test_estimates_figure_title_states_the_runs_noise_and_the_band_is_labelled(
                              torque_steps=((0.0, -0.7), (0.2, -1.4)),
                              omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4)
     run = simulate(sc, "adaptive-dsc")
-    figs = capture(monkeypatch, estimation_study, "_save")
+    figs = capture(monkeypatch, estimation_study, "save_png")
     estimation_study.plot_estimates(run, {"kf": estimate_torque(run, "kf")}, tmp_path / "e.png",
                                     zoom_s=0.1)
     (fig,) = figs
