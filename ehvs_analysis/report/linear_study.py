@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.break_points import break_point_loop, break_point_margins
+from ..analysis.break_points import BREAK_POINTS, break_point_loop, break_point_margins
 from ..analysis.linearization import (
     closed_loop_reference,
     linearize,
@@ -517,8 +517,14 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
     zeta = {name: _dominant_damping(lp.get("closed_loop_poles_rad_s", []))
             for name, lp in data["loops"].items()}
     mrows = []
-    for name, lp in data["loops"].items():
-        for point, m in lp["break_points"].items():
+    # JSON read back sorts its keys: tables in the controllers' and break points' own order.
+    order = [n for n in LOOP_CONTROLLERS if n in data["loops"]]
+    order += [n for n in data["loops"] if n not in order]
+    for name in order:
+        lp = data["loops"][name]
+        points = [b for b in BREAK_POINTS if b in lp["break_points"]]
+        for point in points:
+            m = lp["break_points"][point]
             worst = point == lp["break_point"]
             rows.append([name, f"**{point}** (worst)" if worst else point,
                          _f(m["gain_margin_db"]), _f(m["phase_crossover_rad_s"]),
