@@ -1,6 +1,6 @@
 """Linear analysis: linearization, digital loop transfers, margins, PID tuning.
 
-Reference numbers: MODEL.md's linearization at 40 rad/s, -0.7 N m; MATLAB's documented
+Reference numbers: docs/model.md's linearization at 40 rad/s, -0.7 N m; MATLAB's documented
 pidtune result for 1/(s+1)^3; an independent brute-force frequency sweep for the
 margins; whole-sample delays inserted into the loop for the delay margin; the
 nonlinear simulation for the small-signal models.
@@ -59,7 +59,7 @@ def nominal_plant():
 
 
 def test_linearization_matches_model_md():
-    # MODEL.md: poles -14.965, -281.41, -1000 rad/s; DC gain 37.86 (rad/s)/V;
+    # docs/model.md: poles -14.965, -281.41, -1000 rad/s; DC gain 37.86 (rad/s)/V;
     # sqrt(a2 a4) = 64.9 rad/s (all given to the digits compared here).
     g = linearize(40.0, -0.7, P)
     assert_allclose(np.sort(g.poles().real), [-1000.0, -281.41, -14.965], rtol=5e-5)
@@ -463,9 +463,10 @@ def test_cli_bad_input_is_one_line(capsys, argv, needle):
 def test_margins_study_is_json_ready_deterministic_and_plots(tmp_path):
     from ehvs_analysis.report import linear_study
 
-    data = linear_study.margins_study()
+    runs = {sr.relpath: simulate(config=sr.config) for sr in linear_study.linear_runs()}
+    data = linear_study.margins_study(runs)
     text = json.dumps(data, allow_nan=False, sort_keys=True)
-    assert text == json.dumps(linear_study.margins_study(), allow_nan=False, sort_keys=True)
+    assert text == json.dumps(linear_study.margins_study(runs), allow_nan=False, sort_keys=True)
     rows = data["operating_points"]["rows"]
     assert len(rows) == len(LOOPS) * 5 * 3
     assert all(r["closed_loop_stable"] for r in rows)

@@ -31,9 +31,10 @@ from ehvs_analysis import (
     Pid,
     simulate,
 )
-from ehvs_analysis import rerun_view as rv
+from ehvs_analysis import viewer as rv
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
+from ehvs_analysis.viewer import processes as rvp
 
 # Unit factors of the view, written out independently of the module's table.
 SERIES = {
@@ -55,7 +56,8 @@ SERIES = {
 PANELS = {
     "Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
     "Valve voltage u (V)", "Torque: true against estimates (N m)", "log10 V",
-    "Lyapunov V (SI)",
+    "Lyapunov V (SI)", "ω measured (rad/s)", "p_L measured, α1 desired (MPa)",
+    "Â_v reconstructed (mm²)", "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)",
 }
 
 
@@ -185,7 +187,11 @@ def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     assert omega["SeriesLines:names"] == [["adaptive-dsc ω (rad/s)"]]
     r, g, b = rv.CONTROLLER_COLORS["adaptive-dsc"]
     assert omega["SeriesLines:colors"] == [[(r << 24) | (g << 16) | (b << 8) | 0xFF]]
-    assert static["/torque-step/pid/speed/measured"]["SeriesLines:visible_series"] == [[False]]
+    # min-max aggregation: a one-sample voltage spike keeps its height at any zoom
+    assert static["/torque-step/pid/valve/u"]["SeriesLines:aggregation_policy"] == [[5]]
+    assert rr.components.AggregationPolicy.MinMax.value == 5
+    # the true torque and the reference are one light line per scenario, unlabelled by run
+    assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true (N m)"]]
     assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [
         ["kf-dsc T̂_L in-loop KF (N m)"]]
 
@@ -209,9 +215,16 @@ def test_layout_is_embedded_with_every_panel_listing_every_run(runs, tmp_path):
         "torque-step/adaptive-dsc", "torque-step/kf-dsc", "torque-step/pid"}
     for r in runs:
         p = rv.run_prefix(r)
-        for rule in ("speed/**", "pressure/**", "valve/area", "valve/u", "torque/**",
-                     "lyapunov/V", "lyapunov/log10_V"):
+        for rule in ("speed/omega", "speed/measured", "pressure/p_load", "pressure/measured",
+                     "pressure/alpha_1", "valve/area", "valve/area_hat", "valve/u",
+                     "valve/u_cmd", "torque/controller", "torque/**", "lyapunov/V",
+                     "lyapunov/log10_V"):
             assert f"+ {p}/{rule}" in queries
+    # one reference and one true torque for the scenario: the first run's
+    assert [q for q in queries if q.endswith("/speed/reference")] == [
+        "+ /torque-step/adaptive-dsc/speed/reference"]
+    assert [q for q in queries if q.endswith("/torque/true")] == [
+        "+ /torque-step/adaptive-dsc/torque/true"]
 
 
 def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
@@ -238,7 +251,7 @@ def test_replay_overlays_run_files_with_their_estimates(runs, tmp_path):
     np.testing.assert_array_equal(v, run["torque_nm"][idx] + 0.01)
     _, hi = series["/torque-step/adaptive-dsc/torque/kf_hi"]
     np.testing.assert_allclose(hi - v, 0.1, rtol=1e-12)
-    assert "offline torque estimates: kf" in static["/torque-step/adaptive-dsc/metrics"][
+    assert "- offline torque estimates: kf" in static["/torque-step/adaptive-dsc/metrics"][
         "TextDocument:text"][0][0]
     # the file's channels, not just the simulation's, come back: load_run is exact
     _, omega = series["/torque-step/pid/speed/omega"]
@@ -292,8 +305,8 @@ def test_viewer_and_server_are_told_to_bind_localhost_by_default():
 
     for fn in (rv.spawn_viewer, rv.start_server, rv.replay):
         assert inspect.signature(fn).parameters["host"].default == "127.0.0.1"
-    assert rv._viewer_args("127.0.0.1", 9876, False)[1:3] == ["--bind", "127.0.0.1"]
-    assert rv._server_args("127.0.0.1", 9876, 9090)[1:3] == ["--bind", "127.0.0.1"]
+    assert rvp._viewer_args("127.0.0.1", 9876, False)[1:3] == ["--bind", "127.0.0.1"]
+    assert rvp._server_args("127.0.0.1", 9876, 9090)[1:3] == ["--bind", "127.0.0.1"]
 
 
 @pytest.mark.parametrize("fn", [rv.spawn_viewer, rv.start_server])
@@ -356,7 +369,7 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
     port = free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     received = tmp_path / "received.rrd"
-    receiver = rv._start_rerun(["--save", str(received), f"--port={port}", "--bind", "127.0.0.1"],
+    receiver = rvp._start_rerun(["--save", str(received), f"--port={port}", "--bind", "127.0.0.1"],
                                "127.0.0.1", [port], url, None, 30.0)
     try:
         assert main(["simulate", "constant", "--controller", "pid", "--no-write",
@@ -385,3 +398,78 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="RRD file has no footer")
         assert RrdReader(received).blueprints()  # the layout came along
+
+
+def test_colours_are_the_reports():
+    """pid is red in the report and in Rerun (it was orange here); the filters' hues too."""
+    from ehvs_analysis.report.writer import COLORS
+
+    def rgb(code):
+        return tuple(int(code[i:i + 2], 16) for i in (1, 3, 5))
+
+    for name, color in rv.CONTROLLER_COLORS.items():
+        assert color == rgb(COLORS[name]), name
+    assert rv.CONTROLLER_COLORS["pid"] == (214, 39, 40)
+    assert rv.ESTIMATE_COLORS["kf"] == rgb(COLORS["kf"])
+    assert rv.ESTIMATE_COLORS["ukf"] == rgb(COLORS["ukf"])
+
+
+def test_replay_plots_leave_room_above_the_data_for_their_legends(runs, tmp_path):
+    """Seen in the web viewer: legends covered the traces; now each main plot's y axis spans
+    its data with the top third or more free, where the legend (top left) sits."""
+    from ehvs_analysis.io.runfile import write_run
+
+    files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
+    result = rv.replay(files, save=tmp_path / "r.rrd")
+    reader = RrdReader(result.saved)
+    (bp,) = reader.blueprints()
+    names, ranges = {}, {}
+    for chunk in reader.stream(store=bp):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names[chunk.entity_path] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "ScalarAxis:range" in rb.schema.names:
+            ranges[chunk.entity_path.removesuffix("/ScalarAxis")] = tuple(
+                rb.column("ScalarAxis:range").to_pylist()[-1][0])
+    by_name = {names[k]: v for k, v in ranges.items()}
+    drawn = {  # plot -> (what it draws, legend lines)
+        "Speed ω against reference (rad/s)": (
+            np.concatenate([r[c] for r in runs for c in ("omega_rad_s", "omega_ref_rad_s")]), 4),
+        "Load pressure p_L (MPa)": (np.concatenate([r["p_load_pa"] * 1e-6 for r in runs]), 3),
+        "Valve voltage u (V)": (np.concatenate([r["u_v"] for r in runs]), 3),
+    }
+    for name, (values, lines) in drawn.items():
+        lo, hi = by_name[name]
+        top = float(np.nanmax(values))
+        assert lo <= float(np.nanmin(values)) and top < hi, name
+        assert (hi - top) / (hi - lo) >= min(0.8, 0.1 * lines + 0.1), name
+
+
+def test_metrics_header_fields_are_a_list_not_one_run_on_line(runs):
+    text = rv.metrics_markdown(runs[0])
+    lines = text.splitlines()
+    for field in ("- status: ok", "- samples: 3001", "- duration: 0.300 s",
+                  "- sample time Ts: 100 µs"):
+        assert field in lines
+    assert not any(" · " in ln for ln in lines)
+
+
+@pytest.mark.slow
+def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_path, capsys):
+    from ehvs_analysis.io.runfile import write_run
+
+    f = write_run(runs[2], tmp_path / "torque-step" / "pid.mcap")
+    port = free_port()
+    viewer = rv.spawn_viewer(port=port, headless=True)
+    try:
+        assert not viewer.reused and viewer.owned  # started here: it ends with ehvs
+        again = rv.spawn_viewer(port=port, headless=True)
+        assert again.reused and again.pid == -1 and not again.owned
+        assert main(["replay", str(f), "--spawn", "--port", str(port)]) == 0
+        err = capsys.readouterr().err
+        assert err == (f"ehvs: a Rerun viewer already listens at rerun+http://127.0.0.1:{port}"
+                       "/proxy: sending there (not starting one)\n")
+    finally:
+        viewer.stop()
+    assert not viewer.owned
+    assert psutil.Process().children(recursive=True) == []
