@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import require_type
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..segments import segment_starts, settle_time
 from ..tables import format_number
 
 __all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
@@ -110,22 +111,15 @@ def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: 
         band = SETTLING_BAND * abs(step)
     else:
         band = SETTLING_BAND * abs(target)
-    outside = np.nonzero(np.abs(err) > band)[0]
-    if outside.size == 0:
-        t_in = 0.0
-    elif outside[-1] == len(err) - 1:
-        t_in = nan
-    else:
-        t_in = float(tt[outside[-1] + 1] - tt[0])
+    t_in = settle_time(tt, ~(np.abs(err) > band))
     rec10 = nan
     if kind == "reference":
         settling = t_in
     else:
         recovery = t_in
         settling = t_in
-        out10 = np.nonzero(np.abs(err) > 0.1 * peak)[0]
-        if out10.size and out10[-1] < len(err) - 1:
-            rec10 = float(tt[out10[-1] + 1] - tt[0])
+        if peak > 0.0:
+            rec10 = settle_time(tt, ~(np.abs(err) > 0.1 * peak))
     return SegmentMetrics(
         start_s=float(tt[0]), end_s=float(tt[-1] + ts), kind=kind, target_rad_s=target,
         step_rad_s=float(step), torque_nm=float(tq[i0]), rise_time_s=rise,
@@ -156,16 +150,15 @@ def compute_metrics(run: Run) -> RunMetrics:
     if n < 2:
         return RunMetrics(sc.name, cfg.controller.name, run.status, n, n * ts, nan, nan, nan, nan,
                           nan, nan, nan, nan, nan, [])
-    ref_times = {float(s[0]) for s in sc.reference_steps}
-    starts = sorted(ref_times | {float(s[0]) for s in sc.torque_steps})
-    idx = [round(s / ts) for s in starts]
+    starts = segment_starts(sc)
+    idx = [round(s / ts) for s, _ in starts]
     idx = [i for i in idx if i < n]
     bounds = [*idx, n]
     segments = []
     for k, (i0, i1) in enumerate(itertools.pairwise(bounds)):
         if i1 - i0 < 2:
             continue
-        kind = "reference" if starts[k] in ref_times else "torque"
+        kind = starts[k][1]
         y0 = float(sc.initial_state[0]) if i0 == 0 else float(ref[i0 - 1])
         segments.append(_segment(t, w, ref, tq, i0, i1, kind, y0, ts))
     e = ref - w

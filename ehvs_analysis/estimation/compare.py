@@ -11,8 +11,9 @@ import numpy as np
 
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..segments import segment_starts, settle_time
 from ..tables import format_number
-from .consistency import NeesSummary, _change_times, nees_summary
+from .consistency import NeesSummary, nees_summary
 from .estimate import check_run, controller_estimate, estimate_torque
 from .files import TorqueEstimate
 from .noise import SETTLE_BAND, STEADY_FRACTION
@@ -85,13 +86,10 @@ class EstimationComparison:
 
 def _segment_bounds(run: Run, t: np.ndarray) -> list[tuple[float, float, str]]:
     """(start, end, kind) of each segment, as `ehvs_analysis.analysis.metrics` cuts them."""
-    sc = run.config.scenario
-    ref_times = {float(s[0]) for s in sc.reference_steps}
-    starts = [s for s in _change_times(run) if s <= t[-1]]
+    starts = [(s, kind) for s, kind in segment_starts(run.config.scenario) if s <= t[-1]]
     ts = float(t[1] - t[0]) if len(t) > 1 else 0.0
-    ends = [*starts[1:], float(t[-1]) + ts]
-    return [(a, b, "reference" if a in ref_times else "torque") for a, b in
-            zip(starts, ends, strict=True)]
+    ends = [*(s for s, _ in starts[1:]), float(t[-1]) + ts]
+    return [(a, b, kind) for (a, kind), b in zip(starts, ends, strict=True)]
 
 
 def _score_segment(est_name: str, t: np.ndarray, that: np.ndarray, truth: np.ndarray,
@@ -107,13 +105,7 @@ def _score_segment(est_name: str, t: np.ndarray, that: np.ndarray, truth: np.nda
                                       nan)
     tail = max(2, math.ceil(STEADY_FRACTION * sel.size))
     band = SETTLE_BAND * np.abs(tq)
-    outside = np.nonzero(~(np.abs(e) <= band))[0]
-    if outside.size == 0:
-        settle = 0.0
-    elif outside[-1] == sel.size - 1:
-        settle = nan
-    else:
-        settle = float(tt[outside[-1] + 1] - start)
+    settle = settle_time(tt, np.abs(e) <= band, start)
     return SegmentEstimateMetrics(
         estimator=est_name, start_s=float(start), end_s=float(end), kind=kind,
         torque_nm=float(tq[-1]),

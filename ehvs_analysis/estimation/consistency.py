@@ -10,6 +10,7 @@ from scipy.stats import chi2
 
 from ..io.json_safe import json_safe
 from ..run import Run
+from ..segments import segment_starts
 from .files import TorqueEstimate
 from .noise import EstimationInputError
 
@@ -104,11 +105,6 @@ def _nees_window(nees: np.ndarray, states: tuple[str, ...], window: str) -> Nees
     )
 
 
-def _change_times(run: Run) -> list[float]:
-    sc = run.config.scenario
-    return sorted({float(s[0]) for s in sc.reference_steps} | {float(s[0]) for s in sc.torque_steps})
-
-
 def nees_sequence(run: Run, est: TorqueEstimate, states: tuple[str, ...]) -> np.ndarray:
     """Per-sample NEES of ``states`` (a subset of ``est.state_names``) against the run's truth."""
     if est.states is None or est.covariances is None:
@@ -161,7 +157,7 @@ def nees_summary(
         return out
     t = est["t_s"]
     steady = np.ones(len(t), dtype=bool)
-    for tc in _change_times(run):
+    for tc, _ in segment_starts(run.config.scenario):
         steady &= ~((t >= tc - 1e-12) & (t < tc + transient_s))
     after = np.zeros(len(t), dtype=bool)
     for tc in sorted({float(s[0]) for s in run.config.scenario.torque_steps if s[0] > 0}):

@@ -48,6 +48,7 @@ from ..model.plant import equilibrium
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import CONTROLLER_COLORS
 from ..run import Run, RunConfig, SimSettings
+from ..segments import settle_time
 from ..tables import format_number as fmt
 from ..tables import markdown_table
 from .figures import new_figure, save_png
@@ -801,12 +802,7 @@ def _overshoot(y: np.ndarray) -> float:
 
 
 def _settling(t: np.ndarray, y: np.ndarray) -> float:
-    out = np.flatnonzero(np.abs(y - 1.0) > SETTLING_BAND)
-    if out.size == 0:
-        return 0.0
-    if out[-1] == y.size - 1:
-        return math.nan
-    return float(t[out[-1] + 1])
+    return settle_time(t, ~(np.abs(y - 1.0) > SETTLING_BAND), 0.0)
 
 
 def _sig(x: Any, digits: int = SIGNIFICANT_DIGITS) -> Any:

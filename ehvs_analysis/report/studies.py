@@ -27,6 +27,7 @@ from ..controllers import (
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig, SimSettings
+from ..segments import settle_time
 
 __all__ = [
     "ALL_CONTROLLERS",
@@ -359,10 +360,7 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
         late = t >= 3.0
         after = t >= 1.0
         err = th[after] - tq[after]
-        inside = np.abs(err) <= 0.05 * np.abs(tq[after])
-        outside = np.flatnonzero(~inside)
-        t5 = None if outside.size and outside[-1] == inside.size - 1 else (
-            float(t[after][outside[-1] + 1] - 1.0) if outside.size else 0.0)
+        t5 = _none(settle_time(t[after], np.abs(err) <= 0.05 * np.abs(tq[after]), 1.0))
         rows.append({
             "run": rel,
             "variant": labels[Path(rel).stem],
@@ -470,13 +468,11 @@ def _time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: 
                          frac: float = 0.05) -> float | None:
     """Time after ``t0`` from which |est - truth| <= frac |truth| for good (None: never)."""
     sel = t >= t0
-    inside = np.abs(est[sel] - truth[sel]) <= frac * np.abs(truth[sel])
-    outside = np.flatnonzero(~inside)
-    if outside.size == 0:
-        return 0.0
-    if outside[-1] == inside.size - 1:
-        return None
-    return float(t[sel][outside[-1] + 1] - t0)
+    return _none(settle_time(t[sel], np.abs(est[sel] - truth[sel]) <= frac * np.abs(truth[sel]), t0))
+
+
+def _none(x: float) -> float | None:
+    return None if math.isnan(x) else x
 
 
 def torque_learning_study(runs: dict[str, Run]) -> dict[str, Any]:
