@@ -59,12 +59,12 @@ def _check_sections_apply(names: list[str], items: list[str]) -> None:
     """With several controllers, a gains section must apply to at least one of them."""
     import dataclasses
 
-    from .overrides import parse_override
+    from .overrides import RUN_SECTIONS, parse_override
 
     have = {f.name for n in names for f in dataclasses.fields(CONTROLLERS[n])}
     for item in items:
         section, _, _ = parse_override(item)
-        if section not in {"scenario", "plant", "sim"} and section not in have:
+        if section not in RUN_SECTIONS and section not in have:
             raise EhvsError(
                 f"--set {item!r}: none of {', '.join(names)} has a {section!r} section"
             )

@@ -12,29 +12,20 @@ import dataclasses
 import types
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
-from .controllers import (
-    AdaptationGains,
-    DscGains,
-    KalmanNoise,
-    PidGains,
-)
+from .controllers import SECTION_TYPES
 from .errors import ParameterError
 from .model.params import PlantParams
 from .model.scenarios import Scenario
 from .run import RunConfig, SimSettings
 
-__all__ = ["SECTIONS", "apply_overrides", "check_distinct", "parse_override"]
+__all__ = ["RUN_SECTIONS", "SECTIONS", "apply_overrides", "check_distinct", "parse_override"]
 
-SECTIONS: dict[str, type] = {
-    "scenario": Scenario,
-    "plant": PlantParams,
-    "sim": SimSettings,
-    "dsc": DscGains,
-    "adaptive": AdaptationGains,
-    "pid": PidGains,
-    "kalman": KalmanNoise,
-    "model": PlantParams,
-}
+RUN_SECTIONS: dict[str, type] = {"scenario": Scenario, "plant": PlantParams, "sim": SimSettings}
+"""The sections every run has, whatever its controller."""
+
+SECTIONS: dict[str, type] = {**RUN_SECTIONS, **SECTION_TYPES}
+"""Every ``--set`` section and the dataclass its fields belong to (the controllers' gains
+sections are `ehvs_analysis.controllers.SECTION_TYPES`)."""
 
 
 def parse_override(text: str) -> tuple[str, str, str]:
