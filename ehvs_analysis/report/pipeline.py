@@ -76,6 +76,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     from .studies import (
         adaptation_study,
         chattering_study,
+        gamma_sweep_study,
         lyapunov_study,
         robustness_study,
         sample_rate_study,
@@ -128,7 +129,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
 
     steps = [
         ("metrics", paper_metrics),
-        ("margins", linear_study.margins_study),
+        ("margins", lambda: linear_study.margins_study(runs_of("linear"))),
         ("estimation", estimation),
         ("noise_study", lambda: estimation_study.noise_study(runs_of("noise"))),
         ("kf_dsc", lambda: estimation_study.kf_dsc_study(runs_of("kf_dsc"))),
@@ -136,6 +137,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("lyapunov", lambda: lyapunov_study(runs_of("paper"))),
         ("torque_learning", lambda: torque_learning_study(runs_of("paper"))),
         ("adaptation", lambda: adaptation_study(runs_of("adaptation"))),
+        ("gamma_sweep", lambda: gamma_sweep_study(runs_of("gamma_sweep"))),
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
         ("provenance", provenance),
@@ -175,7 +177,7 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
 
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
-               "adaptation", "robustness", "sample_rate", "provenance", "claims",
+               "adaptation", "gamma_sweep", "robustness", "sample_rate", "provenance", "claims",
                "torque_learning", "kf_dsc"} - set(data)
     if missing:
         raise EhvsError(

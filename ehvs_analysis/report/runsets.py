@@ -7,10 +7,12 @@ from pathlib import Path
 from ..io.runfile import load_run
 from ..run import Run
 from .estimation_study import kf_dsc_runs, noise_study_runs
+from .linear_study import linear_runs
 from .studies import (
     StudyRun,
     adaptation_runs,
     chattering_runs,
+    gamma_sweep_runs,
     paper_runs,
     robustness_runs,
     sample_rate_runs,
@@ -25,10 +27,12 @@ def all_study_runs() -> dict[str, list[StudyRun]]:
         "paper": paper_runs(),
         "chattering": chattering_runs(),
         "adaptation": adaptation_runs(),
+        "gamma_sweep": gamma_sweep_runs(),
         "robustness": robustness_runs(),
         "sample_rate": sample_rate_runs(),
         "noise": noise_study_runs(),
         "kf_dsc": kf_dsc_runs(),
+        "linear": linear_runs(),
     }
 
 
