@@ -24,6 +24,10 @@ signal from the terminal). Signals arriving while the first is handled are noted
 and ignored, so the cleanup itself is not cut short; a third one ends the process
 at once (exit status 128 + signal number, what the shell reports for a kill).
 
+`deferred` holds the signals over a few statements that must not be split (creating
+a temporary and handing its name to the cleanup: `ehvs_analysis.io.atomic.atomic_output`
+and the Rerun file sink do), raising `Interrupted` as the block ends.
+
 Exit status: 128 + the signal number (130 SIGINT, 143 SIGTERM, 129 SIGHUP), the
 convention of POSIX shells.
 
@@ -40,14 +44,14 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 
-__all__ = ["SIGNALS", "Interrupted", "exit_status", "handling", "on_interrupt"]
+__all__ = ["SIGNALS", "Interrupted", "deferred", "exit_status", "handling", "on_interrupt"]
 
 SIGNALS: tuple[signal.Signals, ...] = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 """The signals `handling` turns into `Interrupted`."""
 
 _callbacks: dict[int, Callable[[], None]] = {}
-_state = {"depth": 0, "received": 0}
+_state = {"depth": 0, "received": 0, "deferring": 0, "pending": 0}
 _lock = threading.Lock()
 
 
@@ -116,6 +120,9 @@ def run_callbacks() -> None:
 
 def _handler(signum: int, frame: object) -> None:
     _state["received"] += 1
+    if _state["received"] == 1 and _state["deferring"]:
+        _state["pending"] = signum  # raised when the deferred block ends
+        return
     if _state["received"] == 1:
         run_callbacks()
         raise Interrupted(signum)
@@ -147,7 +154,7 @@ def handling() -> Iterator[None]:
             if signal.getsignal(sig) is signal.SIG_IGN:
                 continue  # ignored on purpose (nohup; `&` in a script): keep it so
             previous[sig] = signal.signal(sig, _handler)
-    _state.update(depth=1, received=0)
+    _state.update(depth=1, received=0, pending=0)
     try:
         yield
     finally:
@@ -155,3 +162,26 @@ def handling() -> Iterator[None]:
         for sig, old in previous.items():
             with contextlib.suppress(OSError, ValueError, TypeError):
                 signal.signal(sig, old)
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP for the block; they take effect when it ends.
+
+    For the few statements that must run together or not at all: creating a
+    temporary file *and* remembering its name for the cleanup. A signal arriving in
+    between would otherwise leave a temporary nobody knows of. Inside `handling`, the
+    handler notes a signal arriving in the block and `Interrupted` is raised as the
+    block ends (a third signal still ends the process at once). Outside it, the block
+    runs as is.
+    """
+    _state["deferring"] += 1
+    try:
+        yield
+    finally:
+        _state["deferring"] -= 1
+    pending = _state.get("pending", 0)
+    if pending and not _state["deferring"]:
+        _state["pending"] = 0
+        run_callbacks()
+        raise Interrupted(pending)

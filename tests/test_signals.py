@@ -203,3 +203,26 @@ def test_a_signal_to_a_report_stage_leaves_whole_files_only(tmp_path):
     assert leftovers(tmp_path) == []
     for f in runs.rglob("*.mcap"):
         load_run(f)  # whole: reads back
+
+
+def test_a_signal_during_a_deferred_block_takes_effect_when_it_ends(tmp_path):
+    from ehvs_analysis import interrupt
+    from ehvs_analysis.io.atomic import atomic_output
+
+    reached = []
+    with interrupt.handling(), pytest.raises(interrupt.Interrupted) as info:
+        with interrupt.deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            reached.append("inside")  # the block is not cut short
+        reached.append("after")
+    assert reached == ["inside"] and info.value.exit_status == 143
+    assert isinstance(info.value, KeyboardInterrupt)
+    # and a writer interrupted at any point leaves nothing behind
+    with interrupt.handling(), pytest.raises(interrupt.Interrupted):
+        with atomic_output(tmp_path / "x.bin") as f:
+            f.write(b"half")
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(0.05)
+    assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored

@@ -33,21 +33,33 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     file
         The open temporary file.
     """
+    from .. import interrupt
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    tmp = Path(tmp_name)
+    tmp: Path | None = None
+    f: IO[bytes] | None = None
     try:
+        # Created and remembered together: a signal in between would leave a temporary
+        # that no cleanup knows of (seen when SIGTERM hit a run's writer at its start).
+        with interrupt.deferred():
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial",
+                                            dir=path.parent)
+            tmp = Path(tmp_name)
+            f = open(fd, "wb")  # closed below, on every path
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(fd, 0o666 & ~umask)
-        with open(fd, "wb") as f:
+        os.chmod(f.fileno(), 0o666 & ~umask)
+        with f:
             yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        if f is not None:
+            f.close()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
         raise
     with contextlib.suppress(OSError):  # make the rename durable where directories can be fsynced
         dir_fd = os.open(path.parent, os.O_RDONLY)

@@ -73,6 +73,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .. import interrupt
 from ..analysis.metrics import compute_metrics
 from ..errors import EhvsError
 from ..run import Run
@@ -589,22 +590,28 @@ class RecordingSinks:
         self.rec = rec
         self.path = None if save is None else Path(save)
         self._tmp: Path | None = None
+        self._discard = weakref.finalize(self, _remove_file, None)
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             check_save_path(self.path)
             try:
-                fd, name = tempfile.mkstemp(prefix=f".{self.path.name[:100]}.",
-                                            suffix=".partial", dir=self.path.parent)
+                # Created and given to the cleanup together (a signal in between would
+                # leave a temporary no cleanup knows of).
+                with interrupt.deferred():
+                    fd, name = tempfile.mkstemp(prefix=f".{self.path.name[:100]}.",
+                                                suffix=".partial", dir=self.path.parent)
+                    os.close(fd)
+                    self._tmp = Path(name)
+                    self._discard.detach()
+                    self._discard = weakref.finalize(self, _remove_file, self._tmp)
             except OSError as exc:
                 raise EhvsError(f"cannot save {str(self.path)!r}: "
                                 f"{exc.strerror or exc}") from None
-            os.close(fd)
-            self._tmp = Path(name)
-            sinks.append(rr.FileSink(str(self._tmp)))
-        if connect is not None:
-            sinks.append(rr.GrpcSink(connect))
-        self._discard = weakref.finalize(self, _remove_file, self._tmp)
         try:
+            if self._tmp is not None:
+                sinks.append(rr.FileSink(str(self._tmp)))
+            if connect is not None:
+                sinks.append(rr.GrpcSink(connect))
             rec.set_sinks(*sinks)
         except BaseException:
             self._discard()
