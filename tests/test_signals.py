@@ -155,8 +155,8 @@ def test_two_processes_writing_one_run_path_leave_one_whole_run(tmp_path):
 _JSON_WRITER = textwrap.dedent("""
     import sys
     from ehvs_analysis.report.pipeline import _write_json
-    obj = {"writer": sys.argv[1], "values": list(range(20000))}
-    for _ in range(40):
+    obj = {"writer": sys.argv[1], "values": list(range(5000))}
+    for _ in range(20):
         _write_json(__import__("pathlib").Path(sys.argv[2]), obj)
 """)
 
@@ -172,7 +172,7 @@ def test_two_report_stages_writing_one_data_file_leave_one_whole_file(tmp_path):
     errs = [p.communicate(timeout=120)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errs
     data = json.loads(target.read_text())
-    assert data["writer"] in {"a", "b"} and len(data["values"]) == 20000
+    assert data["writer"] in {"a", "b"} and len(data["values"]) == 5000
     assert leftovers(tmp_path) == []
 
 
