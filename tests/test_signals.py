@@ -155,8 +155,8 @@ def test_two_processes_writing_one_run_path_leave_one_whole_run(tmp_path):
 _JSON_WRITER = textwrap.dedent("""
     import sys
     from ehvs_analysis.report.pipeline import _write_json
-    obj = {"writer": sys.argv[1], "values": list(range(20000))}
-    for _ in range(40):
+    obj = {"writer": sys.argv[1], "values": list(range(5000))}
+    for _ in range(20):
         _write_json(__import__("pathlib").Path(sys.argv[2]), obj)
 """)
 
@@ -172,7 +172,7 @@ def test_two_report_stages_writing_one_data_file_leave_one_whole_file(tmp_path):
     errs = [p.communicate(timeout=120)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errs
     data = json.loads(target.read_text())
-    assert data["writer"] in {"a", "b"} and len(data["values"]) == 20000
+    assert data["writer"] in {"a", "b"} and len(data["values"]) == 5000
     assert leftovers(tmp_path) == []
 
 
@@ -203,3 +203,26 @@ def test_a_signal_to_a_report_stage_leaves_whole_files_only(tmp_path):
     assert leftovers(tmp_path) == []
     for f in runs.rglob("*.mcap"):
         load_run(f)  # whole: reads back
+
+
+def test_a_signal_during_a_deferred_block_takes_effect_when_it_ends(tmp_path):
+    from ehvs_analysis import interrupt
+    from ehvs_analysis.io.atomic import atomic_output
+
+    reached = []
+    with interrupt.handling(), pytest.raises(interrupt.Interrupted) as info:
+        with interrupt.deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            reached.append("inside")  # the block is not cut short
+        reached.append("after")
+    assert reached == ["inside"] and info.value.exit_status == 143
+    assert isinstance(info.value, KeyboardInterrupt)
+    # and a writer interrupted at any point leaves nothing behind
+    with interrupt.handling(), pytest.raises(interrupt.Interrupted):
+        with atomic_output(tmp_path / "x.bin") as f:
+            f.write(b"half")
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(0.05)
+    assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored

@@ -24,9 +24,13 @@ from typing import Any
 import numpy as np
 
 from ..errors import EhvsError
+from ..palette import CONTROLLER_COLORS
+from ..tables import format_number
+from ..tables import markdown_table as _table
 from ..tuning import OBJECTIVES, dominates
 from ..tuning.objectives import PLANT_SET_SIZE
 from ..tuning.study import STUDY_SEED, STUDY_SETTINGS
+from .figures import new_figure, save_png
 
 __all__ = ["plot_fronts", "read_assessments", "read_tuning", "report_section", "tuning_study"]
 
@@ -202,16 +206,14 @@ def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> st
     """Pairwise projections of every family's front, defaults (stars) and proposals (rings)."""
     from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
-    from .writer import COLORS, _subplots, save_figure
-
     names = _families(tuning)
     keys = list(OBJECTIVES)
     pairs = [(keys[i], keys[j]) for i in range(len(keys)) for j in range(i + 1, len(keys))]
-    fig, axes = _subplots(2, 3, figsize=(13, 8))
+    fig, axes = new_figure(2, 3, figsize=(13, 8))
     for ax, (kx, ky) in zip(axes.ravel(), pairs, strict=True):
         for n in names:
             front = tuning["families"][n]["front"]
-            c = COLORS.get(n, "#444444")
+            c = CONTROLLER_COLORS.get(n, "#444444")
             ax.scatter([p["objectives"][kx] for p in front], [p["objectives"][ky] for p in front],
                        s=14, color=c, alpha=0.75, label=f"{n} front" if (kx, ky) == pairs[0] else None)
             d = study["families"][n]["defaults"]["objectives"]
@@ -236,13 +238,11 @@ def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> st
     fig.suptitle("Pareto fronts, pairwise (every objective minimized; log axes). Rings: a front "
                  "point proposed in place of today's default", y=0.93, fontsize=10)
     fig.subplots_adjust(top=0.85, wspace=0.3, hspace=0.3)
-    return save_figure(fig, path)
+    return f"figures/{save_png(fig, path).name}"
 
 
 def _g(x: Any, spec: str = ".3g") -> str:
-    from .writer import _fmt
-
-    return _fmt(x, spec)
+    return format_number(x, spec)
 
 
 def _gains_text(gains: dict[str, float]) -> str:
@@ -286,8 +286,6 @@ def _matched_sentences(study: dict[str, Any], names: list[str]) -> str:
 
 def report_section(data: dict[str, Any], figdir: Path) -> str:
     """The report's section on the tuning study (from tuning.json and tuning_study.json)."""
-    from .writer import _table
-
     tuning, study = data["tuning"], data["tuning_study"]
     names = _families(tuning)
     fig = plot_fronts(tuning, study, Path(figdir) / "tuning-fronts.png")
