@@ -480,3 +480,28 @@ def test_margins_study_is_json_ready_deterministic_and_plots(tmp_path):
     first = (tmp_path / "bode.png").read_bytes()
     linear_study.plot_bode(data, tmp_path / "bode.png")
     assert (tmp_path / "bode.png").read_bytes() == first
+
+
+def test_zoh_and_step_response_agree_with_independent_computations():
+    """The library calls (python-control's sample_system and step_response, filterpy's
+    Van Loan) give the numbers of independent formulas: scipy's cont2discrete, the
+    discrete recursion, and the closed-form Van Loan integral of a double integrator."""
+    from ehvs_analysis.analysis.linearization import _zoh
+    from ehvs_analysis.estimation.filters import _van_loan_q
+    from ehvs_analysis.report.linear_study import _discrete_step
+
+    plant = linearize(40.0, -0.7)
+    d = _zoh(plant, 1e-4, "p")
+    a, b, *_ = cont2discrete((plant.A, plant.B, plant.C, plant.D), 1e-4, method="zoh")
+    assert_allclose(d.A, a, rtol=0, atol=1e-13)
+    assert_allclose(d.B, b, rtol=1e-12, atol=0)
+    y = _discrete_step(d, 50)
+    x, ref = np.zeros(3), np.empty(50)
+    for k in range(50):
+        ref[k] = (d.C @ x + d.D[:, 0])[0]
+        x = d.A @ x + d.B[:, 0]
+    assert_allclose(y, ref, rtol=1e-12, atol=1e-15)
+    # Double integrator with white noise q on the acceleration: Q = q [[h^3/3, h^2/2], [h^2/2, h]].
+    h, q = 0.01, 2.0
+    qd = _van_loan_q(np.array([[0.0, 1.0], [0.0, 0.0]]), np.diag([0.0, q]), h)
+    assert_allclose(qd, q * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]]), rtol=1e-12)

@@ -395,16 +395,8 @@ def _sample_time(sample_time_s: float) -> float:
 
 
 def _zoh(sys: ct.StateSpace, ts: float, name: str) -> ct.StateSpace:
-    """Exact zero-order-hold discretization (augmented matrix exponential)."""
-    from scipy.linalg import expm
-
-    n, m = sys.B.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n] = sys.A * ts
-    big[:n, n:] = sys.B * ts
-    e = expm(big)
-    return ct.ss(e[:n, :n], e[:n, n:], sys.C, sys.D, ts, inputs=sys.input_labels,
-                 outputs=sys.output_labels, states=sys.state_labels, name=name)
+    """Exact zero-order-hold discretization (python-control's `sample_system`, "zoh")."""
+    return ct.sample_system(sys, ts, "zoh", name=name)
 
 
 def _series(plant: ct.StateSpace, lin: LinearController):

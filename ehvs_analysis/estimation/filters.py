@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+from filterpy.common import van_loan_discretization
 from filterpy.kalman import (
     ExtendedKalmanFilter,
     KalmanFilter,
@@ -250,13 +251,7 @@ def _robust_cholesky(p: np.ndarray) -> np.ndarray:
 
 
 def _van_loan_q(fc: np.ndarray, qc: np.ndarray, h: float) -> np.ndarray:
-    """Discrete process noise integral_0^h e^(Fc s) Qc e^(Fc' s) ds (Van Loan, 1978)."""
-    n = fc.shape[0]
-    m = np.zeros((2 * n, 2 * n))
-    m[:n, :n] = -fc
-    m[:n, n:] = qc
-    m[n:, n:] = fc.T
-    em = scipy.linalg.expm(m * h)
-    phi = em[n:, n:].T
-    q = phi @ em[:n, n:]
+    """Discrete process noise integral_0^h e^(Fc s) Qc e^(Fc' s) ds (Van Loan, 1978), from
+    filterpy's `van_loan_discretization` (diagonal Qc, so G = sqrt(Qc)), symmetrized."""
+    _, q = van_loan_discretization(fc, np.sqrt(qc), h)
     return 0.5 * (q + q.T)

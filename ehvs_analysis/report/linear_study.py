@@ -26,6 +26,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import control as ct
 import numpy as np
 
 from ..analysis.break_points import BREAK_POINTS, break_point_loop, break_point_margins
@@ -787,14 +788,9 @@ def _form_comparison(tune: dict[str, Any]) -> str:
 
 
 def _discrete_step(sys, n: int) -> np.ndarray:
-    """Unit-step response of a discrete SISO state space, n samples, y[0] at the step."""
-    a, b, c, d = sys.A, sys.B[:, 0], sys.C[0], float(sys.D[0, 0])
-    x = np.zeros(a.shape[0])
-    y = np.empty(n)
-    for k in range(n):
-        y[k] = c @ x + d
-        x = a @ x + b
-    return y
+    """Unit-step response of a discrete SISO state space, n samples, y[0] at the step
+    (python-control's `step_response` from rest)."""
+    return np.asarray(ct.step_response(sys, T=np.arange(n) * sys.dt).outputs, dtype=float).reshape(n)
 
 
 def _overshoot(y: np.ndarray) -> float:
