@@ -94,3 +94,29 @@ def test_public_api_is_small_and_lazy_names_are_visible():
     code = "import sys, ehvs_analysis; print('control' in sys.modules, 'filterpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_typed_results_round_trip_through_their_json():
+    """What the analyze stage writes (json_safe of a dataclass) reads back as that dataclass."""
+    import dataclasses
+    import json
+
+    from ehvs_analysis import SCENARIOS, simulate
+    from ehvs_analysis.analysis.metrics import RunMetrics, compute_metrics
+    from ehvs_analysis.io.json_safe import from_json, json_safe
+    from ehvs_analysis.report.studies import GammaSweepRow
+
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.3,
+                             torque_steps=((0.0, -0.7), (0.2, -1.4)))
+    m = compute_metrics(simulate(sc, "pid"))
+    back = from_json(RunMetrics, json.loads(json.dumps(m.to_dict())))
+    assert back.segments[1].kind == "torque"
+    assert json_safe(dataclasses.asdict(back)) == m.to_dict()
+    row = GammaSweepRow(run="r", gamma=0.3, startup_overshoot_pct=float("nan"),
+                        final_error_pct=1.0, torque_hat_min_nm=-2.0, torque_hat_at_step_nm=-1.0,
+                        time_to_5pct_s=None, learning_time_constant_s=0.05,
+                        peak_deviation_rad_s=0.4)
+    again = from_json(GammaSweepRow, json.loads(json.dumps(json_safe(dataclasses.asdict(row)))))
+    assert again.time_to_5pct_s is None and again.startup_overshoot_pct != again.startup_overshoot_pct
+    assert dataclasses.replace(again, startup_overshoot_pct=0.0) == dataclasses.replace(
+        row, startup_overshoot_pct=0.0)

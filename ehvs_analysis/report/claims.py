@@ -7,24 +7,42 @@ verdict can be recomputed by hand from the tables of the report.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
+
+from ..analysis.margins import Margins
+from ..analysis.metrics import RunMetrics, SegmentMetrics
+from ..io.json_safe import from_json
+from .studies import AdaptationRow, ChatteringRow, GammaSweepRow
 
 __all__ = ["CASES", "claims_study"]
 
 CASES = ("constant", "reference-change", "torque-step")
 TRACK_PCT = 0.5
 
-
-def _m(data: dict[str, Any], case: str, ctrl: str) -> dict[str, Any]:
-    return data["metrics"][f"{case}/{ctrl}.mcap"]
+T = TypeVar("T")
 
 
-def _ref_segments(m: dict[str, Any]) -> list[dict[str, Any]]:
-    return [s for s in m["segments"] if s["kind"] == "reference"]
+def _m(data: dict[str, Any], case: str, ctrl: str) -> RunMetrics:
+    """The paper run's metrics as the typed result they were written from."""
+    return from_json(RunMetrics, data["metrics"][f"{case}/{ctrl}.mcap"])
 
 
-def _torque_segment(m: dict[str, Any]) -> dict[str, Any]:
-    return next(s for s in m["segments"] if s["kind"] == "torque")
+def _ref_segments(m: RunMetrics) -> list[SegmentMetrics]:
+    return [s for s in m.segments if s.kind == "reference"]
+
+
+def _torque_segment(m: RunMetrics) -> SegmentMetrics:
+    return next(s for s in m.segments if s.kind == "torque")
+
+
+def _rows(data: dict[str, Any], study: str, row: type[T]) -> list[T]:
+    """A study's table (``reports/data/STUDY.json``) as its typed rows; [] if absent."""
+    return [from_json(row, r) for r in data.get(study, {}).get("rows", [])]
+
+
+def _loop_margins(data: dict[str, Any], loop: str) -> Margins:
+    """A loop's margins at its worst break point (``margins.json``), typed."""
+    return from_json(Margins, data["margins"]["loops"][loop]["margins"])
 
 
 def _num(x: float | None) -> float:
@@ -35,7 +53,7 @@ def _integrated_error_note(data: dict[str, Any]) -> str:
     """IAE of PI against DSC per case: the integrated error the claim's rule leaves out."""
     parts = []
     for case in CASES:
-        p, d = _m(data, case, "pid")["iae"], _m(data, case, "dsc")["iae"]
+        p, d = _m(data, case, "pid").iae, _m(data, case, "dsc").iae
         parts.append(f"{case} {_num(p):.3g} vs {_num(d):.3g} rad")
     return ("On integrated error the order is the PI's (IAE, PI vs DSC: " + "; ".join(parts)
             + "): the ramp at k1 accumulates error. ")
@@ -45,8 +63,8 @@ def _bandwidth_note(data: dict[str, Any]) -> str:
     """Crossovers at each loop's worst break point (the margins the report leads with)."""
     loops = data.get("margins", {}).get("loops", {})
     try:
-        wp = _num(loops["pid"]["margins"]["crossover_rad_s"])
-        wd = _num(loops["dsc"]["margins"]["crossover_rad_s"])
+        wp = _loop_margins(data, "pid").crossover_rad_s
+        wd = _loop_margins(data, "dsc").crossover_rad_s
         bp = loops["pid"].get("break_point", "plant-input"), loops["dsc"].get("break_point",
                                                                               "plant-input")
     except KeyError:
@@ -73,11 +91,11 @@ def _pid_form_note(data: dict[str, Any], what: str) -> str:
     wc = _num(design.get("margins", {}).get("crossover_rad_s"))
     if what == "settling":
         s = _num(cases.get("constant", {}).get("settling_time_s"))
-        dsc = _num(_ref_segments(_m(data, "constant", "dsc"))[0]["settling_time_s"])
+        dsc = _num(_ref_segments(_m(data, "constant", "dsc"))[0].settling_time_s)
         return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s, section *Linear "
                 f"analysis*) start-up settling is {s:.3g} s vs DSC {dsc:.3g} s: about a tie.")
     peak = _num(cases.get("torque-step", {}).get("peak_deviation_rad_s"))
-    ad = _num(_torque_segment(_m(data, "torque-step", "adaptive-dsc"))["peak_deviation_rad_s"])
+    ad = _num(_torque_segment(_m(data, "torque-step", "adaptive-dsc")).peak_deviation_rad_s)
     return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s) the peak deviation is "
             f"{peak:.3g} rad/s, {peak / ad:.3g} times adaptive DSC's {ad:.3g} rad/s.")
 
@@ -96,20 +114,20 @@ def _tracking_note(finals: dict[str, float]) -> str:
             "adaptive DSC have integral action and no such offset.")
 
 
-def _gamma_note(sweep: list[dict[str, Any]], passes: dict[str, bool], lim: float) -> str:
-    def row(r: dict[str, Any]) -> str:
-        return (f"gamma {r['gamma']:g}: overshoot {_num(r['startup_overshoot_pct']):.3g} %, "
-                f"final error {_num(r['final_error_pct']):.2g} %, learning time constant "
-                f"{_num(r['learning_time_constant_s']):.2g} s")
+def _gamma_note(sweep: list[GammaSweepRow], passes: dict[str, bool], lim: float) -> str:
+    def row(r: GammaSweepRow) -> str:
+        return (f"gamma {r.gamma:g}: overshoot {_num(r.startup_overshoot_pct):.3g} %, "
+                f"final error {_num(r.final_error_pct):.2g} %, learning time constant "
+                f"{_num(r.learning_time_constant_s):.2g} s")
 
-    ok = [r for r in sweep if passes[f"{r['gamma']:g}"]]
+    ok = [r for r in sweep if passes[f"{r.gamma:g}"]]
     text = "; ".join(row(r) for r in sweep) + ". "
     if ok:
-        fast = max(ok, key=lambda r: r["gamma"])
-        text += (f"The trade-off: the ungated law passes only at gamma <= {fast['gamma']:g}, "
+        fast = max(ok, key=lambda r: r.gamma)
+        text += (f"The trade-off: the ungated law passes only at gamma <= {fast.gamma:g}, "
                  "where it learns slowly (time constant J^2 k1/(gamma phi_1)); the passes are "
                  "partly luck: the start-up wind-up had already pushed the estimate to "
-                 f"{_num(fast['torque_hat_at_step_nm']):.3g} N m before the step to -1.4 N m. "
+                 f"{_num(fast.torque_hat_at_step_nm):.3g} N m before the step to -1.4 N m. "
                  "A larger gamma learns fast but winds up on the start-up error and "
                  "oscillates. The gate (the row above) gets both: gamma 0.3 without the "
                  "wind-up.")
@@ -124,7 +142,7 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     paper = ("pid", "dsc", "adaptive-dsc")
 
     # 1. Every controller tracks.
-    finals = {f"{c}/{ctrl}": _num(_m(data, c, ctrl)["final_error_pct"])
+    finals = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
               for c in CASES for ctrl in paper}
     worst = max(finals, key=finals.get)
     claims.append({
@@ -142,10 +160,10 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         for case in ("constant", "reference-change"):
             for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
                               _ref_segments(_m(data, case, "pid")), strict=True):
-                key = f"{case}@{sd['start_s']:g}s/{ctrl}"
+                key = f"{case}@{sd.start_s:g}s/{ctrl}"
                 faster[key] = {
-                    "settling_s": [sd["settling_time_s"], sp["settling_time_s"]],
-                    "rise_s": [sd["rise_time_s"], sp["rise_time_s"]],
+                    "settling_s": [sd.settling_time_s, sp.settling_time_s],
+                    "rise_s": [sd.rise_time_s, sp.rise_time_s],
                 }
     settle = {k: _num(v["settling_s"][1]) / _num(v["settling_s"][0]) for k, v in faster.items()}
     rise = {k: _num(v["rise_s"][1]) / _num(v["rise_s"][0]) for k, v in faster.items()}
@@ -184,8 +202,8 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         for ctrl in ("dsc", "adaptive-dsc"):
             for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
                               _ref_segments(_m(data, case, "pid")), strict=True):
-                os_pairs[f"{case}@{sd['start_s']:g}s/{ctrl}"] = [sd["overshoot_pct"],
-                                                                 sp["overshoot_pct"]]
+                os_pairs[f"{case}@{sd.start_s:g}s/{ctrl}"] = [sd.overshoot_pct,
+                                                                 sp.overshoot_pct]
     marked = all(_num(d) <= _num(p) / 3.0 for d, p in os_pairs.values())
     tight = min(_num(p) / 3.0 - _num(d) for d, p in os_pairs.values())
     note = ("The PI is tuned for 60 deg phase margin (MATLAB pidtune's default) and gets the "
@@ -216,8 +234,8 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     ts_pid = _torque_segment(_m(data, "torque-step", "pid"))
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
     ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
-    rec = {"pid": ts_pid.get("recovery_10pct_s"), "adaptive-dsc": ts_ad.get("recovery_10pct_s"),
-           "dsc": ts_dsc.get("recovery_10pct_s")}
+    rec = {"pid": ts_pid.recovery_10pct_s, "adaptive-dsc": ts_ad.recovery_10pct_s,
+           "dsc": ts_dsc.recovery_10pct_s}
     quick = all(v is not None and v <= 0.5 for k, v in rec.items() if k != "dsc")
     claims.append({
         "claim": "After the unknown torque step, both adaptive DSC and PID recover quickly.",
@@ -228,8 +246,8 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "note": "Non-adaptive DSC (shown for comparison; the claim is not about it) keeps the "
                 "boundary layer's offset phi_1 dT/(J k1) and never recovers by this band.",
     })
-    peak = {"pid": ts_pid["peak_deviation_rad_s"], "adaptive-dsc": ts_ad["peak_deviation_rad_s"],
-            "dsc": ts_dsc["peak_deviation_rad_s"]}
+    peak = {"pid": ts_pid.peak_deviation_rad_s, "adaptive-dsc": ts_ad.peak_deviation_rad_s,
+            "dsc": ts_dsc.peak_deviation_rad_s}
     claims.append({
         "claim": "After the torque step PID deviates more than (adaptive) DSC.",
         "rule": "peak |omega - ref| after the step, PID vs adaptive DSC",
@@ -241,14 +259,14 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
 
     # 6. The adaptive law takes the torque change in.
     adaptive = data["torque_learning"]["adaptive-dsc"]
-    sse = {"dsc": ts_dsc["steady_state_error_rad_s"],
-           "adaptive-dsc": ts_ad["steady_state_error_rad_s"]}
+    sse = {"dsc": ts_dsc.steady_state_error_rad_s,
+           "adaptive-dsc": ts_ad.steady_state_error_rad_s}
     learned = adaptive.get("final_torque_hat_nm")
     t5 = adaptive.get("time_to_5pct_s")
     ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
-    paper_law = next((r for r in data.get("adaptation", {}).get("rows", [])
-                      if not r["noisy"] and r["variant"].startswith("paper law")), None)
+    paper_law = next((r for r in _rows(data, "adaptation", AdaptationRow)
+                      if not r.noisy and r.variant.startswith("paper law")), None)
     claims.append({
         "claim": "The adaptive law takes the torque change in.",
         "note": "This is the law as run here: eq (40) adapting only while |x1| < 1 rad/s "
@@ -263,11 +281,11 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     "steady_state_error_rad_s": sse},
     })
 
-    sweep = data.get("gamma_sweep", {}).get("rows", [])
+    sweep = _rows(data, "gamma_sweep", GammaSweepRow)
     if sweep:
         lim = data["gamma_sweep"].get("overshoot_limit_pct", 10.0)
-        passes = {f"{r['gamma']:g}": (_num(r["final_error_pct"]) < TRACK_PCT
-                                      and _num(r["startup_overshoot_pct"]) < lim) for r in sweep}
+        passes = {f"{r.gamma:g}": (_num(r.final_error_pct) < TRACK_PCT
+                                      and _num(r.startup_overshoot_pct) < lim) for r in sweep}
         verdict = ("holds" if all(passes.values()) else
                    "depends on tuning" if any(passes.values()) else "does not hold")
         claims.append({
@@ -277,31 +295,31 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
                     "or at none",
             "verdict": verdict,
-            "numbers": {"by_gamma": {f"{r['gamma']:g}": {k: r[k] for k in (
+            "numbers": {"by_gamma": {f"{r.gamma:g}": {k: getattr(r, k) for k in (
                 "startup_overshoot_pct", "final_error_pct", "torque_hat_min_nm",
                 "torque_hat_at_step_nm", "time_to_5pct_s", "learning_time_constant_s")}
                 for r in sweep}, "passes": passes},
             "note": _gamma_note(sweep, passes, lim),
         })
     elif paper_law is not None:
-        ok = (_num(paper_law["final_error_pct"]) < TRACK_PCT
-              and _num(paper_law["startup_overshoot_pct"]) < 10.0)
+        ok = (_num(paper_law.final_error_pct) < TRACK_PCT
+              and _num(paper_law.startup_overshoot_pct) < 10.0)
         claims.append({
             "claim": "The adaptive law (40) as the paper writes it (adapting on every error) "
                      "takes the torque change in.",
             "rule": f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
                     "< 10 %",
             "verdict": "holds" if ok else "does not hold",
-            "numbers": {"paper_law": {k: paper_law[k] for k in (
+            "numbers": {"paper_law": {k: getattr(paper_law, k) for k in (
                 "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
                 "peak_deviation_rad_s")}},
         })
 
     # The paper's own switching law, sign() (every other DSC row is about sat()).
-    sign = next((r for r in data.get("chattering", {}).get("rows", [])
-                 if r["switching"] == "sign" and r["scenario"] == "constant"), None)
+    sign = next((r for r in _rows(data, "chattering", ChatteringRow)
+                 if r.switching == "sign" and r.scenario == "constant"), None)
     if sign is not None:
-        rms_pct = 100.0 * _num(sign["omega_rms_error_steady_rad_s"]) / 40.0
+        rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / 40.0
         window = data["chattering"].get("steady_window_s", [0.5, 1.0])
         claims.append({
             "claim": "The paper's DSC as written, with sign() switching, tracks the reference "
@@ -310,15 +328,15 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     f"< {TRACK_PCT} % of the reference (its last sample is a point on a "
                     "chattering trace)",
             "verdict": "holds" if rms_pct < TRACK_PCT else "does not hold",
-            "numbers": {"rms_error_pct": rms_pct, **{k: sign[k] for k in (
+            "numbers": {"rms_error_pct": rms_pct, **{k: getattr(sign, k) for k in (
                 "omega_rms_error_steady_rad_s", "omega_ripple_pp_rad_s", "u_total_variation_v",
                 "saturated_fraction", "final_error_pct")}},
             "note": (f"It tracks on average only: u chatters between the limits (TV(u) "
-                     f"{_num(sign['u_total_variation_v']):.3g} V over the run against tens of "
-                     f"volts with sat(), {100 * _num(sign['saturated_fraction']):.3g} % of the "
+                     f"{_num(sign.u_total_variation_v):.3g} V over the run against tens of "
+                     f"volts with sat(), {100 * _num(sign.saturated_fraction):.3g} % of the "
                      f"samples saturated) and the speed ripples by "
-                     f"{_num(sign['omega_ripple_pp_rad_s']):.2g} rad/s peak to peak; its final "
-                     f"error is {_num(sign['final_error_pct']):.2g} %. A valve would not "
+                     f"{_num(sign.omega_ripple_pp_rad_s):.2g} rad/s peak to peak; its final "
+                     f"error is {_num(sign.final_error_pct):.2g} %. A valve would not "
                      "survive it; every other DSC row is the boundary-layer version "
                      "(section *Chattering*)."),
         })
@@ -363,9 +381,9 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                      "cancellation, and the rest of V grows as in the row above."),
         })
     family = ("dsc", "adaptive-dsc", "kf-dsc")
-    conv = {f"{c}/{ctrl}": _num(_m(data, c, ctrl)["final_error_pct"])
+    conv = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
             for c in CASES for ctrl in family if f"{c}/{ctrl}.mcap" in data["metrics"]}
-    status = {k: _m(data, *k.split("/"))["status"] for k in conv}
+    status = {k: _m(data, *k.split("/")).status for k in conv}
     claims.append({
         "claim": "... so the closed loop is stable (the conclusion the paper draws from eq 36).",
         "rule": f"every DSC-family paper run stays finite and ends within {TRACK_PCT} % of "

@@ -31,6 +31,9 @@ from ..segments import settle_time
 
 __all__ = [
     "ALL_CONTROLLERS",
+    "AdaptationRow",
+    "ChatteringRow",
+    "GammaSweepRow",
     "StudyRun",
     "adaptation_runs",
     "adaptation_study",
@@ -62,6 +65,55 @@ class StudyRun:
     def path(self, runs_dir: Path) -> Path:
         """Absolute path of the run file."""
         return Path(runs_dir) / self.relpath
+
+
+@dataclass(frozen=True)
+class ChatteringRow:
+    """One switching function's run in the chattering study (SI units, % where named)."""
+
+    run: str
+    scenario: str
+    switching: str
+    phi_1_rad_s: float
+    u_total_variation_v: float
+    u_tv_steady_v_per_s: float
+    omega_ripple_pp_rad_s: float
+    omega_rms_error_steady_rad_s: float
+    overshoot_pct: float
+    final_error_pct: float
+    saturated_fraction: float
+
+
+@dataclass(frozen=True)
+class AdaptationRow:
+    """One variant of the adaptive law in the adaptation study."""
+
+    run: str
+    variant: str
+    noisy: bool
+    startup_overshoot_pct: float
+    torque_hat_min_nm: float
+    torque_hat_late_mean_nm: float
+    torque_hat_late_std_nm: float
+    torque_hat_late_drift_nm_s: float
+    time_to_5pct_s: float | None
+    final_error_pct: float
+    peak_deviation_rad_s: float
+
+
+@dataclass(frozen=True)
+class GammaSweepRow:
+    """The paper's ungated law at one adaptation gain."""
+
+    run: str
+    gamma: float
+    startup_overshoot_pct: float
+    final_error_pct: float
+    torque_hat_min_nm: float
+    torque_hat_at_step_nm: float
+    time_to_5pct_s: float | None
+    learning_time_constant_s: float
+    peak_deviation_rad_s: float
 
 
 ERROR_RESOLUTION = 1e-9
@@ -264,19 +316,19 @@ def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
         steady = (t >= 0.5) & (t < 1.0)
         e = run["omega_rad_s"][steady] - run["omega_ref_rad_s"][steady]
         g = run.controller.dsc
-        rows.append({
-            "run": rel,
-            "scenario": run.scenario.name,
-            "switching": g.switching,
-            "phi_1_rad_s": g.phi_1_rad_s,
-            "u_total_variation_v": m.u_total_variation_v,
-            "u_tv_steady_v_per_s": _tv_after(run, 0.5) / (t[-1] - 0.5),
-            "omega_ripple_pp_rad_s": float(np.ptp(e)),
-            "omega_rms_error_steady_rad_s": float(np.sqrt(np.mean(e * e))),
-            "overshoot_pct": m.segments[0].overshoot_pct,
-            "final_error_pct": m.final_error_pct,
-            "saturated_fraction": m.saturated_fraction,
-        })
+        rows.append(dataclasses.asdict(ChatteringRow(
+            run=rel,
+            scenario=run.scenario.name,
+            switching=g.switching,
+            phi_1_rad_s=g.phi_1_rad_s,
+            u_total_variation_v=m.u_total_variation_v,
+            u_tv_steady_v_per_s=_tv_after(run, 0.5) / (t[-1] - 0.5),
+            omega_ripple_pp_rad_s=float(np.ptp(e)),
+            omega_rms_error_steady_rad_s=float(np.sqrt(np.mean(e * e))),
+            overshoot_pct=m.segments[0].overshoot_pct,
+            final_error_pct=m.final_error_pct,
+            saturated_fraction=m.saturated_fraction,
+        )))
     return {"rows": rows, "steady_window_s": [0.5, 1.0]}
 
 
@@ -361,19 +413,19 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
         after = t >= 1.0
         err = th[after] - tq[after]
         t5 = _none(settle_time(t[after], np.abs(err) <= 0.05 * np.abs(tq[after]), 1.0))
-        rows.append({
-            "run": rel,
-            "variant": labels[Path(rel).stem],
-            "noisy": "noisy" in run.scenario.name,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct,
-            "torque_hat_min_nm": float(np.min(th)),
-            "torque_hat_late_mean_nm": float(np.mean(th[late])),
-            "torque_hat_late_std_nm": float(np.std(th[late])),
-            "torque_hat_late_drift_nm_s": float(np.polyfit(t[late], th[late], 1)[0]),
-            "time_to_5pct_s": t5,
-            "final_error_pct": m.final_error_pct,
-            "peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
-        })
+        rows.append(dataclasses.asdict(AdaptationRow(
+            run=rel,
+            variant=labels[Path(rel).stem],
+            noisy="noisy" in run.scenario.name,
+            startup_overshoot_pct=m.segments[0].overshoot_pct,
+            torque_hat_min_nm=float(np.min(th)),
+            torque_hat_late_mean_nm=float(np.mean(th[late])),
+            torque_hat_late_std_nm=float(np.std(th[late])),
+            torque_hat_late_drift_nm_s=float(np.polyfit(t[late], th[late], 1)[0]),
+            time_to_5pct_s=t5,
+            final_error_pct=m.final_error_pct,
+            peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
+        )))
     return {"rows": rows, "late_window_s": [3.0, 4.0]}
 
 
@@ -449,18 +501,18 @@ def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
         g, d = run.controller.adaptive, run.controller.dsc
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
         before = t < 1.0
-        rows.append({
-            "run": rel,
-            "gamma": g.gamma,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct,
-            "final_error_pct": m.final_error_pct,
-            "torque_hat_min_nm": float(np.min(th)),
-            "torque_hat_at_step_nm": float(th[before][-1]),
-            "time_to_5pct_s": _time_to_stay_within(t, th, tq, 1.0),
-            "learning_time_constant_s": (run.config.params.inertia_kg_m2 ** 2 * d.k1_rad_s2
-                                         / (g.gamma * d.phi_1_rad_s)),
-            "peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
-        })
+        rows.append(dataclasses.asdict(GammaSweepRow(
+            run=rel,
+            gamma=g.gamma,
+            startup_overshoot_pct=m.segments[0].overshoot_pct,
+            final_error_pct=m.final_error_pct,
+            torque_hat_min_nm=float(np.min(th)),
+            torque_hat_at_step_nm=float(th[before][-1]),
+            time_to_5pct_s=_time_to_stay_within(t, th, tq, 1.0),
+            learning_time_constant_s=(run.config.params.inertia_kg_m2 ** 2 * d.k1_rad_s2
+                                      / (g.gamma * d.phi_1_rad_s)),
+            peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
+        )))
     return {"rows": rows, "overshoot_limit_pct": 10.0}
 
 
