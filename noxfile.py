@@ -106,6 +106,20 @@ def report(session: nox.Session) -> None:
 
 
 @nox.session
+def tune(session: nox.Session) -> None:
+    """Tune every controller family (NSGA-II, same objectives) into reports/data/tuning.json.
+
+    Not part of ``report``, which reads the committed file. Resumable: checkpoints under
+    runs/tuning/ are replayed. ``-- --families pid dsc`` re-tunes some; ``-- --scheduler
+    tcp://HOST:PORT`` evaluates on a dask cluster.
+    """
+    python = _env(session)
+    session.log("tuning pid, dsc, adaptive-dsc, kf-dsc (checkpoints in runs/tuning/)")
+    session.run(python, "-m", "ehvs_analysis.tuning", "--out", f"{DATA}/tuning.json",
+                "--checkpoints", f"{RUNS}/tuning", *session.posargs, external=True)
+
+
+@nox.session
 def benchmark(session: nox.Session) -> None:
     """Time the closed loop against scipy and python-control; write reports/benchmark.md.
 
@@ -116,10 +130,13 @@ def benchmark(session: nox.Session) -> None:
     text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
                        external=True, silent=True)
     files = session.run(python, "benchmarks/bench_runfile.py", external=True, silent=True)
+    session.log("timing 10,000-run sweeps: local pool and a 2-worker dask cluster")
+    sweeps = session.run(python, "benchmarks/bench_sweep.py", external=True, silent=True)
     out = ROOT / "reports" / "benchmark.md"
     out.write_text(
         "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark`; not part of the "
         "deterministic report.\n\n## Closed loop\n\n```\n" + str(text).strip()
         + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
+        + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
     )
     session.log(out.read_text())

@@ -2,8 +2,9 @@
 
 The closed loop (`closed_loop`), the plant's right-hand side (`rhs_tuple`, `rhs`), one
 RK4 step (`rk4_step`), the digital control laws (`controller_step`,
-`controller_update`) and the estimators' step map (`step_map`, `step_map_jacobian`)
-live here together, so that numba's on-disk cache, which checks a compiled function
+`controller_update`), the estimators' step map (`step_map`, `step_map_jacobian`) and
+the sweep's block of scored runs (`sweep_block`, `run_metrics`, `pairwise_sum`) live
+here together, so that numba's on-disk cache, which checks a compiled function
 against its own file only, is exact: an edit of anything a kernel uses is an edit of
 this file. The module imports nothing of the package.
 
@@ -35,6 +36,7 @@ __all__ = [
     "N_CPARAMS",
     "N_CSTATE",
     "N_INTERNALS",
+    "N_ROWS",
     "OMEGA_LIMIT_RAD_S",
     "PC",
     "PRESSURE_LIMIT_FACTOR",
@@ -43,14 +45,20 @@ __all__ = [
     "Internal",
     "Kind",
     "Row",
+    "RunMetric",
+    "SegmentKind",
+    "SegmentMetric",
     "closed_loop",
     "controller_step",
     "controller_update",
+    "pairwise_sum",
     "rhs",
     "rhs_tuple",
     "rk4_step",
+    "run_metrics",
     "step_map",
     "step_map_jacobian",
+    "sweep_block",
 ]
 
 
@@ -504,3 +512,320 @@ def step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no cov
         xp[j] = x[j]
         for i in range(4):
             jac[i, j] = (work[2 * j, i] - work[2 * j + 1, i]) / (2.0 * dx[j])
+
+
+# ---------------------------------------------------------------------------
+# Sweeps: a block of runs scored in compiled code (ehvs_analysis.sweep.engine)
+
+
+class RunMetric(IntEnum):
+    """Per-run metrics of `run_metrics`, named as in `analysis.metrics.RunMetrics`."""
+
+    SAMPLES = 0
+    DURATION_S = 1
+    IAE = 2
+    ISE = 3
+    ITAE = 4
+    U_TOTAL_VARIATION_V = 5
+    U_MAX_ABS_V = 6
+    SATURATED_FRACTION = 7
+    DV_DT_POSITIVE_FRACTION = 8
+    FINAL_ERROR_RAD_S = 9
+    FINAL_ERROR_PCT = 10
+
+
+class SegmentMetric(IntEnum):
+    """Per-segment metrics of `run_metrics`, named as in `analysis.metrics.SegmentMetrics`."""
+
+    START_S = 0
+    END_S = 1
+    TARGET_RAD_S = 2
+    STEP_RAD_S = 3
+    TORQUE_NM = 4
+    RISE_TIME_S = 5
+    OVERSHOOT_PCT = 6
+    SETTLING_TIME_S = 7
+    STEADY_STATE_ERROR_RAD_S = 8
+    PEAK_DEVIATION_RAD_S = 9
+    RECOVERY_TIME_S = 10
+    RECOVERY_10PCT_S = 11
+
+
+class SegmentKind(IntEnum):
+    """What opened a segment (NONE: a segment the run did not reach)."""
+
+    NONE = 0
+    REFERENCE = 1
+    TORQUE = 2
+
+
+N_ROWS = len(Row)
+"""Rows of `closed_loop`'s output."""
+
+
+@njit(cache=True, error_model="numpy")
+def _block_sum(a, lo, n):  # pragma: no cover - compiled
+    """numpy's leaf: eight running sums for n <= 128 (plain sum below 8)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    m = n - n % 8
+    while i < m:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, error_model="numpy")
+def pairwise_sum(a, lo, n):  # pragma: no cover - compiled
+    """numpy's float64 ``add.reduce`` of ``a[lo:lo+n]``: pairwise, blocks of 8 (same bits).
+
+    numpy recurses: above 128 values, sum(left) + sum(right) with the left part a
+    multiple of 8 long. The recursion is unrolled here on explicit stacks (numba
+    cannot cache a recursive function), adding in the same order.
+    """
+    task_lo = np.empty(128, dtype=np.int64)
+    task_n = np.empty(128, dtype=np.int64)
+    task_join = np.empty(128, dtype=np.bool_)
+    vals = np.empty(128)
+    nt = 1
+    nv = 0
+    task_lo[0], task_n[0], task_join[0] = lo, n, False
+    while nt > 0:
+        nt -= 1
+        tl, tn, join = task_lo[nt], task_n[nt], task_join[nt]
+        if join:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+        elif tn <= 128:
+            vals[nv] = _block_sum(a, tl, tn)
+            nv += 1
+        else:
+            n2 = tn // 2
+            n2 -= n2 % 8
+            task_lo[nt], task_n[nt], task_join[nt] = tl, tn, True
+            task_lo[nt + 1], task_n[nt + 1], task_join[nt + 1] = tl + n2, tn - n2, False
+            task_lo[nt + 2], task_n[nt + 2], task_join[nt + 2] = tl, n2, False
+            nt += 3
+    return vals[0]
+
+
+@njit(cache=True, error_model="numpy")
+def _sum(a):  # pragma: no cover - compiled
+    return 0.0 + pairwise_sum(a, 0, a.shape[0])
+
+
+@njit(cache=True, error_model="numpy")
+def _round_half_even(x):  # pragma: no cover - compiled
+    """Python's ``round(x)`` for a float (ties to even)."""
+    f = math.floor(x)
+    d = x - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        f += 1.0
+    return int(f)
+
+
+@njit(cache=True, error_model="numpy")
+def _segment_metrics(t, w, ref, tq, i0, i1, is_ref, y0, ts, band_frac, out):  # pragma: no cover - compiled
+    """`ehvs_analysis.analysis.metrics._segment` on ``[i0, i1)`` into ``out`` (SEGMENT_METRICS order)."""
+    nan = math.nan
+    m = i1 - i0
+    target = ref[i0]
+    step = target - y0
+    err = np.empty(m)
+    for k in range(m):
+        err[k] = w[i0 + k] - ref[i0 + k]
+    rise = nan
+    overshoot = nan
+    tail = max(1, _round_half_even(0.1 * m))
+    neg = np.empty(tail)
+    for k in range(tail):
+        neg[k] = -err[m - tail + k]
+    sse = _sum(neg) / tail
+    peak = nan
+    if not is_ref:
+        peak = -math.inf
+        for k in range(m):
+            a = abs(err[k])
+            if a > peak or math.isnan(a):
+                peak = a
+    if is_ref and abs(step) > 0.0:
+        i10 = -1
+        i90 = -1
+        for k in range(m):
+            frac = (w[i0 + k] - y0) / step
+            if i10 < 0 and frac >= 0.1:
+                i10 = k
+            if i90 < 0 and frac >= 0.9:
+                i90 = k
+        if i10 >= 0 and i90 >= 0:
+            rise = t[i0 + i90] - t[i0 + i10]
+        sgn = 1.0 if step > 0.0 else -1.0
+        mx = -math.inf
+        for k in range(m):
+            d = (w[i0 + k] - target) * sgn
+            if d > mx or math.isnan(d):
+                mx = d
+        overshoot = (mx if mx > 0.0 else 0.0) / abs(step) * 100.0
+        band = band_frac * abs(step)
+    else:
+        band = band_frac * abs(target)
+    last = -1
+    for k in range(m):
+        if abs(err[k]) > band:
+            last = k
+    if last < 0:
+        t_in = 0.0
+    elif last == m - 1:
+        t_in = nan
+    else:
+        t_in = t[i0 + last + 1] - t[i0]
+    rec10 = nan
+    recovery = nan
+    settling = t_in
+    if not is_ref:
+        recovery = t_in
+        last10 = -1
+        for k in range(m):
+            if abs(err[k]) > 0.1 * peak:
+                last10 = k
+        if last10 >= 0 and last10 < m - 1:
+            rec10 = t[i0 + last10 + 1] - t[i0]
+    out[SegmentMetric.START_S] = t[i0]
+    out[SegmentMetric.END_S] = t[i1 - 1] + ts
+    out[SegmentMetric.TARGET_RAD_S] = target
+    out[SegmentMetric.STEP_RAD_S] = step
+    out[SegmentMetric.TORQUE_NM] = tq[i0]
+    out[SegmentMetric.RISE_TIME_S] = rise
+    out[SegmentMetric.OVERSHOOT_PCT] = overshoot
+    out[SegmentMetric.SETTLING_TIME_S] = settling
+    out[SegmentMetric.STEADY_STATE_ERROR_RAD_S] = sse
+    out[SegmentMetric.PEAK_DEVIATION_RAD_S] = peak
+    out[SegmentMetric.RECOVERY_TIME_S] = recovery
+    out[SegmentMetric.RECOVERY_10PCT_S] = rec10
+
+
+@njit(cache=True, error_model="numpy")
+def run_metrics(t, w, ref, tq, u, ucmd, v, n, ts, umax, y0, seg_idx, seg_isref, nseg,
+                band_frac, growth, mout, sout, skind):  # pragma: no cover - compiled
+    """`ehvs_analysis.analysis.metrics.compute_metrics` of the first ``n`` samples into ``mout``, ``sout``, ``skind``."""
+    nan = math.nan
+    mout[:] = nan
+    sout[:, :] = nan
+    skind[:] = SegmentKind.NONE
+    mout[RunMetric.SAMPLES] = n
+    mout[RunMetric.DURATION_S] = n * ts
+    if n < 2:
+        return
+    # Segment starts at or past the end are dropped; they are sorted, so from the end.
+    nvalid = 0
+    for j in range(nseg):
+        if seg_idx[j] < n:
+            nvalid = j + 1
+    out_j = 0
+    for j in range(nvalid):
+        i0 = seg_idx[j]
+        i1 = seg_idx[j + 1] if j + 1 < nvalid else n
+        if i1 - i0 < 2:
+            continue
+        y = y0 if i0 == 0 else ref[i0 - 1]
+        _segment_metrics(t, w, ref, tq, i0, i1, seg_isref[j], y, ts, band_frac, sout[out_j])
+        skind[out_j] = SegmentKind.REFERENCE if seg_isref[j] else SegmentKind.TORQUE
+        out_j += 1
+    a = np.empty(n)
+    for k in range(n):
+        a[k] = abs(ref[k] - w[k])
+    iae = _sum(a) * ts
+    for k in range(n):
+        e = ref[k] - w[k]
+        a[k] = e * e
+    ise = _sum(a) * ts
+    for k in range(n):
+        a[k] = t[k] * abs(ref[k] - w[k])
+    itae = _sum(a) * ts
+    for k in range(n - 1):
+        a[k] = abs(u[k + 1] - u[k])
+    tv = _sum(a[: n - 1])
+    umx = 0.0
+    nsat = 0
+    for k in range(n):
+        umx = max(umx, abs(u[k]))
+        if abs(ucmd[k]) > umax:
+            nsat += 1
+    vmax = -math.inf
+    allnan = True
+    for k in range(n):
+        if not math.isnan(v[k]):
+            allnan = False
+            vmax = max(vmax, v[k])
+    dvpos = nan
+    if not allnan:
+        thr = growth * vmax
+        grow = 0
+        for k in range(n - 1):
+            if v[k + 1] - v[k] > thr:
+                grow += 1
+        dvpos = grow / (n - 1)
+    final_ref = ref[n - 1]
+    final_err = ref[n - 1] - w[n - 1]
+    mout[RunMetric.DURATION_S] = (n - 1) * ts
+    mout[RunMetric.IAE] = iae
+    mout[RunMetric.ISE] = ise
+    mout[RunMetric.ITAE] = itae
+    mout[RunMetric.U_TOTAL_VARIATION_V] = tv
+    mout[RunMetric.U_MAX_ABS_V] = umx
+    mout[RunMetric.SATURATED_FRACTION] = nsat / n
+    mout[RunMetric.DV_DT_POSITIVE_FRACTION] = dvpos
+    mout[RunMetric.FINAL_ERROR_RAD_S] = final_err
+    mout[RunMetric.FINAL_ERROR_PCT] = abs(final_err) / abs(final_ref) * 100.0 if final_ref != 0.0 else nan
+
+
+@njit(cache=True, error_model="numpy")
+def sweep_block(kinds, cps, cms, cs, x0s, ns, nsubs, tss, ref_t, ref_v, ref_len, tq_t, tq_v,
+                tq_len, noise_w, noise_p, noise_row, seg_idx, seg_isref, seg_len, band_frac,
+                growth, mout, sout, skind, bad, counters):  # pragma: no cover - compiled
+    """`closed_loop` and `run_metrics` for each row ``i`` of a packed block of runs
+    (`ehvs_analysis.sweep.engine.run_block` packs it), into one reused buffer."""
+    m = kinds.shape[0]
+    nmax = 0
+    for i in range(m):
+        nmax = max(nmax, ns[i])
+    out = np.empty((N_ROWS, nmax))
+    ref = np.empty(nmax)
+    zeros = np.zeros(nmax)
+    for i in range(m):
+        n = ns[i]
+        ts = tss[i]
+        nr = ref_len[i]
+        j = 0
+        for k in range(n):  # Scenario.reference_at: searchsorted(times, t + 1e-12, "right") - 1
+            tk = k * ts + 1e-12
+            while j + 1 < nr and ref_t[i, j + 1] <= tk:
+                j += 1
+            ref[k] = ref_v[i, j]
+        nw = zeros if noise_row[i] < 0 else noise_w[noise_row[i]]
+        npr = zeros if noise_row[i] < 0 else noise_p[noise_row[i]]
+        b = closed_loop(kinds[i], cps[i], cms[i], cs[i], x0s[i], n, nsubs[i], ts, ref[:n],
+                  tq_t[i, : tq_len[i]], tq_v[i, : tq_len[i]], nw, npr, out, counters[i])
+        bad[i] = b
+        nn = n if b < 0 else b
+        run_metrics(out[Row.t_s], out[Row.omega_rad_s], out[Row.omega_ref_rad_s],
+                    out[Row.torque_nm], out[Row.u_v], out[Row.u_cmd_v], out[Row.lyapunov_v], nn, ts,
+                    cs[i, PC.UMAX], x0s[i, 0], seg_idx[i], seg_isref[i], seg_len[i], band_frac,
+                    growth, mout[i], sout[i], skind[i])

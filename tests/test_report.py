@@ -2,12 +2,16 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
 from ehvs_analysis.report.claims import claims_study
 from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
 from ehvs_analysis.report.studies import rounded
+
+TUNING_FILES = [Path(__file__).parents[1] / "reports" / "data" / name
+                for name in ("tuning.json", "tuning_assessments.json")]
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -34,6 +38,9 @@ def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
 
     runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
     simulate_stage(runs)
+    data.mkdir()
+    for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
+        shutil.copy(f, data)
     analyze_stage(runs, data)
     first = {p.name: p.read_bytes() for p in data.glob("*.json")}
     readme = write_stage(runs, data, out)
@@ -59,6 +66,9 @@ def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
         raise AssertionError("the analyze and write stages must read runs/, not simulate")
 
     monkeypatch.setattr(simulation, "closed_loop", no_simulation)
+    data.mkdir()
+    for f in TUNING_FILES:
+        shutil.copy(f, data)
     analyze_stage(runs, data)
     assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
     write_stage(runs, data, out)

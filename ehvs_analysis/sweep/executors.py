@@ -1,0 +1,235 @@
+"""Where the blocks of a sweep run: a local process pool, or a dask.distributed cluster.
+
+`open_executor` returns a context manager whose ``map(fn, items)`` runs ``fn`` on each
+item somewhere else and yields the results as they come. Nothing about a result may
+depend on where or in which order it was computed: callers derive every random number
+from their own seed and the item itself, so the local pool, one worker or a hundred
+give the same rows.
+
+* Local (the default): a `concurrent.futures.ProcessPoolExecutor` of ``workers``
+  processes (default: every core this process may use). They are forked when this
+  process runs no other thread, so they start at once with what the parent has
+  imported and compiled (warm the compiled code before opening the pool); otherwise
+  (another thread could hold a lock across the fork) they are spawned, which
+  re-imports the package in each (about a second) and needs the usual
+  ``if __name__ == "__main__":`` guard in a script. Workers ignore SIGINT and SIGHUP
+  and take the default SIGTERM: a Ctrl-C or a closed terminal reaches the whole
+  process group, and the parent, not the workers, decides how to stop (it cancels what has not started and lets
+  running items finish).
+* ``scheduler="tcp://HOST:PORT"``: a `distributed.Client` connected to a running
+  scheduler; its workers must be able to import this package. ``workers`` then
+  caps how many items are in flight (default: the cluster's thread count).
+
+Either way at most ``2 * workers`` items are submitted ahead of the results, so a
+million-item sweep does not queue a million futures, and an interrupt loses at most
+the items in flight.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue
+import re
+import signal
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Any, Protocol, TypeVar
+
+from ..errors import ExecutorError
+
+__all__ = ["Executor", "ExecutorError", "open_executor"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+_SCHEDULER = re.compile(r"^tcp://[^\s/:]+:\d{1,5}$")
+CONNECT_TIMEOUT_S = 10.0
+"""How long to wait for a dask scheduler to answer before giving up (s)."""
+
+
+
+class Executor(Protocol):
+    """What `open_executor` yields."""
+
+    workers: int
+    """How many items run at once."""
+    description: str
+    """One line saying where items run (for logs and metadata)."""
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        """``fn(item)`` for each item, in input order (``ordered``) or as completed."""
+        ...
+
+
+def _worker_signals() -> None:  # pragma: no cover - runs in the worker processes
+    # A forked worker inherits the parent's handlers; the parent decides how to stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _start_method() -> str:
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def _available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _bounded_map(submit: Callable[[Any], Any], cancel: Callable[[Any], None],
+                 result: Callable[[Any], Any], items: Iterable[Any], ahead: int,
+                 ordered: bool) -> Iterator[Any]:
+    """Keep at most ``ahead`` futures in flight; yield results in order or as completed.
+
+    Completion is signalled through each future's done-callback into a queue (the
+    same for concurrent.futures and dask futures, and a wait that a signal handler
+    can interrupt). On any exit (exhausted, an error, the consumer closing the
+    generator on an interrupt) the futures not yet started are cancelled.
+    """
+    it = iter(items)
+    pending: deque = deque()
+    done: queue.SimpleQueue = queue.SimpleQueue()
+    try:
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < ahead:
+                try:
+                    fut = submit(next(it))
+                except StopIteration:
+                    exhausted = True
+                    break
+                fut.add_done_callback(done.put)
+                pending.append(fut)
+            if not pending:
+                return
+            if ordered:
+                fut = pending.popleft()
+            else:
+                while True:
+                    try:
+                        fut = done.get(timeout=0.2)
+                    except queue.Empty:
+                        continue
+                    if fut in pending:
+                        break
+                pending.remove(fut)
+            yield result(fut)
+    finally:
+        for fut in pending:
+            cancel(fut)
+
+
+class _LocalPool:
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.start_method = _start_method()
+        self.description = f"local process pool, {workers} worker{'s' * (workers != 1)}"
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context(self.start_method),
+            initializer=_worker_signals)
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        return _bounded_map(lambda item: self._pool.submit(fn, item), Future.cancel,
+                            Future.result, items, 2 * self.workers, ordered)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _DaskCluster:
+    def __init__(self, address: str, workers: int | None) -> None:
+        try:
+            from distributed import Client
+        except ImportError:  # pragma: no cover - declared dependency
+            raise ExecutorError("--scheduler needs dask.distributed; allowed: pip install "
+                                "'dask[distributed]', or no --scheduler (local pool)") from None
+        try:
+            self._client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise ExecutorError(
+                f"--scheduler {address}: no dask scheduler answered within "
+                f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}); allowed: the tcp://HOST:PORT "
+                "of a running `dask scheduler` with workers") from None
+        threads = sum(w.get("nthreads", 1)
+                      for w in self._client.scheduler_info().get("workers", {}).values())
+        if threads == 0:
+            self._client.close()
+            raise ExecutorError(f"--scheduler {address}: the scheduler has no workers; "
+                                "allowed: a scheduler with at least one `dask worker`")
+        self.workers = workers if workers is not None else threads
+        self.description = (f"dask cluster at {address}, {threads} worker thread"
+                            f"{'s' * (threads != 1)}")
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T], *,
+            ordered: bool = True) -> Iterator[R]:
+        return _bounded_map(lambda item: self._client.submit(fn, item, pure=False),
+                            lambda fut: fut.cancel(), lambda fut: fut.result(),
+                            items, 2 * self.workers, ordered)
+
+    def close(self) -> None:
+        self._client.close()
+
+
+class _Opened:
+    """The context manager `open_executor` returns."""
+
+    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                    or workers < 1):
+            raise ExecutorError(f"--workers {workers!r}; allowed: an integer >= 1")
+        if scheduler is not None and not _SCHEDULER.match(str(scheduler)):
+            raise ExecutorError(f"--scheduler {scheduler!r}; allowed: tcp://HOST:PORT, e.g. "
+                                "tcp://127.0.0.1:8786")
+        self._workers, self._scheduler = workers, scheduler
+        self._impl: _LocalPool | _DaskCluster | None = None
+
+    def __enter__(self) -> Executor:
+        if self._scheduler is None:
+            self._impl = _LocalPool(self._workers or _available_cores())
+        else:
+            self._impl = _DaskCluster(self._scheduler, self._workers)
+        return self._impl
+
+    def __exit__(self, *exc: object) -> None:
+        if self._impl is not None:
+            self._impl.close()
+            self._impl = None
+
+
+def open_executor(workers: int | None = None, scheduler: str | None = None) -> _Opened:
+    """Open where work runs: a local process pool, or a dask cluster at ``scheduler``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local processes (default: every core available), or with ``scheduler`` the
+        most items in flight (default: the cluster's worker threads).
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a running dask.distributed scheduler.
+
+    Returns
+    -------
+    context manager
+        Yields an `Executor` (``.map(fn, items, ordered=True)``, ``.workers``,
+        ``.description``); leaving it cancels what has not started, waits for what
+        runs, and stops the local processes (a dask cluster is left running).
+        ``fn`` and the items must pickle: a module-level function, plain data.
+
+    Raises
+    ------
+    ExecutorError
+        A bad worker count or address (before anything starts), or a scheduler that
+        does not answer or has no workers.
+    """
+    return _Opened(workers, scheduler)
