@@ -1,14 +1,28 @@
 """The report pipeline end to end: simulate -> analyze -> write, deterministic, from files."""
 
+
+from __future__ import annotations
+
+import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from ehvs_analysis import SCENARIOS, PlantParams, simulate
+from ehvs_analysis.analysis.rate_limit import RETUNED_PHI3_M2
 from ehvs_analysis.report.claims import claims_study
 from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
-from ehvs_analysis.report.studies import rounded
+from ehvs_analysis.report.studies import (
+    gamma_sweep_runs,
+    gamma_sweep_study,
+    rounded,
+    sample_rate_runs,
+    sample_rate_study,
+)
 
 TUNING_FILES = [Path(__file__).parents[1] / "reports" / "data" / name
                 for name in ("tuning.json", "tuning_assessments.json")]
@@ -180,3 +194,129 @@ def test_each_claim_rule_flips_at_its_threshold():
         return lambda d: d[m]["torque-step/kf-dsc.mcap"].update(final_error_pct=pct)
     assert verdict(kf_final(0.49), 11) == "holds"
     assert verdict(kf_final(0.51), 11) == "does not hold"
+
+# --- The report's gamma sweep of the paper's ungated law and the sample-rate study, against ---
+
+# gamma -> (start-up overshoot %, final error %) of the independent re-run; None: not given.
+REVIEW = {0.3: (57.6, None), 0.03: (55.0, None), 0.01: (9.9, 0.04), 0.003: (3.8, None)}
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    return gamma_sweep_study({sr.relpath: simulate(config=sr.config) for sr in gamma_sweep_runs()})
+
+
+def test_ungated_law_over_gamma_matches_the_independent_rerun(sweep):
+    rows = {r["gamma"]: r for r in sweep["rows"]}
+    assert set(rows) == set(REVIEW)
+    for g, (os_pct, final) in REVIEW.items():
+        assert rows[g]["startup_overshoot_pct"] == pytest.approx(os_pct, abs=0.6), g
+        if final is not None:
+            assert rows[g]["final_error_pct"] == pytest.approx(final, abs=0.02), g
+    p = PlantParams()
+    for g, tau in ((0.01, 1.5), (0.003, 5.0)):
+        assert rows[g]["learning_time_constant_s"] == pytest.approx(tau, rel=0.05)
+        assert rows[g]["learning_time_constant_s"] == pytest.approx(
+            p.inertia_kg_m2 ** 2 * 800.0 / (g * 0.6), rel=1e-12)
+
+
+def test_retuned_layer_runs_at_2_khz_and_1_khz_is_judged_on_a_window():
+    runs = {sr.relpath: simulate(config=sr.config) for sr in sample_rate_runs()
+            if "phi3" in sr.relpath or sr.relpath.startswith("studies/sample-rate/1000hz/dsc")}
+    data = sample_rate_study(runs)
+    retuned = next(r for r in data["rows"]
+                   if r["controller"] == "dsc" and r["phi_3_m2"] == RETUNED_PHI3_M2)
+    assert retuned["rate_hz"] == 2000
+    assert retuned["u_total_variation_v"] == pytest.approx(42.0, rel=0.03)
+    assert retuned["startup_overshoot_pct"] == pytest.approx(2.4, abs=0.1)
+    assert retuned["startup_settling_s"] == pytest.approx(0.057, abs=0.001)
+    assert retuned["window_max_error_pct"] < 0.5
+    slow = next(r for r in data["rows"] if r["rate_hz"] == 1000)
+    # A limit cycle: the window's worst sample is far outside the rule whatever the last one.
+    assert slow["window_max_error_pct"] > 2 * slow["window_mean_error_pct"]
+    assert slow["window_max_error_pct"] > 0.5
+    assert data["linear"]["default"]["linear_limit_hz"] == pytest.approx(4480.0, rel=0.005)
+
+# --- Figure labels against the data they draw. ---
+
+# channel -> (unit in a label, factor from the run's SI value)
+UNITS = {"rad/s": 1.0, "V": 1.0, "N m": 1.0}
+
+
+@pytest.fixture(scope="module")
+def case_runs():
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.4,
+                             torque_steps=((0.0, -0.7), (0.2, -1.4)))
+    return {c: simulate(sc, c) for c in ("pid", "dsc", "adaptive-dsc")}
+
+
+def capture(monkeypatch, module, name):
+    figs = []
+    monkeypatch.setattr(module, name, lambda fig, path: figs.append(fig) or str(path))
+    return figs
+
+
+def lines_of(ax):
+    return [(ln.get_label(), np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float))
+            for ln in ax.get_lines()]
+
+
+def _matches(x, y, t, values):
+    idx = np.searchsorted(t, x)
+    return idx.size > 0 and np.all(idx < t.size) and np.allclose(y, values[idx], rtol=0,
+                                                                   atol=1e-12, equal_nan=True)
+
+
+def test_case_figure_axes_draw_their_channels_in_their_units(case_runs, monkeypatch, tmp_path):
+    from ehvs_analysis.report import writer
+
+    figs = capture(monkeypatch, writer, "save_figure")
+    writer.plot_case("torque-step", case_runs, {}, tmp_path / "c.png")
+    (fig,) = figs
+    axes = np.array(fig.axes).reshape(4, 2)
+    rows = {  # row: ylabel, the channel each controller's line is, in the label's unit
+        0: ("speed (rad/s)", "omega_rad_s"),
+        2: ("valve voltage u (V)", "u_v"),
+    }
+    for r, (label, channel) in rows.items():
+        assert axes[r, 0].get_ylabel() == label
+        unit = re.search(r"\(([^),]+)", label).group(1)
+        for col in range(2):
+            drawn = {lbl: (x, y) for lbl, x, y in lines_of(axes[r, col])}
+            for ctrl, run in case_runs.items():
+                x, y = drawn[ctrl]
+                assert _matches(x, y, run["t_s"], run[channel] * UNITS[unit]), (label, ctrl)
+    assert axes[3, 0].get_ylabel() == "torque (N m)"
+    first = next(iter(case_runs.values()))
+    for col in range(2):
+        drawn = {lbl: (x, y) for lbl, x, y in lines_of(axes[3, col])}
+        assert _matches(*drawn["true T_L"], first["t_s"], first["torque_nm"])
+        assert axes[3, col].get_xlabel() == "time (s)"
+        x, _ = drawn["true T_L"]
+        assert x.min() >= 0.0 and x.max() <= first.scenario.duration_s  # seconds, not ms
+
+
+def test_estimates_figure_title_states_the_runs_noise_and_the_band_is_labelled(
+        monkeypatch, tmp_path):
+    from ehvs_analysis.estimation import estimate_torque
+    from ehvs_analysis.report import estimation_study
+
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.4,
+                             torque_steps=((0.0, -0.7), (0.2, -1.4)),
+                             omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4)
+    run = simulate(sc, "adaptive-dsc")
+    figs = capture(monkeypatch, estimation_study, "save_png")
+    estimation_study.plot_estimates(run, {"kf": estimate_torque(run, "kf")}, tmp_path / "e.png",
+                                    zoom_s=0.1)
+    (fig,) = figs
+    top, zoom = fig.axes[:2]
+    m = re.search(r"σω = ([\d.e+-]+) rad/s, σp = ([\d.e+-]+) kPa", top.get_title())
+    assert m, top.get_title()
+    assert float(m.group(1)) == pytest.approx(sc.omega_noise_std_rad_s)
+    assert float(m.group(2)) * 1e3 == pytest.approx(sc.pressure_noise_std_pa)  # kPa means kPa
+    assert top.get_ylabel() == zoom.get_ylabel() == "torque (N m)"
+    drawn = {lbl: (x, y) for lbl, x, y in lines_of(top)}
+    assert _matches(*drawn["true torque"], run["t_s"], run["torque_nm"])
+    # the grey ±5 % band is drawn in the zoom, and its legend is there
+    assert [t.get_text() for t in zoom.get_legend().get_texts()] == ["±5 % of the true torque"]
+    assert "±2σ" in top.get_title() and "each estimate" in top.get_title()

@@ -4,10 +4,12 @@ Every comparison of channels is exact (``np.array_equal(..., equal_nan=True)`` o
 float64): a run file must give back the very bits `simulate` produced.
 """
 
+
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +23,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from ehvs_analysis import (
+    SCENARIOS,
     RunConfig,
     Scenario,
     load_run,
@@ -534,3 +537,75 @@ def test_resolve_controller_names_in_metadata(tmp_path):
     run = simulate(NOISY, ctrl)
     meta = load_run(write_run(run, tmp_path / "m.mcap")).metadata
     assert float(meta["model.inertia_kg_m2"]) == 4e-3 and "model" not in meta
+
+# --- The run file's layout against a fixed schema, read by the mcap library itself. ---
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCHEMA = {  # topic -> (message, fields in order); every field an optional double
+    "/servo/state": ("ehvs.ServoState",
+                     ("t_s", "omega_rad_s", "p_load_pa", "valve_area_m2", "torque_nm")),
+    "/servo/reference": ("ehvs.ServoReference", ("t_s", "omega_ref_rad_s")),
+    "/servo/command": ("ehvs.ServoCommand", ("t_s", "u_cmd_v", "u_v")),
+    "/controller/internals": ("ehvs.ControllerInternals",
+                              ("t_s", "x1", "x2", "x3", "alpha_1", "alpha_2", "lyapunov_v",
+                               "torque_hat_nm", "torque_hat_std_nm", "valve_area_hat_m2")),
+    "/servo/measurement": ("ehvs.ServoMeasurement",
+                           ("t_s", "omega_meas_rad_s", "p_load_meas_pa")),
+}
+
+
+def readme_schema() -> dict[str, tuple[str, tuple[str, ...]]]:
+    """The topic table of runs/README.md, parsed."""
+    out: dict[str, tuple[str, list[str]]] = {}
+    topic = None
+    for line in (ROOT / "runs" / "README.md").read_text().splitlines():
+        m = re.match(r"^\| (`[^`]*`)? *\| (`[^`]*`)? *\| `([^`]+)` \|", line)
+        if not m:
+            continue
+        if m.group(1):
+            topic = m.group(1).strip("`")
+            out[topic] = (m.group(2).strip("`"), [])
+        out[topic][1].append(m.group(3))
+    return {t: (msg, tuple(fields)) for t, (msg, fields) in out.items()}
+
+
+def test_the_documented_schema_is_the_fixed_one():
+    assert readme_schema() == SCHEMA
+
+
+@pytest.fixture(scope="module")
+def noisy(tmp_path_factory):
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.05,
+                             torque_steps=((0.0, -0.7), (0.025, -1.4)),
+                             omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4, seed=3)
+    run = simulate(sc, "kf-dsc")
+    return run, write_run(run, tmp_path_factory.mktemp("schema") / "kf-dsc.mcap")
+
+
+def test_the_file_has_the_schema_and_each_field_holds_its_channel(noisy):
+    run, path = noisy
+    got: dict[str, dict[str, list[float]]] = {}
+    messages: dict[str, str] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
+            messages[channel.topic] = schema.name
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            fields = [fd.name for fd in decoded.DESCRIPTOR.fields]
+            assert tuple(fields) == SCHEMA[channel.topic][1], channel.topic
+            assert all(fd.type == fd.TYPE_DOUBLE for fd in decoded.DESCRIPTOR.fields)
+            assert message.log_time == message.publish_time == round(decoded.t_s * 1e9)
+            rows = got.setdefault(channel.topic, {})
+            for name in fields:
+                rows.setdefault(name, []).append(getattr(decoded, name))
+    assert messages == {t: msg for t, (msg, _) in SCHEMA.items()}
+    for topic, (_, fields) in SCHEMA.items():
+        for name in fields:
+            np.testing.assert_array_equal(np.array(got[topic][name]), run[name],
+                                          err_msg=f"{topic} {name}")
+    # the noise makes the two speeds differ: a swap of the topics would show
+    assert np.max(np.abs(run["omega_meas_rad_s"] - run["omega_rad_s"])) > 0.05
