@@ -460,6 +460,9 @@ def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_pat
 
     f = write_run(runs[2], tmp_path / "torque-step" / "pid.mcap")
     port = free_port()
+    # Processes other tests of this worker left running (a process pool's resource
+    # tracker) are not this test's: compare with what ran before it.
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
     viewer = rv.spawn_viewer(port=port, headless=True)
     try:
         assert not viewer.reused and viewer.owned  # started here: it ends with ehvs
@@ -472,4 +475,4 @@ def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_pat
     finally:
         viewer.stop()
     assert not viewer.owned
-    assert psutil.Process().children(recursive=True) == []
+    assert [p for p in psutil.Process().children(recursive=True) if p.pid not in before] == []
