@@ -26,9 +26,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import control as ct
 import numpy as np
 
-from ..analysis.break_points import break_point_loop, break_point_margins
+from ..analysis.break_points import BREAK_POINTS, break_point_loop, break_point_margins
 from ..analysis.linearization import (
     closed_loop_reference,
     linearize,
@@ -46,9 +47,12 @@ from ..controllers import CONTROLLERS, PidGains, resolve_controller
 from ..model.params import PlantParams
 from ..model.plant import equilibrium
 from ..model.scenarios import SCENARIOS, Scenario
+from ..palette import CONTROLLER_COLORS
 from ..run import Run, RunConfig, SimSettings
+from ..segments import settle_time
 from ..tables import format_number as fmt
 from ..tables import markdown_table
+from .figures import new_figure, save_png
 from .studies import StudyRun
 
 __all__ = [
@@ -90,7 +94,6 @@ SMALL_STEP_AT_S = 1.0
 SMALL_STEP_WINDOW_S = 0.5
 SETTLING_BAND = 0.02
 
-COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c", "kf-dsc": "#9467bd"}
 
 CONVENTIONS = (
     "Loops are digital (10 kHz): the plant discretized exactly for the zero-order hold and "
@@ -427,12 +430,11 @@ def frequency_response_data(params: PlantParams | None = None) -> dict[str, Any]
 
 def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     """Bode diagram of every loop from ``margins_study()`` data; margins marked. Returns the path."""
-    plt = _pyplot()
     fr = data["frequency_response"]
     w = np.array(fr["omega_rad_s"])
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5))
+    fig, (ax_m, ax_p) = new_figure(2, 1, sharex=True, figsize=(8, 6.5))
     for name, lp in fr["loops"].items():
-        col = COLORS.get(name, "k")
+        col = CONTROLLER_COLORS.get(name, "k")
         mag, ph = np.array(lp["magnitude_db"]), np.array(lp["phase_deg"])
         wc, pm = lp["crossover_rad_s"], lp["phase_margin_deg"]
         w180, gm = lp["phase_crossover_rad_s"], lp["gain_margin_db"]
@@ -464,18 +466,17 @@ def plot_bode(data: dict[str, Any], path: str | Path) -> Path:
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
     ax_p.set_xlim(w[0], w[-1])
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
     """Nyquist curves of every loop near -1, unit circle and -1 marked. Returns the path."""
-    plt = _pyplot()
     fr = data["frequency_response"]
-    fig, ax = plt.subplots(figsize=(6.5, 6))
+    fig, ax = new_figure(figsize=(6.5, 6))
     th = np.linspace(0, 2 * math.pi, 361)
     ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
     for name, lp in fr["loops"].items():
-        col = COLORS.get(name, "k")
+        col = CONTROLLER_COLORS.get(name, "k")
         re, im = np.array(lp["real"]), np.array(lp["imag"])
         ax.plot(re, im, color=col, label=f"{name} @ {lp.get('break_point', 'plant-input')}")
         ax.plot(re, -im, color=col, ls=":", lw=0.8)
@@ -511,16 +512,15 @@ def plot_nyquist(data: dict[str, Any], path: str | Path) -> Path:
                  "dotted: w < 0;\ndots: gain crossover; dashed: the disk each loop keeps clear "
                  "of)", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
     """Phase, gain and disk margins across operating points, gains fixed. Returns the path."""
-    plt = _pyplot()
     table = data["operating_points"]
     rows = table["rows"]
     styles = dict(zip(table["torques_nm"], ("-", "--", ":"), strict=False))
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    fig, axes = new_figure(1, 3, figsize=(12, 4))
     keys = (("phase_margin_deg", "phase margin (deg)"), ("gain_margin_db", "gain margin (dB)"),
             ("disk_margin_alpha", "disk margin alpha"))
     for ax, (key, label) in zip(axes, keys, strict=True):
@@ -529,13 +529,13 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
                 sel = [r for r in rows if r["controller"] == name and r["torque_nm"] == tq]
                 x = [r["omega_rad_s"] for r in sel]
                 y = [np.nan if r[key] is None else r[key] for r in sel]
-                ax.plot(x, y, styles.get(tq, "-"), color=COLORS.get(name, "k"), marker=".")
+                ax.plot(x, y, styles.get(tq, "-"), color=CONTROLLER_COLORS.get(name, "k"), marker=".")
         ax.set_xlabel("speed (rad/s)")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color=COLORS.get(n, "k"), label=n)
+    handles = [Line2D([], [], color=CONTROLLER_COLORS.get(n, "k"), label=n)
                for n in dict.fromkeys(r["controller"] for r in rows)]
     handles += [Line2D([], [], color="0.3", ls=styles.get(tq, "-"), label=f"{tq:g} N m")
                 for tq in table["torques_nm"]]
@@ -545,7 +545,7 @@ def plot_margin_map(data: dict[str, Any], path: str | Path) -> Path:
     fig.suptitle("Margins across operating points at each loop's worst break point (gains fixed "
                  "at the 40 rad/s, -0.7 N m design)\n" + "; ".join(points), fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def report_section(data: dict[str, Any], figdir: str | Path) -> str:
@@ -559,8 +559,14 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
     zeta = {name: _dominant_damping(lp.get("closed_loop_poles_rad_s", []))
             for name, lp in data["loops"].items()}
     mrows = []
-    for name, lp in data["loops"].items():
-        for point, m in lp["break_points"].items():
+    # JSON read back sorts its keys: tables in the controllers' and break points' own order.
+    order = [n for n in LOOP_CONTROLLERS if n in data["loops"]]
+    order += [n for n in data["loops"] if n not in order]
+    for name in order:
+        lp = data["loops"][name]
+        points = [b for b in BREAK_POINTS if b in lp["break_points"]]
+        for point in points:
+            m = lp["break_points"][point]
             worst = point == lp["break_point"]
             rows.append([name, f"**{point}** (worst)" if worst else point,
                          fmt(m["gain_margin_db"]), fmt(m["phase_crossover_rad_s"]),
@@ -782,14 +788,9 @@ def _form_comparison(tune: dict[str, Any]) -> str:
 
 
 def _discrete_step(sys, n: int) -> np.ndarray:
-    """Unit-step response of a discrete SISO state space, n samples, y[0] at the step."""
-    a, b, c, d = sys.A, sys.B[:, 0], sys.C[0], float(sys.D[0, 0])
-    x = np.zeros(a.shape[0])
-    y = np.empty(n)
-    for k in range(n):
-        y[k] = c @ x + d
-        x = a @ x + b
-    return y
+    """Unit-step response of a discrete SISO state space, n samples, y[0] at the step
+    (python-control's `step_response` from rest)."""
+    return np.asarray(ct.step_response(sys, T=np.arange(n) * sys.dt).outputs, dtype=float).reshape(n)
 
 
 def _overshoot(y: np.ndarray) -> float:
@@ -797,12 +798,7 @@ def _overshoot(y: np.ndarray) -> float:
 
 
 def _settling(t: np.ndarray, y: np.ndarray) -> float:
-    out = np.flatnonzero(np.abs(y - 1.0) > SETTLING_BAND)
-    if out.size == 0:
-        return 0.0
-    if out[-1] == y.size - 1:
-        return math.nan
-    return float(t[out[-1] + 1])
+    return settle_time(t, ~(np.abs(y - 1.0) > SETTLING_BAND), 0.0)
 
 
 def _sig(x: Any, digits: int = SIGNIFICANT_DIGITS) -> Any:
@@ -834,26 +830,3 @@ def _rounded(obj: Any) -> Any:
 
 def _rel(path: Path) -> str:
     return f"figures/{path.name}"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | Path) -> Path:
-    """Save a PNG with no software or time stamp, via a temporary name."""
-    plt = _pyplot()
-    path = Path(path)
-    from ..io.atomic import atomic_output  # a unique temporary: concurrent writers, signals
-
-    try:
-        with atomic_output(path) as f:
-            fig.savefig(f, format="png", dpi=110, metadata={"Software": None})
-    finally:
-        plt.close(fig)
-    return path

@@ -73,8 +73,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .. import interrupt, palette
 from ..analysis.metrics import compute_metrics
 from ..errors import EhvsError
+from ..palette import rgb
 from ..run import Run
 from ..tables import format_number
 from .processes import (
@@ -112,22 +114,12 @@ TIMELINE = "sim_time"
 Color = tuple[int, int, int]
 
 
-def _hex(code: str) -> Color:
-    return tuple(int(code[i:i + 2], 16) for i in (1, 3, 5))  # type: ignore[return-value]
+CONTROLLER_COLORS: dict[str, Color] = {k: rgb(v) for k, v in palette.CONTROLLER_COLORS.items()}
+"""Base colour of each controller's series (RGB), the report's (`ehvs_analysis.palette`);
+a run's details are shades."""
 
-
-CONTROLLER_COLORS: dict[str, Color] = {
-    "pid": _hex("#d62728"),
-    "dsc": _hex("#1f77b4"),
-    "adaptive-dsc": _hex("#2ca02c"),
-    "kf-dsc": _hex("#9467bd"),
-}
-"""Base colour of each controller's series (RGB), the report's; a run's details are shades."""
-
-ESTIMATE_COLORS: dict[str, Color] = {"kf": _hex("#ff7f0e"), "ekf": _hex("#c49c94"),
-                                     "ukf": _hex("#e377c2")}
-"""Colour of each offline estimate, the report's hues (ekf's brown lightened for a dark
-background); the same for every run, as in the report."""
+ESTIMATE_COLORS: dict[str, Color] = {k: rgb(palette.ESTIMATOR_COLORS[k]) for k in ("kf", "ekf", "ukf")}
+"""Colour of each offline estimate, the report's; the same for every run."""
 
 _EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
@@ -588,22 +580,28 @@ class RecordingSinks:
         self.rec = rec
         self.path = None if save is None else Path(save)
         self._tmp: Path | None = None
+        self._discard = weakref.finalize(self, _remove_file, None)
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if self.path is not None:
             check_save_path(self.path)
             try:
-                fd, name = tempfile.mkstemp(prefix=f".{self.path.name[:100]}.",
-                                            suffix=".partial", dir=self.path.parent)
+                # Created and given to the cleanup together (a signal in between would
+                # leave a temporary no cleanup knows of).
+                with interrupt.deferred():
+                    fd, name = tempfile.mkstemp(prefix=f".{self.path.name[:100]}.",
+                                                suffix=".partial", dir=self.path.parent)
+                    os.close(fd)
+                    self._tmp = Path(name)
+                    self._discard.detach()
+                    self._discard = weakref.finalize(self, _remove_file, self._tmp)
             except OSError as exc:
                 raise EhvsError(f"cannot save {str(self.path)!r}: "
                                 f"{exc.strerror or exc}") from None
-            os.close(fd)
-            self._tmp = Path(name)
-            sinks.append(rr.FileSink(str(self._tmp)))
-        if connect is not None:
-            sinks.append(rr.GrpcSink(connect))
-        self._discard = weakref.finalize(self, _remove_file, self._tmp)
         try:
+            if self._tmp is not None:
+                sinks.append(rr.FileSink(str(self._tmp)))
+            if connect is not None:
+                sinks.append(rr.GrpcSink(connect))
             rec.set_sinks(*sinks)
         except BaseException:
             self._discard()
