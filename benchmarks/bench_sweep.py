@@ -98,7 +98,7 @@ def main() -> None:
         from distributed import LocalCluster
 
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None) as cluster:
+                          dashboard_address="127.0.0.1:0") as cluster:
             t0 = time.perf_counter()
             dask = run_sweep(spec, Path(tmp) / "dask", scheduler=cluster.scheduler_address,
                              progress=None)

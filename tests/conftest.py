@@ -8,12 +8,14 @@ def dask_cluster():
     """The address of a real dask scheduler with 2 single-thread worker processes on 127.0.0.1.
 
     Module-scoped, and used by the last tests of a module: while its threads run, a local
-    pool spawns its workers instead of forking them (slower to start).
+    pool spawns its workers instead of forking them (slower to start). Every port is a free
+    one on the loopback (the scheduler's HTTP routes otherwise take 8787 on every address,
+    and fail when another cluster has it).
     """
     from distributed import LocalCluster
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None)
+                           host="127.0.0.1", dashboard_address="127.0.0.1:0")
     try:
         yield cluster.scheduler_address
     finally:
