@@ -75,7 +75,7 @@ def _write_json(path: Path, obj: Any) -> None:
 def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
     from ..analysis.metrics import compute_metrics
-    from . import estimation_study, linear_study, sweep_study
+    from . import estimation_study, linear_study, sweep_study, tuning_study
     from .studies import (
         adaptation_study,
         chattering_study,
@@ -144,6 +144,9 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         ("robustness", lambda: robustness_study(runs_of("robustness"))),
         ("sample_rate", lambda: sample_rate_study(runs_of("sample_rate"))),
         ("sweep", lambda: sweep_study.sweep_study(runs_dir)),
+        # Reads the committed fronts and assessments (nox -s tune writes them).
+        ("tuning_study", lambda: tuning_study.tuning_study(
+            tuning_study.read_tuning(data_dir), tuning_study.read_assessments(data_dir))),
         ("provenance", provenance),
     ]
     written = []
@@ -185,7 +188,8 @@ def write_stage(runs_dir: Path, data_dir: Path, out_dir: Path) -> Path:
     data = _read_data(data_dir)
     missing = {"metrics", "margins", "estimation", "noise_study", "chattering", "lyapunov",
                "adaptation", "gamma_sweep", "robustness", "sample_rate", "provenance", "claims",
-               "torque_learning", "kf_dsc", "sweep"} - set(data)
+               "torque_learning", "kf_dsc", "sweep", "tuning",
+               "tuning_assessments", "tuning_study"} - set(data)
     if missing:
         raise EhvsError(
             f"{data_dir} lacks {', '.join(sorted(missing))}.json; run the analyze stage first "

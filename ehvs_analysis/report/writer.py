@@ -902,7 +902,7 @@ def _repro_section(data: dict[str, Any]) -> str:
 
 def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     """Draw every figure and write ``out_dir/README.md``; return its path."""
-    from . import linear_study
+    from . import linear_study, tuning_study
     from .runsets import all_study_runs, load_runs
 
     out_dir = Path(out_dir)
@@ -952,6 +952,7 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     from .sweep_study import report_section as sweep_section
 
     parts.append(sweep_section(data["sweep"], runs_dir, figdir))
+    parts.append(tuning_study.report_section(data, figdir))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
     path = out_dir / "README.md"
