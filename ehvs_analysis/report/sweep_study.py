@@ -20,11 +20,13 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from ..palette import CONTROLLER_COLORS
 from ..sweep.spec import SweepSpec, parse_spec
 from ..sweep.store import read_results
 from ..sweep.worst import worst_rows
 from ..tables import format_number as _fmt
 from ..tables import markdown_table as _table
+from .figures import new_figure, save_png
 
 __all__ = ["LIMITS", "SPEC_TOML", "SWEEP_DIR", "report_section", "robustness_spec",
            "run_robustness_sweep", "sweep_study"]
@@ -251,23 +253,13 @@ def _claims(per: dict[str, dict[str, np.ndarray]]) -> list[dict[str, Any]]:
 # ---------------------------------------------------------------------------
 # The write stage: figures from the Parquet file, text from reports/data/sweep.json
 
-_COLORS = {"pid": "#d62728", "dsc": "#1f77b4", "adaptive-dsc": "#2ca02c"}
-
-
 def _subplots(nrows: int, ncols: int, figsize: tuple[float, float],
               layout: str | None = None) -> tuple[Any, Any]:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout=layout)  # Agg canvas, no pyplot (as the writer's)
-    return fig, fig.subplots(nrows, ncols)
+    return new_figure(nrows, ncols, figsize=figsize, layout=layout)
 
 
 def _save(fig: Any, path: Path) -> str:
-    """PNG without time or software stamps (bytes depend on the drawing only)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
-    tmp.replace(path)
+    save_png(fig, path)
     return f"figures/{path.name}"
 
 
@@ -290,7 +282,7 @@ def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> st
             ax.set_xlim(lo, hi)
         for c, v in data.items():
             ax.hist(np.clip(v[np.isfinite(v)], bins[0], bins[-1]), bins=bins, histtype="step",
-                    color=_COLORS[c], label=c)
+                    color=CONTROLLER_COLORS[c], label=c)
         ax.axvline(lim, color="k", ls="--", lw=1)
         ax.set_title(text, fontsize=9)
         ax.set_ylabel("plants")
