@@ -48,18 +48,43 @@ def test_rounded_writes_round_off_errors_as_zero():
 
 @pytest.mark.slow
 def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
+    """simulate, then analyze and write twice from runs/ alone: once in a separate process
+    (run alongside, to halve the wall time) and once here with simulation disabled; the two
+    give the same bytes, and the claims are what claims_study computes from the data."""
+    import subprocess
+    import sys
+
     from ehvs_analysis import simulation
 
-    runs, data, out = tmp_path / "runs", tmp_path / "data", tmp_path / "reports"
+    runs = tmp_path / "runs"
     simulate_stage(runs)
-    data.mkdir()
-    for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
-        shutil.copy(f, data)
-    analyze_stage(runs, data)
-    first = {p.name: p.read_bytes() for p in data.glob("*.json")}
-    readme = write_stage(runs, data, out)
+    data1, out1, data, out = (tmp_path / n for n in ("data1", "reports1", "data", "reports"))
+    for d in (data1, data):
+        d.mkdir()
+        for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
+            shutil.copy(f, d)
+    script = ("import sys; from pathlib import Path; "
+              "from ehvs_analysis.report.pipeline import analyze_stage, write_stage; "
+              "r, d, o = map(Path, sys.argv[1:]); analyze_stage(r, d); write_stage(r, d, o)")
+    other = subprocess.Popen([sys.executable, "-c", script, str(runs), str(data1), str(out1)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("the analyze and write stages must read runs/, not simulate")
+
+    monkeypatch.setattr(simulation, "closed_loop", no_simulation)
+    try:
+        analyze_stage(runs, data)
+        readme = write_stage(runs, data, out)
+    finally:
+        _, err = other.communicate(timeout=900)
+    assert other.returncode == 0, err.decode()[-2000:]
+    first = {p.name: p.read_bytes() for p in data1.glob("*.json")}
+    assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
     text = readme.read_text()
-    figs = {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")}
+    assert (out1 / "README.md").read_text() == text
+    assert {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")} == \
+        {p.name: p.read_bytes() for p in (out1 / "figures").glob("*.png")}
 
     # Every claim has a verdict from the allowed three, and the table is in the report.
     claims = json.loads((data / "claims.json").read_text())["claims"]
@@ -70,24 +95,6 @@ def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
         assert f"figures/case-{case}.png" in text
     assert rounded(claims_study({p[:-5]: json.loads(b) for p, b in first.items()})) \
         == json.loads(first["claims.json"])
-
-    # The report is rebuilt from the files alone: a second analyze and write after
-    # removing everything but runs/ gives the same bytes, and neither simulates.
-    shutil.rmtree(data)
-    shutil.rmtree(out)
-
-    def no_simulation(*args, **kwargs):
-        raise AssertionError("the analyze and write stages must read runs/, not simulate")
-
-    monkeypatch.setattr(simulation, "closed_loop", no_simulation)
-    data.mkdir()
-    for f in TUNING_FILES:
-        shutil.copy(f, data)
-    analyze_stage(runs, data)
-    assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
-    write_stage(runs, data, out)
-    assert (out / "README.md").read_text() == text
-    assert {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")} == figs
 
 
 def _committed_data() -> dict:
