@@ -4,7 +4,7 @@ or refuses it with one of its own error types and a one-line message.
 Covered: ``--set`` parsing and every validation it reaches (PlantParams, Scenario with
 its step profiles, the gains of every controller, SimSettings, RunConfig), metrics on
 arbitrary traces, and the run-file and estimates-file readers on mutated and truncated
-bytes. The example counts (``max_examples``) add up to 10,500 generated
+bytes, and sweep specs. The example counts (``max_examples``) add up to 12,500 generated
 cases per suite run; ``--hypothesis-show-statistics`` prints them.
 
 The tests derandomize (a fixed seed per test), so the suite is the same on every run;
@@ -300,3 +300,64 @@ def test_estimates_file_readers_on_mutated_bytes(files, edits):
             one_line_error(exc, RunFileError)
         else:
             assert isinstance(out, dict)
+
+
+# --- sweep specs ---------------------------------------------------------------------
+
+_SPEC_KEYS = ("plant.bulk_modulus_pa", "plant.inertia_kg_m2", "scenario.duration_s",
+              "pid.kp", "dsc.k1_rad_s2", "adaptive.gamma", "sim.sample_time_s",
+              "plant.nonsense", "bogus.key", "scenario.torque_steps", "model.valve_gain_m2_v")
+_SPEC_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10**7),
+                         st.text(max_size=12), st.booleans(), st.lists(st.integers(), max_size=3))
+_VARY = st.dictionaries(
+    st.sampled_from(("dist", "low", "high", "mean", "std", "median", "sigma", "values",
+                     "levels", "format", "extra")),
+    st.one_of(st.sampled_from(("uniform", "loguniform", "normal", "lognormal", "choice",
+                               "gauss")), _SPEC_VALUES, st.lists(st.floats(0.1, 10.0), max_size=4)),
+    max_size=5)
+
+
+@cases(1500)
+@given(st.fixed_dictionaries(
+    {},
+    optional={
+        "scenario": st.one_of(st.sampled_from(("constant", "torque-step", "nope")), _SPEC_VALUES),
+        "controllers": st.one_of(st.lists(st.sampled_from(("pid", "dsc", "adaptive-dsc",
+                                                           "kf-dsc", "x")), max_size=3),
+                                 _SPEC_VALUES),
+        "samples": st.one_of(st.integers(-5, 10**9), _SPEC_VALUES),
+        "seed": st.one_of(st.integers(-5, 2**70), _SPEC_VALUES),
+        "method": st.one_of(st.sampled_from(("random", "sobol", "lhs", "grid", "halton")),
+                            _SPEC_VALUES),
+        "block_size": st.one_of(st.integers(-2, 10**6), _SPEC_VALUES),
+        "set": st.dictionaries(st.sampled_from(_SPEC_KEYS), _SPEC_VALUES, max_size=3),
+        "vary": st.dictionaries(st.sampled_from(_SPEC_KEYS), _VARY, max_size=3),
+        "unknown": _SPEC_VALUES,
+    }))
+def test_a_sweep_spec_is_accepted_or_refused_in_one_line(data):
+    from ehvs_analysis.sweep.spec import SpecError, parse_spec
+
+    try:
+        spec = parse_spec(data)
+    except SpecError as exc:
+        one_line_error(exc, SpecError)
+    else:  # what was accepted is complete and names only known keys
+        assert spec.samples > 0 and spec.controllers and spec.method in (
+            "random", "sobol", "lhs", "grid")
+
+
+@cases(500)
+@given(st.sampled_from(("plant.bulk_modulus_pa", "plant.inertia_kg_m2", "pid.kp",
+                        "adaptive.gamma", "scenario.torque_steps", "sim.sample_time_s")),
+       _VARY, st.sampled_from(("random", "sobol", "lhs", "grid")), st.integers(1, 64))
+def test_a_sweep_specs_vary_table_is_accepted_or_refused_in_one_line(key, table, method, n):
+    from ehvs_analysis.sweep.spec import SpecError, parse_spec
+
+    data = {"scenario": "torque-step", "controllers": ["pid", "adaptive-dsc"], "samples": n,
+            "seed": 1, "method": method, "vary": {key: table}}
+    try:
+        spec = parse_spec(data)
+    except SpecError as exc:
+        one_line_error(exc, SpecError)
+    else:
+        assert [v.key for v in spec.vary] == [key]

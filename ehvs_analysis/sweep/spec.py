@@ -189,7 +189,7 @@ def _parse_vary(key: str, table: Any, method: str) -> Vary:
     if not isinstance(table, dict):
         raise SpecError(f"{where} is a {type(table).__name__}; allowed: a table with dist = ...")
     dist = table.get("dist")
-    if dist not in DISTRIBUTIONS:
+    if not isinstance(dist, str) or dist not in DISTRIBUTIONS:
         raise SpecError(f"{where} dist = {dist!r}; allowed: {', '.join(DISTRIBUTIONS)}")
     required, optional = DISTRIBUTIONS[dist]
     allowed = ("dist", *required, *optional, "levels", "format")
@@ -294,7 +294,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> SweepSpec:
             raise SpecError(f"{where}: {k!r} is missing; required: scenario, controllers, "
                             "samples, seed, method")
     scenario = data["scenario"]
-    if scenario not in SCENARIOS:
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
         raise SpecError(f"{where}: scenario = {scenario!r}; allowed: {', '.join(SCENARIOS)}")
     ctrls = data["controllers"]
     if (not isinstance(ctrls, list) or not ctrls
@@ -303,7 +303,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> SweepSpec:
         raise SpecError(f"{where}: controllers = {ctrls!r}; allowed: a list of distinct names "
                         f"of {', '.join(CONTROLLERS)}")
     method = data["method"]
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise SpecError(f"{where}: method = {method!r}; allowed: {', '.join(METHODS)}")
     samples = _number(f"{where}: samples", data["samples"], integer=True, positive=True)
     if samples > MAX_SAMPLES:
