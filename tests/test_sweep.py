@@ -230,6 +230,37 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path):
+    """Two processes on one --out: the second is refused in one line (exit 2) and touches
+    nothing; the first finishes with exactly the rows of a sweep that ran alone."""
+    spec = tmp_path / "long.toml"
+    spec.write_text(SPEC.format(method="random").replace("samples = 40", "samples = 2400")
+                    .replace('controllers = ["pid", "adaptive-dsc"]', 'controllers = ["pid"]'))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "ehvs_analysis", "sweep", str(spec), "--out", str(out),
+           "--workers", "1"]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not list((out / "blocks").glob("block-*.parquet")):
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        second = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        _, err = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert second.returncode == 2, second.stderr  # (2400 runs take the first several seconds)
+    assert second.stderr.strip().splitlines() == [
+        f"ehvs: error: {out} is in use by another ehvs sweep; allowed: wait for it to "
+        "finish, or another --out"]
+    assert first.returncode == 0, err.decode()[-2000:]
+    fresh = run_sweep(load_spec(spec), tmp_path / "fresh", workers=2, progress=None)
+    assert same_rows(pq.read_table(out / "results.parquet"), fresh.table)
+
+
+@pytest.mark.slow
 def test_worst_runs_are_written_and_replayable(local, spec_file, capsys):
     out = local.path.parent  # complete: nothing runs again, the worst are re-simulated
     assert main(["sweep", str(spec_file), "--out", str(out), "--worst", "2"]) == 0

@@ -215,49 +215,52 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     executor = open_executor(workers, scheduler)  # checks its arguments before anything runs
     n_blocks = math.ceil(spec.samples / spec.block_size)
     store = SweepStore(out, spec, n_blocks)
-    store.open(force=force)
-    if store.complete:
-        from .store import read_results
+    try:
+        store.open(force=force)
+        if store.complete:
+            from .store import read_results
 
-        table = read_results(store.results_path)
-        return SweepResult(store.results_path, table.num_rows, 0, 0.0, "", table)
-    values = draw(spec)
-    n_seg = _n_segments(spec, values)
-    done = store.committed()
-    reps = len(spec.controllers)
+            table = read_results(store.results_path)
+            return SweepResult(store.results_path, table.num_rows, 0, 0.0, "", table)
+        values = draw(spec)
+        n_seg = _n_segments(spec, values)
+        done = store.committed()
+        reps = len(spec.controllers)
 
-    def rows_in(i: int) -> int:
-        return (min(spec.samples, (i + 1) * spec.block_size) - i * spec.block_size) * reps
+        def rows_in(i: int) -> int:
+            return (min(spec.samples, (i + 1) * spec.block_size) - i * spec.block_size) * reps
 
-    todo = [i for i in range(n_blocks) if i not in done]
-    committed = sum(rows_in(i) for i in done)
-    tasks = (_Task(spec, i, i * spec.block_size,
-                   {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
-                   n_seg) for i in todo)
-    t0 = time.monotonic()
-    ran = 0
-    where = ""
-    if on_commit is not None:
-        on_commit(committed, spec.runs)
-    if todo:
-        if scheduler is None:
-            warm_up()  # before the fork: the local workers inherit the compiled engine
-        with executor as ex:
-            where = ex.description
-            bar = _Progress(spec.runs, committed, progress, where) if progress else None
-            try:
-                for index, cols in ex.map(_run_task, tasks, ordered=False):
-                    store.commit(index, _table(cols))
-                    ran += rows_in(index)
-                    committed += rows_in(index)
+        todo = [i for i in range(n_blocks) if i not in done]
+        committed = sum(rows_in(i) for i in done)
+        tasks = (_Task(spec, i, i * spec.block_size,
+                       {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
+                       n_seg) for i in todo)
+        t0 = time.monotonic()
+        ran = 0
+        where = ""
+        if on_commit is not None:
+            on_commit(committed, spec.runs)
+        if todo:
+            if scheduler is None:
+                warm_up()  # before the fork: the local workers inherit the compiled engine
+            with executor as ex:
+                where = ex.description
+                bar = _Progress(spec.runs, committed, progress, where) if progress else None
+                try:
+                    for index, cols in ex.map(_run_task, tasks, ordered=False):
+                        store.commit(index, _table(cols))
+                        ran += rows_in(index)
+                        committed += rows_in(index)
+                        if bar is not None:
+                            bar.update(rows_in(index))
+                        if on_commit is not None:
+                            on_commit(committed, spec.runs)
+                finally:
                     if bar is not None:
-                        bar.update(rows_in(index))
-                    if on_commit is not None:
-                        on_commit(committed, spec.runs)
-            finally:
-                if bar is not None:
-                    bar.close()
-    elapsed = time.monotonic() - t0
-    table = store.finish()
-    return SweepResult(store.results_path, table.num_rows, ran, elapsed, where, table)
+                        bar.close()
+        elapsed = time.monotonic() - t0
+        table = store.finish()
+        return SweepResult(store.results_path, table.num_rows, ran, elapsed, where, table)
+    finally:
+        store.close()
 

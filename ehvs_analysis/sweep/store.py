@@ -20,7 +20,9 @@ The Parquet key-value metadata of ``results.parquet`` holds ``ehvs.spec`` (JSON)
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
+import os
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -39,6 +41,7 @@ MANIFEST = "sweep.json"
 RESULTS = "results.parquet"
 BLOCKS = "blocks"
 WORST = "worst"
+LOCK = ".ehvs-sweep.lock"
 
 
 
@@ -60,6 +63,30 @@ class SweepStore:
         self.out = Path(out)
         self.spec = spec
         self.n_blocks = n_blocks
+        self._lock: int | None = None
+
+    def _take_lock(self) -> None:
+        """Hold ``DIR/.ehvs-sweep.lock`` for as long as this sweep runs: a second sweep into
+        the same folder is refused in one line instead of deleting the first one's
+        temporaries and blocks under it. The lock ends with the process, however it ends."""
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StoreError(f"cannot write into --out {self.out}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise StoreError(f"{self.out} is in use by another ehvs sweep; allowed: wait for it "
+                             "to finish, or another --out") from None
+        self._lock = fd
+
+    def close(self) -> None:
+        """Release the folder's lock."""
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
 
     @property
     def results_path(self) -> Path:
@@ -80,6 +107,7 @@ class SweepStore:
         manifest = self.out / MANIFEST
         if self.out.exists() and not self.out.is_dir():
             raise StoreError(f"--out {self.out} is a file; allowed: a folder")
+        self._take_lock()
         if manifest.exists():
             try:
                 old = json.loads(manifest.read_text())
@@ -93,7 +121,7 @@ class SweepStore:
                         f"{self.out} holds another sweep ({what}, this one is "
                         f"{self.spec.hash[:12]}); allowed: another --out, or --force to replace it")
                 self._remove_own()
-        elif self.out.is_dir() and any(self.out.iterdir()):
+        elif self.out.is_dir() and any(p.name != LOCK for p in self.out.iterdir()):
             if not force:
                 raise StoreError(f"{self.out} is not empty and holds no sweep; allowed: a new or "
                                  "empty folder, or --force to write into it")
