@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 from ..analysis.margins import Margins
 from ..analysis.metrics import RunMetrics, SegmentMetrics
 from ..io.json_safe import from_json
-from .studies import AdaptationRow, ChatteringRow, GammaSweepRow
+from .studies import AdaptationRow, ChatteringRow, GammaSweepRow, TorqueLearning
 
 __all__ = ["CASES", "claims_study"]
 
@@ -258,11 +258,11 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     })
 
     # 6. The adaptive law takes the torque change in.
-    adaptive = data["torque_learning"]["adaptive-dsc"]
+    adaptive = from_json(TorqueLearning, data["torque_learning"]["adaptive-dsc"])
     sse = {"dsc": ts_dsc.steady_state_error_rad_s,
            "adaptive-dsc": ts_ad.steady_state_error_rad_s}
-    learned = adaptive.get("final_torque_hat_nm")
-    t5 = adaptive.get("time_to_5pct_s")
+    learned = adaptive.final_torque_hat_nm
+    t5 = adaptive.time_to_5pct_s
     ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
     paper_law = next((r for r in _rows(data, "adaptation", AdaptationRow)

@@ -27,7 +27,7 @@ from ..controllers import (
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig, SimSettings
-from ..segments import settle_time
+from ..segments import segment_starts, settle_time
 
 __all__ = [
     "ALL_CONTROLLERS",
@@ -35,6 +35,7 @@ __all__ = [
     "ChatteringRow",
     "GammaSweepRow",
     "StudyRun",
+    "TorqueLearning",
     "adaptation_runs",
     "adaptation_study",
     "chattering_runs",
@@ -99,6 +100,17 @@ class AdaptationRow:
     time_to_5pct_s: float | None
     final_error_pct: float
     peak_deviation_rad_s: float
+
+
+@dataclass(frozen=True)
+class TorqueLearning:
+    """How an in-loop torque estimate learned the torque-step case's step (N m, s; None:
+    never within the band)."""
+
+    final_torque_hat_nm: float
+    time_to_5pct_s: float | None
+    time_to_1pct_s: float | None
+    torque_hat_before_step_nm: float
 
 
 @dataclass(frozen=True)
@@ -369,10 +381,8 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         vs = 0.5 * ((x1 / g.phi_1_rad_s) ** 2 + (x2 / g.phi_2_pa) ** 2 + (x3 / g.phi_3_m2) ** 2)
         pos_scaled = growth_samples(vs)
         # Where: growth during the first 0.2 s after a change vs the rest.
-        change_times = sorted({s[0] for s in run.scenario.reference_steps}
-                              | {s[0] for s in run.scenario.torque_steps})
         near = np.zeros_like(pos)
-        for tc in change_times:
+        for tc, _ in segment_starts(run.scenario):
             near |= (t[:-1] >= tc) & (t[:-1] < tc + 0.2)
         adaptive = {}
         ad = getattr(run.controller, "adaptive", None)
@@ -533,10 +543,10 @@ def torque_learning_study(runs: dict[str, Run]) -> dict[str, Any]:
     for ctrl in ("adaptive-dsc", "kf-dsc"):
         run = runs[f"torque-step/{ctrl}.mcap"]
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
-        out[ctrl] = {
-            "final_torque_hat_nm": float(th[-1]),
-            "time_to_5pct_s": _time_to_stay_within(t, th, tq, 1.0),
-            "time_to_1pct_s": _time_to_stay_within(t, th, tq, 1.0, 0.01),
-            "torque_hat_before_step_nm": float(th[round(0.999 / run.config.settings.sample_time_s)]),
-        }
+        out[ctrl] = dataclasses.asdict(TorqueLearning(
+            final_torque_hat_nm=float(th[-1]),
+            time_to_5pct_s=_time_to_stay_within(t, th, tq, 1.0),
+            time_to_1pct_s=_time_to_stay_within(t, th, tq, 1.0, 0.01),
+            torque_hat_before_step_nm=float(th[round(0.999 / run.config.settings.sample_time_s)]),
+        ))
     return out
