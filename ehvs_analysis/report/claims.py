@@ -136,11 +136,10 @@ def _gamma_note(sweep: list[GammaSweepRow], passes: dict[str, bool], lim: float)
     return text
 
 
-def claims_study(data: dict[str, Any]) -> dict[str, Any]:
-    """Verdicts on the paper's claims from the analyze stage's data files."""
-    claims = []
+def _tracking_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every controller tracks."""
+    claims: list[dict[str, Any]] = []
     paper = ("pid", "dsc", "adaptive-dsc")
-
     # 1. Every controller tracks.
     finals = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
               for c in CASES for ctrl in paper}
@@ -153,7 +152,12 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     "final_error_pct": finals},
         "note": _tracking_note(finals),
     })
+    return claims
 
+
+def _speed_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """DSC is faster than PID: on settling and on rise, apart."""
+    claims: list[dict[str, Any]] = []
     # 2. DSC is faster than PID.
     faster = {}
     for ctrl in ("dsc", "adaptive-dsc"):
@@ -195,7 +199,12 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                 "give. Which controller is 'faster' depends on the measure: DSC on settling, "
                 "the PI on rise, in every pair.",
     })
+    return claims
 
+
+def _overshoot_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """DSC has markedly less overshoot."""
+    claims: list[dict[str, Any]] = []
     # 3. Markedly less overshoot.
     os_pairs = {}
     for case in ("constant", "reference-change"):
@@ -229,7 +238,12 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
         "verdict": "holds" if marked else "depends on tuning",
         "numbers": {"overshoot_pct": os_pairs},
     })
+    return claims
 
+
+def _torque_step_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """After the torque step: recovery and deviation."""
+    claims: list[dict[str, Any]] = []
     # 4./5. After the torque step.
     ts_pid = _torque_segment(_m(data, "torque-step", "pid"))
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
@@ -256,7 +270,14 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                     "ratio_pid_to_adaptive": _num(peak["pid"]) / _num(peak["adaptive-dsc"])},
         "note": _bandwidth_note(data) + _pid_form_note(data, "peak"),
     })
+    return claims
 
+
+def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The adaptive law, gated as run and ungated over gamma."""
+    claims: list[dict[str, Any]] = []
+    ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
+    ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
     # 6. The adaptive law takes the torque change in.
     adaptive = from_json(TorqueLearning, data["torque_learning"]["adaptive-dsc"])
     sse = {"dsc": ts_dsc.steady_state_error_rad_s,
@@ -314,7 +335,12 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                 "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
                 "peak_deviation_rad_s")}},
         })
+    return claims
 
+
+def _sign_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's sign()-DSC."""
+    claims: list[dict[str, Any]] = []
     # The paper's own switching law, sign() (every other DSC row is about sat()).
     sign = next((r for r in _rows(data, "chattering", ChatteringRow)
                  if r.switching == "sign" and r.scenario == "constant"), None)
@@ -340,7 +366,12 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                      "survive it; every other DSC row is the boundary-layer version "
                      "(section *Chattering*)."),
         })
+    return claims
 
+
+def _lyapunov_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """dV/dt <= 0, the adaptive function and stability, apart."""
+    claims: list[dict[str, Any]] = []
     # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
     rows = [r for r in data["lyapunov"]["rows"] if r["controller"] in ("dsc", "adaptive-dsc")]
     fr = {f"{r['scenario']}/{r['controller']}": r["dv_dt_positive_fraction"] for r in rows}
@@ -396,4 +427,13 @@ def claims_study(data: dict[str, Any]) -> dict[str, Any]:
                 "(Swaroop et al. 2000), not V decreasing everywhere; the linearized loops' "
                 "closed-loop poles (section *Linear analysis*) agree.",
     })
+    return claims
+
+
+def claims_study(data: dict[str, Any]) -> dict[str, Any]:
+    """Verdicts on the paper's claims from the analyze stage's data files."""
+    claims = []
+    for part in (_tracking_claims, _speed_claims, _overshoot_claims, _torque_step_claims,
+                 _adaptive_claims, _sign_claims, _lyapunov_claims):
+        claims += part(data)
     return {"claims": claims}
