@@ -22,6 +22,12 @@ from .run import Run, RunConfig, SimSettings
 __all__ = ["simulate"]
 
 
+def divergence_failure(bad: int, sample_time_s: float) -> str:
+    """A diverged run's ``failure`` text: the bounds it left and when (sample ``bad``)."""
+    return (f"state left finite values or plausibility bounds (|omega| <= {OMEGA_LIMIT_RAD_S:g} "
+            f"rad/s, |p_L| <= {PRESSURE_LIMIT_FACTOR:g} P_s) at t = {bad * sample_time_s:.6g} s")
+
+
 def measurement_noise(scenario: Scenario, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The noise sequences (omega, p_L) a run of ``n`` samples sees; seeded, reproducible.
 
@@ -96,10 +102,7 @@ def simulate(
     status, failure = "ok", ""
     if bad >= 0:
         status = "failed"
-        failure = (
-            f"state left finite values or plausibility bounds (|omega| <= {OMEGA_LIMIT_RAD_S:g} "
-            f"rad/s, |p_L| <= {PRESSURE_LIMIT_FACTOR:g} P_s) at t = {bad * st.sample_time_s:.6g} s"
-        )
+        failure = divergence_failure(bad, st.sample_time_s)
         out = out[:, :bad]
     channels = {r.name: np.ascontiguousarray(out[r]) for r in Row}
     if ctrl.kind == Kind.PID:

@@ -8,6 +8,7 @@ yes/no. `markdown_table` escapes the "|" that would end a cell early.
 from __future__ import annotations
 
 import math
+import numbers
 import re
 from collections.abc import Sequence
 from typing import Any
@@ -35,11 +36,9 @@ def format_number(x: Any, spec: str = ".4g", *, missing: str = MISSING) -> str:
         # A sign lost keeps its place in a fixed-width spec ("8.4f"), so columns stay aligned.
         keep = "+" if "+" in spec else (" " if _WIDTH.match(spec) else "")
         return _NEGATIVE_ZERO.sub(keep, format(x, spec))
-    try:  # numpy scalars
-        v = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return format_number(v, spec, missing=missing)
+    if isinstance(x, numbers.Real):  # numpy scalars
+        return format_number(float(x), spec, missing=missing)
+    return str(x)
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

@@ -97,7 +97,7 @@ def test_pidtune_returns_matlabs_best_design_with_a_warning():
     with pytest.warns(PhaseMarginNotMetWarning, match=r"phase margin 44 deg"):
         gains = tune_pid(g, form="PI", crossover_rad_s=1.0)
     assert gains.kp == pytest.approx(2.83, abs=0.005)
-    assert gains.ki == pytest.approx(0.0495, rel=0.01)
+    assert gains.ki == pytest.approx(0.0495, rel=0.005)  # ours 0.04936: 0.3 % below the published 3 digits
     _, pm, _, _, wc, _ = ct.stability_margins(ct.tf([gains.kp, gains.ki], [1.0, 0.0]) * g)
     assert pm == pytest.approx(44.0, abs=0.05)
     assert wc == pytest.approx(1.0, rel=1e-6)

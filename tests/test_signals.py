@@ -60,6 +60,24 @@ def short_run_file(tmp_path_factory) -> Path:
     return write_run(simulate(sc, "pid"), d / "torque-step" / "pid.mcap")
 
 
+def _sigterm_when(proc: subprocess.Popen, ready, never: str, *, poll_s: float) -> str:
+    """Poll ``ready()`` (at most 120 s), then SIGTERM ``proc``; return its stderr. The
+    process is killed if it is still there at the end, whatever happened."""
+    deadline = time.monotonic() + 120
+    try:
+        while not ready():
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, never
+            time.sleep(poll_s)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("sig", "status"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_signal_to_replay_serve_leaves_no_process_and_no_port(short_run_file, tmp_path,
@@ -98,19 +116,10 @@ def test_killing_a_long_simulate_while_it_writes_leaves_no_file(tmp_path):
                 "scenario.duration_s=30", "--out", str(out), "--json",
                 cwd=tmp_path)
     folder = out / "torque-step"
-    deadline = time.monotonic() + 120
-    try:
-        # Wait for the writer's temporary to appear, then stop ehvs in the middle of writing.
-        while not (folder.is_dir() and any(p.name.endswith(".partial") for p in folder.iterdir())):
-            assert proc.poll() is None, proc.communicate()[1]
-            assert time.monotonic() < deadline, "the run file was never being written"
-            time.sleep(0.002)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    # Wait for the writer's temporary to appear, then stop ehvs in the middle of writing.
+    err = _sigterm_when(
+        proc, lambda: folder.is_dir() and any(p.name.endswith(".partial") for p in folder.iterdir()),
+        "the run file was never being written", poll_s=0.002)
     err = err.strip()
     assert proc.returncode == 143, err
     assert err.splitlines()[-1].startswith("ehvs: interrupted by SIGTERM"), err
@@ -185,18 +194,8 @@ def test_a_signal_to_a_report_stage_leaves_whole_files_only(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "ehvs_analysis.report", "simulate", "--runs",
                              str(runs)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    try:
-        while len(list(runs.rglob("*.mcap"))) < 2:
-            assert proc.poll() is None, proc.communicate()[1]
-            assert time.monotonic() < deadline, "no run file was written"
-            time.sleep(0.01)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    err = _sigterm_when(proc, lambda: len(list(runs.rglob("*.mcap"))) >= 2,
+                        "no run file was written", poll_s=0.01)
     assert proc.returncode == 143, err
     last = err.strip().splitlines()[-1]
     assert last.startswith("python -m ehvs_analysis.report: interrupted by SIGTERM"), err

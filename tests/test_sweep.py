@@ -187,14 +187,19 @@ def _spec_dict(path):
     return tomllib.loads(Path(path).read_text())
 
 
-@pytest.mark.slow
-def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
+def _long_sweep(tmp_path, samples: int) -> tuple[Path, Path, list[str]]:
+    """A PID-only spec of ``samples`` plants, its --out folder, and the one-worker command."""
     spec = tmp_path / "long.toml"
-    spec.write_text(SPEC.format(method="random").replace("samples = 40", "samples = 600")
+    spec.write_text(SPEC.format(method="random").replace("samples = 40", f"samples = {samples}")
                     .replace('controllers = ["pid", "adaptive-dsc"]', 'controllers = ["pid"]'))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "ehvs_analysis", "sweep", str(spec), "--out", str(out),
-           "--workers", "1"]
+    return spec, out, [sys.executable, "-m", "ehvs_analysis", "sweep", str(spec), "--out",
+                       str(out), "--workers", "1"]
+
+
+@pytest.mark.slow
+def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
+    spec, out, cmd = _long_sweep(tmp_path, 600)
     log = tmp_path / "stderr.txt"
     with open(log, "w") as stderr:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -233,12 +238,7 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
 def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path):
     """Two processes on one --out: the second is refused in one line (exit 2) and touches
     nothing; the first finishes with exactly the rows of a sweep that ran alone."""
-    spec = tmp_path / "long.toml"
-    spec.write_text(SPEC.format(method="random").replace("samples = 40", "samples = 2400")
-                    .replace('controllers = ["pid", "adaptive-dsc"]', 'controllers = ["pid"]'))
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "ehvs_analysis", "sweep", str(spec), "--out", str(out),
-           "--workers", "1"]
+    spec, out, cmd = _long_sweep(tmp_path, 2400)  # the first runs for several seconds
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
@@ -251,7 +251,7 @@ def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path)
         if first.poll() is None:
             first.kill()
             first.wait()
-    assert second.returncode == 2, second.stderr  # (2400 runs take the first several seconds)
+    assert second.returncode == 2, second.stderr
     assert second.stderr.strip().splitlines() == [
         f"ehvs: error: {out} is in use by another ehvs sweep; allowed: wait for it to "
         "finish, or another --out"]

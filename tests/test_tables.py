@@ -23,6 +23,7 @@ from ehvs_analysis.tables import MISSING, format_number, markdown_table
     (3, "d", "3"),
     (True, ".3g", "yes"),
     ("never", ".3g", "never"),
+    ("0.5", ".3f", "0.5"),  # text is text, even when it reads as a number
 ])
 def test_format_number(x, spec, text):
     assert format_number(x, spec) == text

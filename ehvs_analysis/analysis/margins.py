@@ -168,7 +168,7 @@ def loop_response(loop: ct.LTI, omega_rad_s: np.ndarray) -> np.ndarray:
     frequency) or the transfer function's polynomials; ``z = exp(j w dt)`` for a
     discrete system.
     """
-    _check_siso(loop)
+    check_siso(loop)
     w = np.asarray(omega_rad_s, dtype=float)
     dt = _dt(loop)
     s = np.exp(1j * w * dt) if dt is not None else 1j * w
@@ -193,7 +193,7 @@ def default_grid(loop: ct.LTI, points_per_decade: int = POINTS_PER_DECADE) -> Fr
     characteristic frequencies are those of the equivalent continuous roots
     ``log(z)/dt``.
     """
-    _check_siso(loop)
+    check_siso(loop)
     dt = _dt(loop)
     roots = np.concatenate([np.atleast_1d(loop.poles()), np.atleast_1d(_zeros(loop))])
     if dt is not None:
@@ -237,7 +237,7 @@ def stability_margins(loop: ct.LTI, *, omega_grid: np.ndarray | FrequencyGrid | 
         If the loop is not SISO or the grid is not increasing and positive (or
         exceeds the Nyquist frequency of a discrete loop).
     """
-    _check_siso(loop)
+    check_siso(loop)
     dt = _dt(loop)
     grid, w = _resolve_grid(loop, omega_grid, dt)
     return _margins(loop, dt, grid, w, with_disk=True)
@@ -320,14 +320,17 @@ def _margins(loop: ct.LTI, dt: float | None, grid: FrequencyGrid, w: np.ndarray,
 # ---------------------------------------------------------------------------
 
 
-def _check_siso(loop: Any) -> None:
-    if not isinstance(loop, ct.LTI):
+def check_siso(system: Any, name: str = "loop") -> None:
+    """Refuse (`ParameterError`, naming ``name``) anything but a SISO python-control system."""
+    if not isinstance(system, ct.LTI):
         raise ParameterError(
-            f"loop is a {type(loop).__name__}; allowed: a python-control StateSpace or TransferFunction"
+            f"{name} is a {type(system).__name__}; allowed: a python-control StateSpace or "
+            "TransferFunction"
         )
-    if loop.ninputs != 1 or loop.noutputs != 1:
+    if system.ninputs != 1 or system.noutputs != 1:
         raise ParameterError(
-            f"loop has {loop.ninputs} inputs and {loop.noutputs} outputs; allowed: SISO (1 and 1)"
+            f"{name} has {system.ninputs} inputs and {system.noutputs} outputs; allowed: SISO "
+            "(1 and 1)"
         )
 
 

@@ -55,6 +55,7 @@ from .margins import (
     Margins,
     _margins,
     _resolve_grid,
+    check_siso,
     default_grid,
     loop_response,
 )
@@ -224,14 +225,7 @@ def _dt(plant: ct.LTI) -> float | None:
 
 
 def _check_plant(plant: ct.LTI) -> None:
-    if not isinstance(plant, ct.LTI):
-        raise ParameterError(
-            f"plant is a {type(plant).__name__}; allowed: a python-control StateSpace or TransferFunction"
-        )
-    if plant.ninputs != 1 or plant.noutputs != 1:
-        raise ParameterError(
-            f"plant has {plant.ninputs} inputs and {plant.noutputs} outputs; allowed: SISO"
-        )
+    check_siso(plant, "plant")
     if isinstance(plant, ct.TransferFunction):
         num = np.trim_zeros(np.asarray(plant.num[0][0], float), "f")
         den = np.trim_zeros(np.asarray(plant.den[0][0], float), "f")

@@ -31,9 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._kernels import (
-    OMEGA_LIMIT_RAD_S,
     PC,
-    PRESSURE_LIMIT_FACTOR,
+    Counter,
     RunMetric,
     SegmentKind,
     SegmentMetric,
@@ -42,7 +41,8 @@ from .._kernels import (
 from ..analysis.metrics import GROWTH_RESOLUTION, SETTLING_BAND, RunMetrics, SegmentMetrics
 from ..model.params import plant_coefficients
 from ..run import RunConfig
-from ..simulation import measurement_noise
+from ..segments import segment_starts
+from ..simulation import divergence_failure, measurement_noise
 
 __all__ = ["COUNTERS", "RUN_METRICS", "SEGMENT_METRICS", "BlockResult", "run_block",
            "segment_columns", "warm_up"]
@@ -51,7 +51,7 @@ RUN_METRICS = tuple(m.name.lower() for m in RunMetric)
 """Per-run metrics, named as in `RunMetrics` and ``ehvs simulate --json``."""
 SEGMENT_METRICS = tuple(m.name.lower() for m in SegmentMetric)
 """Per-segment metrics, named as in `SegmentMetrics`; the columns are ``seg{i}.{name}``."""
-COUNTERS = ("plant_radicand_clipped", "controller_radicand_floored", "saturated_samples")
+COUNTERS = tuple(c.name.lower() for c in Counter)
 """`Run.counters`, one integer column each."""
 SEGMENT_KINDS = tuple("" if k == SegmentKind.NONE else k.name.lower() for k in SegmentKind)
 
@@ -77,17 +77,10 @@ class BlockResult:
     """``seg{i}.{name}`` columns (`segment_columns`)."""
 
 
-def _failure_text(bad: int, ts: float) -> str:
-    # simulate's words, so that a failed row says what `ehvs simulate` says.
-    return (f"state left finite values or plausibility bounds (|omega| <= {OMEGA_LIMIT_RAD_S:g} "
-            f"rad/s, |p_L| <= {PRESSURE_LIMIT_FACTOR:g} P_s) at t = {bad * ts:.6g} s")
-
-
 def _segment_starts(cfg: RunConfig) -> tuple[list[int], list[bool]]:
-    sc, ts = cfg.scenario, cfg.settings.sample_time_s
-    ref_times = {float(s[0]) for s in sc.reference_steps}
-    starts = sorted(ref_times | {float(s[0]) for s in sc.torque_steps})
-    return [round(s / ts) for s in starts], [s in ref_times for s in starts]
+    ts = cfg.settings.sample_time_s
+    starts = segment_starts(cfg.scenario)
+    return [round(s / ts) for s, _ in starts], [kind == "reference" for _, kind in starts]
 
 
 def run_block(configs: list[RunConfig], n_segments: int) -> BlockResult:
@@ -162,13 +155,13 @@ def run_block(configs: list[RunConfig], n_segments: int) -> BlockResult:
     sout = np.empty((m, kseg, len(SEGMENT_METRICS)))
     skind = np.empty((m, kseg), dtype=np.int64)
     bad = np.empty(m, dtype=np.int64)
-    counters = np.zeros((m, 3), dtype=np.int64)
+    counters = np.zeros((m, len(Counter)), dtype=np.int64)
     if m:
         sweep_block(kinds, cps, cms, cs, x0s, ns, nsubs, tss, ref_t, ref_v, ref_len, tq_t, tq_v,
                     tq_len, noise_w, noise_p, noise_row, seg_idx, seg_isref, seg_len,
                     SETTLING_BAND, GROWTH_RESOLUTION, mout, sout, skind, bad, counters)
     status = ["ok" if b < 0 else "failed" for b in bad]
-    failure = ["" if b < 0 else _failure_text(int(b), float(tss[i])) for i, b in enumerate(bad)]
+    failure = ["" if b < 0 else divergence_failure(int(b), float(tss[i])) for i, b in enumerate(bad)]
     metrics: dict[str, np.ndarray] = {}
     for j, name in enumerate(RUN_METRICS):
         metrics[name] = mout[:, j].astype(np.int64) if name == "samples" else mout[:, j].copy()
