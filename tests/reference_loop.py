@@ -1,5 +1,8 @@
 """An independent reference of the sampled closed loop: the same controller law, the plant
-integrated by scipy's Radau (implicit, variable step, per-state tolerances) sample by sample.
+integrated sample by sample by an implicit, variable-step solver with per-state tolerances:
+ODEPACK's LSODA (scipy's ``odeint``, compiled: about 0.1 ms a sample) or scipy's Radau
+(``solve_ivp``, in Python: about 1.5 ms a sample). The two agree to about 2e-8 rad/s, a fiftieth
+of the tightest check made against them (tests/test_simulation.py checks that they agree).
 
 Only the controller law is shared with the package (it is what is being simulated); the
 plant equations, the integration and the loop bookkeeping are independent.
@@ -10,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import odeint, solve_ivp
 
 from ehvs_analysis import PlantParams, Run
 from ehvs_analysis._kernels import N_CSTATE, N_INTERNALS, controller_step, controller_update
@@ -40,8 +43,23 @@ def plant_f(params: PlantParams):
     return f
 
 
-def reference_run(run: Run, until_s: float | None = None) -> np.ndarray:
-    """Speed at each sample of ``run`` recomputed with Radau; noise-free runs only."""
+METHODS = ("LSODA", "Radau")
+
+
+def _step(f, x, t, ts, u, tl, method):
+    """The plant state one sample later, the input held."""
+    if method == "LSODA":
+        return odeint(f, x, (t, t + ts), args=(u, tl), tfirst=True, rtol=RTOL, atol=ATOL,
+                      mxstep=100_000)[-1]
+    return solve_ivp(f, (t, t + ts), x, method="Radau", args=(u, tl), rtol=RTOL,
+                     atol=ATOL).y[:, -1]
+
+
+def reference_run(run: Run, until_s: float | None = None, method: str = "LSODA") -> np.ndarray:
+    """Speed at each sample of ``run`` recomputed with ``method`` (one of `METHODS`);
+    noise-free runs only."""
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}; allowed: {', '.join(METHODS)}")
     cfg = run.config
     ctrl, sc = cfg.controller, cfg.scenario
     ts = cfg.settings.sample_time_s
@@ -62,6 +80,5 @@ def reference_run(run: Run, until_s: float | None = None) -> np.ndarray:
         u = min(max(u_cmd, -umax), umax)
         controller_update(int(ctrl.kind), cp, cm, cs, x[0], ref, u_cmd, u, ts)
         tl = float(sc.torque_at(np.array([t]))[0])
-        sol = solve_ivp(f, (t, t + ts), x, method="Radau", args=(u, tl), rtol=RTOL, atol=ATOL)
-        x = sol.y[:, -1]
+        x = _step(f, x, t, ts, u, tl, method)
     return omega

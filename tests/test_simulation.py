@@ -1,11 +1,11 @@
-"""The closed loop: accuracy against Radau, the paper's cases, noise, saturation, divergence."""
+"""The closed loop: accuracy against LSODA and Radau, the paper's cases, noise, saturation, divergence."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from reference_loop import reference_run
+from reference_loop import METHODS, reference_run
 
 from ehvs_analysis import (
     SCENARIOS,
@@ -38,13 +38,14 @@ FINE = SimSettings(max_substep_s=1e-5)
 already fails 1e-6), since the default step's budget alone is loose enough to hide it."""
 
 
-def _radau_errors(run, until_s=None):
-    """Max |omega - omega_Radau| of ``run`` (default step) and of the same run at `FINE`."""
-    omega_ref = reference_run(run, until_s)
+def _reference_errors(run, until_s=None, method="LSODA"):
+    """Max |omega - omega_ref| of ``run`` (default step) and of the same run at `FINE`, the
+    reference integrated by ``method``; the reference itself is returned last."""
+    omega_ref = reference_run(run, until_s, method)
     fine = simulate(config=dataclasses.replace(run.config, settings=FINE))
     n = len(omega_ref)
     return (np.max(np.abs(omega_ref - run["omega_rad_s"][:n])),
-            np.max(np.abs(omega_ref - fine["omega_rad_s"][:n])))
+            np.max(np.abs(omega_ref - fine["omega_rad_s"][:n])), omega_ref)
 
 
 @pytest.mark.slow
@@ -53,35 +54,43 @@ def _radau_errors(run, until_s=None):
     [("reference-change", "pid"), ("constant", "adaptive-dsc"), ("torque-step", "kf-dsc"),
      ("torque-step", "dsc")],
 )
-def test_rk4_matches_radau_on_paper_cases(paper_runs, scenario, controller):
+def test_rk4_matches_the_reference_on_paper_cases(paper_runs, scenario, controller):
     # The default step (one 100 us RK4 step per 10 kHz sample) is chosen by the budget
     # SPEED_ERROR_BUDGET_RAD_S = 1e-4 rad/s on every paper case and controller. Measured
     # over all 12: at most 2.4e-5 (reference-change, PID: the worst, tested here), 1.1e-5
-    # (adaptive DSC), 5.5e-6 (kf-dsc), 3.1e-6 (DSC). At 10 us: at most 1.9e-7. Four cases
-    # (one of 3 s), each controller once, keep the Radau references to about a minute.
-    default, fine = _radau_errors(paper_runs[(scenario, controller)])
+    # (adaptive DSC), 5.5e-6 (kf-dsc), 3.1e-6 (DSC). At 10 us: at most 1.9e-7. Four whole
+    # cases (one of 3 s), each controller once, against the compiled LSODA reference (about
+    # 10 s in all; Radau would take 2 min): the windows below check LSODA against Radau.
+    default, fine, _ = _reference_errors(paper_runs[(scenario, controller)])
     assert default <= SPEED_ERROR_BUDGET_RAD_S
     assert fine <= 1e-6
 
 
-def test_rk4_matches_radau_short_window(paper_runs):
-    # The fast-suite version of the check above: first 0.15 s (the start-up transient).
-    default, fine = _radau_errors(paper_runs[("constant", "adaptive-dsc")], until_s=0.15)
+@pytest.mark.parametrize("method", METHODS)
+def test_rk4_matches_the_reference_short_window(paper_runs, method):
+    # First 0.15 s (the start-up transient), against both references.
+    default, fine, _ = _reference_errors(paper_runs[("constant", "adaptive-dsc")], 0.15, method)
     assert default <= SPEED_ERROR_BUDGET_RAD_S
     assert fine <= 1e-6
 
 
-def test_rk4_matches_radau_across_steps():
-    # Fast, with a reference step and a torque step inside the window, so that the
-    # loop's step timing (which sample a change takes effect in) is checked too: the
-    # reference loop evaluates the profiles itself. A step one sample late is 0.02 rad/s.
+@pytest.mark.parametrize("controller", ["adaptive-dsc", "pid"])
+def test_rk4_matches_radau_and_lsoda_across_steps(controller):
+    # With a reference step and a torque step inside the window, so that the loop's step
+    # timing (which sample a change takes effect in) is checked too: the reference loop
+    # evaluates the profiles itself. A step one sample late is 0.02 rad/s. The two
+    # references agree to 1e-7 rad/s (measured 2e-8), a tenth of the tightest check above.
     sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.12,
                              reference_steps=((0.0, 40.0), (0.08, 45.0)),
                              torque_steps=((0.0, -0.7), (0.05, -1.4)))
-    for c in ("adaptive-dsc", "pid"):
-        default, fine = _radau_errors(simulate(sc, c))
+    run = simulate(sc, controller)
+    refs = []
+    for method in METHODS:
+        default, fine, omega_ref = _reference_errors(run, method=method)
         assert default <= SPEED_ERROR_BUDGET_RAD_S
         assert fine <= 1e-6
+        refs.append(omega_ref)
+    assert np.max(np.abs(refs[0] - refs[1])) <= 1e-7
 
 
 def test_channels_are_float64_at_controller_rate(paper_runs):
