@@ -46,11 +46,37 @@ def test_rounded_writes_round_off_errors_as_zero():
                              "metrics": {"omega_rms_error_steady_rad_s": [0.0, 2e-9]}}
 
 
+REPORTS = Path(__file__).parents[1] / "reports"
+
+
+def _pinned_environment() -> bool:
+    """Whether every distribution of constraints.txt is installed at its pinned version (the
+    environment the committed report was built in: ``nox -s tests``, not ``tests-latest``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    pins = [line.split("==") for line in
+            (REPORTS.parent / "constraints.txt").read_text().splitlines()
+            if line and not line.startswith("#")]
+    try:
+        return all(version(name) == pin for name, pin in pins)
+    except PackageNotFoundError:
+        return False
+
+
+def _products(data: Path, out: Path) -> dict[str, bytes]:
+    """The report's files by name: data/*, figures/* and README.md."""
+    files = {f"data/{p.name}": p.read_bytes() for p in data.iterdir()}
+    files |= {f"figures/{p.name}": p.read_bytes() for p in (out / "figures").iterdir()}
+    return files | {"README.md": (out / "README.md").read_bytes()}
+
+
 @pytest.mark.slow
-def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
-    """simulate, then analyze and write twice from runs/ alone: once in a separate process
-    (run alongside, to halve the wall time) and once here with simulation disabled; the two
-    give the same bytes, and the claims are what claims_study computes from the data."""
+def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypatch):
+    """simulate, then analyze and write from runs/ alone (simulation disabled): the files are
+    the committed reports/ byte for byte, so the report is deterministic across processes
+    and machines and reports/ is what `nox -s report` regenerates. In an environment other
+    than the pinned one (``nox -s tests-latest``) the committed bytes need not hold: there
+    the check is a second analyze and write in a separate process, giving the same bytes."""
     import subprocess
     import sys
 
@@ -58,16 +84,19 @@ def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
 
     runs = tmp_path / "runs"
     simulate_stage(runs)
-    data1, out1, data, out = (tmp_path / n for n in ("data1", "reports1", "data", "reports"))
-    for d in (data1, data):
-        d.mkdir()
-        for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
-            shutil.copy(f, d)
-    script = ("import sys; from pathlib import Path; "
-              "from ehvs_analysis.report.pipeline import analyze_stage, write_stage; "
-              "r, d, o = map(Path, sys.argv[1:]); analyze_stage(r, d); write_stage(r, d, o)")
-    other = subprocess.Popen([sys.executable, "-c", script, str(runs), str(data1), str(out1)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    data, out = tmp_path / "data", tmp_path / "reports"
+    data.mkdir()
+    for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
+        shutil.copy(f, data)
+    pinned = _pinned_environment()
+    if not pinned:
+        script = ("import sys; from pathlib import Path; "
+                  "from ehvs_analysis.report.pipeline import analyze_stage, write_stage; "
+                  "r, d, o = map(Path, sys.argv[1:]); analyze_stage(r, d); write_stage(r, d, o)")
+        data1, out1 = tmp_path / "data1", tmp_path / "reports1"
+        shutil.copytree(data, data1)
+        other = subprocess.Popen([sys.executable, "-c", script, str(runs), str(data1),
+                                  str(out1)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
     def no_simulation(*args, **kwargs):
         raise AssertionError("the analyze and write stages must read runs/, not simulate")
@@ -77,24 +106,29 @@ def test_pipeline_rebuilds_byte_identical(tmp_path, monkeypatch):
         analyze_stage(runs, data)
         readme = write_stage(runs, data, out)
     finally:
-        _, err = other.communicate(timeout=900)
-    assert other.returncode == 0, err.decode()[-2000:]
-    first = {p.name: p.read_bytes() for p in data1.glob("*.json")}
-    assert {p.name: p.read_bytes() for p in data.glob("*.json")} == first
-    text = readme.read_text()
-    assert (out1 / "README.md").read_text() == text
-    assert {p.name: p.read_bytes() for p in (out / "figures").glob("*.png")} == \
-        {p.name: p.read_bytes() for p in (out1 / "figures").glob("*.png")}
+        if not pinned:
+            _, err = other.communicate(timeout=900)
+    got = _products(data, out)
+    if pinned:
+        expected = _products(REPORTS / "data", REPORTS)
+    else:
+        assert other.returncode == 0, err.decode()[-2000:]
+        expected = _products(data1, out1)
+    assert sorted(got) == sorted(expected)
+    differ = [name for name in sorted(got) if got[name] != expected[name]]
+    assert not differ, f"not byte for byte the {'committed' if pinned else 'other'} report: " \
+        f"{differ} (nox -s report regenerates reports/)"
 
     # Every claim has a verdict from the allowed three, and the table is in the report.
+    text = readme.read_text()
     claims = json.loads((data / "claims.json").read_text())["claims"]
     assert len(claims) >= 7
     assert {c["verdict"] for c in claims} <= {"holds", "does not hold", "depends on tuning"}
     assert "## The paper's claims" in text
     for case in ("constant", "reference-change", "torque-step"):
         assert f"figures/case-{case}.png" in text
-    assert rounded(claims_study({p[:-5]: json.loads(b) for p, b in first.items()})) \
-        == json.loads(first["claims.json"])
+    products = {p.stem: json.loads(p.read_bytes()) for p in data.glob("*.json")}
+    assert rounded(claims_study(products)) == products["claims"]
 
 
 def _committed_data() -> dict:
