@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -462,14 +463,14 @@ def test_cli_bad_input_is_one_line(capsys, argv, needle):
 # Report data
 
 
-@pytest.mark.slow
-def test_margins_study_is_json_ready_deterministic_and_plots(tmp_path):
+def test_margins_data_covers_every_point_and_plots_deterministically(tmp_path):
+    # The committed reports/data/margins.json is what margins_study computes from the
+    # linear-analysis runs, byte for byte and in a separate process (the pipeline test of
+    # tests/test_report.py checks it); here its shape, and the figures the report draws.
     from ehvs_analysis.report import linear_study
 
-    runs = {sr.relpath: simulate(config=sr.config) for sr in linear_study.linear_runs()}
-    data = linear_study.margins_study(runs)
-    text = json.dumps(data, allow_nan=False, sort_keys=True)
-    assert text == json.dumps(linear_study.margins_study(runs), allow_nan=False, sort_keys=True)
+    path = Path(__file__).parents[1] / "reports" / "data" / "margins.json"
+    data = json.loads(path.read_text())
     rows = data["operating_points"]["rows"]
     assert len(rows) == len(LOOPS) * 5 * 3
     assert all(r["closed_loop_stable"] for r in rows)
