@@ -237,15 +237,21 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
 @pytest.mark.slow
 def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path):
     """Two processes on one --out: the second is refused in one line (exit 2) and touches
-    nothing; the first finishes with exactly the rows of a sweep that ran alone."""
-    spec, out, cmd = _long_sweep(tmp_path, 2400)  # the first runs for several seconds
+    nothing; the first finishes with exactly the rows of a sweep that ran alone. The first
+    is stopped (SIGSTOP) while the second tries, so it is still running however fast the
+    machine, and continued (SIGCONT) after."""
+    spec, out, cmd = _long_sweep(tmp_path, 600)
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
         while not list((out / "blocks").glob("block-*.parquet")):
             assert first.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
-        second = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        first.send_signal(signal.SIGSTOP)
+        try:
+            second = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        finally:
+            first.send_signal(signal.SIGCONT)
         _, err = first.communicate(timeout=300)
     finally:
         if first.poll() is None:
