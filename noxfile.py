@@ -46,7 +46,8 @@ def tests(session: nox.Session) -> None:
     """Run the test suite on every core (slow end-to-end tests included; ``-- -m 'not slow'``
     skips them; any arguments replace the defaults)."""
     python = _env(session)
-    session.run(python, "-m", "pytest", *(session.posargs or ["-q", "-n", "auto"]), external=True)
+    defaults = ["-q", "-n", "auto", "--dist", "worksteal"]
+    session.run(python, "-m", "pytest", *(session.posargs or defaults), external=True)
 
 
 @nox.session(name="tests-latest")

@@ -20,3 +20,15 @@ def dask_cluster():
         yield cluster.scheduler_address
     finally:
         cluster.close()
+
+
+def pytest_collection_modifyitems(items):
+    """The longest tests first (``@pytest.mark.slow(cost_s=N)`` with N >= 30): with xdist's
+    work stealing (``nox -s tests`` runs ``-n auto --dist worksteal``) a long test that starts
+    last would otherwise run on alone while the other cores idle. The order of the rest, and
+    so the sharing of module fixtures, is kept."""
+    def cost(item) -> float:
+        mark = item.get_closest_marker("slow")
+        return float(mark.kwargs.get("cost_s", 0.0)) if mark else 0.0
+
+    items.sort(key=lambda item: -cost(item) if cost(item) >= 30 else 0.0)

@@ -70,7 +70,7 @@ def _products(data: Path, out: Path) -> dict[str, bytes]:
     return files | {"README.md": (out / "README.md").read_bytes()}
 
 
-@pytest.mark.slow
+@pytest.mark.slow(cost_s=65)  # CPU seconds: it runs first (tests/conftest.py)
 def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypatch):
     """simulate, then analyze and write from runs/ alone (simulation disabled): the files are
     the committed reports/ byte for byte, so the report is deterministic across processes

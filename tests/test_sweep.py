@@ -197,9 +197,17 @@ def _long_sweep(tmp_path, samples: int) -> tuple[Path, Path, list[str]]:
                        str(out), "--workers", "1"]
 
 
+@pytest.fixture(scope="module")
+def long_alone(tmp_path_factory):
+    """The rows of the 600-plant `_long_sweep`, run alone and whole, once for the module."""
+    path = tmp_path_factory.mktemp("long")
+    spec, _, _ = _long_sweep(path, 600)
+    return run_sweep(load_spec(spec), path / "alone", workers=1, progress=None).table
+
+
 @pytest.mark.slow
-def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
-    spec, out, cmd = _long_sweep(tmp_path, 600)
+def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path, long_alone):
+    _, out, cmd = _long_sweep(tmp_path, 600)
     log = tmp_path / "stderr.txt"
     with open(log, "w") as stderr:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -229,18 +237,17 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "ehvs sweep: " in done.stderr  # progress lines (not a terminal)
     resumed = pq.read_table(out / "results.parquet")
-    fresh = run_sweep(load_spec(spec), tmp_path / "fresh", workers=2, progress=None)
     assert resumed.num_rows == 600
-    assert same_rows(resumed, fresh.table)
+    assert same_rows(resumed, long_alone)
 
 
 @pytest.mark.slow
-def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path):
+def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path, long_alone):
     """Two processes on one --out: the second is refused in one line (exit 2) and touches
     nothing; the first finishes with exactly the rows of a sweep that ran alone. The first
     is stopped (SIGSTOP) while the second tries, so it is still running however fast the
     machine, and continued (SIGCONT) after."""
-    spec, out, cmd = _long_sweep(tmp_path, 600)
+    _, out, cmd = _long_sweep(tmp_path, 600)
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
@@ -262,8 +269,7 @@ def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path)
         f"ehvs: error: {out} is in use by another ehvs sweep; allowed: wait for it to "
         "finish, or another --out"]
     assert first.returncode == 0, err.decode()[-2000:]
-    fresh = run_sweep(load_spec(spec), tmp_path / "fresh", workers=2, progress=None)
-    assert same_rows(pq.read_table(out / "results.parquet"), fresh.table)
+    assert same_rows(pq.read_table(out / "results.parquet"), long_alone)
 
 
 @pytest.mark.slow
