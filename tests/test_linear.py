@@ -138,6 +138,25 @@ def test_sign_switching_has_no_linearization():
         loop_transfer(c)
 
 
+def test_disk_alpha_is_python_controls_to_the_bit(loops):
+    """The batched evaluation of alpha(w) gives python-control's disk_margins curve exactly
+    (every report loop was checked so); the worst-point margins are python-control's."""
+    from ehvs_analysis.analysis.margins import default_grid, disk_alpha
+
+    cases = [*loops.values(), loop_transfer("dsc"), ct.tf([2.0], [1.0, -1.0]),
+             ct.tf([1.0], [1.0, 2.0, 1.0]) * ct.tf([4.0], [0.1, 1.0]), ct.tf([3.0], [1.0, 1.0])]
+    for loop in cases:
+        w = default_grid(loop).values()
+        if loop.isdtime(strict=True):
+            w = w[w * loop.dt <= np.pi]
+        ref, dgm, dpm = ct.disk_margins(loop, w, skew=0.0, returnall=True)
+        np.testing.assert_array_equal(disk_alpha(loop, w), ref)
+        m = stability_margins(loop, omega_grid=w).disk_margin
+        k = int(np.argmin(ref))
+        assert (m.alpha, m.gain_margin_db, m.phase_margin_deg, m.frequency_rad_s) == \
+            (ref[k], dgm[k], dpm[k], w[k])
+
+
 def test_tanh_layer_linearizes_like_sat():
     # sat and tanh have the same slope 1/phi at the equilibrium (x = 0).
     a = stability_margins(loop_transfer(Dsc(dsc=DscGains(switching="tanh"))))

@@ -32,7 +32,10 @@ Definitions (python-control's negative-feedback convention, return difference 1 
   loop is unstable.
 * disk margin: python-control's `disk_margins` with skew 0 (balanced sensitivity),
   on the same grid: alpha = min over w of 1/|S - 1/2| = min 2|1 + L|/|1 - L|, and
-  the simultaneous gain and phase variations it guarantees.
+  the simultaneous gain and phase variations it guarantees. The curve alpha(w) is
+  evaluated as python-control does, with one batched linear solve instead of one per
+  frequency (20x faster, the same numbers to the bit: tests/test_linear.py checks);
+  python-control's `disk_margins` then gives the margins at the worst frequency.
 """
 
 from __future__ import annotations
@@ -441,12 +444,37 @@ def _closed_loop_stable(loop: ct.LTI, dt: float | None) -> bool:
     return bool(np.all(np.abs(poles) < 1))
 
 
+def disk_alpha(loop: ct.LTI, w: np.ndarray) -> np.ndarray:
+    """``ct.disk_margins(loop, w, skew=0.0, returnall=True)[0]``, bit for bit, faster.
+
+    python-control builds the balanced sensitivity S - 1/2 as a state-space system and
+    evaluates it with one ``solve(s I - A, B)`` per frequency (slycot absent); here the
+    same system and the same solves, as one batched call. Where that call would not be
+    the same computation (a pole on the grid, a state space of order <= 1, a frequency
+    above Nyquist) python-control's own function is called.
+    """
+    eye = ct.ss([], [], [], np.eye(1))
+    st = eye.feedback(loop) + 0.5 * (0.0 - 1) * eye  # as disk_margins builds it
+    w = np.asarray(w, dtype=float)
+    if st.nstates <= 1 or np.any(np.diff(w) < 0) or (
+            st.isdtime(strict=True) and np.any(w * st.dt > np.pi)):
+        return ct.disk_margins(loop, w, skew=0.0, returnall=True)[0]
+    s = np.exp(1j * w * st.dt) if st.isdtime(strict=True) else 1j * w
+    m = s[:, None, None] * np.eye(st.nstates)[None] - st.A[None]
+    try:
+        x = np.linalg.solve(m, np.broadcast_to(st.B.astype(complex), (len(s), *st.B.shape)))
+    except np.linalg.LinAlgError:
+        return ct.disk_margins(loop, w, skew=0.0, returnall=True)[0]
+    return 1.0 / np.abs((st.C @ x + st.D)[:, 0, 0])
+
+
 def _disk_margin(loop: ct.LTI, w: np.ndarray) -> DiskMargin:
-    alpha, dgm, dpm = ct.disk_margins(loop, w, skew=0.0, returnall=True)
+    alpha = disk_alpha(loop, w)
     k = int(np.argmin(alpha))
+    at, dgm, dpm = ct.disk_margins(loop, w[k:k + 1], skew=0.0, returnall=True)
     return DiskMargin(
-        alpha=float(alpha[k]),
-        gain_margin_db=float(dgm[k]),
-        phase_margin_deg=float(dpm[k]),
+        alpha=float(at[0]),
+        gain_margin_db=float(dgm[0]),
+        phase_margin_deg=float(dpm[0]),
         frequency_rad_s=float(w[k]),
     )
