@@ -4,7 +4,6 @@ floats as floats); `from_json` rebuilds a typed result (a frozen dataclass) from
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import types
 import typing
@@ -12,6 +11,8 @@ from collections.abc import Mapping
 from typing import Any, TypeVar
 
 import numpy as np
+
+from ..overrides import field_types
 
 __all__ = ["from_json", "json_safe"]
 
@@ -35,17 +36,12 @@ def from_json(cls: type[T], data: Mapping[str, Any]) -> T:
     ``asdict``): nested dataclasses, lists and tuples by the field annotations, None in a
     float field as NaN. Keys that are not fields are ignored; a missing field takes its
     default."""
-    hints = _hints(cls)
+    hints = field_types(cls)
     kwargs = {}
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         if f.name in data:
             kwargs[f.name] = _typed(hints[f.name], data[f.name])
     return cls(**kwargs)
-
-
-@functools.cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)  # resolved once per class, not per object
 
 
 def _typed(hint: Any, value: Any) -> Any:

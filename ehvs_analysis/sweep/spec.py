@@ -41,12 +41,12 @@ import tomllib
 import types
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, Union, get_args, get_origin
 
 from ..controllers import CONTROLLERS
 from ..errors import EhvsError, SpecError
 from ..model.scenarios import SCENARIOS
-from ..overrides import SECTIONS, apply_overrides, parse_override
+from ..overrides import SECTIONS, apply_overrides, field_types, parse_override
 from ..run import RunConfig
 
 __all__ = ["DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary", "load_spec",
@@ -163,7 +163,7 @@ class SweepSpec:
 
 def _field_type(key: str) -> set[type]:
     section, _, name = key.partition(".")
-    hint = get_type_hints(SECTIONS[section])[name]
+    hint = field_types(SECTIONS[section])[name]
     return set(get_args(hint)) if get_origin(hint) in (Union, types.UnionType) else {hint}
 
 
