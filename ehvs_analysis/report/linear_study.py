@@ -554,16 +554,47 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
     bode = plot_bode(data, figdir / "bode.png")
     nyq = plot_nyquist(data, figdir / "nyquist.png")
     mmap = plot_margin_map(data, figdir / "margin-map.png")
-    pl = data["plant"]
-    rows = []
     zeta = {name: _dominant_damping(lp.get("closed_loop_poles_rad_s", []))
             for name, lp in data["loops"].items()}
+    return "\n".join([
+        *_plant_lines(data["plant"], data["conventions"]),
+        *_nominal_margin_lines(data, zeta, bode, nyq),
+        *_pid_tuning_lines(data["pid_tuning"]),
+        *_small_step_lines(data["small_step"]),
+        *_operating_point_lines(data["operating_points"], mmap),
+    ])
+
+
+# ---------------------------------------------------------------------------
+
+
+def _plant_lines(pl: dict[str, Any], conventions: str) -> list[str]:
+    """The section's heading, the linearized plant at the nominal point, the conventions."""
+    eq = pl["equilibrium"]
+    return [
+        "## Linear analysis: margins of the digital loops",
+        "",
+        f"Plant at 40 rad/s, -0.7 N m: p_L = {fmt(eq['p_load_mpa'])} MPa, "
+        f"A_sv = {fmt(eq['valve_area_mm2'])} mm^2, u = {fmt(eq['u_v'])} V; poles "
+        f"{', '.join(fmt(p) for p in pl['poles_rad_s'])} rad/s, DC gain "
+        f"{fmt(pl['dc_gain_rad_s_per_v'])} (rad/s)/V, sqrt(a2 a4) = "
+        f"{fmt(pl['hydraulic_natural_frequency_rad_s'])} rad/s.",
+        "",
+        conventions,
+        "",
+    ]
+
+
+def _break_point_rows(loops: dict[str, Any], zeta: dict[str, float | None],
+                      ) -> tuple[list[list[str]], list[list[str]]]:
+    """Table rows: one per loop and break point, and one per loop's multi-loop disk margin."""
+    rows = []
     mrows = []
     # JSON read back sorts its keys: tables in the controllers' and break points' own order.
-    order = [n for n in LOOP_CONTROLLERS if n in data["loops"]]
-    order += [n for n in data["loops"] if n not in order]
+    order = [n for n in LOOP_CONTROLLERS if n in loops]
+    order += [n for n in loops if n not in order]
     for name in order:
-        lp = data["loops"][name]
+        lp = loops[name]
         points = [b for b in BREAK_POINTS if b in lp["break_points"]]
         for point in points:
             m = lp["break_points"][point]
@@ -584,55 +615,16 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
                           fmt(ml["gain_margin_db"]), fmt(ml["phase_margin_deg"]),
                           fmt(ml["frequency_rad_s"]), fmt(ml["alpha_singular_value_bound"]),
                           fmt(zeta[name])])
+    return rows, mrows
+
+
+def _nominal_margin_lines(data: dict[str, Any], zeta: dict[str, float | None],
+                          bode: Path, nyq: Path) -> list[str]:
+    """The margins at the nominal point: every break point, both sensors at once, the
+    robustness comparison in words, the Bode and Nyquist figures."""
+    rows, mrows = _break_point_rows(data["loops"], zeta)
     robust = _robustness_sentence(data["loops"], zeta, data["frequency_response"])
-    tune = data["pid_tuning"]
-    trows = []
-    for form, dsg in tune["designs"].items():
-        g, m = dsg["gains"], dsg["margins"]
-        cases = dsg["paper_cases"]
-        trows.append([form, fmt(g["kp"]), fmt(g["ki"]), fmt(g["kd"]), fmt(g["tf_s"]),
-                      fmt(m["crossover_rad_s"]), fmt(m["phase_margin_deg"]), fmt(m["gain_margin_db"]),
-                      fmt(m["disk_margin"]["alpha"]), fmt(dsg["noise_gain_v_per_rad_s"]),
-                      fmt(cases["constant"]["overshoot_pct"]),
-                      fmt(cases["constant"]["settling_time_s"]),
-                      fmt(cases["torque-step"]["peak_deviation_rad_s"]),
-                      fmt(max(c["final_error_pct"] for c in cases.values()))])
-    srows = []
-    for name, s in data["small_step"].items():
-        srows.append([name, fmt(s["step_rad_s"]), fmt(s["max_difference_pct_of_step"]),
-                      fmt(s["overshoot_pct"]["linear"]), fmt(s["overshoot_pct"]["nonlinear"]),
-                      fmt(s["settling_time_s"]["linear"]), fmt(s["settling_time_s"]["nonlinear"]),
-                      fmt(s.get("peak_x2_over_phi2"))])
-    span = {}
-    for r in data["operating_points"]["rows"]:
-        span.setdefault(r["controller"], []).append(r)
-    orows = []
-    for name, rs in span.items():
-        pms = [r["phase_margin_deg"] for r in rs if r["phase_margin_deg"] is not None]
-        gms = [r["gain_margin_db"] for r in rs if r["gain_margin_db"] is not None]
-        als = [r["disk_margin_alpha"] for r in rs if r["disk_margin_alpha"] is not None]
-        pis = [r["plant_input_phase_margin_deg"] for r in rs
-               if r.get("plant_input_phase_margin_deg") is not None]
-        mls = [r["multiloop_disk_margin_alpha"] for r in rs
-               if r.get("multiloop_disk_margin_alpha") is not None]
-        orows.append([name, ", ".join(sorted({r["break_point"] for r in rs})),
-                      f"{fmt(min(pms))} to {fmt(max(pms))}", f"{fmt(min(gms))} to {fmt(max(gms))}",
-                      f"{fmt(min(als))} to {fmt(max(als))}",
-                      f"{fmt(min(pis))} to {fmt(max(pis))}" if pis else "–",
-                      f"{fmt(min(mls))} to {fmt(max(mls))}" if mls else "–",
-                      "all" if all(r["closed_loop_stable"] for r in rs) else "**not all**"])
-    eq = pl["equilibrium"]
-    return "\n".join([
-        "## Linear analysis: margins of the digital loops",
-        "",
-        f"Plant at 40 rad/s, -0.7 N m: p_L = {fmt(eq['p_load_mpa'])} MPa, "
-        f"A_sv = {fmt(eq['valve_area_mm2'])} mm^2, u = {fmt(eq['u_v'])} V; poles "
-        f"{', '.join(fmt(p) for p in pl['poles_rad_s'])} rad/s, DC gain "
-        f"{fmt(pl['dc_gain_rad_s_per_v'])} (rad/s)/V, sqrt(a2 a4) = "
-        f"{fmt(pl['hydraulic_natural_frequency_rad_s'])} rad/s.",
-        "",
-        data["conventions"],
-        "",
+    return [
         "**Margins at the nominal point** (40 rad/s, -0.7 N m, 10 kHz), at every break "
         "point: the loop cut at the plant input, at the speed sensor or at the pressure "
         "sensor, the other connections closed. A gain or phase margin at a sensor is what "
@@ -666,6 +658,23 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "",
         f"![Nyquist]({_rel(nyq)})",
         "",
+    ]
+
+
+def _pid_tuning_lines(tune: dict[str, Any]) -> list[str]:
+    """The PID tuning: the rule, and each form's gains, margins and paper cases."""
+    trows = []
+    for form, dsg in tune["designs"].items():
+        g, m = dsg["gains"], dsg["margins"]
+        cases = dsg["paper_cases"]
+        trows.append([form, fmt(g["kp"]), fmt(g["ki"]), fmt(g["kd"]), fmt(g["tf_s"]),
+                      fmt(m["crossover_rad_s"]), fmt(m["phase_margin_deg"]), fmt(m["gain_margin_db"]),
+                      fmt(m["disk_margin"]["alpha"]), fmt(dsg["noise_gain_v_per_rad_s"]),
+                      fmt(cases["constant"]["overshoot_pct"]),
+                      fmt(cases["constant"]["settling_time_s"]),
+                      fmt(cases["torque-step"]["peak_deviation_rad_s"]),
+                      fmt(max(c["final_error_pct"] for c in cases.values()))])
+    return [
         "**PID tuning** (`ehvs tune-pid`). " + tune["rule"] + f" The `pid` controller's default "
         f"is the {tune['default_form']} design; {_form_comparison(tune)} Paper cases rerun on the "
         "nonlinear plant:",
@@ -675,6 +684,18 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
                    "start-up settle s", "torque-step peak dev rad/s", "worst final error %"],
                   trows),
         "",
+    ]
+
+
+def _small_step_lines(small_step: dict[str, Any]) -> list[str]:
+    """The small-signal check: nonlinear against linear step responses, per loop."""
+    srows = []
+    for name, s in small_step.items():
+        srows.append([name, fmt(s["step_rad_s"]), fmt(s["max_difference_pct_of_step"]),
+                      fmt(s["overshoot_pct"]["linear"]), fmt(s["overshoot_pct"]["nonlinear"]),
+                      fmt(s["settling_time_s"]["linear"]), fmt(s["settling_time_s"]["nonlinear"]),
+                      fmt(s.get("peak_x2_over_phi2"))])
+    return [
         "**Small-signal check**: the nonlinear loop's response to a small reference step at "
         "1.0 s (minus the same run without the step) against the linear closed loop's "
         "step response.",
@@ -683,12 +704,42 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
                    "OS % nonlinear", "settle s linear", "settle s nonlinear", "peak x2/phi2"],
                   srows),
         "",
+    ]
+
+
+def _operating_point_rows(table: dict[str, Any]) -> list[list[str]]:
+    """One row per loop: the range of each margin over the operating points."""
+    span = {}
+    for r in table["rows"]:
+        span.setdefault(r["controller"], []).append(r)
+    orows = []
+    for name, rs in span.items():
+        pms = [r["phase_margin_deg"] for r in rs if r["phase_margin_deg"] is not None]
+        gms = [r["gain_margin_db"] for r in rs if r["gain_margin_db"] is not None]
+        als = [r["disk_margin_alpha"] for r in rs if r["disk_margin_alpha"] is not None]
+        pis = [r["plant_input_phase_margin_deg"] for r in rs
+               if r.get("plant_input_phase_margin_deg") is not None]
+        mls = [r["multiloop_disk_margin_alpha"] for r in rs
+               if r.get("multiloop_disk_margin_alpha") is not None]
+        orows.append([name, ", ".join(sorted({r["break_point"] for r in rs})),
+                      f"{fmt(min(pms))} to {fmt(max(pms))}", f"{fmt(min(gms))} to {fmt(max(gms))}",
+                      f"{fmt(min(als))} to {fmt(max(als))}",
+                      f"{fmt(min(pis))} to {fmt(max(pis))}" if pis else "–",
+                      f"{fmt(min(mls))} to {fmt(max(mls))}" if mls else "–",
+                      "all" if all(r["closed_loop_stable"] for r in rs) else "**not all**"])
+    return orows
+
+
+def _operating_point_lines(table: dict[str, Any], mmap: Path) -> list[str]:
+    """The margins across operating points, gains fixed, and the margin-map figure."""
+    return [
         "**Across operating points**, at each loop's worst break point there (speeds "
-        f"{', '.join(fmt(s) for s in data['operating_points']['speeds_rad_s'])} rad/s x torques "
-        f"{', '.join(fmt(t) for t in data['operating_points']['torques_nm'])} N m, gains fixed):",
+        f"{', '.join(fmt(s) for s in table['speeds_rad_s'])} rad/s x torques "
+        f"{', '.join(fmt(t) for t in table['torques_nm'])} N m, gains fixed):",
         "",
         markdown_table(["loop", "worst break point", "PM deg", "GM dB", "disk alpha",
-                   "PM deg at the plant input", "multi-loop disk alpha", "stable"], orows),
+                   "PM deg at the plant input", "multi-loop disk alpha", "stable"],
+                  _operating_point_rows(table)),
         "",
         "The DSC family's margins barely move across operating points because its law "
         "inverts the plant model at each one (the controller carries the true model here); "
@@ -696,10 +747,7 @@ def report_section(data: dict[str, Any], figdir: str | Path) -> str:
         "",
         f"![Margins across operating points]({_rel(mmap)})",
         "",
-    ])
-
-
-# ---------------------------------------------------------------------------
+    ]
 
 
 def _dominant_damping(poles: list[list[float]]) -> float | None:
