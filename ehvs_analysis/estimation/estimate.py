@@ -135,48 +135,90 @@ def estimate_torque(
     check_run(run, needed)
     ts = _sample_time(run)
     fs = 1.0 / ts
+    d = _samples_per_step(filter, rate_hz, fs)
+    noise = (noise or FilterNoiseModel()).resolved(run)
+    plant = _model_of(run, model)
+    t = np.asarray(run["t_s"], dtype=float)
+    idx = np.arange(0, len(t), d)
+    if filter == "kf":
+        names, scale = REDUCED_STATES, np.ones(2)
+        states, covs, nis = _run_reduced_kf(run, plant, noise, ts, d, idx,
+                                            trapezoid=pressure_input == "trapezoid")
+    else:
+        names, scale = SERVO_STATES, SERVO_SCALE.copy()
+        states, covs, nis = _run_servo_filter(run, plant, noise, ts, d, idx, filter)
+    return TorqueEstimate(
+        channels=_estimate_channels(t[idx], names, scale, states, covs, nis), estimator=filter,
+        rate_hz=_rate(fs / d), sample_index=idx,
+        state_names=names, state_scale=scale, states=states, covariances=covs,
+        noise=noise, run_name=run.name,
+    )
+
+
+def _samples_per_step(filter: str, rate_hz: float | None, fs: float) -> int:
+    """Run samples per filter step: the filter's rate (Hz; default by filter, at most the
+    run's rate ``fs``) rounded to a whole number of samples."""
     if rate_hz is None:
         default = DEFAULT_RATE_HZ[filter]
         rate = fs if default is None else min(default, fs)
     else:
         rate = rate_hz
     check_range("estimator", "rate_hz", rate, 0.0, fs * (1.0 + 1e-9))
-    d = max(1, round(fs / float(rate)))
-    noise = (noise or FilterNoiseModel()).resolved(run)
-    plant = _model_of(run, model)
-    t = np.asarray(run["t_s"], dtype=float)
+    return max(1, round(fs / float(rate)))
+
+
+def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: float, d: int,
+                    idx: np.ndarray, *, trapezoid: bool,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reduced linear KF over the run's samples ``idx`` (every ``d``-th, ``ts`` apart):
+    states, covariances and NIS per step (NaN at the first)."""
     wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
     pm = np.asarray(run["p_load_meas_pa"], dtype=float)
-    idx = np.arange(0, len(t), d)
     m = len(idx)
-    if filter == "kf":
-        dim, names, scale = 2, REDUCED_STATES, np.ones(2)
-    else:
-        dim, names, scale = 4, SERVO_STATES, SERVO_SCALE.copy()
-    states = np.empty((m, dim))
-    covs = np.empty((m, dim, dim))
+    states = np.empty((m, 2))
+    covs = np.empty((m, 2, 2))
     nis = np.full(m, np.nan)
-    if filter == "kf":
-        kf = TorqueKalmanFilter(plant, noise, d * ts, d, wm[0])
-        pbar = _step_mean_pressure(pm, idx, trapezoid=pressure_input == "trapezoid")
-        states[0], covs[0] = kf.state, kf.covariance
-        for j in range(1, m):
-            k0, k1 = idx[j - 1], idx[j]
-            kf.predict(float(pbar[j - 1]))
-            nis[j] = kf.update(float(wm[k1]))
-            states[j], covs[j] = kf.state, kf.covariance
-    else:
-        u = np.ascontiguousarray(run["u_v"], dtype=float)
-        sf = ServoKalmanFilter(plant, noise, ts, d, filter, (float(wm[0]), float(pm[0])))
-        states[0], covs[0] = sf.state, sf.covariance
-        for j in range(1, m):
-            k0, k1 = idx[j - 1], idx[j]
-            sf.predict(u[k0:k1])
-            nis[j] = sf.update(float(wm[k1]), float(pm[k1]))
-            states[j], covs[j] = sf.state, sf.covariance
+    kf = TorqueKalmanFilter(plant, noise, d * ts, d, wm[0])
+    pbar = _step_mean_pressure(pm, idx, trapezoid=trapezoid)
+    states[0], covs[0] = kf.state, kf.covariance
+    for j in range(1, m):
+        kf.predict(float(pbar[j - 1]))
+        nis[j] = kf.update(float(wm[idx[j]]))
+        states[j], covs[j] = kf.state, kf.covariance
+    return states, covs, nis
+
+
+def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: float, d: int,
+                      idx: np.ndarray, filter: str,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The EKF or UKF on the full servo model over the run's samples ``idx`` (every
+    ``d``-th, ``ts`` apart), fed the voltages between them: states (scaled), covariances
+    and NIS per step (NaN at the first)."""
+    wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
+    pm = np.asarray(run["p_load_meas_pa"], dtype=float)
+    u = np.ascontiguousarray(run["u_v"], dtype=float)
+    m = len(idx)
+    states = np.empty((m, 4))
+    covs = np.empty((m, 4, 4))
+    nis = np.full(m, np.nan)
+    sf = ServoKalmanFilter(plant, noise, ts, d, filter, (float(wm[0]), float(pm[0])))
+    states[0], covs[0] = sf.state, sf.covariance
+    for j in range(1, m):
+        k0, k1 = idx[j - 1], idx[j]
+        sf.predict(u[k0:k1])
+        nis[j] = sf.update(float(wm[k1]), float(pm[k1]))
+        states[j], covs[j] = sf.state, sf.covariance
+    return states, covs, nis
+
+
+def _estimate_channels(t: np.ndarray, names: tuple[str, ...], scale: np.ndarray,
+                       states: np.ndarray, covs: np.ndarray, nis: np.ndarray,
+                       ) -> dict[str, np.ndarray]:
+    """The estimate file's channels at the filter's times ``t``: torque, its standard
+    deviation, the other states in their channel units, and NIS."""
     it = names.index("torque_nm")
     channels = {
-        "t_s": t[idx].copy(),
+        "t_s": t.copy(),
         "torque_hat_nm": states[:, it].copy(),
         "torque_std_nm": np.sqrt(np.maximum(covs[:, it, it], 0.0)),
     }
@@ -184,11 +226,7 @@ def estimate_torque(
         if name in ESTIMATE_CHANNEL:
             channels[ESTIMATE_CHANNEL[name]] = states[:, i] * scale[i]
     channels["nis"] = nis
-    return TorqueEstimate(
-        channels=channels, estimator=filter, rate_hz=_rate(fs / d), sample_index=idx,
-        state_names=names, state_scale=scale, states=states, covariances=covs,
-        noise=noise, run_name=run.name,
-    )
+    return channels
 
 
 def _step_mean_pressure(pm: np.ndarray, idx: np.ndarray, *, trapezoid: bool) -> np.ndarray:
