@@ -17,7 +17,7 @@ import re
 import struct
 import sys
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -705,6 +705,24 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
         File missing, not MCAP, truncated (unless ``recover``), or corrupt.
     """
     path = as_path(path)
+    buf, complete = _read_mcap_bytes(path, recover=recover)
+    out = McapContents(path=path, complete=complete)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    pieces: dict[int, _ChannelPieces] = {}
+    on_record = _record_reader(out, schemas, channels, pieces)
+    ended = _scan_data_section(path, buf, on_record, recover=recover)
+    if complete and not ended:
+        raise RunFileError(f"{path}: corrupt MCAP file (data section has no end record)")
+    if complete:
+        _check_statistics(path, buf, pieces)
+    _decode_topics(out, schemas, channels, pieces)
+    return out
+
+
+def _read_mcap_bytes(path: Path, *, recover: bool) -> tuple[bytes, bool]:
+    """The file's bytes, and whether it ends with a footer (complete); a truncated file
+    is refused unless ``recover``."""
     buf = _read_bytes(path)
     if not buf.startswith(MCAP_MAGIC):
         raise RunFileError(f"{path}: not an MCAP file (no MCAP magic at its start)")
@@ -714,11 +732,14 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
             f"{path}: truncated MCAP file (no footer/summary: its writer did not finish); "
             "load_run(path, recover=True) or `ehvs metrics --recover` reads the complete part"
         )
-    view = memoryview(buf)
-    out = McapContents(path=path, complete=complete)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    pieces: dict[int, _ChannelPieces] = {}
+    return buf, complete
+
+
+def _record_reader(out: McapContents, schemas: dict[int, Schema], channels: dict[int, Channel],
+                   pieces: dict[int, _ChannelPieces]) -> Callable[[int, memoryview], None]:
+    """The handler of one record (opcode, body) that a message run does not take: it
+    fills ``schemas``, ``channels``, ``out``'s metadata and attachments and ``pieces``,
+    and opens chunks (whose records come back to it)."""
 
     def on_record(opcode: int, body: memoryview) -> None:
         if opcode == Opcode.SCHEMA:
@@ -734,33 +755,45 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
             a = _read_body(Attachment, body)
             out.attachments[a.name] = a.data
         elif opcode == Opcode.CHUNK:
-            _, _, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
-            compression = bytes(body[32:32 + clen]).decode()
-            (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
-            data = body[40 + clen:40 + clen + dlen]
-            if len(data) != dlen:
-                raise RunFileError("chunk data overruns its record")
-            try:
-                content = _decompress(compression, data, size)
-            except zstandard.ZstdError as exc:
-                raise RunFileError(f"chunk does not decompress: {exc}") from None
-            if crc and zlib.crc32(content) != crc:
-                raise RunFileError("chunk CRC mismatch")
-            _scan_messages(memoryview(content), pieces, on_record)
+            _scan_chunk(body, pieces, on_record)
         elif opcode == Opcode.MESSAGE:
             ch, _, lt = struct.unpack_from("<HIQ", body, 0)
             pieces.setdefault(ch, _ChannelPieces()).add_one(lt, body[22:])
 
+    return on_record
+
+
+def _scan_chunk(body: memoryview, pieces: dict[int, _ChannelPieces],
+                on_record: Callable[[int, memoryview], None]) -> None:
+    """Decompress a chunk record's body, check its CRC and collect its records."""
+    _, _, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
+    compression = bytes(body[32:32 + clen]).decode()
+    (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data = body[40 + clen:40 + clen + dlen]
+    if len(data) != dlen:
+        raise RunFileError("chunk data overruns its record")
+    try:
+        content = _decompress(compression, data, size)
+    except zstandard.ZstdError as exc:
+        raise RunFileError(f"chunk does not decompress: {exc}") from None
+    if crc and zlib.crc32(content) != crc:
+        raise RunFileError("chunk CRC mismatch")
+    _scan_messages(memoryview(content), pieces, on_record)
+
+
+def _scan_data_section(path: Path, buf: bytes, on_record: Callable[[int, memoryview], None],
+                       *, recover: bool) -> bool:
+    """Hand each record of the data section to ``on_record``; whether its end record was
+    reached. A record that does not decode raises, or (``recover``) ends the section."""
+    view = memoryview(buf)
     pos, n = len(MCAP_MAGIC), len(buf)
-    ended = False
     while pos + 9 <= n:
         opcode, length = struct.unpack_from("<BQ", buf, pos)
         end = pos + 9 + length
         if end > n:
             break
         if opcode == Opcode.DATA_END:
-            ended = True
-            break
+            return True
         try:
             on_record(opcode, view[pos + 9:end])
         except Exception as exc:  # mcap's parsers raise EndOfFile, struct.error, ValueError...
@@ -769,11 +802,13 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
                                    f"decode ({str(exc) or type(exc).__name__})") from None
             break
         pos = end
-    if complete and not ended:
-        raise RunFileError(f"{path}: corrupt MCAP file (data section has no end record)")
-    if complete:
-        _check_statistics(path, buf, pieces)
+    return False
 
+
+def _decode_topics(out: McapContents, schemas: dict[int, Schema], channels: dict[int, Channel],
+                   pieces: dict[int, _ChannelPieces]) -> None:
+    """Decode each protobuf channel's messages into ``out``'s topics; note the others
+    in ``out.skipped`` with the reason."""
     for ch_id, chan in sorted(channels.items()):
         schema = schemas.get(chan.schema_id)
         if chan.message_encoding != "protobuf" or schema is None or schema.encoding != "protobuf":
@@ -789,7 +824,6 @@ def read_protobuf_mcap(path: str | os.PathLike[str], *, recover: bool = False) -
         out.topics[chan.topic] = cols
         out.log_time_ns[chan.topic] = times
         out.schemas[chan.topic] = schema.name
-    return out
 
 
 def read_summary(path: Path, stream: IO[bytes]) -> tuple[Any, Any]:
