@@ -50,7 +50,7 @@ from .._kernels import CS, N_CSTATE, N_INTERNALS, Kind, controller_step, control
 from ..controllers import Controller, resolve_controller
 from ..errors import ParameterError
 from ..model.params import PlantParams, check_range, plant_coefficients
-from ..model.plant import equilibrium, plant_jacobian
+from ..model.plant import Equilibrium, equilibrium, plant_jacobian
 
 __all__ = [
     "STATE_SCALE",
@@ -222,70 +222,19 @@ def linearize_controller(
     params = params if params is not None else PlantParams()
     ctrl = resolve_controller(controller)
     ts = _sample_time(sample_time_s)
-    dsc = getattr(ctrl, "dsc", None)
-    if dsc is not None and dsc.switching == "sign":
-        raise ParameterError(
-            f"{ctrl.name}: dsc.switching = 'sign' has no linearization (sign() is discontinuous "
-            "at the sliding surface); allowed: 'sat' or 'tanh', whose slope 1/phi inside the "
-            "boundary layer is linearized"
-        )
+    _check_linearizable(ctrl)
     eq = equilibrium(omega_rad_s, torque_nm, params)
     kind = int(ctrl.kind)
     cp = ctrl.pack()
     cm = plant_coefficients(ctrl.model if ctrl.model is not None else params)
-    states = _STATES[kind]
-    if kind == Kind.PID:
-        g = ctrl.pid
-        keep = [CS.INTEG] if g.ki > 0.0 else []
-        if g.kd > 0.0:
-            keep += [CS.DFILT, CS.WPREV]
-        states = tuple(s for s in states if s[0] in keep)
+    states = _linearized_states(ctrl, kind)
     idx = np.array([s[0] for s in states], dtype=np.int64)
     scale = np.array([s[3] for s in states])
-    base = np.zeros(N_CSTATE)
-    base[CS.INIT] = 1.0
-    if kind == Kind.KFDSC:
-        base[[CS.KF_P00, CS.KF_P01, CS.KF_P11]] = _kalman_covariance(ctrl, cp, cm, ts)
-
-    def law(xc: np.ndarray, inputs: np.ndarray) -> tuple[float, np.ndarray]:
-        """(u_cmd, next state) from scaled state and scaled inputs (w, p, ref, u_applied)."""
-        cs = base.copy()
-        cs[idx] = xc * scale
-        w, p, ref, u_held = inputs * _INPUT_SCALE
-        u = controller_step(kind, cp, cm, cs, w, p, ref, ts, np.zeros(N_INTERNALS))
-        controller_update(kind, cp, cm, cs, w, ref, u, u_held, ts)
-        return float(u), cs[idx] / scale
-
+    law = _scaled_law(ctrl, kind, cp, cm, ts, idx, scale)
     w_eq, p_eq = eq.omega_rad_s, eq.p_load_pa / STATE_SCALE[1]
-    guess = {
-        CS.ALPHA1: eq.p_load_pa, CS.ALPHA2: eq.valve_area_m2, CS.AHAT: eq.valve_area_m2,
-        CS.THAT: torque_nm, CS.KF_W: w_eq, CS.KF_T: torque_nm,
-        CS.INTEG: eq.u_v, CS.DFILT: 0.0, CS.WPREV: w_eq,
-    }
-    x0 = np.array([guess[i] for i in idx]) / scale
+    x0 = _state_guess(eq, torque_nm, idx) / scale
     xc, ref = _steady_state(ctrl.name, law, x0, w_eq, p_eq, eq.u_v)
-    inputs0 = np.array([w_eq, p_eq, ref, eq.u_v])
-    n = len(idx)
-    a = np.empty((n, n))
-    b = np.empty((n, 4))
-    c = np.empty((1, n))
-    d = np.empty((1, 4))
-    for j in range(n):
-        dx = np.zeros(n)
-        dx[j] = _FD_STEP
-        up, xp = law(xc + dx, inputs0)
-        um, xm = law(xc - dx, inputs0)
-        a[:, j] = (xp - xm) / (2 * _FD_STEP)
-        c[0, j] = (up - um) / (2 * _FD_STEP)
-    for j in range(4):
-        dv = np.zeros(4)
-        dv[j] = _FD_STEP
-        up, xp = law(xc, inputs0 + dv)
-        um, xm = law(xc, inputs0 - dv)
-        b[:, j] = (xp - xm) / (2 * _FD_STEP)
-        d[0, j] = (up - um) / (2 * _FD_STEP)
-    # u_applied only enters the state update (after the output is formed): no algebraic loop.
-    d[0, 3] = 0.0
+    a, b, c, d = _law_jacobians(law, xc, np.array([w_eq, p_eq, ref, eq.u_v]))
     names = [s[1] for s in states]
     system = ct.ss(a, b, c, d, ts, inputs=list(CONTROLLER_INPUTS), outputs=["u_cmd_v"],
                    states=names, name=ctrl.name)
@@ -413,6 +362,91 @@ def _series(plant: ct.StateSpace, lin: LinearController):
     b = np.vstack([bp, np.zeros((n_c, 1))])
     c = -np.hstack([dy @ cp_, cc])
     return a, b, c
+
+
+def _check_linearizable(ctrl: Controller) -> None:
+    """A sign() switching law is discontinuous at the sliding surface: no linearization."""
+    dsc = getattr(ctrl, "dsc", None)
+    if dsc is not None and dsc.switching == "sign":
+        raise ParameterError(
+            f"{ctrl.name}: dsc.switching = 'sign' has no linearization (sign() is discontinuous "
+            "at the sliding surface); allowed: 'sat' or 'tanh', whose slope 1/phi inside the "
+            "boundary layer is linearized"
+        )
+
+
+def _linearized_states(ctrl: Controller, kind: int) -> tuple[tuple[int, str, str, float], ...]:
+    """The controller states to linearize (`_STATES`); a PID keeps its integrator only
+    with ki > 0 and its derivative filter only with kd > 0."""
+    states = _STATES[kind]
+    if kind == Kind.PID:
+        g = ctrl.pid
+        keep = [CS.INTEG] if g.ki > 0.0 else []
+        if g.kd > 0.0:
+            keep += [CS.DFILT, CS.WPREV]
+        states = tuple(s for s in states if s[0] in keep)
+    return states
+
+
+def _scaled_law(ctrl: Controller, kind: int, cp: np.ndarray, cm: np.ndarray, ts: float,
+                idx: np.ndarray, scale: np.ndarray):
+    """The compiled per-sample law as a function of the linearized states ``idx`` (in
+    units of ``scale``) and the scaled inputs; the other state entries held at their
+    initialized values (the kf-dsc covariance at its steady-state value)."""
+    base = np.zeros(N_CSTATE)
+    base[CS.INIT] = 1.0
+    if kind == Kind.KFDSC:
+        base[[CS.KF_P00, CS.KF_P01, CS.KF_P11]] = _kalman_covariance(ctrl, cp, cm, ts)
+
+    def law(xc: np.ndarray, inputs: np.ndarray) -> tuple[float, np.ndarray]:
+        """(u_cmd, next state) from scaled state and scaled inputs (w, p, ref, u_applied)."""
+        cs = base.copy()
+        cs[idx] = xc * scale
+        w, p, ref, u_held = inputs * _INPUT_SCALE
+        u = controller_step(kind, cp, cm, cs, w, p, ref, ts, np.zeros(N_INTERNALS))
+        controller_update(kind, cp, cm, cs, w, ref, u, u_held, ts)
+        return float(u), cs[idx] / scale
+
+    return law
+
+
+def _state_guess(eq: Equilibrium, torque_nm: float, idx: np.ndarray) -> np.ndarray:
+    """Newton's starting point for the controller states ``idx`` (SI): each at the value
+    it holds when the plant sits at ``eq`` under ``torque_nm``."""
+    guess = {
+        CS.ALPHA1: eq.p_load_pa, CS.ALPHA2: eq.valve_area_m2, CS.AHAT: eq.valve_area_m2,
+        CS.THAT: torque_nm, CS.KF_W: eq.omega_rad_s, CS.KF_T: torque_nm,
+        CS.INTEG: eq.u_v, CS.DFILT: 0.0, CS.WPREV: eq.omega_rad_s,
+    }
+    return np.array([guess[i] for i in idx])
+
+
+def _law_jacobians(law, xc: np.ndarray, inputs0: np.ndarray,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State-space matrices (A, B, C, D) of ``law`` about state ``xc`` and inputs
+    ``inputs0``, by central differences of step `_FD_STEP` (scaled units)."""
+    n = len(xc)
+    a = np.empty((n, n))
+    b = np.empty((n, 4))
+    c = np.empty((1, n))
+    d = np.empty((1, 4))
+    for j in range(n):
+        dx = np.zeros(n)
+        dx[j] = _FD_STEP
+        up, xp = law(xc + dx, inputs0)
+        um, xm = law(xc - dx, inputs0)
+        a[:, j] = (xp - xm) / (2 * _FD_STEP)
+        c[0, j] = (up - um) / (2 * _FD_STEP)
+    for j in range(4):
+        dv = np.zeros(4)
+        dv[j] = _FD_STEP
+        up, xp = law(xc, inputs0 + dv)
+        um, xm = law(xc, inputs0 - dv)
+        b[:, j] = (xp - xm) / (2 * _FD_STEP)
+        d[0, j] = (up - um) / (2 * _FD_STEP)
+    # u_applied only enters the state update (after the output is formed): no algebraic loop.
+    d[0, 3] = 0.0
+    return a, b, c, d
 
 
 def _steady_state(name, law, x0, w, p, u_eq, *, max_iter: int = 30):
