@@ -56,7 +56,7 @@ from ..errors import ParameterError
 from ..io.json_safe import json_safe
 from ..model.params import PlantParams
 from .linearization import MEASURED_OUTPUTS, PLANT_STATES, linearize, linearize_controller
-from .margins import FrequencyGrid, Margins, _resolve_grid, default_grid, stability_margins
+from .margins import FrequencyGrid, Margins, default_grid, resolve_grid, stability_margins
 
 __all__ = [
     "BREAK_POINTS",
@@ -290,8 +290,8 @@ def multiloop_disk_margin(loop: ct.LTI, omega_grid: np.ndarray | FrequencyGrid |
     if omega_grid is None:
         siso = ct.ss(sys.A, sys.B[:, :1], sys.C[:1], sys.D[:1, :1], sys.dt)
         omega_grid = default_grid(siso)
-    _, w = _resolve_grid(ct.ss(sys.A, sys.B[:, :1], sys.C[:1], sys.D[:1, :1], sys.dt),
-                         omega_grid, dt)
+    _, w = resolve_grid(ct.ss(sys.A, sys.B[:, :1], sys.C[:1], sys.D[:1, :1], sys.dt),
+                        omega_grid, dt)
     n = sys.ninputs
     eye = np.eye(n)
     # S = (I + L)^-1 from its own realization (finite where L has a pole on the grid).

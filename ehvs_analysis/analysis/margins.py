@@ -48,7 +48,7 @@ from scipy.optimize import brentq
 from ..errors import ParameterError
 
 __all__ = ["DiskMargin", "FrequencyGrid", "Margins", "default_grid", "loop_response",
-           "stability_margins"]
+           "resolve_grid", "stability_margins"]
 
 POINTS_PER_DECADE = 200
 
@@ -214,7 +214,8 @@ def default_grid(loop: ct.LTI, points_per_decade: int = POINTS_PER_DECADE) -> Fr
     return FrequencyGrid(float(lo), float(hi), max(500, math.ceil(decades * points_per_decade) + 1))
 
 
-def stability_margins(loop: ct.LTI, *, omega_grid: np.ndarray | FrequencyGrid | None = None) -> Margins:
+def stability_margins(loop: ct.LTI, *, omega_grid: np.ndarray | FrequencyGrid | None = None,
+                      with_disk: bool = True) -> Margins:
     """Gain, phase, delay and disk margins of a SISO loop transfer.
 
     Parameters
@@ -226,6 +227,8 @@ def stability_margins(loop: ct.LTI, *, omega_grid: np.ndarray | FrequencyGrid | 
         Increasing positive frequencies (rad/s) to bracket the crossings on; for a
         discrete loop none may exceed the Nyquist frequency. Default:
         `default_grid`.
+    with_disk : bool
+        Compute the disk margin (the costly part); if False, ``disk_margin`` holds NaN.
 
     Returns
     -------
@@ -239,8 +242,8 @@ def stability_margins(loop: ct.LTI, *, omega_grid: np.ndarray | FrequencyGrid | 
     """
     check_siso(loop)
     dt = _dt(loop)
-    grid, w = _resolve_grid(loop, omega_grid, dt)
-    return _margins(loop, dt, grid, w, with_disk=True)
+    grid, w = resolve_grid(loop, omega_grid, dt)
+    return _margins(loop, dt, grid, w, with_disk=with_disk)
 
 
 def _margins(loop: ct.LTI, dt: float | None, grid: FrequencyGrid, w: np.ndarray, *,
@@ -352,7 +355,14 @@ def _nyquist(dt: float) -> float:
     return w
 
 
-def _resolve_grid(loop: ct.LTI, omega_grid: Any, dt: float | None) -> tuple[FrequencyGrid, np.ndarray]:
+def resolve_grid(loop: ct.LTI, omega_grid: Any, dt: float | None) -> tuple[FrequencyGrid, np.ndarray]:
+    """The grid a loop's margins are computed on, and its frequencies (rad/s).
+
+    ``omega_grid`` as in `stability_margins` (None: `default_grid`); for a discrete
+    loop (sample time ``dt`` s, None if continuous) the frequencies are checked
+    against and clipped to the Nyquist frequency. Raises `ParameterError` for a grid
+    that is not increasing, positive and finite, or that exceeds pi/dt.
+    """
     if omega_grid is None:
         grid = default_grid(loop)
         w = grid.values()

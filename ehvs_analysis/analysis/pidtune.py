@@ -53,11 +53,10 @@ from ..errors import ParameterError
 from ..model.params import check_range
 from .margins import (
     Margins,
-    _margins,
-    _resolve_grid,
     check_siso,
     default_grid,
     loop_response,
+    stability_margins,
 )
 
 __all__ = ["DERIVATIVE_FILTER_FACTOR", "REACH_MARGIN_DEG", "ZERO_RATIO", "PhaseMarginNotMetWarning",
@@ -330,9 +329,8 @@ def _wrap(x: np.ndarray | float) -> np.ndarray | float:
 def _loop_margins(plant: ct.LTI, gains: PidGains) -> Margins:
     """Classical margins only (the disk margin is the costly part and not needed here)."""
     loop = pid_loop(plant, gains)
-    dt = _dt(plant)
-    grid, w = _resolve_grid(loop, default_grid(loop, points_per_decade=50), dt)
-    return _margins(loop, dt, grid, w, with_disk=False)
+    return stability_margins(loop, omega_grid=default_grid(loop, points_per_decade=50),
+                             with_disk=False)
 
 
 def _check_stable(plant: ct.LTI, gains: PidGains, pm: float, wc: float) -> None:
