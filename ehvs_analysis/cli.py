@@ -444,8 +444,32 @@ def _build_parser() -> argparse.ArgumentParser:
         from . import __version__ as version
     parser.add_argument("--version", action="version", version=f"ehvs {version}")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+    _simulate_arguments(sub.add_parser(
+        "simulate", help="simulate a paper case and print its metrics"))
+    _replay_arguments(sub.add_parser(
+        "replay", help="show run files in Rerun, overlaid, with the ready layout"))
+    _runs_arguments(sub.add_parser(
+        "runs", help="list the run files in a folder (from their summaries)"))
+    _metrics_arguments(sub.add_parser(
+        "metrics", help="compute the metrics of run files"))
+    _estimate_arguments(sub.add_parser(
+        "estimate", help="estimate the load torque of a run file (Kalman filters) "
+                         "and compare with the truth and the adaptive law"))
+    _margins_arguments(sub.add_parser(
+        "margins", help="gain, phase, delay and disk margins of each digital loop"))
+    _tune_pid_arguments(sub.add_parser(
+        "tune-pid", help="tune the PID at an operating point for a phase margin"))
+    _tune_arguments(sub.add_parser(
+        "tune", help="NSGA-II over a controller family's gains: its Pareto front "
+                     "on four objectives (tracking, torque dip, effort, robustness)"))
+    _sweep_arguments(sub.add_parser(
+        "sweep", help="run a spec's plants x controllers in compiled blocks into "
+                      "DIR/results.parquet (resumable)"))
+    return parser
 
-    p = sub.add_parser("simulate", help="simulate a paper case and print its metrics")
+
+def _simulate_arguments(p: argparse.ArgumentParser) -> None:
+    """The `simulate` verb's arguments."""
     p.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)} (or --from-run)")
     p.add_argument("--controller", default=None, choices=CONTROLLER_CHOICES,
                    help="controller to run: one, paper (the default: the paper's pid, dsc, "
@@ -465,7 +489,9 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("replay", help="show run files in Rerun, overlaid, with the ready layout")
+
+def _replay_arguments(p: argparse.ArgumentParser) -> None:
+    """The `replay` verb's arguments."""
     p.add_argument("files", nargs="+", metavar="FILE.mcap",
                    help="run files; FILE.estimates.mcap beside one adds its torque estimates")
     p.add_argument("--save", metavar="OUT.rrd",
@@ -484,21 +510,26 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="web viewer HTTP port with --serve (default 9090)")
     p.set_defaults(func=_cmd_replay)
 
-    p = sub.add_parser("runs", help="list the run files in a folder (from their summaries)")
+
+def _runs_arguments(p: argparse.ArgumentParser) -> None:
+    """The `runs` verb's arguments."""
     p.add_argument("dir", nargs="?", default="runs",
                    help="folder to search (default: runs), or one run file")
     p.add_argument("--json", action="store_true", help="one JSON object per run file")
     p.set_defaults(func=_cmd_runs)
 
-    p = sub.add_parser("metrics", help="compute the metrics of run files")
+
+def _metrics_arguments(p: argparse.ArgumentParser) -> None:
+    """The `metrics` verb's arguments."""
     p.add_argument("files", nargs="+", metavar="FILE.mcap")
     p.add_argument("--json", action="store_true", help="one JSON object of metrics per run")
     p.add_argument("--recover", action="store_true",
                    help="read what a truncated file holds instead of failing")
     p.set_defaults(func=_cmd_metrics)
 
-    p = sub.add_parser("estimate", help="estimate the load torque of a run file (Kalman filters) "
-                                        "and compare with the truth and the adaptive law")
+
+def _estimate_arguments(p: argparse.ArgumentParser) -> None:
+    """The `estimate` verb's arguments."""
     p.add_argument("file", metavar="FILE.mcap", help="a run file")
     p.add_argument("--filter", default="all", choices=["kf", "ekf", "ukf", "all"],
                    help="reduced linear KF, EKF or UKF on the full servo model (default: all)")
@@ -507,7 +538,9 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="do not write the traces to FILE.estimates.mcap")
     p.set_defaults(func=_cmd_estimate)
 
-    p = sub.add_parser("margins", help="gain, phase, delay and disk margins of each digital loop")
+
+def _margins_arguments(p: argparse.ArgumentParser) -> None:
+    """The `margins` verb's arguments."""
     p.add_argument("--controller", default="all", choices=CONTROLLER_CHOICES,
                    help="loop to analyse: one, paper (pid, dsc, adaptive-dsc) or all (the "
                         "default: every controller, kf-dsc too)")
@@ -518,7 +551,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object per loop")
     p.set_defaults(func=_cmd_margins)
 
-    p = sub.add_parser("tune-pid", help="tune the PID at an operating point for a phase margin")
+
+def _tune_pid_arguments(p: argparse.ArgumentParser) -> None:
+    """The `tune-pid` verb's arguments."""
     p.add_argument("--phase-margin", type=float, default=60.0, metavar="DEG",
                    help="target phase margin (default 60 deg)")
     p.add_argument("--form", default="PI", choices=["PI", "PID"], help="structure (default PI)")
@@ -531,8 +566,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="gains and margins as one JSON object")
     p.set_defaults(func=_cmd_tune_pid)
 
-    p = sub.add_parser("tune", help="NSGA-II over a controller family's gains: its Pareto front "
-                                    "on four objectives (tracking, torque dip, effort, robustness)")
+
+def _tune_arguments(p: argparse.ArgumentParser) -> None:
+    """The `tune` verb's arguments."""
     p.add_argument("family", choices=list(FAMILIES),
                    help="controller family whose gains are tuned (bounds: ehvs_analysis.tuning)")
     p.add_argument("--generations", type=int, default=25, metavar="N",
@@ -554,8 +590,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fresh", action="store_true", help="discard the checkpoint and start afresh")
     p.set_defaults(func=_cmd_tune)
 
-    p = sub.add_parser("sweep", help="run a spec's plants x controllers in compiled blocks into "
-                                     "DIR/results.parquet (resumable)")
+
+def _sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """The `sweep` verb's arguments."""
     p.add_argument("spec", metavar="SPEC.toml", help="the sweep specification (see README: Sweeps)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="the sweep's folder: results.parquet, committed blocks, worst/")
@@ -569,7 +606,6 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="replace another spec's sweep in DIR")
     p.set_defaults(func=_cmd_sweep)
-    return parser
 
 
 _NUMERIC_OPTIONS = ("--speed", "--torque", "--phase-margin", "--crossover")
