@@ -289,6 +289,19 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
     tuning, study = data["tuning"], data["tuning_study"]
     names = _families(tuning)
     fig = plot_fronts(tuning, study, Path(figdir) / "tuning-fronts.png")
+    parts = [
+        *_search_lines(tuning, study, names, fig),
+        *_default_lines(study["families"], names),
+        *_matched_lines(study, names),
+        *_coverage_lines(study["coverage"], names),
+    ]
+    return "\n".join(parts)
+
+
+def _search_lines(tuning: dict[str, Any], study: dict[str, Any], names: list[str],
+                  fig: str) -> list[str]:
+    """The section's heading, the objectives, constraints and bounds searched, the fronts'
+    figure and their sizes and spans."""
     fams = study["families"]
     pg = study["settings"]["population_generations"]
     bound_rows = []
@@ -298,13 +311,7 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
     size_rows = [[n, fams[n]["front_size"], f"{pg[n][0]} x {pg[n][1]}"]
                  + [f"{_g(fams[n]['ranges'][k][0])} to {_g(fams[n]['ranges'][k][1])}"
                     for k in OBJECTIVES] for n in names]
-    default_rows = []
-    for n in names:
-        d = fams[n]["defaults"]
-        default_rows.append([n] + [_g(d["objectives"][k]) for k in OBJECTIVES]
-                            + [_g(d["disk_margin"]), "yes" if d["feasible"] else "**no**",
-                               fams[n]["dominated_by"]])
-    parts = [
+    return [
         "## Tuning every family on the same objectives: Pareto fronts",
         "",
         "Every comparison above pits a PI tuned by a rule against a DSC tuned by hand. Here "
@@ -337,6 +344,19 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
         _table(["family", "points", "population x generations"]
                + [LABELS[k] for k in OBJECTIVES], size_rows),
         "",
+    ]
+
+
+def _default_lines(fams: dict[str, Any], names: list[str]) -> list[str]:
+    """Today's defaults against their fronts: a table, and per family the proposed point
+    that dominates its default, if any."""
+    default_rows = []
+    for n in names:
+        d = fams[n]["defaults"]
+        default_rows.append([n] + [_g(d["objectives"][k]) for k in OBJECTIVES]
+                            + [_g(d["disk_margin"]), "yes" if d["feasible"] else "**no**",
+                               fams[n]["dominated_by"]])
+    parts = [
         "### Today's defaults against their fronts",
         "",
         _table(["family"] + [LABELS[k] for k in OBJECTIVES]
@@ -354,14 +374,20 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
             f"- **{n}**: {fams[n]['dominated_by']} front points dominate today's default. "
             f"Proposed (not switched): {_gains_text(prop['gains'])}. It changes {ch}; disk "
             f"margin {_g(prop['disk_margin'])} (today {_g(fams[n]['defaults']['disk_margin'])}).")
-    parts += ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
-              "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
-              f"{_g(study['budgets'][0]['worst_iae_rad']) if study['budgets'] else '–'} rad, "
-              "the least robust of today's defaults + 10 %); within it, each family's best IAE "
-              "and best torque dip among its front points (two points, possibly different). "
-              "The paper's claims are read as the best each family can do within the same "
-              "budget; IAE stands for speed (the paper's settling and overshoot are not "
-              "objectives here).", ""]
+    return parts
+
+
+def _matched_lines(study: dict[str, Any], names: list[str]) -> list[str]:
+    """The paper's claims at matched effort and robustness: each budget's best points per
+    family, the claims' verdicts, and the comparison in words."""
+    parts = ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
+             "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
+             f"{_g(study['budgets'][0]['worst_iae_rad']) if study['budgets'] else '–'} rad, "
+             "the least robust of today's defaults + 10 %); within it, each family's best IAE "
+             "and best torque dip among its front points (two points, possibly different). "
+             "The paper's claims are read as the best each family can do within the same "
+             "budget; IAE stands for speed (the paper's settling and overshoot are not "
+             "objectives here).", ""]
     brows = []
     for b in study["budgets"]:
         for n in names:
@@ -383,10 +409,13 @@ def report_section(data: dict[str, Any], figdir: Path) -> str:
     parts += [_table(["claim", "budget", "values (first vs second)", "ratio (first / second)",
                       "verdict"], crow), ""]
     parts += [_matched_sentences(study, names), ""]
-    cov = study["coverage"]
+    return parts
+
+
+def _coverage_lines(cov: dict[str, Any], names: list[str]) -> list[str]:
+    """Set coverage between the families' fronts, as a table."""
     cov_rows = [[a] + [("–" if a == b else f"{100 * cov[a][b]:.0f} %") for b in names]
                 for a in names]
-    parts += ["Set coverage: the share of each column family's front that some point of the "
-              "row family's front dominates.", "",
-              _table(["front of", *names], cov_rows), ""]
-    return "\n".join(parts)
+    return ["Set coverage: the share of each column family's front that some point of the "
+            "row family's front dominates.", "",
+            _table(["front of", *names], cov_rows), ""]
