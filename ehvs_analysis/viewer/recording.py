@@ -91,6 +91,7 @@ __all__ = [
     "APPLICATION_ID",
     "CONTROLLER_COLORS",
     "ESTIMATE_COLORS",
+    "EXTRA_COLORS",
     "TIMELINE",
     "LiveView",
     "RecordingSinks",
@@ -121,7 +122,7 @@ a run's details are shades."""
 ESTIMATE_COLORS: dict[str, Color] = {k: rgb(palette.ESTIMATOR_COLORS[k]) for k in ("kf", "ekf", "ukf")}
 """Colour of each offline estimate, the report's; the same for every run."""
 
-_EXTRA_COLORS: tuple[Color, ...] = (
+EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
     (127, 127, 127),
 )
@@ -433,7 +434,7 @@ def send_run(
     """
     prefix = run_prefix(run) if prefix is None else "/" + prefix.strip("/")
     label = run.controller.name if label is None else label
-    base = color or CONTROLLER_COLORS.get(run.controller.name, _EXTRA_COLORS[0])
+    base = color or CONTROLLER_COLORS.get(run.controller.name, EXTRA_COLORS[0])
     t_s = run["t_s"]
     for s in _RUN_SERIES:
         if s.channel not in run:
@@ -456,7 +457,7 @@ def send_run(
                        f"{label} {name}", base)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
-        rgb = ESTIMATE_COLORS.get(est_name, _EXTRA_COLORS[k % len(_EXTRA_COLORS)])
+        rgb = ESTIMATE_COLORS.get(est_name, EXTRA_COLORS[k % len(EXTRA_COLORS)])
         _send_estimate(rec, f"{prefix}/torque/{part}", np.asarray(est["t_s"], dtype=float),
                        np.asarray(est["torque_hat_nm"], dtype=float),
                        np.asarray(est["torque_std_nm"], dtype=float)

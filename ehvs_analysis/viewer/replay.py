@@ -27,9 +27,9 @@ from .processes import (
     spawn_viewer,
     start_server,
 )
-from .recording import _EXTRA_COLORS as _EXTRA_COLORS
 from .recording import (
     CONTROLLER_COLORS,
+    EXTRA_COLORS,
     RecordingSinks,
     check_save_path,
     data_ranges,
@@ -161,8 +161,8 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
             label = f"{label}_{k}"
         color = CONTROLLER_COLORS.get(run.controller.name)
         if color is None or color in used_colors:
-            free = [c for c in (*CONTROLLER_COLORS.values(), *_EXTRA_COLORS) if c not in used_colors]
-            color = free[0] if free else _EXTRA_COLORS[len(out) % len(_EXTRA_COLORS)]
+            free = [c for c in (*CONTROLLER_COLORS.values(), *EXTRA_COLORS) if c not in used_colors]
+            color = free[0] if free else EXTRA_COLORS[len(out) % len(EXTRA_COLORS)]
         used_colors.add(color)
         out.append(ReplayRun(f, run, est, prefix, label, color))
     return out
