@@ -60,6 +60,21 @@ def test_nothing_outside_the_report_application_imports_it(graph):
         assert not (graph.find_modules_directly_imported_by(m) & app), m
 
 
+def test_no_module_imports_another_modules_private_name():
+    """``from .x import _name`` across modules is a private name made shared: make it public
+    (tests may reach private names; the package may not)."""
+    import ast
+
+    found = []
+    for path in sorted((ROOT / "ehvs_analysis").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith(
+                    "ehvs_analysis")):
+                found += [f"{path.relative_to(ROOT)}: {a.name}" for a in node.names
+                          if a.name.startswith("_") and not a.name.startswith("__")]
+    assert found == []
+
+
 def test_readme_layout_lists_every_file_of_the_package():
     """The README's Layout section names each module of the package, and nothing that is gone."""
     text = (ROOT / "README.md").read_text()
