@@ -292,17 +292,26 @@ def test_every_compiled_function_lives_in_the_kernels_module():
 @pytest.mark.slow
 def test_editing_a_dependency_recompiles_the_loop(tmp_path):
     """An edit of the kernels (as an upgrade brings) must not leave a stale simulation
-    loop in the cache: the loop's index is rewritten on the next run."""
+    loop in the cache: the loop's index is rewritten on the next run. The copy starts with
+    the package's own cache of the loop where there is one (the first run then loads it,
+    as an installed package does), else it compiles it."""
     import os
     import shutil
     import subprocess
     import sys
+    from pathlib import Path
 
     import ehvs_analysis
+    from ehvs_analysis import _kernels
 
     src = tmp_path / "ehvs_analysis"
-    shutil.copytree(os.path.dirname(ehvs_analysis.__file__), src,
+    shutil.copytree(os.path.dirname(ehvs_analysis.__file__), src,  # keeps the mtimes
                     ignore=shutil.ignore_patterns("__pycache__"))
+    (src / "__pycache__").mkdir()
+    cached = Path(_kernels.__file__).parent / "__pycache__"
+    for f in (_kernels.closed_loop, _kernels.controller_step, _kernels.controller_update):
+        for p in cached.glob(f"_kernels.{f.__name__}-{f.py_func.__code__.co_firstlineno}.*"):
+            shutil.copy2(p, src / "__pycache__" / p.name)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["PYTHONPATH"] = str(tmp_path)
     script = "from ehvs_analysis import simulate; print(simulate('constant', 'dsc').data_hash())"
