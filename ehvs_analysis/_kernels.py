@@ -277,7 +277,7 @@ def switch(x: float, phi: float, mode: float) -> float:  # pragma: no cover - co
     return math.tanh(x / phi)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no cover
     """One controller sample: return u_cmd (before saturation) and fill ``internals``.
 
@@ -373,7 +373,7 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
     return u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
     """Advance the controller's states over one sample with the held voltage ``u_held``."""
     a1, a2, a7, a8, jj = cm[PC.A1], cm[PC.A2], cm[PC.A7], cm[PC.A8], cm[PC.J]
