@@ -120,3 +120,24 @@ def test_typed_results_round_trip_through_their_json():
     assert again.time_to_5pct_s is None and again.startup_overshoot_pct != again.startup_overshoot_pct
     assert dataclasses.replace(again, startup_overshoot_pct=0.0) == dataclasses.replace(
         row, startup_overshoot_pct=0.0)
+
+
+def _products():
+    """(data file, its type, how the analyze stage writes one) for each typed product."""
+    from ehvs_analysis.report import studies
+
+    return [("lyapunov", studies.LyapunovStudy, lambda p: p.to_dict())]
+
+
+@pytest.mark.parametrize("name, cls, written", _products(), ids=lambda x: x if isinstance(x, str) else "")
+def test_committed_products_read_back_typed_and_write_again_as_themselves(name, cls, written):
+    """Each committed ``reports/data/NAME.json`` read as its dataclass and written again
+    the analyze stage's way (then `rounded`) is the same JSON: no field lost or added."""
+    import json
+
+    from ehvs_analysis.io.json_safe import from_json
+    from ehvs_analysis.report.studies import rounded
+
+    committed = json.loads((ROOT / "reports" / "data" / f"{name}.json").read_text())
+    typed = from_json(cls, committed)
+    assert rounded(written(typed)) == committed

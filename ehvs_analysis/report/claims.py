@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 from ..analysis.margins import Margins
 from ..analysis.metrics import RunMetrics, SegmentMetrics
 from ..io.json_safe import from_json
-from .studies import AdaptationRow, ChatteringRow, GammaSweepRow, TorqueLearning
+from .studies import AdaptationRow, ChatteringRow, GammaSweepRow, LyapunovStudy, TorqueLearning
 
 __all__ = ["CASES", "claims_study"]
 
@@ -373,9 +373,10 @@ def _lyapunov_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     """dV/dt <= 0, the adaptive function and stability, apart."""
     claims: list[dict[str, Any]] = []
     # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
-    rows = [r for r in data["lyapunov"]["rows"] if r["controller"] in ("dsc", "adaptive-dsc")]
-    fr = {f"{r['scenario']}/{r['controller']}": r["dv_dt_positive_fraction"] for r in rows}
-    scaled = [100 * _num(r.get("dv_dt_positive_fraction_scaled")) for r in rows]
+    lyapunov = from_json(LyapunovStudy, data["lyapunov"])
+    rows = [r for r in lyapunov.rows if r.controller in ("dsc", "adaptive-dsc")]
+    fr = {f"{r.scenario}/{r.controller}": r.dv_dt_positive_fraction for r in rows}
+    scaled = [100 * _num(r.dv_dt_positive_fraction_scaled) for r in rows]
     claims.append({
         "claim": "dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
                  "(eqs 35-36).",
@@ -389,12 +390,10 @@ def _lyapunov_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
                 f"{min(scaled):.2g} to {max(scaled):.2g} % of the samples, so the verdict "
                 "does not rest on the units.",
     })
-    ad_rows = [r for r in data["lyapunov"]["rows"] if "dva_dt_positive_fraction" in r]
+    ad_rows = [r for r in lyapunov.rows if r.dva_dt_positive_fraction is not None]
     if ad_rows:
-        fa = {f"{r['scenario']}/{r['controller']}": r["dva_dt_positive_fraction"]
-              for r in ad_rows}
-        f1 = {f"{r['scenario']}/{r['controller']}": r["dv1a_dt_positive_fraction"]
-              for r in ad_rows}
+        fa = {f"{r.scenario}/{r.controller}": r.dva_dt_positive_fraction for r in ad_rows}
+        f1 = {f"{r.scenario}/{r.controller}": r.dv1a_dt_positive_fraction for r in ad_rows}
         claims.append({
             "claim": "With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
                      "(the adaptive case's Lyapunov function, eq 38 with the square docs/model.md "

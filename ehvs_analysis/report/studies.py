@@ -34,6 +34,9 @@ __all__ = [
     "AdaptationRow",
     "ChatteringRow",
     "GammaSweepRow",
+    "LyapunovEpisode",
+    "LyapunovRow",
+    "LyapunovStudy",
     "StudyRun",
     "TorqueLearning",
     "adaptation_runs",
@@ -126,6 +129,61 @@ class GammaSweepRow:
     time_to_5pct_s: float | None
     learning_time_constant_s: float
     peak_deviation_rad_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovEpisode:
+    """A run of consecutive samples where V grows: its start and length (s), the growth
+    of V (V's SI units) and that growth as a fraction of V's peak."""
+
+    start_s: float
+    duration_s: float
+    growth: float
+    growth_of_peak: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovRow:
+    """Where and how often V grows along one DSC-family run (fractions of the samples; None:
+    no sample in that window). The two ``dv*a`` fractions only for an adaptive law with
+    gamma > 0 (None otherwise, and then absent from the JSON)."""
+
+    run: str
+    controller: str
+    scenario: str
+    dv_dt_positive_fraction: float
+    dv_dt_positive_fraction_scaled: float
+    dv_dt_positive_fraction_transients: float | None
+    dv_dt_positive_fraction_steady: float | None
+    v_share_x1: float
+    v_share_x2: float
+    v_share_x3: float
+    episodes: tuple[LyapunovEpisode, ...]
+    dva_dt_positive_fraction: float | None = None
+    dv1a_dt_positive_fraction: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The row as the lyapunov study writes it: the adaptive fractions left out when None."""
+        d = dataclasses.asdict(self)
+        d["episodes"] = list(d["episodes"])
+        for k in ("dva_dt_positive_fraction", "dv1a_dt_positive_fraction"):
+            if d[k] is None:
+                del d[k]
+        return d
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovStudy:
+    """The lyapunov product (``reports/data/lyapunov.json``): one row per DSC-family paper
+    run and the window after each change that counts as transient (s)."""
+
+    rows: tuple[LyapunovRow, ...]
+    transient_window_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return {"rows": [r.to_dict() for r in self.rows],
+                "transient_window_s": self.transient_window_s}
 
 
 ERROR_RESOLUTION = 1e-9
@@ -366,11 +424,11 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         edges = np.flatnonzero(np.diff(np.concatenate(([0], pos.astype(int), [0]))))
         starts, ends = edges[::2], edges[1::2]
         episodes = sorted(
-            ({"start_s": float(t[s]), "duration_s": float((e - s) * ts),
-              "growth": float(v[e] - v[s]),
-              "growth_of_peak": float((v[e] - v[s]) / peak)}
+            (LyapunovEpisode(start_s=float(t[s]), duration_s=float((e - s) * ts),
+                             growth=float(v[e] - v[s]),
+                             growth_of_peak=float((v[e] - v[s]) / peak))
              for s, e in zip(starts, ends, strict=True)),
-            key=lambda d: -d["growth"],
+            key=lambda ep: -ep.growth,
         )[:3]
         x1, x2, x3 = run["x1"], run["x2"], run["x3"]
         total = np.sum(x1**2) + np.sum(x2**2) + np.sum(x3**2)
@@ -384,32 +442,31 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         near = np.zeros_like(pos)
         for tc, _ in segment_starts(run.scenario):
             near |= (t[:-1] >= tc) & (t[:-1] < tc + 0.2)
-        adaptive = {}
+        dva = dv1a = None
         ad = getattr(run.controller, "adaptive", None)
         if ad is not None and ad.gamma > 0:
             # The adaptive case's own function (docs/model.md): V + (That - T_L)^2/(2 gamma), and
             # its speed part x1^2/2 + (That - T_L)^2/(2 gamma), where the adaptive law's
             # cross term is meant to cancel.
             dt2 = (run["torque_hat_nm"] - run["torque_nm"]) ** 2 / (2.0 * ad.gamma)
-            adaptive = {
-                "dva_dt_positive_fraction": float(np.mean(growth_samples(v + dt2))),
-                "dv1a_dt_positive_fraction": float(np.mean(growth_samples(0.5 * x1**2 + dt2))),
-            }
-        rows.append({
-            "run": rel,
-            "controller": run.controller.name,
-            "scenario": run.scenario.name,
-            **adaptive,
-            "dv_dt_positive_fraction": float(np.mean(pos)),
-            "dv_dt_positive_fraction_scaled": float(np.mean(pos_scaled)),
-            "dv_dt_positive_fraction_transients": float(np.mean(pos[near])) if near.any() else None,
-            "dv_dt_positive_fraction_steady": float(np.mean(pos[~near])) if (~near).any() else None,
-            "v_share_x1": float(np.sum(x1**2) / total),
-            "v_share_x2": float(np.sum(x2**2) / total),
-            "v_share_x3": float(np.sum(x3**2) / total),
-            "episodes": episodes,
-        })
-    return {"rows": rows, "transient_window_s": 0.2}
+            dva = float(np.mean(growth_samples(v + dt2)))
+            dv1a = float(np.mean(growth_samples(0.5 * x1**2 + dt2)))
+        rows.append(LyapunovRow(
+            run=rel,
+            controller=run.controller.name,
+            scenario=run.scenario.name,
+            dv_dt_positive_fraction=float(np.mean(pos)),
+            dv_dt_positive_fraction_scaled=float(np.mean(pos_scaled)),
+            dv_dt_positive_fraction_transients=float(np.mean(pos[near])) if near.any() else None,
+            dv_dt_positive_fraction_steady=float(np.mean(pos[~near])) if (~near).any() else None,
+            v_share_x1=float(np.sum(x1**2) / total),
+            v_share_x2=float(np.sum(x2**2) / total),
+            v_share_x3=float(np.sum(x3**2) / total),
+            episodes=tuple(episodes),
+            dva_dt_positive_fraction=dva,
+            dv1a_dt_positive_fraction=dv1a,
+        ))
+    return LyapunovStudy(rows=tuple(rows), transient_window_s=0.2).to_dict()
 
 
 def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:

@@ -16,6 +16,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
+from ..io.json_safe import from_json
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
 from ..run import Run, RunConfig
@@ -480,22 +481,24 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
+    from .studies import LyapunovStudy
+
+    def pct(x: float | None) -> float | None:
+        return None if x is None else 100 * x
+
+    lyapunov = from_json(LyapunovStudy, data["lyapunov"])
     rows = []
-    for r in data["lyapunov"]["rows"]:
-        ep = r["episodes"][0] if r["episodes"] else None
-        rows.append([r["scenario"], r["controller"], fmt(100 * r["dv_dt_positive_fraction"]),
-                     fmt(None if r["dv_dt_positive_fraction_transients"] is None
-                          else 100 * r["dv_dt_positive_fraction_transients"]),
-                     fmt(None if r["dv_dt_positive_fraction_steady"] is None
-                          else 100 * r["dv_dt_positive_fraction_steady"]),
-                     fmt(r["v_share_x2"]),
-                     fmt(100 * r["dv_dt_positive_fraction_scaled"]),
-                     fmt(None if r.get("dva_dt_positive_fraction") is None
-                          else 100 * r["dva_dt_positive_fraction"]),
-                     fmt(None if r.get("dv1a_dt_positive_fraction") is None
-                          else 100 * r["dv1a_dt_positive_fraction"]),
-                     "–" if ep is None else f"{fmt(ep['start_s'])} s for {fmt(ep['duration_s'])} s, "
-                     f"by {fmt(100 * ep['growth_of_peak'])} % of V's peak"])
+    for r in lyapunov.rows:
+        ep = r.episodes[0] if r.episodes else None
+        rows.append([r.scenario, r.controller, fmt(100 * r.dv_dt_positive_fraction),
+                     fmt(pct(r.dv_dt_positive_fraction_transients)),
+                     fmt(pct(r.dv_dt_positive_fraction_steady)),
+                     fmt(r.v_share_x2),
+                     fmt(100 * r.dv_dt_positive_fraction_scaled),
+                     fmt(pct(r.dva_dt_positive_fraction)),
+                     fmt(pct(r.dv1a_dt_positive_fraction)),
+                     "–" if ep is None else f"{fmt(ep.start_s)} s for {fmt(ep.duration_s)} s, "
+                     f"by {fmt(100 * ep.growth_of_peak)} % of V's peak"])
     return "\n".join([
         "## Lyapunov check",
         "",
@@ -511,7 +514,7 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
         f"![lyapunov]({fig})",
         "",
         markdown_table(["case", "controller", "dV/dt > 0 (% of samples)",
-                f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
+                f"in the {lyapunov.transient_window_s:g} s after a change (%)",
                 "elsewhere (%)", "share of V from x2", "scaled V: dV/dt > 0 (%)",
                 "V + (That - T)^2/(2 gamma) grows (%)",
                 "x1^2/2 + (That - T)^2/(2 gamma) grows (%)",
