@@ -126,7 +126,8 @@ def _products():
     """(data file, its type, how the analyze stage writes one) for each typed product."""
     from ehvs_analysis.report import studies
 
-    return [("lyapunov", studies.LyapunovStudy, lambda p: p.to_dict())]
+    return [("lyapunov", studies.LyapunovStudy, lambda p: p.to_dict()),
+            ("sample_rate", studies.SampleRateStudy, lambda p: p.to_dict())]
 
 
 @pytest.mark.parametrize("name, cls, written", _products(), ids=lambda x: x if isinstance(x, str) else "")

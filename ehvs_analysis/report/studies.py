@@ -24,6 +24,7 @@ from ..controllers import (
     Dsc,
     DscGains,
 )
+from ..io.json_safe import from_json
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig, SimSettings
@@ -37,6 +38,10 @@ __all__ = [
     "LyapunovEpisode",
     "LyapunovRow",
     "LyapunovStudy",
+    "RateLimitLayer",
+    "RateLimits",
+    "SampleRateRow",
+    "SampleRateStudy",
     "StudyRun",
     "TorqueLearning",
     "adaptation_runs",
@@ -184,6 +189,65 @@ class LyapunovStudy:
         """JSON-ready form (before `rounded`), as the analyze stage writes it."""
         return {"rows": [r.to_dict() for r in self.rows],
                 "transient_window_s": self.transient_window_s}
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleRateRow:
+    """One paper controller at one controller rate (Hz; phi_3 None for the PID). The
+    tracking figures are None for a run that did not stay finite; the window errors are
+    over the run's last `WINDOW_S`, in % of the reference."""
+
+    run: str
+    rate_hz: int
+    controller: str
+    phi_3_m2: float | None
+    status: str
+    startup_overshoot_pct: float | None
+    startup_settling_s: float | None
+    torque_peak_deviation_rad_s: float | None
+    u_total_variation_v: float
+    u_change_per_sample_v: float
+    saturated_fraction: float
+    final_error_pct: float | None
+    window_mean_error_pct: float | None
+    window_max_error_pct: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RateLimitLayer:
+    """The linearized rate limit of the DSC with one valve-area layer
+    (`rate_limit.rate_limit_study`): the observer factor q per rate, keyed by the rate (Hz)
+    as text."""
+
+    phi_3_m2: float
+    k3_m2_s: float
+    observer_limit_hz: float
+    linear_limit_hz: float
+    observer_factor: dict[str, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RateLimits:
+    """The DSC's rate limit with its default and with the retuned valve-area layer."""
+
+    default: RateLimitLayer
+    retuned: RateLimitLayer
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleRateStudy:
+    """The sample-rate product (``reports/data/sample_rate.json``): the rows, the window
+    (s) the tracking verdict rests on, the linearized limit."""
+
+    rows: tuple[SampleRateRow, ...]
+    window_s: float = 0.2
+    linear: RateLimits | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        d = dataclasses.asdict(self)
+        d["rows"] = list(d["rows"])
+        return d
 
 
 ERROR_RESOLUTION = 1e-9
@@ -536,24 +600,24 @@ def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
         err = 100.0 * np.abs(run["omega_ref_rad_s"][last] - run["omega_rad_s"][last]) / np.abs(
             run["omega_ref_rad_s"][last])
         dsc = getattr(run.controller, "dsc", None)
-        rows.append({
-            "run": rel,
-            "rate_hz": round(1.0 / run.config.settings.sample_time_s),
-            "controller": run.controller.name,
-            "phi_3_m2": None if dsc is None else dsc.phi_3_m2,
-            "status": run.status,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct if ok else None,
-            "startup_settling_s": m.segments[0].settling_time_s if ok else None,
-            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s if ok else None,
-            "u_total_variation_v": m.u_total_variation_v,
-            "u_change_per_sample_v": m.u_total_variation_v / max(1, len(run) - 1),
-            "saturated_fraction": m.saturated_fraction,
-            "final_error_pct": m.final_error_pct if ok else None,
-            "window_mean_error_pct": float(np.mean(err)) if ok else None,
-            "window_max_error_pct": float(np.max(err)) if ok else None,
-        })
-    return {"rows": rows, "window_s": WINDOW_S,
-            "linear": rate_limit_study(tuple(float(r) for r in SAMPLE_RATES_HZ))}
+        rows.append(SampleRateRow(
+            run=rel,
+            rate_hz=round(1.0 / run.config.settings.sample_time_s),
+            controller=run.controller.name,
+            phi_3_m2=None if dsc is None else dsc.phi_3_m2,
+            status=run.status,
+            startup_overshoot_pct=m.segments[0].overshoot_pct if ok else None,
+            startup_settling_s=m.segments[0].settling_time_s if ok else None,
+            torque_peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s if ok else None,
+            u_total_variation_v=m.u_total_variation_v,
+            u_change_per_sample_v=m.u_total_variation_v / max(1, len(run) - 1),
+            saturated_fraction=m.saturated_fraction,
+            final_error_pct=m.final_error_pct if ok else None,
+            window_mean_error_pct=float(np.mean(err)) if ok else None,
+            window_max_error_pct=float(np.max(err)) if ok else None,
+        ))
+    linear = from_json(RateLimits, rate_limit_study(tuple(float(r) for r in SAMPLE_RATES_HZ)))
+    return SampleRateStudy(rows=tuple(rows), window_s=WINDOW_S, linear=linear).to_dict()
 
 
 def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:

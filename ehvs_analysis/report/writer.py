@@ -23,6 +23,7 @@ from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT
 from .figures import new_figure, save_png
+from .studies import LyapunovStudy, SampleRateRow, SampleRateStudy
 
 __all__ = ["save_figure", "write_report"]
 
@@ -481,8 +482,6 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
-    from .studies import LyapunovStudy
-
     def pct(x: float | None) -> float | None:
         return None if x is None else 100 * x
 
@@ -618,34 +617,33 @@ def _robustness_section(data: dict[str, Any]) -> str:
              fmt(r["torque_peak_deviation_rad_s"]), fmt(r["final_error_pct"]), tracks(r),
              fmt(100 * r["saturated_fraction"])]
             for r in data["robustness"]["rows"]]
-    sdata = data["sample_rate"]
-    window = sdata.get("window_s", 0.2)
+    sdata = from_json(SampleRateStudy, data["sample_rate"])
+    window = sdata.window_s
 
-    def window_tracks(r: dict[str, Any]) -> str:
-        e = r.get("window_max_error_pct")
+    def window_tracks(r: SampleRateRow) -> str:
+        e = r.window_max_error_pct
         return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
 
-    srows = sorted(sdata["rows"], key=lambda r: (-r["rate_hz"], r["controller"],
-                                                 r.get("phi_3_m2") or 0.0))
-    sr = [[fmt(r["rate_hz"], "d"), r["controller"],
-           "–" if r.get("phi_3_m2") is None else fmt(r["phi_3_m2"]), r["status"],
-           fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
-           fmt(r["torque_peak_deviation_rad_s"]), fmt(r["u_total_variation_v"]),
-           fmt(r["u_change_per_sample_v"]), fmt(100 * r["saturated_fraction"]),
-           fmt(r["final_error_pct"]), fmt(r.get("window_mean_error_pct")),
-           fmt(r.get("window_max_error_pct")), window_tracks(r)]
+    srows = sorted(sdata.rows, key=lambda r: (-r.rate_hz, r.controller, r.phi_3_m2 or 0.0))
+    sr = [[fmt(r.rate_hz, "d"), r.controller,
+           "–" if r.phi_3_m2 is None else fmt(r.phi_3_m2), r.status,
+           fmt(r.startup_overshoot_pct), fmt(r.startup_settling_s),
+           fmt(r.torque_peak_deviation_rad_s), fmt(r.u_total_variation_v),
+           fmt(r.u_change_per_sample_v), fmt(100 * r.saturated_fraction),
+           fmt(r.final_error_pct), fmt(r.window_mean_error_pct),
+           fmt(r.window_max_error_pct), window_tracks(r)]
           for r in srows]
     failing = sorted({f"{r['parameter']} = {fmt(r['value'], '.4g')} ({r['controller']})"
                       for r in data["robustness"]["rows"]
                       if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
-    default_phi3 = max((r["phi_3_m2"] for r in srows if r["controller"] == "dsc"
-                        and r.get("phi_3_m2") is not None and r["rate_hz"] == 10_000),
+    default_phi3 = max((r.phi_3_m2 for r in srows if r.controller == "dsc"
+                        and r.phi_3_m2 is not None and r.rate_hz == 10_000),
                        default=None)
-    dsc_ok = [r["rate_hz"] for r in srows if r["controller"] == "dsc"
-              and r.get("phi_3_m2") == default_phi3
-              and r["u_change_per_sample_v"] < 0.1 and r.get("window_max_error_pct") is not None
-              and r["window_max_error_pct"] < TRACK_PCT]
-    pid_tv = [r["u_change_per_sample_v"] for r in srows if r["controller"] == "pid"]
+    dsc_ok = [r.rate_hz for r in srows if r.controller == "dsc"
+              and r.phi_3_m2 == default_phi3
+              and r.u_change_per_sample_v < 0.1 and r.window_max_error_pct is not None
+              and r.window_max_error_pct < TRACK_PCT]
+    pid_tv = [r.u_change_per_sample_v for r in srows if r.controller == "pid"]
     return "\n".join([
         "## Robustness: assumed parameters and controller rate",
         "",
@@ -688,34 +686,34 @@ def _robustness_section(data: dict[str, Any]) -> str:
     ])
 
 
-def _rate_limit_text(sdata: dict[str, Any]) -> str:
+def _rate_limit_text(sdata: SampleRateStudy) -> str:
     """The linearized rate limit, its cause and the retuned layer, from the data."""
-    lin = sdata.get("linear")
+    lin = sdata.linear
     if not lin:
         return ""
-    d, r = lin["default"], lin["retuned"]
-    q = d["observer_factor"]
+    d, r = lin.default, lin.retuned
+    q = d.observer_factor
     rates = sorted(q, key=float, reverse=True)
-    retuned = [row for row in sdata["rows"] if row.get("phi_3_m2") == r["phi_3_m2"]
-               and row["controller"] == "dsc"]
-    run = (f" On the nonlinear plant at {retuned[0]['rate_hz']:g} Hz it runs with TV(u) "
-           f"{fmt(retuned[0]['u_total_variation_v'])} V, {fmt(retuned[0]['startup_overshoot_pct'])} "
-           f"% start-up overshoot and {fmt(retuned[0]['startup_settling_s'])} s settling, "
-           f"worst error in the last window {fmt(retuned[0]['window_max_error_pct'])} % "
+    retuned = [row for row in sdata.rows if row.phi_3_m2 == r.phi_3_m2
+               and row.controller == "dsc"]
+    run = (f" On the nonlinear plant at {retuned[0].rate_hz:g} Hz it runs with TV(u) "
+           f"{fmt(retuned[0].u_total_variation_v)} V, {fmt(retuned[0].startup_overshoot_pct)} "
+           f"% start-up overshoot and {fmt(retuned[0].startup_settling_s)} s settling, "
+           f"worst error in the last window {fmt(retuned[0].window_max_error_pct)} % "
            "(the table's last rows)." if retuned else "")
     return (
         f"**Why the DSC needs its rate.** The linearized closed loop at 40 rad/s loses "
-        f"stability below {fmt(d['linear_limit_hz'], '.4g')} Hz. The cause is one loop inside "
+        f"stability below {fmt(d.linear_limit_hz, '.4g')} Hz. The cause is one loop inside "
         "the controller: the valve-area observer Ahat+ = e Ahat + (1 - e)(a8/a7) u, "
         "e = exp(-a7 Ts), fed by eq (33)'s u = (a7 Ahat + dalpha2 - k3 x3/phi3)/a8, multiplies "
         "Ahat at every sample by q = 1 - (1 - exp(-a7 Ts)) k3/(a7 phi3) ("
         + ", ".join(f"{fmt(q[k], '.3g')} at {float(k) / 1e3:g} kHz" for k in rates)
-        + f"), which crosses -1 at {fmt(d['observer_limit_hz'], '.4g')} Hz: the ratio "
+        + f"), which crosses -1 at {fmt(d.observer_limit_hz, '.4g')} Hz: the ratio "
         "k3/phi3 (the slope of the valve-area layer) against the valve's a7, not the DSC as "
-        f"a whole. With phi3 = {fmt(r['phi_3_m2'])} m^2 instead of {fmt(d['phi_3_m2'])} the "
-        f"same gains give q = {fmt(r['observer_factor'].get('2000'), '.3g')} at 2 kHz; the "
-        f"observer's limit drops to {fmt(r['observer_limit_hz'], '.4g')} Hz and the whole "
-        f"loop's to {fmt(r['linear_limit_hz'], '.4g')} Hz." + run
+        f"a whole. With phi3 = {fmt(r.phi_3_m2)} m^2 instead of {fmt(d.phi_3_m2)} the "
+        f"same gains give q = {fmt(r.observer_factor.get('2000'), '.3g')} at 2 kHz; the "
+        f"observer's limit drops to {fmt(r.observer_limit_hz, '.4g')} Hz and the whole "
+        f"loop's to {fmt(r.linear_limit_hz, '.4g')} Hz." + run
     )
 
 
