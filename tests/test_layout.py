@@ -123,22 +123,35 @@ def test_typed_results_round_trip_through_their_json():
 
 
 def _products():
-    """(data file, its type, how the analyze stage writes one) for each typed product."""
+    """(data file, how the report reads it typed, how the analyze stage writes the typed
+    form) for each typed product."""
+    from dataclasses import asdict
+
+    from ehvs_analysis.io.json_safe import from_json
+    from ehvs_analysis.report import estimation_study as est
     from ehvs_analysis.report import studies
 
-    return [("lyapunov", studies.LyapunovStudy, lambda p: p.to_dict()),
-            ("sample_rate", studies.SampleRateStudy, lambda p: p.to_dict())]
+    def by_key(items):
+        return {k: asdict(v) for k, v in items.items()}
+
+    return [
+        ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
+        ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
+        ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),
+        ("estimation", lambda d: {rel: est.read_comparison(c) for rel, c in d.items()},
+         lambda p: {rel: by_key(c) for rel, c in p.items()}),
+        ("kf_dsc", est.read_kf_dsc, by_key),
+    ]
 
 
-@pytest.mark.parametrize("name, cls, written", _products(), ids=lambda x: x if isinstance(x, str) else "")
-def test_committed_products_read_back_typed_and_write_again_as_themselves(name, cls, written):
-    """Each committed ``reports/data/NAME.json`` read as its dataclass and written again
+@pytest.mark.parametrize("name, read, written", _products(),
+                         ids=lambda x: x if isinstance(x, str) else "")
+def test_committed_products_read_back_typed_and_write_again_as_themselves(name, read, written):
+    """Each committed ``reports/data/NAME.json`` read as its dataclasses and written again
     the analyze stage's way (then `rounded`) is the same JSON: no field lost or added."""
     import json
 
-    from ehvs_analysis.io.json_safe import from_json
     from ehvs_analysis.report.studies import rounded
 
     committed = json.loads((ROOT / "reports" / "data" / f"{name}.json").read_text())
-    typed = from_json(cls, committed)
-    assert rounded(written(typed)) == committed
+    assert rounded(written(read(committed))) == committed

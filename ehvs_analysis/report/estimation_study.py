@@ -24,7 +24,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,7 @@ from ..controllers import (
 from ..estimation.compare import EstimationComparison, compare_estimates
 from ..estimation.estimate import controller_estimate, estimate_torque
 from ..estimation.files import TorqueEstimate
+from ..io.json_safe import from_json
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import ESTIMATOR_COLORS
@@ -50,6 +52,16 @@ from .studies import StudyRun
 __all__ = [
     "KF_DSC_NOISE",
     "NOISE_LEVELS",
+    "EstimatorScores",
+    "InLoopEstimateScores",
+    "KfDscCase",
+    "KfDscRun",
+    "NeesScores",
+    "NoiseLevel",
+    "NoiseStudy",
+    "SegmentScores",
+    "TrackingScores",
+    "comparison_dict",
     "kf_dsc_runs",
     "kf_dsc_study",
     "noise_study",
@@ -57,6 +69,8 @@ __all__ = [
     "noise_study_scenarios",
     "plot_estimates",
     "plot_noise_study",
+    "read_comparison",
+    "read_kf_dsc",
 ]
 
 NOISE_LEVELS: tuple[tuple[float, float], ...] = (
@@ -76,6 +90,126 @@ STUDY_FILTERS = ("kf", "ekf")
 _LABELS = {"kf": "KF (reduced, p as input)", "ekf": "EKF (full servo model)",
            "ukf": "UKF (full servo model)", "adaptive-law": "adaptive law (40)",
            "kf-dsc-loop": "kf-dsc in-loop KF"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class SegmentScores:
+    """One estimator on one segment, as the report keeps it (N m, s; None: not defined,
+    e.g. never within the 5 % band)."""
+
+    torque_nm: float | None
+    rmse_nm: float | None
+    bias_nm: float | None
+    peak_error_nm: float | None
+    settle_time_s: float | None
+    steady_std_nm: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class NeesScores:
+    """A window's time-mean NEES, its 95 % band, the share of samples below the
+    single-sample 95 % bound, and the verdict."""
+
+    mean: float | None
+    lower_95: float | None
+    upper_95: float | None
+    dof: int
+    fraction_below_95: float | None
+    verdict: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorScores:
+    """One estimator on one run (`comparison_dict`): its rate (Hz), its scores per segment
+    keyed by the segment's start (s, as text), its NEES per window (none for the adaptive
+    law) and its mean NIS."""
+
+    rate_hz: float
+    segments: dict[str, SegmentScores]
+    nees: dict[str, NeesScores]
+    nis_mean: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseLevel:
+    """The noise study at one noise level: every estimator on that run."""
+
+    omega_std_rad_s: float
+    pressure_std_pa: float
+    run: str
+    estimators: dict[str, EstimatorScores]
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseStudy:
+    """The noise-study product (``reports/data/noise_study.json``): levels sorted by noise,
+    the torque step's time (s), the settle band (fraction) and the offline filters run."""
+
+    step_time_s: float
+    band: float
+    filters: tuple[str, ...]
+    levels: tuple[NoiseLevel, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form, as the analyze stage writes it."""
+        d = dataclasses.asdict(self)
+        d["filters"], d["levels"] = list(d["filters"]), list(d["levels"])
+        return d
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingScores:
+    """One segment's tracking in the kf-dsc check (%, s, rad/s; None: not defined)."""
+
+    kind: str
+    overshoot_pct: float | None
+    settling_time_s: float | None
+    peak_deviation_rad_s: float | None
+    recovery_time_s: float | None
+    steady_state_error_rad_s: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class InLoopEstimateScores:
+    """The in-loop torque estimate on one segment (N m, s; None: not defined)."""
+
+    rmse_nm: float | None
+    bias_nm: float | None
+    settle_time_s: float | None
+    steady_std_nm: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class KfDscRun:
+    """One controller on one case of the kf-dsc check: IAE (rad), TV(u) (V), tracking per
+    segment and the in-loop estimate per segment (empty without one), keyed by the
+    segment's start (s, as text)."""
+
+    status: str
+    iae: float | None
+    u_total_variation_v: float | None
+    segments: dict[str, TrackingScores]
+    estimate: dict[str, InLoopEstimateScores]
+
+
+@dataclass(frozen=True, kw_only=True)
+class KfDscCase:
+    """One case (noiseless or noisy) of the kf-dsc check: its noise, and each controller.
+    The product (``reports/data/kf_dsc.json``) maps the case's name to it."""
+
+    omega_std_rad_s: float
+    pressure_std_pa: float
+    controllers: dict[str, KfDscRun]
+
+
+def read_comparison(data: Mapping[str, Any]) -> dict[str, EstimatorScores]:
+    """`comparison_dict`'s JSON form read back, typed."""
+    return {name: from_json(EstimatorScores, e) for name, e in data.items()}
+
+
+def read_kf_dsc(data: Mapping[str, Any]) -> dict[str, KfDscCase]:
+    """`kf_dsc_study`'s JSON form read back, typed, by case name."""
+    return {name: from_json(KfDscCase, c) for name, c in data.items()}
 
 
 def _noise_name(base: str, w: float, p: float) -> str:
@@ -152,24 +286,25 @@ def comparison_dict(cmp: EstimationComparison) -> dict[str, Any]:
     estimated effective sample size, whose FFT autocorrelation differs in the last bits
     between CPUs).
     """
-    out: dict[str, Any] = {}
+    return {name: dataclasses.asdict(e) for name, e in _comparison_scores(cmp).items()}
+
+
+def _comparison_scores(cmp: EstimationComparison) -> dict[str, EstimatorScores]:
+    out = {}
     for e in cmp.estimators:
-        segs = {}
-        for s in e.segments:
-            segs[f"{s.start_s:g}"] = {
-                "torque_nm": _quantized(s.torque_nm, 6), "rmse_nm": _quantized(s.rmse_nm, 6),
-                "bias_nm": _quantized(s.bias_nm, 6),
-                "peak_error_nm": _quantized(s.peak_error_nm, 6),
-                "settle_time_s": _quantized(s.settle_time_s, 6),
-                "steady_std_nm": _quantized(s.steady_std_nm, 6),
-            }
-        nees = {k: {"mean": _quantized(v.mean, 3, 3), "lower_95": _quantized(v.lower_95, 2, 2),
-                    "upper_95": _quantized(v.upper_95, 2, 2), "dof": v.dof,
-                    "fraction_below_95": _quantized(v.fraction_below_95, 3, 3),
-                    "verdict": v.verdict}
+        segs = {f"{s.start_s:g}": SegmentScores(
+            torque_nm=_quantized(s.torque_nm, 6), rmse_nm=_quantized(s.rmse_nm, 6),
+            bias_nm=_quantized(s.bias_nm, 6), peak_error_nm=_quantized(s.peak_error_nm, 6),
+            settle_time_s=_quantized(s.settle_time_s, 6),
+            steady_std_nm=_quantized(s.steady_std_nm, 6),
+        ) for s in e.segments}
+        nees = {k: NeesScores(mean=_quantized(v.mean, 3, 3), lower_95=_quantized(v.lower_95, 2, 2),
+                              upper_95=_quantized(v.upper_95, 2, 2), dof=v.dof,
+                              fraction_below_95=_quantized(v.fraction_below_95, 3, 3),
+                              verdict=v.verdict)
                 for k, v in e.nees.items()}
-        out[e.estimator] = {"rate_hz": e.rate_hz, "segments": segs,
-                            "nees": nees, "nis_mean": _quantized(e.nis_mean, 3, 3)}
+        out[e.estimator] = EstimatorScores(rate_hz=e.rate_hz, segments=segs, nees=nees,
+                                           nis_mean=_quantized(e.nis_mean, 3, 3))
     return out
 
 
@@ -207,14 +342,15 @@ def noise_study(
             step_t = float(sc.torque_steps[1][0])
         est = {f: estimate_torque(run, f) for f in filters}
         cmp = compare_estimates(run, est)
-        levels.append({
-            "omega_std_rad_s": sc.omega_noise_std_rad_s,
-            "pressure_std_pa": sc.pressure_noise_std_pa,
-            "run": run.name,
-            "estimators": comparison_dict(cmp),
-        })
-    levels.sort(key=lambda d: (d["omega_std_rad_s"], d["pressure_std_pa"]))
-    return {"step_time_s": step_t, "band": 0.05, "filters": list(filters), "levels": levels}
+        levels.append(NoiseLevel(
+            omega_std_rad_s=sc.omega_noise_std_rad_s,
+            pressure_std_pa=sc.pressure_noise_std_pa,
+            run=run.name,
+            estimators=_comparison_scores(cmp),
+        ))
+    levels.sort(key=lambda lv: (lv.omega_std_rad_s, lv.pressure_std_pa))
+    return NoiseStudy(step_time_s=step_t, band=0.05, filters=tuple(filters),
+                      levels=tuple(levels)).to_dict()
 
 
 def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run]) -> dict[str, Any]:
@@ -234,7 +370,8 @@ def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run
         the in-loop estimate's per-segment scores (``estimate``), plus the noise levels.
         Rounded like `noise_study`.
     """
-    out: dict[str, Any] = {}
+    noise: dict[str, tuple[float, float]] = {}
+    by_case: dict[str, dict[str, KfDscRun]] = {}
     for run in _as_runs(runs):
         sc = run.config.scenario
         m = compute_metrics(run)
@@ -242,36 +379,38 @@ def kf_dsc_study(runs: Iterable[Run | str | os.PathLike[str]] | Mapping[Any, Run
         est = {}
         if own is not None:
             rep = compare_estimates(run, {}, include_controller=True).report(own.estimator)
-            est = {f"{s.start_s:g}": {"rmse_nm": _quantized(s.rmse_nm, 6),
-                                      "bias_nm": _quantized(s.bias_nm, 6),
-                                      "settle_time_s": _quantized(s.settle_time_s, 6),
-                                      "steady_std_nm": _quantized(s.steady_std_nm, 6)}
-                   for s in rep.segments}
-        entry = out.setdefault(sc.name, {"omega_std_rad_s": sc.omega_noise_std_rad_s,
-                                         "pressure_std_pa": sc.pressure_noise_std_pa,
-                                         "controllers": {}})
-        entry["controllers"][run.config.controller.name] = {
-            "status": run.status,
-            "iae": _quantized(m.iae, 6),
-            "u_total_variation_v": _quantized(m.u_total_variation_v, 3),
-            "segments": {f"{s.start_s:g}": {
-                "kind": s.kind, "overshoot_pct": _quantized(s.overshoot_pct, 4),
-                "settling_time_s": _quantized(s.settling_time_s, 6),
-                "peak_deviation_rad_s": _quantized(s.peak_deviation_rad_s, 6),
-                "recovery_time_s": _quantized(s.recovery_time_s, 6),
-                "steady_state_error_rad_s": _quantized(s.steady_state_error_rad_s, 6),
-            } for s in m.segments},
-            "estimate": est,
-        }
-    return dict(sorted(out.items()))
+            est = {f"{s.start_s:g}": InLoopEstimateScores(
+                rmse_nm=_quantized(s.rmse_nm, 6), bias_nm=_quantized(s.bias_nm, 6),
+                settle_time_s=_quantized(s.settle_time_s, 6),
+                steady_std_nm=_quantized(s.steady_std_nm, 6),
+            ) for s in rep.segments}
+        noise.setdefault(sc.name, (sc.omega_noise_std_rad_s, sc.pressure_noise_std_pa))
+        by_case.setdefault(sc.name, {})[run.config.controller.name] = KfDscRun(
+            status=run.status,
+            iae=_quantized(m.iae, 6),
+            u_total_variation_v=_quantized(m.u_total_variation_v, 3),
+            segments={f"{s.start_s:g}": TrackingScores(
+                kind=s.kind, overshoot_pct=_quantized(s.overshoot_pct, 4),
+                settling_time_s=_quantized(s.settling_time_s, 6),
+                peak_deviation_rad_s=_quantized(s.peak_deviation_rad_s, 6),
+                recovery_time_s=_quantized(s.recovery_time_s, 6),
+                steady_state_error_rad_s=_quantized(s.steady_state_error_rad_s, 6),
+            ) for s in m.segments},
+            estimate=est,
+        )
+    return {name: dataclasses.asdict(KfDscCase(omega_std_rad_s=noise[name][0],
+                                               pressure_std_pa=noise[name][1],
+                                               controllers=by_case[name]))
+            for name in sorted(by_case)}
 
 
 # ---------------------------------------------------------------------------
 # Figures
 
 
-def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
-    """Figure of `noise_study`'s result: four panels against the noise level.
+def plot_noise_study(data: NoiseStudy | Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
+    """Figure of `noise_study`'s result (typed, or its JSON form): four panels against the
+    noise level.
 
     RMSE over the step segment, settle time into the 5 % band after the step,
     steady-state standard deviation, and the steady-window torque NEES (filters
@@ -282,22 +421,24 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     Path
         ``path`` (PNG, written atomically, no time stamp).
     """
-    levels = data["levels"]
-    step = f"{data['step_time_s']:g}"
+    study = data if isinstance(data, NoiseStudy) else from_json(NoiseStudy, data)
+    levels = study.levels
+    step = f"{study.step_time_s:g}"
     x = np.arange(len(levels))
-    labels = [f"σω={lv['omega_std_rad_s']:g}\nσp={lv['pressure_std_pa'] / 1e3:g} kPa"
+    labels = [f"σω={lv.omega_std_rad_s:g}\nσp={lv.pressure_std_pa / 1e3:g} kPa"
               for lv in levels]
-    names = list(levels[0]["estimators"]) if levels else []
+    names = list(levels[0].estimators) if levels else []
     fig, ax = new_figure(2, 2, figsize=(10.0, 6.5), layout="constrained", squeeze=False)
     panels = (
-        (ax[0, 0], "rmse_nm", f"RMSE after the step at {step} s (N m)", False),
-        (ax[0, 1], "settle_time_s", "time to stay within 5 % after the step (s)", True),
-        (ax[1, 0], "steady_std_nm", "steady-state std of the estimate (N m; 0: noiseless)",
+        (ax[0, 0], lambda s: s.rmse_nm, f"RMSE after the step at {step} s (N m)", False),
+        (ax[0, 1], lambda s: s.settle_time_s, "time to stay within 5 % after the step (s)",
          True),
+        (ax[1, 0], lambda s: s.steady_std_nm,
+         "steady-state std of the estimate (N m; 0: noiseless)", True),
     )
-    for a, key, title, logy in panels:
+    for a, field, title, logy in panels:
         for name in names:
-            y = [_get(lv, name, "segments", step, key) for lv in levels]
+            y = [_score(lv, name, lambda e: e.segments.get(step), field) for lv in levels]
             a.plot(x, y, "o-", color=ESTIMATOR_COLORS.get(name), label=_LABELS.get(name, name))
         a.set_title(title, fontsize=10)
         if logy:
@@ -307,7 +448,8 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     a = ax[1, 1]
     for name in names:
         for window, style in (("torque_steady", "o-"), ("torque", "s:")):
-            y = np.array([_get(lv, name, "nees", window, "mean") for lv in levels], dtype=float)
+            y = np.array([_score(lv, name, lambda e, w=window: e.nees.get(w), lambda n: n.mean)
+                          for lv in levels], dtype=float)
             y[~(y > 0.0)] = np.nan  # noiseless runs: R is the resolution floor, NEES ~ 0
             if np.any(np.isfinite(y)):
                 what = "steady" if window.endswith("steady") else "whole run"
@@ -326,13 +468,16 @@ def plot_noise_study(data: Mapping[str, Any], path: str | os.PathLike[str]) -> P
     return save_png(fig, path)
 
 
-def _get(level: Mapping[str, Any], *keys: str) -> Any:
-    d: Any = level["estimators"]
-    for k in keys:
-        if not isinstance(d, Mapping) or k not in d:
-            return None
-        d = d[k]
-    return float("nan") if d is None else float(d)
+def _score(level: NoiseLevel, name: str, entry: Callable[[EstimatorScores], Any],
+           field: Callable[[Any], float | None]) -> float | None:
+    """``field`` of estimator ``name``'s ``entry`` (a segment's scores, a window's NEES) at
+    one level: None where the estimator or the entry is absent, NaN where the value is."""
+    e = level.estimators.get(name)
+    got = None if e is None else entry(e)
+    if got is None:
+        return None
+    v = field(got)
+    return float("nan") if v is None else float(v)
 
 
 def plot_estimates(run: Run, estimates: Mapping[str, TorqueEstimate],

@@ -22,6 +22,16 @@ from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE
 from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT
+from .estimation_study import (
+    EstimatorScores,
+    KfDscCase,
+    NeesScores,
+    NoiseStudy,
+    plot_estimates,
+    plot_noise_study,
+    read_comparison,
+    read_kf_dsc,
+)
 from .figures import new_figure, save_png
 from .studies import LyapunovStudy, SampleRateRow, SampleRateStudy
 
@@ -717,22 +727,22 @@ def _rate_limit_text(sdata: SampleRateStudy) -> str:
     )
 
 
-def _estimator_rows(cmp: dict[str, Any], seg: str) -> list[list[str]]:
-    def nees_text(n: dict[str, Any]) -> str:
-        return "–" if not n else f"{fmt(n['mean'])} ({n['verdict']})"
+def _estimator_rows(cmp: dict[str, EstimatorScores], seg: str) -> list[list[str]]:
+    def nees_text(n: NeesScores | None) -> str:
+        return "–" if not n else f"{fmt(n.mean)} ({n.verdict})"
 
     rows = []
     for name, e in cmp.items():
-        s = e["segments"].get(seg, {})
-        nees = e["nees"]
-        whole = nees.get("torque", {})
-        rows.append([name, fmt(e["rate_hz"], ".4g"), fmt(s.get("rmse_nm")), fmt(s.get("bias_nm")),
-                     fmt(s.get("peak_error_nm")), fmt(s.get("settle_time_s")),
-                     fmt(s.get("steady_std_nm")), nees_text(whole),
-                     "–" if not whole else fmt(100 * whole["fraction_below_95"]),
-                     nees_text(nees.get("torque_after_step", {})),
-                     nees_text(nees.get("torque_outside_step", {})),
-                     nees_text(nees.get("torque_steady", {}))])
+        s = e.segments.get(seg)
+        nees = e.nees
+        whole = nees.get("torque")
+        rows.append([name, fmt(e.rate_hz, ".4g"), fmt(s and s.rmse_nm), fmt(s and s.bias_nm),
+                     fmt(s and s.peak_error_nm), fmt(s and s.settle_time_s),
+                     fmt(s and s.steady_std_nm), nees_text(whole),
+                     "–" if not whole else fmt(100 * whole.fraction_below_95),
+                     nees_text(nees.get("torque_after_step")),
+                     nees_text(nees.get("torque_outside_step")),
+                     nees_text(nees.get("torque_steady"))])
     return rows
 
 
@@ -742,14 +752,11 @@ _EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak erro
                 "torque NEES, outside that window", "torque NEES, away from changes"]
 
 
-def _nees_sentence(cmp: dict[str, Any]) -> str:
+def _nees_sentence(cmp: dict[str, EstimatorScores]) -> str:
     """Where the whole-run NEES verdicts come from, in words, from the table's data."""
-    inside = [100 * e["nees"]["torque"]["fraction_below_95"] for e in cmp.values()
-              if e["nees"].get("torque")]
-    after = [e["nees"]["torque_after_step"]["mean"] for e in cmp.values()
-             if e["nees"].get("torque_after_step")]
-    outside = [e["nees"]["torque_outside_step"]["mean"] for e in cmp.values()
-               if e["nees"].get("torque_outside_step")]
+    inside = [100 * n.fraction_below_95 for e in cmp.values() if (n := e.nees.get("torque"))]
+    after = [n.mean for e in cmp.values() if (n := e.nees.get("torque_after_step"))]
+    outside = [n.mean for e in cmp.values() if (n := e.nees.get("torque_outside_step"))]
     if not (inside and after and outside):
         return ""
     return (f"With realistic noise, {fmt(min(inside))} to {fmt(max(inside))} % of the "
@@ -763,14 +770,14 @@ def _nees_sentence(cmp: dict[str, Any]) -> str:
 def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
     from ..estimation.files import estimates_path, load_estimates
     from ..io.runfile import load_run
-    from .estimation_study import plot_estimates, plot_noise_study
     from .runsets import REALISTIC_NOISE_RUN
 
     run = load_run(Path(runs_dir) / REALISTIC_NOISE_RUN)
     est = load_estimates(estimates_path(Path(runs_dir) / REALISTIC_NOISE_RUN))
     fig = plot_estimates(run, est, figdir / "estimates-torque-step-noisy.png")
-    nfig = plot_noise_study(data["noise_study"], figdir / "noise-study.png")
-    cmp = data["estimation"]
+    noise = from_json(NoiseStudy, data["noise_study"])
+    nfig = plot_noise_study(noise, figdir / "noise-study.png")
+    cmp = {rel: read_comparison(c) for rel, c in data["estimation"].items()}
     parts = [
         "## Torque estimation: Kalman filters against the adaptive law",
         "",
@@ -812,24 +819,24 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "",
     ]
     rows = []
-    for lv in data["noise_study"]["levels"]:
-        for name, e in lv["estimators"].items():
-            s = e["segments"].get("1", {})
-            rows.append([fmt(lv["omega_std_rad_s"]), fmt(lv["pressure_std_pa"]), name,
-                         fmt(s.get("rmse_nm")), fmt(s.get("settle_time_s")),
-                         fmt(s.get("steady_std_nm"))])
+    for lv in noise.levels:
+        for name, e in lv.estimators.items():
+            s = e.segments.get("1")
+            rows.append([fmt(lv.omega_std_rad_s), fmt(lv.pressure_std_pa), name,
+                         fmt(s and s.rmse_nm), fmt(s and s.settle_time_s),
+                         fmt(s and s.steady_std_nm)])
     parts += [markdown_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
                       "within 5 % after (s)", "steady std (N m)"], rows), ""]
-    kf = data["kf_dsc"]
+    kf = read_kf_dsc(data["kf_dsc"])
     krows = []
     for scen, entry in kf.items():
-        for ctrl, c in entry["controllers"].items():
-            last = list(c["segments"].values())[-1]
-            est_last = list(c["estimate"].values())[-1] if c["estimate"] else {}
-            krows.append([scen, ctrl, fmt(c["iae"]), fmt(c["u_total_variation_v"]),
-                          fmt(last.get("peak_deviation_rad_s")),
-                          fmt(last.get("steady_state_error_rad_s")),
-                          fmt(est_last.get("rmse_nm")), fmt(est_last.get("settle_time_s"))])
+        for ctrl, c in entry.controllers.items():
+            last = list(c.segments.values())[-1]
+            est_last = list(c.estimate.values())[-1] if c.estimate else None
+            krows.append([scen, ctrl, fmt(c.iae), fmt(c.u_total_variation_v),
+                          fmt(last.peak_deviation_rad_s), fmt(last.steady_state_error_rad_s),
+                          fmt(est_last and est_last.rmse_nm),
+                          fmt(est_last and est_last.settle_time_s)])
     parts += [
         "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
         "",
@@ -847,20 +854,20 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     return "\n".join(parts)
 
 
-def _effort_sentence(kf: dict[str, Any]) -> str:
+def _effort_sentence(kf: dict[str, KfDscCase]) -> str:
     """Control effort under noise, PI against the DSC family, from the kf-dsc table."""
-    noisy = [(s, e) for s, e in kf.items() if e.get("omega_std_rad_s")]
-    if not noisy or not all("pid" in e["controllers"] for _, e in noisy):
+    noisy = [(s, e) for s, e in kf.items() if e.omega_std_rad_s]
+    if not noisy or not all("pid" in e.controllers for _, e in noisy):
         return ""
     parts = []
     for scen, e in noisy:
-        c = e["controllers"]
-        dsc_tv = [c[k]["u_total_variation_v"] for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
-        parts.append(f"{scen} {fmt(c['pid']['u_total_variation_v'])} V against "
+        c = e.controllers
+        dsc_tv = [c[k].u_total_variation_v for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
+        parts.append(f"{scen} {fmt(c['pid'].u_total_variation_v)} V against "
                      f"{fmt(min(dsc_tv))}-{fmt(max(dsc_tv))} V")
     s0 = noisy[0][1]
-    return (f"Under noise (omega sigma {fmt(s0['omega_std_rad_s'])} rad/s, p_L sigma "
-            f"{fmt(s0['pressure_std_pa'])} Pa) the PI's u moves far less than the DSC family's "
+    return (f"Under noise (omega sigma {fmt(s0.omega_std_rad_s)} rad/s, p_L sigma "
+            f"{fmt(s0.pressure_std_pa)} Pa) the PI's u moves far less than the DSC family's "
             "(total variation over the run, PI against DSC family: " + "; ".join(parts)
             + "): DSC's steep layers pass the speed and pressure noise on to the valve, the "
             "price of its bandwidth.")
