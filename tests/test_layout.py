@@ -135,6 +135,9 @@ def _products():
         return {k: asdict(v) for k, v in items.items()}
 
     return [
+        ("chattering", lambda d: from_json(studies.ChatteringStudy, d), lambda p: p.to_dict()),
+        ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
+        ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),
         ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
         ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
         ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),

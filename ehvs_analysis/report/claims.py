@@ -12,7 +12,14 @@ from typing import Any, TypeVar
 from ..analysis.margins import Margins
 from ..analysis.metrics import RunMetrics, SegmentMetrics
 from ..io.json_safe import from_json
-from .studies import AdaptationRow, ChatteringRow, GammaSweepRow, LyapunovStudy, TorqueLearning
+from .studies import (
+    AdaptationStudy,
+    ChatteringStudy,
+    GammaSweepRow,
+    GammaSweepStudy,
+    LyapunovStudy,
+    TorqueLearning,
+)
 
 __all__ = ["CASES", "claims_study"]
 
@@ -35,9 +42,9 @@ def _torque_segment(m: RunMetrics) -> SegmentMetrics:
     return next(s for s in m.segments if s.kind == "torque")
 
 
-def _rows(data: dict[str, Any], study: str, row: type[T]) -> list[T]:
-    """A study's table (``reports/data/STUDY.json``) as its typed rows; [] if absent."""
-    return [from_json(row, r) for r in data.get(study, {}).get("rows", [])]
+def _study(data: dict[str, Any], name: str, cls: type[T]) -> T:
+    """A study's product (``reports/data/NAME.json``) as its type; with no rows if absent."""
+    return from_json(cls, data.get(name, {}))
 
 
 def _loop_margins(data: dict[str, Any], loop: str) -> Margins:
@@ -114,7 +121,7 @@ def _tracking_note(finals: dict[str, float]) -> str:
             "adaptive DSC have integral action and no such offset.")
 
 
-def _gamma_note(sweep: list[GammaSweepRow], passes: dict[str, bool], lim: float) -> str:
+def _gamma_note(sweep: tuple[GammaSweepRow, ...], passes: dict[str, bool], lim: float) -> str:
     def row(r: GammaSweepRow) -> str:
         return (f"gamma {r.gamma:g}: overshoot {_num(r.startup_overshoot_pct):.3g} %, "
                 f"final error {_num(r.final_error_pct):.2g} %, learning time constant "
@@ -286,7 +293,7 @@ def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     t5 = adaptive.time_to_5pct_s
     ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
-    paper_law = next((r for r in _rows(data, "adaptation", AdaptationRow)
+    paper_law = next((r for r in _study(data, "adaptation", AdaptationStudy).rows
                       if not r.noisy and r.variant.startswith("paper law")), None)
     claims.append({
         "claim": "The adaptive law takes the torque change in.",
@@ -302,9 +309,10 @@ def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
                     "steady_state_error_rad_s": sse},
     })
 
-    sweep = _rows(data, "gamma_sweep", GammaSweepRow)
+    gamma_sweep = _study(data, "gamma_sweep", GammaSweepStudy)
+    sweep = gamma_sweep.rows
     if sweep:
-        lim = data["gamma_sweep"].get("overshoot_limit_pct", 10.0)
+        lim = gamma_sweep.overshoot_limit_pct
         passes = {f"{r.gamma:g}": (_num(r.final_error_pct) < TRACK_PCT
                                       and _num(r.startup_overshoot_pct) < lim) for r in sweep}
         verdict = ("holds" if all(passes.values()) else
@@ -342,11 +350,12 @@ def _sign_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     """The paper's sign()-DSC."""
     claims: list[dict[str, Any]] = []
     # The paper's own switching law, sign() (every other DSC row is about sat()).
-    sign = next((r for r in _rows(data, "chattering", ChatteringRow)
+    chattering = _study(data, "chattering", ChatteringStudy)
+    sign = next((r for r in chattering.rows
                  if r.switching == "sign" and r.scenario == "constant"), None)
     if sign is not None:
         rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / 40.0
-        window = data["chattering"].get("steady_window_s", [0.5, 1.0])
+        window = chattering.steady_window_s
         claims.append({
             "claim": "The paper's DSC as written, with sign() switching, tracks the reference "
                      "(case constant).",

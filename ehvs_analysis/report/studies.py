@@ -33,8 +33,11 @@ from ..segments import segment_starts, settle_time
 __all__ = [
     "ALL_CONTROLLERS",
     "AdaptationRow",
+    "AdaptationStudy",
     "ChatteringRow",
+    "ChatteringStudy",
     "GammaSweepRow",
+    "GammaSweepStudy",
     "LyapunovEpisode",
     "LyapunovRow",
     "LyapunovStudy",
@@ -136,6 +139,57 @@ class GammaSweepRow:
     peak_deviation_rad_s: float
 
 
+def _json_form(obj: Any) -> dict[str, Any]:
+    """A product's JSON-ready form (before `rounded`): its ``asdict``, tuples as lists."""
+    def lists(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: lists(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [lists(v) for v in x]
+        return x
+
+    return lists(dataclasses.asdict(obj))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChatteringStudy:
+    """The chattering product (``reports/data/chattering.json``): its rows and the steady
+    window (s) of the ripple and RMS figures."""
+
+    rows: tuple[ChatteringRow, ...] = ()
+    steady_window_s: tuple[float, float] = (0.5, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptationStudy:
+    """The adaptation product (``reports/data/adaptation.json``): its rows and the late
+    window (s) of the estimate's mean, spread and drift."""
+
+    rows: tuple[AdaptationRow, ...] = ()
+    late_window_s: tuple[float, float] = (3.0, 4.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GammaSweepStudy:
+    """The gamma-sweep product (``reports/data/gamma_sweep.json``): its rows, by falling
+    gamma, and the start-up overshoot (%) a gamma must stay below to pass."""
+
+    rows: tuple[GammaSweepRow, ...] = ()
+    overshoot_limit_pct: float = 10.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
 @dataclass(frozen=True, kw_only=True)
 class LyapunovEpisode:
     """A run of consecutive samples where V grows: its start and length (s), the growth
@@ -169,8 +223,7 @@ class LyapunovRow:
 
     def to_dict(self) -> dict[str, Any]:
         """The row as the lyapunov study writes it: the adaptive fractions left out when None."""
-        d = dataclasses.asdict(self)
-        d["episodes"] = list(d["episodes"])
+        d = _json_form(self)
         for k in ("dva_dt_positive_fraction", "dv1a_dt_positive_fraction"):
             if d[k] is None:
                 del d[k]
@@ -245,9 +298,7 @@ class SampleRateStudy:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (before `rounded`), as the analyze stage writes it."""
-        d = dataclasses.asdict(self)
-        d["rows"] = list(d["rows"])
-        return d
+        return _json_form(self)
 
 
 ERROR_RESOLUTION = 1e-9
@@ -450,7 +501,7 @@ def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
         steady = (t >= 0.5) & (t < 1.0)
         e = run["omega_rad_s"][steady] - run["omega_ref_rad_s"][steady]
         g = run.controller.dsc
-        rows.append(dataclasses.asdict(ChatteringRow(
+        rows.append(ChatteringRow(
             run=rel,
             scenario=run.scenario.name,
             switching=g.switching,
@@ -462,8 +513,8 @@ def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
             overshoot_pct=m.segments[0].overshoot_pct,
             final_error_pct=m.final_error_pct,
             saturated_fraction=m.saturated_fraction,
-        )))
-    return {"rows": rows, "steady_window_s": [0.5, 1.0]}
+        ))
+    return ChatteringStudy(rows=tuple(rows), steady_window_s=(0.5, 1.0)).to_dict()
 
 
 def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -544,7 +595,7 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
         after = t >= 1.0
         err = th[after] - tq[after]
         t5 = _none(settle_time(t[after], np.abs(err) <= 0.05 * np.abs(tq[after]), 1.0))
-        rows.append(dataclasses.asdict(AdaptationRow(
+        rows.append(AdaptationRow(
             run=rel,
             variant=labels[Path(rel).stem],
             noisy="noisy" in run.scenario.name,
@@ -556,8 +607,8 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
             time_to_5pct_s=t5,
             final_error_pct=m.final_error_pct,
             peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
-        )))
-    return {"rows": rows, "late_window_s": [3.0, 4.0]}
+        ))
+    return AdaptationStudy(rows=tuple(rows), late_window_s=(3.0, 4.0)).to_dict()
 
 
 def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -632,7 +683,7 @@ def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
         g, d = run.controller.adaptive, run.controller.dsc
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
         before = t < 1.0
-        rows.append(dataclasses.asdict(GammaSweepRow(
+        rows.append(GammaSweepRow(
             run=rel,
             gamma=g.gamma,
             startup_overshoot_pct=m.segments[0].overshoot_pct,
@@ -643,8 +694,8 @@ def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
             learning_time_constant_s=(run.config.params.inertia_kg_m2 ** 2 * d.k1_rad_s2
                                       / (g.gamma * d.phi_1_rad_s)),
             peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
-        )))
-    return {"rows": rows, "overshoot_limit_pct": 10.0}
+        ))
+    return GammaSweepStudy(rows=tuple(rows), overshoot_limit_pct=10.0).to_dict()
 
 
 def _time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: float,

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
+from ..analysis.metrics import GROWTH_RESOLUTION, RunMetrics, SegmentMetrics, growth_samples
 from ..io.json_safe import from_json
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
@@ -33,7 +33,15 @@ from .estimation_study import (
     read_kf_dsc,
 )
 from .figures import new_figure, save_png
-from .studies import LyapunovStudy, SampleRateRow, SampleRateStudy
+from .studies import (
+    AdaptationRow,
+    AdaptationStudy,
+    ChatteringStudy,
+    GammaSweepStudy,
+    LyapunovStudy,
+    SampleRateRow,
+    SampleRateStudy,
+)
 
 __all__ = ["save_figure", "write_report"]
 
@@ -420,28 +428,29 @@ def _claim_numbers(c: dict[str, Any]) -> str:
     return ""
 
 
-def _recovery_text(s: dict[str, Any]) -> str:
-    if s["kind"] != "torque":
+def _recovery_text(s: SegmentMetrics) -> str:
+    if s.kind != "torque":
         return "–"
-    v = s.get("recovery_10pct_s")
-    return "never" if v is None else fmt(v)
+    v = s.recovery_10pct_s
+    return "never" if math.isnan(v) else fmt(v)
 
 
 def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
+    metrics = {ctrl: from_json(RunMetrics, data["metrics"][f"{case}/{ctrl}.mcap"])
+               for ctrl in PAPER}
     rows = []
-    for ctrl in PAPER:
-        m = data["metrics"][f"{case}/{ctrl}.mcap"]
-        for s in m["segments"]:
+    for ctrl, m in metrics.items():
+        for s in m.segments:
             rows.append([
-                ctrl, f"{fmt(s['start_s'])} s {s['kind']}", fmt(s["rise_time_s"]),
-                fmt(s["overshoot_pct"]), fmt(s["settling_time_s"]),
-                fmt(s["steady_state_error_rad_s"]), fmt(s["peak_deviation_rad_s"]),
+                ctrl, f"{fmt(s.start_s)} s {s.kind}", fmt(s.rise_time_s),
+                fmt(s.overshoot_pct), fmt(s.settling_time_s),
+                fmt(s.steady_state_error_rad_s), fmt(s.peak_deviation_rad_s),
                 _recovery_text(s),
             ])
-    per_run = [[ctrl, fmt(m["iae"]), fmt(m["ise"]), fmt(m["itae"]),
-                fmt(m["u_total_variation_v"]), fmt(m["u_max_abs_v"]),
-                fmt(100 * m["saturated_fraction"]), fmt(m["final_error_pct"])]
-               for ctrl in PAPER for m in [data["metrics"][f"{case}/{ctrl}.mcap"]]]
+    per_run = [[ctrl, fmt(m.iae), fmt(m.ise), fmt(m.itae),
+                fmt(m.u_total_variation_v), fmt(m.u_max_abs_v),
+                fmt(100 * m.saturated_fraction), fmt(m.final_error_pct)]
+               for ctrl, m in metrics.items()]
     sc = SCENARIOS[case]
     desc = (f"reference {', '.join(f'{v:g} rad/s from {t:g} s' for t, v in sc.reference_steps)}; "
             f"torque {', '.join(f'{v:g} N m from {t:g} s' for t, v in sc.torque_steps)}; "
@@ -464,12 +473,12 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
 
 
 def _chattering_section(data: dict[str, Any], fig: str) -> str:
-    rows = [[r["scenario"], Path(r["run"]).stem,
-             "–" if r["switching"] == "sign" else fmt(r["phi_1_rad_s"]),
-             fmt(r["u_total_variation_v"]), fmt(r["u_tv_steady_v_per_s"]),
-             fmt(r["omega_ripple_pp_rad_s"]), fmt(r["omega_rms_error_steady_rad_s"]),
-             fmt(100 * r["saturated_fraction"]), fmt(r["final_error_pct"])]
-            for r in data["chattering"]["rows"]]
+    rows = [[r.scenario, Path(r.run).stem,
+             "–" if r.switching == "sign" else fmt(r.phi_1_rad_s),
+             fmt(r.u_total_variation_v), fmt(r.u_tv_steady_v_per_s),
+             fmt(r.omega_ripple_pp_rad_s), fmt(r.omega_rms_error_steady_rad_s),
+             fmt(100 * r.saturated_fraction), fmt(r.final_error_pct)]
+            for r in from_json(ChatteringStudy, data["chattering"]).rows]
     return "\n".join([
         "## Chattering: sign() against boundary layers",
         "",
@@ -533,11 +542,12 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _adaptation_section(data: dict[str, Any], fig: str) -> str:
-    rows = [["noisy" if r["noisy"] else "clean", r["variant"], fmt(r["startup_overshoot_pct"]),
-             fmt(r["torque_hat_min_nm"]), fmt(r["time_to_5pct_s"]),
-             fmt(r["torque_hat_late_mean_nm"]), fmt(r["torque_hat_late_std_nm"]),
-             fmt(r["torque_hat_late_drift_nm_s"]), fmt(r["final_error_pct"])]
-            for r in sorted(data["adaptation"]["rows"], key=lambda r: (r["noisy"], r["variant"]))]
+    adaptation = from_json(AdaptationStudy, data["adaptation"])
+    rows = [["noisy" if r.noisy else "clean", r.variant, fmt(r.startup_overshoot_pct),
+             fmt(r.torque_hat_min_nm), fmt(r.time_to_5pct_s),
+             fmt(r.torque_hat_late_mean_nm), fmt(r.torque_hat_late_std_nm),
+             fmt(r.torque_hat_late_drift_nm_s), fmt(r.final_error_pct)]
+            for r in sorted(adaptation.rows, key=lambda r: (r.noisy, r.variant))]
     return "\n".join([
         "## The adaptive law: wind-up, projection, sigma-modification",
         "",
@@ -554,23 +564,23 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
                 "time to 5 % (s)", "mean 3-4 s (N m)", "std 3-4 s (N m)", "drift 3-4 s (N m/s)",
                 "final error (%)"], rows),
         "",
-        _adaptation_findings(data["adaptation"]["rows"]),
+        _adaptation_findings(adaptation.rows),
         "",
-        *_gamma_sweep_part(data.get("gamma_sweep")),
+        *_gamma_sweep_part(from_json(GammaSweepStudy, data.get("gamma_sweep", {}))),
     ])
 
 
-def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
+def _gamma_sweep_part(sweep: GammaSweepStudy) -> list[str]:
     """The paper's ungated law over gamma: table and trade-off, from the data."""
-    if not sweep or not sweep.get("rows"):
+    if not sweep.rows:
         return []
-    lim = sweep.get("overshoot_limit_pct", 10.0)
-    rows = [[fmt(r["gamma"]), fmt(r["startup_overshoot_pct"]), fmt(r["final_error_pct"]),
-             fmt(r["torque_hat_min_nm"]), fmt(r["torque_hat_at_step_nm"]),
-             fmt(r["learning_time_constant_s"]), fmt(r["time_to_5pct_s"]),
-             "yes" if (r["final_error_pct"] < TRACK_PCT and r["startup_overshoot_pct"] < lim)
+    lim = sweep.overshoot_limit_pct
+    rows = [[fmt(r.gamma), fmt(r.startup_overshoot_pct), fmt(r.final_error_pct),
+             fmt(r.torque_hat_min_nm), fmt(r.torque_hat_at_step_nm),
+             fmt(r.learning_time_constant_s), fmt(r.time_to_5pct_s),
+             "yes" if (r.final_error_pct < TRACK_PCT and r.startup_overshoot_pct < lim)
              else "**no**"]
-            for r in sweep["rows"]]
+            for r in sweep.rows]
     return [
         "**The paper's ungated law over gamma** (clean, 4 s, no gate, no projection). The "
         "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
@@ -590,29 +600,34 @@ def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
     ]
 
 
-def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
+def _adaptation_findings(rows: tuple[AdaptationRow, ...]) -> str:
     """What the adaptation table shows, in words, from its own rows."""
-    by = {(r["noisy"], r["variant"]): r for r in rows}
+    by = {(r.noisy, r.variant): r for r in rows}
     try:
         g, gp = by[(True, "gated (default)")], by[(True, "gated + projection [-3, 0] N m")]
         gs, np_ = by[(True, "gated + sigma-mod 1/s")], by[(False, "no gate + projection [-3, 0] N m")]
         gc, sc = by[(False, "gated (default)")], by[(False, "gated + sigma-mod 1/s")]
     except KeyError:
         return ""
-    same = all(g[k] == gp[k] for k in ("torque_hat_late_mean_nm", "torque_hat_late_std_nm",
-                                       "final_error_pct", "startup_overshoot_pct"))
+
+    def fields(r: AdaptationRow) -> list[float]:
+        return [r.torque_hat_late_mean_nm, r.torque_hat_late_std_nm, r.final_error_pct,
+                r.startup_overshoot_pct]
+
+    same = all(a == b or (math.isnan(a) and math.isnan(b))  # None == None in the JSON
+               for a, b in zip(fields(g), fields(gp), strict=True))
     return (
         ("With the gate, projection never acts: its rows equal the gated default's. "
          if same else "")
         + f"Without the gate, projection stops the wind-up at its bound "
-        f"({fmt(np_['torque_hat_min_nm'])} N m) but leaves {fmt(np_['startup_overshoot_pct'])} % "
+        f"({fmt(np_.torque_hat_min_nm)} N m) but leaves {fmt(np_.startup_overshoot_pct)} % "
         "start-up overshoot. Over these 4 s, sigma-modification (sigma = 1 1/s) changes the "
-        f"noisy estimate's drift from {fmt(g['torque_hat_late_drift_nm_s'])} to "
-        f"{fmt(gs['torque_hat_late_drift_nm_s'])} N m/s and its spread from "
-        f"{fmt(g['torque_hat_late_std_nm'])} to {fmt(gs['torque_hat_late_std_nm'])} N m: "
+        f"noisy estimate's drift from {fmt(g.torque_hat_late_drift_nm_s)} to "
+        f"{fmt(gs.torque_hat_late_drift_nm_s)} N m/s and its spread from "
+        f"{fmt(g.torque_hat_late_std_nm)} to {fmt(gs.torque_hat_late_std_nm)} N m: "
         "nothing measurable; the gated law shows no drift to bound in this window. It costs "
-        f"a bias: the clean estimate ends at {fmt(sc['torque_hat_late_mean_nm'])} N m, not "
-        f"{fmt(gc['torque_hat_late_mean_nm'])}. The paper law's drift column is a line "
+        f"a bias: the clean estimate ends at {fmt(sc.torque_hat_late_mean_nm)} N m, not "
+        f"{fmt(gc.torque_hat_late_mean_nm)}. The paper law's drift column is a line "
         "fitted through its oscillation (std above 12 N m) and means nothing."
     )
 
