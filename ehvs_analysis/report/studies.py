@@ -43,6 +43,8 @@ __all__ = [
     "LyapunovStudy",
     "RateLimitLayer",
     "RateLimits",
+    "RobustnessRow",
+    "RobustnessStudy",
     "SampleRateRow",
     "SampleRateStudy",
     "StudyRun",
@@ -242,6 +244,37 @@ class LyapunovStudy:
         """JSON-ready form (before `rounded`), as the analyze stage writes it."""
         return {"rows": [r.to_dict() for r in self.rows],
                 "transient_window_s": self.transient_window_s}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessRow:
+    """One paper controller on ``torque-step`` with one parameter of the true plant off
+    its nominal value (SI units; NaN where a run that did not stay finite has no figure)."""
+
+    run: str
+    parameter: str
+    value: float
+    controller: str
+    status: str
+    startup_overshoot_pct: float
+    startup_settling_s: float
+    torque_peak_deviation_rad_s: float
+    final_error_pct: float
+    saturated_fraction: float
+    plant_radicand_clipped: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessStudy:
+    """The robustness product (``reports/data/robustness.json``): its rows and the nominal
+    value of each swept parameter (SI units, by `PlantParams` field)."""
+
+    rows: tuple[RobustnessRow, ...]
+    nominal: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -617,20 +650,21 @@ def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
     for rel, run in sorted(runs.items()):
         m = compute_metrics(run)
         field, value = Path(rel).parent.name.split("=")
-        rows.append({
-            "run": rel,
-            "parameter": field,
-            "value": float(value),
-            "controller": run.controller.name,
-            "status": run.status,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct,
-            "startup_settling_s": m.segments[0].settling_time_s,
-            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
-            "final_error_pct": m.final_error_pct,
-            "saturated_fraction": m.saturated_fraction,
-            "plant_radicand_clipped": run.counters.get("plant_radicand_clipped", 0),
-        })
-    return {"rows": rows, "nominal": {k: getattr(PlantParams(), k) for k in ROBUSTNESS_SWEEP}}
+        rows.append(RobustnessRow(
+            run=rel,
+            parameter=field,
+            value=float(value),
+            controller=run.controller.name,
+            status=run.status,
+            startup_overshoot_pct=m.segments[0].overshoot_pct,
+            startup_settling_s=m.segments[0].settling_time_s,
+            torque_peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
+            final_error_pct=m.final_error_pct,
+            saturated_fraction=m.saturated_fraction,
+            plant_radicand_clipped=run.counters.get("plant_radicand_clipped", 0),
+        ))
+    return RobustnessStudy(rows=tuple(rows), nominal={k: getattr(PlantParams(), k)
+                                                      for k in ROBUSTNESS_SWEEP}).to_dict()
 
 
 def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:

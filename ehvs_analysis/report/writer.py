@@ -39,6 +39,8 @@ from .studies import (
     ChatteringStudy,
     GammaSweepStudy,
     LyapunovStudy,
+    RobustnessRow,
+    RobustnessStudy,
     SampleRateRow,
     SampleRateStudy,
 )
@@ -633,15 +635,16 @@ def _adaptation_findings(rows: tuple[AdaptationRow, ...]) -> str:
 
 
 def _robustness_section(data: dict[str, Any]) -> str:
-    def tracks(r: dict[str, Any]) -> str:
-        e = r["final_error_pct"]
-        return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
+    def tracks(r: RobustnessRow) -> str:
+        e = r.final_error_pct
+        return "–" if math.isnan(e) else ("yes" if e < TRACK_PCT else "**no**")
 
-    rows = [[r["parameter"], fmt(r["value"], ".4g"), r["controller"], r["status"],
-             fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
-             fmt(r["torque_peak_deviation_rad_s"]), fmt(r["final_error_pct"]), tracks(r),
-             fmt(100 * r["saturated_fraction"])]
-            for r in data["robustness"]["rows"]]
+    robustness = from_json(RobustnessStudy, data["robustness"])
+    rows = [[r.parameter, fmt(r.value, ".4g"), r.controller, r.status,
+             fmt(r.startup_overshoot_pct), fmt(r.startup_settling_s),
+             fmt(r.torque_peak_deviation_rad_s), fmt(r.final_error_pct), tracks(r),
+             fmt(100 * r.saturated_fraction)]
+            for r in robustness.rows]
     sdata = from_json(SampleRateStudy, data["sample_rate"])
     window = sdata.window_s
 
@@ -658,9 +661,8 @@ def _robustness_section(data: dict[str, Any]) -> str:
            fmt(r.final_error_pct), fmt(r.window_mean_error_pct),
            fmt(r.window_max_error_pct), window_tracks(r)]
           for r in srows]
-    failing = sorted({f"{r['parameter']} = {fmt(r['value'], '.4g')} ({r['controller']})"
-                      for r in data["robustness"]["rows"]
-                      if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
+    failing = sorted({f"{r.parameter} = {fmt(r.value, '.4g')} ({r.controller})"
+                      for r in robustness.rows if r.final_error_pct >= TRACK_PCT})
     default_phi3 = max((r.phi_3_m2 for r in srows if r.controller == "dsc"
                         and r.phi_3_m2 is not None and r.rate_hz == 10_000),
                        default=None)
