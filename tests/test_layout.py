@@ -139,6 +139,7 @@ def _products():
         ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
         ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),
         ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
+        ("provenance", lambda d: from_json(studies.Provenance, d), lambda p: p.to_dict()),
         ("robustness", lambda d: from_json(studies.RobustnessStudy, d), lambda p: p.to_dict()),
         ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
         ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),

@@ -27,6 +27,8 @@ from ..io.provenance import library_versions
 from ..run import Run
 from .runsets import ESTIMATED_RUNS, all_study_runs, load_runs
 from .studies import (
+    Provenance,
+    RunProvenance,
     rounded,
 )
 
@@ -102,16 +104,18 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
         rows = {}
         for name in groups:
             for rel, r in runs_of(name).items():
-                rows[rel] = {
-                    "scenario": r.scenario.name, "controller": r.controller.name,
-                    "seed": r.scenario.seed, "samples": len(r), "status": r.status,
-                    "data_sha256": r.data_hash()[:16],
-                    "counters": dict(sorted(r.counters.items())),
-                }
-        return {"runs": rows, "libraries": dict(library_versions(REPORT_LIBRARIES, python="minor",
-                                                             missing="not installed")),
-                "hash": ("SHA-256 of the channels' float64 bytes, names sorted (first 16 hex "
-                         "digits)")}
+                rows[rel] = RunProvenance(
+                    scenario=r.scenario.name, controller=r.controller.name,
+                    seed=r.scenario.seed, samples=len(r), status=r.status,
+                    data_sha256=r.data_hash()[:16],
+                    counters=dict(sorted(r.counters.items())),
+                )
+        return Provenance(
+            runs=rows,
+            libraries=dict(library_versions(REPORT_LIBRARIES, python="minor",
+                                            missing="not installed")),
+            hash="SHA-256 of the channels' float64 bytes, names sorted (first 16 hex digits)",
+        ).to_dict()
 
     def estimation() -> dict[str, Any]:
         # Offline KF / EKF / UKF on the runs' measurements; traces written beside each run

@@ -41,10 +41,12 @@ __all__ = [
     "LyapunovEpisode",
     "LyapunovRow",
     "LyapunovStudy",
+    "Provenance",
     "RateLimitLayer",
     "RateLimits",
     "RobustnessRow",
     "RobustnessStudy",
+    "RunProvenance",
     "SampleRateRow",
     "SampleRateStudy",
     "StudyRun",
@@ -328,6 +330,34 @@ class SampleRateStudy:
     rows: tuple[SampleRateRow, ...]
     window_s: float = 0.2
     linear: RateLimits | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunProvenance:
+    """Where one run of the report came from: its case, controller, noise seed, length
+    (samples), status, the hash of its data (first 16 hex digits) and its model counters."""
+
+    scenario: str
+    controller: str
+    seed: int
+    samples: int
+    status: str
+    data_sha256: str
+    counters: dict[str, int] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Provenance:
+    """The provenance product (``reports/data/provenance.json``): every run by its path
+    under runs/, the libraries' versions, and what the hash is."""
+
+    runs: dict[str, RunProvenance]
+    libraries: dict[str, str]
+    hash: str
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (before `rounded`), as the analyze stage writes it."""

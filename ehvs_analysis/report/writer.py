@@ -39,6 +39,7 @@ from .studies import (
     ChatteringStudy,
     GammaSweepStudy,
     LyapunovStudy,
+    Provenance,
     RobustnessRow,
     RobustnessStudy,
     SampleRateRow,
@@ -291,10 +292,10 @@ _NONE_MEANS = {"tracking_time_s": "none (kp/ki, the integral time)",
 
 def _counters_paragraph(data: dict[str, Any]) -> str:
     """How often the model's guards acted, over every run of the report (docs/model.md asks)."""
-    runs = data["provenance"]["runs"]
+    runs = from_json(Provenance, data["provenance"]).runs
 
     def where(key: str) -> tuple[int, list[str]]:
-        hits = {rel: r.get("counters", {}).get(key, 0) for rel, r in runs.items()}
+        hits = {rel: r.counters.get(key, 0) for rel, r in runs.items()}
         hit = sorted(rel.removesuffix(".mcap") for rel, n in hits.items() if n)
         return sum(hits.values()), hit
 
@@ -895,10 +896,10 @@ def _rel(path: Path) -> str:
 
 
 def _repro_section(data: dict[str, Any]) -> str:
-    prov = data["provenance"]
-    libs = markdown_table(["library", "version"], sorted(prov["libraries"].items()))
-    rows = [[f"`{rel}`", r["scenario"], r["controller"], r["seed"], r["samples"], r["status"],
-             f"`{r['data_sha256']}`"] for rel, r in sorted(prov["runs"].items())]
+    prov = from_json(Provenance, data["provenance"])
+    libs = markdown_table(["library", "version"], sorted(prov.libraries.items()))
+    rows = [[f"`{rel}`", r.scenario, r.controller, r.seed, r.samples, r.status,
+             f"`{r.data_sha256}`"] for rel, r in sorted(prov.runs.items())]
     return "\n".join([
         "## Reproducibility",
         "",
@@ -909,7 +910,7 @@ def _repro_section(data: dict[str, Any]) -> str:
         "drift) below 1e-9 are round-off, below what the integration resolves (RK4 and Radau "
         "agree to 4e-11 to 2e-7 rad/s), and are "
         "written as 0. Each run's hash is the "
-        f"{prov['hash']}, the same as the `data_sha256` in each file's metadata: compare a "
+        f"{prov.hash}, the same as the `data_sha256` in each file's metadata: compare a "
         "rebuild's `runs/` against it with `load_run(path).data_hash()`. The compiled loop "
         "uses plain IEEE arithmetic (no fast-math), so any x86-64 CPU rebuilds the same bits; "
         "on another architecture, `data_hash(26)` rounds each value to 26 mantissa bits first.",
