@@ -120,6 +120,19 @@ def test_typed_results_round_trip_through_their_json():
     assert again.time_to_5pct_s is None and again.startup_overshoot_pct != again.startup_overshoot_pct
     assert dataclasses.replace(again, startup_overshoot_pct=0.0) == dataclasses.replace(
         row, startup_overshoot_pct=0.0)
+    # A row with optional fields: None stays None, and the lyapunov row's adaptive-only
+    # fractions, None for a non-adaptive controller, are left out of its JSON.
+    from ehvs_analysis.report.studies import LyapunovEpisode, LyapunovRow, LyapunovStudy
+
+    ly = LyapunovStudy(rows=(LyapunovRow(
+        run="r", controller="dsc", scenario="s", dv_dt_positive_fraction=0.01,
+        dv_dt_positive_fraction_scaled=0.02, dv_dt_positive_fraction_transients=None,
+        dv_dt_positive_fraction_steady=0.0, v_share_x1=0.1, v_share_x2=0.9, v_share_x3=0.0,
+        episodes=(LyapunovEpisode(start_s=0.05, duration_s=0.001, growth=2.0,
+                                  growth_of_peak=0.1),)),), transient_window_s=0.2)
+    text = json.dumps(ly.to_dict())
+    assert "dva_dt_positive_fraction" not in text
+    assert from_json(LyapunovStudy, json.loads(text)) == ly
 
 
 def _products():
@@ -128,13 +141,14 @@ def _products():
     from dataclasses import asdict
 
     from ehvs_analysis.io.json_safe import from_json
+    from ehvs_analysis.report import claims, studies
     from ehvs_analysis.report import estimation_study as est
-    from ehvs_analysis.report import studies
 
     def by_key(items):
         return {k: asdict(v) for k, v in items.items()}
 
     return [
+        ("claims", lambda d: from_json(claims.ClaimsStudy, d), lambda p: p.to_dict()),
         ("chattering", lambda d: from_json(studies.ChatteringStudy, d), lambda p: p.to_dict()),
         ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
         ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),

@@ -7,6 +7,8 @@ verdict can be recomputed by hand from the tables of the report.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from ..analysis.margins import Margins
@@ -21,12 +23,43 @@ from .studies import (
     TorqueLearning,
 )
 
-__all__ = ["CASES", "claims_study"]
+__all__ = ["CASES", "Claim", "ClaimsStudy", "claims_study"]
 
 CASES = ("constant", "reference-change", "torque-step")
 TRACK_PCT = 0.5
 
 T = TypeVar("T")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Claim:
+    """One of the paper's claims: its words, the rule that decides it, the verdict
+    (``holds``, ``does not hold``, ``depends on tuning``), the numbers the rule read (their
+    shape is the claim's own) and a note (None: none, and absent from the JSON)."""
+
+    claim: str
+    rule: str
+    verdict: str
+    numbers: dict[str, Any]
+    note: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        d = dataclasses.asdict(self)
+        if d["note"] is None:
+            del d["note"]
+        return d
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClaimsStudy:
+    """The claims product (``reports/data/claims.json``), in the claims' order."""
+
+    claims: tuple[Claim, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return {"claims": [c.to_dict() for c in self.claims]}
 
 
 def _m(data: dict[str, Any], case: str, ctrl: str) -> RunMetrics:
@@ -143,28 +176,28 @@ def _gamma_note(sweep: tuple[GammaSweepRow, ...], passes: dict[str, bool], lim: 
     return text
 
 
-def _tracking_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _tracking_claims(data: dict[str, Any]) -> list[Claim]:
     """Every controller tracks."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     paper = ("pid", "dsc", "adaptive-dsc")
     # 1. Every controller tracks.
     finals = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
               for c in CASES for ctrl in paper}
     worst = max(finals, key=finals.get)
-    claims.append({
-        "claim": "Every controller tracks the reference in all three cases.",
-        "rule": f"final |error| < {TRACK_PCT} % of the reference in each of the 9 runs",
-        "verdict": "holds" if all(v < TRACK_PCT for v in finals.values()) else "does not hold",
-        "numbers": {"worst_run": worst, "worst_final_error_pct": finals[worst],
-                    "final_error_pct": finals},
-        "note": _tracking_note(finals),
-    })
+    claims.append(Claim(
+        claim="Every controller tracks the reference in all three cases.",
+        rule=f"final |error| < {TRACK_PCT} % of the reference in each of the 9 runs",
+        verdict="holds" if all(v < TRACK_PCT for v in finals.values()) else "does not hold",
+        numbers={"worst_run": worst, "worst_final_error_pct": finals[worst],
+                 "final_error_pct": finals},
+        note=_tracking_note(finals),
+    ))
     return claims
 
 
-def _speed_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _speed_claims(data: dict[str, Any]) -> list[Claim]:
     """DSC is faster than PID: on settling and on rise, apart."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     # 2. DSC is faster than PID.
     faster = {}
     for ctrl in ("dsc", "adaptive-dsc"):
@@ -180,38 +213,38 @@ def _speed_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     rise = {k: _num(v["rise_s"][1]) / _num(v["rise_s"][0]) for k, v in faster.items()}
     settle_ok = all(r > 1.0 for r in settle.values())
     rise_ok = all(r > 1.0 for r in rise.values())
-    claims.append({
-        "claim": "DSC settles faster than PID (the paper's wording: a shorter settling time).",
-        "rule": "2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
-                "ratio PID/DSC)",
-        "verdict": "holds" if settle_ok else (
+    claims.append(Claim(
+        claim="DSC settles faster than PID (the paper's wording: a shorter settling time).",
+        rule="2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
+             "ratio PID/DSC)",
+        verdict="holds" if settle_ok else (
             "depends on tuning" if any(r > 1.0 for r in settle.values()) else "does not hold"),
-        "numbers": {"settling_ratio_pid_to_dsc": settle,
-                    "steps": {k: {"settling_s": v["settling_s"]} for k, v in faster.items()}},
-        "note": "Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
-                "its layer without overshoot, so it settles sooner. "
-                + _integrated_error_note(data) + _pid_form_note(data, "settling"),
-    })
-    claims.append({
-        "claim": "DSC rises faster than PID (10-90 % rise time; not the paper's measure, "
-                 "checked because \"faster\" could mean it).",
-        "rule": "10-90 % rise time of every reference step, DSC below PID (pairs are "
-                "[DSC, PID]; ratio PID/DSC)",
-        "verdict": "holds" if rise_ok else (
+        numbers={"settling_ratio_pid_to_dsc": settle,
+                 "steps": {k: {"settling_s": v["settling_s"]} for k, v in faster.items()}},
+        note="Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
+             "its layer without overshoot, so it settles sooner. "
+             + _integrated_error_note(data) + _pid_form_note(data, "settling"),
+    ))
+    claims.append(Claim(
+        claim="DSC rises faster than PID (10-90 % rise time; not the paper's measure, "
+              "checked because \"faster\" could mean it).",
+        rule="10-90 % rise time of every reference step, DSC below PID (pairs are "
+             "[DSC, PID]; ratio PID/DSC)",
+        verdict="holds" if rise_ok else (
             "depends on tuning" if any(r > 1.0 for r in rise.values()) else "does not hold"),
-        "numbers": {"rise_ratio_pid_to_dsc": rise,
-                    "steps": {k: {"rise_s": v["rise_s"]} for k, v in faster.items()}},
-        "note": "The PI rises faster on a larger first voltage and pays for it in overshoot "
-                "and settling; DSC's rise is set by k1 and by the pressure the supply can "
-                "give. Which controller is 'faster' depends on the measure: DSC on settling, "
-                "the PI on rise, in every pair.",
-    })
+        numbers={"rise_ratio_pid_to_dsc": rise,
+                 "steps": {k: {"rise_s": v["rise_s"]} for k, v in faster.items()}},
+        note="The PI rises faster on a larger first voltage and pays for it in overshoot "
+             "and settling; DSC's rise is set by k1 and by the pressure the supply can "
+             "give. Which controller is 'faster' depends on the measure: DSC on settling, "
+             "the PI on rise, in every pair.",
+    ))
     return claims
 
 
-def _overshoot_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _overshoot_claims(data: dict[str, Any]) -> list[Claim]:
     """DSC has markedly less overshoot."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     # 3. Markedly less overshoot.
     os_pairs = {}
     for case in ("constant", "reference-change"):
@@ -237,20 +270,20 @@ def _overshoot_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
                  f"the PI {_num(p['overshoot_pct']['nonlinear']):.3g} % for "
                  f"{p['step_rad_s']:g} rad/s (section *Linear analysis*, small-signal check), "
                  "so the claim holds for the paper's cases, not for every step.")
-    claims.append({
-        "note": note,
-        "claim": "DSC has markedly less overshoot than PID.",
-        "rule": "overshoot of every reference step: DSC at most a third of PID's "
-                "(pairs are [DSC, PID], %)",
-        "verdict": "holds" if marked else "depends on tuning",
-        "numbers": {"overshoot_pct": os_pairs},
-    })
+    claims.append(Claim(
+        note=note,
+        claim="DSC has markedly less overshoot than PID.",
+        rule="overshoot of every reference step: DSC at most a third of PID's "
+             "(pairs are [DSC, PID], %)",
+        verdict="holds" if marked else "depends on tuning",
+        numbers={"overshoot_pct": os_pairs},
+    ))
     return claims
 
 
-def _torque_step_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _torque_step_claims(data: dict[str, Any]) -> list[Claim]:
     """After the torque step: recovery and deviation."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     # 4./5. After the torque step.
     ts_pid = _torque_segment(_m(data, "torque-step", "pid"))
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
@@ -258,31 +291,31 @@ def _torque_step_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     rec = {"pid": ts_pid.recovery_10pct_s, "adaptive-dsc": ts_ad.recovery_10pct_s,
            "dsc": ts_dsc.recovery_10pct_s}
     quick = all(v is not None and v <= 0.5 for k, v in rec.items() if k != "dsc")
-    claims.append({
-        "claim": "After the unknown torque step, both adaptive DSC and PID recover quickly.",
-        "rule": "recovery time (|omega - ref| back within 10 % of its peak deviation for good, "
-                "a band tied to the disturbance) <= 0.5 s; None: never (an offset remains)",
-        "verdict": "holds" if quick else "does not hold",
-        "numbers": {"recovery_time_s": rec},
-        "note": "Non-adaptive DSC (shown for comparison; the claim is not about it) keeps the "
-                "boundary layer's offset phi_1 dT/(J k1) and never recovers by this band.",
-    })
+    claims.append(Claim(
+        claim="After the unknown torque step, both adaptive DSC and PID recover quickly.",
+        rule="recovery time (|omega - ref| back within 10 % of its peak deviation for good, "
+             "a band tied to the disturbance) <= 0.5 s; None: never (an offset remains)",
+        verdict="holds" if quick else "does not hold",
+        numbers={"recovery_time_s": rec},
+        note="Non-adaptive DSC (shown for comparison; the claim is not about it) keeps the "
+             "boundary layer's offset phi_1 dT/(J k1) and never recovers by this band.",
+    ))
     peak = {"pid": ts_pid.peak_deviation_rad_s, "adaptive-dsc": ts_ad.peak_deviation_rad_s,
             "dsc": ts_dsc.peak_deviation_rad_s}
-    claims.append({
-        "claim": "After the torque step PID deviates more than (adaptive) DSC.",
-        "rule": "peak |omega - ref| after the step, PID vs adaptive DSC",
-        "verdict": "holds" if _num(peak["pid"]) > _num(peak["adaptive-dsc"]) else "does not hold",
-        "numbers": {"peak_deviation_rad_s": peak,
-                    "ratio_pid_to_adaptive": _num(peak["pid"]) / _num(peak["adaptive-dsc"])},
-        "note": _bandwidth_note(data) + _pid_form_note(data, "peak"),
-    })
+    claims.append(Claim(
+        claim="After the torque step PID deviates more than (adaptive) DSC.",
+        rule="peak |omega - ref| after the step, PID vs adaptive DSC",
+        verdict="holds" if _num(peak["pid"]) > _num(peak["adaptive-dsc"]) else "does not hold",
+        numbers={"peak_deviation_rad_s": peak,
+                 "ratio_pid_to_adaptive": _num(peak["pid"]) / _num(peak["adaptive-dsc"])},
+        note=_bandwidth_note(data) + _pid_form_note(data, "peak"),
+    ))
     return claims
 
 
-def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
     """The adaptive law, gated as run and ungated over gamma."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
     ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
     # 6. The adaptive law takes the torque change in.
@@ -295,19 +328,19 @@ def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
     paper_law = next((r for r in _study(data, "adaptation", AdaptationStudy).rows
                       if not r.noisy and r.variant.startswith("paper law")), None)
-    claims.append({
-        "claim": "The adaptive law takes the torque change in.",
-        "note": "This is the law as run here: eq (40) adapting only while |x1| < 1 rad/s "
-                "(gated), gamma = 0.3. Inside the layer the estimate is an integrator on x1, so "
-                "it also absorbs what is not torque (model error, the start-up transient): it "
-                "removes the steady error whatever causes it. The paper's law as written is "
-                "the next row.",
-        "rule": "estimate within 1 % of -1.4 N m at the end, within 5 % for good after the "
-                "step, and the steady speed error at most a tenth of non-adaptive DSC's",
-        "verdict": "holds" if ok else "does not hold",
-        "numbers": {"final_torque_hat_nm": learned, "time_to_5pct_s": t5,
-                    "steady_state_error_rad_s": sse},
-    })
+    claims.append(Claim(
+        claim="The adaptive law takes the torque change in.",
+        note="This is the law as run here: eq (40) adapting only while |x1| < 1 rad/s "
+             "(gated), gamma = 0.3. Inside the layer the estimate is an integrator on x1, so "
+             "it also absorbs what is not torque (model error, the start-up transient): it "
+             "removes the steady error whatever causes it. The paper's law as written is "
+             "the next row.",
+        rule="estimate within 1 % of -1.4 N m at the end, within 5 % for good after the "
+             "step, and the steady speed error at most a tenth of non-adaptive DSC's",
+        verdict="holds" if ok else "does not hold",
+        numbers={"final_torque_hat_nm": learned, "time_to_5pct_s": t5,
+                 "steady_state_error_rad_s": sse},
+    ))
 
     gamma_sweep = _study(data, "gamma_sweep", GammaSweepStudy)
     sweep = gamma_sweep.rows
@@ -317,38 +350,38 @@ def _adaptive_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
                                       and _num(r.startup_overshoot_pct) < lim) for r in sweep}
         verdict = ("holds" if all(passes.values()) else
                    "depends on tuning" if any(passes.values()) else "does not hold")
-        claims.append({
-            "claim": "The adaptive law (40) as the paper writes it (adapting on every error) "
-                     "takes the torque change in.",
-            "rule": f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
-                    f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
-                    "or at none",
-            "verdict": verdict,
-            "numbers": {"by_gamma": {f"{r.gamma:g}": {k: getattr(r, k) for k in (
+        claims.append(Claim(
+            claim="The adaptive law (40) as the paper writes it (adapting on every error) "
+                  "takes the torque change in.",
+            rule=f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
+                 f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
+                 "or at none",
+            verdict=verdict,
+            numbers={"by_gamma": {f"{r.gamma:g}": {k: getattr(r, k) for k in (
                 "startup_overshoot_pct", "final_error_pct", "torque_hat_min_nm",
                 "torque_hat_at_step_nm", "time_to_5pct_s", "learning_time_constant_s")}
                 for r in sweep}, "passes": passes},
-            "note": _gamma_note(sweep, passes, lim),
-        })
+            note=_gamma_note(sweep, passes, lim),
+        ))
     elif paper_law is not None:
         ok = (_num(paper_law.final_error_pct) < TRACK_PCT
               and _num(paper_law.startup_overshoot_pct) < 10.0)
-        claims.append({
-            "claim": "The adaptive law (40) as the paper writes it (adapting on every error) "
-                     "takes the torque change in.",
-            "rule": f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
-                    "< 10 %",
-            "verdict": "holds" if ok else "does not hold",
-            "numbers": {"paper_law": {k: getattr(paper_law, k) for k in (
+        claims.append(Claim(
+            claim="The adaptive law (40) as the paper writes it (adapting on every error) "
+                  "takes the torque change in.",
+            rule=f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
+                 "< 10 %",
+            verdict="holds" if ok else "does not hold",
+            numbers={"paper_law": {k: getattr(paper_law, k) for k in (
                 "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
                 "peak_deviation_rad_s")}},
-        })
+        ))
     return claims
 
 
-def _sign_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _sign_claims(data: dict[str, Any]) -> list[Claim]:
     """The paper's sign()-DSC."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     # The paper's own switching law, sign() (every other DSC row is about sat()).
     chattering = _study(data, "chattering", ChatteringStudy)
     sign = next((r for r in chattering.rows
@@ -356,92 +389,92 @@ def _sign_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     if sign is not None:
         rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / 40.0
         window = chattering.steady_window_s
-        claims.append({
-            "claim": "The paper's DSC as written, with sign() switching, tracks the reference "
-                     "(case constant).",
-            "rule": f"RMS speed error over the steady window {window[0]:g}-{window[1]:g} s "
-                    f"< {TRACK_PCT} % of the reference (its last sample is a point on a "
-                    "chattering trace)",
-            "verdict": "holds" if rms_pct < TRACK_PCT else "does not hold",
-            "numbers": {"rms_error_pct": rms_pct, **{k: getattr(sign, k) for k in (
+        claims.append(Claim(
+            claim="The paper's DSC as written, with sign() switching, tracks the reference "
+                  "(case constant).",
+            rule=f"RMS speed error over the steady window {window[0]:g}-{window[1]:g} s "
+                 f"< {TRACK_PCT} % of the reference (its last sample is a point on a "
+                 "chattering trace)",
+            verdict="holds" if rms_pct < TRACK_PCT else "does not hold",
+            numbers={"rms_error_pct": rms_pct, **{k: getattr(sign, k) for k in (
                 "omega_rms_error_steady_rad_s", "omega_ripple_pp_rad_s", "u_total_variation_v",
                 "saturated_fraction", "final_error_pct")}},
-            "note": (f"It tracks on average only: u chatters between the limits (TV(u) "
-                     f"{_num(sign.u_total_variation_v):.3g} V over the run against tens of "
-                     f"volts with sat(), {100 * _num(sign.saturated_fraction):.3g} % of the "
-                     f"samples saturated) and the speed ripples by "
-                     f"{_num(sign.omega_ripple_pp_rad_s):.2g} rad/s peak to peak; its final "
-                     f"error is {_num(sign.final_error_pct):.2g} %. A valve would not "
-                     "survive it; every other DSC row is the boundary-layer version "
-                     "(section *Chattering*)."),
-        })
+            note=(f"It tracks on average only: u chatters between the limits (TV(u) "
+                  f"{_num(sign.u_total_variation_v):.3g} V over the run against tens of "
+                  f"volts with sat(), {100 * _num(sign.saturated_fraction):.3g} % of the "
+                  f"samples saturated) and the speed ripples by "
+                  f"{_num(sign.omega_ripple_pp_rad_s):.2g} rad/s peak to peak; its final "
+                  f"error is {_num(sign.final_error_pct):.2g} %. A valve would not "
+                  "survive it; every other DSC row is the boundary-layer version "
+                  "(section *Chattering*)."),
+        ))
     return claims
 
 
-def _lyapunov_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+def _lyapunov_claims(data: dict[str, Any]) -> list[Claim]:
     """dV/dt <= 0, the adaptive function and stability, apart."""
-    claims: list[dict[str, Any]] = []
+    claims: list[Claim] = []
     # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
     lyapunov = from_json(LyapunovStudy, data["lyapunov"])
     rows = [r for r in lyapunov.rows if r.controller in ("dsc", "adaptive-dsc")]
     fr = {f"{r.scenario}/{r.controller}": r.dv_dt_positive_fraction for r in rows}
     scaled = [100 * _num(r.dv_dt_positive_fraction_scaled) for r in rows]
-    claims.append({
-        "claim": "dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
-                 "(eqs 35-36).",
-        "rule": "fraction of samples where the sampled V = (x1^2 + x2^2 + x3^2)/2 grows; "
-                "the claim needs 0",
-        "verdict": "holds" if all(_num(v) == 0.0 for v in fr.values()) else "does not hold",
-        "numbers": {"dv_dt_positive_fraction": fr},
-        "note": "The filter errors alpha_i - alpha_id and the cross terms the derivation drops "
-                "make V grow right after each change. In SI units x2 (Pa) carries all of V; "
-                f"with each error in units of its boundary layer V still grows in "
-                f"{min(scaled):.2g} to {max(scaled):.2g} % of the samples, so the verdict "
-                "does not rest on the units.",
-    })
+    claims.append(Claim(
+        claim="dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
+              "(eqs 35-36).",
+        rule="fraction of samples where the sampled V = (x1^2 + x2^2 + x3^2)/2 grows; "
+             "the claim needs 0",
+        verdict="holds" if all(_num(v) == 0.0 for v in fr.values()) else "does not hold",
+        numbers={"dv_dt_positive_fraction": fr},
+        note="The filter errors alpha_i - alpha_id and the cross terms the derivation drops "
+             "make V grow right after each change. In SI units x2 (Pa) carries all of V; "
+             f"with each error in units of its boundary layer V still grows in "
+             f"{min(scaled):.2g} to {max(scaled):.2g} % of the samples, so the verdict "
+             "does not rest on the units.",
+    ))
     ad_rows = [r for r in lyapunov.rows if r.dva_dt_positive_fraction is not None]
     if ad_rows:
         fa = {f"{r.scenario}/{r.controller}": r.dva_dt_positive_fraction for r in ad_rows}
         f1 = {f"{r.scenario}/{r.controller}": r.dv1a_dt_positive_fraction for r in ad_rows}
-        claims.append({
-            "claim": "With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
-                     "(the adaptive case's Lyapunov function, eq 38 with the square docs/model.md "
-                     "restores).",
-            "rule": "fraction of samples where it grows along the adaptive-DSC runs; the "
-                    "claim needs 0",
-            "verdict": "holds" if all(_num(v) == 0.0 for v in fa.values()) else "does not hold",
-            "numbers": {"dva_dt_positive_fraction": fa, "dv1a_dt_positive_fraction": f1},
-            "note": ("In SI units x2 (Pa) dominates V and the torque term is small beside it, so "
-                     "the whole function grows where V does. "
-                     "Its speed part x1^2/2 + (That_L - T_L)^2/(2 gamma), where the law's cross "
-                     f"term is meant to cancel, grows in {100 * min(f1.values()):.2g} to "
-                     f"{100 * max(f1.values()):.2g} % of the samples: the gate (no adaptation "
-                     "while |x1| >= 1 rad/s) and the torque steps themselves break the "
-                     "cancellation, and the rest of V grows as in the row above."),
-        })
+        claims.append(Claim(
+            claim="With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
+                  "(the adaptive case's Lyapunov function, eq 38 with the square docs/model.md "
+                  "restores).",
+            rule="fraction of samples where it grows along the adaptive-DSC runs; the "
+                 "claim needs 0",
+            verdict="holds" if all(_num(v) == 0.0 for v in fa.values()) else "does not hold",
+            numbers={"dva_dt_positive_fraction": fa, "dv1a_dt_positive_fraction": f1},
+            note=("In SI units x2 (Pa) dominates V and the torque term is small beside it, so "
+                  "the whole function grows where V does. "
+                  "Its speed part x1^2/2 + (That_L - T_L)^2/(2 gamma), where the law's cross "
+                  f"term is meant to cancel, grows in {100 * min(f1.values()):.2g} to "
+                  f"{100 * max(f1.values()):.2g} % of the samples: the gate (no adaptation "
+                  "while |x1| >= 1 rad/s) and the torque steps themselves break the "
+                  "cancellation, and the rest of V grows as in the row above."),
+        ))
     family = ("dsc", "adaptive-dsc", "kf-dsc")
     conv = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
             for c in CASES for ctrl in family if f"{c}/{ctrl}.mcap" in data["metrics"]}
     status = {k: _m(data, *k.split("/")).status for k in conv}
-    claims.append({
-        "claim": "... so the closed loop is stable (the conclusion the paper draws from eq 36).",
-        "rule": f"every DSC-family paper run stays finite and ends within {TRACK_PCT} % of "
-                "the reference (the claim needs all)",
-        "verdict": "holds" if all(status[k] == "ok" and v < TRACK_PCT for k, v in conv.items())
+    claims.append(Claim(
+        claim="... so the closed loop is stable (the conclusion the paper draws from eq 36).",
+        rule=f"every DSC-family paper run stays finite and ends within {TRACK_PCT} % of "
+             "the reference (the claim needs all)",
+        verdict="holds" if all(status[k] == "ok" and v < TRACK_PCT for k, v in conv.items())
         else "does not hold",
-        "numbers": {"final_error_pct": conv, "worst_run": max(conv, key=conv.get)},
-        "note": "Not refuted by the row above: the runs converge although V grows at times. "
-                "The proper result is uniform ultimate boundedness for small filter constants "
-                "(Swaroop et al. 2000), not V decreasing everywhere; the linearized loops' "
-                "closed-loop poles (section *Linear analysis*) agree.",
-    })
+        numbers={"final_error_pct": conv, "worst_run": max(conv, key=conv.get)},
+        note="Not refuted by the row above: the runs converge although V grows at times. "
+             "The proper result is uniform ultimate boundedness for small filter constants "
+             "(Swaroop et al. 2000), not V decreasing everywhere; the linearized loops' "
+             "closed-loop poles (section *Linear analysis*) agree.",
+    ))
     return claims
 
 
 def claims_study(data: dict[str, Any]) -> dict[str, Any]:
     """Verdicts on the paper's claims from the analyze stage's data files."""
-    claims = []
+    claims: list[Claim] = []
     for part in (_tracking_claims, _speed_claims, _overshoot_claims, _torque_step_claims,
                  _adaptive_claims, _sign_claims, _lyapunov_claims):
         claims += part(data)
-    return {"claims": claims}
+    return ClaimsStudy(claims=tuple(claims)).to_dict()

@@ -21,7 +21,7 @@ from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
 from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
-from .claims import CASES, TRACK_PCT
+from .claims import CASES, TRACK_PCT, Claim, ClaimsStudy
 from .estimation_study import (
     EstimatorScores,
     KfDscCase,
@@ -357,9 +357,10 @@ def _gains_section(configs: dict[str, RunConfig]) -> str:
 
 
 def _claims_section(data: dict[str, Any]) -> str:
+    claims = from_json(ClaimsStudy, data["claims"]).claims
     rows = []
-    for c in data["claims"]["claims"]:
-        rows.append([c["claim"], f"**{c['verdict']}**", c["rule"], _claim_numbers(c)])
+    for c in claims:
+        rows.append([c.claim, f"**{c.verdict}**", c.rule, _claim_numbers(c)])
     return "\n".join([
         "## The paper's claims",
         "",
@@ -374,13 +375,14 @@ def _claims_section(data: dict[str, Any]) -> str:
         "",
         markdown_table(["claim", "verdict", "rule", "numbers"], rows),
         "",
-        *[f"- *{c['claim']}* {c['note']}" for c in data["claims"]["claims"] if c.get("note")],
+        *[f"- *{c.claim}* {c.note}" for c in claims if c.note],
         "",
     ])
 
 
-def _claim_numbers(c: dict[str, Any]) -> str:
-    n = c["numbers"]
+def _claim_numbers(c: Claim) -> str:
+    """The numbers column: the figures the claim's rule read, by the shape of its numbers."""
+    n = c.numbers
     if "worst_run" in n and "worst_final_error_pct" in n:
         return f"worst: {n['worst_run']} at {fmt(n['worst_final_error_pct'])} %"
     if "worst_run" in n and "final_error_pct" in n:
