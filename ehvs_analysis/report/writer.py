@@ -24,9 +24,11 @@ from ..tables import format_number, markdown_table
 from .claims import CASES, TRACK_PCT, Claim, ClaimsStudy
 from .estimation_study import (
     EstimatorScores,
+    InLoopEstimateScores,
     KfDscCase,
     NeesScores,
     NoiseStudy,
+    SegmentScores,
     plot_estimates,
     plot_noise_study,
     read_comparison,
@@ -747,18 +749,26 @@ def _rate_limit_text(sdata: SampleRateStudy) -> str:
     )
 
 
+_NO_SCORES = SegmentScores(torque_nm=None, rmse_nm=None, bias_nm=None, peak_error_nm=None,
+                           settle_time_s=None, steady_std_nm=None)
+"""An estimator's scores on a segment it has none for: every cell empty."""
+_NO_ESTIMATE = InLoopEstimateScores(rmse_nm=None, bias_nm=None, settle_time_s=None,
+                                    steady_std_nm=None)
+"""The in-loop estimate's scores of a controller without one: every cell empty."""
+
+
 def _estimator_rows(cmp: dict[str, EstimatorScores], seg: str) -> list[list[str]]:
     def nees_text(n: NeesScores | None) -> str:
         return "–" if not n else f"{fmt(n.mean)} ({n.verdict})"
 
     rows = []
     for name, e in cmp.items():
-        s = e.segments.get(seg)
+        s = e.segments.get(seg, _NO_SCORES)
         nees = e.nees
         whole = nees.get("torque")
-        rows.append([name, fmt(e.rate_hz, ".4g"), fmt(s and s.rmse_nm), fmt(s and s.bias_nm),
-                     fmt(s and s.peak_error_nm), fmt(s and s.settle_time_s),
-                     fmt(s and s.steady_std_nm), nees_text(whole),
+        rows.append([name, fmt(e.rate_hz, ".4g"), fmt(s.rmse_nm), fmt(s.bias_nm),
+                     fmt(s.peak_error_nm), fmt(s.settle_time_s),
+                     fmt(s.steady_std_nm), nees_text(whole),
                      "–" if not whole else fmt(100 * whole.fraction_below_95),
                      nees_text(nees.get("torque_after_step")),
                      nees_text(nees.get("torque_outside_step")),
@@ -841,10 +851,9 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     rows = []
     for lv in noise.levels:
         for name, e in lv.estimators.items():
-            s = e.segments.get("1")
+            s = e.segments.get("1", _NO_SCORES)
             rows.append([fmt(lv.omega_std_rad_s), fmt(lv.pressure_std_pa), name,
-                         fmt(s and s.rmse_nm), fmt(s and s.settle_time_s),
-                         fmt(s and s.steady_std_nm)])
+                         fmt(s.rmse_nm), fmt(s.settle_time_s), fmt(s.steady_std_nm)])
     parts += [markdown_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
                       "within 5 % after (s)", "steady std (N m)"], rows), ""]
     kf = read_kf_dsc(data["kf_dsc"])
@@ -852,11 +861,10 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     for scen, entry in kf.items():
         for ctrl, c in entry.controllers.items():
             last = list(c.segments.values())[-1]
-            est_last = list(c.estimate.values())[-1] if c.estimate else None
+            est_last = list(c.estimate.values())[-1] if c.estimate else _NO_ESTIMATE
             krows.append([scen, ctrl, fmt(c.iae), fmt(c.u_total_variation_v),
                           fmt(last.peak_deviation_rad_s), fmt(last.steady_state_error_rad_s),
-                          fmt(est_last and est_last.rmse_nm),
-                          fmt(est_last and est_last.settle_time_s)])
+                          fmt(est_last.rmse_nm), fmt(est_last.settle_time_s)])
     parts += [
         "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
         "",
