@@ -135,3 +135,57 @@ def test_typed_results_round_trip_through_their_json():
     assert again.time_to_5pct_s is None and again.startup_overshoot_pct != again.startup_overshoot_pct
     assert dataclasses.replace(again, startup_overshoot_pct=0.0) == dataclasses.replace(
         row, startup_overshoot_pct=0.0)
+    # A row with optional fields: None stays None, and the lyapunov row's adaptive-only
+    # fractions, None for a non-adaptive controller, are left out of its JSON.
+    from ehvs_analysis.report.studies import LyapunovEpisode, LyapunovRow, LyapunovStudy
+
+    ly = LyapunovStudy(rows=(LyapunovRow(
+        run="r", controller="dsc", scenario="s", dv_dt_positive_fraction=0.01,
+        dv_dt_positive_fraction_scaled=0.02, dv_dt_positive_fraction_transients=None,
+        dv_dt_positive_fraction_steady=0.0, v_share_x1=0.1, v_share_x2=0.9, v_share_x3=0.0,
+        episodes=(LyapunovEpisode(start_s=0.05, duration_s=0.001, growth=2.0,
+                                  growth_of_peak=0.1),)),), transient_window_s=0.2)
+    text = json.dumps(ly.to_dict())
+    assert "dva_dt_positive_fraction" not in text
+    assert from_json(LyapunovStudy, json.loads(text)) == ly
+
+
+def _products():
+    """(data file, how the report reads it typed, how the analyze stage writes the typed
+    form) for each typed product."""
+    from dataclasses import asdict
+
+    from ehvs_analysis.io.json_safe import from_json
+    from ehvs_analysis.report import claims, studies
+    from ehvs_analysis.report import estimation_study as est
+
+    def by_key(items):
+        return {k: asdict(v) for k, v in items.items()}
+
+    return [
+        ("claims", lambda d: from_json(claims.ClaimsStudy, d), lambda p: p.to_dict()),
+        ("chattering", lambda d: from_json(studies.ChatteringStudy, d), lambda p: p.to_dict()),
+        ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
+        ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),
+        ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
+        ("provenance", lambda d: from_json(studies.Provenance, d), lambda p: p.to_dict()),
+        ("robustness", lambda d: from_json(studies.RobustnessStudy, d), lambda p: p.to_dict()),
+        ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
+        ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),
+        ("estimation", lambda d: {rel: est.read_comparison(c) for rel, c in d.items()},
+         lambda p: {rel: by_key(c) for rel, c in p.items()}),
+        ("kf_dsc", est.read_kf_dsc, by_key),
+    ]
+
+
+@pytest.mark.parametrize("name, read, written", _products(),
+                         ids=lambda x: x if isinstance(x, str) else "")
+def test_committed_products_read_back_typed_and_write_again_as_themselves(name, read, written):
+    """Each committed ``reports/data/NAME.json`` read as its dataclasses and written again
+    the analyze stage's way (then `rounded`) is the same JSON: no field lost or added."""
+    import json
+
+    from ehvs_analysis.report.studies import rounded
+
+    committed = json.loads((ROOT / "reports" / "data" / f"{name}.json").read_text())
+    assert rounded(written(read(committed))) == committed

@@ -24,6 +24,7 @@ from ..controllers import (
     Dsc,
     DscGains,
 )
+from ..io.json_safe import from_json
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS, Scenario
 from ..run import Run, RunConfig, SimSettings
@@ -32,8 +33,22 @@ from ..segments import segment_starts, settle_time
 __all__ = [
     "ALL_CONTROLLERS",
     "AdaptationRow",
+    "AdaptationStudy",
     "ChatteringRow",
+    "ChatteringStudy",
     "GammaSweepRow",
+    "GammaSweepStudy",
+    "LyapunovEpisode",
+    "LyapunovRow",
+    "LyapunovStudy",
+    "Provenance",
+    "RateLimitLayer",
+    "RateLimits",
+    "RobustnessRow",
+    "RobustnessStudy",
+    "RunProvenance",
+    "SampleRateRow",
+    "SampleRateStudy",
     "StudyRun",
     "TorqueLearning",
     "adaptation_runs",
@@ -126,6 +141,227 @@ class GammaSweepRow:
     time_to_5pct_s: float | None
     learning_time_constant_s: float
     peak_deviation_rad_s: float
+
+
+def _json_form(obj: Any) -> dict[str, Any]:
+    """A product's JSON-ready form (before `rounded`): its ``asdict``, tuples as lists."""
+    def lists(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: lists(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [lists(v) for v in x]
+        return x
+
+    return lists(dataclasses.asdict(obj))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChatteringStudy:
+    """The chattering product (``reports/data/chattering.json``): its rows and the steady
+    window (s) of the ripple and RMS figures."""
+
+    rows: tuple[ChatteringRow, ...] = ()
+    steady_window_s: tuple[float, float] = (0.5, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptationStudy:
+    """The adaptation product (``reports/data/adaptation.json``): its rows and the late
+    window (s) of the estimate's mean, spread and drift."""
+
+    rows: tuple[AdaptationRow, ...] = ()
+    late_window_s: tuple[float, float] = (3.0, 4.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GammaSweepStudy:
+    """The gamma-sweep product (``reports/data/gamma_sweep.json``): its rows, by falling
+    gamma, and the start-up overshoot (%) a gamma must stay below to pass."""
+
+    rows: tuple[GammaSweepRow, ...] = ()
+    overshoot_limit_pct: float = 10.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovEpisode:
+    """A run of consecutive samples where V grows: its start and length (s), the growth
+    of V (V's SI units) and that growth as a fraction of V's peak."""
+
+    start_s: float
+    duration_s: float
+    growth: float
+    growth_of_peak: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovRow:
+    """Where and how often V grows along one DSC-family run (fractions of the samples; None:
+    no sample in that window). The two ``dv*a`` fractions only for an adaptive law with
+    gamma > 0 (None otherwise, and then absent from the JSON)."""
+
+    run: str
+    controller: str
+    scenario: str
+    dv_dt_positive_fraction: float
+    dv_dt_positive_fraction_scaled: float
+    dv_dt_positive_fraction_transients: float | None
+    dv_dt_positive_fraction_steady: float | None
+    v_share_x1: float
+    v_share_x2: float
+    v_share_x3: float
+    episodes: tuple[LyapunovEpisode, ...]
+    dva_dt_positive_fraction: float | None = None
+    dv1a_dt_positive_fraction: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The row as the lyapunov study writes it: the adaptive fractions left out when None."""
+        d = _json_form(self)
+        for k in ("dva_dt_positive_fraction", "dv1a_dt_positive_fraction"):
+            if d[k] is None:
+                del d[k]
+        return d
+
+
+@dataclass(frozen=True, kw_only=True)
+class LyapunovStudy:
+    """The lyapunov product (``reports/data/lyapunov.json``): one row per DSC-family paper
+    run and the window after each change that counts as transient (s)."""
+
+    rows: tuple[LyapunovRow, ...]
+    transient_window_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return {"rows": [r.to_dict() for r in self.rows],
+                "transient_window_s": self.transient_window_s}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessRow:
+    """One paper controller on ``torque-step`` with one parameter of the true plant off
+    its nominal value (SI units; NaN where a run that did not stay finite has no figure)."""
+
+    run: str
+    parameter: str
+    value: float
+    controller: str
+    status: str
+    startup_overshoot_pct: float
+    startup_settling_s: float
+    torque_peak_deviation_rad_s: float
+    final_error_pct: float
+    saturated_fraction: float
+    plant_radicand_clipped: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessStudy:
+    """The robustness product (``reports/data/robustness.json``): its rows and the nominal
+    value of each swept parameter (SI units, by `PlantParams` field)."""
+
+    rows: tuple[RobustnessRow, ...]
+    nominal: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleRateRow:
+    """One paper controller at one controller rate (Hz; phi_3 None for the PID). The
+    tracking figures are None for a run that did not stay finite; the window errors are
+    over the run's last `WINDOW_S`, in % of the reference."""
+
+    run: str
+    rate_hz: int
+    controller: str
+    phi_3_m2: float | None
+    status: str
+    startup_overshoot_pct: float | None
+    startup_settling_s: float | None
+    torque_peak_deviation_rad_s: float | None
+    u_total_variation_v: float
+    u_change_per_sample_v: float
+    saturated_fraction: float
+    final_error_pct: float | None
+    window_mean_error_pct: float | None
+    window_max_error_pct: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RateLimitLayer:
+    """The linearized rate limit of the DSC with one valve-area layer
+    (`rate_limit.rate_limit_study`): the observer factor q per rate, keyed by the rate (Hz)
+    as text."""
+
+    phi_3_m2: float
+    k3_m2_s: float
+    observer_limit_hz: float
+    linear_limit_hz: float
+    observer_factor: dict[str, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RateLimits:
+    """The DSC's rate limit with its default and with the retuned valve-area layer."""
+
+    default: RateLimitLayer
+    retuned: RateLimitLayer
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleRateStudy:
+    """The sample-rate product (``reports/data/sample_rate.json``): the rows, the window
+    (s) the tracking verdict rests on, the linearized limit."""
+
+    rows: tuple[SampleRateRow, ...]
+    window_s: float = 0.2
+    linear: RateLimits | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunProvenance:
+    """Where one run of the report came from: its case, controller, noise seed, length
+    (samples), status, the hash of its data (first 16 hex digits) and its model counters."""
+
+    scenario: str
+    controller: str
+    seed: int
+    samples: int
+    status: str
+    data_sha256: str
+    counters: dict[str, int] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Provenance:
+    """The provenance product (``reports/data/provenance.json``): every run by its path
+    under runs/, the libraries' versions, and what the hash is."""
+
+    runs: dict[str, RunProvenance]
+    libraries: dict[str, str]
+    hash: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return _json_form(self)
 
 
 ERROR_RESOLUTION = 1e-9
@@ -328,7 +564,7 @@ def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
         steady = (t >= 0.5) & (t < 1.0)
         e = run["omega_rad_s"][steady] - run["omega_ref_rad_s"][steady]
         g = run.controller.dsc
-        rows.append(dataclasses.asdict(ChatteringRow(
+        rows.append(ChatteringRow(
             run=rel,
             scenario=run.scenario.name,
             switching=g.switching,
@@ -340,8 +576,8 @@ def chattering_study(runs: dict[str, Run]) -> dict[str, Any]:
             overshoot_pct=m.segments[0].overshoot_pct,
             final_error_pct=m.final_error_pct,
             saturated_fraction=m.saturated_fraction,
-        )))
-    return {"rows": rows, "steady_window_s": [0.5, 1.0]}
+        ))
+    return ChatteringStudy(rows=tuple(rows), steady_window_s=(0.5, 1.0)).to_dict()
 
 
 def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -366,11 +602,11 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         edges = np.flatnonzero(np.diff(np.concatenate(([0], pos.astype(int), [0]))))
         starts, ends = edges[::2], edges[1::2]
         episodes = sorted(
-            ({"start_s": float(t[s]), "duration_s": float((e - s) * ts),
-              "growth": float(v[e] - v[s]),
-              "growth_of_peak": float((v[e] - v[s]) / peak)}
+            (LyapunovEpisode(start_s=float(t[s]), duration_s=float((e - s) * ts),
+                             growth=float(v[e] - v[s]),
+                             growth_of_peak=float((v[e] - v[s]) / peak))
              for s, e in zip(starts, ends, strict=True)),
-            key=lambda d: -d["growth"],
+            key=lambda ep: -ep.growth,
         )[:3]
         x1, x2, x3 = run["x1"], run["x2"], run["x3"]
         total = np.sum(x1**2) + np.sum(x2**2) + np.sum(x3**2)
@@ -384,32 +620,31 @@ def lyapunov_study(runs: dict[str, Run]) -> dict[str, Any]:
         near = np.zeros_like(pos)
         for tc, _ in segment_starts(run.scenario):
             near |= (t[:-1] >= tc) & (t[:-1] < tc + 0.2)
-        adaptive = {}
+        dva = dv1a = None
         ad = getattr(run.controller, "adaptive", None)
         if ad is not None and ad.gamma > 0:
             # The adaptive case's own function (docs/model.md): V + (That - T_L)^2/(2 gamma), and
             # its speed part x1^2/2 + (That - T_L)^2/(2 gamma), where the adaptive law's
             # cross term is meant to cancel.
             dt2 = (run["torque_hat_nm"] - run["torque_nm"]) ** 2 / (2.0 * ad.gamma)
-            adaptive = {
-                "dva_dt_positive_fraction": float(np.mean(growth_samples(v + dt2))),
-                "dv1a_dt_positive_fraction": float(np.mean(growth_samples(0.5 * x1**2 + dt2))),
-            }
-        rows.append({
-            "run": rel,
-            "controller": run.controller.name,
-            "scenario": run.scenario.name,
-            **adaptive,
-            "dv_dt_positive_fraction": float(np.mean(pos)),
-            "dv_dt_positive_fraction_scaled": float(np.mean(pos_scaled)),
-            "dv_dt_positive_fraction_transients": float(np.mean(pos[near])) if near.any() else None,
-            "dv_dt_positive_fraction_steady": float(np.mean(pos[~near])) if (~near).any() else None,
-            "v_share_x1": float(np.sum(x1**2) / total),
-            "v_share_x2": float(np.sum(x2**2) / total),
-            "v_share_x3": float(np.sum(x3**2) / total),
-            "episodes": episodes,
-        })
-    return {"rows": rows, "transient_window_s": 0.2}
+            dva = float(np.mean(growth_samples(v + dt2)))
+            dv1a = float(np.mean(growth_samples(0.5 * x1**2 + dt2)))
+        rows.append(LyapunovRow(
+            run=rel,
+            controller=run.controller.name,
+            scenario=run.scenario.name,
+            dv_dt_positive_fraction=float(np.mean(pos)),
+            dv_dt_positive_fraction_scaled=float(np.mean(pos_scaled)),
+            dv_dt_positive_fraction_transients=float(np.mean(pos[near])) if near.any() else None,
+            dv_dt_positive_fraction_steady=float(np.mean(pos[~near])) if (~near).any() else None,
+            v_share_x1=float(np.sum(x1**2) / total),
+            v_share_x2=float(np.sum(x2**2) / total),
+            v_share_x3=float(np.sum(x3**2) / total),
+            episodes=tuple(episodes),
+            dva_dt_positive_fraction=dva,
+            dv1a_dt_positive_fraction=dv1a,
+        ))
+    return LyapunovStudy(rows=tuple(rows), transient_window_s=0.2).to_dict()
 
 
 def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -423,7 +658,7 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
         after = t >= 1.0
         err = th[after] - tq[after]
         t5 = _none(settle_time(t[after], np.abs(err) <= 0.05 * np.abs(tq[after]), 1.0))
-        rows.append(dataclasses.asdict(AdaptationRow(
+        rows.append(AdaptationRow(
             run=rel,
             variant=labels[Path(rel).stem],
             noisy="noisy" in run.scenario.name,
@@ -435,8 +670,8 @@ def adaptation_study(runs: dict[str, Run]) -> dict[str, Any]:
             time_to_5pct_s=t5,
             final_error_pct=m.final_error_pct,
             peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
-        )))
-    return {"rows": rows, "late_window_s": [3.0, 4.0]}
+        ))
+    return AdaptationStudy(rows=tuple(rows), late_window_s=(3.0, 4.0)).to_dict()
 
 
 def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -445,20 +680,21 @@ def robustness_study(runs: dict[str, Run]) -> dict[str, Any]:
     for rel, run in sorted(runs.items()):
         m = compute_metrics(run)
         field, value = Path(rel).parent.name.split("=")
-        rows.append({
-            "run": rel,
-            "parameter": field,
-            "value": float(value),
-            "controller": run.controller.name,
-            "status": run.status,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct,
-            "startup_settling_s": m.segments[0].settling_time_s,
-            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s,
-            "final_error_pct": m.final_error_pct,
-            "saturated_fraction": m.saturated_fraction,
-            "plant_radicand_clipped": run.counters.get("plant_radicand_clipped", 0),
-        })
-    return {"rows": rows, "nominal": {k: getattr(PlantParams(), k) for k in ROBUSTNESS_SWEEP}}
+        rows.append(RobustnessRow(
+            run=rel,
+            parameter=field,
+            value=float(value),
+            controller=run.controller.name,
+            status=run.status,
+            startup_overshoot_pct=m.segments[0].overshoot_pct,
+            startup_settling_s=m.segments[0].settling_time_s,
+            torque_peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
+            final_error_pct=m.final_error_pct,
+            saturated_fraction=m.saturated_fraction,
+            plant_radicand_clipped=run.counters.get("plant_radicand_clipped", 0),
+        ))
+    return RobustnessStudy(rows=tuple(rows), nominal={k: getattr(PlantParams(), k)
+                                                      for k in ROBUSTNESS_SWEEP}).to_dict()
 
 
 def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -479,24 +715,24 @@ def sample_rate_study(runs: dict[str, Run]) -> dict[str, Any]:
         err = 100.0 * np.abs(run["omega_ref_rad_s"][last] - run["omega_rad_s"][last]) / np.abs(
             run["omega_ref_rad_s"][last])
         dsc = getattr(run.controller, "dsc", None)
-        rows.append({
-            "run": rel,
-            "rate_hz": round(1.0 / run.config.settings.sample_time_s),
-            "controller": run.controller.name,
-            "phi_3_m2": None if dsc is None else dsc.phi_3_m2,
-            "status": run.status,
-            "startup_overshoot_pct": m.segments[0].overshoot_pct if ok else None,
-            "startup_settling_s": m.segments[0].settling_time_s if ok else None,
-            "torque_peak_deviation_rad_s": m.segments[-1].peak_deviation_rad_s if ok else None,
-            "u_total_variation_v": m.u_total_variation_v,
-            "u_change_per_sample_v": m.u_total_variation_v / max(1, len(run) - 1),
-            "saturated_fraction": m.saturated_fraction,
-            "final_error_pct": m.final_error_pct if ok else None,
-            "window_mean_error_pct": float(np.mean(err)) if ok else None,
-            "window_max_error_pct": float(np.max(err)) if ok else None,
-        })
-    return {"rows": rows, "window_s": WINDOW_S,
-            "linear": rate_limit_study(tuple(float(r) for r in SAMPLE_RATES_HZ))}
+        rows.append(SampleRateRow(
+            run=rel,
+            rate_hz=round(1.0 / run.config.settings.sample_time_s),
+            controller=run.controller.name,
+            phi_3_m2=None if dsc is None else dsc.phi_3_m2,
+            status=run.status,
+            startup_overshoot_pct=m.segments[0].overshoot_pct if ok else None,
+            startup_settling_s=m.segments[0].settling_time_s if ok else None,
+            torque_peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s if ok else None,
+            u_total_variation_v=m.u_total_variation_v,
+            u_change_per_sample_v=m.u_total_variation_v / max(1, len(run) - 1),
+            saturated_fraction=m.saturated_fraction,
+            final_error_pct=m.final_error_pct if ok else None,
+            window_mean_error_pct=float(np.mean(err)) if ok else None,
+            window_max_error_pct=float(np.max(err)) if ok else None,
+        ))
+    linear = from_json(RateLimits, rate_limit_study(tuple(float(r) for r in SAMPLE_RATES_HZ)))
+    return SampleRateStudy(rows=tuple(rows), window_s=WINDOW_S, linear=linear).to_dict()
 
 
 def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
@@ -511,7 +747,7 @@ def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
         g, d = run.controller.adaptive, run.controller.dsc
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
         before = t < 1.0
-        rows.append(dataclasses.asdict(GammaSweepRow(
+        rows.append(GammaSweepRow(
             run=rel,
             gamma=g.gamma,
             startup_overshoot_pct=m.segments[0].overshoot_pct,
@@ -522,8 +758,8 @@ def gamma_sweep_study(runs: dict[str, Run]) -> dict[str, Any]:
             learning_time_constant_s=(run.config.params.inertia_kg_m2 ** 2 * d.k1_rad_s2
                                       / (g.gamma * d.phi_1_rad_s)),
             peak_deviation_rad_s=m.segments[-1].peak_deviation_rad_s,
-        )))
-    return {"rows": rows, "overshoot_limit_pct": 10.0}
+        ))
+    return GammaSweepStudy(rows=tuple(rows), overshoot_limit_pct=10.0).to_dict()
 
 
 def _time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: float,

@@ -15,13 +15,38 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..analysis.metrics import GROWTH_RESOLUTION, growth_samples
+from ..analysis.metrics import GROWTH_RESOLUTION, RunMetrics, SegmentMetrics, growth_samples
+from ..io.json_safe import from_json
 from ..model.scenarios import SCENARIOS, Scenario
 from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
 from ..run import Run, RunConfig
 from ..tables import format_number, markdown_table
-from .claims import CASES, TRACK_PCT
+from .claims import CASES, TRACK_PCT, Claim, ClaimsStudy
+from .estimation_study import (
+    EstimatorScores,
+    InLoopEstimateScores,
+    KfDscCase,
+    NeesScores,
+    NoiseStudy,
+    SegmentScores,
+    plot_estimates,
+    plot_noise_study,
+    read_comparison,
+    read_kf_dsc,
+)
 from .figures import new_figure, save_png
+from .studies import (
+    AdaptationRow,
+    AdaptationStudy,
+    ChatteringStudy,
+    GammaSweepStudy,
+    LyapunovStudy,
+    Provenance,
+    RobustnessRow,
+    RobustnessStudy,
+    SampleRateRow,
+    SampleRateStudy,
+)
 
 __all__ = ["save_figure", "write_report"]
 
@@ -269,10 +294,10 @@ _NONE_MEANS = {"tracking_time_s": "none (kp/ki, the integral time)",
 
 def _counters_paragraph(data: dict[str, Any]) -> str:
     """How often the model's guards acted, over every run of the report (docs/model.md asks)."""
-    runs = data["provenance"]["runs"]
+    runs = from_json(Provenance, data["provenance"]).runs
 
     def where(key: str) -> tuple[int, list[str]]:
-        hits = {rel: r.get("counters", {}).get(key, 0) for rel, r in runs.items()}
+        hits = {rel: r.counters.get(key, 0) for rel, r in runs.items()}
         hit = sorted(rel.removesuffix(".mcap") for rel, n in hits.items() if n)
         return sum(hits.values()), hit
 
@@ -334,9 +359,10 @@ def _gains_section(configs: dict[str, RunConfig]) -> str:
 
 
 def _claims_section(data: dict[str, Any]) -> str:
+    claims = from_json(ClaimsStudy, data["claims"]).claims
     rows = []
-    for c in data["claims"]["claims"]:
-        rows.append([c["claim"], f"**{c['verdict']}**", c["rule"], _claim_numbers(c)])
+    for c in claims:
+        rows.append([c.claim, f"**{c.verdict}**", c.rule, _claim_numbers(c)])
     return "\n".join([
         "## The paper's claims",
         "",
@@ -351,13 +377,14 @@ def _claims_section(data: dict[str, Any]) -> str:
         "",
         markdown_table(["claim", "verdict", "rule", "numbers"], rows),
         "",
-        *[f"- *{c['claim']}* {c['note']}" for c in data["claims"]["claims"] if c.get("note")],
+        *[f"- *{c.claim}* {c.note}" for c in claims if c.note],
         "",
     ])
 
 
-def _claim_numbers(c: dict[str, Any]) -> str:
-    n = c["numbers"]
+def _claim_numbers(c: Claim) -> str:
+    """The numbers column: the figures the claim's rule read, by the shape of its numbers."""
+    n = c.numbers
     if "worst_run" in n and "worst_final_error_pct" in n:
         return f"worst: {n['worst_run']} at {fmt(n['worst_final_error_pct'])} %"
     if "worst_run" in n and "final_error_pct" in n:
@@ -408,28 +435,29 @@ def _claim_numbers(c: dict[str, Any]) -> str:
     return ""
 
 
-def _recovery_text(s: dict[str, Any]) -> str:
-    if s["kind"] != "torque":
+def _recovery_text(s: SegmentMetrics) -> str:
+    if s.kind != "torque":
         return "–"
-    v = s.get("recovery_10pct_s")
-    return "never" if v is None else fmt(v)
+    v = s.recovery_10pct_s
+    return "never" if math.isnan(v) else fmt(v)
 
 
 def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
+    metrics = {ctrl: from_json(RunMetrics, data["metrics"][f"{case}/{ctrl}.mcap"])
+               for ctrl in PAPER}
     rows = []
-    for ctrl in PAPER:
-        m = data["metrics"][f"{case}/{ctrl}.mcap"]
-        for s in m["segments"]:
+    for ctrl, m in metrics.items():
+        for s in m.segments:
             rows.append([
-                ctrl, f"{fmt(s['start_s'])} s {s['kind']}", fmt(s["rise_time_s"]),
-                fmt(s["overshoot_pct"]), fmt(s["settling_time_s"]),
-                fmt(s["steady_state_error_rad_s"]), fmt(s["peak_deviation_rad_s"]),
+                ctrl, f"{fmt(s.start_s)} s {s.kind}", fmt(s.rise_time_s),
+                fmt(s.overshoot_pct), fmt(s.settling_time_s),
+                fmt(s.steady_state_error_rad_s), fmt(s.peak_deviation_rad_s),
                 _recovery_text(s),
             ])
-    per_run = [[ctrl, fmt(m["iae"]), fmt(m["ise"]), fmt(m["itae"]),
-                fmt(m["u_total_variation_v"]), fmt(m["u_max_abs_v"]),
-                fmt(100 * m["saturated_fraction"]), fmt(m["final_error_pct"])]
-               for ctrl in PAPER for m in [data["metrics"][f"{case}/{ctrl}.mcap"]]]
+    per_run = [[ctrl, fmt(m.iae), fmt(m.ise), fmt(m.itae),
+                fmt(m.u_total_variation_v), fmt(m.u_max_abs_v),
+                fmt(100 * m.saturated_fraction), fmt(m.final_error_pct)]
+               for ctrl, m in metrics.items()]
     sc = SCENARIOS[case]
     desc = (f"reference {', '.join(f'{v:g} rad/s from {t:g} s' for t, v in sc.reference_steps)}; "
             f"torque {', '.join(f'{v:g} N m from {t:g} s' for t, v in sc.torque_steps)}; "
@@ -452,12 +480,12 @@ def _case_section(case: str, data: dict[str, Any], fig: str) -> str:
 
 
 def _chattering_section(data: dict[str, Any], fig: str) -> str:
-    rows = [[r["scenario"], Path(r["run"]).stem,
-             "–" if r["switching"] == "sign" else fmt(r["phi_1_rad_s"]),
-             fmt(r["u_total_variation_v"]), fmt(r["u_tv_steady_v_per_s"]),
-             fmt(r["omega_ripple_pp_rad_s"]), fmt(r["omega_rms_error_steady_rad_s"]),
-             fmt(100 * r["saturated_fraction"]), fmt(r["final_error_pct"])]
-            for r in data["chattering"]["rows"]]
+    rows = [[r.scenario, Path(r.run).stem,
+             "–" if r.switching == "sign" else fmt(r.phi_1_rad_s),
+             fmt(r.u_total_variation_v), fmt(r.u_tv_steady_v_per_s),
+             fmt(r.omega_ripple_pp_rad_s), fmt(r.omega_rms_error_steady_rad_s),
+             fmt(100 * r.saturated_fraction), fmt(r.final_error_pct)]
+            for r in from_json(ChatteringStudy, data["chattering"]).rows]
     return "\n".join([
         "## Chattering: sign() against boundary layers",
         "",
@@ -480,22 +508,22 @@ def _chattering_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
+    def pct(x: float | None) -> float | None:
+        return None if x is None else 100 * x
+
+    lyapunov = from_json(LyapunovStudy, data["lyapunov"])
     rows = []
-    for r in data["lyapunov"]["rows"]:
-        ep = r["episodes"][0] if r["episodes"] else None
-        rows.append([r["scenario"], r["controller"], fmt(100 * r["dv_dt_positive_fraction"]),
-                     fmt(None if r["dv_dt_positive_fraction_transients"] is None
-                          else 100 * r["dv_dt_positive_fraction_transients"]),
-                     fmt(None if r["dv_dt_positive_fraction_steady"] is None
-                          else 100 * r["dv_dt_positive_fraction_steady"]),
-                     fmt(r["v_share_x2"]),
-                     fmt(100 * r["dv_dt_positive_fraction_scaled"]),
-                     fmt(None if r.get("dva_dt_positive_fraction") is None
-                          else 100 * r["dva_dt_positive_fraction"]),
-                     fmt(None if r.get("dv1a_dt_positive_fraction") is None
-                          else 100 * r["dv1a_dt_positive_fraction"]),
-                     "–" if ep is None else f"{fmt(ep['start_s'])} s for {fmt(ep['duration_s'])} s, "
-                     f"by {fmt(100 * ep['growth_of_peak'])} % of V's peak"])
+    for r in lyapunov.rows:
+        ep = r.episodes[0] if r.episodes else None
+        rows.append([r.scenario, r.controller, fmt(100 * r.dv_dt_positive_fraction),
+                     fmt(pct(r.dv_dt_positive_fraction_transients)),
+                     fmt(pct(r.dv_dt_positive_fraction_steady)),
+                     fmt(r.v_share_x2),
+                     fmt(100 * r.dv_dt_positive_fraction_scaled),
+                     fmt(pct(r.dva_dt_positive_fraction)),
+                     fmt(pct(r.dv1a_dt_positive_fraction)),
+                     "–" if ep is None else f"{fmt(ep.start_s)} s for {fmt(ep.duration_s)} s, "
+                     f"by {fmt(100 * ep.growth_of_peak)} % of V's peak"])
     return "\n".join([
         "## Lyapunov check",
         "",
@@ -511,7 +539,7 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
         f"![lyapunov]({fig})",
         "",
         markdown_table(["case", "controller", "dV/dt > 0 (% of samples)",
-                f"in the {data['lyapunov']['transient_window_s']:g} s after a change (%)",
+                f"in the {lyapunov.transient_window_s:g} s after a change (%)",
                 "elsewhere (%)", "share of V from x2", "scaled V: dV/dt > 0 (%)",
                 "V + (That - T)^2/(2 gamma) grows (%)",
                 "x1^2/2 + (That - T)^2/(2 gamma) grows (%)",
@@ -521,11 +549,12 @@ def _lyapunov_section(data: dict[str, Any], fig: str) -> str:
 
 
 def _adaptation_section(data: dict[str, Any], fig: str) -> str:
-    rows = [["noisy" if r["noisy"] else "clean", r["variant"], fmt(r["startup_overshoot_pct"]),
-             fmt(r["torque_hat_min_nm"]), fmt(r["time_to_5pct_s"]),
-             fmt(r["torque_hat_late_mean_nm"]), fmt(r["torque_hat_late_std_nm"]),
-             fmt(r["torque_hat_late_drift_nm_s"]), fmt(r["final_error_pct"])]
-            for r in sorted(data["adaptation"]["rows"], key=lambda r: (r["noisy"], r["variant"]))]
+    adaptation = from_json(AdaptationStudy, data["adaptation"])
+    rows = [["noisy" if r.noisy else "clean", r.variant, fmt(r.startup_overshoot_pct),
+             fmt(r.torque_hat_min_nm), fmt(r.time_to_5pct_s),
+             fmt(r.torque_hat_late_mean_nm), fmt(r.torque_hat_late_std_nm),
+             fmt(r.torque_hat_late_drift_nm_s), fmt(r.final_error_pct)]
+            for r in sorted(adaptation.rows, key=lambda r: (r.noisy, r.variant))]
     return "\n".join([
         "## The adaptive law: wind-up, projection, sigma-modification",
         "",
@@ -542,23 +571,23 @@ def _adaptation_section(data: dict[str, Any], fig: str) -> str:
                 "time to 5 % (s)", "mean 3-4 s (N m)", "std 3-4 s (N m)", "drift 3-4 s (N m/s)",
                 "final error (%)"], rows),
         "",
-        _adaptation_findings(data["adaptation"]["rows"]),
+        _adaptation_findings(adaptation.rows),
         "",
-        *_gamma_sweep_part(data.get("gamma_sweep")),
+        *_gamma_sweep_part(from_json(GammaSweepStudy, data.get("gamma_sweep", {}))),
     ])
 
 
-def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
+def _gamma_sweep_part(sweep: GammaSweepStudy) -> list[str]:
     """The paper's ungated law over gamma: table and trade-off, from the data."""
-    if not sweep or not sweep.get("rows"):
+    if not sweep.rows:
         return []
-    lim = sweep.get("overshoot_limit_pct", 10.0)
-    rows = [[fmt(r["gamma"]), fmt(r["startup_overshoot_pct"]), fmt(r["final_error_pct"]),
-             fmt(r["torque_hat_min_nm"]), fmt(r["torque_hat_at_step_nm"]),
-             fmt(r["learning_time_constant_s"]), fmt(r["time_to_5pct_s"]),
-             "yes" if (r["final_error_pct"] < TRACK_PCT and r["startup_overshoot_pct"] < lim)
+    lim = sweep.overshoot_limit_pct
+    rows = [[fmt(r.gamma), fmt(r.startup_overshoot_pct), fmt(r.final_error_pct),
+             fmt(r.torque_hat_min_nm), fmt(r.torque_hat_at_step_nm),
+             fmt(r.learning_time_constant_s), fmt(r.time_to_5pct_s),
+             "yes" if (r.final_error_pct < TRACK_PCT and r.startup_overshoot_pct < lim)
              else "**no**"]
-            for r in sweep["rows"]]
+            for r in sweep.rows]
     return [
         "**The paper's ungated law over gamma** (clean, 4 s, no gate, no projection). The "
         "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
@@ -578,71 +607,75 @@ def _gamma_sweep_part(sweep: dict[str, Any] | None) -> list[str]:
     ]
 
 
-def _adaptation_findings(rows: list[dict[str, Any]]) -> str:
+def _adaptation_findings(rows: tuple[AdaptationRow, ...]) -> str:
     """What the adaptation table shows, in words, from its own rows."""
-    by = {(r["noisy"], r["variant"]): r for r in rows}
+    by = {(r.noisy, r.variant): r for r in rows}
     try:
         g, gp = by[(True, "gated (default)")], by[(True, "gated + projection [-3, 0] N m")]
         gs, np_ = by[(True, "gated + sigma-mod 1/s")], by[(False, "no gate + projection [-3, 0] N m")]
         gc, sc = by[(False, "gated (default)")], by[(False, "gated + sigma-mod 1/s")]
     except KeyError:
         return ""
-    same = all(g[k] == gp[k] for k in ("torque_hat_late_mean_nm", "torque_hat_late_std_nm",
-                                       "final_error_pct", "startup_overshoot_pct"))
+
+    def fields(r: AdaptationRow) -> list[float]:
+        return [r.torque_hat_late_mean_nm, r.torque_hat_late_std_nm, r.final_error_pct,
+                r.startup_overshoot_pct]
+
+    same = all(a == b or (math.isnan(a) and math.isnan(b))  # None == None in the JSON
+               for a, b in zip(fields(g), fields(gp), strict=True))
     return (
         ("With the gate, projection never acts: its rows equal the gated default's. "
          if same else "")
         + f"Without the gate, projection stops the wind-up at its bound "
-        f"({fmt(np_['torque_hat_min_nm'])} N m) but leaves {fmt(np_['startup_overshoot_pct'])} % "
+        f"({fmt(np_.torque_hat_min_nm)} N m) but leaves {fmt(np_.startup_overshoot_pct)} % "
         "start-up overshoot. Over these 4 s, sigma-modification (sigma = 1 1/s) changes the "
-        f"noisy estimate's drift from {fmt(g['torque_hat_late_drift_nm_s'])} to "
-        f"{fmt(gs['torque_hat_late_drift_nm_s'])} N m/s and its spread from "
-        f"{fmt(g['torque_hat_late_std_nm'])} to {fmt(gs['torque_hat_late_std_nm'])} N m: "
+        f"noisy estimate's drift from {fmt(g.torque_hat_late_drift_nm_s)} to "
+        f"{fmt(gs.torque_hat_late_drift_nm_s)} N m/s and its spread from "
+        f"{fmt(g.torque_hat_late_std_nm)} to {fmt(gs.torque_hat_late_std_nm)} N m: "
         "nothing measurable; the gated law shows no drift to bound in this window. It costs "
-        f"a bias: the clean estimate ends at {fmt(sc['torque_hat_late_mean_nm'])} N m, not "
-        f"{fmt(gc['torque_hat_late_mean_nm'])}. The paper law's drift column is a line "
+        f"a bias: the clean estimate ends at {fmt(sc.torque_hat_late_mean_nm)} N m, not "
+        f"{fmt(gc.torque_hat_late_mean_nm)}. The paper law's drift column is a line "
         "fitted through its oscillation (std above 12 N m) and means nothing."
     )
 
 
 def _robustness_section(data: dict[str, Any]) -> str:
-    def tracks(r: dict[str, Any]) -> str:
-        e = r["final_error_pct"]
+    def tracks(r: RobustnessRow) -> str:
+        e = r.final_error_pct
+        return "–" if math.isnan(e) else ("yes" if e < TRACK_PCT else "**no**")
+
+    robustness = from_json(RobustnessStudy, data["robustness"])
+    rows = [[r.parameter, fmt(r.value, ".4g"), r.controller, r.status,
+             fmt(r.startup_overshoot_pct), fmt(r.startup_settling_s),
+             fmt(r.torque_peak_deviation_rad_s), fmt(r.final_error_pct), tracks(r),
+             fmt(100 * r.saturated_fraction)]
+            for r in robustness.rows]
+    sdata = from_json(SampleRateStudy, data["sample_rate"])
+    window = sdata.window_s
+
+    def window_tracks(r: SampleRateRow) -> str:
+        e = r.window_max_error_pct
         return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
 
-    rows = [[r["parameter"], fmt(r["value"], ".4g"), r["controller"], r["status"],
-             fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
-             fmt(r["torque_peak_deviation_rad_s"]), fmt(r["final_error_pct"]), tracks(r),
-             fmt(100 * r["saturated_fraction"])]
-            for r in data["robustness"]["rows"]]
-    sdata = data["sample_rate"]
-    window = sdata.get("window_s", 0.2)
-
-    def window_tracks(r: dict[str, Any]) -> str:
-        e = r.get("window_max_error_pct")
-        return "–" if e is None else ("yes" if e < TRACK_PCT else "**no**")
-
-    srows = sorted(sdata["rows"], key=lambda r: (-r["rate_hz"], r["controller"],
-                                                 r.get("phi_3_m2") or 0.0))
-    sr = [[fmt(r["rate_hz"], "d"), r["controller"],
-           "–" if r.get("phi_3_m2") is None else fmt(r["phi_3_m2"]), r["status"],
-           fmt(r["startup_overshoot_pct"]), fmt(r["startup_settling_s"]),
-           fmt(r["torque_peak_deviation_rad_s"]), fmt(r["u_total_variation_v"]),
-           fmt(r["u_change_per_sample_v"]), fmt(100 * r["saturated_fraction"]),
-           fmt(r["final_error_pct"]), fmt(r.get("window_mean_error_pct")),
-           fmt(r.get("window_max_error_pct")), window_tracks(r)]
+    srows = sorted(sdata.rows, key=lambda r: (-r.rate_hz, r.controller, r.phi_3_m2 or 0.0))
+    sr = [[fmt(r.rate_hz, "d"), r.controller,
+           "–" if r.phi_3_m2 is None else fmt(r.phi_3_m2), r.status,
+           fmt(r.startup_overshoot_pct), fmt(r.startup_settling_s),
+           fmt(r.torque_peak_deviation_rad_s), fmt(r.u_total_variation_v),
+           fmt(r.u_change_per_sample_v), fmt(100 * r.saturated_fraction),
+           fmt(r.final_error_pct), fmt(r.window_mean_error_pct),
+           fmt(r.window_max_error_pct), window_tracks(r)]
           for r in srows]
-    failing = sorted({f"{r['parameter']} = {fmt(r['value'], '.4g')} ({r['controller']})"
-                      for r in data["robustness"]["rows"]
-                      if r["final_error_pct"] is not None and r["final_error_pct"] >= TRACK_PCT})
-    default_phi3 = max((r["phi_3_m2"] for r in srows if r["controller"] == "dsc"
-                        and r.get("phi_3_m2") is not None and r["rate_hz"] == 10_000),
+    failing = sorted({f"{r.parameter} = {fmt(r.value, '.4g')} ({r.controller})"
+                      for r in robustness.rows if r.final_error_pct >= TRACK_PCT})
+    default_phi3 = max((r.phi_3_m2 for r in srows if r.controller == "dsc"
+                        and r.phi_3_m2 is not None and r.rate_hz == 10_000),
                        default=None)
-    dsc_ok = [r["rate_hz"] for r in srows if r["controller"] == "dsc"
-              and r.get("phi_3_m2") == default_phi3
-              and r["u_change_per_sample_v"] < 0.1 and r.get("window_max_error_pct") is not None
-              and r["window_max_error_pct"] < TRACK_PCT]
-    pid_tv = [r["u_change_per_sample_v"] for r in srows if r["controller"] == "pid"]
+    dsc_ok = [r.rate_hz for r in srows if r.controller == "dsc"
+              and r.phi_3_m2 == default_phi3
+              and r.u_change_per_sample_v < 0.1 and r.window_max_error_pct is not None
+              and r.window_max_error_pct < TRACK_PCT]
+    pid_tv = [r.u_change_per_sample_v for r in srows if r.controller == "pid"]
     return "\n".join([
         "## Robustness: assumed parameters and controller rate",
         "",
@@ -685,53 +718,61 @@ def _robustness_section(data: dict[str, Any]) -> str:
     ])
 
 
-def _rate_limit_text(sdata: dict[str, Any]) -> str:
+def _rate_limit_text(sdata: SampleRateStudy) -> str:
     """The linearized rate limit, its cause and the retuned layer, from the data."""
-    lin = sdata.get("linear")
+    lin = sdata.linear
     if not lin:
         return ""
-    d, r = lin["default"], lin["retuned"]
-    q = d["observer_factor"]
+    d, r = lin.default, lin.retuned
+    q = d.observer_factor
     rates = sorted(q, key=float, reverse=True)
-    retuned = [row for row in sdata["rows"] if row.get("phi_3_m2") == r["phi_3_m2"]
-               and row["controller"] == "dsc"]
-    run = (f" On the nonlinear plant at {retuned[0]['rate_hz']:g} Hz it runs with TV(u) "
-           f"{fmt(retuned[0]['u_total_variation_v'])} V, {fmt(retuned[0]['startup_overshoot_pct'])} "
-           f"% start-up overshoot and {fmt(retuned[0]['startup_settling_s'])} s settling, "
-           f"worst error in the last window {fmt(retuned[0]['window_max_error_pct'])} % "
+    retuned = [row for row in sdata.rows if row.phi_3_m2 == r.phi_3_m2
+               and row.controller == "dsc"]
+    run = (f" On the nonlinear plant at {retuned[0].rate_hz:g} Hz it runs with TV(u) "
+           f"{fmt(retuned[0].u_total_variation_v)} V, {fmt(retuned[0].startup_overshoot_pct)} "
+           f"% start-up overshoot and {fmt(retuned[0].startup_settling_s)} s settling, "
+           f"worst error in the last window {fmt(retuned[0].window_max_error_pct)} % "
            "(the table's last rows)." if retuned else "")
     return (
         f"**Why the DSC needs its rate.** The linearized closed loop at 40 rad/s loses "
-        f"stability below {fmt(d['linear_limit_hz'], '.4g')} Hz. The cause is one loop inside "
+        f"stability below {fmt(d.linear_limit_hz, '.4g')} Hz. The cause is one loop inside "
         "the controller: the valve-area observer Ahat+ = e Ahat + (1 - e)(a8/a7) u, "
         "e = exp(-a7 Ts), fed by eq (33)'s u = (a7 Ahat + dalpha2 - k3 x3/phi3)/a8, multiplies "
         "Ahat at every sample by q = 1 - (1 - exp(-a7 Ts)) k3/(a7 phi3) ("
         + ", ".join(f"{fmt(q[k], '.3g')} at {float(k) / 1e3:g} kHz" for k in rates)
-        + f"), which crosses -1 at {fmt(d['observer_limit_hz'], '.4g')} Hz: the ratio "
+        + f"), which crosses -1 at {fmt(d.observer_limit_hz, '.4g')} Hz: the ratio "
         "k3/phi3 (the slope of the valve-area layer) against the valve's a7, not the DSC as "
-        f"a whole. With phi3 = {fmt(r['phi_3_m2'])} m^2 instead of {fmt(d['phi_3_m2'])} the "
-        f"same gains give q = {fmt(r['observer_factor'].get('2000'), '.3g')} at 2 kHz; the "
-        f"observer's limit drops to {fmt(r['observer_limit_hz'], '.4g')} Hz and the whole "
-        f"loop's to {fmt(r['linear_limit_hz'], '.4g')} Hz." + run
+        f"a whole. With phi3 = {fmt(r.phi_3_m2)} m^2 instead of {fmt(d.phi_3_m2)} the "
+        f"same gains give q = {fmt(r.observer_factor.get('2000'), '.3g')} at 2 kHz; the "
+        f"observer's limit drops to {fmt(r.observer_limit_hz, '.4g')} Hz and the whole "
+        f"loop's to {fmt(r.linear_limit_hz, '.4g')} Hz." + run
     )
 
 
-def _estimator_rows(cmp: dict[str, Any], seg: str) -> list[list[str]]:
-    def nees_text(n: dict[str, Any]) -> str:
-        return "–" if not n else f"{fmt(n['mean'])} ({n['verdict']})"
+_NO_SCORES = SegmentScores(torque_nm=None, rmse_nm=None, bias_nm=None, peak_error_nm=None,
+                           settle_time_s=None, steady_std_nm=None)
+"""An estimator's scores on a segment it has none for: every cell empty."""
+_NO_ESTIMATE = InLoopEstimateScores(rmse_nm=None, bias_nm=None, settle_time_s=None,
+                                    steady_std_nm=None)
+"""The in-loop estimate's scores of a controller without one: every cell empty."""
+
+
+def _estimator_rows(cmp: dict[str, EstimatorScores], seg: str) -> list[list[str]]:
+    def nees_text(n: NeesScores | None) -> str:
+        return "–" if not n else f"{fmt(n.mean)} ({n.verdict})"
 
     rows = []
     for name, e in cmp.items():
-        s = e["segments"].get(seg, {})
-        nees = e["nees"]
-        whole = nees.get("torque", {})
-        rows.append([name, fmt(e["rate_hz"], ".4g"), fmt(s.get("rmse_nm")), fmt(s.get("bias_nm")),
-                     fmt(s.get("peak_error_nm")), fmt(s.get("settle_time_s")),
-                     fmt(s.get("steady_std_nm")), nees_text(whole),
-                     "–" if not whole else fmt(100 * whole["fraction_below_95"]),
-                     nees_text(nees.get("torque_after_step", {})),
-                     nees_text(nees.get("torque_outside_step", {})),
-                     nees_text(nees.get("torque_steady", {}))])
+        s = e.segments.get(seg, _NO_SCORES)
+        nees = e.nees
+        whole = nees.get("torque")
+        rows.append([name, fmt(e.rate_hz, ".4g"), fmt(s.rmse_nm), fmt(s.bias_nm),
+                     fmt(s.peak_error_nm), fmt(s.settle_time_s),
+                     fmt(s.steady_std_nm), nees_text(whole),
+                     "–" if not whole else fmt(100 * whole.fraction_below_95),
+                     nees_text(nees.get("torque_after_step")),
+                     nees_text(nees.get("torque_outside_step")),
+                     nees_text(nees.get("torque_steady"))])
     return rows
 
 
@@ -741,14 +782,11 @@ _EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak erro
                 "torque NEES, outside that window", "torque NEES, away from changes"]
 
 
-def _nees_sentence(cmp: dict[str, Any]) -> str:
+def _nees_sentence(cmp: dict[str, EstimatorScores]) -> str:
     """Where the whole-run NEES verdicts come from, in words, from the table's data."""
-    inside = [100 * e["nees"]["torque"]["fraction_below_95"] for e in cmp.values()
-              if e["nees"].get("torque")]
-    after = [e["nees"]["torque_after_step"]["mean"] for e in cmp.values()
-             if e["nees"].get("torque_after_step")]
-    outside = [e["nees"]["torque_outside_step"]["mean"] for e in cmp.values()
-               if e["nees"].get("torque_outside_step")]
+    inside = [100 * n.fraction_below_95 for e in cmp.values() if (n := e.nees.get("torque"))]
+    after = [n.mean for e in cmp.values() if (n := e.nees.get("torque_after_step"))]
+    outside = [n.mean for e in cmp.values() if (n := e.nees.get("torque_outside_step"))]
     if not (inside and after and outside):
         return ""
     return (f"With realistic noise, {fmt(min(inside))} to {fmt(max(inside))} % of the "
@@ -762,14 +800,14 @@ def _nees_sentence(cmp: dict[str, Any]) -> str:
 def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> str:
     from ..estimation.files import estimates_path, load_estimates
     from ..io.runfile import load_run
-    from .estimation_study import plot_estimates, plot_noise_study
     from .runsets import REALISTIC_NOISE_RUN
 
     run = load_run(Path(runs_dir) / REALISTIC_NOISE_RUN)
     est = load_estimates(estimates_path(Path(runs_dir) / REALISTIC_NOISE_RUN))
     fig = plot_estimates(run, est, figdir / "estimates-torque-step-noisy.png")
-    nfig = plot_noise_study(data["noise_study"], figdir / "noise-study.png")
-    cmp = data["estimation"]
+    noise = from_json(NoiseStudy, data["noise_study"])
+    nfig = plot_noise_study(noise, figdir / "noise-study.png")
+    cmp = {rel: read_comparison(c) for rel, c in data["estimation"].items()}
     parts = [
         "## Torque estimation: Kalman filters against the adaptive law",
         "",
@@ -811,24 +849,22 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
         "",
     ]
     rows = []
-    for lv in data["noise_study"]["levels"]:
-        for name, e in lv["estimators"].items():
-            s = e["segments"].get("1", {})
-            rows.append([fmt(lv["omega_std_rad_s"]), fmt(lv["pressure_std_pa"]), name,
-                         fmt(s.get("rmse_nm")), fmt(s.get("settle_time_s")),
-                         fmt(s.get("steady_std_nm"))])
+    for lv in noise.levels:
+        for name, e in lv.estimators.items():
+            s = e.segments.get("1", _NO_SCORES)
+            rows.append([fmt(lv.omega_std_rad_s), fmt(lv.pressure_std_pa), name,
+                         fmt(s.rmse_nm), fmt(s.settle_time_s), fmt(s.steady_std_nm)])
     parts += [markdown_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
                       "within 5 % after (s)", "steady std (N m)"], rows), ""]
-    kf = data["kf_dsc"]
+    kf = read_kf_dsc(data["kf_dsc"])
     krows = []
     for scen, entry in kf.items():
-        for ctrl, c in entry["controllers"].items():
-            last = list(c["segments"].values())[-1]
-            est_last = list(c["estimate"].values())[-1] if c["estimate"] else {}
-            krows.append([scen, ctrl, fmt(c["iae"]), fmt(c["u_total_variation_v"]),
-                          fmt(last.get("peak_deviation_rad_s")),
-                          fmt(last.get("steady_state_error_rad_s")),
-                          fmt(est_last.get("rmse_nm")), fmt(est_last.get("settle_time_s"))])
+        for ctrl, c in entry.controllers.items():
+            last = list(c.segments.values())[-1]
+            est_last = list(c.estimate.values())[-1] if c.estimate else _NO_ESTIMATE
+            krows.append([scen, ctrl, fmt(c.iae), fmt(c.u_total_variation_v),
+                          fmt(last.peak_deviation_rad_s), fmt(last.steady_state_error_rad_s),
+                          fmt(est_last.rmse_nm), fmt(est_last.settle_time_s)])
     parts += [
         "### kf-dsc: DSC with the Kalman estimate in the loop (beyond the paper)",
         "",
@@ -846,20 +882,20 @@ def _estimation_section(runs_dir: Path, data: dict[str, Any], figdir: Path) -> s
     return "\n".join(parts)
 
 
-def _effort_sentence(kf: dict[str, Any]) -> str:
+def _effort_sentence(kf: dict[str, KfDscCase]) -> str:
     """Control effort under noise, PI against the DSC family, from the kf-dsc table."""
-    noisy = [(s, e) for s, e in kf.items() if e.get("omega_std_rad_s")]
-    if not noisy or not all("pid" in e["controllers"] for _, e in noisy):
+    noisy = [(s, e) for s, e in kf.items() if e.omega_std_rad_s]
+    if not noisy or not all("pid" in e.controllers for _, e in noisy):
         return ""
     parts = []
     for scen, e in noisy:
-        c = e["controllers"]
-        dsc_tv = [c[k]["u_total_variation_v"] for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
-        parts.append(f"{scen} {fmt(c['pid']['u_total_variation_v'])} V against "
+        c = e.controllers
+        dsc_tv = [c[k].u_total_variation_v for k in ("dsc", "adaptive-dsc", "kf-dsc") if k in c]
+        parts.append(f"{scen} {fmt(c['pid'].u_total_variation_v)} V against "
                      f"{fmt(min(dsc_tv))}-{fmt(max(dsc_tv))} V")
     s0 = noisy[0][1]
-    return (f"Under noise (omega sigma {fmt(s0['omega_std_rad_s'])} rad/s, p_L sigma "
-            f"{fmt(s0['pressure_std_pa'])} Pa) the PI's u moves far less than the DSC family's "
+    return (f"Under noise (omega sigma {fmt(s0.omega_std_rad_s)} rad/s, p_L sigma "
+            f"{fmt(s0.pressure_std_pa)} Pa) the PI's u moves far less than the DSC family's "
             "(total variation over the run, PI against DSC family: " + "; ".join(parts)
             + "): DSC's steep layers pass the speed and pressure noise on to the valve, the "
             "price of its bandwidth.")
@@ -870,10 +906,10 @@ def _rel(path: Path) -> str:
 
 
 def _repro_section(data: dict[str, Any]) -> str:
-    prov = data["provenance"]
-    libs = markdown_table(["library", "version"], sorted(prov["libraries"].items()))
-    rows = [[f"`{rel}`", r["scenario"], r["controller"], r["seed"], r["samples"], r["status"],
-             f"`{r['data_sha256']}`"] for rel, r in sorted(prov["runs"].items())]
+    prov = from_json(Provenance, data["provenance"])
+    libs = markdown_table(["library", "version"], sorted(prov.libraries.items()))
+    rows = [[f"`{rel}`", r.scenario, r.controller, r.seed, r.samples, r.status,
+             f"`{r.data_sha256}`"] for rel, r in sorted(prov.runs.items())]
     return "\n".join([
         "## Reproducibility",
         "",
@@ -884,7 +920,7 @@ def _repro_section(data: dict[str, Any]) -> str:
         "drift) below 1e-9 are round-off, below what the integration resolves (RK4 and Radau "
         "agree to 4e-11 to 2e-7 rad/s), and are "
         "written as 0. Each run's hash is the "
-        f"{prov['hash']}, the same as the `data_sha256` in each file's metadata: compare a "
+        f"{prov.hash}, the same as the `data_sha256` in each file's metadata: compare a "
         "rebuild's `runs/` against it with `load_run(path).data_hash()`. The compiled loop "
         "uses plain IEEE arithmetic (no fast-math), so any x86-64 CPU rebuilds the same bits; "
         "on another architecture, `data_hash(26)` rounds each value to 26 mantissa bits first.",
