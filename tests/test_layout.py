@@ -156,7 +156,7 @@ def _products():
     from dataclasses import asdict
 
     from ehvs_analysis.io.json_safe import from_json
-    from ehvs_analysis.report import claims, studies
+    from ehvs_analysis.report import claims, linear_study, studies
     from ehvs_analysis.report import estimation_study as est
 
     def by_key(items):
@@ -168,6 +168,7 @@ def _products():
         ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
         ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),
         ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
+        ("margins", lambda d: from_json(linear_study.MarginsStudy, d), lambda p: p.to_dict()),
         ("provenance", lambda d: from_json(studies.Provenance, d), lambda p: p.to_dict()),
         ("robustness", lambda d: from_json(studies.RobustnessStudy, d), lambda p: p.to_dict()),
         ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),

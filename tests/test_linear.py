@@ -486,14 +486,15 @@ def test_margins_data_covers_every_point_and_plots_deterministically(tmp_path):
     # The committed reports/data/margins.json is what margins_study computes from the
     # linear-analysis runs, byte for byte and in a separate process (the pipeline test of
     # tests/test_report.py checks it); here its shape, and the figures the report draws.
+    from ehvs_analysis.io.json_safe import from_json
     from ehvs_analysis.report import linear_study
 
     path = Path(__file__).parents[1] / "reports" / "data" / "margins.json"
-    data = json.loads(path.read_text())
-    rows = data["operating_points"]["rows"]
+    data = from_json(linear_study.MarginsStudy, json.loads(path.read_text()))
+    rows = data.operating_points.rows
     assert len(rows) == len(LOOPS) * 5 * 3
-    assert all(r["closed_loop_stable"] for r in rows)
-    assert len(data["frequency_response"]["omega_rad_s"]) == linear_study.BODE_POINTS
+    assert all(r.closed_loop_stable for r in rows)
+    assert len(data.frequency_response.omega_rad_s) == linear_study.BODE_POINTS
     section = linear_study.report_section(data, tmp_path)
     assert "figures/bode.png" in section
     for name in ("bode.png", "nyquist.png", "margin-map.png"):

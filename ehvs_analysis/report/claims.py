@@ -11,9 +11,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from ..analysis.margins import Margins
 from ..analysis.metrics import RunMetrics, SegmentMetrics
 from ..io.json_safe import from_json
+from .linear_study import MarginsStudy
 from .studies import (
     AdaptationStudy,
     ChatteringStudy,
@@ -80,9 +80,9 @@ def _study(data: dict[str, Any], name: str, cls: type[T]) -> T:
     return from_json(cls, data.get(name, {}))
 
 
-def _loop_margins(data: dict[str, Any], loop: str) -> Margins:
-    """A loop's margins at its worst break point (``margins.json``), typed."""
-    return from_json(Margins, data["margins"]["loops"][loop]["margins"])
+def _margins(data: dict[str, Any]) -> MarginsStudy | None:
+    """The margins product (``margins.json``), typed; None if absent."""
+    return from_json(MarginsStudy, data["margins"]) if "margins" in data else None
 
 
 def _num(x: float | None) -> float:
@@ -101,14 +101,12 @@ def _integrated_error_note(data: dict[str, Any]) -> str:
 
 def _bandwidth_note(data: dict[str, Any]) -> str:
     """Crossovers at each loop's worst break point (the margins the report leads with)."""
-    loops = data.get("margins", {}).get("loops", {})
-    try:
-        wp = _loop_margins(data, "pid").crossover_rad_s
-        wd = _loop_margins(data, "dsc").crossover_rad_s
-        bp = loops["pid"].get("break_point", "plant-input"), loops["dsc"].get("break_point",
-                                                                              "plant-input")
-    except KeyError:
+    margins = _margins(data)
+    if margins is None or not {"pid", "dsc"} <= set(margins.loops):
         return ""
+    pid, dsc = margins.loops["pid"], margins.loops["dsc"]
+    wp, wd = pid.margins.crossover_rad_s, dsc.margins.crossover_rad_s
+    bp = pid.break_point, dsc.break_point
     return (f"At their worst break points (PI: {bp[0]}, DSC: {bp[1]}) the PI crosses over at "
             f"{wp:.4g} rad/s, DSC at {wd:.4g} rad/s ({wd / wp:.2g} times higher, with a "
             "pressure sensor and the plant model inside): much of the factor is bandwidth. ")
@@ -124,17 +122,18 @@ def _structural_offset_pct(phi_1: float, k1: float, step_nm: float = 0.7,
 
 def _pid_form_note(data: dict[str, Any], what: str) -> str:
     """The same comparison against the tuner's PID form (crossover 4.4 times higher)."""
-    design = data.get("margins", {}).get("pid_tuning", {}).get("designs", {}).get("PID")
-    if not design:
+    margins = _margins(data)
+    design = None if margins is None else margins.pid_tuning.designs.get("PID")
+    if design is None:
         return ""
-    cases = design.get("paper_cases", {})
-    wc = _num(design.get("margins", {}).get("crossover_rad_s"))
+    cases = design.paper_cases
+    wc = design.margins.crossover_rad_s
     if what == "settling":
-        s = _num(cases.get("constant", {}).get("settling_time_s"))
+        s = cases["constant"].settling_time_s
         dsc = _num(_ref_segments(_m(data, "constant", "dsc"))[0].settling_time_s)
         return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s, section *Linear "
                 f"analysis*) start-up settling is {s:.3g} s vs DSC {dsc:.3g} s: about a tie.")
-    peak = _num(cases.get("torque-step", {}).get("peak_deviation_rad_s"))
+    peak = cases["torque-step"].peak_deviation_rad_s
     ad = _num(_torque_segment(_m(data, "torque-step", "adaptive-dsc")).peak_deviation_rad_s)
     return (f"Against the tuner's PID form (crossover {wc:.3g} rad/s) the peak deviation is "
             f"{peak:.3g} rad/s, {peak / ad:.3g} times adaptive DSC's {ad:.3g} rad/s.")
@@ -261,14 +260,15 @@ def _overshoot_claims(data: dict[str, Any]) -> list[Claim]:
             "reference at k1 outside its layer; a PI fed the same ramp, or with setpoint "
             "weighting, would overshoot less (not run here). The closest pair is "
             f"{tight:.2g} percentage points inside the one-third rule.")
-    small = data.get("margins", {}).get("small_step", {})
+    margins = _margins(data)
+    small = {} if margins is None else margins.small_step
     if "dsc" in small and "pid" in small:
         d, p = small["dsc"], small["pid"]
         note += (f" The paper's steps are large: DSC leaves its boundary layer and ramps at k1. "
-                 f"For a small step that stays inside the layer ({d['step_rad_s']:g} rad/s) the "
-                 f"order reverses: DSC overshoots {_num(d['overshoot_pct']['nonlinear']):.3g} %, "
-                 f"the PI {_num(p['overshoot_pct']['nonlinear']):.3g} % for "
-                 f"{p['step_rad_s']:g} rad/s (section *Linear analysis*, small-signal check), "
+                 f"For a small step that stays inside the layer ({d.step_rad_s:g} rad/s) the "
+                 f"order reverses: DSC overshoots {d.overshoot_pct.nonlinear:.3g} %, "
+                 f"the PI {p.overshoot_pct.nonlinear:.3g} % for "
+                 f"{p.step_rad_s:g} rad/s (section *Linear analysis*, small-signal check), "
                  "so the claim holds for the paper's cases, not for every step.")
     claims.append(Claim(
         note=note,

@@ -977,7 +977,8 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
         est = _estimates_of(adaptive_path) if case == "torque-step" else {}
         fig = plot_case(case, runs, est, figdir / f"case-{case}.png")
         parts.append(_case_section(case, data, fig))
-    parts.append(linear_study.report_section(data["margins"], figdir))
+    parts.append(linear_study.report_section(from_json(linear_study.MarginsStudy,
+                                                       data["margins"]), figdir))
     parts.append(_estimation_section(runs_dir, data, figdir))
     parts.append(_chattering_section(
         data, plot_chattering(load_runs(runs_dir, groups["chattering"]), figdir / "chattering.png")))
