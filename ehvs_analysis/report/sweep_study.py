@@ -12,14 +12,17 @@ figures from the Parquet file and that summary.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
+from ..io.json_safe import json_safe
 from ..palette import CONTROLLER_COLORS
 from ..sweep.spec import SweepSpec, parse_spec
 from ..sweep.store import read_results
@@ -28,8 +31,9 @@ from ..tables import format_number as _fmt
 from ..tables import markdown_table as _table
 from .figures import new_figure, save_png
 
-__all__ = ["LIMITS", "SPEC_TOML", "SWEEP_DIR", "report_section", "robustness_spec",
-           "run_robustness_sweep", "sweep_study"]
+__all__ = ["LIMITS", "SPEC_TOML", "SWEEP_DIR", "Quantiles", "StatusCounts", "SweepClaim",
+           "SweepLimit", "SweepRange", "SweepStudy", "WorstPlant", "report_section",
+           "robustness_spec", "run_robustness_sweep", "sweep_study"]
 
 SWEEP_DIR = "sweeps/robustness"
 """The sweep's folder under ``runs/``."""
@@ -111,6 +115,94 @@ PARAM_LABELS = {
 WORST_K = 3
 
 
+@dataclass(frozen=True, kw_only=True)
+class SweepRange:
+    """One varied parameter: its distribution and range (the parameter's SI unit)."""
+
+    dist: str
+    low: float
+    high: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepLimit:
+    """One part of the specification: its words and its limit (the metric's unit)."""
+
+    text: str
+    limit: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class StatusCounts:
+    """One controller's runs by status."""
+
+    ok: int
+    failed: int
+    invalid: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class Quantiles:
+    """5 %, 50 %, 95 % quantiles and the largest value of one metric over the finished
+    runs (its unit); all None (and an empty object in the JSON) with no finite value."""
+
+    p5: float | None = None
+    median: float | None = None
+    p95: float | None = None
+    max: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorstPlant:
+    """One of a controller's worst plants: its sample, status, IAE (rad), final error (%
+    of the reference) and the varied parameters (by column name, SI units)."""
+
+    sample: int
+    status: str
+    iae: float
+    final_error_pct: float
+    params: dict[str, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepClaim:
+    """One of the paper's claims judged on the sweep: the fraction of plants where it holds."""
+
+    claim: str
+    rule: str
+    fraction: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepStudy:
+    """The sweep product (``reports/data/sweep.json``, `sweep_study`). ``fractions``,
+    ``influence`` and ``quantiles`` are per controller, keyed by the sweep's column names
+    (the `LIMITS` metrics, ``all``; the varied parameters)."""
+
+    samples: int
+    runs: int
+    method: str
+    seed: int
+    spec_sha256: str
+    ranges: dict[str, SweepRange]
+    limits: dict[str, SweepLimit]
+    status: dict[str, StatusCounts]
+    fractions: dict[str, dict[str, float]]
+    influence: dict[str, dict[str, float]]
+    quantiles: dict[str, dict[str, Quantiles]]
+    worst: dict[str, tuple[WorstPlant, ...]]
+    claims: tuple[SweepClaim, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it: quantiles
+        with no finite value as an empty object."""
+        d = json_safe(dataclasses.asdict(self))
+        for per in d["quantiles"].values():
+            for k, q in per.items():
+                per[k] = {n: v for n, v in q.items() if v is not None}
+        return d
+
+
 def robustness_spec() -> SweepSpec:
     """`SPEC_TOML`, validated."""
     return parse_spec(tomllib.loads(SPEC_TOML), "robustness sweep")
@@ -165,16 +257,17 @@ def _influence(rows: dict[str, np.ndarray], params: list[str]) -> dict[str, floa
     return out
 
 
-def _quantiles(x: np.ndarray) -> dict[str, float]:
+def _quantiles(x: np.ndarray) -> Quantiles:
     x = x[np.isfinite(x)]
     if not x.size:
-        return {}
+        return Quantiles()
     q = np.quantile(x, [0.05, 0.5, 0.95])
-    return {"p5": float(q[0]), "median": float(q[1]), "p95": float(q[2]), "max": float(x.max())}
+    return Quantiles(p5=float(q[0]), median=float(q[1]), p95=float(q[2]), max=float(x.max()))
 
 
 def sweep_study(runs_dir: Path) -> dict[str, Any]:
-    """Fractions meeting the specification, influence, worst cases and the claims per plant."""
+    """Fractions meeting the specification, influence, worst cases and the claims per
+    plant: a `SweepStudy` in its JSON form (`SweepStudy.to_dict`)."""
     spec = robustness_spec()
     table = read_results(Path(runs_dir) / SWEEP_DIR)
     if table.schema.metadata.get(b"ehvs.spec_sha256", b"").decode() != spec.hash:
@@ -193,23 +286,24 @@ def sweep_study(runs_dir: Path) -> dict[str, Any]:
         fractions[c]["all"] = float(np.logical_and.reduce(list(meets.values())).mean())
         influence[c] = _influence(rows, params)
         quantiles[c] = {k: _quantiles(rows[k].astype(float)) for k in LIMITS}
-        status[c] = {s: int(np.sum(rows["status"] == s)) for s in ("ok", "failed", "invalid")}
+        status[c] = StatusCounts(**{s: int(np.sum(rows["status"] == s))
+                                    for s in ("ok", "failed", "invalid")})
     worst = {}
     for c, rs in worst_rows(table, WORST_K).items():
-        worst[c] = [{"sample": r["sample"], "status": r["status"], "iae": r["iae"],
-                     "final_error_pct": r["final_error_pct"],
-                     "params": {p: r[p] for p in params}} for r in rs]
-    return {
-        "samples": n, "runs": table.num_rows, "method": spec.method, "seed": spec.seed,
-        "spec_sha256": spec.hash,
-        "ranges": {v.key: {"dist": v.dist, "low": v.low, "high": v.high} for v in spec.vary},
-        "limits": {k: {"text": t, "limit": lim} for k, (t, lim) in LIMITS.items()},
-        "status": status, "fractions": fractions, "influence": influence,
-        "quantiles": quantiles, "worst": worst, "claims": _claims(per),
-    }
+        worst[c] = tuple(WorstPlant(sample=r["sample"], status=r["status"], iae=r["iae"],
+                                    final_error_pct=r["final_error_pct"],
+                                    params={p: r[p] for p in params}) for r in rs)
+    return SweepStudy(
+        samples=n, runs=table.num_rows, method=spec.method, seed=spec.seed,
+        spec_sha256=spec.hash,
+        ranges={v.key: SweepRange(dist=v.dist, low=v.low, high=v.high) for v in spec.vary},
+        limits={k: SweepLimit(text=t, limit=lim) for k, (t, lim) in LIMITS.items()},
+        status=status, fractions=fractions, influence=influence,
+        quantiles=quantiles, worst=worst, claims=_claims(per),
+    ).to_dict()
 
 
-def _claims(per: dict[str, dict[str, np.ndarray]]) -> list[dict[str, Any]]:
+def _claims(per: dict[str, dict[str, np.ndarray]]) -> tuple[SweepClaim, ...]:
     """The paper's claims that the torque-step case can judge, as fractions of the plants."""
     p, d, a = per["pid"], per["dsc"], per["adaptive-dsc"]
     ok = (p["status"] == "ok") & (d["status"] == "ok") & (a["status"] == "ok")
@@ -247,7 +341,7 @@ def _claims(per: dict[str, dict[str, np.ndarray]]) -> list[dict[str, Any]]:
         ("dV/dt <= 0 along the closed loop (eqs 35-36).",
          "the sampled V never grows, for DSC and adaptive DSC", lyap),
     ]
-    return [{"claim": c, "rule": r, "fraction": float(np.mean(x))} for c, r, x in claims]
+    return tuple(SweepClaim(claim=c, rule=r, fraction=float(np.mean(x))) for c, r, x in claims)
 
 
 # ---------------------------------------------------------------------------
@@ -322,40 +416,41 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
-def report_section(data: dict[str, Any], runs_dir: Path, figdir: Path) -> str:
-    """The report's robustness-sweep section (figures drawn into ``figdir``)."""
+def report_section(data: SweepStudy, runs_dir: Path, figdir: Path) -> str:
+    """The report's robustness-sweep section from the sweep product (`SweepStudy`, read
+    back from ``sweep.json``); figures drawn into ``figdir``."""
     table = read_results(Path(runs_dir) / SWEEP_DIR)
     per = _by_controller(_columns(table))
     dist = _plot_distributions(per, figdir / "sweep-distributions.png")
-    fmap, top = _plot_map(per, data["influence"], figdir / "sweep-map.png")
+    fmap, top = _plot_map(per, data.influence, figdir / "sweep-map.png")
     ranges = []
-    for key, r in data["ranges"].items():
+    for key, r in data.ranges.items():
         label = PARAM_LABELS.get(key, PARAM_LABELS.get(f"{key}:value", key))
-        ranges.append(f"{label} {r['dist']} {_fmt(r['low'], '.3g')} to {_fmt(r['high'], '.3g')}")
+        ranges.append(f"{label} {r.dist} {_fmt(r.low, '.3g')} to {_fmt(r.high, '.3g')}")
     limits = list(LIMITS)
-    rows = [[c, *(_pct(data["fractions"][c][k]) for k in limits), _pct(data["fractions"][c]["all"]),
-             f"{data['status'][c]['failed']}"] for c in CONTROLLERS]
+    rows = [[c, *(_pct(data.fractions[c][k]) for k in limits), _pct(data.fractions[c]["all"]),
+             f"{data.status[c].failed}"] for c in CONTROLLERS]
     heads = ["controller", *(LIMITS[k][0] for k in limits), "all four", "failed runs"]
-    infl = [[PARAM_LABELS[p], *(_fmt(data["influence"][c][p], ".2f") for c in CONTROLLERS)]
-            for p in PARAM_LABELS if p in data["influence"]["pid"]]
+    infl = [[PARAM_LABELS[p], *(_fmt(data.influence[c][p], ".2f") for c in CONTROLLERS)]
+            for p in PARAM_LABELS if p in data.influence["pid"]]
     worst = []
     for c in CONTROLLERS:
-        for w in data["worst"][c]:
-            pr = w["params"]
-            worst.append([c, w["sample"], w["status"], _fmt(w["iae"], ".3g"),
-                          _fmt(w["final_error_pct"], ".3g"),
+        for w in data.worst[c]:
+            pr = w.params
+            worst.append([c, w.sample, w.status, _fmt(w.iae, ".3g"),
+                          _fmt(w.final_error_pct, ".3g"),
                           _fmt(pr["scenario.torque_steps:value"], ".3g"),
                           _fmt(pr["plant.supply_pressure_pa"] / 1e6, ".3g"),
                           _fmt(pr["plant.bulk_modulus_pa"] / 1e9, ".3g"),
                           _fmt(pr["plant.inertia_kg_m2"] * 1e3, ".3g"),
                           _fmt(pr["plant.valve_gain_m2_v"] * 1e7, ".3g")])
-    claims = [[c["claim"], c["rule"], _pct(c["fraction"])] for c in data["claims"]]
+    claims = [[c.claim, c.rule, _pct(c.fraction)] for c in data.claims]
     return "\n".join([
         "## Robustness over the plausible plants (sweep)",
         "",
-        f"`ehvs sweep` over {data['samples']} plants (scrambled Sobol, seed {data['seed']}) of "
+        f"`ehvs sweep` over {data.samples} plants (scrambled Sobol, seed {data.seed}) of "
         "the plausible plant set (docs/model.md), each run with PID, DSC and adaptive DSC on "
-        f"the torque-step case ({data['runs']} runs); the controllers keep their nominal design "
+        f"the torque-step case ({data.runs} runs); the controllers keep their nominal design "
         "model. Ranges "
         f"(independent): {'; '.join(ranges)}. The spec is "
         "`reports/data/robustness-sweep.toml`; `ehvs sweep reports/data/robustness-sweep.toml "

@@ -986,9 +986,10 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     parts.append(_adaptation_section(
         data, plot_adaptation(load_runs(runs_dir, groups["adaptation"]), figdir / "adaptation.png")))
     parts.append(_robustness_section(data))
+    from .sweep_study import SweepStudy
     from .sweep_study import report_section as sweep_section
 
-    parts.append(sweep_section(data["sweep"], runs_dir, figdir))
+    parts.append(sweep_section(from_json(SweepStudy, data["sweep"]), runs_dir, figdir))
     parts.append(tuning_study.report_section(data, figdir))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
