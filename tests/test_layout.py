@@ -156,7 +156,7 @@ def _products():
     from dataclasses import asdict
 
     from ehvs_analysis.io.json_safe import from_json
-    from ehvs_analysis.report import claims, linear_study, studies, sweep_study
+    from ehvs_analysis.report import claims, linear_study, studies, sweep_study, tuning_study
     from ehvs_analysis.report import estimation_study as est
 
     def by_key(items):
@@ -173,6 +173,8 @@ def _products():
         ("robustness", lambda d: from_json(studies.RobustnessStudy, d), lambda p: p.to_dict()),
         ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
         ("sweep", lambda d: from_json(sweep_study.SweepStudy, d), lambda p: p.to_dict()),
+        ("tuning_study", lambda d: from_json(tuning_study.TuningStudy, d),
+         lambda p: p.to_dict()),
         ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),
         ("estimation", lambda d: {rel: est.read_comparison(c) for rel, c in d.items()},
          lambda p: {rel: by_key(c) for rel, c in p.items()}),

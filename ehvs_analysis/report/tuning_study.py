@@ -16,14 +16,17 @@ cannot be had for it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import EhvsError
+from ..io.json_safe import json_safe
 from ..palette import CONTROLLER_COLORS
 from ..tables import format_number
 from ..tables import markdown_table as _table
@@ -32,7 +35,9 @@ from ..tuning.objectives import PLANT_SET_SIZE
 from ..tuning.study import STUDY_SEED, STUDY_SETTINGS
 from .figures import new_figure, save_png
 
-__all__ = ["plot_fronts", "read_assessments", "read_tuning", "report_section", "tuning_study"]
+__all__ = ["BestPoint", "Budget", "BudgetFamily", "DefaultPoint", "FamilyStanding", "Proposal",
+           "TuningClaim", "TuningSettings", "TuningStudy", "plot_fronts", "read_assessments",
+           "read_tuning", "report_section", "tuning_study"]
 
 FAMILY_ORDER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 LABELS = {"iae_rad": "IAE, paper cases (rad)", "torque_dip_rad_s": "torque dip (rad/s)",
@@ -42,6 +47,123 @@ SHORT = {"iae_rad": "IAE", "torque_dip_rad_s": "dip", "tv_u_noise_v": "TV(u)",
 DSC_FAMILY = ("dsc", "adaptive-dsc", "kf-dsc")
 MATCH = 1.1
 """A budget's caps are today's values times this: matched to within 10 %."""
+
+
+# ---------------------------------------------------------------------------
+# The product's types (``reports/data/tuning_study.json``): frozen, keyword-only. Objectives,
+# constraints and gains stay keyed by their names (`OBJECTIVES`, `CONSTRAINTS`, the gains'
+# ``--set`` names), as in tuning.json; each objective's unit is in its name.
+
+
+@dataclass(frozen=True, kw_only=True)
+class DefaultPoint:
+    """Today's default gains of a family, assessed: objectives, constraints (feasible:
+    every one <= 0), and its disk margin alpha."""
+
+    objectives: dict[str, float]
+    constraints: dict[str, float]
+    feasible: bool
+    disk_margin: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Proposal:
+    """A front point proposed in place of today's default (it dominates it): its gains,
+    objectives, each objective's change against today's (%), constraints, disk margin."""
+
+    gains: dict[str, float]
+    objectives: dict[str, float]
+    change_pct: dict[str, float]
+    constraints: dict[str, float]
+    disk_margin: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class FamilyStanding:
+    """One family's front against its default: the front's size, the default, how many
+    front points dominate it, the proposal (None: none dominates), and each objective's
+    [min, max] on the front (None with an empty front)."""
+
+    front_size: int
+    defaults: DefaultPoint
+    dominated_by: int
+    proposal: Proposal | None
+    ranges: dict[str, tuple[float, ...] | None]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BestPoint:
+    """A family's best front point within a budget for one objective: that objective's
+    value, the point's gains and objectives."""
+
+    value: float
+    gains: dict[str, float]
+    objectives: dict[str, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BudgetFamily:
+    """One family within one budget: its front points inside it, its best IAE and best
+    torque dip there, its best worst IAE under the effort cap alone (None: no point)."""
+
+    points: int
+    best_iae: BestPoint | None
+    best_dip: BestPoint | None
+    best_worst_iae_effort_only: BestPoint | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Budget:
+    """A budget of the matched comparison: its caps on TV(u) under noise (V) and on the
+    worst IAE over the plant set (rad), and each family within it."""
+
+    label: str
+    tv_u_noise_v: float
+    worst_iae_rad: float
+    families: dict[str, BudgetFamily]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuningClaim:
+    """One of the paper's claims at one budget: the metric (a `BudgetFamily` field), the
+    family expected worse and better, the verdict, their values' ratio (None: no point, or
+    a zero denominator) and the values (None: no point of that family)."""
+
+    claim: str
+    budget: str
+    metric: str
+    worse: str
+    better: str
+    verdict: str
+    ratio: float | None
+    values: tuple[float | None, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuningSettings:
+    """How the fronts were searched: population and generations per family, the seed,
+    the size of the plant set."""
+
+    population_generations: dict[str, tuple[int, ...]]
+    seed: int
+    plant_set_size: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuningStudy:
+    """The tuning-study product (``reports/data/tuning_study.json``, `tuning_study`):
+    the families by name, the set coverage between their fronts (row family over column
+    family; None for an empty front), the budgets, the claims, the search settings."""
+
+    families: dict[str, FamilyStanding]
+    coverage: dict[str, dict[str, float | None]]
+    budgets: tuple[Budget, ...]
+    claims: tuple[TuningClaim, ...]
+    settings: TuningSettings
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
+        return json_safe(dataclasses.asdict(self))
 
 
 def read_tuning(data_dir: str | Path) -> dict[str, Any]:
@@ -71,11 +193,11 @@ def _within(front: list[dict[str, Any]], effort: float | None, worst: float | No
             and (worst is None or p["objectives"]["worst_iae_rad"] <= worst)]
 
 
-def _best(points: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
+def _best(points: list[dict[str, Any]], key: str) -> BestPoint | None:
     if not points:
         return None
     p = min(points, key=lambda q: (q["objectives"][key], tuple(_objs(q))))
-    return {"value": p["objectives"][key], "gains": p["gains"], "objectives": p["objectives"]}
+    return BestPoint(value=p["objectives"][key], gains=p["gains"], objectives=p["objectives"])
 
 
 def read_assessments(data_dir: str | Path) -> dict[str, Any]:
@@ -92,10 +214,13 @@ def read_assessments(data_dir: str | Path) -> dict[str, Any]:
 
 def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[str, Any]:
     """Defaults against the fronts, proposals, coverage and the matched comparisons (from the
-    two files alone: nothing is simulated here)."""
+    two files alone: nothing is simulated here): a `TuningStudy` in its JSON form
+    (`TuningStudy.to_dict`)."""
     names = _families(tuning)
     fams = tuning["families"]
-    out: dict[str, Any] = {"families": {}, "coverage": {}, "budgets": [], "claims": []}
+    families: dict[str, FamilyStanding] = {}
+    coverage: dict[str, dict[str, float | None]] = {}
+    budgets: list[Budget] = []
     defaults: dict[str, dict[str, Any]] = {}
     for name in names:
         front = fams[name]["front"]
@@ -105,31 +230,31 @@ def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[st
         proposal = None
         if a["proposal"] is not None:
             p = a["proposal"]
-            proposal = {
-                "gains": p["gains"], "objectives": p["objectives"],
-                "change_pct": {k: 100.0 * (p["objectives"][k] - d["objectives"][k])
-                               / d["objectives"][k] for k in OBJECTIVES},
-                "constraints": p["constraints"], "disk_margin": p["disk_margin"],
-            }
+            proposal = Proposal(
+                gains=p["gains"], objectives=p["objectives"],
+                change_pct={k: 100.0 * (p["objectives"][k] - d["objectives"][k])
+                            / d["objectives"][k] for k in OBJECTIVES},
+                constraints=p["constraints"], disk_margin=p["disk_margin"],
+            )
         f = np.array([_objs(p) for p in front]) if front else np.zeros((0, len(OBJECTIVES)))
-        out["families"][name] = {
-            "front_size": len(front),
-            "defaults": {"objectives": d["objectives"], "constraints": d["constraints"],
-                         "feasible": all(v <= 0.0 for v in d["constraints"].values()),
-                         "disk_margin": d["disk_margin"]},
-            "dominated_by": a["dominated_by"],
-            "proposal": proposal,
-            "ranges": {k: [float(f[:, i].min()), float(f[:, i].max())] if len(f) else None
-                       for i, k in enumerate(OBJECTIVES)},
-        }
+        families[name] = FamilyStanding(
+            front_size=len(front),
+            defaults=DefaultPoint(objectives=d["objectives"], constraints=d["constraints"],
+                                  feasible=all(v <= 0.0 for v in d["constraints"].values()),
+                                  disk_margin=d["disk_margin"]),
+            dominated_by=a["dominated_by"],
+            proposal=proposal,
+            ranges={k: (float(f[:, i].min()), float(f[:, i].max())) if len(f) else None
+                    for i, k in enumerate(OBJECTIVES)},
+        )
     for a in names:
-        out["coverage"][a] = {}
+        coverage[a] = {}
         for b in names:
             if a == b:
                 continue
             fb = fams[b]["front"]
             hit = sum(any(dominates(_objs(p), _objs(q)) for p in fams[a]["front"]) for q in fb)
-            out["coverage"][a][b] = hit / len(fb) if fb else None
+            coverage[a][b] = hit / len(fb) if fb else None
     robust = MATCH * max(defaults[n]["worst_iae_rad"] for n in names)
     efforts = []
     if "pid" in defaults:
@@ -147,26 +272,29 @@ def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[st
     if "dsc" in defaults:
         efforts.append(("today's DSC effort + 10 %", MATCH * defaults["dsc"]["tv_u_noise_v"]))
     for label, effort in efforts:
-        row: dict[str, Any] = {"label": label, "tv_u_noise_v": effort, "worst_iae_rad": robust,
-                               "families": {}}
+        within: dict[str, BudgetFamily] = {}
         for n in names:
             pts = _within(fams[n]["front"], effort, robust)
-            row["families"][n] = {"points": len(pts), "best_iae": _best(pts, "iae_rad"),
-                                  "best_dip": _best(pts, "torque_dip_rad_s"),
-                                  "best_worst_iae_effort_only": _best(
-                                      _within(fams[n]["front"], effort, None), "worst_iae_rad")}
-        out["budgets"].append(row)
-    out["claims"] = _claims(out["budgets"], names)
-    out["settings"] = {"population_generations": {n: list(STUDY_SETTINGS[n]) for n in names},
-                       "seed": STUDY_SEED, "plant_set_size": PLANT_SET_SIZE}
-    return out
+            within[n] = BudgetFamily(points=len(pts), best_iae=_best(pts, "iae_rad"),
+                                     best_dip=_best(pts, "torque_dip_rad_s"),
+                                     best_worst_iae_effort_only=_best(
+                                         _within(fams[n]["front"], effort, None), "worst_iae_rad"))
+        budgets.append(Budget(label=label, tv_u_noise_v=effort, worst_iae_rad=robust,
+                              families=within))
+    return TuningStudy(
+        families=families, coverage=coverage, budgets=tuple(budgets),
+        claims=_claims(budgets, names),
+        settings=TuningSettings(
+            population_generations={n: tuple(STUDY_SETTINGS[n]) for n in names},
+            seed=STUDY_SEED, plant_set_size=PLANT_SET_SIZE),
+    ).to_dict()
 
 
 def _ratio(a: float, b: float) -> float:
     return a / b if b else float("inf")
 
 
-def _claims(budgets: list[dict[str, Any]], names: list[str]) -> list[dict[str, Any]]:
+def _claims(budgets: list[Budget], names: list[str]) -> tuple[TuningClaim, ...]:
     """The paper's claims at each budget where the families compared both have points."""
     claims = []
     specs = [
@@ -182,27 +310,28 @@ def _claims(budgets: list[dict[str, Any]], names: list[str]) -> list[dict[str, A
         if worse not in names or better not in names:
             continue
         for b in budgets:
-            bw, bb = b["families"][worse][key], b["families"][better][key]
+            bw, bb = getattr(b.families[worse], key), getattr(b.families[better], key)
+            ratio: float | None
             if bw is None or bb is None:
                 verdict, ratio = ("no point of "
                                   + " or ".join(n for n, v in ((worse, bw), (better, bb)) if v is None)
                                   + " within the budget"), None
             else:
-                ratio = _ratio(bw["value"], bb["value"])
-                verdict = "holds" if bb["value"] < bw["value"] else "does not hold"
-            claims.append({"claim": text, "budget": b["label"], "metric": key,
-                           "worse": worse, "better": better, "verdict": verdict,
-                           "ratio": ratio,
-                           "values": [None if bw is None else bw["value"],
-                                      None if bb is None else bb["value"]]})
-    return claims
+                ratio = _ratio(bw.value, bb.value)
+                verdict = "holds" if bb.value < bw.value else "does not hold"
+            claims.append(TuningClaim(claim=text, budget=b.label, metric=key,
+                                      worse=worse, better=better, verdict=verdict,
+                                      ratio=ratio,
+                                      values=(None if bw is None else bw.value,
+                                              None if bb is None else bb.value)))
+    return tuple(claims)
 
 
 # ---------------------------------------------------------------------------
 # Write stage
 
 
-def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> str:
+def plot_fronts(tuning: dict[str, Any], study: TuningStudy, path: Path) -> str:
     """Pairwise projections of every family's front, defaults (stars) and proposals (rings)."""
     from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
@@ -216,13 +345,13 @@ def plot_fronts(tuning: dict[str, Any], study: dict[str, Any], path: Path) -> st
             c = CONTROLLER_COLORS.get(n, "#444444")
             ax.scatter([p["objectives"][kx] for p in front], [p["objectives"][ky] for p in front],
                        s=14, color=c, alpha=0.75, label=f"{n} front" if (kx, ky) == pairs[0] else None)
-            d = study["families"][n]["defaults"]["objectives"]
+            d = study.families[n].defaults.objectives
             ax.scatter([d[kx]], [d[ky]], marker="*", s=170, color=c, edgecolor="black",
                        linewidth=0.8, zorder=5,
                        label=f"{n} today's default" if (kx, ky) == pairs[0] else None)
-            prop = study["families"][n]["proposal"]
+            prop = study.families[n].proposal
             if prop is not None:
-                ax.scatter([prop["objectives"][kx]], [prop["objectives"][ky]], marker="o", s=110,
+                ax.scatter([prop.objectives[kx]], [prop.objectives[ky]], marker="o", s=110,
                            facecolor="none", edgecolor=c, linewidth=1.8, zorder=6)
         for axis, scale, key in ((ax.xaxis, ax.set_xscale, kx), (ax.yaxis, ax.set_yscale, ky)):
             scale("log")
@@ -254,24 +383,24 @@ def _times(a: float, b: float) -> str:
     return f"{b / a:.2g} times" if a > 0 else "infinitely"
 
 
-def _matched_sentences(study: dict[str, Any], names: list[str]) -> str:
+def _matched_sentences(study: TuningStudy, names: list[str]) -> str:
     """The matched comparison of PID and DSC in words, one sentence per budget."""
     out = []
-    for b in study["budgets"]:
-        fam = b["families"]
+    for b in study.budgets:
+        fam = b.families
         if "pid" not in fam or "dsc" not in fam:
             continue
         p, d = fam["pid"], fam["dsc"]
-        head = (f"At TV(u) <= {_g(b['tv_u_noise_v'])} V ({b['label']}) and worst IAE <= "
-                f"{_g(b['worst_iae_rad'])} rad")
-        if p["best_iae"] is None or d["best_iae"] is None:
-            missing = [n for n, r in (("PID", p), ("DSC", d)) if r["best_iae"] is None]
+        head = (f"At TV(u) <= {_g(b.tv_u_noise_v)} V ({b.label}) and worst IAE <= "
+                f"{_g(b.worst_iae_rad)} rad")
+        if p.best_iae is None or d.best_iae is None:
+            missing = [n for n, r in (("PID", p), ("DSC", d)) if r.best_iae is None]
             who = "neither PID nor DSC has a" if len(missing) == 2 else f"{missing[0]} has no"
             out.append(f"{head}, {who} front point: that family cannot be had for that effort "
                        "and robustness together.")
             continue
-        pi, di = p["best_iae"]["value"], d["best_iae"]["value"]
-        pd, dd = p["best_dip"]["value"], d["best_dip"]["value"]
+        pi, di = p.best_iae.value, d.best_iae.value
+        pd, dd = p.best_dip.value, d.best_dip.value
         iae = (f"PID's best IAE is {_g(pi)} rad against DSC's {_g(di)} (PID "
                f"{_times(pi, di)} lower)" if pi < di else
                f"DSC's best IAE is {_g(di)} rad against PID's {_g(pi)} (DSC {_times(di, pi)} "
@@ -284,44 +413,44 @@ def _matched_sentences(study: dict[str, Any], names: list[str]) -> str:
     return " ".join(out)
 
 
-def report_section(data: dict[str, Any], figdir: Path) -> str:
-    """The report's section on the tuning study (from tuning.json and tuning_study.json)."""
-    tuning, study = data["tuning"], data["tuning_study"]
+def report_section(tuning: dict[str, Any], study: TuningStudy, figdir: Path) -> str:
+    """The report's section on the tuning study: the fronts (tuning.json, as ``nox -s tune``
+    writes it) and the study (`TuningStudy`, read back from tuning_study.json)."""
     names = _families(tuning)
     fig = plot_fronts(tuning, study, Path(figdir) / "tuning-fronts.png")
     parts = [
         *_search_lines(tuning, study, names, fig),
-        *_default_lines(study["families"], names),
+        *_default_lines(study.families, names),
         *_matched_lines(study, names),
-        *_coverage_lines(study["coverage"], names),
+        *_coverage_lines(study.coverage, names),
     ]
     return "\n".join(parts)
 
 
-def _search_lines(tuning: dict[str, Any], study: dict[str, Any], names: list[str],
+def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
                   fig: str) -> list[str]:
     """The section's heading, the objectives, constraints and bounds searched, the fronts'
     figure and their sizes and spans."""
-    fams = study["families"]
-    pg = study["settings"]["population_generations"]
+    fams = study.families
+    pg = study.settings.population_generations
     bound_rows = []
     for n in names:
         for g, (lo, hi) in tuning["families"][n]["bounds"].items():
             bound_rows.append([n, f"`{g}`", _g(lo, ".4g"), _g(hi, ".4g")])
-    size_rows = [[n, fams[n]["front_size"], f"{pg[n][0]} x {pg[n][1]}"]
-                 + [f"{_g(fams[n]['ranges'][k][0])} to {_g(fams[n]['ranges'][k][1])}"
+    size_rows = [[n, fams[n].front_size, f"{pg[n][0]} x {pg[n][1]}"]
+                 + [f"{_g(fams[n].ranges[k][0])} to {_g(fams[n].ranges[k][1])}"
                     for k in OBJECTIVES] for n in names]
     return [
         "## Tuning every family on the same objectives: Pareto fronts",
         "",
         "Every comparison above pits a PI tuned by a rule against a DSC tuned by hand. Here "
         "each family is tuned by the same optimizer (pymoo's NSGA-II, seed "
-        f"{study['settings']['seed']}) on the same four objectives, all minimized "
+        f"{study.settings.seed}) on the same four objectives, all minimized "
         "(`ehvs_analysis.tuning.evaluate`): **IAE** summed over the three paper cases "
         "(noise-free, nominal plant); the **torque dip**, the peak |omega - ref| after the "
         "torque step; the valve effort **TV(u)** over `torque-step` with realistic noise "
         "(0.1 rad/s, 50 kPa, seed 1); and the **worst IAE** of `torque-step` over a fixed "
-        f"set of {study['settings']['plant_set_size']} plants drawn once (scrambled Sobol) from "
+        f"set of {study.settings.plant_set_size} plants drawn once (scrambled Sobol) from "
         "docs/model.md's plausible ranges (bulk modulus and valve gain 0.7-1.3x, inertia "
         "0.8-1.2x, leakage 0.5-2x, valve time constant 0.7-1.5 ms, supply 7-14 MPa, load "
         "after the step -0.2 to -2.0 N m), the controllers keeping the nominal model. "
@@ -347,15 +476,15 @@ def _search_lines(tuning: dict[str, Any], study: dict[str, Any], names: list[str
     ]
 
 
-def _default_lines(fams: dict[str, Any], names: list[str]) -> list[str]:
+def _default_lines(fams: dict[str, FamilyStanding], names: list[str]) -> list[str]:
     """Today's defaults against their fronts: a table, and per family the proposed point
     that dominates its default, if any."""
     default_rows = []
     for n in names:
-        d = fams[n]["defaults"]
-        default_rows.append([n] + [_g(d["objectives"][k]) for k in OBJECTIVES]
-                            + [_g(d["disk_margin"]), "yes" if d["feasible"] else "**no**",
-                               fams[n]["dominated_by"]])
+        d = fams[n].defaults
+        default_rows.append([n] + [_g(d.objectives[k]) for k in OBJECTIVES]
+                            + [_g(d.disk_margin), "yes" if d.feasible else "**no**",
+                               fams[n].dominated_by])
     parts = [
         "### Today's defaults against their fronts",
         "",
@@ -364,55 +493,54 @@ def _default_lines(fams: dict[str, Any], names: list[str]) -> list[str]:
         "",
     ]
     for n in names:
-        prop = fams[n]["proposal"]
+        prop = fams[n].proposal
         if prop is None:
             parts.append(f"- **{n}**: no front point dominates today's default; it lies on or "
                          "beyond the front's trade-off, and stays.")
             continue
-        ch = ", ".join(f"{SHORT[k]} {prop['change_pct'][k]:+.0f} %" for k in OBJECTIVES)
+        ch = ", ".join(f"{SHORT[k]} {prop.change_pct[k]:+.0f} %" for k in OBJECTIVES)
         parts.append(
-            f"- **{n}**: {fams[n]['dominated_by']} front points dominate today's default. "
-            f"Proposed (not switched): {_gains_text(prop['gains'])}. It changes {ch}; disk "
-            f"margin {_g(prop['disk_margin'])} (today {_g(fams[n]['defaults']['disk_margin'])}).")
+            f"- **{n}**: {fams[n].dominated_by} front points dominate today's default. "
+            f"Proposed (not switched): {_gains_text(prop.gains)}. It changes {ch}; disk "
+            f"margin {_g(prop.disk_margin)} (today {_g(fams[n].defaults.disk_margin)}).")
     return parts
 
 
-def _matched_lines(study: dict[str, Any], names: list[str]) -> list[str]:
+def _matched_lines(study: TuningStudy, names: list[str]) -> list[str]:
     """The paper's claims at matched effort and robustness: each budget's best points per
     family, the claims' verdicts, and the comparison in words."""
     parts = ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
              "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
-             f"{_g(study['budgets'][0]['worst_iae_rad']) if study['budgets'] else '–'} rad, "
+             f"{_g(study.budgets[0].worst_iae_rad) if study.budgets else '–'} rad, "
              "the least robust of today's defaults + 10 %); within it, each family's best IAE "
              "and best torque dip among its front points (two points, possibly different). "
              "The paper's claims are read as the best each family can do within the same "
              "budget; IAE stands for speed (the paper's settling and overshoot are not "
              "objectives here).", ""]
     brows = []
-    for b in study["budgets"]:
+    for b in study.budgets:
         for n in names:
-            r = b["families"][n]
-            brows.append([b["label"], _g(b["tv_u_noise_v"]), n, r["points"],
-                          _g(r["best_iae"]["value"]) if r["best_iae"] else "none",
-                          _g(r["best_dip"]["value"]) if r["best_dip"] else "none",
-                          _g(r["best_worst_iae_effort_only"]["value"])
-                          if r["best_worst_iae_effort_only"] else "none"])
+            r = b.families[n]
+            brows.append([b.label, _g(b.tv_u_noise_v), n, r.points,
+                          _g(r.best_iae.value) if r.best_iae else "none",
+                          _g(r.best_dip.value) if r.best_dip else "none",
+                          _g(r.best_worst_iae_effort_only.value)
+                          if r.best_worst_iae_effort_only else "none"])
     parts += [_table(["budget", "TV(u) at most (V)", "family", "front points within",
                       "best IAE (rad)", "best dip (rad/s)", "best worst IAE, effort cap only (rad)"],
                      brows), ""]
     crow = []
-    for c in study["claims"]:
-        ratio = "–" if c["ratio"] is None else f"{c['ratio']:.3g}"
-        vals = " vs ".join(_g(v) for v in c["values"])
-        crow.append([c["claim"], c["budget"], f"{c['worse']} vs {c['better']}: {vals}", ratio,
-                     c["verdict"]])
+    for c in study.claims:
+        ratio = "–" if c.ratio is None else f"{c.ratio:.3g}"
+        vals = " vs ".join(_g(v) for v in c.values)
+        crow.append([c.claim, c.budget, f"{c.worse} vs {c.better}: {vals}", ratio, c.verdict])
     parts += [_table(["claim", "budget", "values (first vs second)", "ratio (first / second)",
                       "verdict"], crow), ""]
     parts += [_matched_sentences(study, names), ""]
     return parts
 
 
-def _coverage_lines(cov: dict[str, Any], names: list[str]) -> list[str]:
+def _coverage_lines(cov: dict[str, dict[str, float | None]], names: list[str]) -> list[str]:
     """Set coverage between the families' fronts, as a table."""
     cov_rows = [[a] + [("–" if a == b else f"{100 * cov[a][b]:.0f} %") for b in names]
                 for a in names]

@@ -990,7 +990,8 @@ def write_report(runs_dir: Path, data: dict[str, Any], out_dir: Path) -> Path:
     from .sweep_study import report_section as sweep_section
 
     parts.append(sweep_section(from_json(SweepStudy, data["sweep"]), runs_dir, figdir))
-    parts.append(tuning_study.report_section(data, figdir))
+    parts.append(tuning_study.report_section(
+        data["tuning"], from_json(tuning_study.TuningStudy, data["tuning_study"]), figdir))
     parts.append(_repro_section(data))
     text = "\n".join(parts).rstrip() + "\n"
     path = out_dir / "README.md"
