@@ -1,6 +1,16 @@
 """Shared fixtures of the test suite (the reference loop beside it is on pytest's pythonpath)."""
 
+import os
+
 import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One xdist worker per core: BLAS threads on top oversubscribe the cores and spin (the
+    # suite used about 10 % more CPU with them). The processes the tests start inherit it.
+    from threadpoolctl import threadpool_limits
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
 
 
 @pytest.fixture(scope="module")

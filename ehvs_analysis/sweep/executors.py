@@ -15,7 +15,9 @@ give the same rows.
   ``if __name__ == "__main__":`` guard in a script. Workers ignore SIGINT and SIGHUP
   and take the default SIGTERM: a Ctrl-C or a closed terminal reaches the whole
   process group, and the parent, not the workers, decides how to stop (it cancels what has not started and lets
-  running items finish).
+  running items finish). Each worker runs its BLAS on one thread (threadpoolctl): the
+  pool already has a process per core, and BLAS threads on top oversubscribe the cores
+  and spin (they doubled the CPU time of a 2-worker pool re-evaluating tuning fronts).
 * ``scheduler="tcp://HOST:PORT"``: a `distributed.Client` connected to a running
   scheduler; its workers must be able to import this package. ``workers`` then
   caps how many items are in flight (default: the cluster's thread count).
@@ -65,12 +67,18 @@ class Executor(Protocol):
         ...
 
 
-def _worker_signals() -> None:  # pragma: no cover - runs in the worker processes
+_BLAS_LIMIT: list[object] = []  # the worker's limiter, kept alive with the worker
+
+
+def _worker_init() -> None:  # pragma: no cover - runs in the worker processes
+    from threadpoolctl import threadpool_limits
+
     # A forked worker inherits the parent's handlers; the parent decides how to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "SIGHUP"):
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _BLAS_LIMIT.append(threadpool_limits(limits=1, user_api="blas"))
 
 
 def _start_method() -> str:
@@ -136,7 +144,7 @@ class _LocalPool:
         self.description = f"local process pool, {workers} worker{'s' * (workers != 1)}"
         self._pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context(self.start_method),
-            initializer=_worker_signals)
+            initializer=_worker_init)
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:

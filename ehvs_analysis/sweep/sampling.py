@@ -25,7 +25,6 @@ import warnings
 
 import numpy as np
 from scipy.special import ndtr, ndtri
-from scipy.stats import qmc
 
 from .spec import SweepSpec, Vary
 
@@ -41,6 +40,10 @@ def unit_points(spec: SweepSpec) -> np.ndarray:
         return np.zeros((n, 0))
     if spec.method == "random":
         return np.random.default_rng(spec.seed).random((n, d))
+    # scipy.stats takes a second to import: only where a Sobol or LHS design is drawn (a
+    # sweep's workers import this module and never draw).
+    from scipy.stats import qmc
+
     if spec.method == "sobol":
         with warnings.catch_warnings():  # balance is best at 2^m points; any count is valid
             warnings.filterwarnings("ignore", message="The balance properties of Sobol",
