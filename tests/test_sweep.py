@@ -375,6 +375,35 @@ def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_p
 
 # --- Executors of sweeps: the local pool and a real dask cluster on 127.0.0.1 give the same results. ---
 
+_BLAS_THREADS = """
+from threadpoolctl import threadpool_info
+from ehvs_analysis.sweep.executors import open_executor
+
+def blas_threads(_):
+    import scipy.linalg  # scipy's own OpenBLAS, loaded after the worker started
+    return sorted(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+if __name__ == "__main__":
+    with open_executor(2) as ex:
+        print(blas_threads(0), *ex.map(blas_threads, [0, 1]))
+"""
+
+
+def test_local_pool_workers_run_blas_on_one_thread(tmp_path):
+    """A pool has a process per core: BLAS threads inside each would oversubscribe the cores.
+    Run where no variable limits them (the suite's own processes are limited)."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    (tmp_path / "blas.py").write_text(_BLAS_THREADS)
+    out = subprocess.run([sys.executable, "blas.py"], cwd=tmp_path, env=env, check=True,
+                         capture_output=True, text=True, timeout=120).stdout.split("] [")
+    parent, *workers = [list(map(int, part.strip("[]\n").split(", "))) for part in out]
+    if os.cpu_count() > 1:
+        assert max(parent) > 1  # unlimited here, so the check below can fail
+    assert workers == [[1, 1], [1, 1]]
+
+
 def test_local_pool_maps_in_order_and_as_completed():
     items = list(range(40))
     with open_executor(workers=2) as ex:

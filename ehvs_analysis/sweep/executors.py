@@ -78,6 +78,9 @@ def _worker_init() -> None:  # pragma: no cover - runs in the worker processes
     if hasattr(signal, "SIGHUP"):
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # The libraries loaded already, and (by their variables) those loaded later: scipy
+    # brings its own OpenBLAS.
+    os.environ.update(OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     _BLAS_LIMIT.append(threadpool_limits(limits=1, user_api="blas"))
 
 
