@@ -46,7 +46,7 @@ def tests(session: nox.Session) -> None:
     """Run the test suite on every core (slow end-to-end tests included; ``-- -m 'not slow'``
     skips them; any arguments replace the defaults)."""
     python = _env(session)
-    defaults = ["-q", "-n", "auto", "--dist", "worksteal"]
+    defaults = ["-q", "-n", "auto", "--dist", "loadgroup"]
     session.run(python, "-m", "pytest", *(session.posargs or defaults), external=True)
 
 

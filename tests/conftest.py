@@ -33,12 +33,16 @@ def dask_cluster():
 
 
 def pytest_collection_modifyitems(items):
-    """The longest tests first (``@pytest.mark.slow(cost_s=N)`` with N >= 30): with xdist's
-    work stealing (``nox -s tests`` runs ``-n auto --dist worksteal``) a long test that starts
-    last would otherwise run on alone while the other cores idle. The order of the rest, and
-    so the sharing of module fixtures, is kept."""
-    def cost(item) -> float:
-        mark = item.get_closest_marker("slow")
-        return float(mark.kwargs.get("cost_s", 0.0)) if mark else 0.0
+    """Longest work first, so that no long unit starts last while the other cores idle:
+    ``nox -s tests`` runs ``-n auto --dist loadgroup``, which hands each worker the next
+    unit as it frees. First the tests of ``@pytest.mark.slow(cost_s=N)`` with N >= 30 (CPU
+    seconds), then the ``xdist_group`` modules (one unit each: they share a pool and a dask
+    cluster), then the rest in their order."""
+    def rank(item) -> tuple[int, float]:
+        slow = item.get_closest_marker("slow")
+        cost = float(slow.kwargs.get("cost_s", 0.0)) if slow else 0.0
+        if cost >= 30:
+            return (0, -cost)
+        return (1, 0.0) if item.get_closest_marker("xdist_group") else (2, 0.0)
 
-    items.sort(key=lambda item: -cost(item) if cost(item) >= 30 else 0.0)
+    items.sort(key=rank)

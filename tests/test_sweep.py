@@ -24,6 +24,8 @@ from ehvs_analysis.sweep.runner import run_sweep
 from ehvs_analysis.sweep.sampling import draw
 from ehvs_analysis.sweep.spec import load_spec, parse_spec
 
+pytestmark = pytest.mark.xdist_group("sweep")  # one worker: the module's pool and cluster once
+
 # Short torque-step runs (1.2 s, the step at 1.0 s) over plant, load, gains and noise
 # seed; one valve time constant in four makes RK4 unstable (h/tau = 5 > 2.8: failed
 # rows), and an untruncated normal on the inertia draws some negative ones (invalid).

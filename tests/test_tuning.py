@@ -35,6 +35,8 @@ from ehvs_analysis.tuning import optimizer as optimizer_module
 from ehvs_analysis.tuning.objectives import FAILED_VALUE, CaseResult, score
 from ehvs_analysis.tuning.space import decode, encode
 
+pytestmark = pytest.mark.xdist_group("tuning")  # one worker: the module's pool and cluster once
+
 ROOT = Path(__file__).resolve().parents[1]
 TUNING_JSON = ROOT / "reports" / "data" / "tuning.json"
 REL = 5e-6  # objectives are rounded to 6 significant digits (half a unit of the 6th)
