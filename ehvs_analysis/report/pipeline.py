@@ -25,7 +25,6 @@ from tqdm import tqdm
 from ..errors import EhvsError
 from ..io.provenance import library_versions
 from ..run import Run
-from .runsets import ESTIMATED_RUNS, all_study_runs, load_runs
 from .studies import (
     Provenance,
     RunProvenance,
@@ -50,6 +49,7 @@ def simulate_stage(runs_dir: Path) -> list[Path]:
     """Simulate and write every study run under ``runs_dir``; return the paths."""
     from ..io.runfile import write_run
     from ..simulation import simulate
+    from .runsets import all_study_runs  # the studies' run lists import every study
 
     todo = list({sr.relpath: sr for group in all_study_runs().values() for sr in group}.values())
     paths = []
@@ -78,6 +78,7 @@ def analyze_stage(runs_dir: Path, data_dir: Path) -> list[Path]:
     """Reduce the run files to ``data_dir/*.json``; return the files written."""
     from ..analysis.metrics import compute_metrics
     from . import estimation_study, linear_study, sweep_study, tuning_study
+    from .runsets import ESTIMATED_RUNS, all_study_runs, load_runs
     from .studies import (
         adaptation_study,
         chattering_study,
