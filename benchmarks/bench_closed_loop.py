@@ -125,7 +125,7 @@ def main() -> None:
     t0 = time.perf_counter()
     w_ct = sampled_loop(run, n, control_step(run.config.params))
     t_ct = time.perf_counter() - t0
-    w_ref = reference_run(run, until_s=window)
+    w_ref = reference_run(run, until_s=window, method="Radau")
 
     ours = run["omega_rad_s"][:n]
     err = {name: float(np.max(np.abs(w - w_ref))) for name, w in
