@@ -5,12 +5,11 @@ import os
 import pytest
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
-    # One xdist worker per core: BLAS threads on top oversubscribe the cores and spin (the
-    # suite used about 10 % more CPU with them). The processes the tests start inherit it.
-    from threadpoolctl import threadpool_limits
+    # One xdist worker per core, as a sweep pool's workers: BLAS threads on top oversubscribe
+    # the cores and spin (the suite used about 10 % more CPU with them).
+    from ehvs_analysis.sweep.executors import single_thread_blas
 
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
+    single_thread_blas()
 
 
 @pytest.fixture(scope="module")

@@ -466,10 +466,10 @@ def disk_alpha(loop: ct.LTI, w: np.ndarray) -> np.ndarray:
     eye = ct.ss([], [], [], np.eye(1))
     st = eye.feedback(loop) + 0.5 * (0.0 - 1) * eye  # as disk_margins builds it
     w = np.asarray(w, dtype=float)
-    if st.nstates <= 1 or np.any(np.diff(w) < 0) or (
-            st.isdtime(strict=True) and np.any(w * st.dt > np.pi)):
+    discrete = st.isdtime(strict=True)
+    if st.nstates <= 1 or np.any(np.diff(w) < 0) or (discrete and np.any(w * st.dt > np.pi)):
         return ct.disk_margins(loop, w, skew=0.0, returnall=True)[0]
-    s = np.exp(1j * w * st.dt) if st.isdtime(strict=True) else 1j * w
+    s = np.exp(1j * w * st.dt) if discrete else 1j * w
     m = s[:, None, None] * np.eye(st.nstates)[None] - st.A[None]
     try:
         x = np.linalg.solve(m, np.broadcast_to(st.B.astype(complex), (len(s), *st.B.shape)))

@@ -42,7 +42,7 @@ from typing import Any, Protocol, TypeVar
 
 from ..errors import ExecutorError
 
-__all__ = ["Executor", "ExecutorError", "open_executor"]
+__all__ = ["Executor", "ExecutorError", "open_executor", "single_thread_blas"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -67,21 +67,32 @@ class Executor(Protocol):
         ...
 
 
-_BLAS_LIMIT: list[object] = []  # the worker's limiter, kept alive with the worker
+_BLAS_LIMIT: list[object] = []  # the limiter, kept alive with the process
+
+
+def single_thread_blas() -> None:
+    """Run this process's BLAS on one thread, for a process that is one of a process per core.
+
+    The libraries loaded already (threadpoolctl) and, through their variables, those loaded
+    later (scipy brings its own OpenBLAS) and those of the processes this one starts.
+    Calling it again does nothing more.
+    """
+    if _BLAS_LIMIT:
+        return
+    from threadpoolctl import threadpool_limits
+
+    os.environ.update(OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    _BLAS_LIMIT.append(threadpool_limits(limits=1, user_api="blas"))
 
 
 def _worker_init() -> None:  # pragma: no cover - runs in the worker processes
-    from threadpoolctl import threadpool_limits
-
     # A forked worker inherits the parent's handlers; the parent decides how to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "SIGHUP"):
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    # The libraries loaded already, and (by their variables) those loaded later: scipy
-    # brings its own OpenBLAS.
-    os.environ.update(OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    _BLAS_LIMIT.append(threadpool_limits(limits=1, user_api="blas"))
+    _BLAS_LIMIT.clear()  # a forked worker's copy of the parent's list: limit afresh
+    single_thread_blas()
 
 
 def _start_method() -> str:
