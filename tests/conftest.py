@@ -44,7 +44,7 @@ def pytest_collection_modifyitems(items):
         cost = float(slow.kwargs.get("cost_s", 0.0)) if slow else 0.0
         if cost >= 30:
             return (0, -cost)
-        if item.path.name == "test_properties.py":
+        if getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
             return (1, 0.0)
         return (2, 0.0) if item.get_closest_marker("xdist_group") else (3, 0.0)
 

@@ -24,8 +24,8 @@ from ehvs_analysis.report.studies import (
     sample_rate_study,
 )
 
-TUNING_FILES = [Path(__file__).parents[1] / "reports" / "data" / name
-                for name in ("tuning.json", "tuning_assessments.json")]
+REPORTS = Path(__file__).parents[1] / "reports"
+TUNING_FILES = [REPORTS / "data" / name for name in ("tuning.json", "tuning_assessments.json")]
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -44,9 +44,6 @@ def test_rounded_writes_round_off_errors_as_zero():
                              "final_error_pct": {"dsc": 0.0, "pid": 0.3},
                              "torque_hat_late_drift_nm_s": 0.0, "v_share_x3": 1.2e-27,
                              "metrics": {"omega_rms_error_steady_rad_s": [0.0, 2e-9]}}
-
-
-REPORTS = Path(__file__).parents[1] / "reports"
 
 
 def _pinned_environment() -> bool:
@@ -132,9 +129,7 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypa
 
 
 def _committed_data() -> dict:
-    from pathlib import Path
-
-    d = Path(__file__).parents[1] / "reports" / "data"
+    d = REPORTS / "data"
     return {name: json.loads((d / f"{name}.json").read_text())
             for name in ("metrics", "torque_learning", "lyapunov", "adaptation", "margins",
                          "gamma_sweep", "chattering")}

@@ -309,9 +309,9 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                     ignore=shutil.ignore_patterns("__pycache__"))
     (src / "__pycache__").mkdir()
     cached = Path(_kernels.__file__).parent / "__pycache__"
-    for f in (_kernels.closed_loop, _kernels.controller_step, _kernels.controller_update):
-        for p in cached.glob(f"_kernels.{f.__name__}-{f.py_func.__code__.co_firstlineno}.*"):
-            shutil.copy2(p, src / "__pycache__" / p.name)
+    loop = _kernels.closed_loop  # the control laws are inlined into it: one cache entry
+    for p in cached.glob(f"_kernels.closed_loop-{loop.py_func.__code__.co_firstlineno}.*"):
+        shutil.copy2(p, src / "__pycache__" / p.name)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["PYTHONPATH"] = str(tmp_path)
     script = "from ehvs_analysis import simulate; print(simulate('constant', 'dsc').data_hash())"
