@@ -378,6 +378,7 @@ def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_p
 # --- Executors of sweeps: the local pool and a real dask cluster on 127.0.0.1 give the same results. ---
 
 _BLAS_THREADS = """
+import json
 from threadpoolctl import threadpool_info
 from ehvs_analysis.sweep.executors import open_executor
 
@@ -387,7 +388,7 @@ def blas_threads(_):
 
 if __name__ == "__main__":
     with open_executor(2) as ex:
-        print(blas_threads(0), *ex.map(blas_threads, [0, 1]))
+        print(json.dumps([blas_threads(0), *ex.map(blas_threads, [0, 1])]))
 """
 
 
@@ -399,8 +400,8 @@ def test_local_pool_workers_run_blas_on_one_thread(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     (tmp_path / "blas.py").write_text(_BLAS_THREADS)
     out = subprocess.run([sys.executable, "blas.py"], cwd=tmp_path, env=env, check=True,
-                         capture_output=True, text=True, timeout=120).stdout.split("] [")
-    parent, *workers = [list(map(int, part.strip("[]\n").split(", "))) for part in out]
+                         capture_output=True, text=True, timeout=120).stdout
+    parent, *workers = json.loads(out)
     if os.cpu_count() > 1:
         assert max(parent) > 1  # unlimited here, so the check below can fail
     assert workers == [[1, 1], [1, 1]]
