@@ -9,18 +9,17 @@ dataclasses' own, so the CLI and the API speak the same names.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import types
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, Union, get_args, get_origin
 
 from .controllers import SECTION_TYPES
 from .errors import ParameterError
+from .fields import field_types
 from .model.params import PlantParams
 from .model.scenarios import Scenario
 from .run import RunConfig, SimSettings
 
-__all__ = ["RUN_SECTIONS", "SECTIONS", "apply_overrides", "check_distinct", "field_types",
-           "parse_override"]
+__all__ = ["RUN_SECTIONS", "SECTIONS", "apply_overrides", "check_distinct", "parse_override"]
 
 RUN_SECTIONS: dict[str, type] = {"scenario": Scenario, "plant": PlantParams, "sim": SimSettings}
 """The sections every run has, whatever its controller."""
@@ -61,13 +60,6 @@ def check_distinct(items: list[str]) -> None:
             raise ParameterError(f"--set {section}.{name} is given twice ({seen[section, name]!r} "
                                  f"and {value!r}); give it once")
         seen[section, name] = value
-
-
-@functools.cache
-def field_types(cls: type) -> dict[str, Any]:
-    """The resolved type hints of a dataclass's fields, once per class (resolving the string
-    annotations compiles each of them: it was most of the cost of a ``--set``)."""
-    return get_type_hints(cls)
 
 
 def _convert(section: str, cls: type, name: str, value: str) -> Any:

@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from ..overrides import field_types
+from ..fields import field_types
 
 __all__ = ["from_json", "json_safe"]
 

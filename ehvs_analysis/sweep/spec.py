@@ -45,8 +45,9 @@ from typing import Any, Union, get_args, get_origin
 
 from ..controllers import CONTROLLERS
 from ..errors import EhvsError, SpecError
+from ..fields import field_types
 from ..model.scenarios import SCENARIOS
-from ..overrides import SECTIONS, apply_overrides, field_types, parse_override
+from ..overrides import SECTIONS, apply_overrides, parse_override
 from ..run import RunConfig
 
 __all__ = ["DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary", "load_spec",
