@@ -46,7 +46,10 @@ from .errors import ParameterError, require_type
 from .model.params import PlantParams, check_range
 
 __all__ = [
+    "ALL_CONTROLLERS",
     "CONTROLLERS",
+    "DSC_FAMILY",
+    "PAPER_CONTROLLERS",
     "AdaptationGains",
     "AdaptiveDsc",
     "Controller",
@@ -401,9 +404,15 @@ CONTROLLERS: dict[str, type[Controller]] = {
     "adaptive-dsc": AdaptiveDsc,
     "kf-dsc": KfDsc,
 }
-"""Controller classes by name (the CLI's ``--controller`` values)."""
+"""Controller classes by name (the CLI's ``--controller`` values): every controller family."""
 
-PAPER_CONTROLLERS = ("pid", "dsc", "adaptive-dsc")
+ALL_CONTROLLERS: tuple[str, ...] = tuple(CONTROLLERS)
+"""Every controller family's name, in one order (``--controller all``; the report's tables)."""
+PAPER_CONTROLLERS: tuple[str, ...] = ("pid", "dsc", "adaptive-dsc")
+"""The paper's three controllers: its PID, DSC and adaptive DSC (``--controller paper``);
+kf-dsc is beyond the paper."""
+DSC_FAMILY: tuple[str, ...] = ("dsc", "adaptive-dsc", "kf-dsc")
+"""The controllers built on the DSC law (they have a Lyapunov function V)."""
 
 
 def resolve_controller(controller: str | Controller) -> Controller:
