@@ -77,8 +77,9 @@ class Replay:
 
 
 def _estimates_file(run_file: Path) -> Path:
-    # The rule of estimation.estimates_path, without importing the filters to learn it.
-    return run_file.with_name(f"{run_file.stem}.estimates.mcap")
+    from ..estimation.files import estimates_path  # the rule; imports no filter
+
+    return estimates_path(run_file)
 
 
 def _read_estimates(path: Path, run_sha256: str | None = None) -> dict[str, dict[str, np.ndarray]]:
