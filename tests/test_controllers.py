@@ -30,7 +30,7 @@ from ehvs_analysis import (
 )
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.overrides import apply_overrides
-from ehvs_analysis.report.studies import rounded
+from ehvs_analysis.report.products import rounded
 
 P = PlantParams()
 J = P.inertia_kg_m2

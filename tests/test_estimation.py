@@ -42,13 +42,11 @@ from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
 from ehvs_analysis.io.runfile import load_run, write_run
 from ehvs_analysis.model.params import plant_coefficients
 from ehvs_analysis.model.plant import equilibrium, plant_jacobian, plant_rhs
-from ehvs_analysis.report.estimation_study import (
-    noise_study,
-    noise_study_runs,
-    noise_study_scenarios,
-    plot_estimates,
-    plot_noise_study,
-)
+from ehvs_analysis.report.figures import save_png
+from ehvs_analysis.report.products import json_form, rounded
+from ehvs_analysis.report.studies.estimation import plot_estimates
+from ehvs_analysis.report.studies.noise_study import noise_study, plot_noise_study
+from ehvs_analysis.report.studies.noise_study import runs as noise_study_runs
 
 STEP_T = 1.0  # the torque-step case's change, -0.7 -> -1.4 N m
 
@@ -505,12 +503,11 @@ def test_cli_estimate_bad_input_exits_2_with_one_line(tmp_path, capsys, noiseles
 
 
 def test_noise_study_scenarios_span_noiseless_to_realistic():
-    scs = noise_study_scenarios()
+    scs = [r.config.scenario for r in noise_study_runs()]
     levels = [(s.omega_noise_std_rad_s, s.pressure_noise_std_pa) for s in scs]
     assert levels[0] == (0.0, 0.0) and levels[-1] == (0.1, 5e4)
     assert len({s.name for s in scs}) == len(scs) == 4
     assert all(s.torque_steps == SCENARIOS["torque-step"].torque_steps for s in scs)
-    assert [r.config.scenario for r in noise_study_runs()] == scs
 
 
 @pytest.fixture(scope="module")
@@ -527,7 +524,8 @@ def short_study_files(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def short_study(short_study_files):
-    return noise_study(short_study_files[::-1], filters=("kf",))
+    runs = [load_run(p) for p in short_study_files[::-1]]
+    return rounded(json_form(noise_study(runs, filters=("kf",))))
 
 
 def test_noise_study_data_from_run_files(short_study):
@@ -545,10 +543,14 @@ def test_noise_study_data_from_run_files(short_study):
 
 @pytest.mark.slow
 def test_study_figures_are_deterministic_pngs(tmp_path, short_study, short_study_files):
-    a = plot_noise_study(short_study, tmp_path / "a.png")
-    b = plot_noise_study(short_study, tmp_path / "b.png")
+    from ehvs_analysis.io.json_safe import from_json
+    from ehvs_analysis.report.studies.noise_study import NoiseStudy
+
+    study = from_json(NoiseStudy, short_study)
+    a = save_png(plot_noise_study(study), tmp_path / "a.png")
+    b = save_png(plot_noise_study(study), tmp_path / "b.png")
     assert a.read_bytes() == b.read_bytes() and a.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     run = load_run(short_study_files[1])
-    png = plot_estimates(run, {"kf": estimate_torque(run, "kf")}, tmp_path / "est.png")
+    png = save_png(plot_estimates(run, {"kf": estimate_torque(run, "kf")}), tmp_path / "est.png")
     assert png.stat().st_size > 10_000
     assert not list(tmp_path.glob(".*.partial"))

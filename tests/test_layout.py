@@ -112,84 +112,91 @@ def test_public_api_is_small_and_lazy_names_are_visible():
 
 
 def test_typed_results_round_trip_through_their_json():
-    """What the analyze stage writes (json_safe of a dataclass) reads back as that dataclass."""
+    """What the analyze stage writes (the generic JSON form of a product) reads back as that
+    product: NaN in a float field as None and back, None fields marked omit_none left out."""
     import dataclasses
     import json
 
     from ehvs_analysis import SCENARIOS, simulate
     from ehvs_analysis.analysis.metrics import RunMetrics, compute_metrics
     from ehvs_analysis.io.json_safe import from_json, json_safe
-    from ehvs_analysis.report.studies import GammaSweepRow
+    from ehvs_analysis.report.products import json_form, read
+    from ehvs_analysis.report.studies.gamma_sweep import GammaSweepRow
+    from ehvs_analysis.report.studies.lyapunov import LyapunovEpisode, LyapunovRow, LyapunovStudy
 
     sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.3,
                              torque_steps=((0.0, -0.7), (0.2, -1.4)))
     m = compute_metrics(simulate(sc, "pid"))
     back = from_json(RunMetrics, json.loads(json.dumps(m.to_dict())))
     assert back.segments[1].kind == "torque"
-    assert json_safe(dataclasses.asdict(back)) == m.to_dict()
+    assert json_safe(dataclasses.asdict(back)) == m.to_dict() == json_form(m)
     row = GammaSweepRow(run="r", gamma=0.3, startup_overshoot_pct=float("nan"),
                         final_error_pct=1.0, torque_hat_min_nm=-2.0, torque_hat_at_step_nm=-1.0,
                         time_to_5pct_s=None, learning_time_constant_s=0.05,
                         peak_deviation_rad_s=0.4)
-    again = from_json(GammaSweepRow, json.loads(json.dumps(json_safe(dataclasses.asdict(row)))))
+    again = read(GammaSweepRow, json.loads(json.dumps(json_form(row))))
     assert again.time_to_5pct_s is None and again.startup_overshoot_pct != again.startup_overshoot_pct
     assert dataclasses.replace(again, startup_overshoot_pct=0.0) == dataclasses.replace(
         row, startup_overshoot_pct=0.0)
     # A row with optional fields: None stays None, and the lyapunov row's adaptive-only
     # fractions, None for a non-adaptive controller, are left out of its JSON.
-    from ehvs_analysis.report.studies import LyapunovEpisode, LyapunovRow, LyapunovStudy
-
     ly = LyapunovStudy(rows=(LyapunovRow(
         run="r", controller="dsc", scenario="s", dv_dt_positive_fraction=0.01,
         dv_dt_positive_fraction_scaled=0.02, dv_dt_positive_fraction_transients=None,
         dv_dt_positive_fraction_steady=0.0, v_share_x1=0.1, v_share_x2=0.9, v_share_x3=0.0,
         episodes=(LyapunovEpisode(start_s=0.05, duration_s=0.001, growth=2.0,
                                   growth_of_peak=0.1),)),), transient_window_s=0.2)
-    text = json.dumps(ly.to_dict())
+    text = json.dumps(json_form(ly))
     assert "dva_dt_positive_fraction" not in text
-    assert from_json(LyapunovStudy, json.loads(text)) == ly
+    assert read(LyapunovStudy, json.loads(text)) == ly
 
 
-def _products():
-    """(data file, how the report reads it typed, how the analyze stage writes the typed
-    form) for each typed product."""
-    from dataclasses import asdict
+def test_resolution_rounds_a_field_to_its_decimals_then_to_its_digits():
+    from dataclasses import dataclass, field
 
-    from ehvs_analysis.io.json_safe import from_json
-    from ehvs_analysis.report import claims, linear_study, studies, sweep_study, tuning_study
-    from ehvs_analysis.report import estimation_study as est
+    from ehvs_analysis.report.products import json_form, resolution, rounded
 
-    def by_key(items):
-        return {k: asdict(v) for k, v in items.items()}
+    @dataclass(frozen=True)
+    class Scores:
+        bias_nm: float | None = field(metadata=resolution(6))
+        nees: float | None = field(metadata=resolution(3, 3))
+        plain: float = 0.0
 
-    return [
-        ("claims", lambda d: from_json(claims.ClaimsStudy, d), lambda p: p.to_dict()),
-        ("chattering", lambda d: from_json(studies.ChatteringStudy, d), lambda p: p.to_dict()),
-        ("adaptation", lambda d: from_json(studies.AdaptationStudy, d), lambda p: p.to_dict()),
-        ("gamma_sweep", lambda d: from_json(studies.GammaSweepStudy, d), lambda p: p.to_dict()),
-        ("lyapunov", lambda d: from_json(studies.LyapunovStudy, d), lambda p: p.to_dict()),
-        ("margins", lambda d: from_json(linear_study.MarginsStudy, d), lambda p: p.to_dict()),
-        ("provenance", lambda d: from_json(studies.Provenance, d), lambda p: p.to_dict()),
-        ("robustness", lambda d: from_json(studies.RobustnessStudy, d), lambda p: p.to_dict()),
-        ("sample_rate", lambda d: from_json(studies.SampleRateStudy, d), lambda p: p.to_dict()),
-        ("sweep", lambda d: from_json(sweep_study.SweepStudy, d), lambda p: p.to_dict()),
-        ("tuning_study", lambda d: from_json(tuning_study.TuningStudy, d),
-         lambda p: p.to_dict()),
-        ("noise_study", lambda d: from_json(est.NoiseStudy, d), lambda p: p.to_dict()),
-        ("estimation", lambda d: {rel: est.read_comparison(c) for rel, c in d.items()},
-         lambda p: {rel: by_key(c) for rel, c in p.items()}),
-        ("kf_dsc", est.read_kf_dsc, by_key),
-    ]
+    form = json_form(Scores(bias_nm=1.3e-13, nees=1.23412, plain=1.23456e-13))
+    assert form == {"bias_nm": 0.0, "nees": 1.23, "plain": 1.23456e-13}
+    assert rounded(json_form(Scores(bias_nm=float("nan"), nees=None))) == {
+        "bias_nm": None, "nees": None, "plain": 0.0}
 
 
-@pytest.mark.parametrize("name, read, written", _products(),
-                         ids=lambda x: x if isinstance(x, str) else "")
-def test_committed_products_read_back_typed_and_write_again_as_themselves(name, read, written):
-    """Each committed ``reports/data/NAME.json`` read as its dataclasses and written again
-    the analyze stage's way (then `rounded`) is the same JSON: no field lost or added."""
+def test_studies_are_the_table_of_contents_and_name_every_data_file():
+    """`STUDIES` is ordered, each study with a name, a title and a product type; every
+    ``reports/data/*.json`` is one study's product or a declared input of one."""
+    import dataclasses
+
+    from ehvs_analysis.report.studies import STUDIES
+
+    names = [s.name for s in STUDIES]
+    assert names[0] == "claims" and len(set(names)) == len(names) == 16
+    assert all(s.title and dataclasses.is_dataclass(s.product) for s in STUDIES)
+    inputs = {n for s in STUDIES for n in s.inputs}
+    files = {p.stem for p in (ROOT / "reports" / "data").glob("*.json")}
+    assert files == set(names) | inputs
+    assert inputs == {"tuning", "tuning_assessments"}
+
+
+@pytest.mark.parametrize("name", [
+    "claims", "metrics", "margins", "estimation", "noise_study", "kf_dsc", "chattering",
+    "lyapunov", "torque_learning", "adaptation", "gamma_sweep", "robustness", "sample_rate",
+    "sweep", "tuning_study", "provenance"])
+def test_committed_products_read_back_typed_and_write_again_as_themselves(name):
+    """Each committed ``reports/data/NAME.json`` read as its study's product and written
+    again the analyze stage's way (generic JSON form, then `rounded`) is the same JSON:
+    no field lost or added, no number moved."""
     import json
 
-    from ehvs_analysis.report.studies import rounded
+    from ehvs_analysis.report.products import json_form, read, rounded
+    from ehvs_analysis.report.studies import STUDIES
 
+    study = next(s for s in STUDIES if s.name == name)
     committed = json.loads((ROOT / "reports" / "data" / f"{name}.json").read_text())
-    assert rounded(written(read(committed))) == committed
+    assert rounded(json_form(read(study.product, committed))) == committed

@@ -487,22 +487,24 @@ def test_margins_data_covers_every_point_and_plots_deterministically(tmp_path):
     # linear-analysis runs, byte for byte and in a separate process (the pipeline test of
     # tests/test_report.py checks it); here its shape, and the figures the report draws.
     from ehvs_analysis.io.json_safe import from_json
-    from ehvs_analysis.report import linear_study
+    from ehvs_analysis.report.figures import save_png
+    from ehvs_analysis.report.studies import Page, margins, margins_section
 
     path = Path(__file__).parents[1] / "reports" / "data" / "margins.json"
-    data = from_json(linear_study.MarginsStudy, json.loads(path.read_text()))
+    data = from_json(margins.MarginsStudy, json.loads(path.read_text()))
     rows = data.operating_points.rows
     assert len(rows) == len(LOOPS) * 5 * 3
     assert all(r.closed_loop_stable for r in rows)
-    assert len(data.frequency_response.omega_rad_s) == linear_study.BODE_POINTS
-    section = linear_study.report_section(data, tmp_path)
+    assert len(data.frequency_response.omega_rad_s) == margins.BODE_POINTS
+    page = Page(runs_dir=tmp_path, data_dir=tmp_path, out_dir=tmp_path, products={})
+    section = margins.STUDY.section(data, page)
     assert "figures/bode.png" in section
     for name in ("bode.png", "nyquist.png", "margin-map.png"):
-        png = (tmp_path / name).read_bytes()
+        png = (tmp_path / "figures" / name).read_bytes()
         assert png.startswith(b"\x89PNG")
         assert b"Software" not in png and b"tIME" not in png
-    first = (tmp_path / "bode.png").read_bytes()
-    linear_study.plot_bode(data, tmp_path / "bode.png")
+    first = (tmp_path / "figures" / "bode.png").read_bytes()
+    save_png(margins_section.plot_bode(data), tmp_path / "bode.png")
     assert (tmp_path / "bode.png").read_bytes() == first
 
 
@@ -512,7 +514,7 @@ def test_zoh_and_step_response_agree_with_independent_computations():
     discrete recursion, and the closed-form Van Loan integral of a double integrator."""
     from ehvs_analysis.analysis.linearization import _zoh
     from ehvs_analysis.estimation.filters import _van_loan_q
-    from ehvs_analysis.report.linear_study import _discrete_step
+    from ehvs_analysis.report.studies.margins_data import _discrete_step
 
     plant = linearize(40.0, -0.7)
     d = _zoh(plant, 1e-4, "p")

@@ -20,8 +20,8 @@ RUNS_README = (ROOT / "runs" / "README.md").read_text()
 
 
 def test_replay_default_name_after_the_report_is_the_one_the_readme_gives():
-    from ehvs_analysis.report.runsets import ESTIMATED_RUNS
-    from ehvs_analysis.report.studies import paper_runs
+    from ehvs_analysis.report.studies.estimation import ESTIMATED_RUNS
+    from ehvs_analysis.report.studies.metrics import paper_runs
     from ehvs_analysis.viewer import default_save_path
 
     # What `nox -s report` writes under runs/torque-step/, as the shell glob lists it.

@@ -14,15 +14,9 @@ import pytest
 
 from ehvs_analysis import SCENARIOS, PlantParams, simulate
 from ehvs_analysis.analysis.rate_limit import RETUNED_PHI3_M2
-from ehvs_analysis.report.claims import claims_study
-from ehvs_analysis.report.pipeline import analyze_stage, simulate_stage, write_stage
-from ehvs_analysis.report.studies import (
-    gamma_sweep_runs,
-    gamma_sweep_study,
-    rounded,
-    sample_rate_runs,
-    sample_rate_study,
-)
+from ehvs_analysis.report.pipeline import analyze_stage, read_products, simulate_stage, write_stage
+from ehvs_analysis.report.products import json_form, rounded
+from ehvs_analysis.report.studies import claims, gamma_sweep, sample_rate
 
 REPORTS = Path(__file__).parents[1] / "reports"
 TUNING_FILES = [REPORTS / "data" / name for name in ("tuning.json", "tuning_assessments.json")]
@@ -67,8 +61,18 @@ def _products(data: Path, out: Path) -> dict[str, bytes]:
     return files | {"README.md": (out / "README.md").read_bytes()}
 
 
+@pytest.fixture(scope="module")
+def simulated_runs(tmp_path_factory) -> Path:
+    """Every run of the report, simulated once for the module (the simulate stage)."""
+    runs = tmp_path_factory.mktemp("report") / "runs"
+    simulate_stage(runs)
+    return runs
+
+
+@pytest.mark.xdist_group("report-pipeline")  # one worker: the simulated runs are shared
 @pytest.mark.slow(cost_s=65)  # CPU seconds: it runs first (tests/conftest.py)
-def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypatch):
+def test_pipeline_rebuilds_the_committed_report_byte_for_byte(simulated_runs, tmp_path,
+                                                               monkeypatch):
     """simulate, then analyze and write from runs/ alone (simulation disabled): the files are
     the committed reports/ byte for byte, so the report is deterministic across processes
     and machines and reports/ is what `nox -s report` regenerates. In an environment other
@@ -79,8 +83,7 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypa
 
     from ehvs_analysis import simulation
 
-    runs = tmp_path / "runs"
-    simulate_stage(runs)
+    runs = simulated_runs
     data, out = tmp_path / "data", tmp_path / "reports"
     data.mkdir()
     for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
@@ -125,7 +128,81 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypa
     for case in ("constant", "reference-change", "torque-step"):
         assert f"figures/case-{case}.png" in text
     products = {p.stem: json.loads(p.read_bytes()) for p in data.glob("*.json")}
-    assert rounded(claims_study(products)) == products["claims"]
+    assert _claims_of(products) == products["claims"]
+
+
+def _claims_of(data: dict) -> dict:
+    """The claims' JSON form computed from the other products' JSON forms."""
+    return rounded(json_form(claims.compute(None, read_products(data))))
+
+
+HELLO_STUDY = '''"""A throwaway study: how many claims the report judges."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import Study
+
+
+@dataclass(frozen=True, kw_only=True)
+class Hello:
+    claims: int
+    share_held: float
+
+
+def compute(runs, done):
+    verdicts = [c.verdict for c in done["claims"].claims]
+    return Hello(claims=len(verdicts), share_held=verdicts.count("holds") / len(verdicts))
+
+
+def section(product, page):
+    return f"## Hello\\n\\n{product.claims} claims judged, {product.share_held:.0%} hold.\\n"
+
+
+STUDY = Study(name="hello", title="Hello", product=Hello, compute=compute, section=section,
+              after=("claims",))
+'''
+
+
+@pytest.mark.xdist_group("report-pipeline")
+@pytest.mark.slow(cost_s=40)
+def test_a_new_study_is_one_module_and_its_line_in_studies(simulated_runs, tmp_path):
+    """As the README's "How to add a study" says: in a copy of the package, one new module
+    under report/studies/ and its line in STUDIES; the analyze stage writes its data file
+    (named after it) and the write stage puts its section in the report, before the
+    reproducibility."""
+    import subprocess
+    import sys
+
+    pkg = tmp_path / "pkg"
+    shutil.copytree(REPORTS.parent / "ehvs_analysis", pkg / "ehvs_analysis",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    studies = pkg / "ehvs_analysis" / "report" / "studies"
+    (studies / "hello.py").write_text(HELLO_STUDY)
+    init = studies / "__init__.py"
+    text = init.read_text()
+    assert "    tuning_study.STUDY,\n)" in text and "    gamma_sweep,\n" in text
+    init.write_text(text.replace("    gamma_sweep,\n", "    gamma_sweep,\n    hello,\n")
+                        .replace("    tuning_study.STUDY,\n)", "    tuning_study.STUDY,\n    hello.STUDY,\n)"))
+    data, out = tmp_path / "data", tmp_path / "reports"
+    shutil.copytree(REPORTS / "data", data)
+    env = {**__import__("os").environ, "PYTHONPATH": str(pkg)}
+    for stage in (["analyze", "--data", str(data), "--study", "hello"],
+                  ["write", "--data", str(data), "--out", str(out)]):
+        done = subprocess.run([sys.executable, "-m", "ehvs_analysis.report", stage[0],
+                               "--runs", str(simulated_runs), *stage[1:]], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr[-2000:]
+    claims = json.loads((data / "claims.json").read_text())["claims"]
+    held = sum(c["verdict"] == "holds" for c in claims)
+    assert json.loads((data / "hello.json").read_text()) == {
+        "claims": len(claims), "share_held": float(f"{held / len(claims):.4g}")}
+    page = (out / "README.md").read_text()
+    expected = f"## Hello\n\n{len(claims)} claims judged, {held / len(claims):.0%} hold.\n"
+    assert expected in page
+    assert page.index("## Tuning every family") < page.index(expected) < page.index(
+        "## Reproducibility")
 
 
 def _committed_data() -> dict:
@@ -136,7 +213,7 @@ def _committed_data() -> dict:
 
 
 def _verdicts(data: dict) -> list[str]:
-    return [c["verdict"] for c in claims_study(data)["claims"]]
+    return [c["verdict"] for c in _claims_of(data)["claims"]]
 
 
 def test_each_claim_rule_flips_at_its_threshold():
@@ -239,7 +316,8 @@ REVIEW = {0.3: (57.6, None), 0.03: (55.0, None), 0.01: (9.9, 0.04), 0.003: (3.8,
 
 @pytest.fixture(scope="module")
 def sweep():
-    return gamma_sweep_study({sr.relpath: simulate(config=sr.config) for sr in gamma_sweep_runs()})
+    runs = {sr.relpath: simulate(config=sr.config) for sr in gamma_sweep.runs()}
+    return json_form(gamma_sweep.compute(runs, {}))
 
 
 def test_ungated_law_over_gamma_matches_the_independent_rerun(sweep):
@@ -257,9 +335,9 @@ def test_ungated_law_over_gamma_matches_the_independent_rerun(sweep):
 
 
 def test_retuned_layer_runs_at_2_khz_and_1_khz_is_judged_on_a_window():
-    runs = {sr.relpath: simulate(config=sr.config) for sr in sample_rate_runs()
+    runs = {sr.relpath: simulate(config=sr.config) for sr in sample_rate.runs()
             if "phi3" in sr.relpath or sr.relpath.startswith("studies/sample-rate/1000hz/dsc")}
-    data = sample_rate_study(runs)
+    data = json_form(sample_rate.compute(runs, {}))
     retuned = next(r for r in data["rows"]
                    if r["controller"] == "dsc" and r["phi_3_m2"] == RETUNED_PHI3_M2)
     assert retuned["rate_hz"] == 2000
@@ -286,12 +364,6 @@ def case_runs():
     return {c: simulate(sc, c) for c in ("pid", "dsc", "adaptive-dsc")}
 
 
-def capture(monkeypatch, module, name):
-    figs = []
-    monkeypatch.setattr(module, name, lambda fig, path: figs.append(fig) or str(path))
-    return figs
-
-
 def lines_of(ax):
     return [(ln.get_label(), np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float))
             for ln in ax.get_lines()]
@@ -303,12 +375,10 @@ def _matches(x, y, t, values):
                                                                    atol=1e-12, equal_nan=True)
 
 
-def test_case_figure_axes_draw_their_channels_in_their_units(case_runs, monkeypatch, tmp_path):
-    from ehvs_analysis.report import writer
+def test_case_figure_axes_draw_their_channels_in_their_units(case_runs):
+    from ehvs_analysis.report.studies.metrics import plot_case
 
-    figs = capture(monkeypatch, writer, "save_figure")
-    writer.plot_case("torque-step", case_runs, {}, tmp_path / "c.png")
-    (fig,) = figs
+    fig = plot_case("torque-step", case_runs, {})
     axes = np.array(fig.axes).reshape(4, 2)
     rows = {  # row: ylabel, the channel each controller's line is, in the label's unit
         0: ("speed (rad/s)", "omega_rad_s"),
@@ -332,19 +402,15 @@ def test_case_figure_axes_draw_their_channels_in_their_units(case_runs, monkeypa
         assert x.min() >= 0.0 and x.max() <= first.scenario.duration_s  # seconds, not ms
 
 
-def test_estimates_figure_title_states_the_runs_noise_and_the_band_is_labelled(
-        monkeypatch, tmp_path):
+def test_estimates_figure_title_states_the_runs_noise_and_the_band_is_labelled():
     from ehvs_analysis.estimation import estimate_torque
-    from ehvs_analysis.report import estimation_study
+    from ehvs_analysis.report.studies.estimation import plot_estimates
 
     sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.4,
                              torque_steps=((0.0, -0.7), (0.2, -1.4)),
                              omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4)
     run = simulate(sc, "adaptive-dsc")
-    figs = capture(monkeypatch, estimation_study, "save_png")
-    estimation_study.plot_estimates(run, {"kf": estimate_torque(run, "kf")}, tmp_path / "e.png",
-                                    zoom_s=0.1)
-    (fig,) = figs
+    fig = plot_estimates(run, {"kf": estimate_torque(run, "kf")}, zoom_s=0.1)
     top, zoom = fig.axes[:2]
     m = re.search(r"σω = ([\d.e+-]+) rad/s, σp = ([\d.e+-]+) kPa", top.get_title())
     assert m, top.get_title()

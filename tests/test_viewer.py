@@ -402,7 +402,7 @@ def test_live_stream_reaches_a_grpc_receiver(runs, tmp_path):
 
 def test_colours_are_the_reports():
     """pid is red in the report and in Rerun (it was orange here); the filters' hues too."""
-    from ehvs_analysis.report.writer import COLORS
+    from ehvs_analysis.report.figures import COLORS
 
     def rgb(code):
         return tuple(int(code[i:i + 2], 16) for i in (1, 3, 5))

@@ -1,5 +1,6 @@
 """The report's figure idiom: matplotlib figures on the Agg canvas (no pyplot, no global
-backend switch), saved as PNG without time or software stamps, atomically."""
+backend switch), saved as PNG without time or software stamps, atomically, in the
+package's colours (`COLORS`)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_output
+from ..palette import CONTROLLER_COLORS, ESTIMATOR_COLORS, REFERENCE_COLOR, TRUE_COLOR
 
-__all__ = ["DPI", "PNG_METADATA", "new_figure", "save_png"]
+__all__ = ["COLORS", "DPI", "PNG_METADATA", "new_figure", "save_png"]
+
+COLORS = {**CONTROLLER_COLORS, **ESTIMATOR_COLORS, "reference": REFERENCE_COLOR, "true": TRUE_COLOR}
+"""The package's colour table (`ehvs_analysis.palette`) with the figures' two black lines."""
 
 PNG_METADATA = {"Software": None}
 """PNG text chunks: none, so a figure's bytes depend only on what is drawn."""

@@ -1,4 +1,4 @@
-"""``python -m ehvs_analysis.tuning``: the report's tuning study (see `study`)."""
+"""``python -m ehvs_analysis.tuning``: every family tuned in turn into one tuning.json (see `study`)."""
 
 import sys
 

@@ -1,12 +1,13 @@
-"""The tuning study of the report: every family's front into ``reports/data/tuning.json``.
+"""Every controller family tuned in turn, with one budget and seed, into one ``tuning.json``.
 
-``python -m ehvs_analysis.tuning --out reports/data/tuning.json`` (the ``nox -s tune``
-session) runs `optimizer.tune` for each family with `STUDY_SETTINGS` and `STUDY_SEED`,
-on a local process pool (or ``--scheduler tcp://HOST:PORT``), checkpointing each family
-under ``--checkpoints`` (default ``runs/tuning/``), so a stopped study continues where it
-stopped. Beside it, ``tuning_assessments.json`` holds today's default gains of each
-family and the front point proposed in their place, assessed (`defaults_against_fronts`).
-The report reads both files and never reruns the optimization or a simulation.
+``python -m ehvs_analysis.tuning --out FILE`` (the ``nox -s tune`` session writes
+``reports/data/tuning.json``) runs `optimizer.tune` for each family with `STUDY_SETTINGS`
+and `STUDY_SEED`, on a local process pool (or ``--scheduler tcp://HOST:PORT``),
+checkpointing each family under ``--checkpoints`` (default ``runs/tuning/``), so a stopped
+study continues where it stopped. Beside it, `ASSESSMENTS_NAME` holds today's default gains
+of each family and the front point proposed in their place, assessed
+(`defaults_against_fronts`). Reading these two files, comparing and presenting them is
+the report's (`ehvs_analysis.report.studies.tuning_study`), not this module's.
 
 Budget: a family's evaluation is 20 two- to three-second closed-loop runs (one batched
 call) and a linearization, about 0.1 s of CPU on this 2-core machine at the default
@@ -41,9 +42,9 @@ STUDY_SETTINGS: dict[str, tuple[int, int]] = {
     "adaptive-dsc": (32, 25),
     "kf-dsc": (32, 25),
 }
-"""(population, generations) of each family in the report's study."""
+"""(population, generations) of each family."""
 STUDY_SEED = 14
-"""The optimizer's seed in the report's study."""
+"""The optimizer's seed, every family."""
 
 
 def progress_bar(total: int, desc: str):

@@ -1,10 +1,10 @@
 """The tuning study in the report: every family's Pareto front, today's defaults against it,
 and the paper's claims judged on the fronts at matched effort and robustness.
 
-The fronts come from ``reports/data/tuning.json`` and today's defaults and the proposed
-points, assessed, from ``tuning_assessments.json`` beside it; ``nox -s tune`` writes both
-(`ehvs_analysis.tuning.study`). Nothing here reruns the optimization or simulates: the
-analyze stage (`tuning_study`) compares, the write stage (`report_section`,
+Its inputs are ``reports/data/tuning.json`` (the fronts) and ``tuning_assessments.json``
+beside it (today's defaults and the proposed points, assessed); ``nox -s tune`` writes both
+(``python -m ehvs_analysis.tuning``, `ehvs_analysis.tuning.study`, with its settings).
+Nothing here reruns the optimization or simulates: `compute` compares, `section` (with
 `plot_fronts`) draws and writes.
 
 Matched comparison: a *budget* bounds the valve effort (TV(u) under noise) and the
@@ -16,35 +16,34 @@ cannot be had for it.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
 
-from ..errors import EhvsError
-from ..io.json_safe import json_safe
-from ..palette import CONTROLLER_COLORS
-from ..tables import format_number
-from ..tables import markdown_table as _table
-from ..tuning import OBJECTIVES, dominates
-from ..tuning.objectives import PLANT_SET_SIZE
-from ..tuning.study import STUDY_SEED, STUDY_SETTINGS
-from .figures import new_figure, save_png
+from ...controllers import ALL_CONTROLLERS, DSC_FAMILY
+from ...errors import EhvsError
+from ...palette import CONTROLLER_COLORS
+from ...tables import format_number, markdown_table
+from ...tuning import OBJECTIVES, dominates
+from ...tuning.objectives import PLANT_SET_SIZE
+from ...tuning.study import STUDY_SEED, STUDY_SETTINGS
+from ..figures import new_figure
+from .base import Page, Runs, Study
 
-__all__ = ["BestPoint", "Budget", "BudgetFamily", "DefaultPoint", "FamilyStanding", "Proposal",
-           "TuningClaim", "TuningSettings", "TuningStudy", "plot_fronts", "read_assessments",
-           "read_tuning", "report_section", "tuning_study"]
+__all__ = ["STUDY", "BestPoint", "Budget", "BudgetFamily", "DefaultPoint", "FamilyStanding",
+           "Proposal", "TuningClaim", "TuningSettings", "TuningStudy", "plot_fronts",
+           "read_assessments", "read_tuning", "tuning_study"]
 
-FAMILY_ORDER = ("pid", "dsc", "adaptive-dsc", "kf-dsc")
 LABELS = {"iae_rad": "IAE, paper cases (rad)", "torque_dip_rad_s": "torque dip (rad/s)",
           "tv_u_noise_v": "TV(u) under noise (V)", "worst_iae_rad": "worst IAE, plant set (rad)"}
 SHORT = {"iae_rad": "IAE", "torque_dip_rad_s": "dip", "tv_u_noise_v": "TV(u)",
          "worst_iae_rad": "worst IAE"}
-DSC_FAMILY = ("dsc", "adaptive-dsc", "kf-dsc")
 MATCH = 1.1
 """A budget's caps are today's values times this: matched to within 10 %."""
 
@@ -161,10 +160,6 @@ class TuningStudy:
     claims: tuple[TuningClaim, ...]
     settings: TuningSettings
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
-        return json_safe(dataclasses.asdict(self))
-
 
 def read_tuning(data_dir: str | Path) -> dict[str, Any]:
     """``data_dir/tuning.json``; `EhvsError` saying how to make it if it is missing."""
@@ -183,7 +178,7 @@ def _objs(p: dict[str, Any]) -> np.ndarray:
 
 
 def _families(tuning: dict[str, Any]) -> list[str]:
-    return [f for f in FAMILY_ORDER if f in tuning["families"]]
+    return [f for f in ALL_CONTROLLERS if f in tuning["families"]]
 
 
 def _within(front: list[dict[str, Any]], effort: float | None, worst: float | None
@@ -202,7 +197,7 @@ def _best(points: list[dict[str, Any]], key: str) -> BestPoint | None:
 
 def read_assessments(data_dir: str | Path) -> dict[str, Any]:
     """``data_dir/tuning_assessments.json`` (written by ``nox -s tune`` beside tuning.json)."""
-    from ..tuning.study import ASSESSMENTS_NAME
+    from ...tuning.study import ASSESSMENTS_NAME
 
     path = Path(data_dir) / ASSESSMENTS_NAME
     try:
@@ -212,10 +207,9 @@ def read_assessments(data_dir: str | Path) -> dict[str, Any]:
                         "tuning study first: nox -s tune") from None
 
 
-def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[str, Any]:
+def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> TuningStudy:
     """Defaults against the fronts, proposals, coverage and the matched comparisons (from the
-    two files alone: nothing is simulated here): a `TuningStudy` in its JSON form
-    (`TuningStudy.to_dict`)."""
+    two files alone: nothing is simulated here)."""
     names = _families(tuning)
     fams = tuning["families"]
     families: dict[str, FamilyStanding] = {}
@@ -287,7 +281,12 @@ def tuning_study(tuning: dict[str, Any], assessments: dict[str, Any]) -> dict[st
         settings=TuningSettings(
             population_generations={n: tuple(STUDY_SETTINGS[n]) for n in names},
             seed=STUDY_SEED, plant_set_size=PLANT_SET_SIZE),
-    ).to_dict()
+    )
+
+
+def compute(runs: Runs, done: Mapping[str, Any]) -> TuningStudy:
+    """The tuning study from its two inputs in ``reports/data`` (`tuning_study`)."""
+    return tuning_study(read_tuning(runs.data_dir), read_assessments(runs.data_dir))
 
 
 def _ratio(a: float, b: float) -> float:
@@ -331,7 +330,7 @@ def _claims(budgets: list[Budget], names: list[str]) -> tuple[TuningClaim, ...]:
 # Write stage
 
 
-def plot_fronts(tuning: dict[str, Any], study: TuningStudy, path: Path) -> str:
+def plot_fronts(tuning: dict[str, Any], study: TuningStudy) -> Figure:
     """Pairwise projections of every family's front, defaults (stars) and proposals (rings)."""
     from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
@@ -367,11 +366,7 @@ def plot_fronts(tuning: dict[str, Any], study: TuningStudy, path: Path) -> str:
     fig.suptitle("Pareto fronts, pairwise (every objective minimized; log axes). Rings: a front "
                  "point proposed in place of today's default", y=0.93, fontsize=10)
     fig.subplots_adjust(top=0.85, wspace=0.3, hspace=0.3)
-    return f"figures/{save_png(fig, path).name}"
-
-
-def _g(x: Any, spec: str = ".3g") -> str:
-    return format_number(x, spec)
+    return fig
 
 
 def _gains_text(gains: dict[str, float]) -> str:
@@ -391,8 +386,8 @@ def _matched_sentences(study: TuningStudy, names: list[str]) -> str:
         if "pid" not in fam or "dsc" not in fam:
             continue
         p, d = fam["pid"], fam["dsc"]
-        head = (f"At TV(u) <= {_g(b.tv_u_noise_v)} V ({b.label}) and worst IAE <= "
-                f"{_g(b.worst_iae_rad)} rad")
+        head = (f"At TV(u) <= {format_number(b.tv_u_noise_v, '.3g')} V ({b.label}) and worst IAE <= "
+                f"{format_number(b.worst_iae_rad, '.3g')} rad")
         if p.best_iae is None or d.best_iae is None:
             missing = [n for n, r in (("PID", p), ("DSC", d)) if r.best_iae is None]
             who = "neither PID nor DSC has a" if len(missing) == 2 else f"{missing[0]} has no"
@@ -401,23 +396,24 @@ def _matched_sentences(study: TuningStudy, names: list[str]) -> str:
             continue
         pi, di = p.best_iae.value, d.best_iae.value
         pd, dd = p.best_dip.value, d.best_dip.value
-        iae = (f"PID's best IAE is {_g(pi)} rad against DSC's {_g(di)} (PID "
+        iae = (f"PID's best IAE is {format_number(pi, '.3g')} rad against DSC's {format_number(di, '.3g')} (PID "
                f"{_times(pi, di)} lower)" if pi < di else
-               f"DSC's best IAE is {_g(di)} rad against PID's {_g(pi)} (DSC {_times(di, pi)} "
+               f"DSC's best IAE is {format_number(di, '.3g')} rad against PID's {format_number(pi, '.3g')} (DSC {_times(di, pi)} "
                "lower)")
-        dip = (f"DSC's best torque dip is {_g(dd)} rad/s against PID's {_g(pd)} (DSC "
+        dip = (f"DSC's best torque dip is {format_number(dd, '.3g')} rad/s against PID's {format_number(pd, '.3g')} (DSC "
                f"{_times(dd, pd)} smaller)" if dd < pd else
-               f"PID's best torque dip is {_g(pd)} rad/s against DSC's {_g(dd)} (PID "
+               f"PID's best torque dip is {format_number(pd, '.3g')} rad/s against DSC's {format_number(dd, '.3g')} (PID "
                f"{_times(pd, dd)} smaller)")
         out.append(f"{head}, {iae}, and {dip}.")
     return " ".join(out)
 
 
-def report_section(tuning: dict[str, Any], study: TuningStudy, figdir: Path) -> str:
+def section(study: TuningStudy, page: Page) -> str:
     """The report's section on the tuning study: the fronts (tuning.json, as ``nox -s tune``
     writes it) and the study (`TuningStudy`, read back from tuning_study.json)."""
+    tuning = read_tuning(page.data_dir)
     names = _families(tuning)
-    fig = plot_fronts(tuning, study, Path(figdir) / "tuning-fronts.png")
+    fig = page.figure(plot_fronts(tuning, study), "tuning-fronts.png")
     parts = [
         *_search_lines(tuning, study, names, fig),
         *_default_lines(study.families, names),
@@ -436,12 +432,12 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
     bound_rows = []
     for n in names:
         for g, (lo, hi) in tuning["families"][n]["bounds"].items():
-            bound_rows.append([n, f"`{g}`", _g(lo, ".4g"), _g(hi, ".4g")])
+            bound_rows.append([n, f"`{g}`", format_number(lo, ".4g"), format_number(hi, ".4g")])
     size_rows = [[n, fams[n].front_size, f"{pg[n][0]} x {pg[n][1]}"]
-                 + [f"{_g(fams[n].ranges[k][0])} to {_g(fams[n].ranges[k][1])}"
+                 + [f"{format_number(fams[n].ranges[k][0], '.3g')} to {format_number(fams[n].ranges[k][1], '.3g')}"
                     for k in OBJECTIVES] for n in names]
     return [
-        "## Tuning every family on the same objectives: Pareto fronts",
+        f"## {STUDY.title}",
         "",
         "Every comparison above pits a PI tuned by a rule against a DSC tuned by hand. Here "
         "each family is tuned by the same optimizer (pymoo's NSGA-II, seed "
@@ -459,7 +455,7 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
         "than 5 % of its samples. Gains searched on a log scale within these bounds (the "
         "others keep their defaults; `ehvs_analysis.tuning.space` says why):",
         "",
-        _table(["family", "gain", "low", "high"], bound_rows),
+        markdown_table(["family", "gain", "low", "high"], bound_rows),
         "",
         f"![Pareto fronts]({fig})",
         "",
@@ -470,7 +466,7 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
         "can do: a verdict below that a family loses may change with a longer search; one it "
         "wins stands, since the winning point exists.",
         "",
-        _table(["family", "points", "population x generations"]
+        markdown_table(["family", "points", "population x generations"]
                + [LABELS[k] for k in OBJECTIVES], size_rows),
         "",
     ]
@@ -482,13 +478,13 @@ def _default_lines(fams: dict[str, FamilyStanding], names: list[str]) -> list[st
     default_rows = []
     for n in names:
         d = fams[n].defaults
-        default_rows.append([n] + [_g(d.objectives[k]) for k in OBJECTIVES]
-                            + [_g(d.disk_margin), "yes" if d.feasible else "**no**",
+        default_rows.append([n] + [format_number(d.objectives[k], '.3g') for k in OBJECTIVES]
+                            + [format_number(d.disk_margin, '.3g'), "yes" if d.feasible else "**no**",
                                fams[n].dominated_by])
     parts = [
         "### Today's defaults against their fronts",
         "",
-        _table(["family"] + [LABELS[k] for k in OBJECTIVES]
+        markdown_table(["family"] + [LABELS[k] for k in OBJECTIVES]
                + ["disk margin alpha", "feasible", "front points dominating it"], default_rows),
         "",
     ]
@@ -502,7 +498,7 @@ def _default_lines(fams: dict[str, FamilyStanding], names: list[str]) -> list[st
         parts.append(
             f"- **{n}**: {fams[n].dominated_by} front points dominate today's default. "
             f"Proposed (not switched): {_gains_text(prop.gains)}. It changes {ch}; disk "
-            f"margin {_g(prop.disk_margin)} (today {_g(fams[n].defaults.disk_margin)}).")
+            f"margin {format_number(prop.disk_margin, '.3g')} (today {format_number(fams[n].defaults.disk_margin, '.3g')}).")
     return parts
 
 
@@ -511,7 +507,7 @@ def _matched_lines(study: TuningStudy, names: list[str]) -> list[str]:
     family, the claims' verdicts, and the comparison in words."""
     parts = ["", "### The paper's claims on the fronts, at matched effort and robustness", "",
              "A budget caps TV(u) under noise and the worst IAE over the plant set (at "
-             f"{_g(study.budgets[0].worst_iae_rad) if study.budgets else '–'} rad, "
+             f"{format_number(study.budgets[0].worst_iae_rad, '.3g') if study.budgets else '–'} rad, "
              "the least robust of today's defaults + 10 %); within it, each family's best IAE "
              "and best torque dip among its front points (two points, possibly different). "
              "The paper's claims are read as the best each family can do within the same "
@@ -521,20 +517,20 @@ def _matched_lines(study: TuningStudy, names: list[str]) -> list[str]:
     for b in study.budgets:
         for n in names:
             r = b.families[n]
-            brows.append([b.label, _g(b.tv_u_noise_v), n, r.points,
-                          _g(r.best_iae.value) if r.best_iae else "none",
-                          _g(r.best_dip.value) if r.best_dip else "none",
-                          _g(r.best_worst_iae_effort_only.value)
+            brows.append([b.label, format_number(b.tv_u_noise_v, '.3g'), n, r.points,
+                          format_number(r.best_iae.value, '.3g') if r.best_iae else "none",
+                          format_number(r.best_dip.value, '.3g') if r.best_dip else "none",
+                          format_number(r.best_worst_iae_effort_only.value, '.3g')
                           if r.best_worst_iae_effort_only else "none"])
-    parts += [_table(["budget", "TV(u) at most (V)", "family", "front points within",
+    parts += [markdown_table(["budget", "TV(u) at most (V)", "family", "front points within",
                       "best IAE (rad)", "best dip (rad/s)", "best worst IAE, effort cap only (rad)"],
                      brows), ""]
     crow = []
     for c in study.claims:
         ratio = "–" if c.ratio is None else f"{c.ratio:.3g}"
-        vals = " vs ".join(_g(v) for v in c.values)
+        vals = " vs ".join(format_number(v, '.3g') for v in c.values)
         crow.append([c.claim, c.budget, f"{c.worse} vs {c.better}: {vals}", ratio, c.verdict])
-    parts += [_table(["claim", "budget", "values (first vs second)", "ratio (first / second)",
+    parts += [markdown_table(["claim", "budget", "values (first vs second)", "ratio (first / second)",
                       "verdict"], crow), ""]
     parts += [_matched_sentences(study, names), ""]
     return parts
@@ -546,4 +542,9 @@ def _coverage_lines(cov: dict[str, dict[str, float | None]], names: list[str]) -
                 for a in names]
     return ["Set coverage: the share of each column family's front that some point of the "
             "row family's front dominates.", "",
-            _table(["front of", *names], cov_rows), ""]
+            markdown_table(["front of", *names], cov_rows), ""]
+
+
+STUDY = Study(name="tuning_study", title="Tuning every family on the same objectives: Pareto fronts",
+              product=TuningStudy, compute=compute, section=section,
+              inputs=("tuning", "tuning_assessments"))

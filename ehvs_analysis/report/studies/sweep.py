@@ -8,32 +8,35 @@ to Table 1's values: the point is how each design copes with a plant it was not
 designed on). The simulate stage runs it into ``runs/sweeps/robustness/``; the
 analyze stage reduces it to ``reports/data/sweep.json``; the write stage draws the
 figures from the Parquet file and that summary.
+
+It is the template of a study (`ehvs_analysis.report.studies`): one module, one product,
+one `STUDY`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
-from ..io.json_safe import json_safe
-from ..palette import CONTROLLER_COLORS
-from ..sweep.spec import SweepSpec, parse_spec
-from ..sweep.store import read_results
-from ..sweep.worst import worst_rows
-from ..tables import format_number as _fmt
-from ..tables import markdown_table as _table
-from .figures import new_figure, save_png
+from ...controllers import PAPER_CONTROLLERS
+from ...palette import CONTROLLER_COLORS
+from ...sweep.spec import SweepSpec, parse_spec
+from ...sweep.store import read_results
+from ...sweep.worst import worst_rows
+from ...tables import format_number, markdown_table
+from ..figures import new_figure
+from ..products import omit_none
+from .base import Page, Runs, Study
 
-__all__ = ["LIMITS", "SPEC_TOML", "SWEEP_DIR", "Quantiles", "StatusCounts", "SweepClaim",
-           "SweepLimit", "SweepRange", "SweepStudy", "WorstPlant", "report_section",
-           "robustness_spec", "run_robustness_sweep", "sweep_study"]
+__all__ = ["LIMITS", "SPEC_TOML", "STUDY", "SWEEP_DIR", "Quantiles", "StatusCounts", "SweepClaim",
+           "SweepLimit", "SweepRange", "SweepRuns", "SweepStudy", "WorstPlant", "robustness_spec"]
 
 SWEEP_DIR = "sweeps/robustness"
 """The sweep's folder under ``runs/``."""
@@ -102,7 +105,7 @@ LIMITS = {
 of the reference; settling to 2 % of the start-up step; the peak deviation is the largest
 |omega - ref| after the torque step (1 rad/s = 2.5 % of 40 rad/s)."""
 
-CONTROLLERS = ("pid", "dsc", "adaptive-dsc")
+CONTROLLERS = PAPER_CONTROLLERS
 PARAM_LABELS = {
     "plant.bulk_modulus_pa": "bulk modulus (Pa)",
     "plant.valve_gain_m2_v": "valve gain (m^2/V)",
@@ -146,10 +149,10 @@ class Quantiles:
     """5 %, 50 %, 95 % quantiles and the largest value of one metric over the finished
     runs (its unit); all None (and an empty object in the JSON) with no finite value."""
 
-    p5: float | None = None
-    median: float | None = None
-    p95: float | None = None
-    max: float | None = None
+    p5: float | None = field(default=None, metadata=omit_none())
+    median: float | None = field(default=None, metadata=omit_none())
+    p95: float | None = field(default=None, metadata=omit_none())
+    max: float | None = field(default=None, metadata=omit_none())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,29 +196,42 @@ class SweepStudy:
     worst: dict[str, tuple[WorstPlant, ...]]
     claims: tuple[SweepClaim, ...]
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (before `rounded`), as the analyze stage writes it: quantiles
-        with no finite value as an empty object."""
-        d = json_safe(dataclasses.asdict(self))
-        for per in d["quantiles"].values():
-            for k, q in per.items():
-                per[k] = {n: v for n, v in q.items() if v is not None}
-        return d
-
 
 def robustness_spec() -> SweepSpec:
     """`SPEC_TOML`, validated."""
     return parse_spec(tomllib.loads(SPEC_TOML), "robustness sweep")
 
 
-def run_robustness_sweep(runs_dir: Path) -> Path:
-    """Run (or continue, or find complete) the sweep under ``runs_dir``; return results.parquet."""
-    import sys
+@dataclass(frozen=True)
+class SweepRuns:
+    """The sweep as a study's run entry: its folder under ``runs/``, written by ``ehvs
+    sweep``'s engine (resumed, or found complete), read back as its results table."""
 
-    from ..sweep.runner import run_sweep
+    relpath: str = SWEEP_DIR
 
-    res = run_sweep(robustness_spec(), Path(runs_dir) / SWEEP_DIR, force=True, progress=sys.stderr)
-    return res.path
+    def write(self, runs_dir: Path) -> Path:
+        """Run (or continue, or find complete) the sweep; return results.parquet."""
+        import sys
+
+        from ...sweep.runner import run_sweep
+
+        return run_sweep(robustness_spec(), Path(runs_dir) / self.relpath, force=True,
+                         progress=sys.stderr).path
+
+    def load(self, runs_dir: Path) -> pa.Table:
+        """The results table; `EhvsError` if it is not the report's sweep."""
+        table = read_results(Path(runs_dir) / self.relpath)
+        if table.schema.metadata.get(b"ehvs.spec_sha256", b"").decode() != robustness_spec().hash:
+            from ...errors import EhvsError
+
+            raise EhvsError(f"{runs_dir}/{self.relpath} is not the report's sweep; run the "
+                            "simulate stage (nox -s simulate)")
+        return table
+
+
+def runs() -> list[SweepRuns]:
+    """The sweep (one entry: its folder)."""
+    return [SweepRuns()]
 
 
 def _columns(table: pa.Table) -> dict[str, np.ndarray]:
@@ -265,16 +281,11 @@ def _quantiles(x: np.ndarray) -> Quantiles:
     return Quantiles(p5=float(q[0]), median=float(q[1]), p95=float(q[2]), max=float(x.max()))
 
 
-def sweep_study(runs_dir: Path) -> dict[str, Any]:
+def compute(runs: Runs, done: Mapping[str, Any]) -> SweepStudy:
     """Fractions meeting the specification, influence, worst cases and the claims per
-    plant: a `SweepStudy` in its JSON form (`SweepStudy.to_dict`)."""
+    plant."""
     spec = robustness_spec()
-    table = read_results(Path(runs_dir) / SWEEP_DIR)
-    if table.schema.metadata.get(b"ehvs.spec_sha256", b"").decode() != spec.hash:
-        from ..errors import EhvsError
-
-        raise EhvsError(f"{runs_dir}/{SWEEP_DIR} is not the report's sweep; run the simulate "
-                        "stage (nox -s simulate)")
+    table = runs[SWEEP_DIR]
     cols = _columns(table)
     per = _by_controller(cols)
     params = [p for p in PARAM_LABELS if p in cols]
@@ -300,7 +311,7 @@ def sweep_study(runs_dir: Path) -> dict[str, Any]:
         limits={k: SweepLimit(text=t, limit=lim) for k, (t, lim) in LIMITS.items()},
         status=status, fractions=fractions, influence=influence,
         quantiles=quantiles, worst=worst, claims=_claims(per),
-    ).to_dict()
+    )
 
 
 def _claims(per: dict[str, dict[str, np.ndarray]]) -> tuple[SweepClaim, ...]:
@@ -347,18 +358,8 @@ def _claims(per: dict[str, dict[str, np.ndarray]]) -> tuple[SweepClaim, ...]:
 # ---------------------------------------------------------------------------
 # The write stage: figures from the Parquet file, text from reports/data/sweep.json
 
-def _subplots(nrows: int, ncols: int, figsize: tuple[float, float],
-              layout: str | None = None) -> tuple[Any, Any]:
-    return new_figure(nrows, ncols, figsize=figsize, layout=layout)
-
-
-def _save(fig: Any, path: Path) -> str:
-    save_png(fig, path)
-    return f"figures/{path.name}"
-
-
-def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> str:
-    fig, axes = _subplots(2, 2, figsize=(9, 6.5))
+def _plot_distributions(per: dict[str, dict[str, np.ndarray]]) -> Any:
+    fig, axes = new_figure(2, 2, figsize=(9, 6.5))
     for ax, (key, (text, lim)) in zip(axes.ravel(), LIMITS.items(), strict=True):
         data = {c: rows[key].astype(float)[rows["status"] == "ok"] for c, rows in per.items()}
         allv = np.concatenate([v[np.isfinite(v)] for v in data.values()])
@@ -382,14 +383,14 @@ def _plot_distributions(per: dict[str, dict[str, np.ndarray]], path: Path) -> st
         ax.set_ylabel("plants")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[str, float]],
-              path: Path) -> tuple[str, dict[str, list[str]]]:
+              ) -> tuple[Any, dict[str, list[str]]]:
     from matplotlib.colors import LogNorm
 
-    fig, axes = _subplots(1, 3, figsize=(12, 4), layout="constrained")
+    fig, axes = new_figure(1, 3, figsize=(12, 4), layout="constrained")
     top = {}
     iae = np.concatenate([r["iae"].astype(float) for r in per.values()])
     iae = iae[np.isfinite(iae) & (iae > 0)]
@@ -409,44 +410,44 @@ def _plot_map(per: dict[str, dict[str, np.ndarray]], influence: dict[str, dict[s
         ax.set_ylabel(PARAM_LABELS[best[1]], fontsize=8)
         ax.set_title(c, fontsize=10)
     fig.colorbar(sc, ax=list(axes), shrink=0.9, label="IAE (rad); x: diverged")
-    return _save(fig, path), top
+    return fig, top
 
 
 def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
-def report_section(data: SweepStudy, runs_dir: Path, figdir: Path) -> str:
+def section(data: SweepStudy, page: Page) -> str:
     """The report's robustness-sweep section from the sweep product (`SweepStudy`, read
-    back from ``sweep.json``); figures drawn into ``figdir``."""
-    table = read_results(Path(runs_dir) / SWEEP_DIR)
-    per = _by_controller(_columns(table))
-    dist = _plot_distributions(per, figdir / "sweep-distributions.png")
-    fmap, top = _plot_map(per, data.influence, figdir / "sweep-map.png")
+    back from ``sweep.json``) and, for the figures, the results table."""
+    per = _by_controller(_columns(page.runs(runs())[SWEEP_DIR]))
+    dist = page.figure(_plot_distributions(per), "sweep-distributions.png")
+    fig, top = _plot_map(per, data.influence)
+    fmap = page.figure(fig, "sweep-map.png")
     ranges = []
     for key, r in data.ranges.items():
         label = PARAM_LABELS.get(key, PARAM_LABELS.get(f"{key}:value", key))
-        ranges.append(f"{label} {r.dist} {_fmt(r.low, '.3g')} to {_fmt(r.high, '.3g')}")
+        ranges.append(f"{label} {r.dist} {format_number(r.low, '.3g')} to {format_number(r.high, '.3g')}")
     limits = list(LIMITS)
     rows = [[c, *(_pct(data.fractions[c][k]) for k in limits), _pct(data.fractions[c]["all"]),
              f"{data.status[c].failed}"] for c in CONTROLLERS]
     heads = ["controller", *(LIMITS[k][0] for k in limits), "all four", "failed runs"]
-    infl = [[PARAM_LABELS[p], *(_fmt(data.influence[c][p], ".2f") for c in CONTROLLERS)]
+    infl = [[PARAM_LABELS[p], *(format_number(data.influence[c][p], ".2f") for c in CONTROLLERS)]
             for p in PARAM_LABELS if p in data.influence["pid"]]
     worst = []
     for c in CONTROLLERS:
         for w in data.worst[c]:
             pr = w.params
-            worst.append([c, w.sample, w.status, _fmt(w.iae, ".3g"),
-                          _fmt(w.final_error_pct, ".3g"),
-                          _fmt(pr["scenario.torque_steps:value"], ".3g"),
-                          _fmt(pr["plant.supply_pressure_pa"] / 1e6, ".3g"),
-                          _fmt(pr["plant.bulk_modulus_pa"] / 1e9, ".3g"),
-                          _fmt(pr["plant.inertia_kg_m2"] * 1e3, ".3g"),
-                          _fmt(pr["plant.valve_gain_m2_v"] * 1e7, ".3g")])
+            worst.append([c, w.sample, w.status, format_number(w.iae, ".3g"),
+                          format_number(w.final_error_pct, ".3g"),
+                          format_number(pr["scenario.torque_steps:value"], ".3g"),
+                          format_number(pr["plant.supply_pressure_pa"] / 1e6, ".3g"),
+                          format_number(pr["plant.bulk_modulus_pa"] / 1e9, ".3g"),
+                          format_number(pr["plant.inertia_kg_m2"] * 1e3, ".3g"),
+                          format_number(pr["plant.valve_gain_m2_v"] * 1e7, ".3g")])
     claims = [[c.claim, c.rule, _pct(c.fraction)] for c in data.claims]
     return "\n".join([
-        "## Robustness over the plausible plants (sweep)",
+        f"## {STUDY.title}",
         "",
         f"`ehvs sweep` over {data.samples} plants (scrambled Sobol, seed {data.seed}) of "
         "the plausible plant set (docs/model.md), each run with PID, DSC and adaptive DSC on "
@@ -460,7 +461,7 @@ def report_section(data: SweepStudy, runs_dir: Path, figdir: Path) -> str:
         "(final |error| in % of the reference; 2 % settling of the start-up step; peak "
         "|omega - ref| after the torque step, 1 rad/s being 2.5 % of 40 rad/s):",
         "",
-        _table(heads, rows),
+        markdown_table(heads, rows),
         "",
         f"![distributions]({dist})",
         "",
@@ -468,19 +469,24 @@ def report_section(data: SweepStudy, runs_dir: Path, figdir: Path) -> str:
         "shows each controller's IAE over its two most influential parameters "
         f"({'; '.join(f'{c}: ' + ', '.join(PARAM_LABELS[p] for p in top[c]) for c in CONTROLLERS)}).",
         "",
-        _table(["parameter", *CONTROLLERS], infl),
+        markdown_table(["parameter", *CONTROLLERS], infl),
         "",
         f"![map]({fmap})",
         "",
         "The worst plants per controller (diverged first, then the largest IAE; "
         "`ehvs sweep ... --worst K` writes their runs):",
         "",
-        _table(["controller", "sample", "status", "IAE rad", "final err %", "T_L after N m",
+        markdown_table(["controller", "sample", "status", "IAE rad", "final err %", "T_L after N m",
                 "P_s MPa", "beta GPa", "J 1e-3 kg m^2", "K_sv 1e-7 m^2/V"], worst),
         "",
         "The paper's claims that the torque-step case can judge, each as the fraction of the "
         "plants where it holds (all three controllers on the same plant):",
         "",
-        _table(["claim", "rule", "holds on"], claims),
+        markdown_table(["claim", "rule", "holds on"], claims),
         "",
     ])
+
+
+STUDY = Study(name="sweep", title="Robustness over the plausible plants (sweep)",
+              product=SweepStudy, runs=runs, compute=compute, section=section,
+              files={"robustness-sweep.toml": SPEC_TOML})

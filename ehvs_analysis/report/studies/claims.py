@@ -1,34 +1,52 @@
-"""The paper's claims, checked case by case with numbers from ``reports/data``.
+"""The paper's claims, checked case by case with the other studies' products (``claims.json``).
 
-Each claim gets a verdict, ``holds``, ``does not hold`` or ``depends on tuning``,
-and the numbers that decide it. The rules are stated next to each claim so the
-verdict can be recomputed by hand from the tables of the report.
+Each claim gets a verdict, ``holds``, ``does not hold`` or ``depends on tuning``, and
+the numbers that decide it. The rules are stated next to each claim so the verdict can
+be recomputed by hand from the tables of the report; each claim says how its numbers
+read in the table (`NUMBERS`, by the claim's words). The products are those read back
+from ``reports/data`` (rounded as the tables show them).
 """
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any, TypeVar
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
-from ..analysis.metrics import RunMetrics, SegmentMetrics
-from ..io.json_safe import from_json
-from .linear_study import MarginsStudy
-from .studies import (
-    AdaptationStudy,
-    ChatteringStudy,
-    GammaSweepRow,
-    GammaSweepStudy,
-    LyapunovStudy,
-    TorqueLearning,
-)
+from ...analysis.metrics import RunMetrics, SegmentMetrics
+from ...controllers import DSC_FAMILY, PAPER_CONTROLLERS
+from ...tables import format_number, markdown_table
+from ..products import omit_none
+from .adaptation import AdaptationStudy
+from .base import TRACK_PCT, Page, Study
+from .chattering import ChatteringStudy
+from .gamma_sweep import GammaSweepRow, GammaSweepStudy
+from .lyapunov import LyapunovStudy
+from .margins import MarginsStudy
+from .metrics import CASES
+from .torque_learning import TorqueLearningStudy
 
-__all__ = ["CASES", "Claim", "ClaimsStudy", "claims_study"]
+__all__ = ["NUMBERS", "STUDY", "Claim", "ClaimsStudy"]
 
-CASES = ("constant", "reference-change", "torque-step")
-TRACK_PCT = 0.5
 
-T = TypeVar("T")
+TRACKS = "Every controller tracks the reference in all three cases."
+SETTLES = "DSC settles faster than PID (the paper's wording: a shorter settling time)."
+RISES = ("DSC rises faster than PID (10-90 % rise time; not the paper's measure, checked "
+         "because \"faster\" could mean it).")
+OVERSHOOT = "DSC has markedly less overshoot than PID."
+RECOVERS = "After the unknown torque step, both adaptive DSC and PID recover quickly."
+DEVIATES = "After the torque step PID deviates more than (adaptive) DSC."
+LEARNS = "The adaptive law takes the torque change in."
+PAPER_LAW = ("The adaptive law (40) as the paper writes it (adapting on every error) takes the "
+             "torque change in.")
+SIGN = ("The paper's DSC as written, with sign() switching, tracks the reference "
+        "(case constant).")
+V_DECREASES = ("dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
+               "(eqs 35-36).")
+VA_DECREASES = ("With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow (the adaptive "
+                "case's Lyapunov function, eq 38 with the square docs/model.md restores).")
+STABLE = "... so the closed loop is stable (the conclusion the paper draws from eq 36)."
+"""The claims' words, each the key of its row (`NUMBERS`)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,14 +59,7 @@ class Claim:
     rule: str
     verdict: str
     numbers: dict[str, Any]
-    note: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
-        d = dataclasses.asdict(self)
-        if d["note"] is None:
-            del d["note"]
-        return d
+    note: str | None = field(default=None, metadata=omit_none())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,14 +68,10 @@ class ClaimsStudy:
 
     claims: tuple[Claim, ...]
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (before `rounded`), as the analyze stage writes it."""
-        return {"claims": [c.to_dict() for c in self.claims]}
 
-
-def _m(data: dict[str, Any], case: str, ctrl: str) -> RunMetrics:
-    """The paper run's metrics as the typed result they were written from."""
-    return from_json(RunMetrics, data["metrics"][f"{case}/{ctrl}.mcap"])
+def _m(data: Mapping[str, Any], case: str, ctrl: str) -> RunMetrics:
+    """A paper run's metrics."""
+    return data["metrics"].of(case, ctrl)
 
 
 def _ref_segments(m: RunMetrics) -> list[SegmentMetrics]:
@@ -75,21 +82,16 @@ def _torque_segment(m: RunMetrics) -> SegmentMetrics:
     return next(s for s in m.segments if s.kind == "torque")
 
 
-def _study(data: dict[str, Any], name: str, cls: type[T]) -> T:
-    """A study's product (``reports/data/NAME.json``) as its type; with no rows if absent."""
-    return from_json(cls, data.get(name, {}))
-
-
-def _margins(data: dict[str, Any]) -> MarginsStudy | None:
-    """The margins product (``margins.json``), typed; None if absent."""
-    return from_json(MarginsStudy, data["margins"]) if "margins" in data else None
+def _margins(data: Mapping[str, Any]) -> MarginsStudy | None:
+    """The margins product; None if absent."""
+    return data.get("margins")
 
 
 def _num(x: float | None) -> float:
     return float("nan") if x is None else float(x)
 
 
-def _integrated_error_note(data: dict[str, Any]) -> str:
+def _integrated_error_note(data: Mapping[str, Any]) -> str:
     """IAE of PI against DSC per case: the integrated error the claim's rule leaves out."""
     parts = []
     for case in CASES:
@@ -99,7 +101,7 @@ def _integrated_error_note(data: dict[str, Any]) -> str:
             + "): the ramp at k1 accumulates error. ")
 
 
-def _bandwidth_note(data: dict[str, Any]) -> str:
+def _bandwidth_note(data: Mapping[str, Any]) -> str:
     """Crossovers at each loop's worst break point (the margins the report leads with)."""
     margins = _margins(data)
     if margins is None or not {"pid", "dsc"} <= set(margins.loops):
@@ -115,12 +117,12 @@ def _bandwidth_note(data: dict[str, Any]) -> str:
 def _structural_offset_pct(phi_1: float, k1: float, step_nm: float = 0.7,
                            ref_rad_s: float = 40.0) -> float:
     """The non-adaptive DSC's boundary-layer offset phi_1 dT/(J k1), % of the reference."""
-    from ..model.params import PlantParams
+    from ...model.params import PlantParams
 
     return 100.0 * phi_1 * step_nm / (PlantParams().inertia_kg_m2 * k1) / ref_rad_s
 
 
-def _pid_form_note(data: dict[str, Any], what: str) -> str:
+def _pid_form_note(data: Mapping[str, Any], what: str) -> str:
     """The same comparison against the tuner's PID form (crossover 4.4 times higher)."""
     margins = _margins(data)
     design = None if margins is None else margins.pid_tuning.designs.get("PID")
@@ -140,7 +142,7 @@ def _pid_form_note(data: dict[str, Any], what: str) -> str:
 
 
 def _tracking_note(finals: dict[str, float]) -> str:
-    from ..controllers import DscGains
+    from ...controllers import DscGains
 
     g = DscGains()
     dsc = max((v for k, v in finals.items() if k.endswith("/dsc")), default=float("nan"))
@@ -175,16 +177,16 @@ def _gamma_note(sweep: tuple[GammaSweepRow, ...], passes: dict[str, bool], lim: 
     return text
 
 
-def _tracking_claims(data: dict[str, Any]) -> list[Claim]:
+def _tracking_claims(data: Mapping[str, Any]) -> list[Claim]:
     """Every controller tracks."""
     claims: list[Claim] = []
-    paper = ("pid", "dsc", "adaptive-dsc")
+    paper = PAPER_CONTROLLERS
     # 1. Every controller tracks.
     finals = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
               for c in CASES for ctrl in paper}
     worst = max(finals, key=finals.get)
     claims.append(Claim(
-        claim="Every controller tracks the reference in all three cases.",
+        claim=TRACKS,
         rule=f"final |error| < {TRACK_PCT} % of the reference in each of the 9 runs",
         verdict="holds" if all(v < TRACK_PCT for v in finals.values()) else "does not hold",
         numbers={"worst_run": worst, "worst_final_error_pct": finals[worst],
@@ -194,7 +196,7 @@ def _tracking_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _speed_claims(data: dict[str, Any]) -> list[Claim]:
+def _speed_claims(data: Mapping[str, Any]) -> list[Claim]:
     """DSC is faster than PID: on settling and on rise, apart."""
     claims: list[Claim] = []
     # 2. DSC is faster than PID.
@@ -213,7 +215,7 @@ def _speed_claims(data: dict[str, Any]) -> list[Claim]:
     settle_ok = all(r > 1.0 for r in settle.values())
     rise_ok = all(r > 1.0 for r in rise.values())
     claims.append(Claim(
-        claim="DSC settles faster than PID (the paper's wording: a shorter settling time).",
+        claim=SETTLES,
         rule="2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
              "ratio PID/DSC)",
         verdict="holds" if settle_ok else (
@@ -225,8 +227,7 @@ def _speed_claims(data: dict[str, Any]) -> list[Claim]:
              + _integrated_error_note(data) + _pid_form_note(data, "settling"),
     ))
     claims.append(Claim(
-        claim="DSC rises faster than PID (10-90 % rise time; not the paper's measure, "
-              "checked because \"faster\" could mean it).",
+        claim=RISES,
         rule="10-90 % rise time of every reference step, DSC below PID (pairs are "
              "[DSC, PID]; ratio PID/DSC)",
         verdict="holds" if rise_ok else (
@@ -241,7 +242,7 @@ def _speed_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _overshoot_claims(data: dict[str, Any]) -> list[Claim]:
+def _overshoot_claims(data: Mapping[str, Any]) -> list[Claim]:
     """DSC has markedly less overshoot."""
     claims: list[Claim] = []
     # 3. Markedly less overshoot.
@@ -272,7 +273,7 @@ def _overshoot_claims(data: dict[str, Any]) -> list[Claim]:
                  "so the claim holds for the paper's cases, not for every step.")
     claims.append(Claim(
         note=note,
-        claim="DSC has markedly less overshoot than PID.",
+        claim=OVERSHOOT,
         rule="overshoot of every reference step: DSC at most a third of PID's "
              "(pairs are [DSC, PID], %)",
         verdict="holds" if marked else "depends on tuning",
@@ -281,7 +282,7 @@ def _overshoot_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _torque_step_claims(data: dict[str, Any]) -> list[Claim]:
+def _torque_step_claims(data: Mapping[str, Any]) -> list[Claim]:
     """After the torque step: recovery and deviation."""
     claims: list[Claim] = []
     # 4./5. After the torque step.
@@ -292,7 +293,7 @@ def _torque_step_claims(data: dict[str, Any]) -> list[Claim]:
            "dsc": ts_dsc.recovery_10pct_s}
     quick = all(v is not None and v <= 0.5 for k, v in rec.items() if k != "dsc")
     claims.append(Claim(
-        claim="After the unknown torque step, both adaptive DSC and PID recover quickly.",
+        claim=RECOVERS,
         rule="recovery time (|omega - ref| back within 10 % of its peak deviation for good, "
              "a band tied to the disturbance) <= 0.5 s; None: never (an offset remains)",
         verdict="holds" if quick else "does not hold",
@@ -303,7 +304,7 @@ def _torque_step_claims(data: dict[str, Any]) -> list[Claim]:
     peak = {"pid": ts_pid.peak_deviation_rad_s, "adaptive-dsc": ts_ad.peak_deviation_rad_s,
             "dsc": ts_dsc.peak_deviation_rad_s}
     claims.append(Claim(
-        claim="After the torque step PID deviates more than (adaptive) DSC.",
+        claim=DEVIATES,
         rule="peak |omega - ref| after the step, PID vs adaptive DSC",
         verdict="holds" if _num(peak["pid"]) > _num(peak["adaptive-dsc"]) else "does not hold",
         numbers={"peak_deviation_rad_s": peak,
@@ -313,23 +314,24 @@ def _torque_step_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
+def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
     """The adaptive law, gated as run and ungated over gamma."""
     claims: list[Claim] = []
     ts_ad = _torque_segment(_m(data, "torque-step", "adaptive-dsc"))
     ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
     # 6. The adaptive law takes the torque change in.
-    adaptive = from_json(TorqueLearning, data["torque_learning"]["adaptive-dsc"])
+    learning: TorqueLearningStudy = data["torque_learning"]
+    adaptive = learning.controllers["adaptive-dsc"]
     sse = {"dsc": ts_dsc.steady_state_error_rad_s,
            "adaptive-dsc": ts_ad.steady_state_error_rad_s}
     learned = adaptive.final_torque_hat_nm
     t5 = adaptive.time_to_5pct_s
     ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
-    paper_law = next((r for r in _study(data, "adaptation", AdaptationStudy).rows
+    paper_law = next((r for r in data.get("adaptation", AdaptationStudy()).rows
                       if not r.noisy and r.variant.startswith("paper law")), None)
     claims.append(Claim(
-        claim="The adaptive law takes the torque change in.",
+        claim=LEARNS,
         note="This is the law as run here: eq (40) adapting only while |x1| < 1 rad/s "
              "(gated), gamma = 0.3. Inside the layer the estimate is an integrator on x1, so "
              "it also absorbs what is not torque (model error, the start-up transient): it "
@@ -342,7 +344,7 @@ def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
                  "steady_state_error_rad_s": sse},
     ))
 
-    gamma_sweep = _study(data, "gamma_sweep", GammaSweepStudy)
+    gamma_sweep: GammaSweepStudy = data.get("gamma_sweep", GammaSweepStudy())
     sweep = gamma_sweep.rows
     if sweep:
         lim = gamma_sweep.overshoot_limit_pct
@@ -351,8 +353,7 @@ def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
         verdict = ("holds" if all(passes.values()) else
                    "depends on tuning" if any(passes.values()) else "does not hold")
         claims.append(Claim(
-            claim="The adaptive law (40) as the paper writes it (adapting on every error) "
-                  "takes the torque change in.",
+            claim=PAPER_LAW,
             rule=f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
                  f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
                  "or at none",
@@ -364,13 +365,13 @@ def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
             note=_gamma_note(sweep, passes, lim),
         ))
     elif paper_law is not None:
+        lim = GammaSweepStudy.OVERSHOOT_LIMIT_PCT
         ok = (_num(paper_law.final_error_pct) < TRACK_PCT
-              and _num(paper_law.startup_overshoot_pct) < 10.0)
+              and _num(paper_law.startup_overshoot_pct) < lim)
         claims.append(Claim(
-            claim="The adaptive law (40) as the paper writes it (adapting on every error) "
-                  "takes the torque change in.",
+            claim=PAPER_LAW,
             rule=f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
-                 "< 10 %",
+                 f"< {lim:g} %",
             verdict="holds" if ok else "does not hold",
             numbers={"paper_law": {k: getattr(paper_law, k) for k in (
                 "startup_overshoot_pct", "torque_hat_min_nm", "final_error_pct",
@@ -379,19 +380,18 @@ def _adaptive_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _sign_claims(data: dict[str, Any]) -> list[Claim]:
+def _sign_claims(data: Mapping[str, Any]) -> list[Claim]:
     """The paper's sign()-DSC."""
     claims: list[Claim] = []
     # The paper's own switching law, sign() (every other DSC row is about sat()).
-    chattering = _study(data, "chattering", ChatteringStudy)
+    chattering: ChatteringStudy = data.get("chattering", ChatteringStudy())
     sign = next((r for r in chattering.rows
                  if r.switching == "sign" and r.scenario == "constant"), None)
     if sign is not None:
         rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / 40.0
         window = chattering.steady_window_s
         claims.append(Claim(
-            claim="The paper's DSC as written, with sign() switching, tracks the reference "
-                  "(case constant).",
+            claim=SIGN,
             rule=f"RMS speed error over the steady window {window[0]:g}-{window[1]:g} s "
                  f"< {TRACK_PCT} % of the reference (its last sample is a point on a "
                  "chattering trace)",
@@ -411,17 +411,16 @@ def _sign_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def _lyapunov_claims(data: dict[str, Any]) -> list[Claim]:
+def _lyapunov_claims(data: Mapping[str, Any]) -> list[Claim]:
     """dV/dt <= 0, the adaptive function and stability, apart."""
     claims: list[Claim] = []
     # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
-    lyapunov = from_json(LyapunovStudy, data["lyapunov"])
+    lyapunov: LyapunovStudy = data["lyapunov"]
     rows = [r for r in lyapunov.rows if r.controller in ("dsc", "adaptive-dsc")]
     fr = {f"{r.scenario}/{r.controller}": r.dv_dt_positive_fraction for r in rows}
     scaled = [100 * _num(r.dv_dt_positive_fraction_scaled) for r in rows]
     claims.append(Claim(
-        claim="dV/dt = -k1 x1 s(x1) - k2 x2 s(x2) - k3 x3 s(x3) <= 0 along the closed loop "
-              "(eqs 35-36).",
+        claim=V_DECREASES,
         rule="fraction of samples where the sampled V = (x1^2 + x2^2 + x3^2)/2 grows; "
              "the claim needs 0",
         verdict="holds" if all(_num(v) == 0.0 for v in fr.values()) else "does not hold",
@@ -437,9 +436,7 @@ def _lyapunov_claims(data: dict[str, Any]) -> list[Claim]:
         fa = {f"{r.scenario}/{r.controller}": r.dva_dt_positive_fraction for r in ad_rows}
         f1 = {f"{r.scenario}/{r.controller}": r.dv1a_dt_positive_fraction for r in ad_rows}
         claims.append(Claim(
-            claim="With the adaptive law, V + (That_L - T_L)^2/(2 gamma) does not grow "
-                  "(the adaptive case's Lyapunov function, eq 38 with the square docs/model.md "
-                  "restores).",
+            claim=VA_DECREASES,
             rule="fraction of samples where it grows along the adaptive-DSC runs; the "
                  "claim needs 0",
             verdict="holds" if all(_num(v) == 0.0 for v in fa.values()) else "does not hold",
@@ -452,12 +449,11 @@ def _lyapunov_claims(data: dict[str, Any]) -> list[Claim]:
                   "while |x1| >= 1 rad/s) and the torque steps themselves break the "
                   "cancellation, and the rest of V grows as in the row above."),
         ))
-    family = ("dsc", "adaptive-dsc", "kf-dsc")
     conv = {f"{c}/{ctrl}": _num(_m(data, c, ctrl).final_error_pct)
-            for c in CASES for ctrl in family if f"{c}/{ctrl}.mcap" in data["metrics"]}
+            for c in CASES for ctrl in DSC_FAMILY if f"{c}/{ctrl}.mcap" in data["metrics"].runs}
     status = {k: _m(data, *k.split("/")).status for k in conv}
     claims.append(Claim(
-        claim="... so the closed loop is stable (the conclusion the paper draws from eq 36).",
+        claim=STABLE,
         rule=f"every DSC-family paper run stays finite and ends within {TRACK_PCT} % of "
              "the reference (the claim needs all)",
         verdict="holds" if all(status[k] == "ok" and v < TRACK_PCT for k, v in conv.items())
@@ -471,10 +467,126 @@ def _lyapunov_claims(data: dict[str, Any]) -> list[Claim]:
     return claims
 
 
-def claims_study(data: dict[str, Any]) -> dict[str, Any]:
-    """Verdicts on the paper's claims from the analyze stage's data files."""
+def compute(runs: object, done: Mapping[str, Any]) -> ClaimsStudy:
+    """Verdicts on the paper's claims from the other studies' products (``done``)."""
     claims: list[Claim] = []
     for part in (_tracking_claims, _speed_claims, _overshoot_claims, _torque_step_claims,
                  _adaptive_claims, _sign_claims, _lyapunov_claims):
-        claims += part(data)
-    return ClaimsStudy(claims=tuple(claims)).to_dict()
+        claims += part(done)
+    return ClaimsStudy(claims=tuple(claims))
+
+
+# ---------------------------------------------------------------------------
+# How each claim's numbers read in the table (the figures its rule read)
+
+
+def _worst(n: dict[str, Any]) -> str:
+    return f"worst: {n['worst_run']} at {format_number(n['worst_final_error_pct'], '.3g')} %"
+
+
+def _ratios(key: str, what: str) -> Callable[[dict[str, Any]], str]:
+    def shown(n: dict[str, Any]) -> str:
+        ratios = n[key].values()
+        pairs = "; ".join(f"{k}: {format_number(v[what][0], '.3g')} vs {format_number(v[what][1], '.3g')} s"
+                          for k, v in n["steps"].items() if k.endswith("/dsc"))
+        return (f"PID/DSC {format_number(min(ratios), '.3g')} to {format_number(max(ratios), '.3g')} over "
+                f"{len(n[key])} pairs; " + pairs)
+    return shown
+
+
+def _overshoots(n: dict[str, Any]) -> str:
+    return "; ".join(f"{k}: {format_number(v[0], '.3g')} vs {format_number(v[1], '.3g')} %"
+                     for k, v in n["overshoot_pct"].items() if k.endswith("/dsc"))
+
+
+def _recoveries(n: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {'never' if v is None else format_number(v, '.3g') + ' s'}"
+                     for k, v in n["recovery_time_s"].items())
+
+
+def _peaks(n: dict[str, Any]) -> str:
+    return (", ".join(f"{k} {format_number(v, '.3g')} rad/s" for k, v in n["peak_deviation_rad_s"].items())
+            + f" (PID/adaptive = {format_number(n['ratio_pid_to_adaptive'], '.3g')})")
+
+
+def _learned(n: dict[str, Any]) -> str:
+    s = n["steady_state_error_rad_s"]
+    return (f"That_L = {format_number(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
+            f"{format_number(n['time_to_5pct_s'], '.3g')} s; steady error {format_number(s['adaptive-dsc'], '.3g')} rad/s "
+            f"vs DSC {format_number(s['dsc'], '.3g')} rad/s")
+
+
+def _paper_law(n: dict[str, Any]) -> str:
+    if "by_gamma" in n:
+        return "; ".join(f"gamma {g}: overshoot {format_number(r['startup_overshoot_pct'], '.3g')} %, final "
+                         f"{format_number(r['final_error_pct'], '.3g')} %, tau {format_number(r['learning_time_constant_s'], '.3g')} s"
+                         f" ({'passes' if n['passes'][g] else 'fails'})"
+                         for g, r in n["by_gamma"].items())
+    p = n["paper_law"]
+    return (f"start-up overshoot {format_number(p['startup_overshoot_pct'], '.3g')} %, estimate down to "
+            f"{format_number(p['torque_hat_min_nm'], '.3g')} N m, final error {format_number(p['final_error_pct'], '.3g')} %, "
+            f"peak deviation {format_number(p['peak_deviation_rad_s'], '.3g')} rad/s")
+
+
+def _sign(n: dict[str, Any]) -> str:
+    return (f"RMS error {format_number(n['rms_error_pct'], '.3g')} % ({format_number(n['omega_rms_error_steady_rad_s'], '.3g')} "
+            f"rad/s), ripple {format_number(n['omega_ripple_pp_rad_s'], '.3g')} rad/s p-p, TV(u) "
+            f"{format_number(n['u_total_variation_v'], '.3g')} V, {format_number(100 * n['saturated_fraction'], '.3g')} % "
+            f"saturated, final error {format_number(n['final_error_pct'], '.3g')} %")
+
+
+def _fractions(key: str) -> Callable[[dict[str, Any]], str]:
+    def shown(n: dict[str, Any]) -> str:
+        return ", ".join(f"{k}: {format_number(100 * v, '.3g')} %" for k, v in n[key].items())
+    return shown
+
+
+def _stable(n: dict[str, Any]) -> str:
+    return (f"worst: {n['worst_run']} at {format_number(n['final_error_pct'][n['worst_run']], '.3g')} %, "
+            f"all {len(n['final_error_pct'])} runs finite")
+
+
+NUMBERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    TRACKS: _worst,
+    SETTLES: _ratios("settling_ratio_pid_to_dsc", "settling_s"),
+    RISES: _ratios("rise_ratio_pid_to_dsc", "rise_s"),
+    OVERSHOOT: _overshoots,
+    RECOVERS: _recoveries,
+    DEVIATES: _peaks,
+    LEARNS: _learned,
+    PAPER_LAW: _paper_law,
+    SIGN: _sign,
+    V_DECREASES: _fractions("dv_dt_positive_fraction"),
+    VA_DECREASES: _fractions("dva_dt_positive_fraction"),
+    STABLE: _stable,
+}
+"""Each claim's numbers column, by the claim's words: the figures its rule read."""
+
+
+def section(product: ClaimsStudy, page: Page) -> str:
+    """The claims table and its notes."""
+    rows = [[c.claim, f"**{c.verdict}**", c.rule, NUMBERS[c.claim](c.numbers)]
+            for c in product.claims]
+    return "\n".join([
+        f"## {STUDY.title}",
+        "",
+        "One row per claim; the verdict follows from the rule and the numbers shown "
+        "(all from `reports/data/`). The DSC judged here is the paper's design as this "
+        "project runs it: sat() boundary layers instead of sign() (section *Chattering* has "
+        "sign()), a floored radicand in eq (29), the valve area reconstructed from the "
+        "applied voltage, and the adaptive law gated (the paper's ungated law has its own "
+        "row). \"PID\" in the claims is the tuned PI (kd = 0) of section *Linear analysis*; "
+        "the notes below the table compare against the tuner's PID form too. The paper "
+        "cases are noise-free: the controllers' measurements equal the truth there.",
+        "",
+        markdown_table(["claim", "verdict", "rule", "numbers"], rows),
+        "",
+        *[f"- *{c.claim}* {c.note}" for c in product.claims if c.note],
+        "",
+    ])
+
+
+STUDY = Study(name="claims", title="The paper's claims", product=ClaimsStudy,
+              compute=compute, section=section,
+              after=("metrics", "margins", "torque_learning", "adaptation", "gamma_sweep",
+                     "chattering", "lyapunov"))
