@@ -483,7 +483,7 @@ def test_cli_bad_input_is_one_line(capsys, argv, needle):
 
 
 def test_margins_data_covers_every_point_and_plots_deterministically(tmp_path):
-    # The committed reports/data/margins.json is what margins_study computes from the
+    # The committed reports/data/margins.json is what the margins study computes from the
     # linear-analysis runs, byte for byte and in a separate process (the pipeline test of
     # tests/test_report.py checks it); here its shape, and the figures the report draws.
     from ehvs_analysis.io.json_safe import from_json

@@ -26,8 +26,15 @@ The protocol (`base.Study`): each module exports one ``STUDY`` with
 The analyze stage computes the studies in `STUDIES` order, a study after those it names in
 ``after``; the write stage puts the sections in `STUDIES` order into the page frame
 (`ehvs_analysis.report.writer`: title, the claims, the model and gains, every other
-section, reproducibility). Nothing else lists studies: a new study is one new module here
-and one line in `STUDIES` (README, "How to add a study").
+section, reproducibility). Nothing else lists studies: a new study is one new module here,
+imported below, and its line in `STUDIES` where its section goes (README, "How to add a
+study"). The last study, provenance, is made from those before it (`provenance.of`): it
+records every run they ask for.
+
+For a study that grows (a failure-mode section of the sweep, fronts and convergence of the
+tuning study): add the fields to its product (the JSON grows by them, nothing else changes),
+compute them in its ``compute`` and write them in its ``section``; a new figure is one more
+``page.figure``. A study that reads another's product names that study in ``after``.
 """
 
 from __future__ import annotations

@@ -106,7 +106,7 @@ def section(product: GammaSweepStudy, page: Page) -> str | None:
              "yes" if product.passes(r) else "**no**"]
             for r in product.rows]
     return "\n".join([
-        "**The paper's ungated law over gamma** (clean, 4 s, no gate, no projection). The "
+        f"**{STUDY.title}** (clean, 4 s, no gate, no projection). The "
         "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
         "x1 = phi_1 (T_L - That)/(J k1), and the law integrates gamma x1/J.",
         "",

@@ -70,7 +70,7 @@ PID_RULE = (
 
 # ---------------------------------------------------------------------------
 # The product's types (``reports/data/margins.json``): frozen, keyword-only, SI units in
-# the field names; `MarginsStudy.to_dict` is the JSON form, `from_json` reads it back.
+# the field names; `products.json_form` is the JSON form, `products.read` reads it back.
 # A margin that is infinite or a crossing that is absent is None in the JSON and NaN here.
 
 
@@ -271,7 +271,7 @@ class FrequencyResponse:
 
 @dataclass(frozen=True, kw_only=True)
 class MarginsStudy:
-    """The margins product (``reports/data/margins.json``, `margins_study`)."""
+    """The margins product (``reports/data/margins.json``, `margins.compute`)."""
 
     conventions: str
     operating_point: OperatingPoint

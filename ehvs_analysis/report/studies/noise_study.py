@@ -164,7 +164,7 @@ def section(product: NoiseStudy, page: Page) -> str:
                          *(format_number(x, ".3g") for x in (
                              s.rmse_nm, s.settle_time_s, s.steady_std_nm))])
     return "\n".join([
-        "### Noise study",
+        f"### {STUDY.title}",
         "",
         f"![noise study]({fig})",
         "",

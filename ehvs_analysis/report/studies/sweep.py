@@ -178,7 +178,7 @@ class SweepClaim:
 
 @dataclass(frozen=True, kw_only=True)
 class SweepStudy:
-    """The sweep product (``reports/data/sweep.json``, `sweep_study`). ``fractions``,
+    """The sweep product (``reports/data/sweep.json``, `compute`). ``fractions``,
     ``influence`` and ``quantiles`` are per controller, keyed by the sweep's column names
     (the `LIMITS` metrics, ``all``; the varied parameters)."""
 
