@@ -21,7 +21,8 @@ from ehvs_analysis import (
     SimSettings,
     simulate,
 )
-from ehvs_analysis._kernels import step_map, step_map_jacobian
+from ehvs_analysis import _filter_kernels as fk
+from ehvs_analysis._kernels import PC, step_map, step_map_jacobian
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import EhvsError, ParameterError, RunFileError
 from ehvs_analysis.estimation.compare import compare_estimates
@@ -34,9 +35,10 @@ from ehvs_analysis.estimation.estimate import (
     _step_mean_pressure,
     controller_estimate,
     estimate_torque,
+    reference_estimate,
 )
 from ehvs_analysis.estimation.files import estimates_path, load_estimates, write_estimates
-from ehvs_analysis.estimation.filters import TorqueKalmanFilter
+from ehvs_analysis.estimation.filters import TorqueKalmanFilter, _robust_cholesky
 from ehvs_analysis.estimation.noise import SERVO_SCALE, EstimationInputError, FilterNoiseModel
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter
 from ehvs_analysis.io.runfile import load_run, write_run
@@ -171,6 +173,108 @@ def test_integrated_autocorrelation_of_an_ar1_sequence():
         x[k] = 0.8 * x[k - 1] + e[k]
     assert _integrated_autocorrelation(x) == pytest.approx(9.0, rel=0.1)
     assert _integrated_autocorrelation(rng.standard_normal(10_000)) == pytest.approx(1.0, abs=0.1)
+
+
+# --- the compiled filters, against filterpy and the plant ------------------------------------
+
+
+def _plant_grid():
+    """States (omega, p_L, A_sv), voltages and torques over both flow directions, a closed
+    valve and radicands P_s - p_L sign(A_sv) below zero (clipped)."""
+    ps = PlantParams().supply_pressure_pa
+    for w in (-120.0, 0.0, 37.5):
+        for p in (-1.3 * ps, -0.4 * ps, 0.0, 0.7 * ps, 1.2 * ps):
+            for a in (-3e-6, 0.0, 6e-7):
+                for u, tl in ((-2.5, 0.4), (1.7, -1.4)):
+                    yield np.array([w, p, a]), u, tl
+
+
+def test_filter_kernels_plant_is_the_plant():
+    # `_filter_kernels` holds its own copy of the right-hand side (numba's cache checks
+    # one file): it must equal the plant's, bit for bit, on every branch.
+    for params in (PlantParams(), PlantParams(supply_pressure_pa=7e6, inertia_kg_m2=0.02)):
+        c = plant_coefficients(params)
+        assert (fk._A1, fk._A2, fk._A4, fk._A5, fk._A6, fk._A7, fk._A8, fk._J, fk._PS) == (
+            PC.A1, PC.A2, PC.A4, PC.A5, PC.A6, PC.A7, PC.A8, PC.J, PC.PS)
+        clipped = 0
+        for x, u, tl in _plant_grid():
+            dw, dp, da, clip = fk.rhs_tuple(x[0], x[1], x[2], u, tl, c)
+            np.testing.assert_array_equal([dw, dp, da], plant_rhs(x, u, tl, params))
+            clipped += clip
+        assert clipped > 0
+    # ... and so its step map and Jacobian equal the plant's (`_kernels`), bit for bit.
+    rng = np.random.default_rng(7)
+    c = plant_coefficients(PlantParams())
+    dx = np.array([1e-4, 1e-5, 1e-5, 1e-4])
+    for n_sub in (1, 3):
+        for _ in range(20):
+            x = np.array([rng.uniform(-80, 80), rng.uniform(-12, 12), rng.uniform(-4, 4),
+                          rng.uniform(-2, 2)])
+            u = rng.uniform(-3, 3, size=5)
+            got = [np.empty(4), np.empty((4, 4)), np.empty((9, 4))]
+            want = [np.empty(4), np.empty((4, 4)), np.empty((9, 4))]
+            fk.step_map_jacobian(x, u, 1e-4, n_sub, c, dx, *got)
+            step_map_jacobian(x, u, 1e-4, n_sub, c, dx, *want)
+            for g, w in zip(got[:2], want[:2], strict=True):  # the map and its Jacobian
+                np.testing.assert_array_equal(g, w)
+
+
+def test_compiled_cholesky_is_the_robust_cholesky():
+    # The UKF's square root: filterpy's upper factor (rows = the lower factor's columns),
+    # symmetrized first, eigenvalues floored when P lost definiteness.
+    rng = np.random.default_rng(11)
+    a = rng.standard_normal((4, 4))
+    pd = a @ a.T + 0.1 * np.eye(4)
+    _, v = np.linalg.eigh(pd)
+    indefinite = (v * np.array([-1e-9, 0.3, 1.0, 2.0])) @ v.T
+    asym = pd + 1e-9 * rng.standard_normal((4, 4))
+    for p in (pd, asym):
+        low = np.empty((4, 4))
+        assert fk.cholesky_upper_rows(p, low)
+        assert_allclose(low.T, _robust_cholesky(p), rtol=1e-12, atol=1e-14)
+    # Floored: the last pivot is the square root of round-off; the products agree.
+    low, ref = np.empty((4, 4)), _robust_cholesky(indefinite)
+    assert fk.cholesky_upper_rows(indefinite, low)
+    assert_allclose(low @ low.T, ref.T @ ref, rtol=0, atol=1e-14 * np.max(np.abs(indefinite)))
+    assert_allclose(low[:3, :3], ref.T[:3, :3], rtol=1e-9)
+    assert not fk.cholesky_upper_rows(np.full((4, 4), np.nan), np.empty((4, 4)))
+
+
+@pytest.fixture(scope="module")
+def noisy_paper_runs(noisy_run):
+    runs = {"torque-step": noisy_run}
+    for name in ("constant", "reference-change"):
+        sc = dataclasses.replace(SCENARIOS[name], omega_noise_std_rad_s=0.1,
+                                 pressure_noise_std_pa=5e4, seed=1)
+        runs[name] = simulate(sc, "adaptive-dsc")
+    return runs
+
+
+def _max_relative(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference of each channel (axis 0 is time) relative to the channel's
+    largest magnitude in ``b``: the worst channel."""
+    a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+    return float(np.max(np.max(np.abs(a - b), axis=0) / np.max(np.abs(b), axis=0)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["constant", "reference-change", "torque-step"])
+def test_compiled_filters_equal_filterpy(noisy_paper_runs, scenario):
+    # The compiled loops against filterpy's step per sample on the paper's scenarios with
+    # realistic noise: every state, covariance entry and the NIS, each relative to its
+    # largest magnitude over the run. The EKF is the loosest (about 7e-10 on the speed -
+    # pressure covariance): its central-difference Jacobian turns the last-bit
+    # differences of the state (summation order) into 1e-10 of the Jacobian.
+    run = noisy_paper_runs[scenario]
+    for name in ("kf", "ekf", "ukf"):
+        got, want = estimate_torque(run, name), reference_estimate(run, name)
+        assert got.rate_hz == want.rate_hz
+        np.testing.assert_array_equal(got.sample_index, want.sample_index)
+        assert _max_relative(got.states, want.states) < 1e-9, name
+        assert _max_relative(got.covariances, want.covariances) < 1e-9, name
+        assert np.isnan(got["nis"][0]) and np.isnan(want["nis"][0])
+        assert _max_relative(got["nis"][1:], want["nis"][1:]) < 1e-9, name
+        assert _max_relative(got["torque_std_nm"], want["torque_std_nm"]) < 1e-9, name
 
 
 # --- accuracy against the truth ---------------------------------------------------------------

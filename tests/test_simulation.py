@@ -276,17 +276,20 @@ def test_bad_names_raise():
 
 def test_every_compiled_function_lives_in_the_kernels_module():
     """numba checks a cached function only against its own file: with every compiled
-    function in `_kernels.py` (which imports nothing of the package) that rule is exact."""
+    function in `_kernels.py` or `_filter_kernels.py` (the estimators' filters), each
+    importing nothing of the package, that rule is exact."""
     import pathlib
 
     import ehvs_analysis
-    from ehvs_analysis import _kernels
 
     pkg = pathlib.Path(ehvs_analysis.__file__).parent
     jitted = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py")
               if "from numba" in p.read_text() or "import numba" in p.read_text()}
-    assert jitted == {"_kernels.py"}
-    assert "from ." not in pathlib.Path(_kernels.__file__).read_text()
+    assert jitted == {"_kernels.py", "_filter_kernels.py"}
+    for name in jitted:
+        text = (pkg / name).read_text()
+        assert "from ." not in text and "from ehvs_analysis" not in text, name
+        assert "import ehvs_analysis" not in text, name
 
 
 @pytest.mark.slow

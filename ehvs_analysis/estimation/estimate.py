@@ -1,4 +1,9 @@
-"""`estimate_torque`: run a filter over a run's measurements; the in-loop estimates of a run."""
+"""`estimate_torque`: run a filter over a run's measurements; the in-loop estimates of a run.
+
+The filters run as compiled loops over the whole run (`ehvs_analysis._filter_kernels`);
+`reference_estimate` runs the same filters through filterpy's Python step per sample,
+the reference the compiled loops are tested and timed against.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import math
 
 import numpy as np
 
+from .. import _filter_kernels as fk
 from ..errors import (
     ParameterError,
     require_type,
@@ -127,6 +133,32 @@ def estimate_torque(
     ParameterError
         If ``filter`` or ``rate_hz`` is not allowed.
     """
+    return _estimate(run, filter, rate_hz, noise, model, pressure_input, compiled=True)
+
+
+def reference_estimate(
+    run: Run,
+    filter: str = "kf",
+    *,
+    rate_hz: float | None = None,
+    noise: FilterNoiseModel | None = None,
+    model: PlantParams | None = None,
+    pressure_input: str = "trapezoid",
+) -> TorqueEstimate:
+    """`estimate_torque` with filterpy's Python step per sample instead of the compiled loop.
+
+    The same filters (`TorqueKalmanFilter`, `ServoKalmanFilter`) driven one step at a time:
+    the reference that tests/test_estimation.py compares the compiled filters with
+    (estimates, covariances and NIS to 1e-9 relative) and that
+    benchmarks/bench_filters.py times them against. Parameters, result and errors as
+    `estimate_torque`.
+    """
+    return _estimate(run, filter, rate_hz, noise, model, pressure_input, compiled=False)
+
+
+def _estimate(run: Run, filter: str, rate_hz: float | None, noise: FilterNoiseModel | None,
+              model: PlantParams | None, pressure_input: str, *, compiled: bool,
+              ) -> TorqueEstimate:
     if filter not in FILTERS:
         raise ParameterError(f"filter = {filter!r}; allowed: {', '.join(FILTERS)}")
     if pressure_input not in ("trapezoid", "hold"):
@@ -143,10 +175,12 @@ def estimate_torque(
     if filter == "kf":
         names, scale = REDUCED_STATES, np.ones(2)
         states, covs, nis = _run_reduced_kf(run, plant, noise, ts, d, idx,
-                                            trapezoid=pressure_input == "trapezoid")
+                                            trapezoid=pressure_input == "trapezoid",
+                                            compiled=compiled)
     else:
         names, scale = SERVO_STATES, SERVO_SCALE.copy()
-        states, covs, nis = _run_servo_filter(run, plant, noise, ts, d, idx, filter)
+        states, covs, nis = _run_servo_filter(run, plant, noise, ts, d, idx, filter,
+                                              compiled=compiled)
     return TorqueEstimate(
         channels=_estimate_channels(t[idx], names, scale, states, covs, nis), estimator=filter,
         rate_hz=_rate(fs / d), sample_index=idx,
@@ -168,10 +202,11 @@ def _samples_per_step(filter: str, rate_hz: float | None, fs: float) -> int:
 
 
 def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: float, d: int,
-                    idx: np.ndarray, *, trapezoid: bool,
+                    idx: np.ndarray, *, trapezoid: bool, compiled: bool,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The reduced linear KF over the run's samples ``idx`` (every ``d``-th, ``ts`` apart):
-    states, covariances and NIS per step (NaN at the first)."""
+    states, covariances and NIS per step (NaN at the first); compiled (`fk.kf_run`, fed
+    the matrices of `TorqueKalmanFilter`) or filterpy's step per sample."""
     wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
     pm = np.asarray(run["p_load_meas_pa"], dtype=float)
     m = len(idx)
@@ -180,6 +215,11 @@ def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: f
     nis = np.full(m, np.nan)
     kf = TorqueKalmanFilter(plant, noise, d * ts, d, wm[0])
     pbar = _step_mean_pressure(pm, idx, trapezoid=trapezoid)
+    if compiled:
+        f = kf.kf
+        fk.kf_run(_f64(f.F), _f64(f.B[:, 0]), _f64(f.Q), float(f.R[0, 0]), _f64(f.x[:, 0]),
+                  _f64(f.P), _f64(pbar), _f64(wm[idx]), states, covs, nis)
+        return states, covs, nis
     states[0], covs[0] = kf.state, kf.covariance
     for j in range(1, m):
         kf.predict(float(pbar[j - 1]))
@@ -189,11 +229,12 @@ def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: f
 
 
 def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: float, d: int,
-                      idx: np.ndarray, filter: str,
+                      idx: np.ndarray, filter: str, *, compiled: bool,
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The EKF or UKF on the full servo model over the run's samples ``idx`` (every
     ``d``-th, ``ts`` apart), fed the voltages between them: states (scaled), covariances
-    and NIS per step (NaN at the first)."""
+    and NIS per step (NaN at the first); compiled (`fk.ekf_run`, `fk.ukf_run`, fed the
+    matrices of `ServoKalmanFilter`) or filterpy's step per sample."""
     wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
     pm = np.asarray(run["p_load_meas_pa"], dtype=float)
     u = np.ascontiguousarray(run["u_v"], dtype=float)
@@ -202,6 +243,23 @@ def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts:
     covs = np.empty((m, 4, 4))
     nis = np.full(m, np.nan)
     sf = ServoKalmanFilter(plant, noise, ts, d, filter, (float(wm[0]), float(pm[0])))
+    if compiled:
+        f = sf.filter
+        args = (_f64(np.ravel(f.x)), _f64(f.P), _f64(sf.qc), _f64(f.R), u,
+                np.ascontiguousarray(idx, dtype=np.int64), _f64(wm[idx]),
+                _f64(pm[idx] / SERVO_SCALE[1]), sf.sample_time_s, sf.n_sub, sf.step_s,
+                _f64(sf.c), _f64(sf.fd_step))
+        if filter == "ekf":
+            fk.ekf_run(*args, states, covs, nis)
+        else:
+            pts = f.points_fn
+            done = fk.ukf_run(*args, _f64(f.Wm), _f64(f.Wc), pts.alpha**2 * (pts.n + pts.kappa),
+                              states, covs, nis)
+            if done < m:  # as scipy.linalg.cholesky in filterpy's sigma points
+                raise np.linalg.LinAlgError(
+                    f"run {run.name}: the UKF's covariance is not positive definite at step "
+                    f"{done}, even with its eigenvalues floored")
+        return states, covs, nis
     states[0], covs[0] = sf.state, sf.covariance
     for j in range(1, m):
         k0, k1 = idx[j - 1], idx[j]
@@ -209,6 +267,11 @@ def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts:
         nis[j] = sf.update(float(wm[k1]), float(pm[k1]))
         states[j], covs[j] = sf.state, sf.covariance
     return states, covs, nis
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous float64 copy-if-needed, as the compiled filters take arrays."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _estimate_channels(t: np.ndarray, names: tuple[str, ...], scale: np.ndarray,

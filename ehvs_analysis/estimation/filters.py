@@ -155,7 +155,7 @@ class ServoKalmanFilter:
             noise.initial_torque_std_nm**2,
         ])
         self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-        self._fd_step = np.array([1e-4, 1e-5, 1e-5, 1e-4])
+        self.fd_step = np.array([1e-4, 1e-5, 1e-5, 1e-4])
         self._next = np.empty(4)
         self._jac = np.empty((4, 4))
         self._work = np.empty((9, 4))
@@ -190,7 +190,7 @@ class ServoKalmanFilter:
         self._u = np.ascontiguousarray(u_held_v, dtype=float)
         f = self.filter
         x = np.ascontiguousarray(np.ravel(f.x), dtype=float)
-        step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self._fd_step,
+        step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self.fd_step,
                            self._next, self._jac, self._work)
         phi = self._jac
         q = 0.5 * self.step_s * (phi @ self.qc @ phi.T + self.qc)
