@@ -14,19 +14,21 @@ sigma-point weights) are built once per run by the same classes and passed in, s
 there is one definition of the filters' models.
 
 The plant equations. The EKF's Jacobian and the UKF's sigma points both go through
-`step_map`, the RK4 step map of the plant's right-hand side `rhs_tuple`, eqs 5-7 with
-the orifice law. This module holds its own copy of `rhs_tuple`, `rk4_step` and the step
-map (`step_map`, `step_map_jacobian`) of `ehvs_analysis._kernels`, expression for
-expression, and on purpose: numba checks a cached function against its own source
-file only, so a kernel that called into `_kernels.py` would keep a stale compiled
-plant after an edit there; a module that imports nothing of the package is exact.
-How the copy stays equal to the plant: tests/test_estimation.py compares `rhs_tuple`
-with `ehvs_analysis.model.plant.plant_rhs` (the plant's public right-hand side) on a
-grid of states covering both flow directions, a closed valve and a clipped radicand,
-and `step_map` / `step_map_jacobian` with `_kernels`' own, all to the bit; and the
-filterpy reference drives the plant's own `_kernels.step_map`, so the 1e-9 agreement
-of the whole filters checks the copy once more. An edit of the plant equations in
-`_kernels.py` fails those tests until it is made here too.
+`step_map_lanes`, the RK4 step map of the plant's right-hand side `rhs_tuple` (eqs 5-7
+with the orifice law) for several states at once. This module holds its own copy of
+`_kernels`' `rhs_tuple` and `rk4_step`, expression for expression, and of its step map
+(`step_map`, `step_map_jacobian`; here the states advance in lockstep, the same
+operations per state), on purpose: numba checks a cached function against its own
+source file only, so a kernel that called into `_kernels.py` would keep a stale
+compiled plant after an edit there; a module that imports nothing of the package is
+exact. How the copy stays equal to the plant: tests/test_estimation.py compares
+`rhs_tuple` with `ehvs_analysis.model.plant.plant_rhs` (the plant's public right-hand
+side) on a grid of states covering both flow directions, a closed valve and a clipped
+radicand, and `step_map_lanes` / `step_map_jacobian` with `_kernels`' step map and
+Jacobian, all to the bit; and the filterpy reference drives the plant's own
+`_kernels.step_map`, so the 1e-9 agreement of the whole filters checks the copy once
+more. An edit of the plant equations in `_kernels.py` fails those tests until it is
+made here too.
 
 Like `_kernels`, no fast-math (plain IEEE arithmetic: the same bits on every x86-64
 CPU) and ``error_model="numpy"``. State vectors of the servo filters are in scaled
@@ -48,8 +50,8 @@ __all__ = [
     "kf_run",
     "rhs_tuple",
     "rk4_step",
-    "step_map",
     "step_map_jacobian",
+    "step_map_lanes",
     "ukf_run",
 ]
 
@@ -91,34 +93,66 @@ def rk4_step(w, p, a, u, tl, c, h):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def step_map(x, u, ts, n_sub, c, out):  # pragma: no cover - compiled
-    """Scaled state (omega rad/s, p_L MPa, A_sv mm^2, T_L N m) after len(u) samples of
-    ``ts``, u[i] held over sample i, each sample integrated by ``n_sub`` RK4 steps."""
-    w, p, a, tl = x[0], x[1] * 1e6, x[2] * 1e-6, x[3]
+def step_map_lanes(xs, u, ts, n_sub, c, outs):  # pragma: no cover - compiled
+    """The step map of every row of ``xs`` into the rows of ``outs``: the scaled state
+    (omega rad/s, p_L MPa, A_sv mm^2, T_L N m) after len(u) samples of ``ts``, u[i] held
+    over sample i, each sample integrated by ``n_sub`` RK4 steps (`_kernels.step_map`).
+    The rows advance in lockstep (samples outside, rows inside, the states in one local
+    array): the same operations per row as one at a time, so the same bits, with the
+    rows' independent square roots and divisions overlapping (3-4 times faster)."""
+    n = xs.shape[0]
+    st = np.empty((4, n))
+    for k in range(n):
+        st[0, k] = xs[k, 0]
+        st[1, k] = xs[k, 1] * 1e6
+        st[2, k] = xs[k, 2] * 1e-6
+        st[3, k] = xs[k, 3]
     h = ts / n_sub
     for i in range(u.shape[0]):
         ui = u[i]
         for _ in range(n_sub):
-            w, p, a, _clips = rk4_step(w, p, a, ui, tl, c, h)
-    out[0] = w
-    out[1] = p * 1e-6
-    out[2] = a * 1e6
-    out[3] = tl
+            for k in range(n):
+                w, p, a, _clips = rk4_step(st[0, k], st[1, k], st[2, k], ui, st[3, k], c, h)
+                st[0, k] = w
+                st[1, k] = p
+                st[2, k] = a
+    for k in range(n):
+        outs[k, 0] = st[0, k]
+        outs[k, 1] = st[1, k] * 1e-6
+        outs[k, 2] = st[2, k] * 1e6
+        outs[k, 3] = st[3, k]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _perturbed(x, dx, xs):  # pragma: no cover - compiled
+    """Rows 2j and 2j + 1 of ``xs``: x with component j moved by +dx[j] and -dx[j]."""
+    for j in range(4):
+        for i in range(4):
+            xs[2 * j, i] = x[i]
+            xs[2 * j + 1, i] = x[i]
+        xs[2 * j, j] = x[j] + dx[j]
+        xs[2 * j + 1, j] = x[j] - dx[j]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _central_differences(outs, dx, jac):  # pragma: no cover - compiled
+    """The Jacobian from the maps of `_perturbed`'s rows."""
+    for j in range(4):
+        for i in range(4):
+            jac[i, j] = (outs[2 * j, i] - outs[2 * j + 1, i]) / (2.0 * dx[j])
 
 
 @njit(cache=True, error_model="numpy")
 def step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no cover - compiled
-    """`step_map` into ``out`` and its Jacobian by central differences into ``jac``."""
-    step_map(x, u, ts, n_sub, c, out)
-    xp = x.copy()
-    for j in range(4):
-        xp[j] = x[j] + dx[j]
-        step_map(xp, u, ts, n_sub, c, work[2 * j])
-        xp[j] = x[j] - dx[j]
-        step_map(xp, u, ts, n_sub, c, work[2 * j + 1])
-        xp[j] = x[j]
-        for i in range(4):
-            jac[i, j] = (work[2 * j, i] - work[2 * j + 1, i]) / (2.0 * dx[j])
+    """The step map of ``x`` into ``out`` and its Jacobian by central differences into
+    ``jac`` (``work``: 9 x 4, the perturbed maps and the map itself, as rows of one
+    lockstep), as `_kernels.step_map_jacobian`."""
+    xs = np.empty((9, 4))
+    _perturbed(x, dx, xs)
+    xs[8] = x
+    step_map_lanes(xs, u, ts, n_sub, c, work)
+    out[:] = work[8]
+    _central_differences(work, dx, jac)
 
 
 # ---------------------------------------------------------------------------
@@ -288,7 +322,7 @@ def ekf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx,
             states, covs, nis):  # pragma: no cover - compiled
     """The EKF on the servo model (`ServoKalmanFilter`, method "ekf") over a run.
 
-    Step j >= 1 maps the state through `step_map` over the voltages ``u[idx[j-1]:idx[j]]``
+    Step j >= 1 maps the state through the step map over the voltages ``u[idx[j-1]:idx[j]]``
     with Phi its central-difference Jacobian (steps ``dx``), P = Phi P Phi' + Q (Q from
     Phi and Qc over the filter step ``h``), then
     updates with the measured speed ``zw[j]`` and scaled pressure ``zp[j]`` (H = [I 0],
@@ -368,8 +402,8 @@ def ukf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx, wm, wc, scale,
             states, covs, nis):  # pragma: no cover - compiled
     """The UKF on the servo model (`ServoKalmanFilter`, method "ukf") over a run.
 
-    Step j >= 1: Q from the Jacobian of `step_map` at the posterior (as the EKF); the
-    sigma points of (x, P) through `step_map`; mean and covariance (weights ``wm``,
+    Step j >= 1: Q from the Jacobian of the step map at the posterior (as the EKF); the
+    sigma points of (x, P) through the step map (one lockstep with the Jacobian's rows); mean and covariance (weights ``wm``,
     ``wc``) plus Q; the sigma points redrawn from that prior (filterpy's predict); then
     the update with H = [I 0]: S, the cross covariance, K = Pxz S^-1, P = P - K S K'.
     P is symmetrized after both. Returns the number of rows written: fewer than
@@ -379,13 +413,12 @@ def ukf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx, wm, wc, scale,
     m = 2 * n + 1
     x = x0.copy()
     p = p0.copy()
-    xn = np.empty(4)
     phi = np.empty((4, 4))
-    work = np.empty((9, 4))
     q = np.empty((4, 4))
     t = np.empty((4, 4))
     low = np.empty((4, 4))
-    sig = np.empty((m, 4))
+    lanes = np.empty((8 + m, 4))  # the Jacobian's 8 perturbed states, then the sigma points
+    lanes_out = np.empty((8 + m, 4))
     sigf = np.empty((m, 4))
     yv = np.empty((m, 4))
     k = np.empty((4, 2))
@@ -396,13 +429,13 @@ def ukf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx, wm, wc, scale,
     covs[0] = p
     nis[0] = np.nan
     for j in range(1, idx.shape[0]):
-        uj = u[idx[j - 1]:idx[j]]
-        step_map_jacobian(x, uj, ts, n_sub, c, dx, xn, phi, work)
-        _servo_q(phi, qc, h, q, t)
-        if not _sigma_points(x, p, scale, low, sig):
+        _perturbed(x, dx, lanes)
+        if not _sigma_points(x, p, scale, low, lanes[8:]):
             return j
-        for i in range(m):
-            step_map(sig[i], uj, ts, n_sub, c, sigf[i])
+        step_map_lanes(lanes, u[idx[j - 1]:idx[j]], ts, n_sub, c, lanes_out)
+        _central_differences(lanes_out, dx, phi)
+        _servo_q(phi, qc, h, q, t)
+        sigf[:] = lanes_out[8:]
         for b in range(n):
             acc = 0.0
             for i in range(m):

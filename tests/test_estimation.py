@@ -202,15 +202,22 @@ def test_filter_kernels_plant_is_the_plant():
             np.testing.assert_array_equal([dw, dp, da], plant_rhs(x, u, tl, params))
             clipped += clip
         assert clipped > 0
-    # ... and so its step map and Jacobian equal the plant's (`_kernels`), bit for bit.
+    # ... and so its step map (states in lockstep) and Jacobian equal the plant's
+    # (`_kernels`), bit for bit.
     rng = np.random.default_rng(7)
     c = plant_coefficients(PlantParams())
     dx = np.array([1e-4, 1e-5, 1e-5, 1e-4])
     for n_sub in (1, 3):
-        for _ in range(20):
-            x = np.array([rng.uniform(-80, 80), rng.uniform(-12, 12), rng.uniform(-4, 4),
-                          rng.uniform(-2, 2)])
-            u = rng.uniform(-3, 3, size=5)
+        xs = np.column_stack([rng.uniform(-80, 80, 17), rng.uniform(-12, 12, 17),
+                              rng.uniform(-4, 4, 17), rng.uniform(-2, 2, 17)])
+        u = rng.uniform(-3, 3, size=5)
+        lanes = np.empty((17, 4))
+        fk.step_map_lanes(xs, u, 1e-4, n_sub, c, lanes)
+        for x, got in zip(xs, lanes, strict=True):
+            want = np.empty(4)
+            step_map(x, u, 1e-4, n_sub, c, want)
+            np.testing.assert_array_equal(got, want)
+        for x in xs:
             got = [np.empty(4), np.empty((4, 4)), np.empty((9, 4))]
             want = [np.empty(4), np.empty((4, 4)), np.empty((9, 4))]
             fk.step_map_jacobian(x, u, 1e-4, n_sub, c, dx, *got)
