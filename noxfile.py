@@ -140,4 +140,9 @@ def benchmark(session: nox.Session) -> None:
         + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
         + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
     )
+    # The Kalman filters: compiled against filterpy's step per sample (issue 20).
+    session.log("timing the KF, EKF and UKF: compiled and filterpy, alternating")
+    filters = session.run(python, "benchmarks/bench_filters.py", external=True, silent=True)
+    with out.open("a") as f:
+        f.write("\n## Kalman filters\n\n```\n" + str(filters).strip() + "\n```\n")
     session.log(out.read_text())

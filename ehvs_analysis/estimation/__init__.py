@@ -1,7 +1,6 @@
 """Load-torque estimation from a run's measurements: Kalman filters against the adaptive law.
 
-Two estimators, both built on filterpy (>= 2.0), both fed only what the controller
-saw: the measured speed ``omega_meas_rad_s``, the measured load pressure
+Two estimators, both fed only what the controller saw: the measured speed ``omega_meas_rad_s``, the measured load pressure
 ``p_load_meas_pa`` and the held valve voltage ``u_v`` (``t_s`` gives the sample
 time). The true channels (``torque_nm``, ``omega_rad_s``, ``p_load_pa``,
 ``valve_area_m2``) serve only to score them (`compare_estimates`, `nees_summary`).
@@ -19,22 +18,33 @@ time). The true channels (``torque_nm``, ``omega_rad_s``, ``p_load_pa``,
     (pressure taken as piecewise linear, so the half-sample lag of a hold is gone).
     The pressure sensor's noise enters through the input, so it becomes process
     noise on omega: ``(a2 sigma_p h)^2 / D`` per step of length h covering D samples,
-    the variance that the sum of many steps' inputs really has. filterpy
-    ``KalmanFilter``. Runs at the run's rate by default (10 kHz).
+    the variance that the sum of many steps' inputs really has. filterpy's
+    ``KalmanFilter`` step. Runs at the run's rate by default (10 kHz).
 
 ``"ekf"`` / ``"ukf"`` - `ServoKalmanFilter`, nonlinear, on the full servo model
     States (omega, p_L, A_sv, T_L) in scaled units (rad/s, MPa, mm^2, N m), so the
     covariance is well conditioned (in SI the scales differ by 1e13). The process
-    model is the plant's own compiled right-hand side (`ehvs_analysis._kernels.rhs`,
-    eqs 5-7 with the orifice law), integrated by RK4 (steps <= 100 us) over every
+    model is the plant's compiled right-hand side (eqs 5-7 with the orifice law; the
+    copy in `ehvs_analysis._filter_kernels` is tested equal to `_kernels.rhs_tuple`),
+    integrated by RK4 (steps <= 100 us) over every
     controller sample of the filter step with that sample's held voltage, so the
     input is exact. The torque is a random walk. Measurements: omega and p_L. The
     EKF linearizes the
     step map by central differences in the scaled units (the same equations, no
     second Jacobian to keep in sync); the UKF (Merwe scaled sigma points, alpha = 1,
     beta = 2, kappa = 0) propagates each sigma point through the same map.
-    filterpy ``ExtendedKalmanFilter`` / ``UnscentedKalmanFilter``. Default rate
-    2 kHz (EKF) and 1 kHz (UKF): the measurements in between are not used.
+    filterpy's ``ExtendedKalmanFilter`` / ``UnscentedKalmanFilter`` steps. Default
+    rate 2 kHz (EKF) and 1 kHz (UKF): the measurements in between are not used.
+
+How they run: `estimate_torque` runs each filter as one compiled (numba) loop over the
+whole run (`ehvs_analysis._filter_kernels`; for a 2 s run about 20 ms of CPU for
+the KF, most of it the discretization's matrix exponentials, 14 ms for the EKF and
+14 ms for the UKF, 70-160 times faster than filterpy's Python step per sample:
+``benchmarks/bench_filters.py``). The filter classes build the
+matrices (discretization, Q_c, R, prior, sigma-point weights) for both and drive
+filterpy (>= 2.0) one step at a time in `reference_estimate`, the reference the
+compiled loops are tested against (states, covariances and NIS within 1e-9 of each
+channel's largest magnitude on the paper's scenarios with noise) and timed against.
 
 Noise model (`FilterNoiseModel`)
 --------------------------------

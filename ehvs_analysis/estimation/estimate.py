@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .. import _filter_kernels as fk
+from .._filter_kernels import ekf_run, kf_run, ukf_run
 from ..errors import (
     ParameterError,
     require_type,
@@ -205,7 +205,7 @@ def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: f
                     idx: np.ndarray, *, trapezoid: bool, compiled: bool,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The reduced linear KF over the run's samples ``idx`` (every ``d``-th, ``ts`` apart):
-    states, covariances and NIS per step (NaN at the first); compiled (`fk.kf_run`, fed
+    states, covariances and NIS per step (NaN at the first); compiled (`kf_run`, fed
     the matrices of `TorqueKalmanFilter`) or filterpy's step per sample."""
     wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
     pm = np.asarray(run["p_load_meas_pa"], dtype=float)
@@ -217,8 +217,8 @@ def _run_reduced_kf(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts: f
     pbar = _step_mean_pressure(pm, idx, trapezoid=trapezoid)
     if compiled:
         f = kf.kf
-        fk.kf_run(_f64(f.F), _f64(f.B[:, 0]), _f64(f.Q), float(f.R[0, 0]), _f64(f.x[:, 0]),
-                  _f64(f.P), _f64(pbar), _f64(wm[idx]), states, covs, nis)
+        kf_run(_f64(f.F), _f64(f.B[:, 0]), _f64(f.Q), float(f.R[0, 0]), _f64(f.x[:, 0]),
+               _f64(f.P), _f64(pbar), _f64(wm[idx]), states, covs, nis)
         return states, covs, nis
     states[0], covs[0] = kf.state, kf.covariance
     for j in range(1, m):
@@ -233,7 +233,7 @@ def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts:
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The EKF or UKF on the full servo model over the run's samples ``idx`` (every
     ``d``-th, ``ts`` apart), fed the voltages between them: states (scaled), covariances
-    and NIS per step (NaN at the first); compiled (`fk.ekf_run`, `fk.ukf_run`, fed the
+    and NIS per step (NaN at the first); compiled (`ekf_run`, `ukf_run`, fed the
     matrices of `ServoKalmanFilter`) or filterpy's step per sample."""
     wm = np.asarray(run["omega_meas_rad_s"], dtype=float)
     pm = np.asarray(run["p_load_meas_pa"], dtype=float)
@@ -250,10 +250,10 @@ def _run_servo_filter(run: Run, plant: PlantParams, noise: FilterNoiseModel, ts:
                 _f64(pm[idx] / SERVO_SCALE[1]), sf.sample_time_s, sf.n_sub, sf.step_s,
                 _f64(sf.c), _f64(sf.fd_step))
         if filter == "ekf":
-            fk.ekf_run(*args, states, covs, nis)
+            ekf_run(*args, states, covs, nis)
         else:
             pts = f.points_fn
-            done = fk.ukf_run(*args, _f64(f.Wm), _f64(f.Wc), pts.alpha**2 * (pts.n + pts.kappa),
+            done = ukf_run(*args, _f64(f.Wm), _f64(f.Wc), pts.alpha**2 * (pts.n + pts.kappa),
                               states, covs, nis)
             if done < m:  # as scipy.linalg.cholesky in filterpy's sigma points
                 raise np.linalg.LinAlgError(

@@ -1,6 +1,9 @@
 """Kalman filters for the load torque (filterpy): the reduced linear KF and the full-model EKF/UKF.
 
 See the package docstring (`ehvs_analysis.estimation`) for the models and the noise.
+These classes build each filter's matrices and step it through filterpy; `estimate_torque`
+takes the matrices into the compiled loops of `ehvs_analysis._filter_kernels`, and
+`reference_estimate` steps these filters, the reference those loops are tested against.
 """
 
 from __future__ import annotations
