@@ -15,24 +15,31 @@ import dataclasses
 import statistics
 import time
 
-from ehvs_analysis import SCENARIOS, simulate
+from ehvs_analysis import SCENARIOS, Run, simulate
 from ehvs_analysis.estimation.compare import compare_estimates
 from ehvs_analysis.estimation.estimate import estimate_torque
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def noisy_run_and_repeats(doc: str) -> tuple[Run, int]:
+    """The benchmarks' run (``torque-step``, adaptive DSC, 0.1 rad/s and 50 kPa of noise,
+    seed 1) and ``--repeat`` from the command line (``doc``: the script's docstring)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     sc = dataclasses.replace(SCENARIOS["torque-step"], omega_noise_std_rad_s=0.1,
                              pressure_noise_std_pa=5e4, seed=1)
-    run = simulate(sc, "adaptive-dsc")
-    print(f"run {run.name}: {len(run)} samples, {sc.duration_s:g} s; best/median of {args.repeat}")
+    return simulate(sc, "adaptive-dsc"), args.repeat
+
+
+def main() -> None:
+    run, repeat = noisy_run_and_repeats(__doc__)
+    print(f"run {run.name}: {len(run)} samples, {run.config.scenario.duration_s:g} s; "
+          f"best/median of {repeat}")
     for name, rate in (("kf", None), ("kf", 2000.0), ("ekf", None), ("ekf", 5000.0),
                        ("ukf", None), ("ukf", 2000.0)):
         est = estimate_torque(run, name, rate_hz=rate)  # warm-up (compilation)
         times = []
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             t0 = time.perf_counter()
             est = estimate_torque(run, name, rate_hz=rate)
             times.append(time.perf_counter() - t0)

@@ -19,14 +19,12 @@ Usage: ``python benchmarks/bench_filters.py [--repeat 5]``
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import statistics
 import time
 
 import numpy as np
+from bench_estimation import noisy_run_and_repeats  # beside this script
 
-from ehvs_analysis import SCENARIOS, simulate
 from ehvs_analysis.estimation.estimate import estimate_torque, reference_estimate
 
 TARGET_S = 0.05
@@ -40,26 +38,21 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
-    args = ap.parse_args()
-    sc = dataclasses.replace(SCENARIOS["torque-step"], omega_noise_std_rad_s=0.1,
-                             pressure_noise_std_pa=5e4, seed=1)
-    run = simulate(sc, "adaptive-dsc")
+    run, repeat = noisy_run_and_repeats(__doc__)
     filters = ("kf", "ekf", "ukf")
     ways = {"compiled": estimate_torque, "filterpy": reference_estimate}
     last = {(f, w): fn(run, f) for f in filters for w, fn in ways.items()}  # warm-up
     times: dict[tuple[str, str], list[float]] = {key: [] for key in last}
     cpu: dict[tuple[str, str], list[float]] = {key: [] for key in last}
-    for _ in range(args.repeat):
+    for _ in range(repeat):
         for f in filters:
             for w, fn in ways.items():
                 c0, t0 = time.process_time(), time.perf_counter()
                 last[f, w] = fn(run, f)
                 times[f, w].append(time.perf_counter() - t0)
                 cpu[f, w].append(time.process_time() - c0)
-    print(f"run {run.name}: {len(run)} samples, {sc.duration_s:g} s; whole estimate calls, "
-          f"compiled and filterpy alternating, {args.repeat} repeats; best (median)")
+    print(f"run {run.name}: {len(run)} samples, {run.config.scenario.duration_s:g} s; whole "
+          f"estimate calls, compiled and filterpy alternating, {repeat} repeats; best (median)")
     for f in filters:
         c, r = times[f, "compiled"], times[f, "filterpy"]
         est, ref = last[f, "compiled"], last[f, "filterpy"]

@@ -171,17 +171,6 @@ def _matmul(a, b, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _matmul_bt(a, b, out):  # pragma: no cover - compiled
-    """out = a @ b.T."""
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            s = 0.0
-            for k in range(a.shape[1]):
-                s += a[i, k] * b[j, k]
-            out[i, j] = s
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _symmetrize(p):  # pragma: no cover - compiled
     """p = (p + p.T) / 2, as ``0.5 * (p + p.T)``."""
     n = p.shape[0]
@@ -260,6 +249,15 @@ def cholesky_upper_rows(p, low):  # pragma: no cover - compiled
 # The filters over a run
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _start(x0, p0, states, covs, nis):  # pragma: no cover - compiled
+    """Row 0 of a run's output is the prior (NIS NaN); return working copies of it."""
+    states[0] = x0
+    covs[0] = p0
+    nis[0] = np.nan
+    return x0.copy(), p0.copy()
+
+
 @njit(cache=True, error_model="numpy")
 def kf_run(phi, gam, q, r, x0, p0, pbar, z, states, covs, nis):  # pragma: no cover - compiled
     """The reduced linear KF (filterpy ``KalmanFilter``, H = [1, 0]) over a run.
@@ -268,21 +266,17 @@ def kf_run(phi, gam, q, r, x0, p0, pbar, z, states, covs, nis):  # pragma: no co
     P = Phi P Phi' + Q) and updates with ``z[j]`` (Joseph form); ``states[j]``,
     ``covs[j]`` the posterior, ``nis[j]`` = y^2 / S. Row 0 is the prior, NIS NaN.
     """
-    x = x0.copy()
-    p = p0.copy()
+    x, p = _start(x0, p0, states, covs, nis)
     fp = np.empty((2, 2))
     ikh = np.empty((2, 2))
     t = np.empty((2, 2))
-    states[0, 0], states[0, 1] = x[0], x[1]
-    covs[0] = p
-    nis[0] = np.nan
     for j in range(1, z.shape[0]):
         u = pbar[j - 1]
         x0n = phi[0, 0] * x[0] + phi[0, 1] * x[1] + gam[0] * u
         x1n = phi[1, 0] * x[0] + phi[1, 1] * x[1] + gam[1] * u
         x[0], x[1] = x0n, x1n
         _matmul(phi, p, fp)
-        _matmul_bt(fp, phi, p)
+        _matmul(fp, phi.T, p)
         for a in range(2):
             for b in range(2):
                 p[a, b] += q[a, b]
@@ -296,7 +290,7 @@ def kf_run(phi, gam, q, r, x0, p0, pbar, z, states, covs, nis):  # pragma: no co
         ikh[0, 0], ikh[0, 1] = 1.0 - k0, 0.0
         ikh[1, 0], ikh[1, 1] = -k1, 1.0
         _matmul(ikh, p, t)
-        _matmul_bt(t, ikh, p)
+        _matmul(t, ikh.T, p)
         p[0, 0] += k0 * r * k0
         p[0, 1] += k0 * r * k1
         p[1, 0] += k1 * r * k0
@@ -310,11 +304,31 @@ def kf_run(phi, gam, q, r, x0, p0, pbar, z, states, covs, nis):  # pragma: no co
 def _servo_q(phi, qc, h, q, t):  # pragma: no cover - compiled
     """Q = (Phi Qc Phi' + Qc) h / 2, symmetrized (`ServoKalmanFilter.predict`)."""
     _matmul(phi, qc, t)
-    _matmul_bt(t, phi, q)
+    _matmul(t, phi.T, q)
     for a in range(4):
         for b in range(4):
             q[a, b] = 0.5 * h * (q[a, b] + qc[a, b])
     _symmetrize(q)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _gain_and_state(pxz, s, si, k, x, y0, y1):  # pragma: no cover - compiled
+    """K = Pxz S^-1 into ``k`` (S^-1 into ``si``) and x += K y, for the 2 measurements."""
+    _inv2(s, si)
+    for a in range(x.shape[0]):
+        for b in range(2):
+            k[a, b] = pxz[a, 0] * si[0, b] + pxz[a, 1] * si[1, b]
+    for a in range(x.shape[0]):
+        x[a] += k[a, 0] * y0 + k[a, 1] * y1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _store(j, x, p, y0, y1, s, states, covs, nis):  # pragma: no cover - compiled
+    """P symmetrized; row j of the output: posterior and NIS."""
+    _symmetrize(p)
+    states[j] = x
+    covs[j] = p
+    nis[j] = _nis2(y0, y1, s)
 
 
 @njit(cache=True, error_model="numpy")
@@ -329,26 +343,16 @@ def ekf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx,
     Joseph form); P is symmetrized after both. ``states``, ``covs`` and ``nis`` as in
     `kf_run`. Returns the number of rows written (all of them).
     """
-    x = x0.copy()
-    p = p0.copy()
-    xn = np.empty(4)
-    phi = np.empty((4, 4))
-    work = np.empty((9, 4))
-    q = np.empty((4, 4))
-    t = np.empty((4, 4))
-    k = np.empty((4, 2))
-    s = np.empty((2, 2))
-    si = np.empty((2, 2))
-    ikh = np.empty((4, 4))
-    states[0] = x
-    covs[0] = p
-    nis[0] = np.nan
+    x, p = _start(x0, p0, states, covs, nis)
+    xn, work = np.empty(4), np.empty((9, 4))
+    phi, q, t, ikh = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    k, s, si = np.empty((4, 2)), np.empty((2, 2)), np.empty((2, 2))
     for j in range(1, idx.shape[0]):
         step_map_jacobian(x, u[idx[j - 1]:idx[j]], ts, n_sub, c, dx, xn, phi, work)
         _servo_q(phi, qc, h, q, t)
         x[:] = xn
         _matmul(phi, p, t)
-        _matmul_bt(t, phi, p)
+        _matmul(t, phi.T, p)
         for a in range(4):
             for b in range(4):
                 p[a, b] += q[a, b]
@@ -357,28 +361,20 @@ def ekf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx,
         for a in range(2):
             for b in range(2):
                 s[a, b] = p[a, b] + r[a, b]
-        _inv2(s, si)
-        for a in range(4):
-            for b in range(2):
-                k[a, b] = p[a, 0] * si[0, b] + p[a, 1] * si[1, b]
         y0 = zw[j] - x[0]
         y1 = zp[j] - x[1]
-        for a in range(4):
-            x[a] += k[a, 0] * y0 + k[a, 1] * y1
+        _gain_and_state(p, s, si, k, x, y0, y1)  # P H' = P[:, :2]
         for a in range(4):
             for b in range(4):
                 ikh[a, b] = (1.0 if a == b else 0.0) - (k[a, b] if b < 2 else 0.0)
         _matmul(ikh, p, t)
-        _matmul_bt(t, ikh, p)
+        _matmul(t, ikh.T, p)
         for a in range(4):
             for b in range(4):
                 kr0 = k[a, 0] * r[0, 0] + k[a, 1] * r[1, 0]
                 kr1 = k[a, 0] * r[0, 1] + k[a, 1] * r[1, 1]
                 p[a, b] += kr0 * k[b, 0] + kr1 * k[b, 1]
-        _symmetrize(p)
-        states[j] = x
-        covs[j] = p
-        nis[j] = _nis2(y0, y1, s)
+        _store(j, x, p, y0, y1, s, states, covs, nis)
     return idx.shape[0]
 
 
@@ -411,23 +407,13 @@ def ukf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx, wm, wc, scale,
     """
     n = 4
     m = 2 * n + 1
-    x = x0.copy()
-    p = p0.copy()
-    phi = np.empty((4, 4))
-    q = np.empty((4, 4))
-    t = np.empty((4, 4))
-    low = np.empty((4, 4))
+    x, p = _start(x0, p0, states, covs, nis)
     lanes = np.empty((8 + m, 4))  # the Jacobian's 8 perturbed states, then the sigma points
     lanes_out = np.empty((8 + m, 4))
     sigf = np.empty((m, 4))
     yv = np.empty((m, 4))
-    k = np.empty((4, 2))
-    s = np.empty((2, 2))
-    si = np.empty((2, 2))
-    pxz = np.empty((4, 2))
-    states[0] = x
-    covs[0] = p
-    nis[0] = np.nan
+    phi, q, t, low = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    pxz, k, s, si = np.empty((4, 2)), np.empty((4, 2)), np.empty((2, 2)), np.empty((2, 2))
     for j in range(1, idx.shape[0]):
         _perturbed(x, dx, lanes)
         if not _sigma_points(x, p, scale, low, lanes[8:]):
@@ -479,21 +465,13 @@ def ukf_run(x0, p0, qc, r, u, idx, zw, zp, ts, n_sub, h, c, dx, wm, wc, scale,
         for a in range(2):
             for b in range(2):
                 s[a, b] += r[a, b]
-        _inv2(s, si)
-        for a in range(n):
-            for b in range(2):
-                k[a, b] = pxz[a, 0] * si[0, b] + pxz[a, 1] * si[1, b]
         y0 = zw[j] - z0
         y1 = zp[j] - z1
-        for a in range(n):
-            x[a] += k[a, 0] * y0 + k[a, 1] * y1
+        _gain_and_state(pxz, s, si, k, x, y0, y1)
         for a in range(n):
             for b in range(n):
                 ks0 = k[a, 0] * s[0, 0] + k[a, 1] * s[1, 0]
                 ks1 = k[a, 0] * s[0, 1] + k[a, 1] * s[1, 1]
                 p[a, b] -= ks0 * k[b, 0] + ks1 * k[b, 1]
-        _symmetrize(p)
-        states[j] = x
-        covs[j] = p
-        nis[j] = _nis2(y0, y1, s)
+        _store(j, x, p, y0, y1, s, states, covs, nis)
     return idx.shape[0]

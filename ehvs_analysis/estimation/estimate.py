@@ -7,7 +7,9 @@ the reference the compiled loops are tested and timed against.
 
 from __future__ import annotations
 
+import inspect
 import math
+from typing import Any
 
 import numpy as np
 
@@ -136,24 +138,20 @@ def estimate_torque(
     return _estimate(run, filter, rate_hz, noise, model, pressure_input, compiled=True)
 
 
-def reference_estimate(
-    run: Run,
-    filter: str = "kf",
-    *,
-    rate_hz: float | None = None,
-    noise: FilterNoiseModel | None = None,
-    model: PlantParams | None = None,
-    pressure_input: str = "trapezoid",
-) -> TorqueEstimate:
+def reference_estimate(run: Run, filter: str = "kf", **options: Any) -> TorqueEstimate:
     """`estimate_torque` with filterpy's Python step per sample instead of the compiled loop.
 
     The same filters (`TorqueKalmanFilter`, `ServoKalmanFilter`) driven one step at a time:
     the reference that tests/test_estimation.py compares the compiled filters with
     (estimates, covariances and NIS to 1e-9 relative) and that
-    benchmarks/bench_filters.py times them against. Parameters, result and errors as
-    `estimate_torque`.
+    benchmarks/bench_filters.py times them against. The keyword options, result and
+    errors are `estimate_torque`'s.
     """
-    return _estimate(run, filter, rate_hz, noise, model, pressure_input, compiled=False)
+    bound = inspect.signature(estimate_torque).bind(run, filter, **options)
+    bound.apply_defaults()
+    a = bound.arguments
+    return _estimate(a["run"], a["filter"], a["rate_hz"], a["noise"], a["model"],
+                     a["pressure_input"], compiled=False)
 
 
 def _estimate(run: Run, filter: str, rate_hz: float | None, noise: FilterNoiseModel | None,
