@@ -1,6 +1,9 @@
 """Kalman filters for the load torque (filterpy): the reduced linear KF and the full-model EKF/UKF.
 
 See the package docstring (`ehvs_analysis.estimation`) for the models and the noise.
+These classes build each filter's matrices and step it through filterpy; `estimate_torque`
+takes the matrices into the compiled loops of `ehvs_analysis._filter_kernels`, and
+`reference_estimate` steps these filters, the reference those loops are tested against.
 """
 
 from __future__ import annotations
@@ -155,7 +158,7 @@ class ServoKalmanFilter:
             noise.initial_torque_std_nm**2,
         ])
         self._h = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
-        self._fd_step = np.array([1e-4, 1e-5, 1e-5, 1e-4])
+        self.fd_step = np.array([1e-4, 1e-5, 1e-5, 1e-4])
         self._next = np.empty(4)
         self._jac = np.empty((4, 4))
         self._work = np.empty((9, 4))
@@ -190,7 +193,7 @@ class ServoKalmanFilter:
         self._u = np.ascontiguousarray(u_held_v, dtype=float)
         f = self.filter
         x = np.ascontiguousarray(np.ravel(f.x), dtype=float)
-        step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self._fd_step,
+        step_map_jacobian(x, self._u, self.sample_time_s, self.n_sub, self.c, self.fd_step,
                            self._next, self._jac, self._work)
         phi = self._jac
         q = 0.5 * self.step_s * (phi @ self.qc @ phi.T + self.qc)
