@@ -365,19 +365,23 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .io.atomic import check_output_file
+    from .progress import Progress
     from .sweep.executors import open_executor
-    from .tuning.optimizer import check_settings, tune, write_tuning_json
-    from .tuning.study import progress_bar
+    from .tuning.optimizer import check_checkpoint, check_settings, tune, write_tuning_json
 
     check_settings(args.family, args.generations, args.population, args.seed)
-    out = Path(args.out or f"runs/tuning/{args.family}-front.json")
+    # Every path refused before the first evaluation, not after the last one.
+    out = check_output_file(args.out or f"runs/tuning/{args.family}-front.json", "--out")
     checkpoint = Path(args.checkpoint) if args.checkpoint else out.with_name(
         f"{out.stem}.checkpoint.json")
-    if args.fresh and checkpoint.exists():
-        checkpoint.unlink()
+    if args.fresh:
+        check_output_file(checkpoint, "--checkpoint").unlink(missing_ok=True)
+    check_checkpoint(checkpoint, args.family, args.population, args.seed)
     try:
         with open_executor(args.workers, args.scheduler) as ex:
-            with progress_bar(args.generations * args.population, args.family) as bar:
+            with Progress(args.generations * args.population, sys.stderr, f"tune {args.family}",
+                          "eval", where=ex.description) as bar:
                 front = tune(args.family, generations=args.generations,
                              population=args.population, seed=args.seed, executor=ex,
                              checkpoint=checkpoint, progress=bar.update)
@@ -393,15 +397,36 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+MOSTLY_NOT_OK_STATUS = 3
+"""Exit status of ``ehvs sweep`` when more than half of its rows are invalid or failed."""
+
+
+def _sweep_health(written) -> str | None:
+    """The warning line of a sweep whose rows are mostly not ok (counts by reason), or None."""
+    bad = written.rows - written.statuses.get("ok", 0)
+    if 2 * bad <= written.rows:
+        return None
+    reasons: dict[str, int] = {}
+    for (status, failure), n in written.reasons.items():
+        # The reason without its numbers: "sim.sample_time_s = 2.3e-05 ..." of every row alike.
+        key = f"{status}: {_NUMBER.sub('#', failure)}"
+        reasons[key] = reasons.get(key, 0) + n
+    top = sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))
+    text = "; ".join(f"{n} {why}" for why, n in top[:3])
+    more = f"; {len(top) - 3} other reasons" if len(top) > 3 else ""
+    return (f"ehvs: warning: {bad} of {written.rows} rows are not ok ({text}{more}); "
+            "the rows are written, but mostly say the spec's ranges are not what runs")
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     """``ehvs sweep SPEC.toml --out DIR``: run or continue a sweep; SIGINT/SIGTERM stop it
     cleanly (`interrupt`: the blocks in flight are dropped, the committed ones stay)."""
     from .sweep.runner import run_sweep
     from .sweep.spec import load_spec
-    from .sweep.worst import write_worst
+    from .sweep.worst import check_worst, write_worst
 
-    if args.worst < 0:
-        raise EhvsError(f"--worst {args.worst}; allowed: an integer >= 0")
+    check_worst(args.worst)
     spec = load_spec(args.spec)
     committed = [0, spec.runs]
 
@@ -417,9 +442,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         print(f"ehvs: sweep stopped by {name}: {committed[0]} of {committed[1]} runs committed "
               f"in {args.out}; the same command continues", file=sys.stderr)
         return status
-    status = result.table.column("status").to_pylist()
-    counts = ", ".join(f"{status.count(k)} {k}" for k in ("ok", "failed", "invalid")
-                       if status.count(k) or k == "ok")
+    w = result.written
+    counts = ", ".join(f"{w.statuses.get(k, 0)} {k}" for k in ("ok", "failed", "invalid")
+                       if w.statuses.get(k) or k == "ok")
     if result.ran:
         print(f"wrote {result.path}: {result.runs} rows ({counts}); {result.ran} runs in "
               f"{result.elapsed_s:.1f} s ({result.ran / max(result.elapsed_s, 1e-9):.0f} runs/s) "
@@ -429,8 +454,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.worst:
         from pathlib import Path
 
-        for path in write_worst(spec, result.table, args.worst, Path(args.out) / "worst"):
+        for path in write_worst(spec, result.table, args.worst, Path(args.out) / "worst",
+                                progress=sys.stderr):
             print(f"wrote {path}")
+    warning = _sweep_health(w)
+    if warning is not None:
+        print(warning, file=sys.stderr)
+        return MOSTLY_NOT_OK_STATUS
     return 0
 
 

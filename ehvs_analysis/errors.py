@@ -11,6 +11,7 @@ __all__ = [
     "DivergenceError",
     "EhvsError",
     "ExecutorError",
+    "OutputError",
     "ParameterError",
     "RunFileError",
     "SpecError",
@@ -45,6 +46,11 @@ class StoreError(EhvsError):
 
 class ExecutorError(EhvsError):
     """Work cannot be sent anywhere: a bad worker count, an unreachable scheduler."""
+
+
+class OutputError(EhvsError):
+    """An output cannot be written: a folder where a file goes, a file where a folder
+    goes, or a full disk (nothing half-written is left under the file's name)."""
 
 
 def require_type(what: str, value: Any, cls: type, *, error: type[EhvsError] | None = None,

@@ -3,14 +3,52 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
+from ..errors import OutputError
+
+__all__ = ["atomic_output", "check_output_file", "is_disk_full"]
+
+_DISK_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
 # ---------------------------------------------------------------------------
 # Atomic files
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the file system is full (or a quota or file size limit is hit).
+
+    Arrow reports the errno in its message, not in ``errno``: both are looked at.
+    """
+    if not isinstance(exc, OSError):
+        return False
+    if exc.errno in _DISK_FULL:
+        return True
+    text = str(exc)
+    return "No space left on device" in text or "Disk quota exceeded" in text
+
+
+def check_output_file(path: str | os.PathLike[str], flag: str) -> Path:
+    """Refuse ``path`` as a file to write before any work: a folder, or under a file.
+
+    Raises `OutputError` naming ``flag`` (e.g. ``--out``) and what is allowed.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{flag} {path} is a folder; allowed: a file path (a new file, or "
+                          "one this command wrote)")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"{flag} {path}: {parent} is a file, not a folder; allowed: "
+                                  "a path whose folders are folders (or do not exist yet)")
+            break
+    return path
 
 
 @contextlib.contextmanager
@@ -21,7 +59,8 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     (``.NAME.XXXX.partial``); on normal exit it is flushed, fsynced and renamed
     onto ``path`` (``os.replace``, atomic); on any exception, ``KeyboardInterrupt``
     included, it is removed and nothing appears under ``path``. Parent directories
-    are created.
+    are created. A full disk (`is_disk_full`) is raised as `OutputError`, one line
+    naming ``path``; whatever was under ``path`` before is left as it was.
 
     Parameters
     ----------
@@ -36,10 +75,10 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     from .. import interrupt
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp: Path | None = None
     f: IO[bytes] | None = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         # Created and remembered together: a signal in between would leave a temporary
         # that no cleanup knows of (seen when SIGTERM hit a run's writer at its start).
         with interrupt.deferred():
@@ -55,11 +94,15 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if f is not None:
-            f.close()
+            with contextlib.suppress(OSError):  # a full disk can fail the close's flush too
+                f.close()
         if tmp is not None:
             tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise OutputError(f"no space left on the device of {path} (nothing half-written "
+                              "left); allowed: free space, or another folder") from None
         raise
     with contextlib.suppress(OSError):  # make the rename durable where directories can be fsynced
         dir_fd = os.open(path.parent, os.O_RDONLY)
@@ -67,5 +110,3 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
-
-

@@ -29,11 +29,14 @@ the items in flight.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import multiprocessing
 import os
 import queue
 import re
 import signal
+import socket
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -47,7 +50,7 @@ __all__ = ["Executor", "ExecutorError", "open_executor", "single_thread_blas"]
 T = TypeVar("T")
 R = TypeVar("R")
 
-_SCHEDULER = re.compile(r"^tcp://[^\s/:]+:\d{1,5}$")
+_SCHEDULER = re.compile(r"^tcp://(?P<host>[^\s/:]+):(?P<port>\d{1,5})$")
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a dask scheduler to answer before giving up (s)."""
 
@@ -110,13 +113,14 @@ def _available_cores() -> int:
 
 def _bounded_map(submit: Callable[[Any], Any], cancel: Callable[[Any], None],
                  result: Callable[[Any], Any], items: Iterable[Any], ahead: int,
-                 ordered: bool) -> Iterator[Any]:
+                 ordered: bool, alive: Callable[[], None] | None = None) -> Iterator[Any]:
     """Keep at most ``ahead`` futures in flight; yield results in order or as completed.
 
     Completion is signalled through each future's done-callback into a queue (the
     same for concurrent.futures and dask futures, and a wait that a signal handler
     can interrupt). On any exit (exhausted, an error, the consumer closing the
-    generator on an interrupt) the futures not yet started are cancelled.
+    generator on an interrupt) the futures not yet started are cancelled. ``alive``, called
+    while waiting, raises when the results can no longer come (a lost scheduler).
     """
     it = iter(items)
     pending: deque = deque()
@@ -135,16 +139,27 @@ def _bounded_map(submit: Callable[[Any], Any], cancel: Callable[[Any], None],
             if not pending:
                 return
             if ordered:
-                fut = pending.popleft()
+                fut = pending[0]
+                while not fut.done():
+                    try:
+                        done.get(timeout=0.2)
+                    except queue.Empty:
+                        if alive is not None:
+                            alive()
+                while not done.empty():  # drop the queue's references to finished futures
+                    done.get_nowait()
             else:
                 while True:
                     try:
-                        fut = done.get(timeout=0.2)
+                        got = done.get(timeout=0.2)
                     except queue.Empty:
+                        if alive is not None:
+                            alive()
                         continue
-                    if fut in pending:
+                    if got in pending:
+                        fut = got
                         break
-                pending.remove(fut)
+            pending.remove(fut)
             yield result(fut)
     finally:
         for fut in pending:
@@ -169,6 +184,35 @@ class _LocalPool:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _probe(address: str) -> None:
+    """Refuse at once an address where nothing listens (dask's client would retry until its
+    timeout, with nothing to say in between)."""
+    m = _SCHEDULER.match(address)
+    assert m is not None  # checked by _Opened
+    try:
+        socket.create_connection((m["host"], int(m["port"])), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ExecutorError(
+            f"--scheduler {address}: no dask scheduler answered ({exc.strerror or type(exc).__name__},"
+            " at once); allowed: the tcp://HOST:PORT of a running `dask scheduler` with "
+            "workers") from None
+
+
+@contextlib.contextmanager
+def _quiet_distributed() -> Iterator[None]:
+    """dask.distributed logs a lost scheduler or worker at length (reconnection attempts,
+    tracebacks of closed comms); ehvs says what happened in one line instead."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
 class _DaskCluster:
     def __init__(self, address: str, workers: int | None) -> None:
         try:
@@ -176,9 +220,14 @@ class _DaskCluster:
         except ImportError:  # pragma: no cover - declared dependency
             raise ExecutorError("--scheduler needs dask.distributed; allowed: pip install "
                                 "'dask[distributed]', or no --scheduler (local pool)") from None
+        self.address = address
+        _probe(address)
+        self._quiet = _quiet_distributed()
+        self._quiet.__enter__()
         try:
             self._client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as exc:
+            self._quiet.__exit__(None, None, None)
             raise ExecutorError(
                 f"--scheduler {address}: no dask scheduler answered within "
                 f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}); allowed: the tcp://HOST:PORT "
@@ -186,21 +235,44 @@ class _DaskCluster:
         threads = sum(w.get("nthreads", 1)
                       for w in self._client.scheduler_info().get("workers", {}).values())
         if threads == 0:
-            self._client.close()
+            self.close()
             raise ExecutorError(f"--scheduler {address}: the scheduler has no workers; "
                                 "allowed: a scheduler with at least one `dask worker`")
         self.workers = workers if workers is not None else threads
         self.description = (f"dask cluster at {address}, {threads} worker thread"
                             f"{'s' * (threads != 1)}")
 
+    def _lost(self) -> ExecutorError:
+        return ExecutorError(f"--scheduler {self.address}: the dask scheduler was lost (no "
+                             f"answer within {CONNECT_TIMEOUT_S:g} s)")
+
+    def _alive(self) -> None:
+        """Raise once the client gave up reconnecting to a lost scheduler."""
+        if self._client.status in ("closing", "closed"):
+            raise self._lost()
+
+    def _result(self, fut: Any) -> Any:
+        try:
+            return fut.result()
+        except BaseException as exc:
+            # An error of the job itself (or an interrupt) reaches the caller as it is; a
+            # future cancelled or a comm closed because the scheduler went away is one line.
+            if isinstance(exc, KeyboardInterrupt) or fut.status == "error":
+                raise
+            raise self._lost() from None
+
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:
         return _bounded_map(lambda item: self._client.submit(fn, item, pure=False),
-                            lambda fut: fut.cancel(), lambda fut: fut.result(),
-                            items, 2 * self.workers, ordered)
+                            lambda fut: fut.cancel(), self._result,
+                            items, 2 * self.workers, ordered, self._alive)
 
     def close(self) -> None:
-        self._client.close()
+        try:
+            with contextlib.suppress(Exception):  # a lost scheduler: nothing to say goodbye to
+                self._client.close(timeout=CONNECT_TIMEOUT_S)
+        finally:
+            self._quiet.__exit__(None, None, None)
 
 
 class _Opened:
@@ -210,9 +282,10 @@ class _Opened:
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                     or workers < 1):
             raise ExecutorError(f"--workers {workers!r}; allowed: an integer >= 1")
-        if scheduler is not None and not _SCHEDULER.match(str(scheduler)):
-            raise ExecutorError(f"--scheduler {scheduler!r}; allowed: tcp://HOST:PORT, e.g. "
-                                "tcp://127.0.0.1:8786")
+        m = _SCHEDULER.match(str(scheduler)) if scheduler is not None else None
+        if scheduler is not None and not (m and 1 <= int(m["port"]) <= 65535):
+            raise ExecutorError(f"--scheduler {scheduler!r}; allowed: tcp://HOST:PORT with a "
+                                "PORT of 1 to 65535, e.g. tcp://127.0.0.1:8786")
         self._workers, self._scheduler = workers, scheduler
         self._impl: _LocalPool | _DaskCluster | None = None
 

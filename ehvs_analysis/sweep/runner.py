@@ -22,22 +22,21 @@ from typing import Any, TextIO
 import numpy as np
 import pyarrow as pa
 
-from ..errors import EhvsError
+from ..errors import EhvsError, OutputError
+from ..progress import LOG_INTERVAL_S, Progress
 from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
-from .executors import open_executor
+from .executors import ExecutorError, open_executor
 from .sampling import draw
 from .spec import SweepSpec
-from .store import SweepStore
+from .store import SweepStore, Written, count_rows, read_results
 
 __all__ = ["LOG_INTERVAL_S", "SweepResult", "block_rows", "run_sweep", "value_columns"]
 
-LOG_INTERVAL_S = 5.0
-"""Seconds between progress lines when stderr is not a terminal."""
 
 
 @dataclass(frozen=True)
 class SweepResult:
-    """What `run_sweep` did."""
+    """What `run_sweep` did (the rows stay on disk: `table` reads them back)."""
 
     path: Path
     """``DIR/results.parquet``."""
@@ -49,7 +48,13 @@ class SweepResult:
     """Wall time of this call's blocks."""
     where: str
     """The executor's description."""
-    table: pa.Table
+    written: Written
+    """Rows by status and by (status, failure) reason."""
+
+    @property
+    def table(self) -> pa.Table:
+        """Every row, read from `path` (the sweep's client never holds them all)."""
+        return read_results(self.path)
 
 
 def value_columns(spec: SweepSpec, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -151,42 +156,6 @@ def _table(cols: dict[str, Any]) -> pa.Table:
     return pa.table({k: pa.array(v) for k, v in cols.items()})
 
 
-class _Progress:
-    """A tqdm bar on a terminal; otherwise a line every `LOG_INTERVAL_S` seconds."""
-
-    def __init__(self, total: int, done: int, stream: TextIO, where: str) -> None:
-        self.total, self.done, self.stream = total, done, stream
-        self.t0 = time.monotonic()
-        self.start_done = done
-        self.last = self.t0
-        self.bar = None
-        if stream.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=done, unit="run", file=stream,
-                            desc="sweep", smoothing=0.1, dynamic_ncols=True)
-        else:
-            print(f"ehvs sweep: {total - done} of {total} runs to do on {where}", file=stream,
-                  flush=True)
-
-    def update(self, n: int) -> None:
-        self.done += n
-        if self.bar is not None:
-            self.bar.update(n)
-            return
-        now = time.monotonic()
-        if now - self.last >= LOG_INTERVAL_S or self.done == self.total:
-            self.last = now
-            rate = (self.done - self.start_done) / max(now - self.t0, 1e-9)
-            left = (self.total - self.done) / rate if rate > 0 else math.inf
-            print(f"ehvs sweep: {self.done}/{self.total} runs ({100 * self.done / self.total:.0f} "
-                  f"%), {rate:.0f} runs/s, {left:.0f} s left", file=self.stream, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, force: bool = False,
               progress: TextIO | None = sys.stderr,
@@ -215,16 +184,20 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     executor = open_executor(workers, scheduler)  # checks its arguments before anything runs
     n_blocks = math.ceil(spec.samples / spec.block_size)
     store = SweepStore(out, spec, n_blocks)
+    committed = ran = 0
     try:
         store.open(force=force)
         if store.complete:
-            from .store import read_results
-
-            table = read_results(store.results_path)
-            return SweepResult(store.results_path, table.num_rows, 0, 0.0, "", table)
+            written = count_rows(read_results(store.results_path))
+            return SweepResult(store.results_path, written.rows, 0, 0.0, "", written)
         values = draw(spec)
         n_seg = _n_segments(spec, values)
         done = store.committed()
+        if store.damaged and progress is not None:
+            print(f"ehvs sweep: {len(store.damaged)} committed block"
+                  f"{'s' * (len(store.damaged) != 1)} damaged on disk (checksum): "
+                  f"{', '.join(map(str, store.damaged[:10]))}"
+                  f"{' ...' * (len(store.damaged) > 10)}; run again", file=progress, flush=True)
         reps = len(spec.controllers)
 
         def rows_in(i: int) -> int:
@@ -236,7 +209,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                        {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
                        n_seg) for i in todo)
         t0 = time.monotonic()
-        ran = 0
         where = ""
         if on_commit is not None:
             on_commit(committed, spec.runs)
@@ -245,10 +217,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                 warm_up()  # before the fork: the local workers inherit the compiled engine
             with executor as ex:
                 where = ex.description
-                bar = _Progress(spec.runs, committed, progress, where) if progress else None
+                bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
+                       if progress else None)
                 try:
                     for index, cols in ex.map(_run_task, tasks, ordered=False):
-                        store.commit(index, _table(cols))
+                        store.commit(index, _null_unapplied(spec, _table(cols)))
                         ran += rows_in(index)
                         committed += rows_in(index)
                         if bar is not None:
@@ -259,8 +232,35 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                     if bar is not None:
                         bar.close()
         elapsed = time.monotonic() - t0
-        table = store.finish()
-        return SweepResult(store.results_path, table.num_rows, ran, elapsed, where, table)
+        written = store.finish()
+        return SweepResult(store.results_path, written.rows, ran, elapsed, where, written)
+    except (ExecutorError, OutputError) as exc:
+        if committed == 0:
+            raise
+        # What was committed stays: say so, and how to go on, in the same line.
+        raise type(exc)(f"{exc}; {committed} of {spec.runs} runs committed in {store.out} are "
+                        "kept: the same command continues (on a cluster or the local "
+                        "pool)") from None
     finally:
+        if committed == 0:
+            store.abandon()  # nothing ran: leave --out as it was found
         store.close()
 
+
+def _null_unapplied(spec: SweepSpec, table: pa.Table) -> pa.Table:
+    """Null the varied values that did not apply to a row's controller (``pid.kp`` of an
+    adaptive-dsc row): the value was drawn for the sample, but that run never used it."""
+    import pyarrow.compute as pc
+
+    controller = table.column("controller")
+    for v in spec.vary:
+        skip = [c for c in spec.controllers if not spec.applies(v.key, c)]
+        if not skip:
+            continue
+        mask = pc.is_in(controller, value_set=pa.array(skip))
+        for name in (v.key, f"{v.key}:value"):
+            if name in table.column_names:
+                col = table.column(name)
+                i = table.column_names.index(name)
+                table = table.set_column(i, name, pc.if_else(mask, pa.scalar(None, col.type), col))
+    return table

@@ -4,6 +4,7 @@ Layout of ``DIR``::
 
     DIR/sweep.json              the spec, its hash and the block count (written first)
     DIR/blocks/block-NNNNNN.parquet   one per committed block (while the sweep runs)
+    DIR/blocks.sha256           a SHA-256 per committed block (``sha256sum -c`` reads it)
     DIR/results.parquet         every row, sorted by sample then controller (at the end)
     DIR/worst/                  run files of ``--worst K``
 
@@ -13,6 +14,13 @@ at most a temporary, which the next start removes. Starting again with the same 
 runs only the blocks not committed; a different spec in the same ``DIR`` is refused
 unless ``force`` (which removes this module's files, nothing else).
 
+A block counts as committed when its file is whole and its line in ``blocks.sha256``
+(appended and fsynced after the block's rename) matches its bytes: a block truncated or
+corrupted on disk after its commit, or one whose line never got written (a crash, a full
+disk between the two), is found on resume, removed and run again (`SweepStore.damaged`
+lists them). A sweep that fails before its first commit (`SweepStore.abandon`) leaves
+``DIR`` as it found it: no manifest, no lock, no folder it created.
+
 The Parquet key-value metadata of ``results.parquet`` holds ``ehvs.spec`` (JSON),
 ``ehvs.spec_sha256``, ``ehvs.version``, ``ehvs.git_commit`` and ``ehvs.git_dirty``.
 """
@@ -21,10 +29,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
+import io
 import json
 import os
 import shutil
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -35,14 +46,25 @@ from ..io.atomic import atomic_output
 from ..io.provenance import git_state, package_version
 from .spec import SweepSpec
 
-__all__ = ["StoreError", "SweepStore", "read_results"]
+__all__ = ["StoreError", "SweepStore", "Written", "count_rows", "read_results"]
 
 MANIFEST = "sweep.json"
 RESULTS = "results.parquet"
 BLOCKS = "blocks"
 WORST = "worst"
 LOCK = ".ehvs-sweep.lock"
+CHECKSUMS = "blocks.sha256"
 
+
+@dataclass
+class Written:
+    """What `SweepStore.finish` wrote: the row count and the rows by status and reason."""
+
+    rows: int = 0
+    statuses: dict[str, int] = field(default_factory=dict)
+    """Rows per ``status`` (ok, failed, invalid)."""
+    reasons: dict[tuple[str, str], int] = field(default_factory=dict)
+    """Rows per (status, ``failure`` text) of the rows that are not ok."""
 
 
 def read_results(path: str | Path) -> pa.Table:
@@ -64,12 +86,18 @@ class SweepStore:
         self.spec = spec
         self.n_blocks = n_blocks
         self._lock: int | None = None
+        self._created: list[Path] = []  # folders this store made, outermost first
+        self._wrote_manifest = False
+        self.damaged: list[int] = []
+        """Blocks found damaged (checksum) by `committed` and removed, to be run again."""
 
     def _take_lock(self) -> None:
         """Hold ``DIR/.ehvs-sweep.lock`` for as long as this sweep runs: a second sweep into
         the same folder is refused in one line instead of deleting the first one's
         temporaries and blocks under it. The lock ends with the process, however it ends."""
         try:
+            self._created = [p for p in (*reversed(self.out.parents), self.out)
+                             if not p.exists()]
             self.out.mkdir(parents=True, exist_ok=True)
             fd = os.open(self.out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
@@ -127,12 +155,33 @@ class SweepStore:
                                  "empty folder, or --force to write into it")
             self._remove_own()
         for tmp in self._temporaries():
-            tmp.unlink(missing_ok=True)
+            if tmp.is_dir():  # a --worst folder being written when it stopped
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
         if not manifest.exists():
             body = {"spec": self.spec.to_dict(), "spec_sha256": self.spec.hash,
                     "blocks": self.n_blocks, "runs": self.spec.runs}
             with atomic_output(manifest) as f:
                 f.write((json.dumps(body, indent=2, sort_keys=True) + "\n").encode())
+            self._wrote_manifest = True
+
+    def abandon(self) -> None:
+        """Undo `open` when nothing was committed: the manifest this call wrote, the lock,
+        the folders it created (a sweep that never started leaves nothing behind)."""
+        if self._lock is None or (self.out / RESULTS).exists() or any(
+                self.block_path(i).exists() for i in range(self.n_blocks)):
+            return
+        if self._wrote_manifest:
+            (self.out / MANIFEST).unlink(missing_ok=True)
+            (self.out / CHECKSUMS).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                (self.out / BLOCKS).rmdir()
+        (self.out / LOCK).unlink(missing_ok=True)
+        self.close()
+        for folder in reversed(self._created):
+            with contextlib.suppress(OSError):  # only if empty
+                folder.rmdir()
 
     def _temporaries(self) -> Iterator[Path]:
         for folder in (self.out, self.out / BLOCKS):
@@ -140,7 +189,7 @@ class SweepStore:
                 yield from folder.glob(".*.partial")
 
     def _remove_own(self) -> None:
-        for name in (MANIFEST, RESULTS):
+        for name in (MANIFEST, RESULTS, CHECKSUMS):
             (self.out / name).unlink(missing_ok=True)
         for name in (BLOCKS, WORST):
             shutil.rmtree(self.out / name, ignore_errors=True)
@@ -156,41 +205,127 @@ class SweepStore:
             return False
         return meta.get(b"ehvs.spec_sha256", b"").decode() == self.spec.hash
 
+    def _checksums(self) -> dict[str, str]:
+        """``blocks/NAME`` -> SHA-256 of the lines of ``blocks.sha256`` (a torn last line is
+        no line: its block is run again)."""
+        sums: dict[str, str] = {}
+        try:
+            text = (self.out / CHECKSUMS).read_text(errors="replace")
+        except FileNotFoundError:
+            return sums
+        for line in text.splitlines():
+            digest, _, name = line.partition("  ")
+            if len(digest) == 64 and name:
+                sums[name] = digest
+        return sums
+
+    def _read_block(self, index: int, sums: dict[str, str]) -> bytes | None:
+        """The bytes of block ``index`` if committed and matching its checksum, else None."""
+        p = self.block_path(index)
+        try:
+            data = p.read_bytes()
+        except FileNotFoundError:
+            return None
+        if sums.get(f"{BLOCKS}/{p.name}") != hashlib.sha256(data).hexdigest():
+            return None
+        return data
+
     def committed(self) -> set[int]:
-        """Indices of the blocks already committed (and readable)."""
+        """Indices of the blocks committed and intact; the others are removed (`damaged`)."""
         done = set()
+        sums = self._checksums()
+        self.damaged = []
         for i in range(self.n_blocks):
             p = self.block_path(i)
-            if p.exists():
-                try:
-                    pq.read_metadata(p)
-                except (OSError, pa.ArrowException):
-                    p.unlink()  # damaged (e.g. a disk that filled): run it again
-                    continue
-                done.add(i)
+            if not p.exists():
+                continue
+            if self._read_block(i, sums) is None:
+                self.damaged.append(i)
+                p.unlink()  # truncated, corrupted, or its checksum never written: run it again
+                continue
+            done.add(i)
         return done
 
     def commit(self, index: int, table: pa.Table) -> None:
-        """Write block ``index`` atomically."""
-        with atomic_output(self.block_path(index)) as f:
-            pq.write_table(table, f)
+        """Write block ``index`` atomically, then append its checksum (fsynced)."""
+        buf = io.BytesIO()
+        pq.write_table(table, buf)
+        data = buf.getvalue()
+        path = self.block_path(index)
+        with atomic_output(path) as f:
+            f.write(data)
+        line = f"{hashlib.sha256(data).hexdigest()}  {BLOCKS}/{path.name}\n"
+        try:
+            fd = os.open(self.out / CHECKSUMS, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                os.write(fd, line.encode())
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            path.unlink(missing_ok=True)  # a block without its checksum is not committed
+            from ..io.atomic import is_disk_full
 
-    def finish(self) -> pa.Table:
-        """Join the blocks into ``results.parquet`` (atomically) and remove them."""
-        tables = [pq.read_table(self.block_path(i)) for i in range(self.n_blocks)]
-        table = pa.concat_tables(tables) if tables else pa.table({})
+            if is_disk_full(exc):
+                from ..errors import OutputError
+
+                raise OutputError(f"no space left on the device of {self.out} (nothing "
+                                  "half-written left); allowed: free space, or another "
+                                  "folder") from None
+            raise
+
+    def finish(self) -> Written:
+        """Join the blocks into ``results.parquet`` (atomically, one block in memory at a
+        time, each checked against its checksum) and remove them."""
         commit, dirty = git_state()
-        meta = dict(table.schema.metadata or {})
-        meta.update({
-            b"ehvs.spec": json.dumps(self.spec.to_dict(), sort_keys=True).encode(),
-            b"ehvs.spec_sha256": self.spec.hash.encode(),
-            b"ehvs.version": package_version().encode(),
-            b"ehvs.git_commit": commit.encode(),
-            b"ehvs.git_dirty": dirty.encode(),
-        })
-        table = table.replace_schema_metadata(meta)
+        written = Written()
+        sums = self._checksums()
+        writer: pq.ParquetWriter | None = None
         with atomic_output(self.results_path) as f:
-            pq.write_table(table, f)
+            try:
+                for i in range(self.n_blocks):
+                    data = self._read_block(i, sums)
+                    if data is None:
+                        self.block_path(i).unlink(missing_ok=True)
+                        raise StoreError(f"{self.block_path(i)} was damaged after its commit "
+                                         "(checksum) and is removed; allowed: the same command "
+                                         "again runs it anew")
+                    table = pq.read_table(io.BytesIO(data))
+                    if writer is None:
+                        meta = dict(table.schema.metadata or {})
+                        meta.update({
+                            b"ehvs.spec": json.dumps(self.spec.to_dict(), sort_keys=True).encode(),
+                            b"ehvs.spec_sha256": self.spec.hash.encode(),
+                            b"ehvs.version": package_version().encode(),
+                            b"ehvs.git_commit": commit.encode(),
+                            b"ehvs.git_dirty": dirty.encode(),
+                        })
+                        writer = pq.ParquetWriter(f, table.schema.with_metadata(meta))
+                    writer.write_table(table.replace_schema_metadata(writer.schema.metadata))
+                    _count(written, table)
+                if writer is None:  # no block at all: an empty table with the metadata
+                    raise StoreError(f"{self.out}: a sweep of no blocks; allowed: samples >= 1")
+            finally:
+                if writer is not None:
+                    writer.close()
         with contextlib.suppress(OSError):
             shutil.rmtree(self.out / BLOCKS)
-        return table
+        (self.out / CHECKSUMS).unlink(missing_ok=True)
+        return written
+
+
+def _count(written: Written, table: pa.Table) -> None:
+    written.rows += table.num_rows
+    for status, failure in zip(table.column("status").to_pylist(),
+                               table.column("failure").to_pylist(), strict=True):
+        written.statuses[status] = written.statuses.get(status, 0) + 1
+        if status != "ok":
+            key = (status, failure or "")
+            written.reasons[key] = written.reasons.get(key, 0) + 1
+
+
+def count_rows(table: pa.Table) -> Written:
+    """`Written` of a results table read back (a sweep that was already complete)."""
+    written = Written()
+    _count(written, table)
+    return written

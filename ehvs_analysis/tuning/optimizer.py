@@ -26,7 +26,6 @@ where one uninterrupted run would.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ __all__ = [
     "DEFAULT_SEED",
     "Front",
     "FrontPoint",
+    "check_checkpoint",
     "check_settings",
     "checkpoint_matches",
     "code_fingerprint",
@@ -236,19 +236,44 @@ def _read_checkpoint(path: Path, header: dict[str, Any]) -> list[list[dict[str, 
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
-        raise EhvsError(f"checkpoint {path} is unreadable ({exc}); allowed: a checkpoint "
-                        "written by ehvs tune, or delete it to start afresh") from None
+        what = "truncated" if isinstance(exc, ValueError) else "unreadable"
+        raise EhvsError(f"checkpoint {path} is {what} ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0] if str(exc) else ''}); allowed: a checkpoint "
+                        "written by ehvs tune, or --fresh to start afresh") from None
     if not isinstance(data, dict) or data.get("header") != header:
         raise EhvsError(f"checkpoint {path} was written for other settings (family, population, "
-                        "seed, bounds, version, evaluation or code); allowed: the same settings, or delete it")
-    return data["generations"]
+                        "seed, bounds, version, evaluation or code); allowed: the same settings, "
+                        "or --fresh to start afresh")
+    gens = data.get("generations")
+    if not (isinstance(gens, list) and all(
+            isinstance(g, list) and all(isinstance(r, dict) and {"gains", "objectives",
+                                                                 "constraints"} <= r.keys()
+                                        for r in g) for g in gens)):
+        raise EhvsError(f"checkpoint {path} has no readable generations; allowed: a checkpoint "
+                        "written by ehvs tune, or --fresh to start afresh")
+    return gens
+
+
+def check_checkpoint(path: str | Path, family: str, population: int, seed: int) -> int:
+    """Refuse a checkpoint that cannot be replayed, before anything is evaluated.
+
+    Returns the generations it holds (0 when ``path`` does not exist). Raises `EhvsError`
+    (one line) for a folder, a path under a file, a truncated or unreadable file, or one
+    written for other settings or code.
+    """
+    from ..io.atomic import check_output_file
+
+    path = check_output_file(path, "--checkpoint")
+    if not path.exists():
+        return 0
+    return len(_read_checkpoint(path, _header(family, family_space(family), population, seed)))
 
 
 def _write_checkpoint(path: Path, header: dict[str, Any], gens: list[list[dict[str, Any]]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps({"header": header, "generations": gens}, sort_keys=True))
-    os.replace(tmp, path)
+    from ..io.atomic import atomic_output
+
+    with atomic_output(path) as f:
+        f.write(json.dumps({"header": header, "generations": gens}, sort_keys=True).encode())
 
 
 def check_settings(family: str, generations: int, population: int,
@@ -304,6 +329,8 @@ def tune(
     executor = executor if executor is not None else _SerialExecutor()
     header = _header(family, space, population, seed)
     path = Path(checkpoint) if checkpoint is not None else None
+    if path is not None:
+        check_checkpoint(path, family, population, seed)
     logged = _read_checkpoint(path, header) if path is not None and path.exists() else []
     algo = _algorithm(family, space, population, seed)
     gens: list[list[dict[str, Any]]] = []
@@ -391,10 +418,10 @@ def tuning_document(fronts: Mapping[str, Front]) -> dict[str, Any]:
 
 def write_tuning_json(path: str | Path, fronts: Mapping[str, Front]) -> Path:
     """Write `tuning_document` to ``path`` (temporary name, then renamed); return the path."""
+    from ..io.atomic import atomic_output
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(tuning_document(fronts), indent=1, sort_keys=True,
-                              allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    with atomic_output(path) as f:
+        f.write((json.dumps(tuning_document(fronts), indent=1, sort_keys=True,
+                            allow_nan=False) + "\n").encode())
     return path

@@ -28,12 +28,13 @@ from typing import Any
 import numpy as np
 
 from ..errors import EhvsError
+from ..progress import Progress
 from .objectives import OBJECTIVES, assess
 from .optimizer import Front, checkpoint_matches, dominates, tune
 from .space import FAMILIES, family_space
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
-           "progress_bar", "run_study"]
+           "run_study"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
     "pid": (32, 25),
@@ -44,15 +45,6 @@ STUDY_SETTINGS: dict[str, tuple[int, int]] = {
 """(population, generations) of each family in the report's study."""
 STUDY_SEED = 14
 """The optimizer's seed in the report's study."""
-
-
-def progress_bar(total: int, desc: str):
-    """A tqdm bar on stderr (on a terminal: live; in a log: a line every few seconds)."""
-    from tqdm import tqdm
-
-    tty = sys.stderr.isatty()
-    return tqdm(total=total, desc=desc, unit="eval", file=sys.stderr, dynamic_ncols=tty,
-                mininterval=0.2 if tty else 5.0, leave=True)
 
 
 def run_study(out: str | Path, *, families: Sequence[str] | None = None,
@@ -84,7 +76,8 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
                       file=sys.stderr)
                 ck.unlink()
             start = time.perf_counter()
-            with progress_bar(pop * gens, name) as bar:
+            with Progress(pop * gens, sys.stderr, f"tune {name}", "eval",
+                          where=ex.description) as bar:
                 front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
                                     executor=ex, checkpoint=ck,
                                     progress=bar.update)
@@ -109,10 +102,10 @@ ASSESSMENTS_NAME = "tuning_assessments.json"
 
 
 def _write(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(path)
+    from ..io.atomic import atomic_output
+
+    with atomic_output(path) as f:
+        f.write((json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
 
 
 def defaults_against_fronts(doc: dict[str, Any]) -> dict[str, Any]:
