@@ -283,18 +283,22 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _margins_row(name: str, m) -> str:
+def _margins_row(name: str, m, open_loop_unstable: int | None = None) -> str:
     def f(x: float, spec: str = ".4g") -> str:
         return format_number(x, spec)
 
     return (f"{name:<30}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
             f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
             f"{f(m.delay_margin_s * 1e3):>10}{f(m.disk_margin.alpha):>8}"
-            f"{'yes' if m.closed_loop_stable else 'NO':>8}")
+            f"{'yes' if m.closed_loop_stable else 'NO':>8}"
+            f"{'' if open_loop_unstable is None else open_loop_unstable:>9}")
 
 
+# "OL unst": the loop's poles outside the unit circle with this break point cut open. A
+# loop stable when closed yet unstable open has negative gain or phase margins that are
+# not a fault (Nyquist: the plot must encircle -1 that many times).
 _MARGINS_HEAD = (f"{'loop':<30}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s':>10}"
-                 f"{'DM ms':>10}{'disk a':>8}{'stable':>8}")
+                 f"{'DM ms':>10}{'disk a':>8}{'stable':>8}{'OL unst':>9}")
 
 
 def _cmd_margins(args: argparse.Namespace) -> int:
@@ -320,13 +324,20 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     for name, _, bp in rows:
         for point, m in bp.margins.items():
             mark = " <- worst" if point == bp.worst else ""
-            print(_margins_row(f"{name} @ {point}", m) + mark)
+            print(_margins_row(f"{name} @ {point}", m, bp.open_loop_unstable_poles[point]) + mark)
         if bp.multiloop is not None:
             ml = bp.multiloop
             print(f"{name} @ both sensors at once: multi-loop disk margin alpha = {ml.alpha:.4g} "
                   f"(+-{ml.gain_margin_db:.3g} dB, +-{ml.phase_margin_deg:.3g} deg; conservative "
                   f"singular-value bound {ml.alpha_singular_value_bound:.4g})")
     return 0
+
+
+def _open_loop_unstable(loop) -> int:
+    """Poles of a discrete loop outside the unit circle (as `break_point_margins` counts)."""
+    import numpy as np
+
+    return int(np.sum(np.abs(np.linalg.eigvals(loop.A)) > 1.0 + 1e-9))
 
 
 def _cmd_tune_pid(args: argparse.Namespace) -> int:
@@ -358,7 +369,7 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
           + (f" --set pid.kd={gains.kd:.4g} --set pid.tf_s={gains.tf_s:.4g}" if gains.kd > 0 else ""))
     print(_MARGINS_HEAD)
     print("-" * len(_MARGINS_HEAD))
-    print(_margins_row("pid (tuned)", m))
+    print(_margins_row("pid (tuned)", m, _open_loop_unstable(pid_loop(plant, gains))))
     return 0
 
 
@@ -416,7 +427,7 @@ def _sweep_health(written) -> str | None:
     text = "; ".join(f"{n} {why}" for why, n in top[:3])
     more = f"; {len(top) - 3} other reasons" if len(top) > 3 else ""
     return (f"ehvs: warning: {bad} of {written.rows} rows are not ok ({text}{more}); "
-            "the rows are written, but mostly say the spec's ranges are not what runs")
+            f"the rows are written; exit status {MOSTLY_NOT_OK_STATUS}")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:

@@ -189,7 +189,10 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
                     f"{format_number(s.steady_std_nm, '9.5f'):>9}"
                 )
     lines.append("")
-    head2 = (f"{'estimator':<13}{'rate Hz':>8} {'NEES of':<8}{'window':<8}{'mean':>10}"
+    # The window column as wide as its longest name ("outside_step" is 12 characters).
+    ww = 2 + max((len(s.window) for e in comparison.estimators for s in e.nees.values()),
+                 default=len("window"))
+    head2 = (f"{'estimator':<13}{'rate Hz':>8} {'NEES of':<8}{'window':<{ww}}{'mean':>10}"
              f"{'95 % interval':>20}{'<chi2_95':>9}  verdict")
     lines += [head2, "-" * len(head2)]
     for e in comparison.estimators:
@@ -198,7 +201,7 @@ def format_comparison_table(comparison: EstimationComparison) -> str:
         for key, s in e.nees.items():
             what = "torque" if key.startswith("torque") else f"{s.dof} st."
             lines.append(
-                f"{e.estimator:<13}{e.rate_hz:>8.0f} {what:<8}{s.window:<8}{s.mean:>10.3g}"
+                f"{e.estimator:<13}{e.rate_hz:>8.0f} {what:<8}{s.window:<{ww}}{s.mean:>10.3g}"
                 f"{f'[{s.lower_95:.3g}, {s.upper_95:.3g}]':>20}{s.fraction_below_95:>9.3f}"
                 f"  {s.verdict}"
             )

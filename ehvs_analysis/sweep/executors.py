@@ -202,7 +202,11 @@ def _probe(address: str) -> None:
 def _quiet_distributed() -> Iterator[None]:
     """dask.distributed logs a lost scheduler or worker at length (reconnection attempts,
     tracebacks of closed comms); ehvs says what happened in one line instead."""
-    loggers = [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")]
+    # distributed gives some of its loggers a level of their own (distributed.client):
+    # each is set, not only the parent; those made later inherit the parent's.
+    names = [n for n in list(logging.root.manager.loggerDict)
+             if n.split(".")[0] in ("distributed", "tornado", "asyncio")]
+    loggers = [logging.getLogger(n) for n in {"distributed", "tornado", "asyncio", *names}]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL)
@@ -243,8 +247,8 @@ class _DaskCluster:
                             f"{'s' * (threads != 1)}")
 
     def _lost(self) -> ExecutorError:
-        return ExecutorError(f"--scheduler {self.address}: the dask scheduler was lost (no "
-                             f"answer within {CONNECT_TIMEOUT_S:g} s)")
+        return ExecutorError(f"--scheduler {self.address}: the dask scheduler was lost "
+                             "(its connection closed, no answer to reconnecting)")
 
     def _alive(self) -> None:
         """Raise once the client gave up reconnecting to a lost scheduler."""

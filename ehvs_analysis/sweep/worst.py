@@ -83,6 +83,9 @@ def write_worst(spec: SweepSpec, table: pa.Table, k: int, out: str | Path,
     chosen = worst_rows(table, k)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # a folder like any other once in place (mkdtemp makes it 0700)
     names = []
     try:
         with contextlib.ExitStack() as stack:
