@@ -446,7 +446,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     try:
         result = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                           force=args.force, on_commit=on_commit)
+                           force=args.force, progress=sys.stderr, on_commit=on_commit)
     except KeyboardInterrupt as exc:
         status = interrupt.exit_status(exc)
         name = exc.signal_name if isinstance(exc, interrupt.Interrupted) else "SIGINT"
