@@ -37,15 +37,18 @@ import queue
 import re
 import signal
 import socket
+import tempfile
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from ..errors import ExecutorError
 
-__all__ = ["Executor", "ExecutorError", "open_executor", "single_thread_blas"]
+__all__ = ["Executor", "ExecutorError", "compile_lock", "open_executor", "single_thread_blas",
+           "warmed"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -86,6 +89,49 @@ def single_thread_blas() -> None:
 
     os.environ.update(OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     _BLAS_LIMIT.append(threadpool_limits(limits=1, user_api="blas"))
+
+
+def compile_lock_path() -> Path:
+    """The host's lock file of numba compilation: beside ``NUMBA_CACHE_DIR`` if set, else in
+    the temporary folder (one per user)."""
+    folder = os.environ.get("NUMBA_CACHE_DIR") or tempfile.gettempdir()
+    return Path(folder) / f".ehvs-numba-compile-{os.getuid() if hasattr(os, 'getuid') else 0}.lock"
+
+
+@contextlib.contextmanager
+def compile_lock() -> Iterator[None]:
+    """Hold the host-wide lock of numba compilation (`compile_lock_path`, flock).
+
+    numba's on-disk cache has known races when several processes compile the same
+    functions into it at once (numba issues 4807 and 10128: a worker loading an entry
+    that another is writing can crash). Under this lock one process compiles and writes
+    the cache while the others wait, then load what it wrote.
+    """
+    import fcntl
+
+    path = compile_lock_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+_WARMED: set[str] = set()
+
+
+def warmed(warm: Callable[[], None]) -> None:
+    """Run ``warm`` (a small call that compiles numba code, or loads it from the cache) once
+    per process, under `compile_lock`; later calls return at once. A process forked after
+    it inherits the compiled code and the mark."""
+    key = f"{warm.__module__}.{warm.__qualname__}"
+    if key in _WARMED:
+        return
+    with compile_lock():
+        warm()
+    _WARMED.add(key)
 
 
 def _worker_init() -> None:  # pragma: no cover - runs in the worker processes

@@ -25,7 +25,7 @@ import pyarrow as pa
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
 from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
-from .executors import ExecutorError, open_executor
+from .executors import ExecutorError, open_executor, warmed
 from .sampling import draw
 from .spec import SweepSpec
 from .store import SweepStore, Written, count_rows, read_results
@@ -149,6 +149,7 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
 
 
 def _run_task(task: _Task) -> tuple[int, dict[str, Any]]:
+    warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
     return task.index, block_rows(task.spec, task.start, task.values, task.n_segments)
 
 
@@ -214,7 +215,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
             on_commit(committed, spec.runs)
         if todo:
             if scheduler is None:
-                warm_up()  # before the fork: the local workers inherit the compiled engine
+                warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
             with executor as ex:
                 where = ex.description
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)

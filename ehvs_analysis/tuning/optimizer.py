@@ -146,6 +146,10 @@ def non_dominated(f: np.ndarray) -> np.ndarray:
 
 def _assess_job(item: tuple[str, dict[str, float]]) -> dict[str, Any]:
     """Executor job: one evaluation, as plain data (picklable for any executor)."""
+    from ..sweep.engine import warm_up
+    from ..sweep.executors import warmed
+
+    warmed(warm_up)  # a cold numba cache: one worker of the host compiles, the others wait
     family, gains = item
     a = assess(family, gains)
     return {"objectives": a.objectives, "constraints": a.constraints}
