@@ -21,12 +21,15 @@ import pytest
 from dask_processes import DaskProcesses, alive, wait_for
 from test_sweep import SPEC, same_rows
 
+from ehvs_analysis.cli import main
 from ehvs_analysis.sweep.executors import open_executor
 from ehvs_analysis.sweep.runner import run_sweep
 from ehvs_analysis.sweep.spec import load_spec
 from ehvs_analysis.tuning.optimizer import tune
 
-pytestmark = pytest.mark.xdist_group("faults")  # one worker: the module's cluster once
+# The tests on the module's cluster share one xdist worker (the cluster starts once); the
+# scheduler's test comes last among them, since it kills the scheduler.
+on_cluster = pytest.mark.xdist_group("faults-cluster")
 
 SAMPLES = 600  # 75 blocks of 8: the sweep is still running when the fault comes
 
@@ -86,6 +89,7 @@ def cluster(tmp_path_factory):
 
 # --- dead workers: dask's nannies restart them and the scheduler reruns what they held -------
 
+@on_cluster
 @pytest.mark.slow(cost_s=30)
 def test_a_worker_killed_mid_sweep_changes_no_row(reference, cluster, tmp_path):
     spec, rows = reference
@@ -117,15 +121,16 @@ class _KillAfter:
             yield result
 
 
+@on_cluster
 @pytest.mark.slow(cost_s=30)
 def test_a_worker_killed_mid_generation_changes_no_front_point(cluster):
     cluster.wait_workers(2)
     victim = sorted(cluster.worker_pids().values())[-1]
-    settings = {"generations": 2, "population": 8, "seed": 3}
+    settings = {"generations": 2, "population": 6, "seed": 3}
     with open_executor(scheduler=cluster.address) as ex:
-        killing = _KillAfter(ex, 8 + 1, victim)  # the first result of generation 2
+        killing = _KillAfter(ex, 6 + 1, victim)  # the first result of generation 2
         front = tune("pid", executor=killing, **settings)
-    assert killing.seen == 16 and not alive(victim)
+    assert killing.seen == 12 and not alive(victim)
     undisturbed = tune("pid", **settings)  # in this process, one evaluation after another
     assert front.to_dict() == undisturbed.to_dict()
     assert (front.evaluations, front.feasible_evaluations) == (
@@ -134,29 +139,32 @@ def test_a_worker_killed_mid_generation_changes_no_front_point(cluster):
 
 # --- a lost scheduler: one line, committed blocks kept, the local pool resumes ----------------
 
+
+@on_cluster
 @pytest.mark.slow(cost_s=30)
-def test_a_scheduler_killed_mid_sweep_then_the_local_pool_resumes(reference, tmp_path):
+def test_a_scheduler_killed_mid_sweep_then_the_local_pool_resumes(reference, cluster, tmp_path,
+                                                                  capsys):
     spec, rows = reference
+    cluster.wait_workers(2)
     out = tmp_path / "out"
-    with DaskProcesses(tmp_path / "cluster", 1) as lost:
-        code, stdout, err = _run_to_the_end(
-            _sweep_cmd(spec, out, "--scheduler", lost.address), lambda: _blocks(out),
-            "the first committed block", lambda: os.killpg(lost.scheduler.pid, signal.SIGKILL),
-            timeout_s=120)
+    code, _, err = _run_to_the_end(
+        _sweep_cmd(spec, out, "--scheduler", cluster.address), lambda: _blocks(out),
+        "the first committed block", lambda: os.killpg(cluster.scheduler.pid, signal.SIGKILL),
+        timeout_s=120)
     assert code == 2, err
     lines = err.strip().splitlines()
     assert all(x.startswith("ehvs") for x in lines), err  # nothing from dask, no traceback
     errors = [x for x in lines if x.startswith("ehvs: error:")]
     assert len(errors) == 1 and lines[-1] == errors[0]
-    assert f"--scheduler {lost.address}: the dask scheduler was lost" in errors[0]
+    assert f"--scheduler {cluster.address}: the dask scheduler was lost" in errors[0]
     kept = _verified_blocks(out)
     assert kept == _blocks(out) and 0 < len(kept) < SAMPLES // 8
     assert f"{8 * len(kept)} of {SAMPLES} runs committed in {out} are kept" in errors[0]
     assert not (out / "results.parquet").exists()
-    local = subprocess.run(_sweep_cmd(spec, out, "--workers", "1"), capture_output=True,
-                           text=True, timeout=300)
-    assert local.returncode == 0, local.stderr
-    assert f"ehvs sweep: {SAMPLES - 8 * len(kept)} of {SAMPLES} runs to do" in local.stderr
+    # The same command without --scheduler: the local pool (in this process, warm already).
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1"]) == 0
+    assert f"ehvs sweep: {SAMPLES - 8 * len(kept)} of {SAMPLES} runs to do" \
+        in capsys.readouterr().err
     assert same_rows(pq.read_table(out / "results.parquet"), rows)
 
 
@@ -219,66 +227,64 @@ def _files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.rglob("*") if p.is_file())
 
 
-@pytest.mark.slow(cost_s=20)
-def test_a_full_disk_stops_a_sweep_in_one_line_and_keeps_its_blocks(reference, small_disk):
+@pytest.mark.slow(cost_s=15)
+def test_a_full_disk_stops_a_sweep_in_one_line_and_keeps_its_blocks(reference, small_disk,
+                                                                     capsys):
     spec, rows = reference
     size = (SAMPLES // 8) * 12 * 1024 // 2  # about half of what the blocks need
     disk = small_disk(size)
     out = disk / "out"
-    r = subprocess.run(_sweep_cmd(spec, out, "--workers", "1"), capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 2, r.stderr
-    last = r.stderr.strip().splitlines()[-1]
+    cmd = ["sweep", str(spec), "--out", str(out), "--workers", "1"]
+    assert main(cmd) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
     assert last.startswith(f"ehvs: error: no space left on the device of {out}/blocks/block-")
-    assert "runs committed in" in last and "Traceback" not in r.stderr
+    assert "runs committed in" in last and "Traceback" not in err
     assert not (out / "results.parquet").exists()
     assert not [p for p in _files(out) if p.name.endswith(".partial")]
     kept = _verified_blocks(out)
     assert kept == _blocks(out) and kept  # every block left is whole and checked
     subprocess.run(["mount", "-o", f"remount,size={64 * size}", str(disk)], check=True)
-    again = subprocess.run(_sweep_cmd(spec, out, "--workers", "1"), capture_output=True,
-                           text=True, timeout=300)
-    assert again.returncode == 0, again.stderr
-    assert f"{SAMPLES - 8 * len(kept)} of {SAMPLES} runs to do" in again.stderr
+    assert main(cmd) == 0
+    assert f"{SAMPLES - 8 * len(kept)} of {SAMPLES} runs to do" in capsys.readouterr().err
     assert same_rows(pq.read_table(out / "results.parquet"), rows)
 
 
 @pytest.mark.slow(cost_s=10)
-def test_a_full_disk_when_the_results_are_joined_keeps_every_block(tmp_path, small_disk):
+def test_a_full_disk_when_the_results_are_joined_keeps_every_block(tmp_path, small_disk, capsys):
     """The blocks fit, the joined results.parquet does not: no half file, every block kept."""
     spec = _spec(tmp_path, samples=64)
     ref = run_sweep(load_spec(spec), tmp_path / "ref", workers=1, progress=None)
     need = ref.path.stat().st_size
     disk = small_disk(4096 * (1 + 18 * need // 4096 // 10))  # 1.8 x results: blocks, not both
     out = disk / "out"
-    r = subprocess.run(_sweep_cmd(spec, out, "--workers", "1"), capture_output=True, text=True,
-                       timeout=300)
-    if r.returncode == 0:
+    code = main(["sweep", str(spec), "--out", str(out), "--workers", "1"])
+    err = capsys.readouterr().err
+    if code == 0:
         pytest.skip("the results fitted beside the blocks on this file system's page rounding")
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith(
-        f"ehvs: error: no space left on the device of {out}/"), r.stderr
+    assert code == 2, err
+    assert err.strip().splitlines()[-1].startswith(
+        f"ehvs: error: no space left on the device of {out}/results.parquet"), err
     assert not (out / "results.parquet").exists()
     assert len(_verified_blocks(out)) == 8 == len(_blocks(out))
 
 
 @pytest.mark.slow(cost_s=10)
-def test_a_full_disk_under_simulate_and_the_report_stage_is_one_line(tmp_path, small_disk):
+def test_a_full_disk_under_simulate_and_the_report_stage_is_one_line(tmp_path, small_disk,
+                                                                    capsys):
+    from ehvs_analysis.report.pipeline import main as report_main
+
     disk = small_disk(64 * 1024)
-    r = subprocess.run([sys.executable, "-m", "ehvs_analysis", "simulate", "torque-step",
-                        "--controller", "pid", "--out", str(disk)], capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == [
+    assert main(["simulate", "torque-step", "--controller", "pid", "--out", str(disk)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
         f"ehvs: error: no space left on the device of {disk}/torque-step/pid.mcap (nothing "
         "half-written left); allowed: free space, or another folder"]
     assert _files(disk) == []
-    r = subprocess.run([sys.executable, "-m", "ehvs_analysis.report", "simulate", "--runs",
-                        str(disk)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2
-    last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"error: no space left on the device of {disk}/"), r.stderr
-    assert "Traceback" not in r.stderr
+    assert report_main(["simulate", "--runs", str(disk)]) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"error: no space left on the device of {disk}/"), err
+    assert "Traceback" not in err
     assert not [p for p in _files(disk) if p.name.endswith(".partial")]
 
 
