@@ -218,7 +218,8 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         if args.stage == "simulate":
             paths = simulate_stage(args.runs)
-            print(f"wrote {len(paths)} runs under {args.runs}/")
+            runs = [p for p in paths if p.suffix == ".mcap"]  # as many as the bar counted
+            print(f"wrote {len(runs)} runs and the robustness sweep under {args.runs}/")
         elif args.stage == "analyze":
             files = analyze_stage(args.runs, args.data)
             print(f"wrote {len(files)} data files under {args.data}/")
