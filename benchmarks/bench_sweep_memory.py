@@ -50,7 +50,8 @@ high = 0.22
 warm_up()
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.perf_counter()
-res = run_sweep(parse_spec(text), folder / "out", workers=workers, progress=None)
+import tomllib
+res = run_sweep(parse_spec(tomllib.loads(text)), folder / "out", workers=workers, progress=None)
 wall = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps({"runs": res.runs, "blocks": -(-runs // 1000), "wall_s": wall,
@@ -66,8 +67,11 @@ def main() -> None:
     print(f"{'runs':>8} {'blocks':>7} {'wall s':>8} {'client peak MB':>15} {'added MB':>9}")
     for n in args.sizes:
         with tempfile.TemporaryDirectory() as tmp:
-            out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(args.workers), tmp],
-                                 capture_output=True, text=True, check=True).stdout
+            r = subprocess.run([sys.executable, "-c", CHILD, str(n), str(args.workers), tmp],
+                               capture_output=True, text=True)
+            if r.returncode != 0:
+                sys.exit(f"the {n}-run sweep failed:\n{r.stderr[-3000:]}")
+            out = r.stdout
         r = json.loads(out)
         print(f"{r['runs']:>8} {r['blocks']:>7} {r['wall_s']:>8.1f} {r['peak_mb']:>15.1f} "
               f"{r['added_mb']:>9.1f}")

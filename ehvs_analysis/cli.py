@@ -376,6 +376,7 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .errors import ExecutorError, OutputError
     from .io.atomic import check_output_file
     from .progress import Progress
     from .sweep.executors import open_executor
@@ -401,6 +402,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"ehvs: tune stopped by {name}; {checkpoint} keeps every finished generation: "
               "the same command continues", file=sys.stderr)
         return interrupt.exit_status(exc)
+    except (ExecutorError, OutputError) as exc:  # a lost scheduler, a full disk
+        kept = (f"{checkpoint} keeps every finished generation: the same command continues"
+                if checkpoint.exists() else "no generation was finished")
+        raise type(exc)(f"{exc}; {kept}") from None
     write_tuning_json(out, {args.family: front})
     print(f"{args.family}: {len(front.points)} front points from {front.evaluations} evaluations "
           f"({front.feasible_evaluations} feasible, {front.replayed_generations} generations "
