@@ -59,8 +59,9 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     (``.NAME.XXXX.partial``); on normal exit it is flushed, fsynced and renamed
     onto ``path`` (``os.replace``, atomic); on any exception, ``KeyboardInterrupt``
     included, it is removed and nothing appears under ``path``. Parent directories
-    are created. A full disk (`is_disk_full`) is raised as `OutputError`, one line
-    naming ``path``; whatever was under ``path`` before is left as it was.
+    are created. A full disk (`is_disk_full`), a parent that is a file or a folder
+    that may not be written is raised as `OutputError`, one line naming ``path``;
+    whatever was under ``path`` before is left as it was.
 
     Parameters
     ----------
@@ -103,6 +104,9 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
         if is_disk_full(exc):
             raise OutputError(f"no space left on the device of {path} (nothing half-written "
                               "left); allowed: free space, or another folder") from None
+        if isinstance(exc, FileExistsError | NotADirectoryError | PermissionError):
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}; allowed: a path "
+                              "in a folder this user may write") from None
         raise
     with contextlib.suppress(OSError):  # make the rename durable where directories can be fsynced
         dir_fd = os.open(path.parent, os.O_RDONLY)
