@@ -72,8 +72,8 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
             pop, gens = STUDY_SETTINGS[name]
             ck = Path(checkpoints) / f"{name}.json"
             if ck.exists() and not checkpoint_matches(ck, name, pop, STUDY_SEED):
-                print(f"{name}: {ck} was written by other code or settings; starting afresh",
-                      file=sys.stderr)
+                print(f"{name}: {ck} is truncated or unreadable, or was written by other code "
+                      "or settings; starting afresh", file=sys.stderr)
                 ck.unlink()
             start = time.perf_counter()
             with Progress(pop * gens, sys.stderr, f"tune {name}", "eval",
