@@ -390,6 +390,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.fresh:
         check_output_file(checkpoint, "--checkpoint").unlink(missing_ok=True)
     check_checkpoint(checkpoint, args.family, args.population, args.seed)
+    if args.scheduler is None:
+        from .sweep.engine import warm_up
+        from .sweep.executors import warmed
+
+        warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
     try:
         with open_executor(args.workers, args.scheduler) as ex:
             with Progress(args.generations * args.population, sys.stderr, f"tune {args.family}",

@@ -12,6 +12,21 @@ import sys
 import time
 from pathlib import Path
 
+try:  # loaded here: after the fork the child may only call it (no import, no allocation)
+    import ctypes
+
+    _PRCTL = ctypes.CDLL("libc.so.6", use_errno=True).prctl
+except OSError:  # pragma: no cover - not glibc Linux
+    _PRCTL = None
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux: SIGKILL this process when the test process dies (even by SIGKILL), so that an
+    interrupted run leaves no cluster behind; elsewhere the fixture's stop() only."""
+    if _PRCTL is not None:
+        _PRCTL(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+
+
 START_TIMEOUT_S = 120.0
 """Bound on the start of the scheduler and its workers (a shared 2-core machine is slow)."""
 
@@ -44,7 +59,8 @@ class DaskProcesses:
         dask = str(Path(sys.executable).with_name("dask"))
         with open(self.folder / log, "w") as out:
             proc = subprocess.Popen([dask, *args], stdout=out, stderr=subprocess.STDOUT,
-                                    env=self.env, start_new_session=True)
+                                    env=self.env, start_new_session=True,
+                                    preexec_fn=_die_with_parent)
         self.procs.append(proc)
         return proc
 

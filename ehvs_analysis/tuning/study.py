@@ -67,6 +67,11 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise EhvsError(f"{out} is not a tuning.json ({exc}); allowed: a file written by "
                             "this study, or a new path") from None
+    if scheduler is None:
+        from ..sweep.engine import warm_up
+        from ..sweep.executors import warmed
+
+        warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
     with open_executor(workers, scheduler) as ex:
         for name in names:
             pop, gens = STUDY_SETTINGS[name]
