@@ -283,18 +283,22 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _margins_row(name: str, m) -> str:
+def _margins_row(name: str, m, open_loop_unstable: int | None = None) -> str:
     def f(x: float, spec: str = ".4g") -> str:
         return format_number(x, spec)
 
     return (f"{name:<30}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
             f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
             f"{f(m.delay_margin_s * 1e3):>10}{f(m.disk_margin.alpha):>8}"
-            f"{'yes' if m.closed_loop_stable else 'NO':>8}")
+            f"{'yes' if m.closed_loop_stable else 'NO':>8}"
+            f"{'' if open_loop_unstable is None else open_loop_unstable:>9}")
 
 
+# "OL unst": the loop's poles outside the unit circle with this break point cut open. A
+# loop stable when closed yet unstable open has negative gain or phase margins that are
+# not a fault (Nyquist: the plot must encircle -1 that many times).
 _MARGINS_HEAD = (f"{'loop':<30}{'GM dB':>9}{'w180 r/s':>11}{'PM deg':>9}{'wc r/s':>10}"
-                 f"{'DM ms':>10}{'disk a':>8}{'stable':>8}")
+                 f"{'DM ms':>10}{'disk a':>8}{'stable':>8}{'OL unst':>9}")
 
 
 def _cmd_margins(args: argparse.Namespace) -> int:
@@ -320,13 +324,20 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     for name, _, bp in rows:
         for point, m in bp.margins.items():
             mark = " <- worst" if point == bp.worst else ""
-            print(_margins_row(f"{name} @ {point}", m) + mark)
+            print(_margins_row(f"{name} @ {point}", m, bp.open_loop_unstable_poles[point]) + mark)
         if bp.multiloop is not None:
             ml = bp.multiloop
             print(f"{name} @ both sensors at once: multi-loop disk margin alpha = {ml.alpha:.4g} "
                   f"(+-{ml.gain_margin_db:.3g} dB, +-{ml.phase_margin_deg:.3g} deg; conservative "
                   f"singular-value bound {ml.alpha_singular_value_bound:.4g})")
     return 0
+
+
+def _open_loop_unstable(loop) -> int:
+    """Poles of a discrete loop outside the unit circle (as `break_point_margins` counts)."""
+    import numpy as np
+
+    return int(np.sum(np.abs(np.linalg.eigvals(loop.A)) > 1.0 + 1e-9))
 
 
 def _cmd_tune_pid(args: argparse.Namespace) -> int:
@@ -358,26 +369,36 @@ def _cmd_tune_pid(args: argparse.Namespace) -> int:
           + (f" --set pid.kd={gains.kd:.4g} --set pid.tf_s={gains.tf_s:.4g}" if gains.kd > 0 else ""))
     print(_MARGINS_HEAD)
     print("-" * len(_MARGINS_HEAD))
-    print(_margins_row("pid (tuned)", m))
+    print(_margins_row("pid (tuned)", m, _open_loop_unstable(pid_loop(plant, gains))))
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .errors import ExecutorError, OutputError
+    from .io.atomic import check_output_file
+    from .progress import Progress
     from .sweep.executors import open_executor
-    from .tuning.optimizer import check_settings, tune, write_tuning_json
-    from .tuning.study import progress_bar
+    from .tuning.optimizer import check_checkpoint, check_settings, tune, write_tuning_json
 
     check_settings(args.family, args.generations, args.population, args.seed)
-    out = Path(args.out or f"runs/tuning/{args.family}-front.json")
+    # Every path refused before the first evaluation, not after the last one.
+    out = check_output_file(args.out or f"runs/tuning/{args.family}-front.json", "--out")
     checkpoint = Path(args.checkpoint) if args.checkpoint else out.with_name(
         f"{out.stem}.checkpoint.json")
-    if args.fresh and checkpoint.exists():
-        checkpoint.unlink()
+    if args.fresh:
+        check_output_file(checkpoint, "--checkpoint").unlink(missing_ok=True)
+    check_checkpoint(checkpoint, args.family, args.population, args.seed)
+    if args.scheduler is None:
+        from .sweep.engine import warm_up
+        from .sweep.executors import warmed
+
+        warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
     try:
         with open_executor(args.workers, args.scheduler) as ex:
-            with progress_bar(args.generations * args.population, args.family) as bar:
+            with Progress(args.generations * args.population, sys.stderr, f"tune {args.family}",
+                          "eval", where=ex.description) as bar:
                 front = tune(args.family, generations=args.generations,
                              population=args.population, seed=args.seed, executor=ex,
                              checkpoint=checkpoint, progress=bar.update)
@@ -386,6 +407,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"ehvs: tune stopped by {name}; {checkpoint} keeps every finished generation: "
               "the same command continues", file=sys.stderr)
         return interrupt.exit_status(exc)
+    except (ExecutorError, OutputError) as exc:  # a lost scheduler, a full disk
+        kept = (f"{checkpoint} keeps every finished generation: the same command continues"
+                if checkpoint.exists() else "no generation was finished")
+        raise type(exc)(f"{exc}; {kept}") from None
     write_tuning_json(out, {args.family: front})
     print(f"{args.family}: {len(front.points)} front points from {front.evaluations} evaluations "
           f"({front.feasible_evaluations} feasible, {front.replayed_generations} generations "
@@ -393,15 +418,36 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+MOSTLY_NOT_OK_STATUS = 3
+"""Exit status of ``ehvs sweep`` when more than half of its rows are invalid or failed."""
+
+
+def _sweep_health(written) -> str | None:
+    """The warning line of a sweep whose rows are mostly not ok (counts by reason), or None."""
+    bad = written.rows - written.statuses.get("ok", 0)
+    if 2 * bad <= written.rows:
+        return None
+    reasons: dict[str, int] = {}
+    for (status, failure), n in written.reasons.items():
+        # The reason without its numbers: "sim.sample_time_s = 2.3e-05 ..." of every row alike.
+        key = f"{status}: {_NUMBER.sub('#', failure)}"
+        reasons[key] = reasons.get(key, 0) + n
+    top = sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))
+    text = "; ".join(f"{n} {why}" for why, n in top[:3])
+    more = f"; {len(top) - 3} other reasons" if len(top) > 3 else ""
+    return (f"ehvs: warning: {bad} of {written.rows} rows are not ok ({text}{more}); "
+            f"the rows are written; exit status {MOSTLY_NOT_OK_STATUS}")
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     """``ehvs sweep SPEC.toml --out DIR``: run or continue a sweep; SIGINT/SIGTERM stop it
     cleanly (`interrupt`: the blocks in flight are dropped, the committed ones stay)."""
     from .sweep.runner import run_sweep
     from .sweep.spec import load_spec
-    from .sweep.worst import write_worst
+    from .sweep.worst import check_worst, write_worst
 
-    if args.worst < 0:
-        raise EhvsError(f"--worst {args.worst}; allowed: an integer >= 0")
+    check_worst(args.worst)
     spec = load_spec(args.spec)
     committed = [0, spec.runs]
 
@@ -410,16 +456,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     try:
         result = run_sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                           force=args.force, on_commit=on_commit)
+                           force=args.force, progress=sys.stderr, on_commit=on_commit)
     except KeyboardInterrupt as exc:
         status = interrupt.exit_status(exc)
         name = exc.signal_name if isinstance(exc, interrupt.Interrupted) else "SIGINT"
         print(f"ehvs: sweep stopped by {name}: {committed[0]} of {committed[1]} runs committed "
               f"in {args.out}; the same command continues", file=sys.stderr)
         return status
-    status = result.table.column("status").to_pylist()
-    counts = ", ".join(f"{status.count(k)} {k}" for k in ("ok", "failed", "invalid")
-                       if status.count(k) or k == "ok")
+    w = result.written
+    counts = ", ".join(f"{w.statuses.get(k, 0)} {k}" for k in ("ok", "failed", "invalid")
+                       if w.statuses.get(k) or k == "ok")
     if result.ran:
         print(f"wrote {result.path}: {result.runs} rows ({counts}); {result.ran} runs in "
               f"{result.elapsed_s:.1f} s ({result.ran / max(result.elapsed_s, 1e-9):.0f} runs/s) "
@@ -429,8 +475,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.worst:
         from pathlib import Path
 
-        for path in write_worst(spec, result.table, args.worst, Path(args.out) / "worst"):
+        for path in write_worst(spec, result.table, args.worst, Path(args.out) / "worst",
+                                progress=sys.stderr):
             print(f"wrote {path}")
+    warning = _sweep_health(w)
+    if warning is not None:
+        print(warning, file=sys.stderr)
+        return MOSTLY_NOT_OK_STATUS
     return 0
 
 

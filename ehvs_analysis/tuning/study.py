@@ -29,12 +29,13 @@ from typing import Any
 import numpy as np
 
 from ..errors import EhvsError
+from ..progress import Progress
 from .objectives import OBJECTIVES, assess
 from .optimizer import Front, checkpoint_matches, dominates, tune
 from .space import FAMILIES, family_space
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
-           "progress_bar", "run_study"]
+           "run_study"]
 
 STUDY_SETTINGS: dict[str, tuple[int, int]] = {
     "pid": (32, 25),
@@ -45,15 +46,6 @@ STUDY_SETTINGS: dict[str, tuple[int, int]] = {
 """(population, generations) of each family."""
 STUDY_SEED = 14
 """The optimizer's seed, every family."""
-
-
-def progress_bar(total: int, desc: str):
-    """A tqdm bar on stderr (on a terminal: live; in a log: a line every few seconds)."""
-    from tqdm import tqdm
-
-    tty = sys.stderr.isatty()
-    return tqdm(total=total, desc=desc, unit="eval", file=sys.stderr, dynamic_ncols=tty,
-                mininterval=0.2 if tty else 5.0, leave=True)
 
 
 def run_study(out: str | Path, *, families: Sequence[str] | None = None,
@@ -76,16 +68,22 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise EhvsError(f"{out} is not a tuning.json ({exc}); allowed: a file written by "
                             "this study, or a new path") from None
+    if scheduler is None:
+        from ..sweep.engine import warm_up
+        from ..sweep.executors import warmed
+
+        warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
     with open_executor(workers, scheduler) as ex:
         for name in names:
             pop, gens = STUDY_SETTINGS[name]
             ck = Path(checkpoints) / f"{name}.json"
             if ck.exists() and not checkpoint_matches(ck, name, pop, STUDY_SEED):
-                print(f"{name}: {ck} was written by other code or settings; starting afresh",
-                      file=sys.stderr)
+                print(f"{name}: {ck} is truncated or unreadable, or was written by other code "
+                      "or settings; starting afresh", file=sys.stderr)
                 ck.unlink()
             start = time.perf_counter()
-            with progress_bar(pop * gens, name) as bar:
+            with Progress(pop * gens, sys.stderr, f"tune {name}", "eval",
+                          where=ex.description) as bar:
                 front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
                                     executor=ex, checkpoint=ck,
                                     progress=bar.update)
@@ -110,10 +108,10 @@ ASSESSMENTS_NAME = "tuning_assessments.json"
 
 
 def _write(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
-    tmp.replace(path)
+    from ..io.atomic import atomic_output
+
+    with atomic_output(path) as f:
+        f.write((json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
 
 
 def defaults_against_fronts(doc: dict[str, Any]) -> dict[str, Any]:
