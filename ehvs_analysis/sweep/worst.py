@@ -1,9 +1,10 @@
 """The worst rows of a sweep, re-simulated into run files that ``ehvs replay`` opens.
 
 Score (`worst_rows`): per controller, runs that diverged come first (``status =
-"failed"``, by sample), then the rows of largest ``iae`` (the integral of
-|omega_ref - omega| over the run, rad; it grows with a slow start, an overshoot, a
-deep dip at a torque step and any steady error alike). Ties go to the lower sample.
+"failed"``), then the others; each group by largest ``iae`` first (the integral of
+|omega_ref - omega| over the run, rad, over the samples before a failure; it grows
+with a slow start, an overshoot, a deep dip at a torque step and any steady error
+alike; a NaN counts as the largest). Ties go to the lower sample.
 Rows whose configuration was rejected (``status = "invalid"``) have no run to write
 and are left out.
 
