@@ -8,6 +8,7 @@ two processes writing one path at once.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -26,10 +27,30 @@ from ehvs_analysis import SCENARIOS, load_run, simulate, write_run
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def default_dispositions() -> None:
+    """In a child before it runs: SIGINT, SIGTERM and SIGHUP back to their defaults. ehvs
+    keeps a signal it inherited as ignored ignored (right under ``nohup``, which ignores
+    SIGHUP), so a test that signals its child must not hand it the suite's own."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def signal_default(sig: int):
+    """``sig`` at its default disposition in this process for the block (the suite may run
+    under ``nohup``), restored after."""
+    old = signal.signal(sig, signal.SIG_DFL)
+    try:
+        yield
+    finally:
+        signal.signal(sig, old)
+
+
 def ehvs(*args: str, cwd: Path) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen([sys.executable, "-m", "ehvs_analysis", *args], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_dispositions)
 
 
 def free_port() -> int:
@@ -85,6 +106,7 @@ def test_a_signal_to_replay_serve_leaves_no_process_and_no_port(short_run_file, 
     port, web_port = free_port(), free_port()
     proc = ehvs("replay", str(short_run_file), "--serve", "--port", str(port),
                 "--web-port", str(web_port), cwd=tmp_path)
+    children: list[psutil.Process] = []
     try:
         line = proc.stdout.readline()  # printed once the server listens and has the runs
         while line and "serving until" not in line:
@@ -101,6 +123,10 @@ def test_a_signal_to_replay_serve_leaves_no_process_and_no_port(short_run_file, 
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+        if proc.returncode != status:  # failed: stop the server it left, whatever happened
+            for c in children:
+                with contextlib.suppress(psutil.Error):
+                    c.kill()
     err = err.strip()
     assert proc.returncode == status, err
     assert len(err.splitlines()) == 1 and signal.Signals(sig).name in err, err
@@ -217,8 +243,10 @@ def test_a_signal_during_a_deferred_block_takes_effect_when_it_ends(tmp_path):
         reached.append("after")
     assert reached == ["inside"] and info.value.exit_status == 143
     assert isinstance(info.value, KeyboardInterrupt)
-    # and a writer interrupted at any point leaves nothing behind
-    with interrupt.handling(), pytest.raises(interrupt.Interrupted):
+    # and a writer interrupted at any point leaves nothing behind (SIGHUP at its default
+    # first: under nohup it is ignored, and `handling` keeps an ignored signal ignored)
+    with signal_default(signal.SIGHUP), interrupt.handling(), pytest.raises(
+            interrupt.Interrupted):
         with atomic_output(tmp_path / "x.bin") as f:
             f.write(b"half")
             os.kill(os.getpid(), signal.SIGHUP)
