@@ -71,6 +71,19 @@ def tests_latest(session: nox.Session) -> None:
 
 
 @nox.session
+def mutants(session: nox.Session) -> None:
+    """Hand-written mutants (tests/mutants/mutants.toml), each a plausible slip made in a copy
+    of the repository, against the tests: the score and the survivors into reports/mutants.md.
+
+    Run by hand, not in CI nor in ``tests``: it runs each mutant's own tests, and the fast
+    suite for one that survives them (minutes of CPU). ``-- --only ID ...`` runs some
+    (no report); ``-- --no-suite`` skips the fast-suite stage.
+    """
+    python = _env(session)
+    session.run(python, "tests/mutants/run.py", *session.posargs, external=True)
+
+
+@nox.session
 def lint(session: nox.Session) -> None:
     """Ruff over the package, tests, benchmarks and this file; the import layers (import-linter)."""
     python = _env(session)
