@@ -141,3 +141,17 @@ def test_a_checkpoint_that_is_not_one_is_refused(tmp_path):
             tune("pid", generations=1, population=8, seed=3, executor=ToyExecutor(),
                  checkpoint=ck)
         assert ck.read_text() == text
+
+
+def test_a_checkpoint_written_by_other_code_is_refused(tmp_path, monkeypatch):
+    """Other code: the library's sources differ (their fingerprint, `code_fingerprint`)."""
+    from ehvs_analysis.tuning import optimizer
+
+    ck, _ = _checkpoint(tmp_path)
+    assert optimizer.checkpoint_matches(ck, "pid", 8, 3)
+    text = ck.read_text()
+    monkeypatch.setattr(optimizer, "code_fingerprint", lambda: "f" * 16)
+    assert not optimizer.checkpoint_matches(ck, "pid", 8, 3)
+    with pytest.raises(EhvsError, match="other settings"):
+        tune("pid", generations=3, population=8, seed=3, executor=ToyExecutor(), checkpoint=ck)
+    assert ck.read_text() == text
