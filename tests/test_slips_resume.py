@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pyarrow as pa
 import pytest
+from test_sweep import same_rows  # equal to the bit, NaN included
 
 from ehvs_analysis import simulate
 from ehvs_analysis.analysis.metrics import compute_metrics
@@ -38,20 +37,6 @@ ROWS = {0: 6, 1: 6, 2: 6, 3: 2}  # rows of each block
 
 class Stop(Exception):
     """Raised by on_commit to stop a sweep between two commits."""
-
-
-def same_rows(a: pa.Table, b: pa.Table) -> bool:
-    """Same columns and values to the bit (NaN included)."""
-    if a.column_names != b.column_names or a.num_rows != b.num_rows:
-        return False
-    for name in a.column_names:
-        x, y = a.column(name), b.column(name)
-        if pa.types.is_floating(x.type):
-            if not np.array_equal(x.to_numpy().view(np.int64), y.to_numpy().view(np.int64)):
-                return False
-        elif x.to_pylist() != y.to_pylist():
-            return False
-    return True
 
 
 @pytest.fixture(scope="module")
