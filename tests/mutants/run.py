@@ -65,7 +65,7 @@ def _env(copy: Path) -> dict[str, str]:
 
 def _pytest(copy: Path, args: list[str]) -> tuple[int, str]:
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p",
-           "no:randomly", "-rf", *args]
+           "no:randomly", "-rfE", *args]
     try:
         done = subprocess.run(cmd, cwd=copy, env=_env(copy), capture_output=True, text=True,
                               timeout=TIMEOUT_S)
