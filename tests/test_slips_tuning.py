@@ -52,6 +52,22 @@ def test_pruning_keeps_an_even_spread_of_a_dense_front():
     assert np.max(np.diff(kept)) < 0.25, kept
 
 
+def test_pruning_measures_crowding_per_decade():
+    """Objectives spanning three decades, points even in their log: pruning keeps them even
+    in the log (on the raw values the middle would look crowded and be emptied)."""
+    keys = list(OBJECTIVES)
+
+    def row(s: float) -> dict:
+        r = _row(s)
+        r["objectives"] = dict(zip(keys, [1e3**s, 1e3 ** (1 - s), 1e3**s, 1e3 ** (1 - s)],
+                                   strict=True))
+        return r
+
+    kept = [k / 3.0 for k in _kept(front_of([row(x) for x in np.linspace(0.0, 1.0, 13)], 7))]
+    assert len(kept) == 7 and kept[0] == 0.0 and kept[-1] == pytest.approx(1.0)
+    assert np.max(np.diff(kept)) <= 0.25 + 1e-9, kept
+
+
 def test_the_front_is_the_feasible_non_dominated_evaluations_once():
     rows = [_row(0.0), _row(0.5), _row(1.0), _row(0.5), _row(0.3, feasible=False)]
     worse = {k: 10.0 * v for k, v in _row(0.5)["objectives"].items()}
