@@ -5,7 +5,8 @@ fresh copy of the repository (the working tree, numba's cache included so only t
 mutated module compiles again) gets the replacement, then pytest runs in the copy:
 first the mutant's own ``tests`` (its file's tests, fast), and if they all pass, the
 whole fast suite (``-m "not slow"``). A mutant is *killed* when a test fails, *survives*
-when none does, is *stale* when its ``old`` text is no longer in its file exactly once.
+when none does, is *stale* when its ``old`` text is no longer in its file exactly once
+(and *error* when its tests cannot run: none collected, a usage error).
 The score (killed / mutants that applied) and the survivors go to ``reports/mutants.md``.
 
 Run by hand (``nox -s mutants``), not in CI: it runs the tests once per mutant.
@@ -38,7 +39,7 @@ class Outcome:
     id: str
     file: str
     slip: str
-    status: str  # "killed", "survived", "stale"
+    status: str  # "killed", "survived", "stale", "error" (the entry's tests did not run)
     stage: str  # "own tests", "fast suite", ""
     by: str  # the first failing test, or why
     seconds: float
@@ -99,7 +100,10 @@ def run_one(m: dict, base: Path, work: Path, suite: bool) -> Outcome:
             stages.append(("fast suite", ["-m", "not slow"]))
         for stage, args in stages:
             rc, by = _pytest(copy, args)
-            if rc != 0:
+            if rc in (3, 4, 5):  # internal error, usage error, no test collected: fix the entry
+                return Outcome(m["id"], m["file"], m["slip"], "error", stage,
+                               f"pytest exit {rc}: {by}", time.monotonic() - t0)
+            if rc != 0:  # 1: a test failed; 2: collection failed (e.g. the module does not import)
                 if rc not in (1, -1):
                     by = f"pytest exit {rc}: {by}"
                 return Outcome(m["id"], m["file"], m["slip"], "killed", stage, by,
@@ -111,11 +115,11 @@ def run_one(m: dict, base: Path, work: Path, suite: bool) -> Outcome:
 
 
 def report(outcomes: list[Outcome]) -> str:
-    applied = [o for o in outcomes if o.status != "stale"]
+    applied = [o for o in outcomes if o.status in ("killed", "survived")]
     killed = [o for o in applied if o.status == "killed"]
     own = [o for o in killed if o.stage == "own tests"]
     survivors = [o for o in applied if o.status == "survived"]
-    stale = [o for o in outcomes if o.status == "stale"]
+    stale = [o for o in outcomes if o.status in ("stale", "error")]
     pct = 100.0 * len(killed) / len(applied) if applied else 0.0
     lines = [
         "# Mutants",
@@ -127,8 +131,8 @@ def report(outcomes: list[Outcome]) -> str:
         "",
         f"**Score: {len(killed)} of {len(applied)} killed ({pct:.0f} %)**; "
         f"{len(own)} by their own tests, {len(killed) - len(own)} by the fast suite; "
-        f"{len(survivors)} survived" + (f"; {len(stale)} stale (their code moved)." if stale
-                                        else "."),
+        f"{len(survivors)} survived" + (f"; {len(stale)} not run (stale: their code moved, or "
+                                        "error: their tests did not run)." if stale else "."),
         "",
         "## Survivors",
         "",
