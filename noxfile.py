@@ -75,9 +75,9 @@ def mutants(session: nox.Session) -> None:
     """Hand-written mutants (tests/mutants/mutants.toml), each a plausible slip made in a copy
     of the repository, against the tests: the score and the survivors into reports/mutants.md.
 
-    Run by hand, not in CI nor in ``tests``: it runs each mutant's own tests, and the fast
-    suite for one that survives them (minutes of CPU). ``-- --only ID ...`` runs some
-    (no report); ``-- --no-suite`` skips the fast-suite stage.
+    Run by hand, not in CI nor in ``tests``: it runs each mutant's own tests (about half a
+    minute each on 2 cores). ``-- --only ID ...`` runs some (no report); ``-- --suite``
+    also runs a mutant that survives its own tests against the fast suite (minutes each).
     """
     python = _env(session)
     session.run(python, "tests/mutants/run.py", *session.posargs, external=True)

@@ -2,16 +2,17 @@
 
 Each mutant of ``mutants.toml`` is one exact text replacement in one file. For each, a
 fresh copy of the repository (the working tree, numba's cache included so only the
-mutated module compiles again) gets the replacement, then pytest runs in the copy:
-first the mutant's own ``tests`` (its file's tests, fast), and if they all pass, the
-whole fast suite (``-m "not slow"``). A mutant is *killed* when a test fails, *survives*
-when none does, is *stale* when its ``old`` text is no longer in its file exactly once
-(and *error* when its tests cannot run: none collected, a usage error).
-The score (killed / mutants that applied) and the survivors go to ``reports/mutants.md``.
+mutated module compiles again) gets the replacement, then pytest runs in the copy: the
+mutant's own ``tests`` (its file's tests, fast); with ``--suite``, a mutant that
+survives them is then run against the whole fast suite (``-m "not slow"``, minutes
+each). A mutant is *killed* when a test fails, *survives* when none does, is *stale*
+when its ``old`` text is no longer in its file exactly once, and *error* when its
+tests cannot run (none collected, a usage error). The score (killed / mutants that
+ran) and the survivors go to ``reports/mutants.md``.
 
 Run by hand (``nox -s mutants``), not in CI: it runs the tests once per mutant.
 
-    python tests/mutants/run.py [--out reports/mutants.md] [--only ID ...] [--no-suite]
+    python tests/mutants/run.py [--out reports/mutants.md] [--only ID ...] [--suite]
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ def run_one(m: dict, base: Path, work: Path, suite: bool) -> Outcome:
         shutil.rmtree(copy, ignore_errors=True)
 
 
-def report(outcomes: list[Outcome]) -> str:
+def report(outcomes: list[Outcome], suite: bool) -> str:
     applied = [o for o in outcomes if o.status in ("killed", "survived")]
     killed = [o for o in applied if o.status == "killed"]
     own = [o for o in killed if o.stage == "own tests"]
@@ -126,12 +127,14 @@ def report(outcomes: list[Outcome]) -> str:
         "",
         "Hand-written mutants (`tests/mutants/mutants.toml`), each a plausible slip made in a",
         "copy of the repository, run by hand with `nox -s mutants` (not in CI). A mutant is",
-        "killed when a test fails: first its own file's tests, then, for one that survives",
-        "them, the whole fast suite (`-m \"not slow\"`).",
+        "killed when one of its own tests fails (the tests of its file, listed with it)"
+        + (", or, for one that survives them, a test of the fast suite (`-m \"not slow\"`)."
+           if suite else "; this run did not try survivors on the fast suite (`-- --suite`)."),
         "",
         f"**Score: {len(killed)} of {len(applied)} killed ({pct:.0f} %)**; "
-        f"{len(own)} by their own tests, {len(killed) - len(own)} by the fast suite; "
-        f"{len(survivors)} survived" + (f"; {len(stale)} not run (stale: their code moved, or "
+        + (f"{len(own)} by their own tests, {len(killed) - len(own)} by the fast suite; "
+           if suite else "")
+        + f"{len(survivors)} survived" + (f"; {len(stale)} not run (stale: their code moved, or "
                                         "error: their tests did not run)." if stale else "."),
         "",
         "## Survivors",
@@ -154,8 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "reports" / "mutants.md"))
     p.add_argument("--only", nargs="*", default=None, help="run these mutant ids only")
-    p.add_argument("--no-suite", action="store_true",
-                   help="stop at each mutant's own tests (no fast-suite stage for survivors)")
+    p.add_argument("--suite", action="store_true",
+                   help="run a mutant that survives its own tests against the fast suite too")
     args = p.parse_args(argv)
     mutants = tomllib.loads(MUTANTS.read_text())["mutant"]
     ids = [m["id"] for m in mutants]
@@ -172,12 +175,12 @@ def main(argv: list[str] | None = None) -> int:
         _copy(base)
         _check_copy_imports_itself(base)
         for i, m in enumerate(mutants, 1):
-            o = run_one(m, base, Path(tmp), suite=not args.no_suite)
+            o = run_one(m, base, Path(tmp), suite=args.suite)
             print(f"[{i}/{len(mutants)}] {o.id}: {o.status} {o.stage} {o.by} ({o.seconds:.0f} s)",
                   flush=True)
             outcomes.append(o)
     if args.only is None:
-        Path(args.out).write_text(report(outcomes))
+        Path(args.out).write_text(report(outcomes, args.suite))
         print(f"wrote {args.out}")
     return 0
 
