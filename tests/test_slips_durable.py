@@ -41,7 +41,8 @@ def events(monkeypatch):
 def test_the_data_is_fsynced_whole_before_the_rename(tmp_path, events):
     target = tmp_path / "sub" / "out.bin"
     with atomic_output(target) as f:
-        f.write(DATA)  # buffered: only a flush before the fsync puts it in the file
+        for i in range(0, len(DATA), 1000):  # small writes: the last ones wait in the buffer
+            f.write(DATA[i:i + 1000])
     assert target.read_bytes() == DATA
     kinds = [e[:2] for e in events]
     assert ("replace", "out.bin") in kinds and ("fsync", "file") in kinds, events

@@ -63,12 +63,12 @@ def test_adaptive_claim_needs_a_tenth_of_dscs_steady_error(committed, ratio, ver
 
 
 @pytest.mark.parametrize(("edit", "verdict"), [
-    ({"final_torque_hat_nm": -1.4 + 0.0139}, "holds"),
-    ({"final_torque_hat_nm": -1.4 - 0.0139}, "holds"),
-    ({"final_torque_hat_nm": -1.4 + 0.0141}, "does not hold"),
-    ({"final_torque_hat_nm": -1.4 - 0.0141}, "does not hold"),
-    ({"final_torque_hat_nm": None}, "does not hold"),
-    ({"time_to_5pct_s": None}, "does not hold"),
+    pytest.param({"final_torque_hat_nm": -1.4 + 0.0139}, "holds", id="0.99pct-above"),
+    pytest.param({"final_torque_hat_nm": -1.4 - 0.0139}, "holds", id="0.99pct-below"),
+    pytest.param({"final_torque_hat_nm": -1.4 + 0.0141}, "does not hold", id="1.01pct-above"),
+    pytest.param({"final_torque_hat_nm": -1.4 - 0.0141}, "does not hold", id="1.01pct-below"),
+    pytest.param({"final_torque_hat_nm": None}, "does not hold", id="no-estimate"),
+    pytest.param({"time_to_5pct_s": None}, "does not hold", id="never-within-5pct"),
 ])
 def test_adaptive_claim_needs_the_estimate_within_1_pct(committed, edit, verdict):
     data = copy.deepcopy(committed)
