@@ -145,7 +145,6 @@ def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
     spec = load_spec(spec_file)
     rows = local.table.to_pylist()
     seed = ROW_PICK_SEED  # fixed, and in every failure message, so a failure replays
-    print(f"rows picked with seed {seed}")
     rng = np.random.default_rng(seed)
     picks = [r for r in rows if r["status"] == "failed"][:1]
     picks += [rows[i] for i in rng.choice(len(rows), 6, replace=False)
