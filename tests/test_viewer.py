@@ -55,9 +55,10 @@ SERIES = {
 
 PANELS = {
     "Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
-    "Valve voltage u (V)", "Torque: true against estimates (N m)", "log10 V",
-    "Lyapunov V (SI)", "ω measured (rad/s)", "p_L measured, α1 desired (MPa)",
-    "Â_v reconstructed (mm²)", "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)",
+    "Valve voltage u (V)", "Torque: true against estimates (N m)",
+    "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)",
+    "ω measured (rad/s)", "p_L measured, α1 desired (MPa)", "Â_v reconstructed (mm²)",
+    "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)", "Estimate error T̂ − T_L (N m)",
 }
 
 
@@ -142,6 +143,19 @@ def save(runs, path: Path, **send_kw) -> Path:
     return path
 
 
+def hue_deg(rgb) -> float:
+    """Hue in degrees, 0 to 360."""
+    import colorsys
+
+    return 360.0 * colorsys.rgb_to_hls(*(c / 255 for c in rgb))[0]
+
+
+def hue_gap(a, b) -> float:
+    """Angle between the hues of two colours (degrees, 0 to 180)."""
+    d = abs(hue_deg(a) - hue_deg(b)) % 360.0
+    return min(d, 360.0 - d)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -184,16 +198,16 @@ def test_values_read_back_equal_the_run_channels(runs, tmp_path):
 def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     _, static = read_recording(save(runs, tmp_path / "runs.rrd"))
     omega = static["/torque-step/adaptive-dsc/speed/omega"]
-    assert omega["SeriesLines:names"] == [["adaptive-dsc ω (rad/s)"]]
+    assert omega["SeriesLines:names"] == [["adaptive-dsc ω"]]  # the unit is the plot's title
     r, g, b = rv.CONTROLLER_COLORS["adaptive-dsc"]
     assert omega["SeriesLines:colors"] == [[(r << 24) | (g << 16) | (b << 8) | 0xFF]]
     # min-max aggregation: a one-sample voltage spike keeps its height at any zoom
     assert static["/torque-step/pid/valve/u"]["SeriesLines:aggregation_policy"] == [[5]]
     assert rr.components.AggregationPolicy.MinMax.value == 5
     # the true torque and the reference are one light line per scenario, unlabelled by run
-    assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true (N m)"]]
+    assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true"]]
     assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [
-        ["kf-dsc T̂_L in-loop KF (N m)"]]
+        ["kf-dsc T̂_L in-loop KF"]]
 
 
 def test_metrics_panel_is_the_runs_metrics_as_markdown(runs, tmp_path):
@@ -217,8 +231,8 @@ def test_layout_is_embedded_with_every_panel_listing_every_run(runs, tmp_path):
         p = rv.run_prefix(r)
         for rule in ("speed/omega", "speed/measured", "pressure/p_load", "pressure/measured",
                      "pressure/alpha_1", "valve/area", "valve/area_hat", "valve/u",
-                     "valve/u_cmd", "torque/controller", "torque/**", "lyapunov/V",
-                     "lyapunov/log10_V"):
+                     "valve/u_cmd", "torque/controller", "torque/**", "torque_error/*",
+                     "lyapunov/log10_V", "events/speed/*", "events/voltage/*"):
             assert f"+ {p}/{rule}" in queries
     # one reference and one true torque for the scenario: the first run's
     assert [q for q in queries if q.endswith("/speed/reference")] == [
@@ -265,8 +279,11 @@ def test_replay_of_the_same_run_twice_gives_two_prefixes(runs, tmp_path):
     b = write_run(runs[2], tmp_path / "b" / "pid.mcap")
     result = rv.replay([a, b], save=tmp_path / "both.rrd")
     assert [(r.prefix, r.label) for r in result.runs] == [
-        ("/torque-step/pid", "pid"), ("/torque-step/pid_2", "pid_2")]
-    assert result.runs[0].color != result.runs[1].color
+        ("/torque-step/pid", "pid"), ("/torque-step/pid_2", "pid (2)")]
+    # the second is a shade of pid's red (it was dsc's blue), never another controller's hue
+    assert result.runs[0].color == rv.CONTROLLER_COLORS["pid"]
+    assert result.runs[1].color != result.runs[0].color
+    assert hue_gap(result.runs[1].color, rv.CONTROLLER_COLORS["pid"]) < 2.0
     series, _ = read_recording(tmp_path / "both.rrd")
     np.testing.assert_array_equal(series["/torque-step/pid_2/speed/omega"][1],
                                   runs[2]["omega_rad_s"])
@@ -414,37 +431,6 @@ def test_colours_are_the_reports():
     assert rv.ESTIMATE_COLORS["ukf"] == rgb(COLORS["ukf"])
 
 
-def test_replay_plots_leave_room_above_the_data_for_their_legends(runs, tmp_path):
-    """Seen in the web viewer: legends covered the traces; now each main plot's y axis spans
-    its data with the top third or more free, where the legend (top left) sits."""
-    from ehvs_analysis.io.runfile import write_run
-
-    files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
-    result = rv.replay(files, save=tmp_path / "r.rrd")
-    reader = RrdReader(result.saved)
-    (bp,) = reader.blueprints()
-    names, ranges = {}, {}
-    for chunk in reader.stream(store=bp):
-        rb = chunk.to_record_batch()
-        if "ViewBlueprint:display_name" in rb.schema.names:
-            names[chunk.entity_path] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
-        if "ScalarAxis:range" in rb.schema.names:
-            ranges[chunk.entity_path.removesuffix("/ScalarAxis")] = tuple(
-                rb.column("ScalarAxis:range").to_pylist()[-1][0])
-    by_name = {names[k]: v for k, v in ranges.items()}
-    drawn = {  # plot -> (what it draws, legend lines)
-        "Speed ω against reference (rad/s)": (
-            np.concatenate([r[c] for r in runs for c in ("omega_rad_s", "omega_ref_rad_s")]), 4),
-        "Load pressure p_L (MPa)": (np.concatenate([r["p_load_pa"] * 1e-6 for r in runs]), 3),
-        "Valve voltage u (V)": (np.concatenate([r["u_v"] for r in runs]), 3),
-    }
-    for name, (values, lines) in drawn.items():
-        lo, hi = by_name[name]
-        top = float(np.nanmax(values))
-        assert lo <= float(np.nanmin(values)) and top < hi, name
-        assert (hi - top) / (hi - lo) >= min(0.8, 0.1 * lines + 0.1), name
-
-
 def test_metrics_header_fields_are_a_list_not_one_run_on_line(runs):
     text = rv.metrics_markdown(runs[0])
     lines = text.splitlines()
@@ -476,3 +462,215 @@ def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_pat
         viewer.stop()
     assert not viewer.owned
     assert [p for p in psutil.Process().children(recursive=True) if p.pid not in before] == []
+
+
+# --- runs told apart, legends beside their plots, estimates readable, events marked -------
+
+
+def views_of(path: Path) -> dict[str, dict]:
+    """Each view of the file's blueprint by display name: its content rules, whether its
+    own legend shows, its y range (None: fitted by the viewer)."""
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    raw: dict[str, dict] = {}
+    for chunk in reader.stream(store=bp):
+        rb = chunk.to_record_batch()
+        view = chunk.entity_path.removeprefix("/view/").partition("/")[0]
+        if not chunk.entity_path.startswith("/view/"):
+            continue
+        d = raw.setdefault(view, {"queries": [], "legend": None, "y_range": None})
+        cols = rb.schema.names
+        if "ViewBlueprint:display_name" in cols:
+            d["name"] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "ViewContents:query" in cols:
+            d["queries"] = rb.column("ViewContents:query").to_pylist()[-1]
+        if "PlotLegend:visible" in cols:
+            d["legend"] = rb.column("PlotLegend:visible").to_pylist()[-1][0]
+        if "ScalarAxis:range" in cols:
+            d["y_range"] = tuple(rb.column("ScalarAxis:range").to_pylist()[-1][0])
+    return {d["name"]: d for d in raw.values() if "name" in d}
+
+
+def test_replayed_plots_have_their_legend_beside_them_listing_every_series(runs, tmp_path):
+    """At 1366x768 a legend inside the plot covered the start-up and listed 11 of 12
+    series: now every plot's legend is a view of its own beside it, with the same series,
+    whose y axis lies where no value is, so it draws none and covers nothing."""
+    from ehvs_analysis.io.runfile import write_run
+
+    files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
+    result = rv.replay(files, save=tmp_path / "r.rrd")
+    views = views_of(result.saved)
+    series, _ = read_recording(result.saved)
+    # every value a plot draws (V itself is sent but drawn as log10 V only)
+    top = max(float(np.nanmax(np.abs(v))) for k, (_, v) in series.items()
+              if not k.endswith("/lyapunov/V"))
+    plots = {n: v for n, v in views.items() if n in PANELS}
+    assert set(plots) == PANELS
+    for name, plot in plots.items():
+        legend = views[f"{name}: legend"]
+        assert plot["legend"] is False and legend["legend"] is True, name
+        assert legend["queries"] == plot["queries"], name
+        lo, hi = legend["y_range"]
+        assert lo > 100 * top and hi > lo, name  # no value drawn in the legend's view
+    # the reference heads the speed legend, the true torque the torque legend
+    assert plots["Speed ω against reference (rad/s)"]["queries"][0].endswith("/speed/reference")
+    assert plots["Torque: true against estimates (N m)"]["queries"][0].endswith("/torque/true")
+
+
+def test_lyapunov_function_is_shown_on_a_log_scale_with_its_unit(runs, tmp_path):
+    views, _, _ = blueprint_views(save(runs, tmp_path / "runs.rrd"))
+    lyap = [n for n in views if "V" in n and "log" in n]
+    assert lyap == ["log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"]
+    assert "Lyapunov V (SI)" not in views  # the linear axis: one tick label and one spike
+
+
+def test_family_colors_keep_the_controllers_hue_and_differ_in_lightness():
+    import colorsys
+
+    from ehvs_analysis.viewer.naming import family_colors
+
+    bases = rv.CONTROLLER_COLORS
+    for name, base in bases.items():
+        shades = family_colors(base, 6)
+        assert shades[0] == base and len(set(shades)) == 6, name
+        for c in shades:
+            assert hue_gap(c, base) < 2.0, (name, c)
+            # far from every other controller's hue
+            assert min(hue_gap(c, o) for n, o in bases.items() if n != name) > 30.0, (name, c)
+        lightness = [colorsys.rgb_to_hls(*(x / 255 for x in c))[1] for c in shades]
+        assert min(np.diff(sorted(lightness))) > 0.05, name
+
+
+def test_estimate_colours_are_far_apart():
+    """ekf's light brown (196, 156, 148) was hard to tell from ukf's pink."""
+    cols = list(rv.ESTIMATE_COLORS.values())
+    for i, a in enumerate(cols):
+        for b in cols[i + 1:]:
+            assert sum((x - y) ** 2 for x, y in zip(a, b, strict=True)) ** 0.5 > 120, (a, b)
+
+
+SWEEP = {
+    "scenario": "torque-step", "controllers": ["pid", "adaptive-dsc"], "samples": 4,
+    "seed": 1, "method": "random", "block_size": 64,
+    "set": {"scenario.duration_s": "0.3", "scenario.torque_steps": "0:-0.7,0.15:-1.4"},
+    "vary": {"plant.bulk_modulus_pa": {"dist": "uniform", "low": 2.45e8, "high": 4.55e8},
+             "plant.inertia_kg_m2": {"dist": "uniform", "low": 3.0e-3, "high": 3.8e-3}},
+}
+
+
+def sweep_folder(tmp_path: Path, rows: dict[str, list[tuple[int, dict[str, str]]]]) -> list[Path]:
+    """A sweep folder as ``ehvs sweep --worst`` leaves it: ``sweep.json`` and
+    ``worst/CONTROLLER/sample-NNNNNNN.mcap`` simulated from the spec and the row's values."""
+    import json
+
+    from ehvs_analysis.io.runfile import write_run
+    from ehvs_analysis.sweep.spec import parse_spec
+
+    spec = parse_spec(SWEEP)
+    (tmp_path / "sweep.json").write_text(json.dumps({"spec": spec.to_dict()}))
+    paths = []
+    for controller, samples in rows.items():
+        for sample, values in samples:
+            run = simulate(config=spec.config(controller, values))
+            paths.append(write_run(run, tmp_path / "worst" / controller / f"sample-{sample:07d}.mcap"))
+    return paths
+
+
+def test_sweep_rows_are_named_by_sample_and_parameters_over_their_nominal_run(tmp_path):
+    """``ehvs replay worst/*/*.mcap`` said `pid_2`, `pid_3` in dsc's and kf-dsc's colours."""
+    from ehvs_analysis.sweep.spec import parse_spec
+
+    files = sweep_folder(tmp_path, {
+        "pid": [(7, {"plant.bulk_modulus_pa": "300000000.0", "plant.inertia_kg_m2": "0.0031"}),
+                (12, {"plant.bulk_modulus_pa": "450000000.0", "plant.inertia_kg_m2": "0.0035"})],
+        "adaptive-dsc": [(3, {"plant.bulk_modulus_pa": "250000000.0",
+                              "plant.inertia_kg_m2": "0.0036"})]})
+    result = rv.replay(files, save=tmp_path / "worst.rrd")
+    assert [(r.prefix, r.label, r.source) for r in result.runs] == [
+        ("/torque-step/pid", "pid", None),  # the nominal runs, simulated, first
+        ("/torque-step/adaptive-dsc", "adaptive-dsc", None),
+        ("/torque-step/pid/sample-7", "pid #7 inertia_kg_m2=0.0031 bulk_modulus_pa=3e+08",
+         files[0]),
+        ("/torque-step/pid/sample-12", "pid #12 inertia_kg_m2=0.0035 bulk_modulus_pa=4.5e+08",
+         files[1]),
+        ("/torque-step/adaptive-dsc/sample-3",
+         "adaptive-dsc #3 inertia_kg_m2=0.0036 bulk_modulus_pa=2.5e+08", files[2]),
+    ]
+    assert result.runs[3].identity.varied == {  # in the fields' order
+        "plant.inertia_kg_m2": "0.0035", "plant.bulk_modulus_pa": "4.5e+08"}
+    # colours: each run in its own controller's hue, the nominal in the controller's colour
+    for r in result.runs:
+        assert hue_gap(r.color, rv.CONTROLLER_COLORS[r.run.controller.name]) < 2.0, r.label
+    pid_colors = [r.color for r in result.runs if r.run.controller.name == "pid"]
+    assert pid_colors[0] == rv.CONTROLLER_COLORS["pid"] and len(set(pid_colors)) == 3
+    # the nominal run is the spec's configuration without the varied values
+    series, static = read_recording(result.saved)
+    nominal = simulate(config=parse_spec(SWEEP).config("pid"))
+    np.testing.assert_array_equal(series["/torque-step/pid/speed/omega"][1],
+                                  nominal["omega_rad_s"])
+    text = static["/torque-step/pid/sample-12/metrics"]["TextDocument:text"][0][0]
+    assert "- sweep sample: 12" in text
+    assert "`plant.inertia_kg_m2` = 0.0035, `plant.bulk_modulus_pa` = 4.5e+08" in text
+    runs_doc = static["/runs"]["TextDocument:text"][0][0]
+    assert "| pid #12 inertia_kg_m2=0.0035 bulk_modulus_pa=4.5e+08 | #" in runs_doc
+    # and in the recording's properties, one per run
+    props = {k: v for k, v in static.items() if k.startswith("/__properties/")}
+    prop = next(v for k, v in props.items() if k.endswith("torque-step.pid.sample-12"))
+    assert [12] in prop.values() or any(v == [[12]] or v == [12] for v in prop.values())
+    assert any("4.5e+08" in str(v) for v in prop.values())
+
+
+def test_estimate_start_up_is_not_drawn_and_its_error_has_its_own_plot(runs, tmp_path):
+    """Filters start at 0: that drew a vertical line from 0 to -0.7 N m at t = 0."""
+    from ehvs_analysis.estimation.files import TorqueEstimate, write_estimates
+    from ehvs_analysis.io.runfile import write_run
+
+    run = runs[0]
+    f = write_run(run, tmp_path / "torque-step" / "adaptive-dsc.mcap")
+    idx = np.arange(0, len(run), 10)
+    hat = run["torque_nm"][idx] + 0.02
+    hat[:4] = np.linspace(0.0, -0.5, 4)  # start-up: from 0 towards the load (-0.7 N m)
+    est = TorqueEstimate(channels={"t_s": run["t_s"][idx], "torque_hat_nm": hat,
+                                   "torque_std_nm": np.full(idx.size, 0.05)},
+                         estimator="ekf", rate_hz=1000.0, sample_index=idx)
+    write_estimates({"ekf": est}, f.with_name("adaptive-dsc.estimates.mcap"))
+    result = rv.replay([f], save=tmp_path / "e.rrd")
+    series, static = read_recording(result.saved)
+    t, v = series["/torque-step/adaptive-dsc/torque/ekf"]
+    np.testing.assert_array_equal(t, np.round(run["t_s"][idx[4:]] * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(v, hat[4:])
+    _, err = series["/torque-step/adaptive-dsc/torque_error/ekf"]
+    np.testing.assert_allclose(err, 0.02, atol=1e-12)  # T_hat - T_L, on its own axis
+    text = static["/torque-step/adaptive-dsc/metrics"]["TextDocument:text"][0][0]
+    assert f"- ekf: start-up not drawn, converged (|T̂ − T_L| ≤ 0.07 N m) at t = {run['t_s'][40]:.4f} s" in text
+    assert "+ /torque-step/adaptive-dsc/torque_error/*" in views_of(result.saved)[
+        "Estimate error T̂ − T_L (N m)"]["queries"]
+
+
+def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path, monkeypatch):
+    import dataclasses
+
+    from ehvs_analysis.viewer import recording
+
+    pid = runs[2]
+    events = rv.run_events(pid)
+    k = int(np.flatnonzero(pid["t_s"] >= 0.15)[0])
+    assert events["torque step"] == [(pid["t_s"][k], pid["omega_rad_s"][k])]
+    sat = np.abs(pid["u_cmd_v"]) > pid.config.params.max_voltage_v
+    starts = [i for i in range(len(sat)) if sat[i] and (i == 0 or not sat[i - 1])]
+    assert [p[0] for p in events.get("saturated", [])] == [pid["t_s"][i] for i in starts]
+    assert not any(k.startswith("outcome") for k in events)  # metrics without an outcome
+    real = recording.compute_metrics
+
+    def with_outcome(run):
+        m = real(run)
+        return type("M", (), {**{f.name: getattr(m, f.name) for f in dataclasses.fields(m)},
+                              "outcome": "limit-cycle"})()
+
+    monkeypatch.setattr(recording, "compute_metrics", with_outcome)
+    assert rv.run_events(pid)["outcome: limit-cycle"] == [(pid["t_s"][-1], pid["omega_rad_s"][-1])]
+    series, static = read_recording(save([pid], tmp_path / "ev.rrd"))
+    t, v = series["/torque-step/pid/events/speed/outcome_limit-cycle"]
+    assert t.tolist() == [round(pid["t_s"][-1] * 1e9)] and v.tolist() == [pid["omega_rad_s"][-1]]
+    assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
+        ["torque step"]]

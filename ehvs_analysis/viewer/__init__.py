@@ -32,8 +32,10 @@ from .recording import (
     layout,
     metrics_markdown,
     open_recording,
+    run_events,
     run_prefix,
     send_layout,
+    send_properties,
     send_run,
 )
 from .replay import Replay, ReplayRun, default_save_path, replay, replay_runs
@@ -60,8 +62,10 @@ __all__ = [
     "open_recording",
     "replay",
     "replay_runs",
+    "run_events",
     "run_prefix",
     "send_layout",
+    "send_properties",
     "send_run",
     "serve_until_interrupted",
     "spawn_viewer",

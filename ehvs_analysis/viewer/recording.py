@@ -59,7 +59,6 @@ the legend covers no trace. Saved recordings carry the layout as their blueprint
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import tempfile
@@ -97,12 +96,15 @@ __all__ = [
     "RecordingSinks",
     "check_save_path",
     "data_ranges",
+    "entity_path",
     "entity_prefix",
     "layout",
     "metrics_markdown",
     "open_recording",
+    "run_events",
     "run_prefix",
     "send_layout",
+    "send_properties",
     "send_run",
 ]
 
@@ -119,8 +121,13 @@ CONTROLLER_COLORS: dict[str, Color] = {k: rgb(v) for k, v in palette.CONTROLLER_
 """Base colour of each controller's series (RGB), the report's (`ehvs_analysis.palette`);
 a run's details are shades."""
 
-ESTIMATE_COLORS: dict[str, Color] = {k: rgb(palette.ESTIMATOR_COLORS[k]) for k in ("kf", "ekf", "ukf")}
-"""Colour of each offline estimate, the report's; the same for every run."""
+ESTIMATE_COLORS: dict[str, Color] = {
+    "kf": rgb(palette.ESTIMATOR_COLORS["kf"]),
+    "ekf": (23, 190, 207),  # viewer only: the report's light brown is too close to ukf's pink
+    "ukf": rgb(palette.ESTIMATOR_COLORS["ukf"]),
+}
+"""Colour of each offline estimate (kf and ukf the report's, ekf cyan here); the same for
+every run, far from each other and from the controllers' hues."""
 
 EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
@@ -150,26 +157,26 @@ class _Series:
 
 
 _RUN_SERIES: tuple[_Series, ...] = (
-    _Series("speed/omega", "omega_rad_s", 1.0, "ω (rad/s)"),
-    _Series("speed/reference", "omega_ref_rad_s", 1.0, "ω_ref (rad/s)", width=1.0,
+    _Series("speed/omega", "omega_rad_s", 1.0, "ω"),
+    _Series("speed/reference", "omega_ref_rad_s", 1.0, "ω_ref", width=1.0,
             fixed=_REFERENCE_GRAY),
-    _Series("speed/measured", "omega_meas_rad_s", 1.0, "ω measured (rad/s)", 0.5),
-    _Series("pressure/p_load", "p_load_pa", _PA_TO_MPA, "p_L (MPa)"),
-    _Series("pressure/measured", "p_load_meas_pa", _PA_TO_MPA, "p_L measured (MPa)", 0.5),
-    _Series("pressure/alpha_1", "alpha_1", _PA_TO_MPA, "α1 desired p_L (MPa)", -0.45),
-    _Series("valve/area", "valve_area_m2", _M2_TO_MM2, "A_v (mm²)"),
-    _Series("valve/area_hat", "valve_area_hat_m2", _M2_TO_MM2, "Â_v reconstructed (mm²)", 0.5),
-    _Series("valve/u", "u_v", 1.0, "u held (V)"),
-    _Series("valve/u_cmd", "u_cmd_v", 1.0, "u_cmd before saturation (V)", 0.5, width=1.0),
+    _Series("speed/measured", "omega_meas_rad_s", 1.0, "ω measured", 0.5),
+    _Series("pressure/p_load", "p_load_pa", _PA_TO_MPA, "p_L"),
+    _Series("pressure/measured", "p_load_meas_pa", _PA_TO_MPA, "p_L measured", 0.5),
+    _Series("pressure/alpha_1", "alpha_1", _PA_TO_MPA, "α1 desired p_L", -0.45),
+    _Series("valve/area", "valve_area_m2", _M2_TO_MM2, "A_v"),
+    _Series("valve/area_hat", "valve_area_hat_m2", _M2_TO_MM2, "Â_v reconstructed", 0.5),
+    _Series("valve/u", "u_v", 1.0, "u held"),
+    _Series("valve/u_cmd", "u_cmd_v", 1.0, "u_cmd before saturation", 0.5, width=1.0),
     # Wide, so it shows around an estimate drawn on top of it.
-    _Series("torque/true", "torque_nm", 1.0, "T_L true (N m)", width=4.0, fixed=_TRUE_TORQUE),
-    _Series("lyapunov/V", "lyapunov_v", 1.0, "V (SI)"),
+    _Series("torque/true", "torque_nm", 1.0, "T_L true", width=4.0, fixed=_TRUE_TORQUE),
+    _Series("lyapunov/V", "lyapunov_v", 1.0, "V"),  # sent, not shown: log10 V is
 )
 
 _TORQUE_HAT_NAMES = {
-    "adaptive-dsc": "T̂_L adaptive (N m)",
-    "kf-dsc": "T̂_L in-loop KF (N m)",
-    "dsc": "T_L nominal (N m)",
+    "adaptive-dsc": "T̂_L adaptive",
+    "kf-dsc": "T̂_L in-loop KF",
+    "dsc": "T_L nominal",
 }
 
 
@@ -200,9 +207,27 @@ def open_recording(name: str | None = None, *, recording_id: str | None = None) 
     return rec
 
 
+def entity_path(*parts: str) -> str:
+    """``/part/part/...``, each part escaped (``adaptive-dsc``, ``sample-12``)."""
+    return "/" + "/".join(rr.escape_entity_path_part(p) for p in parts)
+
+
 def entity_prefix(scenario: str, controller: str) -> str:
     """Entity path prefix of the run of a scenario and controller: ``/{scenario}/{controller}``."""
-    return "/" + "/".join(rr.escape_entity_path_part(p) for p in (scenario, controller))
+    return entity_path(scenario, controller)
+
+
+def send_properties(rec: rr.RecordingStream, runs: Mapping[str, tuple[str, Any]]) -> None:
+    """Recording properties naming each run: ``prefix -> (label, identity)`` with identity a
+    `naming.RunIdentity` (or None). One property per run (its prefix, ``/`` as ``.``):
+    ``label``, ``sample`` and every varied ``--set`` key with its value text."""
+    for prefix, (label, identity) in runs.items():
+        values: dict[str, Any] = {"label": label}
+        if identity is not None:
+            if identity.sample is not None:
+                values["sample"] = identity.sample
+            values.update(identity.varied)
+        rec.send_property(prefix.strip("/").replace("/", "."), rr.AnyValues(**values))
 
 
 def run_prefix(run: Run) -> str:
@@ -210,88 +235,90 @@ def run_prefix(run: Run) -> str:
     return entity_prefix(run.scenario.name, run.controller.name)
 
 
-# Panels: (key, title, main series groups, detail tab title, detail groups). A group in
+# Panels: (title, main series groups, detail tab title, detail groups). A group in
 # ONCE is sent by every run but shown for the first run of each scenario only.
 _PANELS_LEFT = (
-    ("speed", "Speed ω against reference (rad/s)", ("speed/omega", "speed/reference"),
+    ("Speed ω against reference (rad/s)", ("speed/omega", "speed/reference", "events/speed/*"),
      "ω measured (rad/s)", ("speed/omega", "speed/measured")),
-    ("pressure", "Load pressure p_L (MPa)", ("pressure/p_load",),
+    ("Load pressure p_L (MPa)", ("pressure/p_load",),
      "p_L measured, α1 desired (MPa)", ("pressure/p_load", "pressure/measured",
                                         "pressure/alpha_1")),
-    ("area", "Valve area A_v (mm²)", ("valve/area",),
+    ("Valve area A_v (mm²)", ("valve/area",),
      "Â_v reconstructed (mm²)", ("valve/area", "valve/area_hat")),
-    ("voltage", "Valve voltage u (V)", ("valve/u",),
+    ("Valve voltage u (V)", ("valve/u", "events/voltage/*"),
      "u_cmd before saturation (V)", ("valve/u", "valve/u_cmd")),
 )
 _TORQUE_MAIN = "Torque: true against estimates (N m)"
 _TORQUE_BANDS = "Torque estimates ±2σ (N m)"
+_TORQUE_ERROR = "Estimate error T̂ − T_L (N m)"
+_LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"
 _ONCE = {"speed/reference", "torque/true"}
-_RANGE_KEYS = {"speed": ("omega_rad_s", "omega_ref_rad_s"), "pressure": ("p_load_pa",),
-               "area": ("valve_area_m2",), "voltage": ("u_v",), "torque": ("torque_nm",
-                                                                            "torque_hat_nm"),
-               "log10_V": ("lyapunov_v",)}
-_RANGE_SCALE = {"p_load_pa": _PA_TO_MPA, "valve_area_m2": _M2_TO_MM2}
+_LEGEND_SHARE = 0.26
+"""Share of a panel's width given to its legend, beside the plot (never over it)."""
+_OUT_OF_DATA = (1e9, 1e9 + 1.0)
+"""The y range of a legend's own view: far from any value drawn (MPa, mm², V, N m, rad/s,
+log10 V), so the view lists every series and draws none."""
 
 
 def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
                 ) -> dict[str, tuple[float, float]]:
-    """Finite (min, max) of what each main plot draws (its unit), over all runs.
-
-    Keys: ``speed``, ``pressure``, ``area``, ``voltage``, ``torque``, ``log10_V``; give it to
-    `layout` so the legend gets room above the traces.
-    """
-    out: dict[str, tuple[float, float]] = {}
-    for key, channels in _RANGE_KEYS.items():
-        parts = [np.asarray(r[c], dtype=float) * _RANGE_SCALE.get(c, 1.0)
-                 for r in runs for c in channels if c in r]
-        if key == "log10_V":
-            with np.errstate(divide="ignore", invalid="ignore"):
-                parts = [np.log10(np.where(p > 0.0, p, np.nan)) for p in parts]
-        if key == "torque":
-            parts += [np.asarray(e["torque_hat_nm"], dtype=float)
-                      for est in estimates for e in est.values()]
-        vals = np.concatenate(parts) if parts else np.empty(0)
-        vals = vals[np.isfinite(vals)]
-        if vals.size:
-            out[key] = (float(vals.min()), float(vals.max()))
-    return out
+    """Finite (min, max) of the runs' time (key ``time``, s) for `layout`'s legend views."""
+    del estimates  # the estimates share their runs' time
+    ends = [(float(r["t_s"][0]), float(r["t_s"][-1])) for r in runs if len(r)]
+    return {"time": (min(e[0] for e in ends), max(e[1] for e in ends))} if ends else {}
 
 
-_LEGEND_LINE_PX = 22  # a legend line in the viewer, and the legend box's margins below
-_LEGEND_BOX_PX = 30
-_PLOT_PX = {"left": 190, "torque": 330}
-"""Height of a plot's axis area at the viewer's default size (1800 x 1100 web viewer:
-a quarter of the height per left plot, 1.2 / 3 of it for the torque plot, less the tab
-bar and the time axis), measured on the screenshots the layout was tuned on."""
+def _plot(name: str, items: Sequence[str], legend: bool) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        name=name, origin="/", contents=list(items),
+        axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
+    )
 
 
-def _legend_axis(span: tuple[float, float] | None, entries: int,
-                 plot_px: float = _PLOT_PX["left"]) -> rrb.ScalarAxis | None:
-    """A y axis whose top part is left free for a legend of ``entries`` lines."""
-    if span is None:
-        return None
-    lo, hi = span
-    height = hi - lo
-    if not math.isfinite(height):
-        return None
-    if height <= 0.0:
-        height = max(abs(hi), 1.0) * 0.1
-    # The legend box's share of the plot's height, reserved above the data.
-    free = min(0.8, (_LEGEND_LINE_PX * entries + _LEGEND_BOX_PX) / plot_px)
-    pad = 0.05 * height
-    return rrb.ScalarAxis(range=(lo - pad, hi + pad + height * free / (1.0 - free)))
+def _legend_view(name: str, items: Sequence[str], time_s: tuple[float, float]
+                 ) -> rrb.TimeSeriesView:
+    """A view that only shows the legend of ``items``: its time axis spans the data (so
+    every series is listed) and its y axis lies far from every value (so none is drawn)."""
+    boundary = rr.encodings.TimeRangeBoundary.absolute
+    span = rr.encodings.TimeRange(start=boundary(seconds=time_s[0]),
+                                  end=boundary(seconds=time_s[1]))
+    return rrb.TimeSeriesView(
+        name=f"{name}: legend", origin="/", contents=list(items), titlebar=False,
+        axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=span,
+                            zoom_lock=True),
+        axis_y=rrb.ScalarAxis(range=_OUT_OF_DATA, zoom_lock=True),
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
+        background=rrb.archetypes.PlotBackground(show_grid=False),
+    )
+
+
+def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None
+           ) -> rrb.Container | rrb.TimeSeriesView:
+    """A plot with its legend beside it (``time_s`` known), else inside it (top left)."""
+    if time_s is None:
+        return _plot(name, items, True)
+    return rrb.Horizontal(_plot(name, items, False), _legend_view(name, items, time_s),
+                          column_shares=[1.0 - _LEGEND_SHARE, _LEGEND_SHARE], name=name)
 
 
 def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
            ranges: Mapping[str, tuple[float, float]] | None = None,
-           estimate_names: Sequence[str] = ()) -> rrb.Blueprint:
+           estimate_names: Sequence[str] = (), errors: bool | None = None,
+           runs_markdown: str | None = None) -> rrb.Blueprint:
     """The ready layout for runs sent under ``prefixes`` (a blueprint in code).
 
-    Left column: speed against reference, load pressure, valve area, valve voltage,
-    each with a tab of its detail series. Right column: true torque against the
-    controller's and the Kalman estimates (and a tab of the ±2σ bands), the Lyapunov
-    function (log10 V and V in tabs), and the metrics (one tab per run). Every time
-    axis is linked, so zooming one plot zooms all; legends sit top left.
+    Left column: speed against reference (with the torque-step and outcome markers),
+    load pressure, valve area, valve voltage (with the saturation markers), each with a
+    tab of its detail series. Right column: true torque against the controller's and
+    the Kalman estimates (and a tab of the ±2σ bands), the estimates' errors T̂ − T_L,
+    log10 of the Lyapunov function, and the metrics (one tab per run). Every time axis
+    is linked, so zooming one plot zooms all.
+
+    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), each plot's
+    legend is a view of its own beside the plot, listing every series and covering
+    none, at any window size; without it (live streams, whose data is still to come)
+    each legend sits at the plot's top left.
 
     Parameters
     ----------
@@ -301,10 +328,14 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     labels : sequence of str, optional
         Tab names of the metrics panels, one per prefix; the prefix by default.
     ranges : mapping, optional
-        `data_ranges` of the runs: each main plot's y axis then spans the data with
-        room above it for the legend. Without it the viewer fits the axis itself.
+        `data_ranges` of the runs.
     estimate_names : sequence of str
-        Offline estimates (``kf``, ...) sent with some run: counted as legend lines.
+        Offline estimates (``kf``, ...) sent with some run.
+    errors : bool, optional
+        Whether an estimate-error plot is shown; by default when ``estimate_names`` is
+        not empty or a prefix is a kf-dsc run.
+    runs_markdown : str, optional
+        Markdown of a "Runs" tab before the metrics (what names each run).
 
     Returns
     -------
@@ -316,7 +347,7 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     labels = list(labels) if labels is not None else [p.strip("/") for p in prefixes]
     if len(labels) != len(prefixes):
         raise EhvsError(f"{len(labels)} labels for {len(prefixes)} run prefixes; give one per run")
-    ranges = ranges or {}
+    time_s = (ranges or {}).get("time")
     first_of_scenario = []
     seen: set[str] = set()
     for p in prefixes:
@@ -326,57 +357,41 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
             first_of_scenario.append(p)
 
     def contents(groups: Sequence[str]) -> list[str]:
-        return [f"+ {p}/{g}" for g in groups
-                for p in (first_of_scenario if g in _ONCE else prefixes)]
-
-    def plot(name: str, groups: Sequence[str], key: str | None = None,
-             entries: int | None = None) -> rrb.TimeSeriesView:
-        items = contents(groups)
-        axis = _legend_axis(ranges.get(key or ""), len(items) if entries is None else entries,
-                            _PLOT_PX["torque" if key == "torque" else "left"])
-        return rrb.TimeSeriesView(
-            name=name,
-            origin="/",
-            contents=items,
-            axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
-            axis_y=axis,
-            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
-        )
+        # Once-per-scenario series first: the reference and the true torque head the legend.
+        once = [f"+ {p}/{g}" for g in groups if g in _ONCE for p in first_of_scenario]
+        return once + [f"+ {p}/{g}" for g in groups if g not in _ONCE for p in prefixes]
 
     left = rrb.Vertical(*(
-        rrb.Tabs(plot(title, main, key), plot(detail_title, detail), name=title)
-        for key, title, main, detail_title, detail in _PANELS_LEFT))
-    # Torque: the true torque once per scenario, each run's controller estimate (PID
-    # has none) and each offline estimate of the runs that have them.
-    torque_lines = len(first_of_scenario) + len(prefixes) + len(set(estimate_names))
+        rrb.Tabs(_panel(title, contents(main), time_s), _panel(detail_title, contents(detail),
+                                                               time_s), name=title)
+        for title, main, detail_title, detail in _PANELS_LEFT))
+    names = [rr.escape_entity_path_part(n) for n in dict.fromkeys(estimate_names)]
     torque = rrb.Tabs(
-        plot(_TORQUE_MAIN, ["torque/true", "torque/controller",
-                            *(f"torque/{rr.escape_entity_path_part(n)}"
-                              for n in dict.fromkeys(estimate_names))] if estimate_names
-             else ["torque/true", "torque/controller", "torque/*"], "torque",
-             entries=torque_lines),
-        plot(_TORQUE_BANDS, ["torque/**"]),
+        _panel(_TORQUE_MAIN, contents(["torque/true", "torque/controller",
+                                       *(f"torque/{n}" for n in names)]), time_s),
+        _panel(_TORQUE_BANDS, contents(["torque/**"]), time_s),
         name=_TORQUE_MAIN,
     )
+    if errors is None:
+        errors = bool(names) or any(p.strip("/").split("/")[1:2] == ["kf-dsc"] for p in prefixes)
     metrics = [rrb.TextDocumentView(name=label, origin=f"{p}/metrics", contents="$origin")
                for p, label in zip(prefixes, labels, strict=True)]
-    right = rrb.Vertical(
-        torque,
-        rrb.Tabs(
-            plot("log10 V", ["lyapunov/log10_V"], "log10_V"),
-            plot("Lyapunov V (SI)", ["lyapunov/V"]),
-            name="Lyapunov function",
-        ),
-        rrb.Tabs(*metrics, name="Metrics"),
-        row_shares=[1.2, 0.8, 1.0],
-    )
+    if runs_markdown is not None:
+        metrics.insert(0, rrb.TextDocumentView(name="Runs", origin="/runs", contents="$origin"))
+    right_parts: list[Any] = [torque]
+    shares = [1.2]
+    if errors:
+        right_parts.append(_panel(_TORQUE_ERROR, contents(["torque_error/*"]), time_s))
+        shares.append(0.8)
+    right_parts += [_panel(_LYAPUNOV, contents(["lyapunov/log10_V"]), time_s),
+                    rrb.Tabs(*metrics, name="Metrics")]
+    shares += [0.8, 1.0]
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[1.0, 1.0]),
+        rrb.Horizontal(rrb.Vertical(left), rrb.Vertical(*right_parts, row_shares=shares),
+                       column_shares=[1.0, 1.0]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         # The plots get the window; the blueprint tree, the selection panel and the
-        # streams open from the viewer's top-right buttons (seen in the web viewer at
-        # 1800x1100: open, the side panels took a third of the width and the streams
-        # a seventh of the height, and the legends no longer fitted their plots).
+        # streams open from the viewer's top-right buttons.
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         auto_layout=False,
@@ -390,9 +405,13 @@ def send_layout(rec: rr.RecordingStream, prefixes: Sequence[str],
 
     Active, so a viewer that remembers an older layout of the ``ehvs`` application
     switches to this one; the user can still rearrange and reset it. ``kwargs`` go
-    to `layout` (``ranges``, ``estimate_names``).
+    to `layout` (``ranges``, ``estimate_names``, ``errors``, ``runs_markdown``); a
+    ``runs_markdown`` is also logged as the text document ``/runs``.
     """
     rec.send_blueprint(layout(prefixes, labels, **kwargs), make_active=True, make_default=True)
+    if kwargs.get("runs_markdown") is not None:
+        rec.log("/runs", rr.TextDocument(kwargs["runs_markdown"], media_type=rr.MediaType.MARKDOWN),
+                static=True)
 
 
 # --- runs ------------------------------------------------------------------------------
@@ -406,8 +425,9 @@ def send_run(
     estimates: Mapping[str, Any] | None = None,
     label: str | None = None,
     color: Color | None = None,
+    about: Sequence[str] = (),
 ) -> str:
-    """Send a run's series (columnwise) and its metrics to a recording stream.
+    """Send a run's series (columnwise), its event markers and its metrics to a stream.
 
     Parameters
     ----------
@@ -421,11 +441,15 @@ def send_run(
         Offline torque estimates by name (``"kf"``, ``"ekf"``, ...), each indexable
         by channel (`ehvs_analysis.estimation.TorqueEstimate` or a dict of arrays):
         ``t_s`` (s), ``torque_hat_nm`` (N m) and optionally ``torque_std_nm`` (N m).
-        Sent as ``torque/{name}`` and a +/- 2 std band (``_lo``, ``_hi``).
+        Sent from their first converged sample (`converged_from`) as ``torque/{name}``,
+        their error ``torque_error/{name}`` and a +/- 2 std band (``_lo``, ``_hi``).
     label : str, optional
         What the legend calls this run; the controller name by default.
     color : (int, int, int), optional
         Base RGB colour; `CONTROLLER_COLORS` of the controller by default.
+    about : sequence of str
+        Markdown list lines added to the metrics panel under the heading (what names the
+        run: its sweep sample and varied parameters).
 
     Returns
     -------
@@ -448,32 +472,117 @@ def send_run(
         v = run["lyapunov_v"]
         with np.errstate(divide="ignore", invalid="ignore"):
             log_v = np.where(v > 0.0, np.log10(np.where(v > 0.0, v, 1.0)), np.nan)
-        _send_series(rec, f"{prefix}/lyapunov/log10_V", t_s, log_v, f"{label} log10 V",
+        _send_series(rec, f"{prefix}/lyapunov/log10_V", t_s, log_v, f"{label} log₁₀ V",
                      base, 1.5)
+    true_torque = run["torque_nm"]
+    notes = list(about)
     if "torque_hat_nm" in run:
-        name = _TORQUE_HAT_NAMES.get(run.controller.name, "T̂_L controller (N m)")
+        name = _TORQUE_HAT_NAMES.get(run.controller.name, "T̂_L controller")
         std = run["torque_hat_std_nm"] if "torque_hat_std_nm" in run else None
         _send_estimate(rec, f"{prefix}/torque/controller", t_s, run["torque_hat_nm"], std,
                        f"{label} {name}", base)
+        if run.controller.name == "kf-dsc":  # the in-loop Kalman filter: its error too
+            err = run["torque_hat_nm"] - true_torque
+            k0 = converged_from(err, true_torque)
+            _send_series(rec, f"{prefix}/torque_error/controller", t_s[k0:], err[k0:],
+                         f"{label} in-loop KF T̂ − T_L", base, 1.5)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
         rgb = ESTIMATE_COLORS.get(est_name, EXTRA_COLORS[k % len(EXTRA_COLORS)])
-        _send_estimate(rec, f"{prefix}/torque/{part}", np.asarray(est["t_s"], dtype=float),
-                       np.asarray(est["torque_hat_nm"], dtype=float),
-                       np.asarray(est["torque_std_nm"], dtype=float)
-                       if "torque_std_nm" in est else None,
-                       f"{label} T̂_L {est_name} (N m)", rgb)
+        t_e = np.asarray(est["t_s"], dtype=float)
+        hat = np.asarray(est["torque_hat_nm"], dtype=float)
+        std = np.asarray(est["torque_std_nm"], dtype=float) if "torque_std_nm" in est else None
+        truth = np.interp(t_e, t_s, true_torque)
+        err = hat - truth
+        # The filter's start-up (from its initial guess 0 to the load) would draw a vertical
+        # line at t = 0: drawn from its first converged sample, the start-up named in metrics.
+        k0 = converged_from(err, truth)
+        if k0:
+            notes.append(f"- {est_name}: start-up not drawn, converged (|T̂ − T_L| ≤ "
+                         f"{_tolerance(truth):.3g} N m) at t = {t_e[min(k0, len(t_e) - 1)]:.4f} s")
+        _send_estimate(rec, f"{prefix}/torque/{part}", t_e[k0:], hat[k0:],
+                       None if std is None else std[k0:], f"{label} T̂_L {est_name}", rgb)
+        _send_series(rec, f"{prefix}/torque_error/{part}", t_e[k0:], err[k0:],
+                     f"{label} {est_name} T̂ − T_L", rgb, 1.5)
+    _send_events(rec, run, prefix, base, notes)
     rec.log(f"{prefix}/metrics",
-            rr.TextDocument(metrics_markdown(run, estimates=estimates),
+            rr.TextDocument(metrics_markdown(run, estimates=estimates, about=notes),
                             media_type=rr.MediaType.MARKDOWN),
             static=True)
     return prefix
 
 
-def metrics_markdown(run: Run, *, estimates: Mapping[str, object] | None = None) -> str:
-    """The metrics of a run (`compute_metrics`) as a markdown document."""
+def _tolerance(truth: np.ndarray) -> float:
+    scale = float(np.nanmax(np.abs(truth))) if np.isfinite(truth).any() else 0.0
+    return max(0.05 * scale, 0.01)
+
+
+def converged_from(error: np.ndarray, truth: np.ndarray) -> int:
+    """Index of an estimate's first sample within 5 % of the largest |T_L| (at least
+    0.01 N m) of the truth: its start-up ends there (0 when it starts converged)."""
+    ok = np.flatnonzero(np.abs(np.asarray(error, dtype=float)) <= _tolerance(truth))
+    return int(ok[0]) if ok.size else 0
+
+
+_EVENT_COLOR: Color = (200, 200, 200)
+
+
+def run_events(run: Run) -> dict[str, list[tuple[float, float]]]:
+    """Event markers of a run: kind -> (t s, value) points on the plot they belong to.
+
+    ``torque step``: each torque step after t = 0, at the speed then (speed plot);
+    ``saturated``: the start of each stretch of samples whose command exceeded the
+    valve's limit, at the held voltage (voltage plot); ``outcome: X``: the run's
+    outcome from its metrics (another analysis may add it; skipped when absent or
+    ``ok``), at its last speed sample.
+    """
+    t, omega = run["t_s"], run["omega_rad_s"]
+    out: dict[str, list[tuple[float, float]]] = {}
+    steps = [ts for ts, _ in run.scenario.torque_steps[1:] if t[0] <= ts <= t[-1]]
+    if steps:
+        idx = np.searchsorted(t, steps)
+        out["torque step"] = [(float(t[i]), float(omega[i])) for i in idx]
+    if "u_cmd_v" in run:
+        limit = run.config.params.max_voltage_v
+        sat = np.abs(run["u_cmd_v"]) > limit
+        starts = np.flatnonzero(sat & ~np.concatenate(([False], sat[:-1])))
+        if starts.size:
+            out["saturated"] = [(float(t[i]), float(run["u_v"][i])) for i in starts]
+    outcome = getattr(compute_metrics(run), "outcome", None)
+    if outcome and str(outcome) not in ("ok", "settled", "tracks", "none"):
+        finite = np.flatnonzero(np.isfinite(omega))
+        if finite.size:
+            out[f"outcome: {outcome}"] = [(float(t[finite[-1]]), float(omega[finite[-1]]))]
+    return out
+
+
+_EVENT_PLOT = {"torque step": "speed", "saturated": "voltage"}
+
+
+def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, rgb: Color,
+                 notes: list[str]) -> None:
+    for kind, points in run_events(run).items():
+        part = rr.escape_entity_path_part(kind.replace(" ", "_").replace(":", ""))
+        plot = _EVENT_PLOT.get(kind, "speed")
+        path = f"{prefix}/events/{plot}/{part}"
+        # One legend name per kind for every run (the legend groups equal names).
+        rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if kind == "torque step" else rgb],
+                                      names=[kind], markers=["circle"], marker_sizes=[4.0]),
+                static=True)
+        ts, vs = zip(*points, strict=True)
+        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_duration_ns(np.array(ts)))],
+                         columns=rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)))
+        if kind.startswith("outcome"):
+            notes.append(f"- {kind} (marked at the end of the speed plot)")
+
+
+def metrics_markdown(run: Run, *, estimates: Mapping[str, object] | None = None,
+                     about: Sequence[str] = ()) -> str:
+    """The metrics of a run (`compute_metrics`) as a markdown document; ``about``: list
+    lines naming the run (sweep sample, varied parameters), after the heading."""
     m = compute_metrics(run)
-    lines = [f"## {run.name}", ""]
+    lines = [f"## {run.name}", "", *about]
+
     status = m.status if run.status == "ok" else f"**{m.status}**: {run.failure}"
     # A list, not consecutive lines: markdown joins those into one run-on paragraph.
     lines += [f"- status: {status}", f"- samples: {m.samples}",
@@ -542,11 +651,8 @@ def _send_estimate(rec: rr.RecordingStream, path: str, t_s: np.ndarray, hat: np.
                    std: np.ndarray | None, name: str, rgb: Color) -> None:
     if not _send_series(rec, path, t_s, hat, name, rgb, 1.5) or std is None:
         return
-    base = name.removesuffix(" (N m)")
-    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{base} − 2σ (N m)", _shade(rgb, 0.55),
-                 1.0)
-    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{base} + 2σ (N m)", _shade(rgb, 0.55),
-                 1.0)
+    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{name} − 2σ", _shade(rgb, 0.55), 1.0)
+    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{name} + 2σ", _shade(rgb, 0.55), 1.0)
 
 
 # --- sinks and live streams -----------------------------------------------------------

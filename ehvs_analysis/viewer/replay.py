@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import EhvsError
 from ..run import Run
+from .naming import RunIdentity, family_colors, identify, nominal_config, runs_markdown
 from .processes import (
     DEFAULT_GRPC_PORT,
     DEFAULT_HOST,
@@ -33,9 +34,10 @@ from .recording import (
     RecordingSinks,
     check_save_path,
     data_ranges,
+    entity_path,
     open_recording,
-    run_prefix,
     send_layout,
+    send_properties,
     send_run,
 )
 from .recording import Color as Color
@@ -47,12 +49,15 @@ __all__ = ["Replay", "ReplayRun", "default_save_path", "replay", "replay_runs"]
 class ReplayRun:
     """A logged run prepared for replay: where it goes and how the legend names it."""
 
-    source: Path
+    source: Path | None
+    """The run file (None: the nominal run simulated to overlay a sweep's rows on)."""
     run: Run
     estimates: dict[str, Any]
     prefix: str
     label: str
     color: Color
+    identity: RunIdentity | None = None
+    """What names it: controller, sweep sample, parameters varied from the nominal."""
 
 
 @dataclass
@@ -118,8 +123,12 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
 
     ``X.estimates.mcap`` among ``paths`` stands for its run ``X.mcap`` (so a shell glob
     ``runs/torque-step/*.mcap`` works); each run appears once. Two runs of the same
-    scenario and controller get prefixes ``/s/c`` and ``/s/c_2``. Labels are the
-    controller names when all runs share a scenario, else ``scenario/controller``.
+    scenario and controller get prefixes ``/s/c`` and ``/s/c_2``; a sweep's row
+    (``sample-N.mcap`` of ``ehvs sweep --worst``) goes to ``/s/c/sample-N`` and is labelled
+    ``c #N`` with the parameters that differ from the nominal (`naming.RunIdentity`),
+    and the nominal run of its controller is simulated and put first unless given.
+    Labels start with the controller name when all runs share a scenario, else with
+    ``scenario/controller``. Colours: `naming.family_colors` of each controller.
 
     Raises
     ------
@@ -145,26 +154,58 @@ def replay_runs(paths: Sequence[str | os.PathLike[str]]) -> list[ReplayRun]:
         est = (_read_estimates(est_file, run.metadata.get("data_sha256"))
                if est_file.is_file() else {})
         loaded.append((f, run, est))
-    one_scenario = len({r.scenario.name for _, r, _ in loaded}) == 1
+    return _name_and_colour(_with_nominal_runs(loaded))
+
+
+def _with_nominal_runs(loaded: list[tuple[Path | None, Run, dict]]
+                       ) -> list[tuple[Path | None, Run, dict, RunIdentity]]:
+    """Identify each run; for a sweep's rows, put the nominal run of their controller first
+    (simulated from the nominal configuration unless given), so they overlay on it."""
+    named = [(f, run, est, identify(run, f)) for f, run, est in loaded]
+    have = {(i.scenario, i.controller) for *_, i in named if i.is_nominal}
+    nominal: list[tuple[Path | None, Run, dict, RunIdentity]] = []
+    for f, run, _, ident in named:
+        key = (ident.scenario, ident.controller)
+        if ident.sample is None or key in have:
+            continue
+        from ..simulation import simulate
+
+        have.add(key)
+        config = nominal_config(run, f)
+        nominal.append((None, simulate(config=config), {},
+                        RunIdentity(scenario=config.scenario.name, controller=ident.controller)))
+    return nominal + named
+
+
+def _name_and_colour(named: list[tuple[Path | None, Run, dict, RunIdentity]]) -> list[ReplayRun]:
+    """Prefixes, labels and colours: one hue family per controller (`family_colors`),
+    the nominal (or first) run of each in the controller's own colour."""
+    one_scenario = len({i.scenario for *_, i in named}) == 1
+    per_controller: dict[str, int] = {}
+    for *_, i in named:
+        per_controller[i.controller] = per_controller.get(i.controller, 0) + 1
+    order = sorted(range(len(named)), key=lambda k: not named[k][3].is_nominal)
+    shade_index: dict[int, int] = {}
+    seen: dict[str, int] = {}
+    for k in order:
+        c = named[k][3].controller
+        shade_index[k] = seen.get(c, 0)
+        seen[c] = shade_index[k] + 1
     used_prefixes: set[str] = set()
-    used_colors: set[Color] = set()
     out = []
-    for f, run, est in loaded:
-        prefix = base = run_prefix(run)
-        k = 1
+    for k, (f, run, est, ident) in enumerate(named):
+        prefix = base = entity_path(*ident.path_parts())
+        n = 1
         while prefix in used_prefixes:
-            k += 1
-            prefix = f"{base}_{k}"
+            n += 1
+            prefix = f"{base}_{n}"
         used_prefixes.add(prefix)
-        label = run.controller.name if one_scenario else run.name
-        if k > 1:
-            label = f"{label}_{k}"
-        color = CONTROLLER_COLORS.get(run.controller.name)
-        if color is None or color in used_colors:
-            free = [c for c in (*CONTROLLER_COLORS.values(), *EXTRA_COLORS) if c not in used_colors]
-            color = free[0] if free else EXTRA_COLORS[len(out) % len(EXTRA_COLORS)]
-        used_colors.add(color)
-        out.append(ReplayRun(f, run, est, prefix, label, color))
+        label = ident.label(with_scenario=not one_scenario)
+        if n > 1:
+            label = f"{label} ({n})"
+        family = family_colors(CONTROLLER_COLORS.get(ident.controller, EXTRA_COLORS[0]),
+                               per_controller[ident.controller])
+        out.append(ReplayRun(f, run, est, prefix, label, family[shade_index[k]], ident))
     return out
 
 
@@ -242,10 +283,14 @@ def replay(
         with sinks:
             send_layout(rec, [r.prefix for r in runs], [r.label for r in runs],
                         ranges=data_ranges([r.run for r in runs], [r.estimates for r in runs]),
-                        estimate_names=[n for r in runs for n in r.estimates])
+                        estimate_names=[n for r in runs for n in r.estimates],
+                        runs_markdown=runs_markdown([(r.label, r.color, r.identity)
+                                                     for r in runs]))
             for r in runs:
+                about = r.identity.describe() if r.identity is not None else []
                 send_run(rec, r.run, prefix=r.prefix, estimates=r.estimates, label=r.label,
-                         color=r.color)
+                         color=r.color, about=about)
+            send_properties(rec, {r.prefix: (r.label, r.identity) for r in runs})
     except BaseException:
         if viewer is not None:
             viewer.stop()  # a viewer or server started for a replay that failed (no-op if reused)

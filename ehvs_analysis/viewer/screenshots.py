@@ -1,0 +1,300 @@
+"""Screenshots of the web viewer in headless Chromium, for ``nox -s screenshots``.
+
+The paper runs and a small sweep's worst runs are replayed to a web-viewer server on
+127.0.0.1 (`replay` with ``serve``), and Debian's ``chromium`` (never installed
+from here) is driven over the DevTools protocol on a pipe (``--remote-debugging-pipe``:
+no port is opened). Chromium's own ``--screenshot`` flag captures the WebGL viewer
+blank; ``Page.captureScreenshot`` once the plots have drawn works. A page counts as
+drawn when the share of strongly coloured pixels (the traces: the grey viewer has
+none) is above `MIN_TRACE_SHARE` and stops changing; a page that never gets there
+fails the session. Every process started here (the rerun server, chromium) is
+stopped however the session ends.
+
+Usage: ``python -m ehvs_analysis.viewer.screenshots --runs RUNS --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import contextlib
+import io
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+__all__ = ["SIZES", "Browser", "main", "trace_share"]
+
+SIZES: tuple[tuple[int, int], ...] = ((1280, 720), (1366, 768), (1600, 1000), (1920, 1080))
+"""Window sizes (CSS pixels, device scale 1) of every screenshot."""
+
+MIN_TRACE_SHARE = 0.0003
+"""Least share of pixels in a controller's colour for a page to show data (a blank or
+still loading viewer: 0)."""
+
+INSTALL_HINT = "chromium not found; install Debian's package first: sudo apt-get install -y chromium"
+
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+    "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
+)
+
+
+class ScreenshotError(RuntimeError):
+    """The browser could not be started or a page showed no data (one line)."""
+
+
+def trace_share(png: bytes, colors: Sequence[tuple[int, int, int]] = ()) -> float:
+    """Share of a screenshot's pixels within 40 of one of ``colors`` in every channel (the
+    controllers' own colours by default: the viewer's interface uses none of them),
+    between the viewer's top bar and its time bar."""
+    import numpy as np
+    from PIL import Image
+
+    from .recording import CONTROLLER_COLORS
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)[40:-40]
+    hit = np.zeros(rgb.shape[:2], dtype=bool)
+    for c in colors or CONTROLLER_COLORS.values():
+        hit |= (np.abs(rgb - np.array(c, dtype=np.int16)) <= 40).all(axis=2)
+    return float(hit.mean())
+
+
+class Browser:
+    """Headless Chromium driven over the DevTools protocol on a pipe (fd 3 in, fd 4 out)."""
+
+    def __init__(self, executable: str, width: int, height: int) -> None:
+        self._profile = tempfile.mkdtemp(prefix="ehvs-chromium-")
+        to_child_r, self._to_child = os.pipe()
+        self._from_child, from_child_w = os.pipe()
+
+        def wire() -> None:  # in the child: the protocol's fixed descriptors
+            os.dup2(to_child_r, 3)
+            os.dup2(from_child_w, 4)
+
+        args = [executable, *CHROMIUM_FLAGS, "--remote-debugging-pipe",
+                f"--user-data-dir={self._profile}", f"--window-size={width},{height}",
+                "about:blank"]
+        self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, preexec_fn=wire,
+                                      start_new_session=True, close_fds=False)
+        os.close(to_child_r)
+        os.close(from_child_w)
+        self._buf = b""
+        self._next_id = 0
+        self._session = ""
+        self._target = ""
+
+    def open(self, url: str, width: int, height: int) -> None:
+        """Close the page open before, if any; open ``url`` in a new one of that size."""
+        self.close_page()
+        self._target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self._session = self.call("Target.attachToTarget", targetId=self._target,
+                                  flatten=True)["sessionId"]
+        self.call("Page.enable", session=True)
+        self.call("Emulation.setDeviceMetricsOverride", session=True, width=width,
+                  height=height, deviceScaleFactor=1, mobile=False)
+        self.call("Page.navigate", session=True, url=url)
+
+    def close_page(self) -> None:
+        if self._target:
+            with contextlib.suppress(ScreenshotError):
+                self.call("Target.closeTarget", targetId=self._target)
+            self._target = self._session = ""
+
+    def call(self, method: str, *, session: bool = False, timeout_s: float = 60.0,
+             **params: object) -> dict:
+        """Send one command and wait for its answer (events in between are skipped)."""
+        self._next_id += 1
+        msg: dict[str, object] = {"id": self._next_id, "method": method, "params": params}
+        if session:
+            msg["sessionId"] = self._session
+        os.write(self._to_child, json.dumps(msg).encode() + b"\0")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            while b"\0" in self._buf:
+                raw, _, self._buf = self._buf.partition(b"\0")
+                answer = json.loads(raw)
+                if answer.get("id") == self._next_id:
+                    if "error" in answer:
+                        raise ScreenshotError(f"chromium: {method}: {answer['error'].get('message')}")
+                    return answer.get("result", {})
+            if time.monotonic() > deadline or self._proc.poll() is not None:
+                raise ScreenshotError(f"chromium did not answer {method} within {timeout_s:g} s")
+            import select
+
+            ready, _, _ = select.select([self._from_child], [], [], 0.5)
+            if ready:
+                chunk = os.read(self._from_child, 1 << 20)
+                if not chunk:
+                    raise ScreenshotError(f"chromium closed the protocol pipe during {method}")
+                self._buf += chunk
+
+    def screenshot(self) -> bytes:
+        data = self.call("Page.captureScreenshot", session=True, format="png",
+                         timeout_s=240.0)["data"]
+        return base64.b64decode(data)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self._to_child)
+        with contextlib.suppress(OSError):
+            os.close(self._from_child)
+        if self._proc.poll() is None:
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(self._proc.pid, sig)
+                try:
+                    self._proc.wait(timeout=5)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        shutil.rmtree(self._profile, ignore_errors=True)
+
+
+def settled_screenshot(browser: Browser, what: str, timeout_s: float = 240.0) -> bytes:
+    """A screenshot once the page shows data (`trace_share` at least `MIN_TRACE_SHARE`)
+    and two captures 3 s apart agree within 3 %; `ScreenshotError` when it shows none
+    within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    share, previous = 0.0, -1.0
+    while time.monotonic() < deadline:
+        time.sleep(3.0)
+        png = browser.screenshot()
+        share = trace_share(png)
+        if os.environ.get("EHVS_SCREENSHOT_DEBUG"):
+            Path(os.environ["EHVS_SCREENSHOT_DEBUG"]).write_bytes(png)
+        if share >= MIN_TRACE_SHARE and abs(share - previous) <= 0.03 * share:
+            return png
+        previous = share
+    raise ScreenshotError(f"{what}: the page shows no data after {timeout_s:g} s "
+                          f"(share of trace pixels {share:.5f}, need {MIN_TRACE_SHARE})")
+
+
+@contextlib.contextmanager
+def served(paths: Sequence[Path], port: int, web_port: int) -> Iterator[str]:
+    """Replay ``paths`` to a web-viewer server on 127.0.0.1; yield its page; stop it after."""
+    from .replay import replay
+
+    result = replay(paths, serve=True, port=port, web_port=web_port)
+    try:
+        assert result.viewer is not None and result.viewer.web_url
+        yield result.viewer.web_url
+    finally:
+        result.viewer.stop()
+
+
+def capture(pages: dict[str, list[Path]], out: Path, *, executable: str,
+            sizes: Sequence[tuple[int, int]] = SIZES, port: int = 19876,
+            web_port: int = 19090) -> list[Path]:
+    """Write ``out/NAME-WxH.png`` for each page and size; return the paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    browser = Browser(executable, *sizes[0])
+    try:
+        for name, paths in pages.items():
+            with served(paths, port, web_port) as url:
+                for width, height in sizes:
+                    browser.open(url, width, height)
+                    png = settled_screenshot(browser, f"{name} at {width}x{height}")
+                    path = out / f"{name}-{width}x{height}.png"
+                    path.write_bytes(png)
+                    written.append(path)
+                    print(f"wrote {path}", flush=True)
+    finally:
+        browser.close()
+    return written
+
+
+SWEEP_SPEC = """\
+scenario = "torque-step"
+controllers = ["pid", "adaptive-dsc"]
+samples = 16
+seed = 2311
+method = "sobol"
+
+[vary."plant.bulk_modulus_pa"]
+dist = "uniform"
+low = 2.45e8
+high = 4.55e8
+
+[vary."plant.inertia_kg_m2"]
+dist = "uniform"
+low = 2.7e-3
+high = 4.1e-3
+"""
+
+
+def _sweep_worst(work: Path, k: int = 2) -> list[Path]:
+    """Run `SWEEP_SPEC` into ``work`` and re-simulate its ``k`` worst rows per controller."""
+    from ..cli import main as ehvs
+
+    spec = work / "sweep.toml"
+    spec.write_text(SWEEP_SPEC)
+    with contextlib.redirect_stdout(io.StringIO()):
+        status = ehvs(["sweep", str(spec), "--out", str(work / "sweep"), "--workers", "1",
+                       "--worst", str(k)])
+    if status != 0:
+        raise ScreenshotError("the screenshot sweep failed")
+    return sorted((work / "sweep" / "worst").glob("*/*.mcap"))
+
+
+PAPER = ("pid", "dsc", "adaptive-dsc")
+"""The paper's controllers: their torque-step runs are the "paper" page."""
+
+
+def _paper_with_estimates(source: Path, work: Path) -> list[Path]:
+    """Copies of the paper runs of ``source`` in ``work``, each with its Kalman estimates
+    (``ehvs estimate``: kf, ekf, ukf), so ``runs/`` is left as it is."""
+    from ..cli import main as ehvs
+
+    work.mkdir(parents=True)
+    paths = []
+    for c in PAPER:
+        path = work / f"{c}.mcap"
+        shutil.copyfile(source / f"{c}.mcap", path)
+        with contextlib.redirect_stdout(io.StringIO()):
+            if ehvs(["estimate", str(path)]) != 0:
+                raise ScreenshotError(f"ehvs estimate {path.name} failed")
+        paths.append(path)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ehvs_analysis.viewer.screenshots")
+    parser.add_argument("--runs", default="runs", help="the runs folder of `nox -s simulate`")
+    parser.add_argument("--out", default="reports/figures/viewer")
+    parser.add_argument("--chromium", default=None, help="the browser (default: chromium on PATH)")
+    args = parser.parse_args(argv)
+    executable = args.chromium or shutil.which("chromium")
+    if executable is None:
+        print(f"ehvs: {INSTALL_HINT}", file=sys.stderr)
+        return 2
+    source = Path(args.runs) / "torque-step"
+    missing = [c for c in PAPER if not (source / f"{c}.mcap").is_file()]
+    if missing:
+        print(f"ehvs: no {', '.join(missing)} run in {source}; run `nox -s simulate` first",
+              file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="ehvs-screens-") as work:
+        pages = {"paper": _paper_with_estimates(source, Path(work) / "torque-step"),
+                 "sweep": _sweep_worst(Path(work))}
+        try:
+            capture(pages, Path(args.out), executable=executable)
+        except ScreenshotError as exc:
+            print(f"ehvs: {exc}", file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
