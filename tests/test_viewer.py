@@ -198,7 +198,7 @@ def test_values_read_back_equal_the_run_channels(runs, tmp_path):
 def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     _, static = read_recording(save(runs, tmp_path / "runs.rrd"))
     omega = static["/torque-step/adaptive-dsc/speed/omega"]
-    assert omega["SeriesLines:names"] == [["adaptive-dsc ω"]]  # the unit is the plot's title
+    assert omega["SeriesLines:names"] == [["adaptive-dsc"]]  # the plot's title says what
     r, g, b = rv.CONTROLLER_COLORS["adaptive-dsc"]
     assert omega["SeriesLines:colors"] == [[(r << 24) | (g << 16) | (b << 8) | 0xFF]]
     # min-max aggregation: a one-sample voltage spike keeps its height at any zoom
@@ -231,8 +231,8 @@ def test_layout_is_embedded_with_every_panel_listing_every_run(runs, tmp_path):
         p = rv.run_prefix(r)
         for rule in ("speed/omega", "speed/measured", "pressure/p_load", "pressure/measured",
                      "pressure/alpha_1", "valve/area", "valve/area_hat", "valve/u",
-                     "valve/u_cmd", "torque/controller", "torque/**", "torque_error/*",
-                     "lyapunov/log10_V", "events/speed/*", "events/voltage/*"):
+                     "valve/u_cmd", "torque/controller", "torque/**", "torque_error/**",
+                     "lyapunov/log10_V", "events/speed/**", "events/voltage/**"):
             assert f"+ {p}/{rule}" in queries
     # one reference and one true torque for the scenario: the first run's
     assert [q for q in queries if q.endswith("/speed/reference")] == [
@@ -469,7 +469,7 @@ def test_spawn_reusing_a_listening_viewer_says_so_with_its_address(runs, tmp_pat
 
 def views_of(path: Path) -> dict[str, dict]:
     """Each view of the file's blueprint by display name: its content rules, whether its
-    own legend shows, its y range (None: fitted by the viewer)."""
+    own legend shows, its x (ns) and y ranges (None: fitted by the viewer)."""
     reader = RrdReader(path)
     (bp,) = reader.blueprints()
     raw: dict[str, dict] = {}
@@ -478,7 +478,8 @@ def views_of(path: Path) -> dict[str, dict]:
         view = chunk.entity_path.removeprefix("/view/").partition("/")[0]
         if not chunk.entity_path.startswith("/view/"):
             continue
-        d = raw.setdefault(view, {"queries": [], "legend": None, "y_range": None})
+        d = raw.setdefault(view, {"queries": [], "legend": None, "y_range": None,
+                                  "x_range": None})
         cols = rb.schema.names
         if "ViewBlueprint:display_name" in cols:
             d["name"] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
@@ -486,6 +487,9 @@ def views_of(path: Path) -> dict[str, dict]:
             d["queries"] = rb.column("ViewContents:query").to_pylist()[-1]
         if "PlotLegend:visible" in cols:
             d["legend"] = rb.column("PlotLegend:visible").to_pylist()[-1][0]
+        if "TimeAxis:view_range" in cols:
+            r = rb.column("TimeAxis:view_range").to_pylist()[-1][0]
+            d["x_range"] = (r["start"], r["end"])
         if "ScalarAxis:range" in cols:
             d["y_range"] = tuple(rb.column("ScalarAxis:range").to_pylist()[-1][0])
     return {d["name"]: d for d in raw.values() if "name" in d}
@@ -501,17 +505,16 @@ def test_replayed_plots_have_their_legend_beside_them_listing_every_series(runs,
     result = rv.replay(files, save=tmp_path / "r.rrd")
     views = views_of(result.saved)
     series, _ = read_recording(result.saved)
-    # every value a plot draws (V itself is sent but drawn as log10 V only)
-    top = max(float(np.nanmax(np.abs(v))) for k, (_, v) in series.items()
-              if not k.endswith("/lyapunov/V"))
     plots = {n: v for n, v in views.items() if n in PANELS}
     assert set(plots) == PANELS
     for name, plot in plots.items():
         legend = views[f"{name}: legend"]
         assert plot["legend"] is False and legend["legend"] is True, name
         assert legend["queries"] == plot["queries"], name
-        lo, hi = legend["y_range"]
-        assert lo > 100 * top and hi > lo, name  # no value drawn in the legend's view
+        # its time axis is the runs' first instant, where every series has a sample
+        assert legend["x_range"] == (0, 0), name
+    for path, (t, _) in series.items():
+        assert t[0] == 0, path
     # the reference heads the speed legend, the true torque the torque legend
     assert plots["Speed ω against reference (rad/s)"]["queries"][0].endswith("/speed/reference")
     assert plots["Torque: true against estimates (N m)"]["queries"][0].endswith("/torque/true")
@@ -589,12 +592,12 @@ def test_sweep_rows_are_named_by_sample_and_parameters_over_their_nominal_run(tm
     assert [(r.prefix, r.label, r.source) for r in result.runs] == [
         ("/torque-step/pid", "pid", None),  # the nominal runs, simulated, first
         ("/torque-step/adaptive-dsc", "adaptive-dsc", None),
-        ("/torque-step/pid/sample-7", "pid #7 inertia_kg_m2=0.0031 bulk_modulus_pa=3e+08",
+        ("/torque-step/pid/sample-7", "pid #7 J=0.0031 β_e=3e8",
          files[0]),
-        ("/torque-step/pid/sample-12", "pid #12 inertia_kg_m2=0.0035 bulk_modulus_pa=4.5e+08",
+        ("/torque-step/pid/sample-12", "pid #12 J=0.0035 β_e=4.5e8",
          files[1]),
         ("/torque-step/adaptive-dsc/sample-3",
-         "adaptive-dsc #3 inertia_kg_m2=0.0036 bulk_modulus_pa=2.5e+08", files[2]),
+         "adaptive-dsc #3 J=0.0036 β_e=2.5e8", files[2]),
     ]
     assert result.runs[3].identity.varied == {  # in the fields' order
         "plant.inertia_kg_m2": "0.0035", "plant.bulk_modulus_pa": "4.5e+08"}
@@ -612,7 +615,7 @@ def test_sweep_rows_are_named_by_sample_and_parameters_over_their_nominal_run(tm
     assert "- sweep sample: 12" in text
     assert "`plant.inertia_kg_m2` = 0.0035, `plant.bulk_modulus_pa` = 4.5e+08" in text
     runs_doc = static["/runs"]["TextDocument:text"][0][0]
-    assert "| pid #12 inertia_kg_m2=0.0035 bulk_modulus_pa=4.5e+08 | #" in runs_doc
+    assert "| pid #12 J=0.0035 β_e=4.5e8 | #" in runs_doc
     # and in the recording's properties, one per run
     props = {k: v for k, v in static.items() if k.startswith("/__properties/")}
     prop = next(v for k, v in props.items() if k.endswith("torque-step.pid.sample-12"))
@@ -637,13 +640,15 @@ def test_estimate_start_up_is_not_drawn_and_its_error_has_its_own_plot(runs, tmp
     result = rv.replay([f], save=tmp_path / "e.rrd")
     series, static = read_recording(result.saved)
     t, v = series["/torque-step/adaptive-dsc/torque/ekf"]
-    np.testing.assert_array_equal(t, np.round(run["t_s"][idx[4:]] * 1e9).astype(np.int64))
-    np.testing.assert_array_equal(v, hat[4:])
+    np.testing.assert_array_equal(t, np.round(run["t_s"][idx] * 1e9).astype(np.int64))
+    assert np.isnan(v[:4]).all()  # a gap: nothing drawn
+    np.testing.assert_array_equal(v[4:], hat[4:])
     _, err = series["/torque-step/adaptive-dsc/torque_error/ekf"]
-    np.testing.assert_allclose(err, 0.02, atol=1e-12)  # T_hat - T_L, on its own axis
+    np.testing.assert_allclose(err[4:], 0.02, atol=1e-12)  # T_hat - T_L, on its own axis
+    assert np.isnan(err[:4]).all()
     text = static["/torque-step/adaptive-dsc/metrics"]["TextDocument:text"][0][0]
     assert f"- ekf: start-up not drawn, converged (|T̂ − T_L| ≤ 0.07 N m) at t = {run['t_s'][40]:.4f} s" in text
-    assert "+ /torque-step/adaptive-dsc/torque_error/*" in views_of(result.saved)[
+    assert "+ /torque-step/adaptive-dsc/torque_error/**" in views_of(result.saved)[
         "Estimate error T̂ − T_L (N m)"]["queries"]
 
 
@@ -671,6 +676,7 @@ def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path,
     assert rv.run_events(pid)["outcome: limit-cycle"] == [(pid["t_s"][-1], pid["omega_rad_s"][-1])]
     series, static = read_recording(save([pid], tmp_path / "ev.rrd"))
     t, v = series["/torque-step/pid/events/speed/outcome_limit-cycle"]
-    assert t.tolist() == [round(pid["t_s"][-1] * 1e9)] and v.tolist() == [pid["omega_rad_s"][-1]]
+    assert t.tolist() == [0, round(pid["t_s"][-1] * 1e9)]  # a NaN at 0 for the legend view
+    assert np.isnan(v[0]) and v[1] == pid["omega_rad_s"][-1]
     assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
         ["torque step"]]

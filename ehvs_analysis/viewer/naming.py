@@ -58,15 +58,16 @@ class RunIdentity:
         return self.sample is None and not self.varied
 
     def label(self, *, with_scenario: bool = False, max_params: int = 2) -> str:
-        """Legend name: ``pid``, ``pid #12 bulk_modulus_pa=3.1e+08`` (at most ``max_params``
-        varied parameters, by field name; all of them are in `describe`)."""
+        """Legend name: ``pid``, ``pid #12 J=0.0031 β_e=3e8`` (the first ``max_params``
+        varied parameters by `symbol`, 3 digits; all of them in full in `describe`)."""
         head = f"{self.scenario}/{self.controller}" if with_scenario else self.controller
         if self.sample is not None:
             head += f" #{self.sample}"
-        if self.varied and len(self.varied) <= max_params:
-            head += " " + " ".join(f"{k.partition('.')[2]}={v}" for k, v in self.varied.items())
-        elif self.varied:
-            head += f" ({len(self.varied)} parameters varied)"
+        shown = list(self.varied.items())[:max_params]
+        if shown:
+            head += " " + " ".join(f"{symbol(k)}={_short(v)}" for k, v in shown)
+        if len(self.varied) > max_params:
+            head += f" +{len(self.varied) - max_params} more"
         return head
 
     def path_parts(self) -> tuple[str, ...]:
@@ -83,6 +84,36 @@ class RunIdentity:
         elif self.sample is not None:
             lines.append("- differs from the nominal run in: nothing")
         return lines
+
+
+SYMBOLS = {
+    "plant.inertia_kg_m2": "J", "plant.displacement_m3_rad": "D_m",
+    "plant.viscous_damping_nm_s_rad": "B", "plant.leakage_m5_n_s": "C_t",
+    "plant.bulk_modulus_pa": "β_e", "plant.chamber_volume_m3": "V_0",
+    "plant.discharge_coefficient": "C_d", "plant.valve_gain_m2_v": "K_sv",
+    "plant.valve_time_constant_s": "τ_sv", "plant.supply_pressure_pa": "P_s",
+    "plant.oil_density_kg_m3": "ρ", "plant.max_voltage_v": "u_max",
+    "scenario.torque_steps": "T_L steps", "scenario.reference_steps": "ω_ref steps",
+}
+"""Short names of the plant's parameters (docs/model.md's symbols) in legends."""
+
+_UNIT_SUFFIX = re.compile(r"_(pa|s|v|nm|m2|m3|m5|kg|rad|hz|n)(_[a-z0-9]+)*$")
+
+
+def symbol(key: str) -> str:
+    """A ``--set`` key's short legend name: `SYMBOLS`, else the field without its unit."""
+    return SYMBOLS.get(key) or _UNIT_SUFFIX.sub("", key.partition(".")[2]) or key
+
+
+def _short(text: str) -> str:
+    """A number's text in 3 significant digits without exponent padding (``4.5e8``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        return text
+    out = f"{value:.3g}"
+    return re.sub(r"e([+-])0*(\d)", lambda m: "e" + ("-" if m.group(1) == "-" else "") + m.group(2),
+                  out)
 
 
 def sample_of(run: Run, path: Path | None = None) -> int | None:

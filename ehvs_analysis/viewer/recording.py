@@ -59,6 +59,7 @@ the legend covers no trace. Saved recordings carry the layout as their blueprint
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -157,16 +158,16 @@ class _Series:
 
 
 _RUN_SERIES: tuple[_Series, ...] = (
-    _Series("speed/omega", "omega_rad_s", 1.0, "ω"),
+    _Series("speed/omega", "omega_rad_s", 1.0, ""),
     _Series("speed/reference", "omega_ref_rad_s", 1.0, "ω_ref", width=1.0,
             fixed=_REFERENCE_GRAY),
     _Series("speed/measured", "omega_meas_rad_s", 1.0, "ω measured", 0.5),
-    _Series("pressure/p_load", "p_load_pa", _PA_TO_MPA, "p_L"),
+    _Series("pressure/p_load", "p_load_pa", _PA_TO_MPA, ""),
     _Series("pressure/measured", "p_load_meas_pa", _PA_TO_MPA, "p_L measured", 0.5),
     _Series("pressure/alpha_1", "alpha_1", _PA_TO_MPA, "α1 desired p_L", -0.45),
-    _Series("valve/area", "valve_area_m2", _M2_TO_MM2, "A_v"),
+    _Series("valve/area", "valve_area_m2", _M2_TO_MM2, ""),
     _Series("valve/area_hat", "valve_area_hat_m2", _M2_TO_MM2, "Â_v reconstructed", 0.5),
-    _Series("valve/u", "u_v", 1.0, "u held"),
+    _Series("valve/u", "u_v", 1.0, ""),
     _Series("valve/u_cmd", "u_cmd_v", 1.0, "u_cmd before saturation", 0.5, width=1.0),
     # Wide, so it shows around an estimate drawn on top of it.
     _Series("torque/true", "torque_nm", 1.0, "T_L true", width=4.0, fixed=_TRUE_TORQUE),
@@ -238,14 +239,14 @@ def run_prefix(run: Run) -> str:
 # Panels: (title, main series groups, detail tab title, detail groups). A group in
 # ONCE is sent by every run but shown for the first run of each scenario only.
 _PANELS_LEFT = (
-    ("Speed ω against reference (rad/s)", ("speed/omega", "speed/reference", "events/speed/*"),
+    ("Speed ω against reference (rad/s)", ("speed/omega", "speed/reference", "events/speed/**"),
      "ω measured (rad/s)", ("speed/omega", "speed/measured")),
     ("Load pressure p_L (MPa)", ("pressure/p_load",),
      "p_L measured, α1 desired (MPa)", ("pressure/p_load", "pressure/measured",
                                         "pressure/alpha_1")),
     ("Valve area A_v (mm²)", ("valve/area",),
      "Â_v reconstructed (mm²)", ("valve/area", "valve/area_hat")),
-    ("Valve voltage u (V)", ("valve/u", "events/voltage/*"),
+    ("Valve voltage u (V)", ("valve/u", "events/voltage/**"),
      "u_cmd before saturation (V)", ("valve/u", "valve/u_cmd")),
 )
 _TORQUE_MAIN = "Torque: true against estimates (N m)"
@@ -255,50 +256,62 @@ _LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s
 _ONCE = {"speed/reference", "torque/true"}
 _LEGEND_SHARE = 0.26
 """Share of a panel's width given to its legend, beside the plot (never over it)."""
-_OUT_OF_DATA = (1e9, 1e9 + 1.0)
-"""The y range of a legend's own view: far from any value drawn (MPa, mm², V, N m, rad/s,
-log10 V), so the view lists every series and draws none."""
 
 
 def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
                 ) -> dict[str, tuple[float, float]]:
-    """Finite (min, max) of the runs' time (key ``time``, s) for `layout`'s legend views."""
+    """What `layout` fits to the data: ``time``, the runs' first and last instant (s), and
+    ``log10_V``, the y range of the log10 V plot: from its 1st percentile less one decade
+    to its maximum plus half a decade. V dips to 1e-30 for single samples where all three
+    errors cross zero at once; a fitted axis spent 40 decades on those dips and drew the
+    rest as a flat line (zooming out shows them)."""
     del estimates  # the estimates share their runs' time
+    out: dict[str, tuple[float, float]] = {}
     ends = [(float(r["t_s"][0]), float(r["t_s"][-1])) for r in runs if len(r)]
-    return {"time": (min(e[0] for e in ends), max(e[1] for e in ends))} if ends else {}
+    if ends:
+        out["time"] = (min(e[0] for e in ends), max(e[1] for e in ends))
+    parts = [np.asarray(r["lyapunov_v"], dtype=float) for r in runs if "lyapunov_v" in r]
+    v = np.concatenate(parts) if parts else np.empty(0)
+    v = v[np.isfinite(v) & (v > 0.0)]
+    if v.size:
+        log_v = np.log10(v)
+        out["log10_V"] = (float(np.percentile(log_v, 1.0)) - 1.0, float(log_v.max()) + 0.5)
+    return out
 
 
-def _plot(name: str, items: Sequence[str], legend: bool) -> rrb.TimeSeriesView:
+def _plot(name: str, items: Sequence[str], legend: bool, *,
+          y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(
-        name=name, origin="/", contents=list(items),
+        name=name, origin="/", contents=list(items), titlebar=legend,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
+        axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
     )
 
 
-def _legend_view(name: str, items: Sequence[str], time_s: tuple[float, float]
-                 ) -> rrb.TimeSeriesView:
-    """A view that only shows the legend of ``items``: its time axis spans the data (so
-    every series is listed) and its y axis lies far from every value (so none is drawn)."""
+def _legend_view(name: str, items: Sequence[str], t0_s: float) -> rrb.TimeSeriesView:
+    """A view that only shows the legend of ``items``: its time axis spans the runs' first
+    instant alone (every series has its first sample there, so every one is listed), and a
+    line of one sample draws nothing."""
     boundary = rr.encodings.TimeRangeBoundary.absolute
-    span = rr.encodings.TimeRange(start=boundary(seconds=time_s[0]),
-                                  end=boundary(seconds=time_s[1]))
+    span = rr.encodings.TimeRange(start=boundary(seconds=t0_s), end=boundary(seconds=t0_s))
     return rrb.TimeSeriesView(
         name=f"{name}: legend", origin="/", contents=list(items), titlebar=False,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=span,
                             zoom_lock=True),
-        axis_y=rrb.ScalarAxis(range=_OUT_OF_DATA, zoom_lock=True),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
         background=rrb.archetypes.PlotBackground(show_grid=False),
     )
 
 
-def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None
-           ) -> rrb.Container | rrb.TimeSeriesView:
-    """A plot with its legend beside it (``time_s`` known), else inside it (top left)."""
+def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,
+           y_range: tuple[float, float] | None = None) -> rrb.Container | rrb.TimeSeriesView:
+    """A plot with its legend beside it (``time_s`` known), else inside it (top left); its
+    tab (`_tabs`) carries its title."""
     if time_s is None:
-        return _plot(name, items, True)
-    return rrb.Horizontal(_plot(name, items, False), _legend_view(name, items, time_s),
+        return _plot(name, items, True, y_range=y_range)
+    return rrb.Horizontal(_plot(name, items, False, y_range=y_range),
+                          _legend_view(name, items, time_s[0]),
                           column_shares=[1.0 - _LEGEND_SHARE, _LEGEND_SHARE], name=name)
 
 
@@ -381,13 +394,15 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     right_parts: list[Any] = [torque]
     shares = [1.2]
     if errors:
-        right_parts.append(_panel(_TORQUE_ERROR, contents(["torque_error/*"]), time_s))
+        right_parts.append(rrb.Tabs(_panel(_TORQUE_ERROR, contents(["torque_error/**"]), time_s),
+                                    name=_TORQUE_ERROR))
         shares.append(0.8)
-    right_parts += [_panel(_LYAPUNOV, contents(["lyapunov/log10_V"]), time_s),
+    right_parts += [rrb.Tabs(_panel(_LYAPUNOV, contents(["lyapunov/log10_V"]), time_s,
+                                    y_range=(ranges or {}).get("log10_V")), name=_LYAPUNOV),
                     rrb.Tabs(*metrics, name="Metrics")]
     shares += [0.8, 1.0]
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(left), rrb.Vertical(*right_parts, row_shares=shares),
+        rrb.Horizontal(left, rrb.Vertical(*right_parts, row_shares=shares),
                        column_shares=[1.0, 1.0]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         # The plots get the window; the blueprint tree, the selection panel and the
@@ -465,15 +480,15 @@ def send_run(
             continue
         rgb = s.fixed or _shade(base, s.shade)
         # The reference and the true torque are one line per scenario: no run label.
-        name = s.name if s.fixed is not None else f"{label} {s.name}"
+        # A main plot's line is named by its run alone (the plot's title says what it is).
+        name = s.name if s.fixed is not None else f"{label} {s.name}".rstrip()
         _send_series(rec, f"{prefix}/{s.path}", t_s, run[s.channel] * s.scale, name, rgb,
                      s.width)
     if "lyapunov_v" in run:
         v = run["lyapunov_v"]
         with np.errstate(divide="ignore", invalid="ignore"):
             log_v = np.where(v > 0.0, np.log10(np.where(v > 0.0, v, 1.0)), np.nan)
-        _send_series(rec, f"{prefix}/lyapunov/log10_V", t_s, log_v, f"{label} log₁₀ V",
-                     base, 1.5)
+        _send_series(rec, f"{prefix}/lyapunov/log10_V", t_s, log_v, label, base, 1.5)
     true_torque = run["torque_nm"]
     notes = list(about)
     if "torque_hat_nm" in run:
@@ -483,8 +498,8 @@ def send_run(
                        f"{label} {name}", base)
         if run.controller.name == "kf-dsc":  # the in-loop Kalman filter: its error too
             err = run["torque_hat_nm"] - true_torque
-            k0 = converged_from(err, true_torque)
-            _send_series(rec, f"{prefix}/torque_error/controller", t_s[k0:], err[k0:],
+            err = _gap_before(err, converged_from(err, true_torque))
+            _send_series(rec, f"{prefix}/torque_error/controller", t_s, err,
                          f"{label} in-loop KF T̂ − T_L", base, 1.5)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
@@ -500,9 +515,12 @@ def send_run(
         if k0:
             notes.append(f"- {est_name}: start-up not drawn, converged (|T̂ − T_L| ≤ "
                          f"{_tolerance(truth):.3g} N m) at t = {t_e[min(k0, len(t_e) - 1)]:.4f} s")
-        _send_estimate(rec, f"{prefix}/torque/{part}", t_e[k0:], hat[k0:],
-                       None if std is None else std[k0:], f"{label} T̂_L {est_name}", rgb)
-        _send_series(rec, f"{prefix}/torque_error/{part}", t_e[k0:], err[k0:],
+        # The start-up is sent as NaN (a gap): the legend views list series by their first
+        # sample, and a series from k0 on would be missing from them.
+        hat, err = _gap_before(hat, k0), _gap_before(err, k0)
+        _send_estimate(rec, f"{prefix}/torque/{part}", t_e, hat,
+                       None if std is None else std, f"{label} T̂_L {est_name}", rgb)
+        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err,
                      f"{label} {est_name} T̂ − T_L", rgb, 1.5)
     _send_events(rec, run, prefix, base, notes)
     rec.log(f"{prefix}/metrics",
@@ -510,6 +528,12 @@ def send_run(
                             media_type=rr.MediaType.MARKDOWN),
             static=True)
     return prefix
+
+
+def _gap_before(values: np.ndarray, k0: int) -> np.ndarray:
+    out = np.array(values, dtype=np.float64)
+    out[:k0] = np.nan
+    return out
 
 
 def _tolerance(truth: np.ndarray) -> float:
@@ -569,7 +593,8 @@ def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, rgb: Color,
         rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if kind == "torque step" else rgb],
                                       names=[kind], markers=["circle"], marker_sizes=[4.0]),
                 static=True)
-        ts, vs = zip(*points, strict=True)
+        # A NaN (nothing drawn) at the run's start: the legend views list series by it.
+        ts, vs = zip((float(run["t_s"][0]), math.nan), *points, strict=True)
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_duration_ns(np.array(ts)))],
                          columns=rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)))
         if kind.startswith("outcome"):
