@@ -141,3 +141,25 @@ def benchmark(session: nox.Session) -> None:
         + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
     )
     session.log(out.read_text())
+
+
+@nox.session
+def screenshots(session: nox.Session) -> None:
+    """Screenshots of the Rerun web viewer (the paper runs, a small sweep's worst runs) at
+    1280x720, 1366x768, 1600x1000 and 1920x1080 into reports/figures/viewer/.
+
+    Needs Debian's chromium (not installed from here); simulates the paper runs into runs/
+    unless ``nox -s simulate`` did. Machine-dependent, so not part of ``nox -s report``.
+    """
+    import shutil
+
+    python = _env(session)
+    if shutil.which("chromium") is None:
+        session.error("chromium is not installed; install it with: sudo apt-get install -y chromium")
+    if not all((ROOT / RUNS / "torque-step" / f"{c}.mcap").is_file()
+               for c in ("pid", "dsc", "adaptive-dsc")):
+        session.log("no paper runs in runs/: simulating them first (nox -s simulate)")
+        session.run(python, "-m", "ehvs_analysis.report", "simulate", "--runs", RUNS,
+                    external=True)
+    session.run(python, "-m", "ehvs_analysis.viewer.screenshots", "--runs", RUNS,
+                "--out", "reports/figures/viewer", external=True)

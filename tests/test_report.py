@@ -61,9 +61,11 @@ def _pinned_environment() -> bool:
 
 
 def _products(data: Path, out: Path) -> dict[str, bytes]:
-    """The report's files by name: data/*, figures/* and README.md."""
+    """The report's files by name: data/*, figures/* and README.md (not figures/viewer/:
+    the web viewer's screenshots, machine-dependent, from `nox -s screenshots`)."""
     files = {f"data/{p.name}": p.read_bytes() for p in data.iterdir()}
-    files |= {f"figures/{p.name}": p.read_bytes() for p in (out / "figures").iterdir()}
+    files |= {f"figures/{p.name}": p.read_bytes() for p in (out / "figures").iterdir()
+              if p.is_file()}
     return files | {"README.md": (out / "README.md").read_bytes()}
 
 

@@ -30,10 +30,19 @@ path under the prefix      run channel             unit   note
 ``torque/controller_hi``   ``+ 2 torque_hat_std``  N m    kf-dsc only; "±2σ" tab
 ``torque/{name}``          estimate ``name``       N m    e.g. ``kf``, ``ekf`` (estimates file)
 ``torque/{name}_lo|_hi``   estimate -/+ 2 std      N m    "±2σ" tab
-``lyapunov/V``             ``lyapunov_v``          SI     V = (x1^2 + x2^2 + x3^2) / 2
-``lyapunov/log10_V``       ``log10(lyapunov_v)``   -      the useful view: V spans > 20 decades
+``torque_error/{name}``    estimate - torque_nm    N m    each filter's error (and kf-dsc's
+                                                          in-loop one, ``.../controller``)
+``lyapunov/V``             ``lyapunov_v``          SI     V = (x1^2 + x2^2 + x3^2) / 2; not shown
+``lyapunov/log10_V``       ``log10(lyapunov_v)``   -      the view of V: it spans > 20 decades
+``events/speed/{kind}``    `run_events`            rad/s  markers: torque step, outcome
+``events/voltage/{kind}``  `run_events`            V      markers: start of each saturation
 ``metrics``                `compute_metrics`       -      markdown text document (static)
 =========================  ======================  =====  =================================
+
+A replayed sweep row goes under ``/{scenario}/{controller}/sample-{N}``
+(`ehvs_analysis.viewer.naming`), and the replay adds ``/runs`` (markdown: every run's
+name, colour, sample and varied parameters) and one recording property per run
+(`send_properties`).
 
 Values are sent as float64 (Rerun stores ``Scalars`` as float64, so they read back
 bit-exact): the channel times the unit factor above (1e-6 for Pa to MPa, 1e6 for
@@ -42,19 +51,23 @@ are NaN throughout (PID's Lyapunov function, ...) are not sent. Every series is
 drawn with min-max aggregation, so a spike of one sample (the valve voltage's) keeps
 its height at any zoom.
 
-Colours are the report's (`CONTROLLER_COLORS`, `ESTIMATE_COLORS`), except what the
-report draws in black: the reference and the true torque are mid grey here (the
-true torque wide, so it shows around the estimates drawn over it), visible on the
-viewer's dark theme and on the web viewer's light one.
+Colours are the report's (`CONTROLLER_COLORS`, `ESTIMATE_COLORS`: ekf excepted, cyan here
+where the report's light brown was close to ukf's pink), except what the report draws in
+black: the reference and the true torque are mid grey here (the true torque wide, so it
+shows around the estimates drawn over it), visible on the viewer's dark theme and on the
+web viewer's light one. A replay gives further runs of one controller shades of its hue
+(`naming.family_colors`).
 
 The layout (`layout`) is a blueprint in code: speed against reference, load
-pressure, valve area and voltage, true torque against the estimates, the Lyapunov
-function and a metrics panel; each panel lists every run's prefix, so several runs
-overlay. Each main plot holds one line per run (the reference and the true torque
-once per scenario), so its legend fits; the detail series (measured, desired,
-before saturation, ±2σ bands) are in a tab beside it. Given the y ranges of the
-data (`data_ranges`), each plot reserves the top of its axis for the legend, so
-the legend covers no trace. Saved recordings carry the layout as their blueprint.
+pressure, valve area and voltage, true torque against the estimates, the estimates'
+errors, log10 V and a metrics panel; each panel lists every run's prefix, so several
+runs overlay. Each main plot holds one line per run (the reference and the true
+torque once per scenario, first), so its legend stays short; the detail series
+(measured, desired, before saturation, ±2σ bands) are in a tab beside it. Given the
+runs' time span (`data_ranges`), each plot's legend is a view of its own beside it
+(its time axis the first instant alone: every series is listed, none drawn), so no
+legend covers a trace at any window size. Saved recordings carry the layout as their
+blueprint.
 """
 
 from __future__ import annotations

@@ -30,6 +30,8 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from .. import interrupt
+
 __all__ = ["SIZES", "Browser", "main", "trace_share"]
 
 SIZES: tuple[tuple[int, int], ...] = ((1280, 720), (1366, 768), (1600, 1000), (1920, 1080))
@@ -46,6 +48,9 @@ CHROMIUM_FLAGS = (
     "--enable-unsafe-swiftshader", "--disable-background-networking",
     "--disable-component-update", "--disable-sync", "--no-first-run",
     "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
+    # A page busy loading the viewer must neither be throttled nor killed as hung.
+    "--disable-hang-monitor", "--disable-renderer-backgrounding",
+    "--disable-background-timer-throttling", "--disable-backgrounding-occluded-windows",
 )
 
 
@@ -89,6 +94,8 @@ class Browser:
                                       start_new_session=True, close_fds=False)
         os.close(to_child_r)
         os.close(from_child_w)
+        # A signal to this process stops the browser at once (it has a session of its own).
+        self._forget = interrupt.on_interrupt(self._kill)
         self._buf = b""
         self._next_id = 0
         self._session = ""
@@ -97,9 +104,12 @@ class Browser:
     def open(self, url: str, width: int, height: int) -> None:
         """Close the page open before, if any; open ``url`` in a new one of that size."""
         self.close_page()
-        self._target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        # A window of its own, in front: a background tab draws no frames to capture.
+        self._target = self.call("Target.createTarget", url="about:blank", newWindow=True,
+                                 width=width, height=height)["targetId"]
         self._session = self.call("Target.attachToTarget", targetId=self._target,
                                   flatten=True)["sessionId"]
+        self.call("Target.activateTarget", targetId=self._target)
         self.call("Page.enable", session=True)
         self.call("Emulation.setDeviceMetricsOverride", session=True, width=width,
                   height=height, deviceScaleFactor=1, mobile=False)
@@ -144,7 +154,13 @@ class Browser:
                          timeout_s=240.0)["data"]
         return base64.b64decode(data)
 
+    def _kill(self) -> None:
+        if self._proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self._proc.pid, signal.SIGKILL)
+
     def close(self) -> None:
+        self._forget()
         with contextlib.suppress(OSError):
             os.close(self._to_child)
         with contextlib.suppress(OSError):
@@ -161,14 +177,20 @@ class Browser:
         shutil.rmtree(self._profile, ignore_errors=True)
 
 
-def settled_screenshot(browser: Browser, what: str, timeout_s: float = 240.0) -> bytes:
+def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float = 300.0,
+                       reload_s: float = 75.0) -> bytes:
     """A screenshot once the page shows data (`trace_share` at least `MIN_TRACE_SHARE`)
     and two captures 3 s apart agree within 3 %; `ScreenshotError` when it shows none
-    within ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
+    within ``timeout_s``. A page still without data after ``reload_s`` is loaded again
+    (on a loaded machine the web viewer sometimes stays on its welcome page)."""
+    start = time.monotonic()
+    deadline, reload_at = start + timeout_s, start + reload_s
     share, previous = 0.0, -1.0
     while time.monotonic() < deadline:
         time.sleep(3.0)
+        if share < MIN_TRACE_SHARE and time.monotonic() > reload_at:
+            browser.call("Page.navigate", session=True, url=url)
+            reload_at = time.monotonic() + reload_s
         png = browser.screenshot()
         share = trace_share(png)
         if os.environ.get("EHVS_SCREENSHOT_DEBUG"):
@@ -204,8 +226,16 @@ def capture(pages: dict[str, list[Path]], out: Path, *, executable: str,
         for name, paths in pages.items():
             with served(paths, port, web_port) as url:
                 for width, height in sizes:
-                    browser.open(url, width, height)
-                    png = settled_screenshot(browser, f"{name} at {width}x{height}")
+                    what = f"{name} at {width}x{height}"
+                    for attempt in range(3):  # a page that lost its renderer is opened again
+                        try:
+                            browser.open(url, width, height)
+                            png = settled_screenshot(browser, what, url)
+                            break
+                        except ScreenshotError as exc:
+                            if attempt == 2:
+                                raise
+                            print(f"ehvs: {what}: {exc}; opening the page again", file=sys.stderr)
                     path = out / f"{name}-{width}x{height}.png"
                     path.write_bytes(png)
                     written.append(path)
@@ -236,15 +266,9 @@ high = 4.1e-3
 
 def _sweep_worst(work: Path, k: int = 2) -> list[Path]:
     """Run `SWEEP_SPEC` into ``work`` and re-simulate its ``k`` worst rows per controller."""
-    from ..cli import main as ehvs
-
     spec = work / "sweep.toml"
     spec.write_text(SWEEP_SPEC)
-    with contextlib.redirect_stdout(io.StringIO()):
-        status = ehvs(["sweep", str(spec), "--out", str(work / "sweep"), "--workers", "1",
-                       "--worst", str(k)])
-    if status != 0:
-        raise ScreenshotError("the screenshot sweep failed")
+    _ehvs("sweep", str(spec), "--out", str(work / "sweep"), "--workers", "1", "--worst", str(k))
     return sorted((work / "sweep" / "worst").glob("*/*.mcap"))
 
 
@@ -255,18 +279,23 @@ PAPER = ("pid", "dsc", "adaptive-dsc")
 def _paper_with_estimates(source: Path, work: Path) -> list[Path]:
     """Copies of the paper runs of ``source`` in ``work``, each with its Kalman estimates
     (``ehvs estimate``: kf, ekf, ukf), so ``runs/`` is left as it is."""
-    from ..cli import main as ehvs
-
     work.mkdir(parents=True)
     paths = []
     for c in PAPER:
         path = work / f"{c}.mcap"
         shutil.copyfile(source / f"{c}.mcap", path)
-        with contextlib.redirect_stdout(io.StringIO()):
-            if ehvs(["estimate", str(path)]) != 0:
-                raise ScreenshotError(f"ehvs estimate {path.name} failed")
+        _ehvs("estimate", str(path))
         paths.append(path)
     return paths
+
+
+def _ehvs(*args: str) -> None:
+    """Run the ``ehvs`` command of this interpreter (its output kept unless it fails)."""
+    done = subprocess.run([sys.executable, "-m", "ehvs_analysis", *args], capture_output=True,
+                          text=True, stdin=subprocess.DEVNULL)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+        raise ScreenshotError(f"ehvs {args[0]} failed ({done.returncode}): {last}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -285,14 +314,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ehvs: no {', '.join(missing)} run in {source}; run `nox -s simulate` first",
               file=sys.stderr)
         return 2
-    with tempfile.TemporaryDirectory(prefix="ehvs-screens-") as work:
-        pages = {"paper": _paper_with_estimates(source, Path(work) / "torque-step"),
-                 "sweep": _sweep_worst(Path(work))}
+    # SIGINT, SIGTERM, SIGHUP: the finally blocks stop the rerun server and chromium.
+    with interrupt.handling(), tempfile.TemporaryDirectory(prefix="ehvs-screens-") as work:
         try:
+            pages = {"paper": _paper_with_estimates(source, Path(work) / "torque-step"),
+                     "sweep": _sweep_worst(Path(work))}
             capture(pages, Path(args.out), executable=executable)
         except ScreenshotError as exc:
             print(f"ehvs: {exc}", file=sys.stderr)
             return 1
+        except interrupt.Interrupted as exc:
+            return exc.report()
     return 0
 
 
