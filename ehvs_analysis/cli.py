@@ -177,7 +177,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     result = replay(args.files, save=args.save, spawn=args.spawn, serve=args.serve,
                     host=args.host, port=args.port, web_port=args.web_port)
-    print(f"replayed {', '.join(r.run.name for r in result.runs)} in {result.elapsed_s:.2f} s")
+    names = ", ".join(r.prefix.strip("/") for r in result.runs)  # a sweep's row: .../sample-N
+    print(f"replayed {names} in {result.elapsed_s:.2f} s")
     if result.saved is not None:
         print(f"wrote {result.saved} (open it with: rerun {result.saved})")
     if args.spawn:

@@ -680,3 +680,31 @@ def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path,
     assert np.isnan(v[0]) and v[1] == pid["omega_rad_s"][-1]
     assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
         ["torque step"]]
+
+
+def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
+    """`nox -s screenshots` fails a page without data: the check finds a controller's colour
+    in the plot area and nothing in a blank viewer (its blue buttons are in the bars)."""
+    import io
+
+    from PIL import Image
+
+    from ehvs_analysis.viewer.screenshots import MIN_TRACE_SHARE, trace_share
+
+    def png(img):
+        buf = io.BytesIO()
+        img.save(buf, format="PNG")
+        return buf.getvalue()
+
+    blank = Image.new("RGB", (1280, 720), (248, 248, 248))
+    for x in range(20, 60):  # the top bar's and time bar's blue controls
+        for y in (10, 700):
+            blank.putpixel((x, y), (29, 120, 220))
+    assert trace_share(png(blank)) == 0.0
+    drawn = blank.copy()
+    for x in range(100, 1100):  # a 2 px line in pid's red across the plot area
+        for y in (300, 301):
+            drawn.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
+    share = trace_share(png(drawn))
+    assert share == pytest.approx(2000 / (1280 * 640))
+    assert share > MIN_TRACE_SHARE

@@ -51,6 +51,7 @@ CHROMIUM_FLAGS = (
     # A page busy loading the viewer must neither be throttled nor killed as hung.
     "--disable-hang-monitor", "--disable-renderer-backgrounding",
     "--disable-background-timer-throttling", "--disable-backgrounding-occluded-windows",
+    "--disable-breakpad", "--disable-crash-reporter",
 )
 
 
@@ -191,7 +192,14 @@ def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float =
         if share < MIN_TRACE_SHARE and time.monotonic() > reload_at:
             browser.call("Page.navigate", session=True, url=url)
             reload_at = time.monotonic() + reload_s
-        png = browser.screenshot()
+        try:
+            png = browser.screenshot()
+        except ScreenshotError as exc:
+            # A page busy drawing (software WebGL on a loaded machine) may refuse a capture
+            # for a while: "Not attached to an active page". Ask again.
+            if "Not attached" not in str(exc):
+                raise
+            continue
         share = trace_share(png)
         if os.environ.get("EHVS_SCREENSHOT_DEBUG"):
             Path(os.environ["EHVS_SCREENSHOT_DEBUG"]).write_bytes(png)
