@@ -100,27 +100,18 @@ class Browser:
         self._buf = b""
         self._next_id = 0
         self._session = ""
-        self._target = ""
 
     def open(self, url: str, width: int, height: int) -> None:
-        """Close the page open before, if any; open ``url`` in a new one of that size."""
-        self.close_page()
-        # A window of its own, in front: a background tab draws no frames to capture.
-        self._target = self.call("Target.createTarget", url="about:blank", newWindow=True,
-                                 width=width, height=height)["targetId"]
-        self._session = self.call("Target.attachToTarget", targetId=self._target,
-                                  flatten=True)["sessionId"]
-        self.call("Target.activateTarget", targetId=self._target)
-        self.call("Page.enable", session=True)
+        """Show ``url`` at ``width`` x ``height`` in the browser's own first page."""
+        if not self._session:
+            targets = self.call("Target.getTargets")["targetInfos"]
+            page = next(t["targetId"] for t in targets if t["type"] == "page")
+            self._session = self.call("Target.attachToTarget", targetId=page,
+                                      flatten=True)["sessionId"]
+            self.call("Page.enable", session=True)
         self.call("Emulation.setDeviceMetricsOverride", session=True, width=width,
                   height=height, deviceScaleFactor=1, mobile=False)
         self.call("Page.navigate", session=True, url=url)
-
-    def close_page(self) -> None:
-        if self._target:
-            with contextlib.suppress(ScreenshotError):
-                self.call("Target.closeTarget", targetId=self._target)
-            self._target = self._session = ""
 
     def call(self, method: str, *, session: bool = False, timeout_s: float = 60.0,
              **params: object) -> dict:
@@ -229,27 +220,26 @@ def capture(pages: dict[str, list[Path]], out: Path, *, executable: str,
     """Write ``out/NAME-WxH.png`` for each page and size; return the paths."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    browser = Browser(executable, *sizes[0])
-    try:
-        for name, paths in pages.items():
-            with served(paths, port, web_port) as url:
-                for width, height in sizes:
-                    what = f"{name} at {width}x{height}"
-                    for attempt in range(3):  # a page that lost its renderer is opened again
-                        try:
-                            browser.open(url, width, height)
-                            png = settled_screenshot(browser, what, url)
-                            break
-                        except ScreenshotError as exc:
-                            if attempt == 2:
-                                raise
-                            print(f"ehvs: {what}: {exc}; opening the page again", file=sys.stderr)
-                    path = out / f"{name}-{width}x{height}.png"
-                    path.write_bytes(png)
-                    written.append(path)
-                    print(f"wrote {path}", flush=True)
-    finally:
-        browser.close()
+    for name, paths in pages.items():
+        with served(paths, port, web_port) as url:
+            for width, height in sizes:
+                what = f"{name} at {width}x{height}"
+                for attempt in range(3):  # a fresh browser for a page that never drew
+                    browser = Browser(executable, width, height)
+                    try:
+                        browser.open(url, width, height)
+                        png = settled_screenshot(browser, what, url)
+                        break
+                    except ScreenshotError as exc:
+                        if attempt == 2:
+                            raise
+                        print(f"ehvs: {what}: {exc}; again in a new browser", file=sys.stderr)
+                    finally:
+                        browser.close()
+                path = out / f"{name}-{width}x{height}.png"
+                path.write_bytes(png)
+                written.append(path)
+                print(f"wrote {path}", flush=True)
     return written
 
 
@@ -311,6 +301,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--runs", default="runs", help="the runs folder of `nox -s simulate`")
     parser.add_argument("--out", default="reports/figures/viewer")
     parser.add_argument("--chromium", default=None, help="the browser (default: chromium on PATH)")
+    parser.add_argument("--work", default=None,
+                        help="keep the estimated paper runs and the sweep here (reused if there)")
     args = parser.parse_args(argv)
     executable = args.chromium or shutil.which("chromium")
     if executable is None:
@@ -323,10 +315,17 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     # SIGINT, SIGTERM, SIGHUP: the finally blocks stop the rerun server and chromium.
-    with interrupt.handling(), tempfile.TemporaryDirectory(prefix="ehvs-screens-") as work:
+    with interrupt.handling(), tempfile.TemporaryDirectory(prefix="ehvs-screens-") as tmp:
+        work = Path(args.work or tmp)
         try:
-            pages = {"paper": _paper_with_estimates(source, Path(work) / "torque-step"),
-                     "sweep": _sweep_worst(Path(work))}
+            paper = sorted((work / "torque-step").glob("*.estimates.mcap"))
+            pages = {
+                "paper": ([p.with_name(p.name.replace(".estimates", "")) for p in paper]
+                          if len(paper) == len(PAPER)
+                          else _paper_with_estimates(source, work / "torque-step")),
+                "sweep": (sorted((work / "sweep" / "worst").glob("*/*.mcap"))
+                          or _sweep_worst(work)),
+            }
             capture(pages, Path(args.out), executable=executable)
         except ScreenshotError as exc:
             print(f"ehvs: {exc}", file=sys.stderr)
