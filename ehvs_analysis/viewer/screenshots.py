@@ -113,6 +113,11 @@ class Browser:
                   height=height, deviceScaleFactor=1, mobile=False)
         self.call("Page.navigate", session=True, url=url)
 
+    def resize(self, width: int, height: int) -> None:
+        """Change the page's window size (the viewer lays itself out again)."""
+        self.call("Emulation.setDeviceMetricsOverride", session=True, width=width,
+                  height=height, deviceScaleFactor=1, mobile=False)
+
     def call(self, method: str, *, session: bool = False, timeout_s: float = 60.0,
              **params: object) -> dict:
         """Send one command and wait for its answer (events in between are skipped)."""
@@ -169,8 +174,8 @@ class Browser:
         shutil.rmtree(self._profile, ignore_errors=True)
 
 
-def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float = 300.0,
-                       reload_s: float = 75.0) -> bytes:
+def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float = 600.0,
+                       reload_s: float = 360.0) -> bytes:
     """A screenshot once the page shows data (`trace_share` at least `MIN_TRACE_SHARE`)
     and two captures 3 s apart agree within 3 %; `ScreenshotError` when it shows none
     within ``timeout_s``. A page still without data after ``reload_s`` is loaded again
@@ -222,24 +227,28 @@ def capture(pages: dict[str, list[Path]], out: Path, *, executable: str,
     written = []
     for name, paths in pages.items():
         with served(paths, port, web_port) as url:
-            for width, height in sizes:
-                what = f"{name} at {width}x{height}"
-                for attempt in range(3):  # a fresh browser for a page that never drew
-                    browser = Browser(executable, width, height)
-                    try:
-                        browser.open(url, width, height)
-                        png = settled_screenshot(browser, what, url)
-                        break
-                    except ScreenshotError as exc:
-                        if attempt == 2:
-                            raise
-                        print(f"ehvs: {what}: {exc}; again in a new browser", file=sys.stderr)
-                    finally:
-                        browser.close()
-                path = out / f"{name}-{width}x{height}.png"
-                path.write_bytes(png)
-                written.append(path)
-                print(f"wrote {path}", flush=True)
+            # Loaded once (minutes of software WebGL on a busy machine), then resized: the
+            # viewer lays itself out again for each window size, as a user's window would.
+            for attempt in range(2):
+                browser = Browser(executable, *sizes[0])
+                try:
+                    for k, (width, height) in enumerate(sizes):
+                        if k == 0:
+                            browser.open(url, width, height)
+                        else:
+                            browser.resize(width, height)
+                        png = settled_screenshot(browser, f"{name} at {width}x{height}", url)
+                        path = out / f"{name}-{width}x{height}.png"
+                        path.write_bytes(png)
+                        written.append(path)
+                        print(f"wrote {path}", flush=True)
+                    break
+                except ScreenshotError as exc:
+                    if attempt == 1:
+                        raise
+                    print(f"ehvs: {exc}; again in a new browser", file=sys.stderr)
+                finally:
+                    browser.close()
     return written
 
 
