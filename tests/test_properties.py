@@ -327,7 +327,7 @@ _VARY = st.dictionaries(
                                  _SPEC_VALUES),
         "samples": st.one_of(st.integers(-5, 10**9), _SPEC_VALUES),
         "seed": st.one_of(st.integers(-5, 2**70), _SPEC_VALUES),
-        "method": st.one_of(st.sampled_from(("random", "sobol", "lhs", "grid", "halton")),
+        "method": st.one_of(st.sampled_from(("random", "sobol", "lhs", "grid", "saltelli", "halton")),
                             _SPEC_VALUES),
         "block_size": st.one_of(st.integers(-2, 10**6), _SPEC_VALUES),
         "set": st.dictionaries(st.sampled_from(_SPEC_KEYS), _SPEC_VALUES, max_size=3),
@@ -343,13 +343,13 @@ def test_a_sweep_spec_is_accepted_or_refused_in_one_line(data):
         one_line_error(exc, SpecError)
     else:  # what was accepted is complete and names only known keys
         assert spec.samples > 0 and spec.controllers and spec.method in (
-            "random", "sobol", "lhs", "grid")
+            "random", "sobol", "lhs", "grid", "saltelli")
 
 
 @cases(500)
 @given(st.sampled_from(("plant.bulk_modulus_pa", "plant.inertia_kg_m2", "pid.kp",
                         "adaptive.gamma", "scenario.torque_steps", "sim.sample_time_s")),
-       _VARY, st.sampled_from(("random", "sobol", "lhs", "grid")), st.integers(1, 64))
+       _VARY, st.sampled_from(("random", "sobol", "lhs", "grid", "saltelli")), st.integers(1, 64))
 def test_a_sweep_specs_vary_table_is_accepted_or_refused_in_one_line(key, table, method, n):
     from ehvs_analysis.sweep.spec import SpecError, parse_spec
 

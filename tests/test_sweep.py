@@ -293,7 +293,7 @@ def test_worst_runs_are_written_and_replayable(local, spec_file, capsys):
 @pytest.mark.parametrize(("edit", "match"), [
     ({"scenario": "nope"}, "scenario = 'nope'; allowed: constant"),
     ({"controllers": ["pid", "lqr"]}, "controllers = .*allowed: a list of distinct names"),
-    ({"method": "halton"}, "method = 'halton'; allowed: random, sobol, lhs, grid"),
+    ({"method": "halton"}, "method = 'halton'; allowed: random, sobol, lhs, grid, saltelli"),
     ({"samples": 0}, "samples = 0; allowed: an integer > 0"),
     ({"colour": 1}, "unknown key 'colour'; allowed: scenario"),
     ({"set": {"plant.inertia": 1.0}}, 'plant has no field .inertia.; allowed: inertia_kg_m2'),

@@ -4,7 +4,8 @@
 ``np.random.default_rng(seed)`` (row i is draws ``i*d .. i*d+d-1`` of that stream,
 whatever ``samples`` is), ``sobol`` (scrambled, seeded; balanced for a power-of-2
 ``samples``) and ``lhs`` (Latin hypercube, seeded) from `scipy.stats.qmc`, ``grid``
-the Cartesian product of each key's ``levels`` (the last key varies fastest).
+the Cartesian product of each key's ``levels`` (the last key varies fastest),
+``saltelli`` the pick-freeze design of `saltelli_points`.
 `draw` maps them by the inverse distribution function of each key:
 
 * ``uniform``: low + u (high - low); an integer field takes low..high inclusive.
@@ -28,7 +29,7 @@ from scipy.special import ndtr, ndtri
 
 from .spec import SweepSpec, Vary
 
-__all__ = ["draw", "unit_points"]
+__all__ = ["draw", "saltelli_points", "unit_points"]
 
 _EPS = 2.0**-53
 
@@ -51,10 +52,36 @@ def unit_points(spec: SweepSpec) -> np.ndarray:
             return qmc.Sobol(d, scramble=True, rng=np.random.default_rng(spec.seed)).random(n)
     if spec.method == "lhs":
         return qmc.LatinHypercube(d, rng=np.random.default_rng(spec.seed)).random(n)
+    if spec.method == "saltelli":
+        return saltelli_points(d, n // (d + 2), spec.seed)
     axes = [np.array([0.5]) if v.levels == 1 else np.linspace(0.0, 1.0, v.levels)
             for v in spec.vary]
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def saltelli_points(d: int, n: int, seed: int) -> np.ndarray:
+    """The pick-freeze (Saltelli) design: ``(d + 2) n`` points in [0, 1)^d.
+
+    Two independent n-point matrices A and B are the two halves of one scrambled
+    2d-dimensional Sobol sequence (seeded by ``seed``); the rows are A, then B, then for
+    each key i = 0 .. d-1 the matrix AB_i, A with its column i taken from B. Each block
+    is ``n`` rows, so outputs split back with ``reshape(d + 2, n)``
+    (`ehvs_analysis.sweep.sensitivity.pick_freeze`).
+    """
+    from scipy.stats import qmc
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The balance properties of Sobol",
+                                category=UserWarning)
+        ab = qmc.Sobol(2 * d, scramble=True, rng=np.random.default_rng(seed)).random(n)
+    a, b = ab[:, :d], ab[:, d:]
+    blocks = [a, b]
+    for i in range(d):
+        m = a.copy()
+        m[:, i] = b[:, i]
+        blocks.append(m)
+    return np.concatenate(blocks, axis=0)
 
 
 def _inverse(v: Vary, u: np.ndarray) -> np.ndarray:

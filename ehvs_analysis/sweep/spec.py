@@ -6,7 +6,7 @@ Shape (every key but ``[set]``, ``[vary]`` and ``block_size`` required)::
     controllers = ["pid", "adaptive-dsc"]
     samples = 5000                      # plants drawn; each is run with every controller
     seed = 9173
-    method = "sobol"                    # "random" | "sobol" | "lhs" | "grid"
+    method = "sobol"                    # "random" | "sobol" | "lhs" | "grid" | "saltelli"
     block_size = 64                     # samples per committed block (default 64)
 
     [set]                               # fixed overrides: the --set keys and value syntax
@@ -29,6 +29,10 @@ A ``[vary]`` table takes ``dist`` and that distribution's keys (`DISTRIBUTIONS`)
 ``method = "grid"``; ``format`` turns the drawn number into the value of a field that
 is not a number, e.g. ``format = "0:-0.7,1.0:{}"`` for ``scenario.torque_steps`` (the
 column then holds that text, and ``KEY:value`` the number).
+
+``method = "saltelli"`` is the pick-freeze design of variance-based sensitivity
+(`sampling.saltelli_points`): ``samples`` = (d + 2) N rows for d varied keys, N base
+points (a power of 2 balances the Sobol sequence it is drawn from).
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from ..run import RunConfig
 __all__ = ["DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary", "load_spec",
            "parse_spec"]
 
-METHODS = ("random", "sobol", "lhs", "grid")
+METHODS = ("random", "sobol", "lhs", "grid", "saltelli")
 DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "uniform": (("low", "high"), ()),
     "loguniform": (("low", "high"), ()),
@@ -338,6 +342,12 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> SweepSpec:
         if samples != points:
             raise SpecError(f"{where}: samples = {samples} but the grid has {points} points "
                             "(the product of the levels); allowed: samples = the product")
+    if method == "saltelli":
+        group = len(vary) + 2
+        if not vary or samples % group or samples // group < 2:
+            raise SpecError(f"{where}: samples = {samples} with method = \"saltelli\" and "
+                            f"{len(vary)} varied keys; allowed: (d + 2) N = {group} N rows, "
+                            f"N >= 2 base points (e.g. {group * 1024}), at least one [vary]")
     _check_reach(spec, where)
     return spec
 
