@@ -91,7 +91,7 @@ def test_an_output_without_variance_has_no_indices_and_the_table_shape():
     assert table["lin"]["p.b"]["first"]["value"] == pytest.approx(0.01 / 1.01, abs=0.01)
     conv = convergence(x[:, 0], d, [4, 16], bootstrap=10)
     assert [c["n"] for c in conv] == [4, 16] and [c["runs"] for c in conv] == [16, 64]
-    with pytest.raises(ParameterError, match="allowed: .d . 2. N"):
+    with pytest.raises(ParameterError, match=r"allowed: \(d \+ 2\) N"):
         pick_freeze(np.zeros(7), 2)
     with pytest.raises(ParameterError, match="finite values"):
         sobol_indices(np.r_[np.nan, np.zeros(15)], 2)
