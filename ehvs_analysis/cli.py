@@ -88,8 +88,12 @@ def _write_runs(runs: list, args: argparse.Namespace) -> None:
 def _print_metrics(runs: list, as_json: bool) -> None:
     metrics = [compute_metrics(r) for r in runs]
     if as_json:
-        for m in metrics:
-            print(json.dumps(m.to_dict(), sort_keys=True))
+        from .analysis.outcomes import run_outcome
+
+        for run, m in zip(runs, metrics, strict=True):
+            outcome, cause, _ = run_outcome(run)
+            print(json.dumps(m.to_dict() | {"outcome": outcome, "outcome_cause": cause},
+                             sort_keys=True))
     else:
         print(format_metrics_table(metrics))
 

@@ -29,6 +29,23 @@ def test_simulate_json_one_object_per_run(capsys, tmp_path, monkeypatch):
                     "peak_deviation_rad_s", "recovery_time_s"):
             assert key in seg
     assert objs[2]["final_error_pct"] < 0.5
+    # The outcome of each run (analysis.outcomes), its cause in a field of its own.
+    assert [o["outcome"] for o in objs] == ["tracks"] * 4
+    assert all(o["outcome_cause"] == "" for o in objs)
+
+
+def test_simulate_json_names_a_stall_and_its_cause(capsys, tmp_path, monkeypatch):
+    # A weak valve, high leakage and a low supply under a large load, the DSC designed on
+    # Table 1: its pressure layer's cap cannot deliver the flow (analysis.authority).
+    monkeypatch.chdir(tmp_path)
+    sets = ["plant.valve_gain_m2_v=2.961e-7", "plant.leakage_m5_n_s=1.9e-11",
+            "plant.supply_pressure_pa=7e6", "scenario.torque_steps=0:-0.7,1.0:-2.0",
+            "model.valve_gain_m2_v=4.23e-7", "model.leakage_m5_n_s=9.5e-12",
+            "model.supply_pressure_pa=10e6"]
+    assert main(["simulate", "torque-step", "--controller", "dsc", "--json",
+                 *(a for s in sets for a in ("--set", s))]) == 0
+    o = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (o["outcome"], o["outcome_cause"]) == ("stall", "authority-cap")
 
 
 def test_simulate_table_and_set(capsys, tmp_path, monkeypatch):
