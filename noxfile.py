@@ -121,6 +121,21 @@ def tune(session: nox.Session) -> None:
 
 
 @nox.session
+def sensitivity(session: nox.Session) -> None:
+    """Sobol indices of the report's sweep, the half-range set and the remedies into
+    reports/data/sobol.json and reports/data/sensitivity.json.
+
+    Not part of ``report``, which reads the committed files. ``-- --base N`` sets the
+    design's base points ((d + 2) N plants); sweeps go to runs/sensitivity/ (resumable).
+    """
+    python = _env(session)
+    session.log("Sobol design, half-range set and remedies of the report's sweep")
+    session.run(python, "-m", "ehvs_analysis.sweep.failure_study", "--spec",
+                f"{DATA}/robustness-sweep.toml", "--runs", f"{RUNS}/sensitivity", "--data", DATA,
+                *session.posargs, external=True)
+
+
+@nox.session
 def benchmark(session: nox.Session) -> None:
     """Time the closed loop against scipy and python-control; write reports/benchmark.md.
 

@@ -26,6 +26,7 @@ from ehvs_analysis.report.studies import (
 
 REPORTS = Path(__file__).parents[1] / "reports"
 TUNING_FILES = [REPORTS / "data" / name for name in ("tuning.json", "tuning_assessments.json")]
+SENSITIVITY_FILES = [REPORTS / "data" / name for name in ("sobol.json", "sensitivity.json")]
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -84,6 +85,8 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypa
     data, out = tmp_path / "data", tmp_path / "reports"
     data.mkdir()
     for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
+        shutil.copy(f, data)
+    for f in SENSITIVITY_FILES:  # inputs too (nox -s sensitivity writes them)
         shutil.copy(f, data)
     pinned = _pinned_environment()
     if not pinned:
