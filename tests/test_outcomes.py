@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,7 +157,7 @@ def _report_plants():
     from ehvs_analysis.sweep.sampling import draw
     from ehvs_analysis.sweep.spec import load_spec
 
-    spec = load_spec("reports/data/robustness-sweep.toml")
+    spec = load_spec(Path(__file__).parents[1] / "reports" / "data" / "robustness-sweep.toml")
     values = draw(spec)
     return spec, values
 
