@@ -80,7 +80,9 @@ __all__ = [
     "evaluate",
     "evaluation_configs",
     "evaluation_fingerprint",
+    "plant_configs",
     "plant_set",
+    "plausible_plants",
     "run_cases",
     "score",
 ]
@@ -145,14 +147,27 @@ def plant_set() -> tuple[PlantCase, ...]:
     """The fixed Monte-Carlo plant set, drawn once from docs/model.md's plausible ranges.
 
     `PLANT_SET_SIZE` scrambled Sobol points (seed `PLANT_SET_SEED`) over seven
-    independent dimensions: bulk modulus and valve gain 0.7x to 1.3x, inertia 0.8x to
-    1.2x, leakage 0.5x to 2x (log-uniform), valve time constant 0.7 to 1.5 ms, supply
+    independent dimensions (`plausible_plants`).
+    """
+    return plausible_plants(PLANT_SET_SIZE, PLANT_SET_SEED)
+
+
+def plausible_plants(n: int, seed: int) -> tuple[PlantCase, ...]:
+    """``n`` plants drawn from docs/model.md's plausible ranges (scrambled Sobol, ``seed``).
+
+    Seven independent dimensions: bulk modulus and valve gain 0.7x to 1.3x, inertia 0.8x
+    to 1.2x, leakage 0.5x to 2x (log-uniform), valve time constant 0.7 to 1.5 ms, supply
     pressure 7 to 14 MPa, and the load after the step -2.0 to -0.2 N m. Each value is
     rounded to 4 significant digits, so the set can be written down and rebuilt.
     """
+    import warnings
+
     from scipy.stats import qmc
 
-    u = qmc.Sobol(d=7, scramble=True, seed=PLANT_SET_SEED).random(PLANT_SET_SIZE)
+    with warnings.catch_warnings():  # balance is best at 2^m points; any count is valid
+        warnings.filterwarnings("ignore", message="The balance properties of Sobol",
+                                category=UserWarning)
+        u = qmc.Sobol(d=7, scramble=True, seed=seed).random(n)
     nominal = PlantParams()
     cases = []
     for row in u:
@@ -246,14 +261,20 @@ def evaluation_configs(ctrl: Controller) -> list[RunConfig]:
     noisy = dataclasses.replace(step, name="torque-step-noise", omega_noise_std_rad_s=NOISE_OMEGA_RAD_S,
                                 pressure_noise_std_pa=NOISE_PRESSURE_PA, seed=NOISE_SEED)
     configs.append(RunConfig(scenario=noisy, controller=ctrl, params=nominal, settings=settings))
-    on_model = dataclasses.replace(ctrl, model=nominal)
+    return configs + plant_configs(ctrl, plant_set())
+
+
+def plant_configs(ctrl: Controller, plants: Sequence[PlantCase]) -> list[RunConfig]:
+    """The ``torque-step`` run of ``ctrl`` on each plant, with its load after the step; the
+    controller keeps the nominal model (``model=PlantParams()``: None would mean the true
+    plant). Default `SimSettings`."""
+    step = SCENARIOS["torque-step"]
+    on_model = dataclasses.replace(ctrl, model=PlantParams())
     t_step = step.torque_steps[1][0]
-    for i, case in enumerate(plant_set()):
-        sc = dataclasses.replace(step, name=f"torque-step-plant{i}", torque_steps=(
-            step.torque_steps[0], (t_step, case.load_after_step_nm)))
-        configs.append(RunConfig(scenario=sc, controller=on_model, params=case.params,
-                                 settings=settings))
-    return configs
+    return [RunConfig(scenario=dataclasses.replace(step, name=f"torque-step-plant{i}", torque_steps=(
+                step.torque_steps[0], (t_step, case.load_after_step_nm))),
+                      controller=on_model, params=case.params, settings=SimSettings())
+            for i, case in enumerate(plants)]
 
 
 @dataclass(frozen=True)

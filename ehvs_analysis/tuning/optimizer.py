@@ -26,6 +26,7 @@ where one uninterrupted run would.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ from .objectives import CONSTRAINTS, OBJECTIVES, assess, evaluation_fingerprint
 from .space import GainBound, decode, encode, family_space
 
 __all__ = [
+    "ALGORITHMS",
     "DEFAULT_SEED",
     "Front",
     "FrontPoint",
@@ -94,7 +96,9 @@ class Front:
     points : list of FrontPoint
         Feasible, mutually non-dominated points among every evaluation of the run, at
         most `MAX_FRONT_POINTS` (`front_of`), sorted by the objectives.
-    generations, population, seed : int
+    generations : int
+        Generations run: the cap, or where the run's ``stop`` ended it.
+    population, seed : int
         The optimizer's settings.
     evaluations : int
         Evaluations made (replayed ones included).
@@ -156,11 +160,11 @@ class _SerialExecutor:
         return map(fn, items)
 
 
-def _problem(space: Sequence[GainBound]):
+def _problem(space: Sequence[GainBound], n_constraints: int = len(CONSTRAINTS)):
     from pymoo.core.problem import Problem
 
     lo, hi = zip(*(b.x_bounds for b in space), strict=True)
-    return Problem(n_var=len(space), n_obj=len(OBJECTIVES), n_ieq_constr=len(CONSTRAINTS),
+    return Problem(n_var=len(space), n_obj=len(OBJECTIVES), n_ieq_constr=n_constraints,
                    xl=np.array(lo), xu=np.array(hi))
 
 
@@ -187,13 +191,44 @@ def initial_population(family: str, population: int, seed: int) -> np.ndarray:
     return np.vstack([encode(family, default), lo + rest * (hi - lo)])
 
 
-def _algorithm(family: str, space: Sequence[GainBound], population: int, seed: int):
-    from pymoo.algorithms.moo.nsga2 import NSGA2
+ALGORITHMS = ("nsga2", "nsga3", "smsemoa", "agemoea")
+"""The pymoo algorithms `tune` can run (``algorithm=``): NSGA-II (Deb 2002), NSGA-III
+(reference directions, Das-Dennis), SMS-EMOA (hypervolume contribution) and AGE-MOEA
+(estimated front geometry)."""
+
+
+def _algorithm(family: str, space: Sequence[GainBound], population: int, seed: int,
+               algorithm: str = "nsga2", sampling: np.ndarray | None = None,
+               n_constraints: int = len(CONSTRAINTS)):
     from pymoo.core.termination import NoTermination
 
-    algo = NSGA2(pop_size=population, sampling=initial_population(family, population, seed),
-                 eliminate_duplicates=True, seed=seed)
-    algo.setup(_problem(space), termination=NoTermination())
+    x0 = initial_population(family, population, seed) if sampling is None else sampling
+    common = {"pop_size": population, "sampling": x0, "eliminate_duplicates": True, "seed": seed}
+    if algorithm == "nsga2":
+        from pymoo.algorithms.moo.nsga2 import NSGA2
+
+        algo = NSGA2(**common)
+    elif algorithm == "nsga3":
+        from pymoo.algorithms.moo.nsga3 import NSGA3
+        from pymoo.util.ref_dirs import get_reference_directions
+
+        # The finest Das-Dennis lattice with at most one direction per individual.
+        parts = 1
+        while math.comb(parts + 1 + len(OBJECTIVES) - 1, len(OBJECTIVES) - 1) <= population:
+            parts += 1
+        algo = NSGA3(ref_dirs=get_reference_directions("das-dennis", len(OBJECTIVES),
+                                                       n_partitions=parts), **common)
+    elif algorithm == "smsemoa":
+        from pymoo.algorithms.moo.sms import SMSEMOA
+
+        algo = SMSEMOA(n_offsprings=population, **common)
+    elif algorithm == "agemoea":
+        from pymoo.algorithms.moo.age import AGEMOEA
+
+        algo = AGEMOEA(**common)
+    else:
+        raise ParameterError(f"algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+    algo.setup(_problem(space, n_constraints), termination=NoTermination())
     return algo
 
 
@@ -272,6 +307,12 @@ def tune(
     checkpoint: str | Path | None = None,
     progress: Callable[[int], None] | None = None,
     max_points: int = MAX_FRONT_POINTS,
+    algorithm: str = "nsga2",
+    stop: Callable[[list[list[dict[str, Any]]]], bool] | None = None,
+    evaluator: Callable[[tuple[str, dict[str, float]]], dict[str, Any]] | None = None,
+    constraints: Sequence[str] = tuple(CONSTRAINTS),
+    sampling: np.ndarray | None = None,
+    header_extra: Mapping[str, Any] | None = None,
 ) -> Front:
     """Run NSGA-II on a family's gains and return its Pareto front.
 
@@ -295,6 +336,23 @@ def tune(
         Called with the number of evaluations finished (or replayed) after each batch.
     max_points : int
         Most points of the front (see `front_of`).
+    algorithm : str
+        One of `ALGORITHMS` (default NSGA-II).
+    stop : callable, optional
+        Termination: called after each generation (replayed ones too) with every
+        generation's rows so far (``{"gains", "objectives", "constraints"}``); the run
+        ends when it returns True, or after ``generations`` (the cap). It must be a
+        function of the rows alone, so that a resumed run stops where the first would.
+    evaluator : callable, optional
+        Executor job mapping ``(family, gains)`` to ``{"objectives", "constraints"}``
+        (picklable; default: `objectives.assess` on the fixed plant set), with the
+        constraints named by ``constraints``.
+    constraints : sequence of str
+        The constraint names the evaluator returns (default `CONSTRAINTS`).
+    sampling : array, optional
+        The first generation's variable vectors (default `initial_population`).
+    header_extra : mapping, optional
+        More settings the checkpoint must match (a custom evaluator's plant set...).
 
     Returns
     -------
@@ -302,10 +360,15 @@ def tune(
     """
     space = check_settings(family, generations, population, seed)
     executor = executor if executor is not None else _SerialExecutor()
+    job = evaluator if evaluator is not None else _assess_job
+    constraints = tuple(constraints)
     header = _header(family, space, population, seed)
+    if algorithm != "nsga2" or header_extra or constraints != tuple(CONSTRAINTS):
+        header = {**header, "algorithm": algorithm, "constraints": list(constraints),
+                  **dict(header_extra or {})}
     path = Path(checkpoint) if checkpoint is not None else None
     logged = _read_checkpoint(path, header) if path is not None and path.exists() else []
-    algo = _algorithm(family, space, population, seed)
+    algo = _algorithm(family, space, population, seed, algorithm, sampling, len(constraints))
     gens: list[list[dict[str, Any]]] = []
     n_eval = n_feasible = 0
     replayed = 0
@@ -320,10 +383,10 @@ def tune(
                                 "written by other code); allowed: delete it to start afresh")
             replayed += 1
         else:
-            results = list(executor.map(_assess_job, [(family, gs) for gs in gains]))
+            results = list(executor.map(job, [(family, gs) for gs in gains]))
             rows = [{"gains": gs, **r} for gs, r in zip(gains, results, strict=True)]
         f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in rows])
-        c = np.array([[r["constraints"][k] for k in CONSTRAINTS] for r in rows])
+        c = np.array([[r["constraints"][k] for k in constraints] for r in rows])
         pop.set("F", f, "G", c)
         algo.tell(infills=pop)
         gens.append(rows)
@@ -333,11 +396,14 @@ def tune(
             _write_checkpoint(path, header, gens)
         if progress is not None:
             progress(len(rows))
+        if stop is not None and stop(gens):
+            break
+    ran = len(gens)
     points = front_of([r for rows in gens for r in rows], max_points)
-    if path is not None and len(logged) > generations:
-        gens += logged[generations:]  # keep what a longer run found, for a later extension
+    if path is not None and len(logged) > ran:
+        gens += logged[ran:]  # keep what a longer run found, for a later extension
         _write_checkpoint(path, header, gens)
-    return Front(family=family, bounds=space, points=points, generations=generations,
+    return Front(family=family, bounds=space, points=points, generations=ran,
                  population=population, seed=seed, evaluations=n_eval,
                  feasible_evaluations=n_feasible, replayed_generations=replayed)
 
@@ -354,7 +420,7 @@ def front_of(rows: Sequence[Mapping[str, Any]], max_points: int) -> list[FrontPo
     """
     unique: dict[tuple[tuple[str, float], ...], Mapping[str, Any]] = {}
     for r in rows:
-        if all(r["constraints"][k] <= 0.0 for k in CONSTRAINTS):
+        if all(v <= 0.0 for v in r["constraints"].values()):
             unique.setdefault(tuple(sorted(r["gains"].items())), r)
     cand = list(unique.values())
     f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in cand]).reshape(-1, len(OBJECTIVES))
