@@ -71,7 +71,7 @@ def claim(a: str, b: str, ca: Mapping[str, Any], cb: Mapping[str, Any], evals_a:
             n = {a: evals_a, b: evals_b}
             out.append("not found in " + ", ".join(f"{n[f]} evaluations: {f}" for f in missing))
             continue
-        if ca["seeds"] is None or cb["seeds"] is None:
+        if not ca["seeds"] or not cb["seeds"]:
             va, vb = [ca["union"][k]], [cb["union"][k]]
         else:
             va, vb = [v[k] for v in ca["seeds"].values()], [v[k] for v in cb["seeds"].values()]

@@ -1,0 +1,271 @@
+"""Multi-seed fronts: hypervolume and termination against hand-computed numbers, the grown plant
+set against independent runs, the held-out validation, the cheap-improvement check, the
+verdict curves, and the tuning.json writer's schema on a small run."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from ehvs_analysis import PlantParams, simulate
+from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.controllers import Dsc
+from ehvs_analysis.errors import EhvsError, ParameterError
+from ehvs_analysis.model.scenarios import SCENARIOS
+from ehvs_analysis.tuning import OBJECTIVES, assess, non_dominated, plant_set, tune
+from ehvs_analysis.tuning.budgets import ALPHA_FLOOR, TV_CAPS_V
+from ehvs_analysis.tuning.convergence import (
+    NORMALIZATION,
+    REFERENCE,
+    HypervolumeTermination,
+    Normalization,
+    hypervolume,
+    nondominated_mask,
+)
+from ehvs_analysis.tuning.fronts import (
+    FrontSettings,
+    check_document,
+    main,
+    tune_family,
+    write_fronts_json,
+)
+from ehvs_analysis.tuning.objectives import plausible_plants
+from ehvs_analysis.tuning.plants import (
+    GROWN_CONSTRAINTS,
+    PlantsJob,
+    grow_plants,
+    plants_from_json,
+    sweep_plants,
+)
+from ehvs_analysis.tuning.refine import cheap_improvements, dominates_by
+from ehvs_analysis.tuning.validation import held_out_plants, validate
+from ehvs_analysis.tuning.verdicts import best_under_caps, claim, verdict_document
+
+pytestmark = pytest.mark.xdist_group("tuning")
+
+SMALL = FrontSettings(seeds=(1, 2), population=8, max_generations=3, stages=2, stage_generations=2,
+                      grow_add=2, grow_points=2, period=1, min_generations=2, validation_plants=4)
+"""A trial run: two seeds, two stages, 40 evaluations per seed."""
+
+
+@pytest.fixture(scope="module")
+def pool():
+    from ehvs_analysis.sweep.executors import open_executor
+
+    with open_executor(2) as ex:
+        yield ex
+
+
+@pytest.fixture(scope="module")
+def small_run(pool, tmp_path_factory):
+    ck = tmp_path_factory.mktemp("fronts")
+    entry = tune_family("pid", SMALL, executor=pool, checkpoints=ck, candidates=sweep_plants()[:6])
+    entry["validation"] = validate("pid", entry["front"], n=SMALL.validation_plants, executor=pool)
+    return entry, ck
+
+
+def test_normalization_maps_ideal_and_nadir_and_hypervolume_of_boxes():
+    norm = Normalization(ideal=(1.0, 10.0), nadir=(100.0, 20.0), log=(True, False))
+    assert norm(np.array([[1.0, 10.0], [100.0, 20.0], [10.0, 15.0]])) == pytest.approx(
+        np.array([[0.0, 0.0], [1.0, 1.0], [0.5, 0.5]]))
+    # One point: a box; two: inclusion-exclusion; a point past the reference adds nothing.
+    assert hypervolume(np.array([[10.0, 15.0]]), norm) == pytest.approx(0.6 * 0.6)
+    two = np.array([[10.0, 12.0], [1.0, 18.0]])  # normalized (0.5, 0.2), (0, 0.8)
+    assert hypervolume(two, norm) == pytest.approx(0.6 * 0.9 + 1.1 * 0.3 - 0.6 * 0.3)
+    assert hypervolume(np.vstack([two, [[1e4, 10.0]]]), norm) == pytest.approx(hypervolume(two, norm))
+    assert hypervolume(np.zeros((0, 2)), norm) == 0.0
+    d = NORMALIZATION.to_dict()
+    assert d["reference"] == [REFERENCE] * len(OBJECTIVES) and len(d["ideal"]) == len(OBJECTIVES)
+
+
+def test_nondominated_mask_agrees_with_the_optimizer():
+    rng = np.random.default_rng(7)
+    f = rng.random((60, 4)) ** 3
+    assert list(np.flatnonzero(nondominated_mask(f))) == list(non_dominated(f))
+
+
+def _rows(points, feasible=True):
+    c = -1.0 if feasible else 1.0
+    return [{"objectives": dict(zip(OBJECTIVES, p, strict=True)), "constraints": {"stable": c}}
+            for p in points]
+
+
+def test_termination_records_evaluations_and_stops_on_a_flat_hypervolume():
+    term = HypervolumeTermination(period=2, tol=1e-3, min_generations=3, offset=100)
+    gens = [_rows([[10.0, 1.0, 1e3, 10.0], [5.0, 2.0, 1e3, 10.0]]),
+            _rows([[4.0, 1.0, 1e3, 10.0]]),  # dominates the first two: the volume grows
+            _rows([[4.0, 1.0, 1e3, 10.0]], feasible=False),
+            _rows([[500.0, 50.0, 1e7, 1e4]]),  # beyond the reference: adds nothing
+            _rows([[1.0, 0.1, 10.0, 0.5]])]  # the ideal: the volume grows again
+    stops = [term(gens[:g + 1]) for g in range(len(gens))]
+    assert [h[0] for h in term.history] == [102, 103, 104, 105, 106]
+    hv = [h[1] for h in term.history]
+    assert hv[1] > hv[0] and hv[2] == hv[1] == hv[3] and hv[4] == pytest.approx(REFERENCE**4)
+    # g = 3 (4 generations run): no gain over two generations; not before min_generations.
+    assert stops == [False, False, False, True, False]
+
+
+def test_plants_job_on_the_fixed_set_is_assess_with_the_margin_floor():
+    a = assess("dsc", {})
+    r = PlantsJob(plant_set())(("dsc", {}))
+    assert r["objectives"] == a.objectives
+    assert list(r["constraints"]) == list(GROWN_CONSTRAINTS)
+    assert r["constraints"]["disk_margin"] == pytest.approx(ALPHA_FLOOR - a.disk_margin, abs=1e-6)
+
+
+def test_plant_sets_repeat_and_the_held_out_set_is_fresh():
+    assert plausible_plants(16, 14) == plant_set()
+    held = held_out_plants(64)
+    assert len(held) == 64 and not set(held) & set(plant_set())
+    nominal = PlantParams()
+    for c in held:
+        assert 0.5 <= c.params.leakage_m5_n_s / nominal.leakage_m5_n_s <= 2.0
+        assert 7e6 <= c.params.supply_pressure_pa <= 14e6 and -2.0 <= c.load_after_step_nm <= -0.2
+
+
+def test_sweep_plants_are_the_robustness_sweeps_rows():
+    plants = sweep_plants()
+    assert len(plants) == 1024
+    nominal = PlantParams()
+    p = plants[843].params  # a DSC stall of the report's sweep: weak valve, high leakage
+    assert 0.70 <= p.valve_gain_m2_v / nominal.valve_gain_m2_v <= 0.74
+    assert 1.45 <= p.leakage_m5_n_s / nominal.leakage_m5_n_s <= 1.86
+    assert all(-2.0 <= c.load_after_step_nm <= -0.2 for c in plants)
+
+
+def test_grow_plants_adds_the_stall_plant_of_dsc():
+    cands = tuple(sweep_plants()[i] for i in (0, 843, 1, 2))
+    a = PlantsJob(plant_set())(("dsc", {}))
+    grown, record = grow_plants("dsc", [{}], np.array([[a["objectives"][k] for k in OBJECTIVES]]),
+                                plant_set(), cands, add=1, points=1)
+    assert grown[:16] == plant_set() and grown[16] == cands[1]
+    case = cands[1]
+    sc = dataclasses.replace(SCENARIOS["torque-step"], torque_steps=(
+        (0.0, -0.7), (1.0, case.load_after_step_nm)))
+    iae = compute_metrics(simulate(sc, Dsc(model=PlantParams()), params=case.params)).iae
+    assert record["added"][0]["iae_rad"] == pytest.approx(iae, rel=1e-9)
+    assert iae > 20.0  # the stall (about 40 rad), far above any plant of the fixed set
+
+
+def test_tune_stops_where_stop_says_resumes_and_checks_the_algorithm(tmp_path):
+    ck = tmp_path / "ck.json"
+    calls = []
+
+    def stop(gens):
+        calls.append(len(gens))
+        return len(gens) >= 2
+
+    whole = tune("pid", generations=5, population=6, seed=3, algorithm="nsga3", stop=stop, checkpoint=ck)
+    assert whole.generations == 2 and whole.evaluations == 12 and calls == [1, 2]
+    again = tune("pid", generations=5, population=6, seed=3, algorithm="nsga3", stop=stop, checkpoint=ck)
+    assert again.points == whole.points and again.replayed_generations == 2
+    with pytest.raises(EhvsError, match="other settings"):
+        tune("pid", generations=2, population=6, seed=3, algorithm="smsemoa", checkpoint=ck)
+    with pytest.raises(ParameterError, match="allowed: nsga2"):
+        tune("pid", generations=1, population=6, seed=3, algorithm="nsga4")
+
+
+def test_small_run_writes_the_issue_shape_and_reevaluates(small_run, tmp_path):
+    entry, _ = small_run
+    assert entry["seeds"] == [1, 2] and len(entry["plants"]["set"]) == 16 + SMALL.grow_add
+    for s in ("1", "2"):
+        h = entry["convergence"]["seeds"][s]
+        # Stage 0 (16 evaluations) first, then the last stage's generations of 8.
+        assert [e for e, _ in h] == [16 + 8 * (g + 1) for g in range(len(h))]
+        assert entry["evaluations"][s] == 16 + 8 * len(h)
+    assert entry["convergence"]["ideal"] == list(NORMALIZATION.ideal)
+    f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in entry["front"]])
+    assert np.all(nondominated_mask(f))
+    # The union holds every seed's front point that no other seed's point dominates.
+    for s, pts in entry["seed_fronts"].items():
+        for p in pts:
+            v = np.array([p[k] for k in OBJECTIVES])
+            on = any(np.array_equal(v, row) for row in f)
+            assert on or any(np.all(row <= v) and np.any(row < v) for row in f), s
+    # Three front points re-evaluate to their stored objectives, on the stored plant set.
+    job = PlantsJob(plants_from_json(entry["plants"]["set"]))
+    for p in entry["front"][:: max(1, len(entry["front"]) // 3)][:3]:
+        assert job(("pid", p["gains"]))["objectives"] == p["objectives"]
+    doc = {"families": {"pid": entry}}
+    doc.update(verdict_document(doc))
+    assert check_document(doc, min_seeds=2, min_plants=4) == []
+    out = write_fronts_json(tmp_path / "tuning.json", doc, min_seeds=2, min_plants=4)
+    back = json.loads(out.read_text())["families"]["pid"]
+    assert len(back["validation"]["front"]) == len(back["front"]) and back["validation"]["plants"] == 4
+    # The committed study's thresholds refuse it, naming why, and write nothing.
+    with pytest.raises(EhvsError, match="fewer than 5") as exc:
+        write_fronts_json(tmp_path / "full.json", doc)
+    assert "validation.plants: 4, fewer than 1000" in str(exc.value)
+    assert not (tmp_path / "full.json").exists()
+    broken = json.loads(json.dumps(doc))
+    broken["families"]["pid"]["validation"]["front"].pop()
+    assert any("entries for" in p for p in check_document(broken, min_seeds=2, min_plants=4))
+
+
+def test_a_resumed_small_run_replays_to_the_same_entry(small_run, pool):
+    entry, ck = small_run
+    again = tune_family("pid", SMALL, executor=pool, checkpoints=ck, candidates=sweep_plants()[:6])
+    assert again["front"] == entry["front"] and again["convergence"] == entry["convergence"]
+
+
+def test_validation_repeats_the_nominal_objectives_and_averages_tv(small_run):
+    entry, _ = small_run
+    p, v = entry["front"][0], entry["validation"]["front"][0]["objectives"]
+    assert v["iae_rad"] == pytest.approx(p["objectives"]["iae_rad"], rel=5e-6)
+    assert v["torque_dip_rad_s"] == pytest.approx(p["objectives"]["torque_dip_rad_s"], rel=5e-6)
+    from ehvs_analysis.tuning.objectives import build_controller
+
+    ctrl = build_controller("pid", p["gains"])
+    tvs = [compute_metrics(simulate(dataclasses.replace(
+        SCENARIOS["torque-step"], omega_noise_std_rad_s=0.1, pressure_noise_std_pa=5e4, seed=s),
+        ctrl)).u_total_variation_v for s in entry["validation"]["noise_seeds"]]
+    assert v["tv_u_noise_v"] == pytest.approx(np.mean(tvs), rel=1e-5)
+    assert v["tv_u_noise_std_v"] == pytest.approx(np.std(tvs, ddof=1), rel=1e-5)
+    settle = compute_metrics(simulate("constant", ctrl)).segments[0].settling_time_s
+    assert v["settling_s"] == pytest.approx(settle, rel=5e-6)
+
+
+def test_cheap_improvements_find_a_point_that_is_worse_than_its_neighbours():
+    job = PlantsJob(plant_set())
+    real = job(("pid", {"pid.kp": 0.2, "pid.ki": 5.0, "pid.kd": 1e-4, "pid.tf_s": 5e-4}))["objectives"]
+    gains = {"pid.kp": 0.2, "pid.ki": 5.0, "pid.kd": 1e-4, "pid.tf_s": 5e-4}
+    inflated = [{"gains": gains, "objectives": {k: 1.5 * v for k, v in real.items()}}]
+    found = cheap_improvements("pid", inflated, job, perturbations=2, random=0, sigma=0.002, seed=1)
+    assert found and all(f["kind"] == "perturbed" and f["beats"] == [0] for f in found)
+    honest = [{"gains": gains, "objectives": real}]
+    assert cheap_improvements("pid", honest, job, perturbations=0, random=0) == []
+    assert dominates_by([0.98, 1.0], [1.0, 1.02]) and not dominates_by([0.995, 0.5], [1.0, 1.0])
+
+
+def test_verdict_curves_and_claims():
+    pts = [{"iae_rad": 3.0, "tv_u_noise_v": 50.0}, {"iae_rad": 2.0, "tv_u_noise_v": 500.0}]
+    assert best_under_caps(pts, "iae_rad", caps=(10.0, 100.0, 1e3)) == [None, 3.0, 2.0]
+    a = {"union": [None, 1.0, 1.0], "seeds": {"1": [None, 1.0, 1.0], "2": [None, 1.2, 0.9]}}
+    b = {"union": [2.0, 1.1, 0.8], "seeds": {"1": [2.0, 1.3, 0.8], "2": [2.0, 1.4, 0.85]}}
+    assert claim("x", "y", a, b, 100, 200) == ["not found in 100 evaluations: x", "x", "y"]
+    b2 = {"union": [2.0, 1.1, 0.8], "seeds": {"1": [2.0, 1.1, 0.8], "2": [2.0, 1.4, 0.85]}}
+    assert claim("x", "y", a, b2, 100, 200)[1] == "seeds disagree"  # x's 1.2 is not below y's 1.1
+    doc = {"families": {n: {"front": [{"objectives": {"iae_rad": 1.0, "torque_dip_rad_s": 1.0,
+                                                       "tv_u_noise_v": 40.0}}],
+                            "evaluations": {"1": 10}, "seed_fronts": {}} for n in ("p", "q")}}
+    v = verdict_document(doc)
+    assert v["budgets"]["tv_caps_v"] == list(TV_CAPS_V) and v["budgets"]["alpha_floor"] == ALPHA_FLOOR
+    assert len(v["verdicts"]["claims"]) == 4 and all(
+        c["better"][0] == "not found in 10 evaluations: p, 10 evaluations: q"
+        for c in v["verdicts"]["claims"])
+    # Caps of 40 V and above hold the one point: the union-only measures are then equal.
+    assert v["verdicts"]["curves"]["p"]["iae_rad"]["union"] == [None] + [1.0] * (len(TV_CAPS_V) - 1)
+    assert all(c["better"][1] == "seeds disagree" for c in v["verdicts"]["claims"]
+               if c["measure"] == "iae_rad")
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--seeds", "1", "1"], "seeds [1, 1]; allowed: distinct integers"),
+    (["--algorithm", "nsga4"], "algorithm 'nsga4'; allowed: nsga2"),
+    (["--population", "2"], "population 2; allowed: an integer >= 4"),
+])
+def test_fronts_cli_bad_input(argv, needle, capsys, tmp_path):
+    assert main(["--out", str(tmp_path / "t.json"), "--checkpoints", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and not (tmp_path / "t.json").exists()
