@@ -11,7 +11,9 @@
    hypercube) on the grown set; the last stage runs until `convergence.HypervolumeTermination`
    says it has converged, or to ``max_generations``.
 
-Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
+`run_fronts` then perturbs every front point and draws random gains (`refine`); a candidate
+that beats a front point by more than 1 % in every objective joins the front (the record
+says how many did: none, on a converged front). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
 `plants.PlantsJob`). The family's front is the non-dominated union of the seeds' last-stage
 archives, kept whole. Each seed's hypervolume against evaluations (fixed normalization,
 `convergence.NORMALIZATION`) is recorded; the front is then re-evaluated out of sample
@@ -83,13 +85,17 @@ class FrontSettings:
     tol: float = 2e-3
     min_generations: int = 10
     validation_plants: int = 1024
+    refine_perturbations: int = 1
+    refine_random: int = 40
 
     def check(self) -> None:
         """`ParameterError` naming the first bad setting."""
         for name in ("population", "max_generations", "stages", "stage_generations", "grow_add",
-                     "grow_points", "period", "min_generations", "validation_plants"):
+                     "grow_points", "period", "min_generations", "validation_plants",
+                     "refine_perturbations", "refine_random"):
             v = getattr(self, name)
-            low = 4 if name == "population" else (0 if name == "validation_plants" else 1)
+            low = 4 if name == "population" else (
+                0 if name in ("validation_plants", "refine_perturbations", "refine_random") else 1)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ParameterError(f"{name} {v!r}; allowed: an integer >= {low}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or any(
@@ -198,10 +204,15 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
     for stage in range(settings.stages):
         last = stage == settings.stages - 1
         if stage > 0:
+            start = time.perf_counter()
             union, _ = union_front(prev)
             pool = candidates if candidates is not None else sweep_plants()
             plants, record = _grown(family, stage, union, plants, pool, settings, executor, ckdir)
             grow_records.append(record)
+            if log is not None:
+                log(f"{family} stage {stage}: {len(record['added'])} plants added from "
+                    f"{record['candidates']} candidates x {record['points']} front points in "
+                    f"{time.perf_counter() - start:.0f} s")
         job = PlantsJob(plants)
         extra = {"plants": plants_fingerprint(plants), "stage": stage}
         for seed in settings.seeds:
@@ -331,12 +342,54 @@ def write_fronts_json(path: str | Path, doc: Mapping[str, Any], *, min_seeds: in
     return path
 
 
+def _cached(path: Path, front: Any, compute: Any) -> Any:
+    """``compute()``, or what an earlier run wrote to ``path`` for the same front."""
+    key = json.dumps(front, sort_keys=True)
+    data = _read_json(path) if path.exists() else None
+    if isinstance(data, dict) and data.get("front_of") == key:
+        return data["result"]
+    result = compute()
+    _write_json(path, {"front_of": key, "result": result})
+    return result
+
+
+def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, executor: Any) -> dict[str, Any]:
+    """`refine.cheap_improvements` of a family's union front, with the job it was tuned with."""
+    from .refine import MARGIN, cheap_improvements
+
+    job = PlantsJob(plants_from_json(entry["plants"]["set"]))
+    found = cheap_improvements(family, entry["front"], job, perturbations=settings.refine_perturbations,
+                               random=settings.refine_random, seed=0, executor=executor)
+    return {"perturbations": settings.refine_perturbations, "random": settings.refine_random,
+            "candidates": settings.refine_perturbations * len(entry["front"]) + settings.refine_random,
+            "margin": MARGIN, "found": found}
+
+
+def _merge_refinement(entry: dict[str, Any]) -> None:
+    """Add the refinement's finds to the union front (they are feasible: the check's rule)."""
+    found = entry["refinement"]["found"]
+    if not found:
+        return
+    pts = {-1: [FrontPoint(gains=f["gains"], objectives=f["objectives"]) for f in found]}
+    seeds = dict(zip((json.dumps(p["gains"], sort_keys=True) for p in entry["front"]),
+                     entry["front_seeds"], strict=True))
+    for i, p in enumerate(entry["front"]):
+        pts[i] = [FrontPoint(gains=p["gains"], objectives=p["objectives"])]
+    union, _ = union_front(pts)
+    entry["front"] = [p.to_dict() for p in union]
+    entry["front_seeds"] = [seeds.get(json.dumps(dict(sorted(p.gains.items())), sort_keys=True), [])
+                            for p in union]
+    entry["hypervolume"] = archive_hypervolume([{"objectives": p.objectives, "constraints": {}}
+                                                for p in union])
+
+
 def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
                settings: FrontSettings = FrontSettings(), workers: int | None = None,
                scheduler: str | None = None, checkpoints: str | Path = "runs/fronts",
                min_seeds: int = MIN_SEEDS, min_plants: int = MIN_PLANTS) -> Path:
-    """Every family (`tune_family`), validated (`validation.validate`) and judged (`verdicts`),
-    written to ``out``."""
+    """Every family (`tune_family`), checked for cheap improvements (`refine`, its finds
+    merged into the front), validated (`validation.validate`) and judged (`verdicts`),
+    written to ``out``. The refinement and the validation are cached beside the checkpoints."""
     from ..sweep.executors import open_executor
     from .validation import validate
     from .verdicts import verdict_document
@@ -351,15 +404,18 @@ def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
             start = time.perf_counter()
             entry = tune_family(name, settings, executor=ex, checkpoints=checkpoints,
                                 log=lambda s: print(s, file=sys.stderr))
-            vpath = Path(checkpoints) / name / f"validation-{settings.validation_plants}.json"
-            fp = json.dumps(entry["front"], sort_keys=True)
-            cached = _read_json(vpath) if vpath.exists() else None
-            if cached is not None and cached.get("front_of") == fp:
-                entry["validation"] = cached["validation"]
-            else:
-                entry["validation"] = validate(name, entry["front"], n=settings.validation_plants,
-                                               executor=ex)
-                _write_json(vpath, {"front_of": fp, "validation": entry["validation"]})
+            ckdir = Path(checkpoints) / name
+            if settings.refine_perturbations or settings.refine_random:
+                entry["refinement"] = _cached(ckdir / "refinement.json", entry["front"], lambda e=entry, n=name: (
+                    _refine(n, e, settings, ex)))
+                _merge_refinement(entry)
+            vstart = time.perf_counter()
+            entry["validation"] = _cached(
+                ckdir / f"validation-{settings.validation_plants}.json", entry["front"],
+                lambda e=entry, n=name: validate(n, e["front"], n=settings.validation_plants, executor=ex))
+            print(f"{name}: {len(entry['front'])} front points validated on "
+                  f"{settings.validation_plants} plants in {time.perf_counter() - vstart:.0f} s",
+                  file=sys.stderr)
             doc["families"][name] = entry
             print(f"{name}: {len(entry['front'])} front points, hypervolume "
                   f"{entry['hypervolume']:.4f}, {sum(entry['evaluations'].values())} evaluations, "
