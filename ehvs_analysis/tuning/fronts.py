@@ -76,7 +76,7 @@ class FrontSettings:
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     population: int = 32
     max_generations: int = 60
-    algorithm: str = "nsga2"
+    algorithm: str = "smsemoa"
     stages: int = 2
     stage_generations: int = 10
     grow_add: int = 8

@@ -1,13 +1,20 @@
-"""NSGA-II over a family's gains, evaluated on an executor, seeded and resumable.
+"""A pymoo algorithm over a family's gains, evaluated on an executor, seeded and resumable.
 
-Why pymoo's NSGA-II: four objectives and three constraints with expensive, noise-free,
-non-differentiable evaluations (each is 20 closed-loop simulations and a linearization)
-call for a population method that returns a whole front at once and handles
-constraints without penalty weights. NSGA-II does exactly that (Deb's feasibility-first
-tournament), is the reference algorithm of the field, and pymoo is its maintained,
-documented implementation with an ask-and-tell interface, so the evaluations can run on
-any executor (a local process pool or a Dask cluster) while the algorithm stays in this
-process. NSGA-III is meant for five objectives and more; four are still NSGA-II's range.
+Why pymoo's population methods: four objectives and three constraints with expensive,
+noise-free, non-differentiable evaluations (each is 20 closed-loop simulations and a
+linearization) call for a population method that returns a whole front at once and
+handles constraints without penalty weights (Deb's feasibility-first tournament), and
+pymoo is their maintained, documented implementation with an ask-and-tell interface, so
+the evaluations can run on any executor (a local process pool or a Dask cluster) while
+the algorithm stays in this process. `tune` runs NSGA-II by default (``ehvs tune`` and
+the single-seed study); ``algorithm=`` chooses another of `ALGORITHMS`.
+
+Which one is better on these four objectives was measured, not assumed (`fronts.
+compare_algorithms`: hypervolume of each run's feasible archive on the fixed normalization
+of `convergence`, the 16-plant set and the disk-margin floor, population 16 for 10
+generations, seeds 1, 2, 3). On ``dsc`` SMS-EMOA reached 0.312, 0.459 and 0.371 where
+NSGA-II reached 0.306, 0.377 and 0.340 (mean 0.381 against 0.341, better on every seed);
+PID_COMPARISON The multi-seed study (`fronts`) therefore runs SMS-EMOA.
 
 Determinism: the algorithm draws from its own generator seeded with ``seed``; an
 evaluation is a pure function of its gains (`objectives.assess`); so the same seed,
@@ -314,7 +321,7 @@ def tune(
     sampling: np.ndarray | None = None,
     header_extra: Mapping[str, Any] | None = None,
 ) -> Front:
-    """Run NSGA-II on a family's gains and return its Pareto front.
+    """Run NSGA-II (or ``algorithm``) on a family's gains and return its Pareto front.
 
     Parameters
     ----------
