@@ -166,6 +166,7 @@ def test_tune_stops_where_stop_says_resumes_and_checks_the_algorithm(tmp_path):
         tune("pid", generations=1, population=6, seed=3, algorithm="nsga4")
 
 
+@pytest.mark.slow(cost_s=40)  # the small run: about 100 evaluations
 def test_small_run_writes_the_issue_shape_and_reevaluates(small_run, tmp_path):
     entry, _ = small_run
     assert entry["seeds"] == [1, 2] and len(entry["plants"]["set"]) == 16 + SMALL.grow_add
@@ -203,12 +204,14 @@ def test_small_run_writes_the_issue_shape_and_reevaluates(small_run, tmp_path):
     assert any("entries for" in p for p in check_document(broken, min_seeds=2, min_plants=4))
 
 
+@pytest.mark.slow(cost_s=40)  # the small run: about 100 evaluations
 def test_a_resumed_small_run_replays_to_the_same_entry(small_run, pool):
     entry, ck = small_run
     again = tune_family("pid", SMALL, executor=pool, checkpoints=ck, candidates=sweep_plants()[:6])
     assert again["front"] == entry["front"] and again["convergence"] == entry["convergence"]
 
 
+@pytest.mark.slow(cost_s=40)  # the small run: about 100 evaluations
 def test_validation_repeats_the_nominal_objectives_and_averages_tv(small_run):
     entry, _ = small_run
     p, v = entry["front"][0], entry["validation"]["front"][0]["objectives"]
