@@ -77,12 +77,14 @@ __all__ = [
     "PlantCase",
     "assess",
     "build_controller",
+    "disk_margin_check",
     "evaluate",
     "evaluation_configs",
     "evaluation_fingerprint",
     "plant_configs",
     "plant_set",
     "plausible_plants",
+    "round_significant",
     "run_cases",
     "score",
 ]
@@ -469,3 +471,14 @@ def _sig(x: float, digits: int = SIGNIFICANT_DIGITS) -> float:
     if not math.isfinite(x) or x == 0.0:
         return FAILED_VALUE if not math.isfinite(x) else 0.0
     return float(f"{x:.{digits}g}")
+
+
+def disk_margin_check(ctrl: Controller) -> tuple[float, str]:
+    """(disk margin alpha, note) of ``ctrl``'s loop linearized at `OPERATING_POINT`; alpha 0
+    if unstable (the stability constraint's check, for the modules that score otherwise)."""
+    return _linear_check(ctrl)
+
+
+def round_significant(x: float, digits: int = SIGNIFICANT_DIGITS) -> float:
+    """``x`` to ``digits`` significant digits, as objectives are (`FAILED_VALUE` if not finite)."""
+    return _sig(x, digits)

@@ -27,11 +27,11 @@ from .objectives import (
     CONSTRAINTS,
     FAILED_VALUE,
     PlantCase,
-    _linear_check,
-    _sig,
     build_controller,
+    disk_margin_check,
     evaluation_configs,
     plant_configs,
+    round_significant,
     run_cases,
     score,
 )
@@ -59,11 +59,11 @@ class PlantsJob:
         family, gains = item
         ctrl = build_controller(family, gains)
         results = run_cases(evaluation_configs(ctrl)[:4] + plant_configs(ctrl, self.plants))
-        alpha, _ = _linear_check(ctrl)
+        alpha, _ = disk_margin_check(ctrl)
         objectives, constraints = score(results, alpha)
-        constraints["disk_margin"] = _sig(ALPHA_FLOOR - alpha) if alpha > 0.0 else FAILED_VALUE
+        constraints["disk_margin"] = round_significant(ALPHA_FLOOR - alpha) if alpha > 0.0 else FAILED_VALUE
         return {"objectives": objectives, "constraints": constraints,
-                "disk_margin": _sig(alpha)}
+                "disk_margin": round_significant(alpha)}
 
 
 def plants_to_json(plants: Sequence[PlantCase]) -> list[dict[str, Any]]:

@@ -39,11 +39,11 @@ from .objectives import (
     NOISE_PRESSURE_PA,
     PAPER_CASES,
     PlantCase,
-    _linear_check,
-    _sig,
     build_controller,
+    disk_margin_check,
     plant_configs,
     plausible_plants,
+    round_significant,
     run_cases,
 )
 
@@ -85,7 +85,7 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
     tv = np.array([r.tv_u_v if r.ok else nan for r in nz])
     iae = np.array([r.iae_rad if r.ok else math.inf for r in pl])
     failed = sum(1 for r in pl if not r.ok or not r.final_error_pct <= FAIL_PCT)
-    alpha, _ = _linear_check(ctrl)
+    alpha, _ = disk_margin_check(ctrl)
     out = {
         "iae_rad": sum(r.iae_rad for r in p) if all(r.ok for r in p) else nan,
         "torque_dip_rad_s": p[2].torque_dip_rad_s if p[2].ok else nan,
@@ -100,7 +100,7 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
         "disk_margin": float(alpha),
     }
     # JSON has no NaN or inf: a measure that does not exist (no settling, a failed run) is None.
-    return {k: (_sig(v) if math.isfinite(v) else None) for k, v in out.items()}
+    return {k: (round_significant(v) if math.isfinite(v) else None) for k, v in out.items()}
 
 
 def validate_point(family: str, gains: Mapping[str, float], plants: Sequence[PlantCase],
