@@ -60,9 +60,14 @@ from .plants import (
 )
 from .space import FAMILIES, encode, family_space
 
-__all__ = ["MIN_PLANTS", "MIN_SEEDS", "FrontSettings", "check_document", "compare_algorithms", "main",
+__all__ = ["ALGORITHM_OF", "MIN_PLANTS", "MIN_SEEDS", "FrontSettings", "check_document", "compare_algorithms", "main",
            "tune_family", "union_front", "write_fronts_json"]
 
+ALGORITHM_OF = {"pid": "nsga2", "dsc": "smsemoa", "adaptive-dsc": "smsemoa", "kf-dsc": "smsemoa"}
+"""Each family's algorithm when `FrontSettings.algorithm` is None: the better by measured
+hypervolume at the same budget (`compare_algorithms`, the optimizer's docstring) on pid
+and dsc; adaptive-dsc and kf-dsc, whose spaces hold dsc's six gains, take dsc's (not
+measured on their own)."""
 MIN_SEEDS = 5
 """Seeds per family the committed study must have."""
 MIN_PLANTS = 1000
@@ -76,7 +81,7 @@ class FrontSettings:
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     population: int = 32
     max_generations: int = 60
-    algorithm: str = "smsemoa"
+    algorithm: str | None = None
     stages: int = 2
     stage_generations: int = 10
     grow_add: int = 8
@@ -101,7 +106,7 @@ class FrontSettings:
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or any(
                 isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
             raise ParameterError(f"seeds {list(self.seeds)!r}; allowed: distinct integers >= 0")
-        if self.algorithm not in ALGORITHMS:
+        if self.algorithm is not None and self.algorithm not in ALGORITHMS:
             raise ParameterError(f"algorithm {self.algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
         if not self.tol >= 0.0:
             raise ParameterError(f"tol {self.tol!r}; allowed: a number >= 0")
@@ -192,6 +197,7 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
     """
     settings.check()
     space = family_space(family)
+    algorithm = settings.algorithm or ALGORITHM_OF[family]
     check_settings(family, settings.max_generations, settings.population, settings.seeds[0])
     ckdir = Path(checkpoints) / family if checkpoints is not None else None
     plants = plant_set()
@@ -225,7 +231,7 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
             start = time.perf_counter()
             front: Front = tune(family, generations=cap, population=settings.population, seed=seed,
                                 executor=executor, checkpoint=ck, progress=progress,
-                                max_points=10**9, algorithm=settings.algorithm,
+                                max_points=10**9, algorithm=algorithm,
                                 stop=term if last else None, evaluator=job,
                                 constraints=GROWN_CONSTRAINTS, sampling=sampling, header_extra=extra)
             evaluations[seed] += front.evaluations
@@ -246,7 +252,7 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
         "front": [p.to_dict() for p in union],
         "front_seeds": origin,
         "seeds": list(settings.seeds),
-        "algorithm": settings.algorithm,
+        "algorithm": algorithm,
         "convergence": {**NORMALIZATION.to_dict(),
                         "seeds": {str(s): history[s] for s in settings.seeds}},
         "hypervolume": archive_hypervolume(rows),
@@ -437,7 +443,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=list(d.seeds))
     for name in ("population", "max_generations", "stages", "stage_generations", "validation_plants"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(d, name))
-    ap.add_argument("--algorithm", default=d.algorithm)
+    ap.add_argument("--algorithm", default=None, help="default: ALGORITHM_OF, per family")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT")
     ap.add_argument("--checkpoints", type=Path, default=Path("runs/fronts"))

@@ -12,9 +12,13 @@ the single-seed study); ``algorithm=`` chooses another of `ALGORITHMS`.
 Which one is better on these four objectives was measured, not assumed (`fronts.
 compare_algorithms`: hypervolume of each run's feasible archive on the fixed normalization
 of `convergence`, the 16-plant set and the disk-margin floor, population 16 for 10
-generations, seeds 1, 2, 3). On ``dsc`` SMS-EMOA reached 0.312, 0.459 and 0.371 where
-NSGA-II reached 0.306, 0.377 and 0.340 (mean 0.381 against 0.341, better on every seed);
-PID_COMPARISON The multi-seed study (`fronts`) therefore runs SMS-EMOA.
+generations, seeds 1, 2, 3). On ``dsc`` (six gains) SMS-EMOA reached 0.312, 0.459 and
+0.371 where NSGA-II reached 0.306, 0.377 and 0.340 (mean 0.381 against 0.341, better on
+every seed); on ``pid`` (four gains) NSGA-II reached 0.577, 0.554 and 0.566 where SMS-EMOA
+reached 0.581, 0.526 and 0.506 (mean 0.566 against 0.538, better on two seeds of three).
+Four objectives are thus not simply NSGA-II's range: the multi-seed study (`fronts`)
+keeps the better of the two per family (`fronts.ALGORITHM_OF`), and measures it again at
+its own budget.
 
 Determinism: the algorithm draws from its own generator seeded with ``seed``; an
 evaluation is a pure function of its gains (`objectives.assess`); so the same seed,
