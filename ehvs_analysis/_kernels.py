@@ -1,31 +1,42 @@
 """Every compiled (numba) function of the package, and the named layouts of its arrays.
 
-The closed loop (`closed_loop`), the plant's right-hand side (`rhs_tuple`, `rhs`), one
-RK4 step (`rk4_step`), the digital control laws (`controller_step`,
-`controller_update`), the estimators' step map (`step_map`, `step_map_jacobian`) and
-the sweep's block of scored runs (`sweep_block`, `run_metrics`, `pairwise_sum`) live
-here together, so that numba's on-disk cache, which checks a compiled function
-against its own file only, is exact: an edit of anything a kernel uses is an edit of
-this file. The module imports nothing of the package.
+The plant's equations (`plant_rhs`, `plant_rk4`, and `rhs_tuple`, `rhs`, `rk4_step` on
+a packed coefficient array), the digital control laws (`law_step`, `law_update`, and
+`controller_step`, `controller_update` on packed arrays), the metrics (`metrics_sample`
+and its segment and tail bookkeeping, `trace_metrics` over a logged run), the engine
+(`engine_block`: lanes of runs in lockstep; `engine_one`: one run, logged) and the
+estimators' step map (`step_map`, `step_map_jacobian`) live here together, so that
+numba's on-disk cache, which checks a compiled function against its own file only,
+is exact: an edit of anything a kernel uses is an edit of this file. The module
+imports nothing of the package.
 
 Arrays crossing into compiled code are indexed by `IntEnum` layouts, never by bare
 numbers: `PC` (plant coefficients, `ehvs_analysis.model.params.plant_coefficients`),
 `CP` (packed controller parameters, `Controller.pack`), `CS` (controller state),
 `Internal` (what a controller step reports besides u), `Row` (the output channels of
-a run, in `ehvs_analysis.run.CHANNELS` order) and `Counter` (the loop's counters).
-Adding a controller state is one member of `CS`.
+a run, in `ehvs_analysis.run.CHANNELS` order), `Counter` (the loop's counters),
+`Slot` (the rows of the engine's lane array) and `RunMetric`/`SegmentMetric` (the
+metrics). Adding a controller state is one member of `CS`.
+
+The engine advances `LANES` runs together: the sample loop outside, a loop over the
+lanes inside, every lane's state, coefficients and running sums in one local array of
+fixed shape, which is what lets LLVM emit packed instructions (``vdivpd``,
+``vsqrtpd``). Each lane does the very operations a lone run does, in the same order,
+so a lane's bits do not depend on its neighbours; `engine_one` (what `simulate` runs)
+is the same loop with one lane.
 
 The kernels run without LLVM fast-math (numba's default): with it (contraction into
 FMA, reassociation, approximate functions) their last bits depended on the CPU they
 were compiled for (AVX-512 or not), so a report rebuilt on another machine differed
-from the committed one. Plain IEEE arithmetic gives the same bits on every x86-64 CPU
-(tests/test_simulation.py builds for the generic target and compares).
+from the committed one. Plain IEEE arithmetic gives the same bits on every x86-64 CPU,
+packed or not (tests/test_simulation.py builds for the generic target and compares).
 """
 
 from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -33,32 +44,52 @@ from numba import njit
 __all__ = [
     "CP",
     "CS",
+    "GROWTH_RESOLUTION",
+    "LANES",
     "N_CPARAMS",
     "N_CSTATE",
     "N_INTERNALS",
     "N_ROWS",
+    "N_RUN_METRICS",
+    "N_SEGMENT_METRICS",
+    "N_SLOTS",
     "OMEGA_LIMIT_RAD_S",
     "PC",
     "PRESSURE_LIMIT_FACTOR",
+    "SETTLING_BAND",
     "SWITCHING",
+    "TAIL_HYSTERESIS",
+    "TAIL_WINDOW_S",
     "Counter",
     "Internal",
     "Kind",
+    "Noise",
+    "Profiles",
     "Row",
+    "RunInputs",
     "RunMetric",
+    "Scores",
     "SegmentKind",
     "SegmentMetric",
-    "closed_loop",
+    "SegmentStarts",
+    "Slot",
+    "authority",
     "controller_step",
     "controller_update",
-    "pairwise_sum",
+    "engine_block",
+    "engine_one",
+    "law_step",
+    "law_update",
+    "metrics_sample",
+    "plant_rhs",
+    "plant_rk4",
     "rhs",
     "rhs_tuple",
     "rk4_step",
-    "run_metrics",
     "step_map",
     "step_map_jacobian",
-    "sweep_block",
+    "switch",
+    "trace_metrics",
 ]
 
 
@@ -219,19 +250,42 @@ PRESSURE_LIMIT_FACTOR = 10.0
 # Plant
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def rhs_tuple(w, p, a, u, tl, c):  # pragma: no cover - compiled
-    """d/dt (omega, p_L, A_sv) and 1 if the radicand was clipped, as a tuple (registers only)."""
+@njit(cache=True, forceinline=True, error_model="numpy")
+def plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover - compiled
+    """d/dt (omega, p_L, A_sv) and 1.0 if the radicand was clipped (the plant's equations, once)."""
     s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
-    rad = c[PC.PS] - p * s
-    clipped = 0
-    if rad < 0.0:
-        rad = 0.0
-        clipped = 1
-    dw = -c[PC.A1] * w + c[PC.A2] * p + tl / c[PC.J]
-    dp = -c[PC.A4] * w - c[PC.A5] * p + c[PC.A6] * math.sqrt(rad) * a
-    da = -c[PC.A7] * a + c[PC.A8] * u
+    rad = ps - p * s
+    clipped = 1.0 if rad < 0.0 else 0.0
+    rad = 0.0 if rad < 0.0 else rad
+    dw = -a1 * w + a2 * p + tl / jj
+    dp = -a4 * w - a5 * p + a6 * math.sqrt(rad) * a
+    da = -a7 * a + a8 * u
     return dw, dp, da, clipped
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def plant_rk4(w, p, a, u, tl, h, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover
+    """One classical RK4 step of length ``h`` with u and T_L held: the new (omega, p_L,
+    A_sv) and how many of its four stages clipped the radicand (a float)."""
+    d1w, d1p, d1a, c1 = plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d2w, d2p, d2a, c2 = plant_rhs(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d3w, d3p, d3a, c3 = plant_rhs(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d4w, d4p, d4a, c4 = plant_rhs(w + h * d3w, p + h * d3p, a + h * d3a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    w += h / 6.0 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
+    p += h / 6.0 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
+    a += h / 6.0 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
+    return w, p, a, c1 + c2 + c3 + c4
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def rhs_tuple(w, p, a, u, tl, c):  # pragma: no cover - compiled
+    """`plant_rhs` with the coefficients of a packed array ``c`` (`PC` layout)."""
+    dw, dp, da, clipped = plant_rhs(w, p, a, u, tl, c[PC.A1], c[PC.A2], c[PC.A4], c[PC.A5],
+                                    c[PC.A6], c[PC.A7], c[PC.A8], c[PC.J], c[PC.PS])
+    return dw, dp, da, int(clipped)
 
 
 @njit(cache=True, error_model="numpy")
@@ -244,239 +298,1176 @@ def rhs(w, p, a, u, tl, c, out):  # pragma: no cover - compiled
     return clipped
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy")
 def rk4_step(w, p, a, u, tl, c, h):  # pragma: no cover - compiled
-    """One classical RK4 step of length ``h`` with u and T_L held: the new (omega, p_L,
-    A_sv) and how many of its four stages clipped the radicand."""
-    d1w, d1p, d1a, c1 = rhs_tuple(w, p, a, u, tl, c)
-    d2w, d2p, d2a, c2 = rhs_tuple(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u, tl, c)
-    d3w, d3p, d3a, c3 = rhs_tuple(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u, tl, c)
-    d4w, d4p, d4a, c4 = rhs_tuple(w + h * d3w, p + h * d3p, a + h * d3a, u, tl, c)
-    w += h / 6.0 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
-    p += h / 6.0 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
-    a += h / 6.0 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
-    return w, p, a, c1 + c2 + c3 + c4
+    """`plant_rk4` with the coefficients of a packed array ``c`` (`PC` layout)."""
+    w, p, a, clips = plant_rk4(w, p, a, u, tl, h, c[PC.A1], c[PC.A2], c[PC.A4], c[PC.A5],
+                               c[PC.A6], c[PC.A7], c[PC.A8], c[PC.J], c[PC.PS])
+    return w, p, a, int(clips)
 
 
 # ---------------------------------------------------------------------------
-# Control laws
+# Lanes: the engine's one local array
+#
+# Every per-run quantity the engine touches in its sample loop sits in one array
+# ``S`` of shape (N_SLOTS, lanes): row ``r``, lane ``ln``. The blocks of rows are the
+# true plant's coefficients (`PC` layout from `Slot.PLANT`), the controller's model
+# (from `Slot.MODEL`), the packed controller parameters (`CP` from `Slot.PARAM`), the
+# controller state (`CS` from `Slot.STATE`), then the named rows of `Slot`. A lane
+# loop ``for ln in range(lanes)`` over rows of ``S`` is what LLVM turns into packed
+# instructions (with the rows spread over several arrays it gave up: too many
+# run-time alias checks).
+
+LANES = 8
+"""Plants advanced together by `engine_block` (one AVX-512 register, two AVX2 ones)."""
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+class Slot(IntEnum):
+    """Rows of a lane array (see above); the blocks first, then one row per name."""
+
+    PLANT = 0
+    MODEL = PLANT + N_PC
+    PARAM = MODEL + N_PC
+    STATE = PARAM + N_CPARAMS
+    # plant state and per-lane constants
+    W = STATE + N_CSTATE
+    P = W + 1
+    A = W + 2
+    W_START = W + 3  # omega at the start of the sample (the metrics' truth)
+    X0W = W + 4
+    TS = W + 5
+    H = W + 6
+    REF = W + 7
+    TL = W + 8
+    UMAX = W + 9
+    PLIM = W + 10
+    G1 = W + 11  # 1 - exp(-ts / tau_1)
+    G2 = W + 12  # 1 - exp(-ts / tau_2)
+    EA = W + 13  # exp(-a7 ts)
+    EB = W + 14  # (1 - exp(-a7 ts)) a8 / a7
+    KF_R = W + 15
+    F00 = W + 16
+    F01 = W + 17
+    F00SQ = W + 18
+    F01SQ = W + 19
+    F0001 = W + 20
+    A2TS = W + 21
+    QW = W + 22
+    QT = W + 23
+    # this sample
+    U = W + 24
+    UCMD = W + 25
+    V = W + 26
+    AUTH = W + 27
+    CLIPS = W + 28
+    # run bookkeeping
+    BAD = W + 29
+    N = W + 30
+    ENDED = W + 31
+    NEXT_EVENT = W + 32
+    NEXT_REF = W + 33
+    REF_J = W + 34
+    NEXT_TQ = W + 35
+    TQ_J = W + 36
+    SEG_J = W + 37
+    SEG_OUT = W + 38
+    # counters (Counter order)
+    N_CLIPPED = W + 39
+    N_FLOORED = W + 40
+    N_SATURATED = W + 41
+    # run metrics: running sums and extrema
+    IAE = W + 42
+    ISE = W + 43
+    ITAE = W + 44
+    TV = W + 45
+    U_PREV = W + 46
+    HAS_PREV = W + 47
+    U_MAX = W + 48
+    N_SAT = W + 49
+    V_MAX = W + 50
+    V_ANY = W + 51
+    LAST_E = W + 52
+    LAST_REF = W + 53
+    # the open segment
+    SEG_ON = W + 54
+    SEG_I0 = W + 55
+    SEG_I1 = W + 56
+    SEG_ISREF = W + 57
+    SEG_Y0 = W + 58
+    SEG_TARGET = W + 59
+    SEG_STEP = W + 60
+    SEG_SGN = W + 61
+    SEG_BAND = W + 62
+    SEG_T10 = W + 63
+    SEG_T90 = W + 64
+    SEG_MX = W + 65
+    SEG_TAIL_AT = W + 66
+    SEG_TAIL_ON = W + 67
+    SEG_SSE = W + 68
+    SEG_PEAK = W + 69
+    SEG_OUT_PREV = W + 70
+    SEG_OUT_EVER = W + 71
+    SEG_T_AFTER = W + 72
+    SEG_TQ = W + 73
+    # the tail window
+    TAIL_AT = W + 74
+    TAIL_ON = W + 75
+    TAIL_M = W + 76
+    TAIL_COUNT = W + 77
+    TAIL_SUM = W + 78
+    TAIL_MIN = W + 79
+    TAIL_MAX = W + 80
+    TAIL_H = W + 81
+    TAIL_DIR = W + 82
+    TAIL_EXT = W + 83
+    TAIL_REV = W + 84
+    TAIL_SAT = W + 85
+    TAIL_CLIP = W + 86
+    TAIL_AUTH = W + 87
+
+
+N_SLOTS = Slot.TAIL_AUTH + 1
+
+NEVER = 1 << 62
+"""An event index no run reaches."""
+
+TAIL_WINDOW_S = 0.2
+"""Length of the tail window of the `RunMetric.TAIL_*` statistics."""
+TAIL_HYSTERESIS = 1e-3
+"""Reversal hysteresis of the tail window, a fraction of max(|reference|, 1 rad/s)."""
+SETTLING_BAND = 0.02
+"""Settling band of a segment, a fraction of its step (of its reference for a torque step)."""
+GROWTH_RESOLUTION = 1e-9
+"""Increments of a Lyapunov function below this fraction of its peak are round-off."""
+
+
+# ---------------------------------------------------------------------------
+# Control laws (one definition, on a lane of a lane array)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def switch(x: float, phi: float, mode: float) -> float:  # pragma: no cover - compiled
     """s(x): sign (mode 0), saturation of x/phi (1) or tanh(x/phi) (2)."""
-    if mode == 0.0:
-        if x > 0.0:
-            return 1.0
-        if x < 0.0:
-            return -1.0
-        return 0.0
-    if mode == 1.0:
-        y = x / phi
-        return 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
-    return math.tanh(x / phi)
+    if mode == 2.0:
+        return math.tanh(x / phi)
+    return _switch_linear(x, phi, mode)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _switch_linear(x, phi, mode):  # pragma: no cover - compiled
+    """s(x) for sign (mode 0) and saturation (1), as selects (no branch, no call)."""
+    y = x / phi
+    sat = 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
+    sgn = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+    return sgn if mode == 0.0 else sat
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _switch_lane(x, phi, mode, tanh):  # pragma: no cover - compiled
+    if tanh:
+        return math.tanh(x / phi)
+    return _switch_linear(x, phi, mode)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
+    """One controller sample of lane ``ln`` of ``S``: u_cmd (before saturation) and what
+    the law reports, ``(u, x1, x2, x3, alpha1, alpha2, V, T_hat, A_hat, T_hat_std,
+    floored, authority)``; ``w``, ``p`` are the measured speed and pressure.
+
+    ``authority`` is 1.0 when the pressure surface's switching term is at its cap
+    (|s(x2/phi2)| == 1, the k2 correction saturated), 0.0 otherwise and for PID.
+    """
+    c = Slot.STATE
+    q = Slot.PARAM
+    nan = math.nan
+    init = S[c + CS.INIT, ln]
+    first = init == 0.0
+    if kind == Kind.PID:
+        e = ref - w
+        wprev = w if first else S[c + CS.WPREV, ln]
+        tf = S[q + CP.TF, ln]
+        # Backward-Euler derivative filter on the measurement: no kick on reference steps.
+        dfilt = (tf * S[c + CS.DFILT, ln] - S[q + CP.KD, ln] * (w - wprev)) / (tf + ts)
+        S[c + CS.DFILT, ln] = dfilt
+        S[c + CS.WPREV, ln] = w
+        S[c + CS.INIT, ln] = 1.0
+        u = S[q + CP.KP, ln] * e + S[c + CS.INTEG, ln] + dfilt
+        return u, w - ref, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, 0.0
+
+    m = Slot.MODEL
+    a1, a2, a4, a5 = S[m + PC.A1, ln], S[m + PC.A2, ln], S[m + PC.A4, ln], S[m + PC.A5, ln]
+    a6, a7, a8 = S[m + PC.A6, ln], S[m + PC.A7, ln], S[m + PC.A8, ln]
+    jj, ps = S[m + PC.J, ln], S[m + PC.PS, ln]
+    mode = S[q + CP.SWITCHING, ln]
+    # DSC family: the torque the law uses in a3 (first sample: the initial values).
+    tinit = S[q + CP.TORQUE_INITIAL, ln]
+    that = tinit if first else S[c + CS.THAT, ln]
+    that_std = nan
+    kw = w if first else S[c + CS.KF_W, ln]
+    kt = tinit if first else S[c + CS.KF_T, ln]
+    p00 = S[q + CP.KF_OMEGA_MEAS, ln] ** 2 if first else S[c + CS.KF_P00, ln]
+    p01 = 0.0 if first else S[c + CS.KF_P01, ln]
+    p11 = S[q + CP.KF_TORQUE_P0, ln] ** 2 if first else S[c + CS.KF_P11, ln]
+    if kind != Kind.KFDSC:  # the filter's start values, as every DSC-family state has them
+        S[c + CS.KF_W, ln] = kw
+        S[c + CS.KF_T, ln] = kt
+        S[c + CS.KF_P00, ln] = p00
+        S[c + CS.KF_P01, ln] = p01
+        S[c + CS.KF_P11, ln] = p11
+    else:
+        # Measurement update of the (omega, T_L) Kalman filter with the measured speed.
+        s = p00 + S[Slot.KF_R, ln]
+        k0 = p00 / s
+        k1 = p01 / s
+        innov = w - kw
+        kw += k0 * innov
+        kt += k1 * innov
+        S[c + CS.KF_W, ln] = kw
+        S[c + CS.KF_T, ln] = kt
+        S[c + CS.KF_P00, ln] = (1.0 - k0) * p00
+        S[c + CS.KF_P01, ln] = (1.0 - k0) * p01
+        p11 = p11 - k1 * p01
+        S[c + CS.KF_P11, ln] = p11
+        that = kt
+        that_std = math.sqrt(max(p11, 0.0))
+    S[c + CS.THAT, ln] = that
+    if kind == Kind.DSC:
+        that = S[q + CP.TORQUE_NOMINAL, ln]
+    ahat = S[c + CS.AHAT, ln]
+
+    x1 = w - ref
+    alpha1d = (a1 * w - that / jj - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
+                                                                   tanh)) / a2
+    al1 = alpha1d if first else S[c + CS.ALPHA1, ln]
+    dalpha1 = (alpha1d - al1) / S[q + CP.TAU1, ln]
+    x2 = p - al1
+    sgn = 1.0 if ahat > 0.0 else (-1.0 if ahat < 0.0 else 0.0)
+    rad = ps - p * sgn
+    floor = S[q + CP.RADICAND_FLOOR, ln]
+    floored = 1.0 if rad < floor else 0.0
+    rad = floor if rad < floor else rad
+    s2 = _switch_lane(x2, S[q + CP.PHI2, ln], mode, tanh)
+    alpha2d = (a4 * w + a5 * p + dalpha1 - S[q + CP.K2, ln] * s2) / (a6 * math.sqrt(rad))
+    al2 = alpha2d if first else S[c + CS.ALPHA2, ln]
+    S[c + CS.INIT, ln] = 1.0
+    dalpha2 = (alpha2d - al2) / S[q + CP.TAU2, ln]
+    x3 = ahat - al2
+    u = (a7 * ahat + dalpha2 - S[q + CP.K3, ln] * _switch_lane(x3, S[q + CP.PHI3, ln], mode,
+                                                              tanh)) / a8
+    S[c + CS.ALPHA1, ln] = al1
+    S[c + CS.ALPHA2, ln] = al2
+    # Filter targets for the update after the hold value is known.
+    S[c + CS.KF_PPREV, ln] = p
+    S[c + CS.ALPHA1_TARGET, ln] = alpha1d
+    S[c + CS.ALPHA2_TARGET, ln] = alpha2d
+    auth = 1.0 if abs(s2) == 1.0 else 0.0
+    v = 0.5 * (x1 * x1 + x2 * x2 + x3 * x3)
+    return u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def law_update(kind, S, ln, w, ref, u_cmd, u_held, ts):  # pragma: no cover - compiled
+    """Advance lane ``ln``'s controller states over one sample with the held voltage ``u_held``."""
+    c = Slot.STATE
+    q = Slot.PARAM
+    if kind == Kind.PID:
+        e = ref - w
+        S[c + CS.INTEG, ln] += ts * (S[q + CP.KI, ln] * e + S[q + CP.KAW, ln] * (u_held - u_cmd))
+        return
+    # Filters (19), exact ZOH step towards their targets.
+    al1 = S[c + CS.ALPHA1, ln]
+    al2 = S[c + CS.ALPHA2, ln]
+    S[c + CS.ALPHA1, ln] = al1 + S[Slot.G1, ln] * (S[c + CS.ALPHA1_TARGET, ln] - al1)
+    S[c + CS.ALPHA2, ln] = al2 + S[Slot.G2, ln] * (S[c + CS.ALPHA2_TARGET, ln] - al2)
+    # Valve-area observer: model (7) under the zero-order hold, exact.
+    S[c + CS.AHAT, ln] = S[Slot.EA, ln] * S[c + CS.AHAT, ln] + S[Slot.EB, ln] * u_held
+    if kind == Kind.ADSC:
+        x1 = w - ref
+        gate = abs(x1) < S[q + CP.GATE, ln]
+        dth = S[q + CP.GAMMA, ln] * x1 / S[Slot.MODEL + PC.J, ln] if gate else 0.0
+        th0 = S[c + CS.THAT, ln]
+        dth -= S[q + CP.SIGMA, ln] * (th0 - S[q + CP.TORQUE_INITIAL, ln])
+        th = th0 + ts * dth
+        S[c + CS.THAT, ln] = min(max(th, S[q + CP.TORQUE_MIN, ln]), S[q + CP.TORQUE_MAX, ln])
+    elif kind == Kind.KFDSC:
+        # Time update of the (omega, T_L) filter with the measured pressure as input.
+        p00, p01, p11 = S[c + CS.KF_P00, ln], S[c + CS.KF_P01, ln], S[c + CS.KF_P11, ln]
+        f00, f01 = S[Slot.F00, ln], S[Slot.F01, ln]
+        S[c + CS.KF_W, ln] = (f00 * S[c + CS.KF_W, ln] + f01 * S[c + CS.KF_T, ln]
+                             + S[Slot.A2TS, ln] * S[c + CS.KF_PPREV, ln])
+        S[c + CS.KF_P00, ln] = (S[Slot.F00SQ, ln] * p00 + S[Slot.F0001, ln] * p01
+                               + S[Slot.F01SQ, ln] * p11 + S[Slot.QW, ln])
+        S[c + CS.KF_P01, ln] = f00 * p01 + f01 * p11
+        S[c + CS.KF_P11, ln] = p11 + S[Slot.QT, ln]
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _law_constants(S, ln, ts):  # pragma: no cover - compiled
+    """The per-run constants of the laws' updates (their calls to exp, out of the loop)."""
+    q = Slot.PARAM
+    m = Slot.MODEL
+    a1, a2, a7, a8, jj = S[m + PC.A1, ln], S[m + PC.A2, ln], S[m + PC.A7, ln], S[m + PC.A8, ln], \
+        S[m + PC.J, ln]
+    S[Slot.G1, ln] = 1.0 - math.exp(-ts / S[q + CP.TAU1, ln])
+    S[Slot.G2, ln] = 1.0 - math.exp(-ts / S[q + CP.TAU2, ln])
+    ea = math.exp(-a7 * ts)
+    S[Slot.EA, ln] = ea
+    S[Slot.EB, ln] = (1.0 - ea) * (a8 / a7)
+    S[Slot.KF_R, ln] = max(S[q + CP.KF_OMEGA_MEAS, ln] ** 2, 1e-12)
+    f00 = 1.0 - a1 * ts
+    f01 = ts / jj
+    S[Slot.F00, ln] = f00
+    S[Slot.F01, ln] = f01
+    S[Slot.F00SQ, ln] = f00 * f00
+    S[Slot.F01SQ, ln] = f01 * f01
+    S[Slot.F0001, ln] = 2.0 * f00 * f01
+    S[Slot.A2TS, ln] = a2 * ts
+    S[Slot.QW, ln] = (a2 * ts * S[q + CP.KF_PRESSURE_MEAS, ln]) ** 2 + (
+        S[q + CP.KF_OMEGA_PROCESS, ln] * ts) ** 2
+    S[Slot.QT, ln] = S[q + CP.KF_TORQUE_WALK, ln] ** 2 * ts
+
+
+@njit(cache=True, error_model="numpy")
+def _scalar_lane(cp, cm, cs, ts):  # pragma: no cover - compiled
+    S = np.zeros((N_SLOTS, 1))
+    for i in range(cp.shape[0]):
+        S[Slot.PARAM + i, 0] = cp[i]
+    for i in range(N_PC):
+        S[Slot.MODEL + i, 0] = cm[i]
+    for i in range(N_CSTATE):
+        S[Slot.STATE + i, 0] = cs[i]
+    _law_constants(S, 0, ts)
+    return S
+
+
+@njit(cache=True, error_model="numpy")
 def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no cover
-    """One controller sample: return u_cmd (before saturation) and fill ``internals``.
+    """`law_step` on one controller given as packed arrays: return u_cmd (before
+    saturation), fill ``internals`` (`Internal` layout) and advance ``cs``.
 
     ``cm`` is the packed model (`PC` layout, of the controller's model), ``cs`` the
     mutable controller state (zeros before a run), ``w`` and ``p`` the measured speed
     and pressure, ``ref`` the speed reference. The caller applies the saturation and
     then calls `controller_update` with the held u.
     """
-    a1, a2, a4, a5 = cm[PC.A1], cm[PC.A2], cm[PC.A4], cm[PC.A5]
-    a6, a7, a8, jj, ps = cm[PC.A6], cm[PC.A7], cm[PC.A8], cm[PC.J], cm[PC.PS]
-    nan = math.nan
-    if kind == Kind.PID:
-        e = ref - w
-        if cs[CS.INIT] == 0.0:
-            cs[CS.WPREV] = w
-            cs[CS.INIT] = 1.0
-        tf = cp[CP.TF]
-        # Backward-Euler derivative filter on the measurement: no kick on reference steps.
-        cs[CS.DFILT] = (tf * cs[CS.DFILT] - cp[CP.KD] * (w - cs[CS.WPREV])) / (tf + ts)
-        cs[CS.WPREV] = w
-        u = cp[CP.KP] * e + cs[CS.INTEG] + cs[CS.DFILT]
-        internals[Internal.X1] = w - ref
-        for i in (Internal.X2, Internal.X3, Internal.ALPHA1, Internal.ALPHA2, Internal.V,
-                  Internal.THAT, Internal.AHAT, Internal.THAT_STD):
-            internals[i] = nan
-        internals[Internal.FLOORED] = 0.0
-        return u
-
-    # DSC family: the torque the law uses in a3.
-    if cs[CS.INIT] == 0.0:
-        cs[CS.THAT] = cp[CP.TORQUE_INITIAL]
-        cs[CS.KF_T] = cp[CP.TORQUE_INITIAL]
-        cs[CS.KF_W] = w
-        cs[CS.KF_P00] = cp[CP.KF_OMEGA_MEAS] ** 2
-        cs[CS.KF_P01] = 0.0
-        cs[CS.KF_P11] = cp[CP.KF_TORQUE_P0] ** 2
-    that_std = nan
-    if kind == Kind.KFDSC:
-        # Measurement update of the (omega, T_L) Kalman filter with the measured speed.
-        r = max(cp[CP.KF_OMEGA_MEAS] ** 2, 1e-12)
-        s = cs[CS.KF_P00] + r
-        k0 = cs[CS.KF_P00] / s
-        k1 = cs[CS.KF_P01] / s
-        innov = w - cs[CS.KF_W]
-        cs[CS.KF_W] += k0 * innov
-        cs[CS.KF_T] += k1 * innov
-        p00, p01, p11 = cs[CS.KF_P00], cs[CS.KF_P01], cs[CS.KF_P11]
-        cs[CS.KF_P00] = (1.0 - k0) * p00
-        cs[CS.KF_P01] = (1.0 - k0) * p01
-        cs[CS.KF_P11] = p11 - k1 * p01
-        cs[CS.THAT] = cs[CS.KF_T]
-        that_std = math.sqrt(max(cs[CS.KF_P11], 0.0))
-    that = cs[CS.THAT] if kind != Kind.DSC else cp[CP.TORQUE_NOMINAL]
-    mode = cp[CP.SWITCHING]
-    ahat = cs[CS.AHAT]
-
-    x1 = w - ref
-    alpha1d = (a1 * w - that / jj - cp[CP.K1] * switch(x1, cp[CP.PHI1], mode)) / a2
-    if cs[CS.INIT] == 0.0:
-        cs[CS.ALPHA1] = alpha1d
-    dalpha1 = (alpha1d - cs[CS.ALPHA1]) / cp[CP.TAU1]
-    x2 = p - cs[CS.ALPHA1]
-    sgn = 1.0 if ahat > 0.0 else (-1.0 if ahat < 0.0 else 0.0)
-    rad = ps - p * sgn
-    floored = 0.0
-    if rad < cp[CP.RADICAND_FLOOR]:
-        rad = cp[CP.RADICAND_FLOOR]
-        floored = 1.0
-    alpha2d = (a4 * w + a5 * p + dalpha1 - cp[CP.K2] * switch(x2, cp[CP.PHI2], mode)) / (
-        a6 * math.sqrt(rad)
-    )
-    if cs[CS.INIT] == 0.0:
-        cs[CS.ALPHA2] = alpha2d
-        cs[CS.INIT] = 1.0
-    dalpha2 = (alpha2d - cs[CS.ALPHA2]) / cp[CP.TAU2]
-    x3 = ahat - cs[CS.ALPHA2]
-    u = (a7 * ahat + dalpha2 - cp[CP.K3] * switch(x3, cp[CP.PHI3], mode)) / a8
-
+    S = _scalar_lane(cp, cm, cs, ts)
+    u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, _auth = law_step(
+        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts)
+    for i in range(N_CSTATE):
+        cs[i] = S[Slot.STATE + i, 0]
     internals[Internal.X1] = x1
     internals[Internal.X2] = x2
     internals[Internal.X3] = x3
-    internals[Internal.ALPHA1] = cs[CS.ALPHA1]
-    internals[Internal.ALPHA2] = cs[CS.ALPHA2]
-    internals[Internal.V] = 0.5 * (x1 * x1 + x2 * x2 + x3 * x3)
+    internals[Internal.ALPHA1] = al1
+    internals[Internal.ALPHA2] = al2
+    internals[Internal.V] = v
     internals[Internal.THAT] = that
     internals[Internal.AHAT] = ahat
     internals[Internal.THAT_STD] = that_std
     internals[Internal.FLOORED] = floored
-    # Filter targets for the update after the hold value is known.
-    cs[CS.KF_PPREV] = p
-    cs[CS.ALPHA1_TARGET] = alpha1d
-    cs[CS.ALPHA2_TARGET] = alpha2d
     return u
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
-    """Advance the controller's states over one sample with the held voltage ``u_held``."""
-    a1, a2, a7, a8, jj = cm[PC.A1], cm[PC.A2], cm[PC.A7], cm[PC.A8], cm[PC.J]
-    if kind == Kind.PID:
-        e = ref - w
-        cs[CS.INTEG] += ts * (cp[CP.KI] * e + cp[CP.KAW] * (u_held - u_cmd))
-        return
-    # Filters (19), exact ZOH step towards their targets.
-    cs[CS.ALPHA1] += (1.0 - math.exp(-ts / cp[CP.TAU1])) * (cs[CS.ALPHA1_TARGET] - cs[CS.ALPHA1])
-    cs[CS.ALPHA2] += (1.0 - math.exp(-ts / cp[CP.TAU2])) * (cs[CS.ALPHA2_TARGET] - cs[CS.ALPHA2])
-    # Valve-area observer: model (7) under the zero-order hold, exact.
-    ea = math.exp(-a7 * ts)
-    cs[CS.AHAT] = ea * cs[CS.AHAT] + (1.0 - ea) * (a8 / a7) * u_held
-    if kind == Kind.ADSC:
-        x1 = w - ref
-        dth = 0.0
-        if abs(x1) < cp[CP.GATE]:
-            dth = cp[CP.GAMMA] * x1 / jj
-        dth -= cp[CP.SIGMA] * (cs[CS.THAT] - cp[CP.TORQUE_INITIAL])
-        th = cs[CS.THAT] + ts * dth
-        th = min(max(th, cp[CP.TORQUE_MIN]), cp[CP.TORQUE_MAX])
-        cs[CS.THAT] = th
-    elif kind == Kind.KFDSC:
-        # Time update of the (omega, T_L) filter with the measured pressure as input.
-        f00 = 1.0 - a1 * ts
-        f01 = ts / jj
-        cs[CS.KF_W] = f00 * cs[CS.KF_W] + f01 * cs[CS.KF_T] + a2 * ts * cs[CS.KF_PPREV]
-        p00, p01, p11 = cs[CS.KF_P00], cs[CS.KF_P01], cs[CS.KF_P11]
-        qw = (a2 * ts * cp[CP.KF_PRESSURE_MEAS]) ** 2 + (cp[CP.KF_OMEGA_PROCESS] * ts) ** 2
-        qt = cp[CP.KF_TORQUE_WALK] ** 2 * ts
-        cs[CS.KF_P00] = f00 * f00 * p00 + 2.0 * f00 * f01 * p01 + f01 * f01 * p11 + qw
-        cs[CS.KF_P01] = f00 * p01 + f01 * p11
-        cs[CS.KF_P11] = p11 + qt
+    """`law_update` on one controller given as packed arrays (advances ``cs``)."""
+    S = _scalar_lane(cp, cm, cs, ts)
+    law_update(kind, S, 0, w, ref, u_cmd, u_held, ts)
+    for i in range(N_CSTATE):
+        cs[i] = S[Slot.STATE + i, 0]
 
 
 # ---------------------------------------------------------------------------
-# The closed loop
+# Metrics: one definition, fed sample by sample (by the engine's loop, or by
+# `trace_metrics` from a logged run)
+
+
+class RunMetric(IntEnum):
+    """Per-run metrics, named as in `analysis.metrics.RunMetrics`."""
+
+    SAMPLES = 0
+    DURATION_S = 1
+    IAE = 2
+    ISE = 3
+    ITAE = 4
+    U_TOTAL_VARIATION_V = 5
+    U_MAX_ABS_V = 6
+    SATURATED_FRACTION = 7
+    DV_DT_POSITIVE_FRACTION = 8
+    FINAL_ERROR_RAD_S = 9
+    FINAL_ERROR_PCT = 10
+    TAIL_MEAN_ERROR_RAD_S = 11
+    TAIL_MIN_ERROR_RAD_S = 12
+    TAIL_MAX_ERROR_RAD_S = 13
+    TAIL_REFERENCE_RAD_S = 14
+    TAIL_REVERSALS = 15
+    TAIL_SATURATED_SAMPLES = 16
+    TAIL_RADICAND_CLIPPED_SAMPLES = 17
+    TAIL_AUTHORITY_SAMPLES = 18
+
+
+class SegmentMetric(IntEnum):
+    """Per-segment metrics, named as in `analysis.metrics.SegmentMetrics`."""
+
+    START_S = 0
+    END_S = 1
+    TARGET_RAD_S = 2
+    STEP_RAD_S = 3
+    TORQUE_NM = 4
+    RISE_TIME_S = 5
+    OVERSHOOT_PCT = 6
+    SETTLING_TIME_S = 7
+    STEADY_STATE_ERROR_RAD_S = 8
+    PEAK_DEVIATION_RAD_S = 9
+    RECOVERY_TIME_S = 10
+    RECOVERY_10PCT_S = 11
+
+
+class SegmentKind(IntEnum):
+    """What opened a segment (NONE: a segment the run did not reach)."""
+
+    NONE = 0
+    REFERENCE = 1
+    TORQUE = 2
+
+
+N_ROWS = len(Row)
+"""Rows of a logged run."""
+N_RUN_METRICS = len(RunMetric)
+N_SEGMENT_METRICS = len(SegmentMetric)
 
 
 @njit(cache=True, error_model="numpy")
-def closed_loop(kind, cp, cm, c, x0, n, n_sub, ts, ref, tq_t, tq_v, noise_w, noise_p, out,
-                counters):  # pragma: no cover - compiled
-    """Run ``n`` samples; fill the `Row` rows of ``out`` and the `Counter` entries of
-    ``counters``; return the index of the first bad sample, or -1.
+def _round_half_even(x):  # pragma: no cover - compiled
+    """Python's ``round(x)`` for a float (ties to even)."""
+    f = math.floor(x)
+    d = x - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        f += 1.0
+    return int(f)
 
-    Each sample: measure (truth + noise), run the law, saturate and hold u, then
-    integrate the plant over the sample by ``n_sub`` RK4 steps, the true torque taken
-    at the start of each step (piecewise constant, ``tq_v[i]`` from ``tq_t[i]``).
-    """
-    h = ts / n_sub
-    umax = c[PC.UMAX]
-    plim = PRESSURE_LIMIT_FACTOR * c[PC.PS]
-    cs = np.zeros(N_CSTATE)
-    internals = np.zeros(N_INTERNALS)
-    w, p, a = x0[0], x0[1], x0[2]
-    itq = 0
-    ntq = tq_t.shape[0]
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _time(tarr, k, ts):  # pragma: no cover - compiled
+    """The time of sample ``k``: ``tarr[k]`` of a logged run, else ``k * ts`` (the loop's)."""
+    return tarr[k] if tarr.shape[0] > 0 else k * ts
+
+
+@njit(cache=True, error_model="numpy")
+def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
+    """Reset lane ``ln``'s metric sums for a run of ``n`` samples whose reference ends at
+    ``last_ref``; place its tail window."""
+    nan = math.nan
+    for r in range(Slot.IAE, N_SLOTS):
+        S[r, ln] = 0.0
+    S[Slot.V_MAX, ln] = -math.inf
+    S[Slot.LAST_E, ln] = nan
+    S[Slot.LAST_REF, ln] = nan
+    S[Slot.N, ln] = n
+    m = max(1, min(n, _round_half_even(TAIL_WINDOW_S / ts)))
+    S[Slot.TAIL_M, ln] = m
+    S[Slot.TAIL_AT, ln] = n - m
+    S[Slot.TAIL_MIN, ln] = math.inf
+    S[Slot.TAIL_MAX, ln] = -math.inf
+    S[Slot.TAIL_H, ln] = TAIL_HYSTERESIS * max(abs(last_ref), 1.0)
+    S[Slot.SEG_TAIL_AT, ln] = NEVER
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
+    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
+    voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+    e = r - w
+    ae = abs(e)
+    S[Slot.IAE, ln] += ae
+    S[Slot.ISE, ln] += e * e
+    S[Slot.ITAE, ln] += t * ae
+    has_prev = S[Slot.HAS_PREV, ln] != 0.0
+    S[Slot.TV, ln] += abs(u - S[Slot.U_PREV, ln]) if has_prev else 0.0
+    S[Slot.U_PREV, ln] = u
+    S[Slot.HAS_PREV, ln] = 1.0
+    S[Slot.U_MAX, ln] = max(S[Slot.U_MAX, ln], abs(u))
+    umax = S[Slot.UMAX, ln]
+    S[Slot.N_SAT, ln] += 1.0 if abs(ucmd) > umax else 0.0
+    vok = v == v
+    S[Slot.V_MAX, ln] = max(S[Slot.V_MAX, ln], v) if vok else S[Slot.V_MAX, ln]
+    S[Slot.V_ANY, ln] = 1.0 if vok else S[Slot.V_ANY, ln]
+    S[Slot.LAST_E, ln] = e
+    S[Slot.LAST_REF, ln] = r
+    # the open segment
+    err = w - r
+    aerr = abs(err)
+    on = S[Slot.SEG_ON, ln] != 0.0
+    frac = (w - S[Slot.SEG_Y0, ln]) / S[Slot.SEG_STEP, ln]
+    t10 = S[Slot.SEG_T10, ln]
+    t90 = S[Slot.SEG_T90, ln]
+    S[Slot.SEG_T10, ln] = t if (on and t10 != t10 and frac >= 0.1) else t10
+    S[Slot.SEG_T90, ln] = t if (on and t90 != t90 and frac >= 0.9) else t90
+    d = (w - S[Slot.SEG_TARGET, ln]) * S[Slot.SEG_SGN, ln]
+    mx = S[Slot.SEG_MX, ln]
+    S[Slot.SEG_MX, ln] = d if (on and (d > mx or d != d)) else mx
+    S[Slot.SEG_SSE, ln] += -err if (on and S[Slot.SEG_TAIL_ON, ln] != 0.0) else 0.0
+    pk = S[Slot.SEG_PEAK, ln]
+    S[Slot.SEG_PEAK, ln] = aerr if (on and (aerr > pk or aerr != aerr)) else pk
+    out = on and aerr > S[Slot.SEG_BAND, ln]
+    S[Slot.SEG_T_AFTER, ln] = t if S[Slot.SEG_OUT_PREV, ln] != 0.0 else S[Slot.SEG_T_AFTER, ln]
+    S[Slot.SEG_OUT_PREV, ln] = 1.0 if out else 0.0
+    S[Slot.SEG_OUT_EVER, ln] = 1.0 if out else S[Slot.SEG_OUT_EVER, ln]
+    # the tail window: e_k = omega - omega_ref; reversals with hysteresis
+    ton = S[Slot.TAIL_ON, ln] != 0.0
+    first = S[Slot.TAIL_COUNT, ln] == 0.0
+    S[Slot.TAIL_COUNT, ln] += 1.0 if ton else 0.0
+    S[Slot.TAIL_SUM, ln] += err if ton else 0.0
+    S[Slot.TAIL_MIN, ln] = min(S[Slot.TAIL_MIN, ln], err) if ton else S[Slot.TAIL_MIN, ln]
+    S[Slot.TAIL_MAX, ln] = max(S[Slot.TAIL_MAX, ln], err) if ton else S[Slot.TAIL_MAX, ln]
+    S[Slot.TAIL_SAT, ln] += 1.0 if (ton and abs(ucmd) >= umax) else 0.0
+    S[Slot.TAIL_CLIP, ln] += 1.0 if (ton and clipped != 0.0) else 0.0
+    S[Slot.TAIL_AUTH, ln] += 1.0 if (ton and auth != 0.0) else 0.0
+    h = S[Slot.TAIL_H, ln]
+    dirn = S[Slot.TAIL_DIR, ln]
+    ext = S[Slot.TAIL_EXT, ln]
+    up = err - ext > h
+    down = ext - err > h
+    # direction 0 (none yet): the first move beyond h sets it; +1: a new maximum
+    # extends, a fall of more than h from it reverses; -1 the mirror image.
+    rising = dirn > 0.0
+    falling = dirn < 0.0
+    extend = (rising and err > ext) or (falling and err < ext)
+    turn = (rising and down) or (falling and up)
+    start = dirn == 0.0 and (up or down)
+    new_dir = (1.0 if up else -1.0) if (start or turn) else dirn
+    new_ext = err if (first or extend or turn or start) else ext
+    S[Slot.TAIL_DIR, ln] = new_dir if (ton and not first) else (0.0 if ton else dirn)
+    S[Slot.TAIL_EXT, ln] = new_ext if ton else ext
+    S[Slot.TAIL_REV, ln] += 1.0 if (ton and not first and turn) else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # pragma: no cover
+    """Open lane ``ln``'s segment of samples [i0, i1) (first sample at ``t0``)."""
+    nan = math.nan
+    step = target - y0
+    S[Slot.SEG_ON, ln] = 1.0
+    S[Slot.SEG_I0, ln] = i0
+    S[Slot.SEG_I1, ln] = i1
+    S[Slot.SEG_ISREF, ln] = 1.0 if is_ref else 0.0
+    S[Slot.SEG_Y0, ln] = y0
+    S[Slot.SEG_TARGET, ln] = target
+    S[Slot.SEG_STEP, ln] = step
+    S[Slot.SEG_SGN, ln] = 1.0 if step > 0.0 else -1.0
+    S[Slot.SEG_BAND, ln] = band_frac * abs(step) if (is_ref and abs(step) > 0.0) \
+        else band_frac * abs(target)
+    S[Slot.SEG_T10, ln] = nan
+    S[Slot.SEG_T90, ln] = nan
+    S[Slot.SEG_MX, ln] = -math.inf
+    tail = max(1, _round_half_even(0.1 * (i1 - i0)))
+    S[Slot.SEG_TAIL_AT, ln] = i1 - tail
+    S[Slot.SEG_TAIL_ON, ln] = 1.0 if i1 - tail <= i0 else 0.0
+    S[Slot.SEG_SSE, ln] = 0.0
+    S[Slot.SEG_PEAK, ln] = -math.inf
+    S[Slot.SEG_OUT_PREV, ln] = 0.0
+    S[Slot.SEG_OUT_EVER, ln] = 0.0
+    S[Slot.SEG_T_AFTER, ln] = t0
+    S[Slot.SEG_TQ, ln] = torque
+
+
+@njit(cache=True, error_model="numpy")
+def segment_close(S, ln, lane, err, tarr, ts, out):  # pragma: no cover - compiled
+    """Write lane ``ln``'s open segment into ``out`` (`SegmentMetric` order) and close it;
+    ``err[k, lane]`` is omega - omega_ref of sample k (the recovery to 10 % of the peak
+    is decided by the peak, known only now)."""
+    nan = math.nan
+    i0 = int(S[Slot.SEG_I0, ln])
+    i1 = int(S[Slot.SEG_I1, ln])
+    is_ref = S[Slot.SEG_ISREF, ln] != 0.0
+    step = S[Slot.SEG_STEP, ln]
+    t0 = _time(tarr, i0, ts)
+    rise = nan
+    overshoot = nan
+    if is_ref and abs(step) > 0.0:
+        if S[Slot.SEG_T10, ln] == S[Slot.SEG_T10, ln] and S[Slot.SEG_T90, ln] == S[Slot.SEG_T90, ln]:
+            rise = S[Slot.SEG_T90, ln] - S[Slot.SEG_T10, ln]
+        mx = S[Slot.SEG_MX, ln]
+        overshoot = (mx if mx > 0.0 else 0.0) / abs(step) * 100.0
+    if S[Slot.SEG_OUT_EVER, ln] == 0.0:
+        t_in = 0.0
+    elif S[Slot.SEG_OUT_PREV, ln] != 0.0:
+        t_in = nan
+    else:
+        t_in = S[Slot.SEG_T_AFTER, ln] - t0
+    peak = nan
+    recovery = nan
+    rec10 = nan
+    if not is_ref:
+        peak = S[Slot.SEG_PEAK, ln]
+        recovery = t_in
+        if peak > 0.0:
+            thr = 0.1 * peak
+            last = -1
+            for k in range(i1 - 1, i0 - 1, -1):
+                if abs(err[k, lane]) > thr:
+                    last = k
+                    break
+            if last < 0:
+                rec10 = 0.0
+            elif last < i1 - 1:
+                rec10 = _time(tarr, last + 1, ts) - t0
+    tail = max(1, _round_half_even(0.1 * (i1 - i0)))
+    out[SegmentMetric.START_S] = t0
+    out[SegmentMetric.END_S] = _time(tarr, i1 - 1, ts) + ts
+    out[SegmentMetric.TARGET_RAD_S] = S[Slot.SEG_TARGET, ln]
+    out[SegmentMetric.STEP_RAD_S] = step
+    out[SegmentMetric.TORQUE_NM] = S[Slot.SEG_TQ, ln]
+    out[SegmentMetric.RISE_TIME_S] = rise
+    out[SegmentMetric.OVERSHOOT_PCT] = overshoot
+    out[SegmentMetric.SETTLING_TIME_S] = t_in
+    out[SegmentMetric.STEADY_STATE_ERROR_RAD_S] = S[Slot.SEG_SSE, ln] / tail
+    out[SegmentMetric.PEAK_DEVIATION_RAD_S] = peak
+    out[SegmentMetric.RECOVERY_TIME_S] = recovery
+    out[SegmentMetric.RECOVERY_10PCT_S] = rec10
+    S[Slot.SEG_ON, ln] = 0.0
+    S[Slot.SEG_TAIL_ON, ln] = 0.0
+    S[Slot.SEG_TAIL_AT, ln] = NEVER
+
+
+@njit(cache=True, error_model="numpy")
+def metrics_end(S, ln, lane, vtrace, ts, growth, out):  # pragma: no cover - compiled
+    """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vtrace[k, lane]`` is
+    V of sample k (the growth threshold is a fraction of its peak, known only now)."""
+    nan = math.nan
+    n = int(S[Slot.N, ln])
+    out[:] = nan
+    out[RunMetric.SAMPLES] = n
+    out[RunMetric.DURATION_S] = n * ts
+    if n < 2:
+        return
+    dvpos = nan
+    if S[Slot.V_ANY, ln] != 0.0:
+        thr = growth * S[Slot.V_MAX, ln]
+        grow = 0
+        for k in range(n - 1):
+            if vtrace[k + 1, lane] - vtrace[k, lane] > thr:
+                grow += 1
+        dvpos = grow / (n - 1)
+    final_ref = S[Slot.LAST_REF, ln]
+    final_err = S[Slot.LAST_E, ln]
+    out[RunMetric.DURATION_S] = (n - 1) * ts
+    out[RunMetric.IAE] = S[Slot.IAE, ln] * ts
+    out[RunMetric.ISE] = S[Slot.ISE, ln] * ts
+    out[RunMetric.ITAE] = S[Slot.ITAE, ln] * ts
+    out[RunMetric.U_TOTAL_VARIATION_V] = S[Slot.TV, ln]
+    out[RunMetric.U_MAX_ABS_V] = S[Slot.U_MAX, ln]
+    out[RunMetric.SATURATED_FRACTION] = S[Slot.N_SAT, ln] / n
+    out[RunMetric.DV_DT_POSITIVE_FRACTION] = dvpos
+    out[RunMetric.FINAL_ERROR_RAD_S] = final_err
+    out[RunMetric.FINAL_ERROR_PCT] = (abs(final_err) / abs(final_ref) * 100.0
+                                      if final_ref != 0.0 else nan)
+    out[RunMetric.TAIL_MEAN_ERROR_RAD_S] = S[Slot.TAIL_SUM, ln] / S[Slot.TAIL_M, ln]
+    out[RunMetric.TAIL_MIN_ERROR_RAD_S] = S[Slot.TAIL_MIN, ln]
+    out[RunMetric.TAIL_MAX_ERROR_RAD_S] = S[Slot.TAIL_MAX, ln]
+    out[RunMetric.TAIL_REFERENCE_RAD_S] = final_ref
+    out[RunMetric.TAIL_REVERSALS] = S[Slot.TAIL_REV, ln]
+    out[RunMetric.TAIL_SATURATED_SAMPLES] = S[Slot.TAIL_SAT, ln]
+    out[RunMetric.TAIL_RADICAND_CLIPPED_SAMPLES] = S[Slot.TAIL_CLIP, ln]
+    out[RunMetric.TAIL_AUTHORITY_SAMPLES] = S[Slot.TAIL_AUTH, ln]
+
+
+@njit(cache=True, error_model="numpy")
+def _segment_events(S, ln, k, seg_idx, seg_isref, nseg, y0, target, torque, tarr, ts, band_frac,
+                    err, lane, sout, skind):  # pragma: no cover - compiled
+    """Lane ``ln`` at sample ``k``: close the open segment if it ends here, open those
+    that start here (a segment of fewer than two samples is skipped), start the
+    steady-state tail of the open one."""
+    n = int(S[Slot.N, ln])
+    j = int(S[Slot.SEG_J, ln])
+    if S[Slot.SEG_ON, ln] != 0.0 and int(S[Slot.SEG_I1, ln]) == k:
+        segment_close(S, ln, lane, err, tarr, ts, sout[int(S[Slot.SEG_OUT, ln])])
+        skind[int(S[Slot.SEG_OUT, ln])] = SegmentKind.REFERENCE if S[Slot.SEG_ISREF, ln] != 0.0 \
+            else SegmentKind.TORQUE
+        S[Slot.SEG_OUT, ln] += 1.0
+    while j < nseg and seg_idx[j] == k and k < n:
+        i1 = seg_idx[j + 1] if j + 1 < nseg and seg_idx[j + 1] < n else n
+        if i1 - k >= 2:
+            segment_open(S, ln, k, i1, _time(tarr, k, ts), y0, target, torque, seg_isref[j],
+                         band_frac)
+        j += 1
+    S[Slot.SEG_J, ln] = j
+    if S[Slot.SEG_ON, ln] != 0.0 and int(S[Slot.SEG_TAIL_AT, ln]) == k:
+        S[Slot.SEG_TAIL_ON, ln] = 1.0
+    if int(S[Slot.TAIL_AT, ln]) == k:
+        S[Slot.TAIL_ON, ln] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _next_metric_event(S, ln, seg_idx, nseg, k):  # pragma: no cover - compiled
+    """The next sample after ``k`` at which lane ``ln``'s metric bookkeeping changes."""
+    nxt = int(S[Slot.N, ln])
+    j = int(S[Slot.SEG_J, ln])
+    if j < nseg and seg_idx[j] > k:
+        nxt = min(nxt, seg_idx[j])
+    if S[Slot.SEG_ON, ln] != 0.0:
+        nxt = min(nxt, int(S[Slot.SEG_I1, ln]))
+        ta = int(S[Slot.SEG_TAIL_AT, ln])
+        if ta > k:
+            nxt = min(nxt, ta)
+    if int(S[Slot.TAIL_AT, ln]) > k:
+        nxt = min(nxt, int(S[Slot.TAIL_AT, ln]))
+    return nxt
+
+
+@njit(cache=True, error_model="numpy")
+def authority(kind, cp, x2, out):  # pragma: no cover - compiled
+    """The law's authority flag (`law_step`) of each sample from its logged x2."""
+    tanh = cp[CP.SWITCHING] == 2.0
+    for k in range(x2.shape[0]):
+        s2 = _switch_lane(x2[k], cp[CP.PHI2], cp[CP.SWITCHING], tanh)
+        out[k] = 1.0 if (kind != Kind.PID and abs(s2) == 1.0) else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_idx, seg_isref,
+                  band_frac, growth, mout, sout, skind):  # pragma: no cover - compiled
+    """The metrics of a logged run (`metrics_sample` over its samples) into ``mout``,
+    ``sout``, ``skind``: what the engine computes in its loop, from the channels."""
+    n = t.shape[0]
+    nseg = seg_idx.shape[0]
+    S = np.zeros((N_SLOTS, 1))
+    sout[:, :] = math.nan
+    skind[:] = SegmentKind.NONE
+    S[Slot.UMAX, 0] = umax
+    metrics_begin(S, 0, n, ts, ref[n - 1] if n > 0 else 0.0)
+    err = np.empty((n, 1))
+    vtr = np.empty((n, 1))
     for k in range(n):
-        t = k * ts
-        if (not (math.isfinite(w) and math.isfinite(p) and math.isfinite(a))
-                or abs(w) > OMEGA_LIMIT_RAD_S or abs(p) > plim):
-            return k
-        wm = w + noise_w[k]
-        pm = p + noise_p[k]
-        r = ref[k]
-        u_cmd = controller_step(kind, cp, cm, cs, wm, pm, r, ts, internals)
-        if not math.isfinite(u_cmd):
-            return k
+        err[k, 0] = w[k] - ref[k]
+        vtr[k, 0] = v[k]
+    if n >= 2:
+        k = 0
+        while k <= n:
+            prev = y0 if k == 0 else ref[k - 1]
+            if k < n:
+                _segment_events(S, 0, k, seg_idx, seg_isref, nseg, prev, ref[k], tq[k], t, ts,
+                                band_frac, err, 0, sout, skind)
+            else:
+                _segment_events(S, 0, k, seg_idx, seg_isref, nseg, prev, 0.0, 0.0, t, ts,
+                                band_frac, err, 0, sout, skind)
+                break
+            k1 = _next_metric_event(S, 0, seg_idx, nseg, k)
+            for kk in range(k, k1):
+                metrics_sample(S, 0, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk], auth[kk],
+                               clipped[kk])
+            k = k1
+    metrics_end(S, 0, 0, vtr, ts, growth, mout)
+
+
+# ---------------------------------------------------------------------------
+# The engine: lanes of runs in lockstep
+
+
+class RunInputs(NamedTuple):
+    """A block's runs, packed (one row per run; `ehvs_analysis.sweep.engine.pack_runs`)."""
+
+    kind: np.ndarray  # int64 (m,), `Kind`
+    param: np.ndarray  # (m, N_CPARAMS), `CP` layout
+    model: np.ndarray  # (m, N_PC), the controller's model, `PC` layout
+    plant: np.ndarray  # (m, N_PC), the true plant, `PC` layout
+    x0: np.ndarray  # (m, 3)
+    n: np.ndarray  # int64 (m,), samples
+    substeps: np.ndarray  # int64 (m,)
+    ts: np.ndarray  # (m,), sample time
+
+
+class Profiles(NamedTuple):
+    """Step profiles of each run's scenario (rows padded; ``*_len`` entries valid)."""
+
+    ref_t: np.ndarray
+    ref_v: np.ndarray
+    ref_len: np.ndarray
+    tq_t: np.ndarray
+    tq_v: np.ndarray
+    tq_len: np.ndarray
+
+
+class SegmentStarts(NamedTuple):
+    """Each run's segment start samples (sorted) and whether a reference step opened them."""
+
+    index: np.ndarray  # int64 (m, k)
+    is_ref: np.ndarray  # bool (m, k)
+    count: np.ndarray  # int64 (m,)
+
+
+class Noise(NamedTuple):
+    """Measurement noise: row ``row[i]`` of ``omega``/``pressure`` (-1: none) for run i."""
+
+    row: np.ndarray
+    omega: np.ndarray
+    pressure: np.ndarray
+
+
+class Scores(NamedTuple):
+    """What the engine writes per run."""
+
+    metrics: np.ndarray  # (m, N_RUN_METRICS)
+    segments: np.ndarray  # (m, k, N_SEGMENT_METRICS)
+    segment_kind: np.ndarray  # int64 (m, k)
+    bad: np.ndarray  # int64 (m,): first bad sample, -1 if none
+    counters: np.ndarray  # int64 (m, len(Counter))
+
+
+@njit(cache=True, error_model="numpy")
+def _first_sample(thr, ts, off, lo, hi):  # pragma: no cover - compiled
+    """The first k in [lo, hi] with ``thr <= (k * ts + off) + 1e-12`` (the loop's test), or hi."""
+    if not (thr <= (hi * ts + off) + 1e-12):
+        return hi
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if thr <= (mid * ts + off) + 1e-12:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
+    """Load run ``i`` into lane ``ln`` of ``S`` (zero controller state, first reference)."""
+    ts = runs.ts[i]
+    for r in range(N_CPARAMS):
+        S[Slot.PARAM + r, ln] = runs.param[i, r] if r < runs.param.shape[1] else 0.0
+    for r in range(N_PC):
+        S[Slot.PLANT + r, ln] = runs.plant[i, r]
+        S[Slot.MODEL + r, ln] = runs.model[i, r]
+    for r in range(N_CSTATE):
+        S[Slot.STATE + r, ln] = 0.0
+    _law_constants(S, ln, ts)
+    S[Slot.W, ln] = runs.x0[i, 0]
+    S[Slot.P, ln] = runs.x0[i, 1]
+    S[Slot.A, ln] = runs.x0[i, 2]
+    S[Slot.X0W, ln] = runs.x0[i, 0]
+    S[Slot.TS, ln] = ts
+    S[Slot.H, ln] = ts / runs.substeps[i]
+    S[Slot.UMAX, ln] = runs.plant[i, PC.UMAX]
+    S[Slot.PLIM, ln] = PRESSURE_LIMIT_FACTOR * runs.plant[i, PC.PS]
+    S[Slot.BAD, ln] = -1.0
+    S[Slot.ENDED, ln] = 0.0
+    S[Slot.N_CLIPPED, ln] = 0.0
+    S[Slot.N_FLOORED, ln] = 0.0
+    S[Slot.N_SATURATED, ln] = 0.0
+    n = runs.n[i]
+    # the reference at the last sample (the tail window's hysteresis scale)
+    nr = prof.ref_len[i]
+    jl = 0
+    while jl + 1 < nr and prof.ref_t[i, jl + 1] <= (n - 1) * ts + 1e-12:
+        jl += 1
+    metrics_begin(S, ln, n, ts, prof.ref_v[i, jl])
+    S[Slot.REF, ln] = prof.ref_v[i, 0]
+    S[Slot.REF_J, ln] = 0.0
+    S[Slot.NEXT_REF, ln] = _first_sample(prof.ref_t[i, 1], ts, 0.0, 0, NEVER) if nr > 1 else NEVER
+    S[Slot.TQ_J, ln] = 0.0
+    S[Slot.TL, ln] = prof.tq_v[i, 0]
+    S[Slot.SEG_J, ln] = 0.0
+    S[Slot.SEG_OUT, ln] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _next_torque(S, ln, i, prof, runs, k):  # pragma: no cover - compiled
+    """The first sample from ``k`` within which run i's next torque step takes effect."""
+    j = int(S[Slot.TQ_J, ln])
+    if j + 1 >= prof.tq_len[i]:
+        return NEVER
+    off = (runs.substeps[i] - 1) * S[Slot.H, ln]
+    return _first_sample(prof.tq_t[i, j + 1], S[Slot.TS, ln], off, k, NEVER)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
+    """Advance lane ln's torque pointer to time ``tj`` (the loop's rule); the torque."""
+    j = int(S[Slot.TQ_J, ln])
+    while j + 1 < prof.tq_len[i] and prof.tq_t[i, j + 1] <= tj + 1e-12:
+        j += 1
+    S[Slot.TQ_J, ln] = j
+    S[Slot.TL, ln] = prof.tq_v[i, j]
+    return prof.tq_v[i, j]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _sample(S, k, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on):
+    # pragma: no cover - compiled
+    """Advance every lane of ``S`` by sample ``k``: check, measure, control, hold, update,
+    integrate, score. ``general``: look the torque up at every RK4 step (a sample
+    in which a step takes effect); otherwise every lane's torque is `Slot.TL`."""
+    lanes = S.shape[1]
+    for ln in range(lanes):
+        ts = S[Slot.TS, ln]
+        w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
+        fail = (not (math.isfinite(w) and math.isfinite(p) and math.isfinite(a))
+                or abs(w) > OMEGA_LIMIT_RAD_S or abs(p) > S[Slot.PLIM, ln])
+        wm = w + nw[k, ln]
+        pm = p + npr[k, ln]
+        r = S[Slot.REF, ln]
+        u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
+            kind, tanh, S, ln, wm, pm, r, ts)
+        fail = fail or not math.isfinite(u_cmd)
+        bad = S[Slot.BAD, ln]
+        S[Slot.BAD, ln] = k if (fail and bad < 0.0) else bad
+        umax = S[Slot.UMAX, ln]
         u = min(max(u_cmd, -umax), umax)
-        if u != u_cmd:
-            counters[Counter.SATURATED_SAMPLES] += 1
-        counters[Counter.CONTROLLER_RADICAND_FLOORED] += int(internals[Internal.FLOORED])
-        out[Row.t_s, k] = t
-        out[Row.omega_rad_s, k] = w
-        out[Row.omega_ref_rad_s, k] = r
-        out[Row.p_load_pa, k] = p
-        out[Row.valve_area_m2, k] = a
-        out[Row.u_v, k] = u
-        out[Row.u_cmd_v, k] = u_cmd
-        out[Row.omega_meas_rad_s, k] = wm
-        out[Row.p_load_meas_pa, k] = pm
-        out[Row.x1, k] = internals[Internal.X1]
-        out[Row.x2, k] = internals[Internal.X2]
-        out[Row.x3, k] = internals[Internal.X3]
-        out[Row.alpha_1, k] = internals[Internal.ALPHA1]
-        out[Row.alpha_2, k] = internals[Internal.ALPHA2]
-        out[Row.lyapunov_v, k] = internals[Internal.V]
-        out[Row.torque_hat_nm, k] = internals[Internal.THAT]
-        out[Row.torque_hat_std_nm, k] = internals[Internal.THAT_STD]
-        out[Row.valve_area_hat_m2, k] = internals[Internal.AHAT]
-        controller_update(kind, cp, cm, cs, wm, r, u_cmd, u, ts)
-        nclip = 0
-        for j in range(n_sub):
-            tj = t + j * h
-            while itq + 1 < ntq and tq_t[itq + 1] <= tj + 1e-12:
-                itq += 1
-            tl = tq_v[itq]
-            if j == 0:
-                out[Row.torque_nm, k] = tl
-            w, p, a, clips = rk4_step(w, p, a, u, tl, c, h)
-            nclip += clips
-        counters[Counter.PLANT_RADICAND_CLIPPED] += nclip
-    return -1
+        S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
+        S[Slot.N_FLOORED, ln] += floored
+        S[Slot.W_START, ln] = w
+        S[Slot.U, ln] = u
+        S[Slot.UCMD, ln] = u_cmd
+        S[Slot.V, ln] = v
+        S[Slot.AUTH, ln] = auth
+        S[Slot.CLIPS, ln] = 0.0
+        if log_on:
+            log[Row.t_s, k] = k * ts
+            log[Row.omega_rad_s, k] = w
+            log[Row.omega_ref_rad_s, k] = r
+            log[Row.p_load_pa, k] = p
+            log[Row.valve_area_m2, k] = a
+            log[Row.u_v, k] = u
+            log[Row.u_cmd_v, k] = u_cmd
+            log[Row.omega_meas_rad_s, k] = wm
+            log[Row.p_load_meas_pa, k] = pm
+            log[Row.x1, k] = x1
+            log[Row.x2, k] = x2
+            log[Row.x3, k] = x3
+            log[Row.alpha_1, k] = al1
+            log[Row.alpha_2, k] = al2
+            log[Row.lyapunov_v, k] = v
+            log[Row.torque_hat_nm, k] = that
+            log[Row.torque_hat_std_nm, k] = that_std
+            log[Row.valve_area_hat_m2, k] = ahat
+            log[N_ROWS + 1, k] = auth
+        law_update(kind, S, ln, wm, r, u_cmd, u, ts)
+    c = Slot.PLANT
+    for j in range(nsub):
+        for ln in range(lanes):
+            h = S[Slot.H, ln]
+            if general:
+                tl = _torque_at(S, ln, rows[ln], prof, k * S[Slot.TS, ln] + j * h)
+            else:
+                tl = S[Slot.TL, ln]
+            if log_on and j == 0:
+                log[Row.torque_nm, k] = tl
+            w, p, a, clips = plant_rk4(S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln], S[Slot.U, ln], tl,
+                                       h, S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
+                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
+            S[Slot.W, ln] = w
+            S[Slot.P, ln] = p
+            S[Slot.A, ln] = a
+            S[Slot.CLIPS, ln] += clips
+    for ln in range(lanes):
+        clips = S[Slot.CLIPS, ln]
+        S[Slot.N_CLIPPED, ln] += clips
+        w = S[Slot.W_START, ln]
+        r = S[Slot.REF, ln]
+        v = S[Slot.V, ln]
+        err[k, ln] = w - r
+        vtr[k, ln] = v
+        if log_on:
+            log[N_ROWS, k] = clips
+        metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
+                       S[Slot.AUTH, ln], clips)
+
+
+@njit(cache=True, error_model="numpy")
+def _lane_events(S, ln, k, i, lane, prof, segs, band_frac, growth, err, vtr, scores):
+    # pragma: no cover - compiled
+    """Lane ``ln`` (run ``i``) at sample ``k``, before the sample runs: its end (metrics
+    out), reference and torque steps, segments and windows."""
+    if S[Slot.ENDED, ln] != 0.0:
+        return
+    ts = S[Slot.TS, ln]
+    n = int(S[Slot.N, ln])
+    prev_ref = S[Slot.X0W, ln] if k == 0 else S[Slot.REF, ln]
+    if k == S[Slot.NEXT_REF, ln]:
+        j = int(S[Slot.REF_J, ln])
+        while j + 1 < prof.ref_len[i] and prof.ref_t[i, j + 1] <= k * ts + 1e-12:
+            j += 1
+        S[Slot.REF_J, ln] = j
+        S[Slot.REF, ln] = prof.ref_v[i, j]
+        S[Slot.NEXT_REF, ln] = (_first_sample(prof.ref_t[i, j + 1], ts, 0.0, k + 1, NEVER)
+                               if j + 1 < prof.ref_len[i] else NEVER)
+    torque = _torque_at(S, ln, i, prof, k * ts)
+    _segment_events(S, ln, k, segs.index[i], segs.is_ref[i], segs.count[i], prev_ref,
+                    S[Slot.REF, ln], torque, np.empty(0), ts, band_frac, err, lane,
+                    scores.segments[i], scores.segment_kind[i])
+    if k >= n:
+        metrics_end(S, ln, lane, vtr, ts, growth, scores.metrics[i])
+        scores.counters[i, Counter.PLANT_RADICAND_CLIPPED] = int(S[Slot.N_CLIPPED, ln])
+        scores.counters[i, Counter.CONTROLLER_RADICAND_FLOORED] = int(S[Slot.N_FLOORED, ln])
+        scores.counters[i, Counter.SATURATED_SAMPLES] = int(S[Slot.N_SATURATED, ln])
+        scores.bad[i] = int(S[Slot.BAD, ln])
+        S[Slot.ENDED, ln] = 1.0
+        S[Slot.NEXT_EVENT, ln] = NEVER
+        return
+
+
+@njit(cache=True, error_model="numpy")
+def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, log_on):
+    # pragma: no cover - compiled
+    """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
+    (one compiled copy: event samples, and every sample of `engine_one`)."""
+    _sample(S, k, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on)
+
+
+@njit(cache=True, error_model="numpy")
+def _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores):
+    # pragma: no cover - compiled
+    """The events of every lane at sample ``k`` (`_lane_events`)."""
+    for ln in range(S.shape[1]):
+        if k == 0 or S[Slot.NEXT_EVENT, ln] == k:
+            _lane_events(S, ln, k, rows[ln], ln, prof, segs, band_frac, growth, err, vtr, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _next_events(S, k, nmax, rows, runs, prof, segs):  # pragma: no cover - compiled
+    """After sample ``k``: every running lane's next event; the first of them (> k)."""
+    k1 = nmax
+    for ln in range(S.shape[1]):
+        if S[Slot.ENDED, ln] == 0.0:
+            i = rows[ln]
+            nxt = min(_next_metric_event(S, ln, segs.index[i], segs.count[i], k),
+                      int(S[Slot.NEXT_REF, ln]), _next_torque(S, ln, i, prof, runs, k + 1))
+            S[Slot.NEXT_EVENT, ln] = nxt
+            k1 = min(k1, nxt)
+    return max(k + 1, k1)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+               scores, log):  # pragma: no cover - compiled
+    """Run the lanes of ``S`` (runs ``rows``) to their ends: a sample in which some lane
+    has an event (a step, a segment or window edge, its end) runs with the general
+    torque look-up (`_sample_general`), the samples in between in the vectorized loop
+    (`_sample` with the law's kind and switching family as constants)."""
+    lanes = S.shape[1]
+    nsub = runs.substeps[rows[0]]
+    nmax = 0
+    for ln in range(lanes):
+        nmax = max(nmax, int(S[Slot.N, ln]))
+    k = 0
+    while True:
+        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
+        if k >= nmax:
+            break
+        _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, False)
+        k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
+        for kk in range(k + 1, k1):
+            _sample(S, kk, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False)
+        k = k1
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _dispatch(S, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr, scores, log):
+    # pragma: no cover - compiled
+    """`_run_lanes` with the law's kind and its tanh switching as constants (one
+    specialized loop each: no branch on them inside the lane loop)."""
+    kind = runs.kind[rows[0]]
+    tanh = runs.param[rows[0], CP.SWITCHING] == 2.0
+    if kind == Kind.PID:
+        _run_lanes(S, Kind.PID, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+    elif kind == Kind.DSC and not tanh:
+        _run_lanes(S, Kind.DSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+    elif kind == Kind.ADSC and not tanh:
+        _run_lanes(S, Kind.ADSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+    elif kind == Kind.KFDSC and not tanh:
+        _run_lanes(S, Kind.KFDSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth,
+                   err, vtr, scores, log)
+    elif kind == Kind.DSC:
+        _run_lanes(S, Kind.DSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+    elif kind == Kind.ADSC:
+        _run_lanes(S, Kind.ADSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+    else:
+        _run_lanes(S, Kind.KFDSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
+                   vtr, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
+    # pragma: no cover - compiled
+    """Load runs ``rows`` into the lanes and their noise into ``nw``, ``npr`` (sample-major);
+    ``dirty``: the noise buffers hold another group's noise. Returns the new ``dirty``."""
+    lanes = S.shape[1]
+    noisy = False
+    for ln in range(lanes):
+        _lane_setup(S, ln, rows[ln], runs, prof, band_frac)
+        noisy = noisy or noise.row[rows[ln]] >= 0
+    if not (noisy or dirty):
+        return False
+    for ln in range(lanes):
+        nr = noise.row[rows[ln]]
+        for k in range(nw.shape[0]):
+            nw[k, ln] = noise.omega[nr, k] if nr >= 0 and k < noise.omega.shape[1] else 0.0
+            npr[k, ln] = noise.pressure[nr, k] if nr >= 0 and k < noise.pressure.shape[1] else 0.0
+    return noisy
+
+
+@njit(cache=True, error_model="numpy")
+def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    # pragma: no cover - compiled
+    """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
+    switching family and substep count; a run may repeat to fill a group) that
+    advance in lockstep. Writes the rows of ``scores`` its groups name (NaN-filled
+    before: a segment a run does not reach stays NaN)."""
+    nmax = 1
+    for i in range(runs.n.shape[0]):
+        nmax = max(nmax, runs.n[i] + 1)
+    S = np.zeros((N_SLOTS, LANES))
+    err = np.empty((nmax, LANES))
+    vtr = np.empty((nmax, LANES))
+    nw = np.zeros((nmax, LANES))
+    npr = np.zeros((nmax, LANES))
+    log = np.empty((N_ROWS + 2, 1))
+    dirty = False
+    for g in range(groups.shape[0]):
+        rows = groups[g]
+        dirty = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty)
+        _dispatch(S, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    """`engine_block` for the one run of ``runs`` in one lane, logging its channels
+    (`Row` rows of ``log``; row N_ROWS: RK4 stages that clipped the radicand, row
+    N_ROWS + 1: the authority flag). Stops at the run's first bad sample."""
+    n = runs.n[0]
+    S = np.zeros((N_SLOTS, 1))
+    err = np.empty((n + 1, 1))
+    vtr = np.empty((n + 1, 1))
+    nw = np.zeros((n + 1, 1))
+    npr = np.zeros((n + 1, 1))
+    rows = np.zeros(1, dtype=np.int64)
+    scores.metrics[:, :] = math.nan
+    scores.segments[:, :, :] = math.nan
+    scores.segment_kind[:, :] = SegmentKind.NONE
+    scores.bad[0] = -1
+    _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, False)
+    kind = runs.kind[0]
+    tanh = runs.param[0, CP.SWITCHING] == 2.0
+    nsub = runs.substeps[0]
+    k = 0
+    while True:
+        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
+        if k >= n:
+            break
+        k1 = _next_events(S, k, n, rows, runs, prof, segs)
+        for kk in range(k, k1):
+            _sample_general(S, kk, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, True)
+            if S[Slot.BAD, 0] >= 0.0:  # stop at the first bad sample
+                scores.bad[0] = int(S[Slot.BAD, 0])
+                return
+        k = k1
 
 
 # ---------------------------------------------------------------------------
@@ -514,318 +1505,3 @@ def step_map_jacobian(x, u, ts, n_sub, c, dx, out, jac, work):  # pragma: no cov
             jac[i, j] = (work[2 * j, i] - work[2 * j + 1, i]) / (2.0 * dx[j])
 
 
-# ---------------------------------------------------------------------------
-# Sweeps: a block of runs scored in compiled code (ehvs_analysis.sweep.engine)
-
-
-class RunMetric(IntEnum):
-    """Per-run metrics of `run_metrics`, named as in `analysis.metrics.RunMetrics`."""
-
-    SAMPLES = 0
-    DURATION_S = 1
-    IAE = 2
-    ISE = 3
-    ITAE = 4
-    U_TOTAL_VARIATION_V = 5
-    U_MAX_ABS_V = 6
-    SATURATED_FRACTION = 7
-    DV_DT_POSITIVE_FRACTION = 8
-    FINAL_ERROR_RAD_S = 9
-    FINAL_ERROR_PCT = 10
-
-
-class SegmentMetric(IntEnum):
-    """Per-segment metrics of `run_metrics`, named as in `analysis.metrics.SegmentMetrics`."""
-
-    START_S = 0
-    END_S = 1
-    TARGET_RAD_S = 2
-    STEP_RAD_S = 3
-    TORQUE_NM = 4
-    RISE_TIME_S = 5
-    OVERSHOOT_PCT = 6
-    SETTLING_TIME_S = 7
-    STEADY_STATE_ERROR_RAD_S = 8
-    PEAK_DEVIATION_RAD_S = 9
-    RECOVERY_TIME_S = 10
-    RECOVERY_10PCT_S = 11
-
-
-class SegmentKind(IntEnum):
-    """What opened a segment (NONE: a segment the run did not reach)."""
-
-    NONE = 0
-    REFERENCE = 1
-    TORQUE = 2
-
-
-N_ROWS = len(Row)
-"""Rows of `closed_loop`'s output."""
-
-
-@njit(cache=True, error_model="numpy")
-def _block_sum(a, lo, n):  # pragma: no cover - compiled
-    """numpy's leaf: eight running sums for n <= 128 (plain sum below 8)."""
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += a[lo + i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    m = n - n % 8
-    while i < m:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True, error_model="numpy")
-def pairwise_sum(a, lo, n):  # pragma: no cover - compiled
-    """numpy's float64 ``add.reduce`` of ``a[lo:lo+n]``: pairwise, blocks of 8 (same bits).
-
-    numpy recurses: above 128 values, sum(left) + sum(right) with the left part a
-    multiple of 8 long. The recursion is unrolled here on explicit stacks (numba
-    cannot cache a recursive function), adding in the same order.
-    """
-    task_lo = np.empty(128, dtype=np.int64)
-    task_n = np.empty(128, dtype=np.int64)
-    task_join = np.empty(128, dtype=np.bool_)
-    vals = np.empty(128)
-    nt = 1
-    nv = 0
-    task_lo[0], task_n[0], task_join[0] = lo, n, False
-    while nt > 0:
-        nt -= 1
-        tl, tn, join = task_lo[nt], task_n[nt], task_join[nt]
-        if join:
-            nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
-        elif tn <= 128:
-            vals[nv] = _block_sum(a, tl, tn)
-            nv += 1
-        else:
-            n2 = tn // 2
-            n2 -= n2 % 8
-            task_lo[nt], task_n[nt], task_join[nt] = tl, tn, True
-            task_lo[nt + 1], task_n[nt + 1], task_join[nt + 1] = tl + n2, tn - n2, False
-            task_lo[nt + 2], task_n[nt + 2], task_join[nt + 2] = tl, n2, False
-            nt += 3
-    return vals[0]
-
-
-@njit(cache=True, error_model="numpy")
-def _sum(a):  # pragma: no cover - compiled
-    return 0.0 + pairwise_sum(a, 0, a.shape[0])
-
-
-@njit(cache=True, error_model="numpy")
-def _round_half_even(x):  # pragma: no cover - compiled
-    """Python's ``round(x)`` for a float (ties to even)."""
-    f = math.floor(x)
-    d = x - f
-    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
-        f += 1.0
-    return int(f)
-
-
-@njit(cache=True, error_model="numpy")
-def _segment_metrics(t, w, ref, tq, i0, i1, is_ref, y0, ts, band_frac, out):  # pragma: no cover - compiled
-    """`ehvs_analysis.analysis.metrics._segment` on ``[i0, i1)`` into ``out`` (SEGMENT_METRICS order)."""
-    nan = math.nan
-    m = i1 - i0
-    target = ref[i0]
-    step = target - y0
-    err = np.empty(m)
-    for k in range(m):
-        err[k] = w[i0 + k] - ref[i0 + k]
-    rise = nan
-    overshoot = nan
-    tail = max(1, _round_half_even(0.1 * m))
-    neg = np.empty(tail)
-    for k in range(tail):
-        neg[k] = -err[m - tail + k]
-    sse = _sum(neg) / tail
-    peak = nan
-    if not is_ref:
-        peak = -math.inf
-        for k in range(m):
-            a = abs(err[k])
-            if a > peak or math.isnan(a):
-                peak = a
-    if is_ref and abs(step) > 0.0:
-        i10 = -1
-        i90 = -1
-        for k in range(m):
-            frac = (w[i0 + k] - y0) / step
-            if i10 < 0 and frac >= 0.1:
-                i10 = k
-            if i90 < 0 and frac >= 0.9:
-                i90 = k
-        if i10 >= 0 and i90 >= 0:
-            rise = t[i0 + i90] - t[i0 + i10]
-        sgn = 1.0 if step > 0.0 else -1.0
-        mx = -math.inf
-        for k in range(m):
-            d = (w[i0 + k] - target) * sgn
-            if d > mx or math.isnan(d):
-                mx = d
-        overshoot = (mx if mx > 0.0 else 0.0) / abs(step) * 100.0
-        band = band_frac * abs(step)
-    else:
-        band = band_frac * abs(target)
-    last = -1
-    for k in range(m):
-        if abs(err[k]) > band:
-            last = k
-    if last < 0:
-        t_in = 0.0
-    elif last == m - 1:
-        t_in = nan
-    else:
-        t_in = t[i0 + last + 1] - t[i0]
-    rec10 = nan
-    recovery = nan
-    settling = t_in
-    if not is_ref:
-        recovery = t_in
-        last10 = -1
-        for k in range(m):
-            if abs(err[k]) > 0.1 * peak:
-                last10 = k
-        if last10 >= 0 and last10 < m - 1:
-            rec10 = t[i0 + last10 + 1] - t[i0]
-    out[SegmentMetric.START_S] = t[i0]
-    out[SegmentMetric.END_S] = t[i1 - 1] + ts
-    out[SegmentMetric.TARGET_RAD_S] = target
-    out[SegmentMetric.STEP_RAD_S] = step
-    out[SegmentMetric.TORQUE_NM] = tq[i0]
-    out[SegmentMetric.RISE_TIME_S] = rise
-    out[SegmentMetric.OVERSHOOT_PCT] = overshoot
-    out[SegmentMetric.SETTLING_TIME_S] = settling
-    out[SegmentMetric.STEADY_STATE_ERROR_RAD_S] = sse
-    out[SegmentMetric.PEAK_DEVIATION_RAD_S] = peak
-    out[SegmentMetric.RECOVERY_TIME_S] = recovery
-    out[SegmentMetric.RECOVERY_10PCT_S] = rec10
-
-
-@njit(cache=True, error_model="numpy")
-def run_metrics(t, w, ref, tq, u, ucmd, v, n, ts, umax, y0, seg_idx, seg_isref, nseg,
-                band_frac, growth, mout, sout, skind):  # pragma: no cover - compiled
-    """`ehvs_analysis.analysis.metrics.compute_metrics` of the first ``n`` samples into ``mout``, ``sout``, ``skind``."""
-    nan = math.nan
-    mout[:] = nan
-    sout[:, :] = nan
-    skind[:] = SegmentKind.NONE
-    mout[RunMetric.SAMPLES] = n
-    mout[RunMetric.DURATION_S] = n * ts
-    if n < 2:
-        return
-    # Segment starts at or past the end are dropped; they are sorted, so from the end.
-    nvalid = 0
-    for j in range(nseg):
-        if seg_idx[j] < n:
-            nvalid = j + 1
-    out_j = 0
-    for j in range(nvalid):
-        i0 = seg_idx[j]
-        i1 = seg_idx[j + 1] if j + 1 < nvalid else n
-        if i1 - i0 < 2:
-            continue
-        y = y0 if i0 == 0 else ref[i0 - 1]
-        _segment_metrics(t, w, ref, tq, i0, i1, seg_isref[j], y, ts, band_frac, sout[out_j])
-        skind[out_j] = SegmentKind.REFERENCE if seg_isref[j] else SegmentKind.TORQUE
-        out_j += 1
-    a = np.empty(n)
-    for k in range(n):
-        a[k] = abs(ref[k] - w[k])
-    iae = _sum(a) * ts
-    for k in range(n):
-        e = ref[k] - w[k]
-        a[k] = e * e
-    ise = _sum(a) * ts
-    for k in range(n):
-        a[k] = t[k] * abs(ref[k] - w[k])
-    itae = _sum(a) * ts
-    for k in range(n - 1):
-        a[k] = abs(u[k + 1] - u[k])
-    tv = _sum(a[: n - 1])
-    umx = 0.0
-    nsat = 0
-    for k in range(n):
-        umx = max(umx, abs(u[k]))
-        if abs(ucmd[k]) > umax:
-            nsat += 1
-    vmax = -math.inf
-    allnan = True
-    for k in range(n):
-        if not math.isnan(v[k]):
-            allnan = False
-            vmax = max(vmax, v[k])
-    dvpos = nan
-    if not allnan:
-        thr = growth * vmax
-        grow = 0
-        for k in range(n - 1):
-            if v[k + 1] - v[k] > thr:
-                grow += 1
-        dvpos = grow / (n - 1)
-    final_ref = ref[n - 1]
-    final_err = ref[n - 1] - w[n - 1]
-    mout[RunMetric.DURATION_S] = (n - 1) * ts
-    mout[RunMetric.IAE] = iae
-    mout[RunMetric.ISE] = ise
-    mout[RunMetric.ITAE] = itae
-    mout[RunMetric.U_TOTAL_VARIATION_V] = tv
-    mout[RunMetric.U_MAX_ABS_V] = umx
-    mout[RunMetric.SATURATED_FRACTION] = nsat / n
-    mout[RunMetric.DV_DT_POSITIVE_FRACTION] = dvpos
-    mout[RunMetric.FINAL_ERROR_RAD_S] = final_err
-    mout[RunMetric.FINAL_ERROR_PCT] = abs(final_err) / abs(final_ref) * 100.0 if final_ref != 0.0 else nan
-
-
-@njit(cache=True, error_model="numpy")
-def sweep_block(kinds, cps, cms, cs, x0s, ns, nsubs, tss, ref_t, ref_v, ref_len, tq_t, tq_v,
-                tq_len, noise_w, noise_p, noise_row, seg_idx, seg_isref, seg_len, band_frac,
-                growth, mout, sout, skind, bad, counters):  # pragma: no cover - compiled
-    """`closed_loop` and `run_metrics` for each row ``i`` of a packed block of runs
-    (`ehvs_analysis.sweep.engine.run_block` packs it), into one reused buffer."""
-    m = kinds.shape[0]
-    nmax = 0
-    for i in range(m):
-        nmax = max(nmax, ns[i])
-    out = np.empty((N_ROWS, nmax))
-    ref = np.empty(nmax)
-    zeros = np.zeros(nmax)
-    for i in range(m):
-        n = ns[i]
-        ts = tss[i]
-        nr = ref_len[i]
-        j = 0
-        for k in range(n):  # Scenario.reference_at: searchsorted(times, t + 1e-12, "right") - 1
-            tk = k * ts + 1e-12
-            while j + 1 < nr and ref_t[i, j + 1] <= tk:
-                j += 1
-            ref[k] = ref_v[i, j]
-        nw = zeros if noise_row[i] < 0 else noise_w[noise_row[i]]
-        npr = zeros if noise_row[i] < 0 else noise_p[noise_row[i]]
-        b = closed_loop(kinds[i], cps[i], cms[i], cs[i], x0s[i], n, nsubs[i], ts, ref[:n],
-                  tq_t[i, : tq_len[i]], tq_v[i, : tq_len[i]], nw, npr, out, counters[i])
-        bad[i] = b
-        nn = n if b < 0 else b
-        run_metrics(out[Row.t_s], out[Row.omega_rad_s], out[Row.omega_ref_rad_s],
-                    out[Row.torque_nm], out[Row.u_v], out[Row.u_cmd_v], out[Row.lyapunov_v], nn, ts,
-                    cs[i, PC.UMAX], x0s[i, 0], seg_idx[i], seg_isref[i], seg_len[i], band_frac,
-                    growth, mout[i], sout[i], skind[i])

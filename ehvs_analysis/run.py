@@ -217,6 +217,10 @@ class Run(ChannelAccess):
         ``saturated_samples`` (samples with |u_cmd| > u_max).
     metadata : dict
         Free-form provenance (versions, commit), filled by writers and readers.
+    sample_counts : dict of str to ndarray
+        Per-sample counts that are no channel, from `simulate` (not written to run
+        files): ``plant_radicand_clipped`` (RK4 stages of the sample's integration
+        that clipped the radicand). `compute_metrics` reads them.
     """
 
     channels: dict[str, np.ndarray]
@@ -225,6 +229,7 @@ class Run(ChannelAccess):
     failure: str = ""
     counters: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, Any] = field(default_factory=dict)
+    sample_counts: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def scenario(self) -> Scenario:

@@ -98,7 +98,7 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(tmp_path, monkeypa
     def no_simulation(*args, **kwargs):
         raise AssertionError("the analyze and write stages must read runs/, not simulate")
 
-    monkeypatch.setattr(simulation, "closed_loop", no_simulation)
+    monkeypatch.setattr(simulation, "engine_one", no_simulation)
     try:
         analyze_stage(runs, data)
         readme = write_stage(runs, data, out)

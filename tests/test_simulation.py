@@ -309,8 +309,8 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                     ignore=shutil.ignore_patterns("__pycache__"))
     (src / "__pycache__").mkdir()
     cached = Path(_kernels.__file__).parent / "__pycache__"
-    loop = _kernels.closed_loop  # the control laws are inlined into it: one cache entry
-    for p in cached.glob(f"_kernels.closed_loop-{loop.py_func.__code__.co_firstlineno}.*"):
+    loop = _kernels.engine_one  # what simulate calls (its callees are linked into it)
+    for p in cached.glob(f"_kernels.engine_one-{loop.py_func.__code__.co_firstlineno}.*"):
         shutil.copy2(p, src / "__pycache__" / p.name)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["PYTHONPATH"] = str(tmp_path)
@@ -321,7 +321,7 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                               capture_output=True, text=True).stdout.strip()
 
     first = run()
-    (index,) = (src / "__pycache__").glob("_kernels.closed_loop-*.nbi")
+    (index,) = (src / "__pycache__").glob("_kernels.engine_one-*.nbi")
     before = index.read_bytes()
     with open(src / "_kernels.py", "a") as f:
         f.write("\n# an edit\n")

@@ -14,7 +14,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from ehvs_analysis._kernels import pairwise_sum
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import SpecError, StoreError
 from ehvs_analysis.io.runfile import load_run
@@ -86,13 +85,6 @@ def local(spec_file, tmp_path_factory):
     """The reference sweep: the local pool, two workers."""
     return run_sweep(load_spec(spec_file), tmp_path_factory.mktemp("local"), workers=2,
                      progress=None)
-
-
-def test_pairwise_sum_is_numpys_to_the_bit():
-    rng = np.random.default_rng(3)
-    for n in [*range(0, 300), 1023, 8191, 8193, 20001, 100_003]:
-        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
-        assert pairwise_sum(a, 0, n) == np.sum(a), n
 
 
 def test_rows_cover_every_sample_and_controller_with_status(local):

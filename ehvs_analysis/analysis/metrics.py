@@ -23,27 +23,49 @@ the reference minus the initial speed).
 Per run: IAE, ISE, ITAE of ``e = ref - omega`` (time from the run's start), total
 variation of the held u (a chattering measure), max |u|, fraction of samples
 saturated, and the fraction of samples where the sampled dV/dt > 0 (DSC family).
+
+Tail window (the last ``max(1, min(n, round(0.2 / ts)))`` samples, ``e = omega - ref``):
+``tail_mean_error_rad_s``, ``tail_min_error_rad_s``, ``tail_max_error_rad_s``,
+``tail_reference_rad_s`` (the reference at the last sample), ``tail_reversals`` (direction
+reversals of e with hysteresis h = 1e-3 max(|tail reference|, 1): the first move of more
+than h from the window's first value sets a direction; a new extremum in that direction
+extends it; a move back by more than h from the extremum is a reversal and starts the
+other direction), ``tail_saturated_samples`` (|u_cmd| >= u_max),
+``tail_radicand_clipped_samples`` (samples whose integration clipped the plant's
+radicand) and ``tail_authority_samples`` (DSC family: |s(x2/phi2)| == 1; PID: 0).
+
+One definition: the sums run sample by sample in compiled code
+(`ehvs_analysis._kernels.metrics_sample`), fed by the engine's loop for every sweep row
+and, here, by `_kernels.trace_metrics` from a run's channels; the sums are plain
+running sums in time order.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .._kernels import (
+    GROWTH_RESOLUTION,
+    SETTLING_BAND,
+    RunMetric,
+    SegmentKind,
+    SegmentMetric,
+    authority,
+    trace_metrics,
+)
 from ..errors import require_type
 from ..io.json_safe import json_safe
 from ..run import Run
-from ..segments import segment_starts, settle_time
+from ..segments import segment_starts
 from ..tables import format_number
 
-__all__ = ["RunMetrics", "SegmentMetrics", "compute_metrics", "format_metrics_table",
-           "growth_samples"]
+__all__ = ["GROWTH_RESOLUTION", "SETTLING_BAND", "RunMetrics", "SegmentMetrics", "compute_metrics",
+           "format_metrics_table", "growth_samples"]
 
-SETTLING_BAND = 0.02
 
 
 @dataclass(frozen=True)
@@ -83,6 +105,14 @@ class RunMetrics:
     dv_dt_positive_fraction: float
     final_error_rad_s: float
     final_error_pct: float
+    tail_mean_error_rad_s: float = math.nan
+    tail_min_error_rad_s: float = math.nan
+    tail_max_error_rad_s: float = math.nan
+    tail_reference_rad_s: float = math.nan
+    tail_reversals: float = math.nan
+    tail_saturated_samples: float = math.nan
+    tail_radicand_clipped_samples: float = math.nan
+    tail_authority_samples: float = math.nan
     segments: list[SegmentMetrics] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -90,51 +120,27 @@ class RunMetrics:
         return json_safe(asdict(self))
 
 
-def _segment(t: np.ndarray, w: np.ndarray, ref: np.ndarray, tq: np.ndarray, i0: int, i1: int,
-             kind: str, y0: float, ts: float) -> SegmentMetrics:
-    tt, ww, rr = t[i0:i1], w[i0:i1], ref[i0:i1]
-    target = float(rr[0])
-    step = target - y0
-    err = ww - rr
-    nan = math.nan
-    rise = overshoot = settling = recovery = nan
-    tail = max(1, round(0.1 * (i1 - i0)))
-    sse = float(np.mean(-err[-tail:]))
-    peak = float(np.max(np.abs(err))) if kind == "torque" else nan
-    if kind == "reference" and abs(step) > 0.0:
-        frac = (ww - y0) / step
-        i10 = np.argmax(frac >= 0.1) if np.any(frac >= 0.1) else -1
-        i90 = np.argmax(frac >= 0.9) if np.any(frac >= 0.9) else -1
-        if i10 >= 0 and i90 >= 0:
-            rise = float(tt[i90] - tt[i10])
-        overshoot = float(max(0.0, np.max((ww - target) * np.sign(step))) / abs(step) * 100.0)
-        band = SETTLING_BAND * abs(step)
-    else:
-        band = SETTLING_BAND * abs(target)
-    t_in = settle_time(tt, ~(np.abs(err) > band))
-    rec10 = nan
-    if kind == "reference":
-        settling = t_in
-    else:
-        recovery = t_in
-        settling = t_in
-        if peak > 0.0:
-            rec10 = settle_time(tt, ~(np.abs(err) > 0.1 * peak))
-    return SegmentMetrics(
-        start_s=float(tt[0]), end_s=float(tt[-1] + ts), kind=kind, target_rad_s=target,
-        step_rad_s=float(step), torque_nm=float(tq[i0]), rise_time_s=rise,
-        overshoot_pct=overshoot, settling_time_s=settling, steady_state_error_rad_s=sse,
-        peak_deviation_rad_s=peak, recovery_time_s=recovery, recovery_10pct_s=rec10,
-    )
-
-
-GROWTH_RESOLUTION = 1e-9
-"""Increments of a Lyapunov function below this fraction of its peak are round-off."""
+RUN_METRIC_NAMES = tuple(m.name.lower() for m in RunMetric)
+SEGMENT_METRIC_NAMES = tuple(m.name.lower() for m in SegmentMetric)
+SEGMENT_KIND_NAMES = tuple("" if k == SegmentKind.NONE else k.name.lower() for k in SegmentKind)
 
 
 def growth_samples(v: np.ndarray) -> np.ndarray:
     """``v[k+1] - v[k] > GROWTH_RESOLUTION * max(v)`` for each k: where V grows (length n - 1)."""
     return np.diff(v) > GROWTH_RESOLUTION * np.nanmax(v)
+
+
+def _clipped_samples(run: Run) -> np.ndarray:
+    """Per sample, the RK4 stages that clipped the plant's radicand: from `simulate`
+    (`Run.sample_counts`), none for a run whose counter is 0, else unknown (NaN: run
+    files keep the counter, not the samples)."""
+    n = len(run)
+    got = run.sample_counts.get("plant_radicand_clipped")
+    if got is not None and len(got) == n:
+        return np.asarray(got, dtype=float)
+    if run.counters.get("plant_radicand_clipped", 1) == 0:
+        return np.zeros(n)
+    return np.full(n, math.nan)  # a run read back from a file, which clipped somewhere
 
 
 def compute_metrics(run: Run) -> RunMetrics:
@@ -143,53 +149,34 @@ def compute_metrics(run: Run) -> RunMetrics:
     cfg = run.config
     sc = cfg.scenario
     ts = cfg.settings.sample_time_s
-    t, w, ref = run["t_s"], run["omega_rad_s"], run["omega_ref_rad_s"]
-    tq, u, ucmd = run["torque_nm"], run["u_v"], run["u_cmd_v"]
-    n = len(t)
-    nan = math.nan
-    if n < 2:
-        return RunMetrics(sc.name, cfg.controller.name, run.status, n, n * ts, nan, nan, nan, nan,
-                          nan, nan, nan, nan, nan, [])
+    n = len(run)
+    ch = {k: np.ascontiguousarray(run[k], dtype=float)
+          for k in ("t_s", "omega_rad_s", "omega_ref_rad_s", "torque_nm", "u_v", "u_cmd_v",
+                    "lyapunov_v", "x2")}
+    auth = np.zeros(n)
+    authority(int(cfg.controller.kind), cfg.controller.pack(), ch["x2"], auth)
+    clipped = _clipped_samples(run) if n else np.zeros(0)
     starts = segment_starts(sc)
-    idx = [round(s / ts) for s, _ in starts]
-    idx = [i for i in idx if i < n]
-    bounds = [*idx, n]
-    segments = []
-    for k, (i0, i1) in enumerate(itertools.pairwise(bounds)):
-        if i1 - i0 < 2:
-            continue
-        kind = starts[k][1]
-        y0 = float(sc.initial_state[0]) if i0 == 0 else float(ref[i0 - 1])
-        segments.append(_segment(t, w, ref, tq, i0, i1, kind, y0, ts))
-    e = ref - w
-    iae = float(np.sum(np.abs(e)) * ts)
-    ise = float(np.sum(e * e) * ts)
-    itae = float(np.sum(t * np.abs(e)) * ts)
-    umax = cfg.params.max_voltage_v
-    v = run["lyapunov_v"]
-    if np.all(np.isnan(v)):
-        dvpos = nan
-    else:
-        dvpos = float(np.mean(growth_samples(v)))
-    final_ref = float(ref[-1])
-    final_err = float(ref[-1] - w[-1])
-    return RunMetrics(
-        scenario=sc.name,
-        controller=cfg.controller.name,
-        status=run.status,
-        samples=n,
-        duration_s=float((n - 1) * ts),
-        iae=iae,
-        ise=ise,
-        itae=itae,
-        u_total_variation_v=float(np.sum(np.abs(np.diff(u)))),
-        u_max_abs_v=float(np.max(np.abs(u))),
-        saturated_fraction=float(np.mean(np.abs(ucmd) > umax)),
-        dv_dt_positive_fraction=dvpos,
-        final_error_rad_s=final_err,
-        final_error_pct=float(abs(final_err) / abs(final_ref) * 100.0) if final_ref else nan,
-        segments=segments,
-    )
+    idx = np.array([round(s / ts) for s, _ in starts], dtype=np.int64)
+    isref = np.array([k == "reference" for _, k in starts], dtype=np.bool_)
+    mout = np.empty(len(RunMetric))
+    sout = np.empty((max(1, len(starts)), len(SegmentMetric)))
+    skind = np.empty(max(1, len(starts)), dtype=np.int64)
+    trace_metrics(ch["t_s"], ch["omega_rad_s"], ch["omega_ref_rad_s"], ch["torque_nm"], ch["u_v"],
+                  ch["u_cmd_v"], ch["lyapunov_v"], auth, np.nan_to_num(clipped, nan=0.0), ts,
+                  cfg.params.max_voltage_v, float(sc.initial_state[0]), idx, isref,
+                  SETTLING_BAND, GROWTH_RESOLUTION, mout, sout, skind)
+    values: dict[str, Any] = dict(zip(RUN_METRIC_NAMES, (float(x) for x in mout), strict=True))
+    values["samples"] = int(mout[RunMetric.SAMPLES])
+    if n and np.isnan(clipped).any():
+        values["tail_radicand_clipped_samples"] = math.nan
+    segments = [
+        SegmentMetrics(kind=SEGMENT_KIND_NAMES[skind[j]],
+                       **dict(zip(SEGMENT_METRIC_NAMES, (float(x) for x in sout[j]), strict=True)))
+        for j in range(len(skind)) if skind[j] != SegmentKind.NONE
+    ]
+    return RunMetrics(scenario=sc.name, controller=cfg.controller.name, status=run.status,
+                      segments=segments, **values)
 
 
 def _fmt(v: float, spec: str) -> str:

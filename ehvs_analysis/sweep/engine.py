@@ -1,17 +1,20 @@
 """The batched engine: a block of run configurations simulated and scored in one compiled call.
 
-`run_block` packs a list of `RunConfig` into arrays and calls
-`ehvs_analysis._kernels.sweep_block` (numba), which for each configuration runs the
-very loop `simulate` runs (`closed_loop`, into one reused buffer) and computes the
-metrics of `compute_metrics` in compiled code (`run_metrics`), so a block costs no Python per run beyond the
-packing. What comes back is a table: one row per configuration, the scalar metrics
-and the segment metrics, never the channels.
+`run_block` packs a list of `RunConfig` into arrays (`simulation.pack_runs`, the
+packing `simulate` uses), sorts the runs into lanes of `_kernels.LANES` (runs of one
+controller kind, switching family and substep count; the last lane group of a kind is
+filled with repeats) and calls `_kernels.engine_block` (numba), which advances each
+group of lanes in lockstep: the sample loop outside, the lanes inside, the metrics
+as running sums in the loop (`_kernels.metrics_sample`, the one definition
+`compute_metrics` runs too). What comes back is a table: one row per configuration,
+the scalar metrics and the segment metrics, never the channels.
 
-Same bits as ``ehvs simulate --json``: the loop is the same function on the same
-inputs, and the metrics repeat `compute_metrics` operation for operation. Its sums
-are numpy's (``np.sum`` is pairwise, in blocks of eight: `_kernels.pairwise_sum` is
-that algorithm), its maxima, counts and comparisons are exact whatever the order. The
-tests compare rows with `simulate` + `compute_metrics` to the last bit.
+Same bits as ``ehvs simulate --json``: each lane does the operations of the one-lane
+loop `simulate` runs (`_kernels.engine_one`), in the same order, and its neighbours
+do not enter its arithmetic. A run that diverges keeps computing in its lane (the
+others do not wait for it or see it); it is then scored again over the samples before
+its failure, which is what `simulate` returns for it. The tests compare rows with
+`simulate` + `compute_metrics` to the last bit.
 
 Row layout
 ----------
@@ -31,21 +34,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._kernels import (
-    PC,
+    CP,
+    GROWTH_RESOLUTION,
+    LANES,
+    SETTLING_BAND,
     Counter,
+    Noise,
+    Profiles,
+    RunInputs,
     RunMetric,
+    Scores,
     SegmentKind,
     SegmentMetric,
-    sweep_block,
+    SegmentStarts,
+    engine_block,
 )
-from ..analysis.metrics import GROWTH_RESOLUTION, SETTLING_BAND, RunMetrics, SegmentMetrics
-from ..model.params import plant_coefficients
+from ..analysis.metrics import RunMetrics, SegmentMetrics
 from ..run import RunConfig
-from ..segments import segment_starts
-from ..simulation import divergence_failure, measurement_noise
+from ..simulation import divergence_failure, new_scores, pack_runs
 
-__all__ = ["COUNTERS", "RUN_METRICS", "SEGMENT_METRICS", "BlockResult", "run_block",
-           "segment_columns", "warm_up"]
+__all__ = ["COUNTERS", "RUN_METRICS", "SEGMENT_METRICS", "BlockResult", "block_result", "lane_groups",
+           "run_block", "run_packed", "segment_columns", "warm_up"]
 
 RUN_METRICS = tuple(m.name.lower() for m in RunMetric)
 """Per-run metrics, named as in `RunMetrics` and ``ehvs simulate --json``."""
@@ -77,10 +86,45 @@ class BlockResult:
     """``seg{i}.{name}`` columns (`segment_columns`)."""
 
 
-def _segment_starts(cfg: RunConfig) -> tuple[list[int], list[bool]]:
-    ts = cfg.settings.sample_time_s
-    starts = segment_starts(cfg.scenario)
-    return [round(s / ts) for s, _ in starts], [kind == "reference" for _, kind in starts]
+def lane_groups(runs: RunInputs, rows: np.ndarray | None = None) -> np.ndarray:
+    """Rows of ``runs`` (all, or ``rows``) in groups of `LANES` that may share a loop: one
+    controller kind, tanh switching or not, one substep count. Shape (groups, LANES);
+    a group's free lanes repeat its last run."""
+    rows = np.arange(len(runs.n)) if rows is None else np.asarray(rows, dtype=np.int64)
+    if not len(rows):
+        return np.zeros((0, LANES), dtype=np.int64)
+    keys = np.stack([runs.kind[rows], runs.param[rows, CP.SWITCHING] == 2.0,
+                     runs.substeps[rows]])
+    order = rows[np.lexsort(keys[::-1])]
+    sk = keys[:, np.lexsort(keys[::-1])]
+    cuts = np.flatnonzero(np.any(sk[:, 1:] != sk[:, :-1], axis=0)) + 1
+    groups = []
+    for part in np.split(order, cuts):
+        pad = (-len(part)) % LANES
+        part = np.concatenate([part, np.full(pad, part[-1])])
+        groups.append(part.reshape(-1, LANES))
+    return np.concatenate(groups)
+
+
+def run_packed(runs: RunInputs, prof: Profiles, segs: SegmentStarts, noise: Noise) -> Scores:
+    """Score packed runs (`simulation.pack_runs`) in lockstep lanes; a failed run is
+    scored again over the samples before its failure (`Scores.bad` keeps its index)."""
+    m = len(runs.n)
+    scores = new_scores(m, segs.index.shape[1])
+    if m:
+        engine_block(lane_groups(runs), runs, prof, segs, noise, SETTLING_BAND,
+                     GROWTH_RESOLUTION, scores)
+    bad = scores.bad.copy()
+    failed = np.flatnonzero(bad >= 0)
+    if len(failed):
+        scores.metrics[failed] = math.nan  # what the diverged lanes wrote after their failure
+        scores.segments[failed] = math.nan
+        scores.segment_kind[failed] = SegmentKind.NONE
+        again = runs._replace(n=np.where(bad >= 0, bad, runs.n))
+        engine_block(lane_groups(again, failed), again, prof, segs, noise, SETTLING_BAND,
+                     GROWTH_RESOLUTION, scores)
+        scores.bad[:] = bad
+    return scores
 
 
 def run_block(configs: list[RunConfig], n_segments: int) -> BlockResult:
@@ -99,81 +143,30 @@ def run_block(configs: list[RunConfig], n_segments: int) -> BlockResult:
         Per configuration: status "ok"/"failed", the failure text of `simulate`, the
         metrics of `compute_metrics` (same bits) and the counters of the run.
     """
-    m = len(configs)
-    n_cparams = max(len(c.controller.pack()) for c in configs) if m else 1
-    kinds = np.empty(m, dtype=np.int64)
-    cps = np.zeros((m, n_cparams))
-    cms = np.empty((m, len(PC)))
-    cs = np.empty((m, len(PC)))
-    x0s = np.empty((m, 3))
-    ns = np.empty(m, dtype=np.int64)
-    nsubs = np.empty(m, dtype=np.int64)
-    tss = np.empty(m)
-    kref = max((len(c.scenario.reference_steps) for c in configs), default=1)
-    ktq = max((len(c.scenario.torque_steps) for c in configs), default=1)
-    ref_t, ref_v = np.zeros((m, kref)), np.zeros((m, kref))
-    tq_t, tq_v = np.zeros((m, ktq)), np.zeros((m, ktq))
-    ref_len = np.empty(m, dtype=np.int64)
-    tq_len = np.empty(m, dtype=np.int64)
-    starts = [_segment_starts(c) for c in configs]
-    kseg = max((len(s[0]) for s in starts), default=1)
-    seg_idx = np.zeros((m, kseg), dtype=np.int64)
-    seg_isref = np.zeros((m, kseg), dtype=np.bool_)
-    seg_len = np.empty(m, dtype=np.int64)
-    noisy = []
-    noise_row = np.full(m, -1, dtype=np.int64)
-    for i, cfg in enumerate(configs):
-        sc, ctrl, st = cfg.scenario, cfg.controller, cfg.settings
-        kinds[i] = int(ctrl.kind)
-        p = ctrl.pack()
-        cps[i, : len(p)] = p
-        cs[i] = plant_coefficients(cfg.params)
-        cms[i] = plant_coefficients(ctrl.model) if ctrl.model is not None else cs[i]
-        x0s[i] = sc.initial_state
-        n = round(sc.duration_s / st.sample_time_s) + 1
-        ns[i], nsubs[i], tss[i] = n, st.substeps, st.sample_time_s
-        ref_len[i] = len(sc.reference_steps)
-        ref_t[i, : ref_len[i]] = [s[0] for s in sc.reference_steps]
-        ref_v[i, : ref_len[i]] = [s[1] for s in sc.reference_steps]
-        tq_len[i] = len(sc.torque_steps)
-        tq_t[i, : tq_len[i]] = [s[0] for s in sc.torque_steps]
-        tq_v[i, : tq_len[i]] = [s[1] for s in sc.torque_steps]
-        idx, isref = starts[i]
-        seg_len[i] = len(idx)
-        seg_idx[i, : len(idx)] = idx
-        seg_isref[i, : len(idx)] = isref
-        if sc.omega_noise_std_rad_s > 0.0 or sc.pressure_noise_std_pa > 0.0:
-            noise_row[i] = len(noisy)
-            noisy.append(measurement_noise(sc, n))
-    nmax = int(ns.max()) if m else 1
-    noise_w = np.zeros((max(1, len(noisy)), nmax))
-    noise_p = np.zeros((max(1, len(noisy)), nmax))
-    for j, (nw, npr) in enumerate(noisy):
-        noise_w[j, : len(nw)] = nw
-        noise_p[j, : len(npr)] = npr
-    mout = np.empty((m, len(RUN_METRICS)))
-    sout = np.empty((m, kseg, len(SEGMENT_METRICS)))
-    skind = np.empty((m, kseg), dtype=np.int64)
-    bad = np.empty(m, dtype=np.int64)
-    counters = np.zeros((m, len(Counter)), dtype=np.int64)
-    if m:
-        sweep_block(kinds, cps, cms, cs, x0s, ns, nsubs, tss, ref_t, ref_v, ref_len, tq_t, tq_v,
-                    tq_len, noise_w, noise_p, noise_row, seg_idx, seg_isref, seg_len,
-                    SETTLING_BAND, GROWTH_RESOLUTION, mout, sout, skind, bad, counters)
+    packed = pack_runs(configs)
+    return block_result(run_packed(*packed), packed[0].ts, n_segments)
+
+
+def block_result(scores: Scores, ts: np.ndarray, n_segments: int) -> BlockResult:
+    """`Scores` as named columns."""
+    m = len(scores.bad)
+    bad = scores.bad
     status = ["ok" if b < 0 else "failed" for b in bad]
-    failure = ["" if b < 0 else divergence_failure(int(b), float(tss[i])) for i, b in enumerate(bad)]
+    failure = ["" if b < 0 else divergence_failure(int(b), float(ts[i])) for i, b in enumerate(bad)]
     metrics: dict[str, np.ndarray] = {}
     for j, name in enumerate(RUN_METRICS):
-        metrics[name] = mout[:, j].astype(np.int64) if name == "samples" else mout[:, j].copy()
+        col = scores.metrics[:, j]
+        metrics[name] = col.astype(np.int64) if name == "samples" else col.copy()
     for j, name in enumerate(COUNTERS):
-        metrics[name] = counters[:, j].copy()
+        metrics[name] = scores.counters[:, j].copy()
     segments: dict[str, np.ndarray] = {}
     kinds_text = np.array(SEGMENT_KINDS, dtype=object)
+    kseg = scores.segments.shape[1]
     for i in range(n_segments):
         if i < kseg:
-            segments[f"seg{i}.kind"] = kinds_text[skind[:, i]]
+            segments[f"seg{i}.kind"] = kinds_text[scores.segment_kind[:, i]]
             for j, name in enumerate(SEGMENT_METRICS):
-                segments[f"seg{i}.{name}"] = sout[:, i, j].copy()
+                segments[f"seg{i}.{name}"] = scores.segments[:, i, j].copy()
         else:
             segments[f"seg{i}.kind"] = np.full(m, "", dtype=object)
             for name in SEGMENT_METRICS:

@@ -287,9 +287,10 @@ class CaseResult:
 def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
     """Simulate the configurations and reduce each to a `CaseResult`.
 
-    One compiled call for the whole list (`ehvs_analysis.sweep.engine.run_block`: the loop
-    of `simulate` and the arithmetic of `compute_metrics`, the same bits); the one place
-    that turns configurations into metrics.
+    One compiled call for the whole list (`ehvs_analysis.sweep.engine.run_block`: the
+    lockstep engine, its runs in lanes of `_kernels.LANES`, each lane the loop of
+    `simulate` and the metrics of `compute_metrics`, the same bits); the one place that
+    turns configurations into metrics.
     """
     from ..sweep.engine import run_block
 

@@ -1,0 +1,218 @@
+"""The lockstep engine per run against the engine it replaced and the scalar floor.
+
+Side by side in one process, repeated and interleaved (each round times every way
+once, in turn; medians and best of the rounds), on 2 s DSC runs of the torque-step
+case (20,001 samples, one RK4 step per 100 us sample), 64 plants over the bulk
+modulus:
+
+* the lockstep engine: `sweep.engine.run_packed` on the 64 packed runs (`_kernels.LANES`
+  lanes in lockstep, metrics as running sums), and `run_block` whole (packing
+  included);
+* today's engine: the `run_block` of the commit before the lockstep engine (its
+  `_kernels.sweep_block`, read out of git history: one run after the other, each
+  logging 19 rows and scoring them afterwards);
+* the scalar floor: a minimal compiled loop of the same plant RK4 and DSC law, one
+  plant at a time, nothing logged or scored (that commit's `controller_step`,
+  `controller_update`, `rk4_step`);
+* `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it).
+
+It also checks the generated code: `engine_block` compiled afresh (numba shows no
+assembly of cached code) in a child process with an empty cache, counting packed
+``vdivpd``/``vsqrtpd`` on ymm/zmm registers against scalar ``vdivsd``/``vsqrtsd``.
+
+Figures: ns per sample per plant, and ratios. Usage:
+``python benchmarks/bench_engine.py [--rounds 7] [--baseline-commit aa52ac1]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from ehvs_analysis import SCENARIOS, simulate
+from ehvs_analysis._kernels import LANES, N_CPARAMS
+from ehvs_analysis.controllers import CONTROLLERS
+from ehvs_analysis.overrides import apply_overrides
+from ehvs_analysis.run import RunConfig
+from ehvs_analysis.simulation import pack_runs
+from ehvs_analysis.sweep.engine import run_block, run_packed
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_baseline(commit: str, where: Path):
+    """The kernels module of ``commit`` (self-contained: it imports nothing of the package)."""
+    src = subprocess.run(["git", "show", f"{commit}:ehvs_analysis/_kernels.py"], cwd=ROOT,
+                         check=True, capture_output=True, text=True).stdout
+    path = where / "baseline_kernels.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("baseline_kernels", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["baseline_kernels"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def baseline_block(old, packed):
+    """That commit's ``sweep_block`` on the packed runs (its 27 arrays)."""
+    runs, prof, segs, noise = packed
+    m = len(runs.n)
+    mout = np.empty((m, len(old.RunMetric)))
+    kseg = segs.index.shape[1]
+    sout = np.empty((m, kseg, len(old.SegmentMetric)))
+    skind = np.empty((m, kseg), dtype=np.int64)
+    bad = np.empty(m, dtype=np.int64)
+    counters = np.zeros((m, 3), dtype=np.int64)
+
+    def call():
+        old.sweep_block(runs.kind, runs.param, runs.model, runs.plant, runs.x0, runs.n,
+                        runs.substeps, runs.ts, prof.ref_t, prof.ref_v, prof.ref_len, prof.tq_t,
+                        prof.tq_v, prof.tq_len, noise.omega, noise.pressure, noise.row, segs.index,
+                        segs.is_ref, segs.count, 0.02, 1e-9, mout, sout, skind, bad, counters)
+        return mout
+
+    return call
+
+
+def scalar_floor(old):
+    """The floor: plant RK4 and the law, one plant at a time, nothing kept but the state."""
+    step, update, rk4 = old.controller_step, old.controller_update, old.rk4_step
+
+    @njit(error_model="numpy")
+    def loop(kind, cp, cm, c, x0, n, ts, ref, tl):
+        cs = np.zeros(old.N_CSTATE)
+        internals = np.zeros(old.N_INTERNALS)
+        umax = c[9]
+        w, p, a = x0[0], x0[1], x0[2]
+        for k in range(n):
+            u_cmd = step(kind, cp, cm, cs, w, p, ref[k], ts, internals)
+            u = min(max(u_cmd, -umax), umax)
+            update(kind, cp, cm, cs, w, ref[k], u_cmd, u, ts)
+            w, p, a, _ = rk4(w, p, a, u, tl[k], c, ts)
+        return w
+
+    return loop
+
+
+_ASM = """
+import re
+from ehvs_analysis._kernels import engine_block
+from ehvs_analysis.run import RunConfig
+from ehvs_analysis.model.scenarios import SCENARIOS
+from ehvs_analysis.controllers import CONTROLLERS
+from ehvs_analysis.sweep.engine import run_block
+run_block([RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["dsc"]())], 2)
+asm = "\\n".join(engine_block.inspect_asm().values())
+for op in ("vdivpd", "vsqrtpd"):
+    for reg in ("xmm", "ymm", "zmm"):
+        print(op, reg, len(re.findall(op + r"\\s+[^\\n]*%" + reg, asm)))
+print("vdivsd", "-", len(re.findall(r"vdivsd", asm)))
+print("vsqrtsd", "-", len(re.findall(r"vsqrtsd", asm)))
+"""
+
+
+def packed_instructions() -> dict[tuple[str, str], int]:
+    """Counts of packed and scalar divisions and square roots in `engine_block` (fresh)."""
+    import os
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, "-c", _ASM], env=env, check=True,
+                             capture_output=True, text=True).stdout.split()
+    return {(out[i], out[i + 1]): int(out[i + 2]) for i in range(0, len(out), 3)}
+
+
+def configs(n: int) -> list[RunConfig]:
+    base = RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["dsc"]())
+    beta = np.linspace(2.45e8, 4.55e8, n)
+    return [apply_overrides(base, [f"plant.bulk_modulus_pa={b!r}"]) for b in beta]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--baseline-commit", default="aa52ac1")
+    ap.add_argument("--plants", type=int, default=64)
+    ap.add_argument("--no-asm", action="store_true", help="skip the generated-code check")
+    args = ap.parse_args()
+    cfgs = configs(args.plants)
+    packed = pack_runs(cfgs)
+    n = int(packed[0].n[0])
+    paper = RunConfig(scenario=SCENARIOS["constant"], controller=CONTROLLERS["dsc"]())
+    with tempfile.TemporaryDirectory() as tmp:
+        old = load_baseline(args.baseline_commit, Path(tmp))
+        block_old = baseline_block(old, packed)
+        floor = scalar_floor(old)
+        cfg = cfgs[0]
+        sc = cfg.scenario
+        t = np.arange(n) * cfg.settings.sample_time_s
+        ref, tl = sc.reference_at(t), sc.torque_at(t)
+        cp = np.zeros(N_CPARAMS)
+        cp[: len(cfg.controller.pack())] = cfg.controller.pack()
+        floor_args = [(int(cfgs[i].controller.kind), cp, packed[0].model[i], packed[0].plant[i],
+                       packed[0].x0[i], n, cfg.settings.sample_time_s, ref, tl)
+                      for i in range(args.plants)]
+
+        def floor_all():
+            return [floor(*a) for a in floor_args]
+
+        new = run_packed(*packed)
+        got_old = block_old()
+        same = np.array_equal(new.metrics[:, : got_old.shape[1]][:, [0, 1, 6, 7, 9]],
+                              got_old[:, [0, 1, 6, 7, 9]], equal_nan=True)
+        floor_all()
+        simulate(config=paper)
+        ways = {
+            "lockstep engine (run_packed)": lambda: run_packed(*packed),
+            "lockstep engine (run_block, packing incl.)": lambda: run_block(cfgs, 2),
+            f"today's run_block ({args.baseline_commit})": block_old,
+            "scalar floor (RK4 + law, nothing logged)": floor_all,
+        }
+        times: dict[str, list[float]] = {k: [] for k in ways}
+        sim_times = []
+        for _ in range(args.rounds):
+            for name, fn in ways.items():
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            simulate(config=paper)
+            sim_times.append(time.perf_counter() - t0)
+    per = args.plants * n
+    med = {k: float(np.median(v)) / per * 1e9 for k, v in times.items()}
+    best = {k: min(v) / per * 1e9 for k, v in times.items()}
+    floor_ns = med["scalar floor (RK4 + law, nothing logged)"]
+    old_ns = med[f"today's run_block ({args.baseline_commit})"]
+    print(f"{args.plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES}; "
+          f"{args.rounds} interleaved rounds; ns per sample per plant, median (best)")
+    print(f"{'way':<46}{'ns':>8}{'best':>8}{'vs floor':>10}{'vs today':>10}")
+    for k in ways:
+        print(f"{k:<46}{med[k]:>8.1f}{best[k]:>8.1f}{med[k] / floor_ns:>9.2f}x"
+              f"{old_ns / med[k]:>9.2f}x")
+    engine = med["lockstep engine (run_packed)"]
+    print(f"lockstep engine: {old_ns / engine:.1f}x faster per run than today's run_block "
+          f"(target >= 5x); {engine / floor_ns:.2f} of the scalar floor")
+    print(f"rows equal today's engine on the unchanged metrics (samples, duration, max |u|, "
+          f"saturation, final error): {'yes' if same else 'NO'}")
+    if not args.no_asm:
+        counts = packed_instructions()
+        wide = sum(v for (op, reg), v in counts.items() if reg in ("ymm", "zmm"))
+        print("generated code of engine_block (fresh compile): " + ", ".join(
+            f"{op} {reg} {v}" for (op, reg), v in counts.items()) + f"; packed on ymm/zmm: "
+            f"{'yes' if wide else 'NO'}")
+    sim = np.array(sim_times)
+    print(f"simulate, one 2 s paper run (constant / dsc, {len(simulate(config=paper))} samples, "
+          f"logged): {np.median(sim) * 1e3:.2f} ms median, {sim.min() * 1e3:.2f} ms best "
+          f"(target <= 2 ms)")
+
+
+if __name__ == "__main__":
+    main()
