@@ -122,11 +122,13 @@ def tune(session: nox.Session) -> None:
 
 @nox.session
 def benchmark(session: nox.Session) -> None:
-    """Time the closed loop against scipy and python-control; write reports/benchmark.md.
+    """Time the engine, the closed loop and the sweeps side by side; write reports/benchmark.md.
 
     Timings depend on the machine, so they live outside the deterministic report.
     """
     python = _env(session)
+    session.log("timing the lockstep engine against the engine it replaced and the scalar floor")
+    engine = session.run(python, "benchmarks/bench_engine.py", external=True, silent=True)
     session.log("timing the closed loop three ways (this package, scipy, python-control)")
     text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
                        external=True, silent=True)
@@ -136,7 +138,8 @@ def benchmark(session: nox.Session) -> None:
     out = ROOT / "reports" / "benchmark.md"
     out.write_text(
         "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark`; not part of the "
-        "deterministic report.\n\n## Closed loop\n\n```\n" + str(text).strip()
+        "deterministic report.\n\n## Engine\n\n```\n" + str(engine).strip()
+        + "\n```\n\n## Closed loop\n\n```\n" + str(text).strip()
         + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
         + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
     )

@@ -5,23 +5,27 @@ default DSC at 10 kHz with zero-order hold. All three ways run the *same* contro
 law (the package's compiled ``controller_step``/``controller_update``) at the same
 samples; they differ in how the plant is integrated between samples:
 
-1. ehvs-analysis: ``simulate()`` - compiled loop, fixed-step RK4 (10 us).
+1. ehvs-analysis: ``simulate()`` - compiled loop, fixed-step RK4, one 100 us step per
+   sample (the default `SimSettings`).
 2. scipy: ``solve_ivp`` over each sample interval (RK45, per-state atol).
 3. python-control: an ``nlsys`` of the plant and ``input_output_response`` over each
    sample interval (it calls solve_ivp; same tolerances).
 
 Accuracy is matched by giving the baselines tolerances at least as tight as the RK4
 error and checking every result against a Radau reference (rtol 1e-10, per-state
-atol). The baselines are timed on a window (default 0.3 s of the 2 s case) and
-compared per simulated second; the package also runs the full case.
+atol). The baselines are timed on a window (default 0.3 s of the 2 s case), several
+times (``--baseline-repeat``), each round interleaved with the package's full case so
+that all see the same load; the medians are compared per simulated second, the
+package's from its full 2 s case (a 0.3 s window would carry `simulate`'s fixed cost,
+packing and allocation, into a per-second figure).
 
-Usage: ``python benchmarks/bench_closed_loop.py [--window-s 0.3] [--repeat 20]``
+Usage: ``python benchmarks/bench_closed_loop.py [--window-s 0.3] [--repeat 20]
+[--baseline-repeat 3]``
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
@@ -96,56 +100,63 @@ def control_step(params: PlantParams):
     return integrate
 
 
-def best_of(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--window-s", type=float, default=0.3)
-    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=20, help="rounds of the package's runs")
+    ap.add_argument("--baseline-repeat", type=int, default=3, help="rounds of the baselines")
     args = ap.parse_args()
     sc = SCENARIOS["constant"]
     simulate(sc, "dsc")  # warm-up: load the cached compiled loop
-    t_full = best_of(lambda: simulate(sc, "dsc"), args.repeat)
     run = simulate(sc, "dsc")
+    full_s = (len(run) - 1) * run.config.settings.sample_time_s
     ts = run.config.settings.sample_time_s
     n = round(args.window_s / ts) + 1
     window = (n - 1) * ts
+    integrators = {"scipy": scipy_step(run.config.params),
+                   "python-control": control_step(run.config.params)}
+    times: dict[str, list[float]] = {"ehvs-analysis": [], "scipy": [], "python-control": []}
+    omega: dict[str, np.ndarray] = {}
 
-    t_win = best_of(lambda: simulate(dataclasses.replace(sc, duration_s=window), "dsc"), args.repeat)
-    t0 = time.perf_counter()
-    w_scipy = sampled_loop(run, n, scipy_step(run.config.params))
-    t_scipy = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    w_ct = sampled_loop(run, n, control_step(run.config.params))
-    t_ct = time.perf_counter() - t0
+    def time_full() -> None:
+        t0 = time.perf_counter()
+        simulate(sc, "dsc")
+        times["ehvs-analysis"].append(time.perf_counter() - t0)
+
+    for r in range(max(args.repeat, args.baseline_repeat)):
+        time_full()
+        if r < args.baseline_repeat:
+            for name, integrate in integrators.items():
+                t0 = time.perf_counter()
+                omega[name] = sampled_loop(run, n, integrate)
+                times[name].append(time.perf_counter() - t0)
+                time_full()
     w_ref = reference_run(run, until_s=window, method="Radau")
 
     ours = run["omega_rad_s"][:n]
     err = {name: float(np.max(np.abs(w - w_ref))) for name, w in
-           (("ehvs-analysis", ours), ("scipy", w_scipy), ("python-control", w_ct))}
+           (("ehvs-analysis", ours), ("scipy", omega["scipy"]),
+            ("python-control", omega["python-control"]))}
     print(f"closed loop: constant / dsc, 10 kHz ZOH, window {window:g} s ({n} samples); "
           f"max |omega - Radau| in rad/s:")
     for name, e in err.items():
         print(f"  {name:<15} {e:.2e}")
-    agree = max(np.max(np.abs(ours - w_scipy)), np.max(np.abs(ours - w_ct)))
+    agree = max(np.max(np.abs(ours - omega["scipy"])),
+                np.max(np.abs(ours - omega["python-control"])))
     print(f"  the three agree to {agree:.2e} rad/s")
     if not math.isfinite(agree) or agree > 1e-3:
         raise SystemExit("the three simulations disagree by more than 1e-3 rad/s")
-    per_s = {"ehvs-analysis": t_win / window, "scipy": t_scipy / window,
-             "python-control": t_ct / window}
-    print(f"\nehvs-analysis full case (2 s, {len(run)} samples): {t_full * 1e3:.2f} ms "
-          f"(best of {args.repeat})")
-    print(f"{'way':<16}{'window s':>10}{'wall s':>12}{'per sim s':>12}{'ratio':>10}")
-    for name, t in (("ehvs-analysis", t_win), ("scipy", t_scipy), ("python-control", t_ct)):
-        print(f"{name:<16}{window:>10.3g}{t:>12.4g}{per_s[name]:>12.4g}"
-              f"{per_s[name] / per_s['ehvs-analysis']:>9.0f}x")
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    simulated = {"ehvs-analysis": full_s, "scipy": window, "python-control": window}
+    per_s = {k: med[k] / simulated[k] for k in med}
+    print(f"\nehvs-analysis full case ({full_s:g} s, {len(run)} samples): "
+          f"{med['ehvs-analysis'] * 1e3:.2f} ms median, {min(times['ehvs-analysis']) * 1e3:.2f} "
+          f"ms best of {len(times['ehvs-analysis'])}")
+    print(f"{'way':<16}{'simulated s':>12}{'rounds':>8}{'median s':>11}{'per sim s':>12}"
+          f"{'ratio':>10}")
+    for name in times:
+        print(f"{name:<16}{simulated[name]:>12.3g}{len(times[name]):>8}{med[name]:>11.4g}"
+              f"{per_s[name]:>12.4g}{per_s[name] / per_s['ehvs-analysis']:>9.0f}x")
 
 
 if __name__ == "__main__":
