@@ -494,7 +494,11 @@ def test_cli_metrics_from_file(stored, tmp_path, capsys):
     run, path = stored
     assert main(["metrics", str(path), "--json"]) == 0
     got = json.loads(capsys.readouterr().out)
-    assert got == json.loads(json.dumps(compute_metrics(run).to_dict()))
+    from ehvs_analysis.analysis.outcomes import run_outcome
+
+    outcome, cause, _ = run_outcome(run)  # the same outcome as the run it was written from
+    assert got == json.loads(json.dumps(compute_metrics(run).to_dict()
+                                        | {"outcome": outcome, "outcome_cause": cause}))
     bad = tmp_path / "cut.mcap"
     bad.write_bytes(path.read_bytes()[:-100])
     assert main(["metrics", str(bad)]) == 2
