@@ -9,6 +9,7 @@ reinstalled only when ``pyproject.toml`` or ``constraints.txt`` change. That kee
 from __future__ import annotations
 
 import hashlib
+import os
 import sys
 from pathlib import Path
 
@@ -20,6 +21,14 @@ RUNS = "runs"
 DATA = "reports/data"
 
 nox.options.sessions = ["lint", "tests"]
+
+# OpenBLAS's AVX-512 kernels round differently from its AVX2 ones: every session's
+# processes get the AVX2 kernels (where the CPU has AVX2), so the report rebuilds the same
+# bits on any x86-64 machine (ehvs_analysis/__init__.py does the same for direct use).
+with open("/proc/cpuinfo", encoding="ascii", errors="replace") if sys.platform == "linux" \
+        else open(os.devnull) as _cpuinfo:
+    if any(line.startswith("flags") and " avx2" in line for line in _cpuinfo):
+        os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
 nox.options.default_venv_backend = "none"
 
 

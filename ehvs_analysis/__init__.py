@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
+from . import _openblas  # noqa: F401  (first: it must run before numpy loads OpenBLAS)
 from .controllers import (
     AdaptationGains,
     AdaptiveDsc,
