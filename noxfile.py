@@ -22,13 +22,16 @@ DATA = "reports/data"
 
 nox.options.sessions = ["lint", "tests"]
 
-# OpenBLAS's AVX-512 kernels round differently from its AVX2 ones: every session's
-# processes get the AVX2 kernels (where the CPU has AVX2), so the report rebuilds the same
-# bits on any x86-64 machine (ehvs_analysis/__init__.py does the same for direct use).
+# numpy's and OpenBLAS's AVX-512 kernels round differently from their AVX2 ones: every
+# session's processes get the AVX2 kernels, so the report rebuilds the same bits on any
+# x86-64 machine (ehvs_analysis/_cpu.py does the same for direct use of the package).
 with open("/proc/cpuinfo", encoding="ascii", errors="replace") if sys.platform == "linux" \
         else open(os.devnull) as _cpuinfo:
-    if any(line.startswith("flags") and " avx2" in line for line in _cpuinfo):
-        os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
+    _flags = next((line.split() for line in _cpuinfo if line.startswith("flags")), [])
+if "avx2" in _flags:
+    os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
+if "avx512f" in _flags:
+    os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4")
 nox.options.default_venv_backend = "none"
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-from . import _openblas  # noqa: F401  (first: it must run before numpy loads OpenBLAS)
+from . import _cpu  # noqa: F401  (first: it must run before numpy and OpenBLAS load)
 from .controllers import (
     AdaptationGains,
     AdaptiveDsc,
