@@ -40,7 +40,9 @@ def _configs(n: int, seed: int = SEED) -> list[RunConfig]:
             sets.append("dsc.switching=" + ["sat", "sign", "tanh"][(i // 4) % 3])
         if i % 4 == 1:
             sets.append("sim.max_substep_s=3e-5")
-        sc = SCENARIOS["reference-change" if i % 2 else "torque-step"]
+        if i % 2:
+            sets.append("scenario.reference_steps=0:40,0.3:55")
+        sc = SCENARIOS["torque-step"]
         out.append(apply_overrides(RunConfig(scenario=sc, controller=CONTROLLERS[c]()), sets))
     return out
 
@@ -124,6 +126,7 @@ def _tail_reference(run, ts: float) -> dict[str, float]:
                                                   ("adaptive-dsc", "sat"), ("kf-dsc", "tanh")])
 def test_tail_statistics_equal_a_numpy_computation(controller, switching):
     sets = ["scenario.omega_noise_std_rad_s=0.2", "scenario.duration_s=0.8",
+            "scenario.torque_steps=0:-0.7,0.5:-1.4",
             "plant.max_voltage_v=2.5"]
     if switching:
         sets.append(f"dsc.switching={switching}")
