@@ -21,7 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-from . import _cpu  # noqa: F401  (first: it must run before numpy and OpenBLAS load)
+from ._cpu import pin_kernels as _pin_kernels  # noqa: F401  (first: runs before numpy loads)
 from .controllers import (
     AdaptationGains,
     AdaptiveDsc,

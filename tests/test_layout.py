@@ -181,7 +181,7 @@ def test_studies_are_the_table_of_contents_and_name_every_data_file():
     inputs = {n for s in STUDIES for n in s.inputs}
     files = {p.stem for p in (ROOT / "reports" / "data").glob("*.json")}
     assert files == set(names) | inputs
-    assert inputs == {"tuning", "tuning_assessments"}
+    assert inputs == {"tuning", "tuning_assessments", "sobol", "sensitivity"}
 
 
 @pytest.mark.parametrize("name", [

@@ -489,4 +489,6 @@ def section(data: SweepStudy, page: Page) -> str:
 
 STUDY = Study(name="sweep", title="Robustness over the plausible plants (sweep)",
               product=SweepStudy, runs=runs, compute=compute, section=section,
-              files={"robustness-sweep.toml": SPEC_TOML})
+              files={"robustness-sweep.toml": SPEC_TOML},
+              # committed by `nox -s sensitivity` (Sobol indices, outcomes, remedies)
+              inputs=("sobol", "sensitivity"))
