@@ -33,7 +33,7 @@ from ehvs_analysis import (
 from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.cli import main
 from ehvs_analysis.controllers import resolve_controller
-from ehvs_analysis.errors import RunFileError
+from ehvs_analysis.errors import OutputError, RunFileError
 from ehvs_analysis.io.mcap_protobuf import ProtobufMcapWriter, message_class, read_protobuf_mcap
 from ehvs_analysis.io.runfile import (
     CONFIG_ATTACHMENT_NAME,
@@ -396,7 +396,7 @@ def test_interrupted_write_run_keeps_the_old_file(tmp_path, monkeypatch):
     good = write_run(simulate(NOISY, "dsc"), path).read_bytes()
     long_run = simulate("constant", "dsc")  # several chunks
     original = ProtobufMcapWriter._write_chunk
-    for exc, expected in ((OSError(28, "No space left on device"), RunFileError),
+    for exc, expected in ((OSError(28, "No space left on device"), OutputError),
                           (KeyboardInterrupt(), KeyboardInterrupt)):
         calls = []
 

@@ -5,7 +5,6 @@ claim's verdict, the ranking of a sweep's worst rows, the count of a loop's unst
 from __future__ import annotations
 
 import copy
-import importlib
 import json
 import math
 from pathlib import Path
@@ -21,13 +20,19 @@ DATA = Path(__file__).resolve().parents[1] / "reports" / "data"
 
 
 def _claims_study():
-    """The claims' public function, wherever the report application keeps it."""
-    for name in ("ehvs_analysis.report.claims", "ehvs_analysis.report.studies.claims"):
-        try:
-            return importlib.import_module(name).claims_study
-        except (ImportError, AttributeError):
-            continue
-    raise AssertionError("claims_study not found")
+    """The claims study through its public protocol: the products it reads (`Study.after`)
+    read back typed from their JSON, its `compute`, its JSON form."""
+    from ehvs_analysis.report.products import json_form, read
+    from ehvs_analysis.report.studies import STUDIES
+
+    by_name = {s.name: s for s in STUDIES}
+    study = by_name["claims"]
+
+    def claims_study(data):
+        done = {n: read(by_name[n].product, data[n]) for n in study.after}
+        return json_form(study.compute(None, done))
+
+    return claims_study
 
 
 @pytest.fixture(scope="module")
