@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,7 @@ __all__ = ["analyze_stage", "compute_order", "main", "read_products", "simulate_
            "write_stage"]
 
 
-def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
+def _progress(items: Sequence[Any], desc: str) -> tqdm:
     # Shown in CI logs too (no TTY there), where it updates at most every 2 s.
     tty = sys.stderr.isatty()
     return tqdm(items, desc=desc, unit="step" if desc == "analyze" else "run", file=sys.stderr,
@@ -45,7 +45,8 @@ def _progress(items: Sequence[Any], desc: str) -> Iterable[Any]:
 def simulate_stage(runs_dir: Path) -> list[Path]:
     """Write every study's runs under ``runs_dir`` (each path once); return the paths."""
     todo = list({e.relpath: e for s in STUDIES for e in s.runs()}.values())
-    return [e.write(Path(runs_dir)) for e in _progress(todo, "simulate")]
+    with _progress(todo, "simulate") as bar:  # closed (its line ended) on an error too
+        return [e.write(Path(runs_dir)) for e in bar]
 
 
 # ---------------------------------------------------------------------------
