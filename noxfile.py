@@ -9,7 +9,7 @@ reinstalled only when ``pyproject.toml`` or ``constraints.txt`` change. That kee
 from __future__ import annotations
 
 import hashlib
-import os
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -24,14 +24,11 @@ nox.options.sessions = ["lint", "tests"]
 
 # numpy's and OpenBLAS's AVX-512 kernels round differently from their AVX2 ones: every
 # session's processes get the AVX2 kernels, so the report rebuilds the same bits on any
-# x86-64 machine (ehvs_analysis/_cpu.py does the same for direct use of the package).
-with open("/proc/cpuinfo", encoding="ascii", errors="replace") if sys.platform == "linux" \
-        else open(os.devnull) as _cpuinfo:
-    _flags = next((line.split() for line in _cpuinfo if line.startswith("flags")), [])
-if "avx2" in _flags:
-    os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
-if "avx512f" in _flags:
-    os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4")
+# x86-64 machine. The package's own rule (ehvs_analysis/_cpu.py, which imports only the
+# standard library) is run from its file, since nox's Python has no ehvs installed.
+_spec = importlib.util.spec_from_file_location("_ehvs_cpu", ROOT / "ehvs_analysis" / "_cpu.py")
+_spec.loader.exec_module(importlib.util.module_from_spec(_spec))
+
 nox.options.default_venv_backend = "none"
 
 
