@@ -138,7 +138,7 @@ def tune(session: nox.Session) -> None:
     """
     python = _env(session)
     session.log("tuning pid, dsc, adaptive-dsc, kf-dsc (checkpoints in runs/tuning/)")
-    session.run(python, "-m", "ehvs_analysis.tuning", "--out", f"{DATA}/tuning.json",
+    session.run(python, "-m", "ehvs_analysis.report.tune", "--out", f"{DATA}/tuning.json",
                 "--checkpoints", f"{RUNS}/tuning", *session.posargs, external=True)
 
 

@@ -16,12 +16,12 @@ import argparse
 import time
 
 from ehvs_analysis.analysis.metrics import compute_metrics
+from ehvs_analysis.report.tune import STUDY_SETTINGS
 from ehvs_analysis.simulation import simulate
 from ehvs_analysis.sweep.executors import open_executor
 from ehvs_analysis.tuning import optimizer
 from ehvs_analysis.tuning.objectives import build_controller, evaluation_configs, run_cases
 from ehvs_analysis.tuning.space import decode, family_space
-from ehvs_analysis.tuning.study import STUDY_SETTINGS
 
 
 def _gains(family: str, n: int) -> list[dict[str, float]]:

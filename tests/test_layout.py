@@ -93,6 +93,22 @@ def test_readme_layout_lists_every_file_of_the_package():
     assert listed - files == set(), "in the README's Layout, but not in the package"
 
 
+def test_readme_layers_are_the_import_linter_contract():
+    """The README's numbered list of layers is the layers contract of ``pyproject.toml``,
+    layer for layer, in its order, each with the same modules."""
+    import re
+    import tomllib
+
+    contract = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    layers = next(c for c in contract["contracts"] if c["type"] == "layers")["layers"]
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Layout", 1)[1].split("```", 1)[0]
+    listed = [line.split(". ", 1)[1] for line in section.splitlines()
+              if re.match(r"\d+\. ", line)]
+    assert [set(re.split(r"[\s|()]+", layer)) - {""} for layer in layers] == [
+        set(item.split(", ")) for item in listed]
+
+
 def test_public_api_is_small_and_lazy_names_are_visible():
     import subprocess
     import sys

@@ -239,7 +239,7 @@ def _close(a, b):
 
 
 def test_committed_assessments_are_what_the_study_writes(committed):
-    from ehvs_analysis.tuning.study import ASSESSMENTS_NAME, defaults_against_fronts
+    from ehvs_analysis.report.tune import ASSESSMENTS_NAME, defaults_against_fronts
 
     stored = json.loads((TUNING_JSON.parent / ASSESSMENTS_NAME).read_text())
     assert _close(json.loads(json.dumps(defaults_against_fronts(committed))), stored)

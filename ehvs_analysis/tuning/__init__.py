@@ -3,8 +3,8 @@
 `evaluate` scores a family's gains on four objectives (tracking, disturbance rejection,
 valve effort under noise, robustness over a fixed plant set; `objectives`), `tune` runs
 NSGA-II over a family's bounds (`space.FAMILIES`) on an executor and returns its Pareto
-front (`optimizer`), and ``python -m ehvs_analysis.tuning`` writes every family's front
-to ``reports/data/tuning.json`` (`study`), which the report reads.
+front (`optimizer`). The report's tuning study, every family in turn into
+``reports/data/tuning.json``, is the report application's (``ehvs_analysis.report.tune``).
 """
 
 from .objectives import CONSTRAINTS, OBJECTIVES, Assessment, assess, evaluate, plant_set

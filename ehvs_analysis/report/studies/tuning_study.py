@@ -3,7 +3,7 @@ and the paper's claims judged on the fronts at matched effort and robustness.
 
 Its inputs are ``reports/data/tuning.json`` (the fronts) and ``tuning_assessments.json``
 beside it (today's defaults and the proposed points, assessed); ``nox -s tune`` writes both
-(``python -m ehvs_analysis.tuning``, `ehvs_analysis.tuning.study`, with its settings).
+(``python -m ehvs_analysis.report.tune``, `ehvs_analysis.report.tune`, with its settings).
 Nothing here reruns the optimization or simulates: `compute` compares, `section` (with
 `plot_fronts`) draws and writes.
 
@@ -32,8 +32,8 @@ from ...palette import CONTROLLER_COLORS
 from ...tables import format_number, markdown_table
 from ...tuning import OBJECTIVES, dominates
 from ...tuning.objectives import PLANT_SET_SIZE
-from ...tuning.study import STUDY_SEED, STUDY_SETTINGS
 from ..figures import new_figure
+from ..tune import ASSESSMENTS_NAME, STUDY_SEED, STUDY_SETTINGS
 from .base import Page, Runs, Study
 
 __all__ = ["STUDY", "BestPoint", "Budget", "BudgetFamily", "DefaultPoint", "FamilyStanding",
@@ -197,8 +197,6 @@ def _best(points: list[dict[str, Any]], key: str) -> BestPoint | None:
 
 def read_assessments(data_dir: str | Path) -> dict[str, Any]:
     """``data_dir/tuning_assessments.json`` (written by ``nox -s tune`` beside tuning.json)."""
-    from ...tuning.study import ASSESSMENTS_NAME
-
     path = Path(data_dir) / ASSESSMENTS_NAME
     try:
         return json.loads(path.read_text())

@@ -1,13 +1,17 @@
 """Every controller family tuned in turn, with one budget and seed, into one ``tuning.json``.
 
-``python -m ehvs_analysis.tuning --out FILE`` (the ``nox -s tune`` session writes
-``reports/data/tuning.json``) runs `optimizer.tune` for each family with `STUDY_SETTINGS`
-and `STUDY_SEED`, on a local process pool (or ``--scheduler tcp://HOST:PORT``),
-checkpointing each family under ``--checkpoints`` (default ``runs/tuning/``), so a stopped
-study continues where it stopped. Beside it, `ASSESSMENTS_NAME` holds today's default gains
-of each family and the front point proposed in their place, assessed
-(`defaults_against_fronts`). Reading these two files, comparing and presenting them is
-the report's (`ehvs_analysis.report.studies.tuning_study`), not this module's.
+The tuning study's inputs, and so the report application's (``nox -s tune``), not the
+library's: the library tunes one family (`ehvs_analysis.tuning.tune`, ``ehvs tune FAMILY``).
+
+``python -m ehvs_analysis.report.tune --out FILE`` (the ``nox -s tune`` session writes
+``reports/data/tuning.json``) runs `ehvs_analysis.tuning.tune` for each family with
+`STUDY_SETTINGS` and `STUDY_SEED`, on a local process pool (or ``--scheduler
+tcp://HOST:PORT``), checkpointing each family under ``--checkpoints`` (default
+``runs/tuning/``), so a stopped study continues where it stopped. Beside it,
+`ASSESSMENTS_NAME` holds today's default gains of each family and the front point
+proposed in their place, assessed (`defaults_against_fronts`). The report's study
+(`ehvs_analysis.report.studies.tuning_study`) reads, compares and presents these two
+files.
 
 Budget: a family's evaluation is 20 two- to three-second closed-loop runs (one batched
 call) and a linearization, about 0.1 s of CPU on this 2-core machine at the default
@@ -30,9 +34,9 @@ import numpy as np
 
 from ..errors import EhvsError
 from ..progress import Progress
-from .objectives import OBJECTIVES, assess
-from .optimizer import Front, checkpoint_matches, dominates, tune
-from .space import FAMILIES, family_space
+from ..tuning.objectives import OBJECTIVES, assess
+from ..tuning.optimizer import Front, checkpoint_matches, dominates, tune
+from ..tuning.space import FAMILIES, family_space
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
            "run_study"]
@@ -137,9 +141,9 @@ def defaults_against_fronts(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m ehvs_analysis.tuning [--out FILE] [--families F ...] [--workers N]
+    """``python -m ehvs_analysis.report.tune [--out FILE] [--families F ...] [--workers N]
     [--scheduler ADDRESS] [--checkpoints DIR]``."""
-    ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.tuning",
+    ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.report.tune",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("reports/data/tuning.json"))
     ap.add_argument("--families", nargs="+", choices=list(FAMILIES), default=None)
@@ -162,3 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return interrupt.exit_status(exc)
     print(f"wrote {path}")
     return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
