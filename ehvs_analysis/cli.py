@@ -289,12 +289,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def _margins_row(name: str, m, open_loop_unstable: int | None = None) -> str:
-    def f(x: float, spec: str = ".4g") -> str:
-        return format_number(x, spec)
-
-    return (f"{name:<30}{f(m.gain_margin_db):>9}{f(m.phase_crossover_rad_s):>11}"
-            f"{f(m.phase_margin_deg):>9}{f(m.crossover_rad_s):>10}"
-            f"{f(m.delay_margin_s * 1e3):>10}{f(m.disk_margin.alpha):>8}"
+    return (f"{name:<30}{format_number(m.gain_margin_db):>9}"
+            f"{format_number(m.phase_crossover_rad_s):>11}{format_number(m.phase_margin_deg):>9}"
+            f"{format_number(m.crossover_rad_s):>10}{format_number(m.delay_margin_s * 1e3):>10}"
+            f"{format_number(m.disk_margin.alpha):>8}"
             f"{'yes' if m.closed_loop_stable else 'NO':>8}"
             f"{'' if open_loop_unstable is None else open_loop_unstable:>9}")
 

@@ -244,15 +244,16 @@ def test_version(capsys):
 # --- numbers as printed -----------------------------------------------------------------
 
 def test_tables_print_no_negative_zero():
-    from ehvs_analysis.analysis.metrics import _fmt as metrics_fmt
+    from ehvs_analysis.analysis.metrics import _cells
     from ehvs_analysis.cli import _margins_row
-    from ehvs_analysis.tables import format_number as compare_fmt
+    from ehvs_analysis.tables import format_number
 
-    assert metrics_fmt(-1e-12, "9.4f").strip() == "0.0000"
-    assert metrics_fmt(-0.5, "9.4f").strip() == "-0.5000"
-    assert compare_fmt(-1e-9, "+9.4f").strip() == "+0.0000"
-    assert compare_fmt(-1e-9, "8.4f").strip() == "0.0000"
-    assert compare_fmt(-0.25, "8.4f").strip() == "-0.2500"
+    assert _cells((-1e-12, 9, ".4f")) == "   0.0000"
+    assert _cells((-0.5, 9, ".4f"), (None, 4, ".2f")) == "  -0.5000   –"
+    assert _cells((-123456.7, 9, ".4f")) == " -1.235e+05"  # past 1e5: 4 digits, still apart
+    assert format_number(-1e-9, "+9.4f").strip() == "+0.0000"
+    assert format_number(-1e-9, "8.4f").strip() == "0.0000"
+    assert format_number(-0.25, "8.4f").strip() == "-0.2500"
 
     class M:  # a loop whose margins print -0.0
         gain_margin_db = phase_crossover_rad_s = phase_margin_deg = crossover_rad_s = -0.0

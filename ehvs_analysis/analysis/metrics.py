@@ -179,12 +179,18 @@ def compute_metrics(run: Run) -> RunMetrics:
                       segments=segments, **values)
 
 
-def _fmt(v: float, spec: str) -> str:
-    # A leading space keeps columns apart however wide a number gets; beyond 1e5 the
-    # fixed-point spec gives way to 4 significant digits.
-    precision = "." + spec.split(".")[1]  # "9.4f" -> ".4f"; the caller right-aligns
-    big = v is not None and math.isfinite(v) and abs(v) >= 1e5
-    return " " + format_number(v, ".4g" if big else precision)
+_BIG = 1e5
+"""Beyond it in magnitude, a fixed-point column of the text table gives way to 4
+significant digits."""
+
+
+def _cells(*columns: tuple[float, int, str]) -> str:
+    """``(value, width, precision)`` as right-aligned `format_number` cells of that width,
+    each behind a space that keeps columns apart however wide a number gets."""
+    def spec(v: float, precision: str) -> str:
+        return ".4g" if v is not None and math.isfinite(v) and abs(v) >= _BIG else precision
+
+    return "".join(f" {format_number(v, spec(v, p)):>{w - 1}}" for v, w, p in columns)
 
 
 def format_metrics_table(metrics: list[RunMetrics]) -> str:
@@ -196,9 +202,9 @@ def format_metrics_table(metrics: list[RunMetrics]) -> str:
         for s in m.segments:
             lines.append(
                 f"{m.scenario:<17}{m.controller:<13}{s.start_s:>9.3f} {s.kind:<9}"
-                f"{_fmt(s.rise_time_s, '8.4f'):>8}{_fmt(s.overshoot_pct, '7.2f'):>7}"
-                f"{_fmt(s.settling_time_s, '9.4f'):>9}{_fmt(s.steady_state_error_rad_s, '9.4f'):>9}"
-                f"{_fmt(s.peak_deviation_rad_s, '9.3f'):>9}"
+                + _cells((s.rise_time_s, 8, ".4f"), (s.overshoot_pct, 7, ".2f"),
+                         (s.settling_time_s, 9, ".4f"), (s.steady_state_error_rad_s, 9, ".4f"),
+                         (s.peak_deviation_rad_s, 9, ".3f"))
             )
     lines.append("")
     head2 = (f"{'scenario':<17}{'controller':<13}{'status':<7}{'IAE':>9}{'ISE':>10}{'ITAE':>9}"
@@ -206,9 +212,10 @@ def format_metrics_table(metrics: list[RunMetrics]) -> str:
     lines += [head2, "-" * len(head2)]
     for m in metrics:
         lines.append(
-            f"{m.scenario:<17}{m.controller:<13}{m.status:<7}{_fmt(m.iae, '9.4f'):>9}"
-            f"{_fmt(m.ise, '10.4f'):>10}{_fmt(m.itae, '9.4f'):>9}{_fmt(m.u_total_variation_v, '10.2f'):>10}"
-            f"{_fmt(m.u_max_abs_v, '9.3f'):>9}{_fmt(100 * m.saturated_fraction, '7.2f'):>7}"
-            f"{_fmt(100 * m.dv_dt_positive_fraction, '8.2f'):>8}{_fmt(m.final_error_pct, '12.4f'):>12}"
+            f"{m.scenario:<17}{m.controller:<13}{m.status:<7}"
+            + _cells((m.iae, 9, ".4f"), (m.ise, 10, ".4f"), (m.itae, 9, ".4f"),
+                     (m.u_total_variation_v, 10, ".2f"), (m.u_max_abs_v, 9, ".3f"),
+                     (100 * m.saturated_fraction, 7, ".2f"),
+                     (100 * m.dv_dt_positive_fraction, 8, ".2f"), (m.final_error_pct, 12, ".4f"))
         )
     return "\n".join(lines)
