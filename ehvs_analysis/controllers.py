@@ -50,6 +50,7 @@ __all__ = [
     "CONTROLLERS",
     "DSC_FAMILY",
     "PAPER_CONTROLLERS",
+    "PAPER_DSC",
     "AdaptationGains",
     "AdaptiveDsc",
     "Controller",
@@ -413,6 +414,8 @@ PAPER_CONTROLLERS: tuple[str, ...] = ("pid", "dsc", "adaptive-dsc")
 kf-dsc is beyond the paper."""
 DSC_FAMILY: tuple[str, ...] = ("dsc", "adaptive-dsc", "kf-dsc")
 """The controllers built on the DSC law (they have a Lyapunov function V)."""
+PAPER_DSC: tuple[str, ...] = tuple(c for c in PAPER_CONTROLLERS if c in DSC_FAMILY)
+"""The paper's two DSC controllers, DSC and adaptive DSC: what its claims set against PID."""
 
 
 def resolve_controller(controller: str | Controller) -> Controller:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ...analysis.metrics import RunMetrics, SegmentMetrics
-from ...controllers import DSC_FAMILY, PAPER_CONTROLLERS
+from ...controllers import DSC_FAMILY, PAPER_CONTROLLERS, PAPER_DSC
 from ...tables import format_number, markdown_table
 from ..products import omit_none
 from .adaptation import AdaptationStudy
@@ -201,7 +201,7 @@ def _speed_claims(data: Mapping[str, Any]) -> list[Claim]:
     claims: list[Claim] = []
     # 2. DSC is faster than PID.
     faster = {}
-    for ctrl in ("dsc", "adaptive-dsc"):
+    for ctrl in PAPER_DSC:
         for case in ("constant", "reference-change"):
             for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
                               _ref_segments(_m(data, case, "pid")), strict=True):
@@ -248,7 +248,7 @@ def _overshoot_claims(data: Mapping[str, Any]) -> list[Claim]:
     # 3. Markedly less overshoot.
     os_pairs = {}
     for case in ("constant", "reference-change"):
-        for ctrl in ("dsc", "adaptive-dsc"):
+        for ctrl in PAPER_DSC:
             for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
                               _ref_segments(_m(data, case, "pid")), strict=True):
                 os_pairs[f"{case}@{sd.start_s:g}s/{ctrl}"] = [sd.overshoot_pct,
@@ -416,7 +416,7 @@ def _lyapunov_claims(data: Mapping[str, Any]) -> list[Claim]:
     claims: list[Claim] = []
     # Lyapunov: dV/dt <= 0 everywhere (eq 36), the adaptive function, and stability: apart.
     lyapunov: LyapunovStudy = data["lyapunov"]
-    rows = [r for r in lyapunov.rows if r.controller in ("dsc", "adaptive-dsc")]
+    rows = [r for r in lyapunov.rows if r.controller in PAPER_DSC]
     fr = {f"{r.scenario}/{r.controller}": r.dv_dt_positive_fraction for r in rows}
     scaled = [100 * _num(r.dv_dt_positive_fraction_scaled) for r in rows]
     claims.append(Claim(

@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ...analysis.metrics import RunMetrics, SegmentMetrics, compute_metrics
-from ...controllers import ALL_CONTROLLERS, CONTROLLERS
+from ...controllers import ALL_CONTROLLERS, CONTROLLERS, DSC_FAMILY
 from ...model.scenarios import SCENARIOS, Scenario
 from ...run import Run
 from ...tables import format_number, markdown_table
@@ -100,7 +100,7 @@ def plot_case(case: str, runs: Mapping[str, Run],
             ax[0].plot(t[sel], run["omega_rad_s"][sel], label=ctrl, **kw)
             ax[1].plot(t[sel], (run["omega_rad_s"] - run["omega_ref_rad_s"])[sel], label=ctrl, **kw)
             ax[2].plot(t[sel], run["u_v"][sel], label=ctrl, **kw)
-            if ctrl in ("adaptive-dsc", "kf-dsc", "dsc"):
+            if ctrl in DSC_FAMILY:
                 ax[3].plot(t[sel], run["torque_hat_nm"][sel],
                            label=f"{ctrl} (in loop{', nominal' if ctrl == 'dsc' else ''})", **kw)
         ax[3].plot(t[sel], tq[sel], color=COLORS["true"], lw=1.5, label="true T_L")

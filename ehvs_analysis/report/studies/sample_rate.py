@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ...analysis.metrics import compute_metrics
-from ...controllers import CONTROLLERS, PAPER_CONTROLLERS
+from ...controllers import CONTROLLERS, PAPER_CONTROLLERS, PAPER_DSC
 from ...io.json_safe import from_json
 from ...model.scenarios import SCENARIOS
 from ...run import SimSettings
@@ -101,7 +101,7 @@ def runs() -> list[StudyRun]:
     out += [StudyRun(f"studies/sample-rate/{RETUNED_RATE_HZ}hz-phi3={RETUNED_PHI3_M2:g}/{c}.mcap",
                      config(SCENARIOS["torque-step"], with_phi3(c, RETUNED_PHI3_M2),
                             settings=SimSettings(sample_time_s=1.0 / RETUNED_RATE_HZ)))
-            for c in ("dsc", "adaptive-dsc")]
+            for c in PAPER_DSC]
     return out
 
 
