@@ -14,12 +14,22 @@ from matplotlib.figure import Figure
 
 from ...analysis.metrics import compute_metrics
 from ...controllers import AdaptationGains, AdaptiveDsc
+from ...estimation.noise import SETTLE_BAND
 from ...model.scenarios import SCENARIOS
 from ...run import Run
-from ...segments import settle_time
 from ...tables import format_number, markdown_table
 from ..figures import new_figure
-from .base import REALISTIC_NOISE, TORQUE_STEP_S, Page, Runs, Study, StudyRun, config, none_if_nan
+from .base import (
+    REALISTIC_NOISE,
+    TORQUE_STEP_S,
+    Page,
+    Runs,
+    Study,
+    StudyRun,
+    config,
+    noise_words,
+    time_to_stay_within,
+)
 
 __all__ = ["ADAPTATION_VARIANTS", "STUDY", "AdaptationRow", "AdaptationStudy", "label_slug"]
 
@@ -57,7 +67,7 @@ class AdaptationStudy:
 
     LATE_WINDOW_S: ClassVar[tuple[float, float]] = (3.0, 4.0)
     STEP_S: ClassVar[float] = TORQUE_STEP_S
-    """The torque step, from which the estimate's time to 5 % counts."""
+    """The torque step, from which the estimate's time to 5 % (`SETTLE_BAND`) counts."""
 
     rows: tuple[AdaptationRow, ...] = ()
     late_window_s: tuple[float, float] = LATE_WINDOW_S
@@ -91,9 +101,7 @@ def compute(runs: Runs, done: Mapping[str, Any]) -> AdaptationStudy:
         t, th, tq = run["t_s"], run["torque_hat_nm"], run["torque_nm"]
         m = compute_metrics(run)
         late = t >= late0
-        after = t >= step
-        err = th[after] - tq[after]
-        t5 = none_if_nan(settle_time(t[after], np.abs(err) <= 0.05 * np.abs(tq[after]), step))
+        t5 = time_to_stay_within(t, th, tq, step)
         rows.append(AdaptationRow(
             run=rel,
             variant=labels[Path(rel).stem],
@@ -128,7 +136,7 @@ def plot_adaptation(runs: Mapping[str, Run]) -> Figure:
         ax.plot(run["t_s"], run["torque_hat_nm"], lw=1.0, label=labels.get(stem, stem))
     for ax, title in zip(axes[:2], ("clean measurements (the gated variants coincide; projection "
                                     "never acts with the gate)",
-                                    "omega sigma 0.1 rad/s, p_L sigma 50 kPa"), strict=True):
+                                    noise_words(**REALISTIC_NOISE)), strict=True):
         ax.plot(first["t_s"], first["torque_nm"], color="k", lw=1.5, label="true T_L")
         ax.set_ylim(-3.2, 0.2)
         ax.set_title(title, fontsize=9)
@@ -191,7 +199,7 @@ def section(product: AdaptationStudy, page: Page) -> str:
         f"## {STUDY.title}",
         "",
         f"Adaptive DSC on `torque-step` extended to {b:g} s, clean and with realistic noise "
-        "(omega sigma 0.1 rad/s, p_L sigma 50 kPa). The paper's law adapts on every error and "
+        f"({noise_words(**REALISTIC_NOISE)}). The paper's law adapts on every error and "
         "winds the estimate up during the start-up transient; gating (adapt only while "
         "|x1| < 1 rad/s) is the default remedy. Projection bounds the estimate; "
         "sigma-modification leaks it towards the nominal torque, meant to bound drift under "
@@ -200,7 +208,7 @@ def section(product: AdaptationStudy, page: Page) -> str:
         f"![adaptation]({fig})",
         "",
         markdown_table(["measurements", "variant", "start-up overshoot (%)", "min estimate (N m)",
-                        "time to 5 % (s)", f"mean {a:g}-{b:g} s (N m)", f"std {a:g}-{b:g} s (N m)",
+                        f"time to {100 * SETTLE_BAND:g} % (s)", f"mean {a:g}-{b:g} s (N m)", f"std {a:g}-{b:g} s (N m)",
                         f"drift {a:g}-{b:g} s (N m/s)", "final error (%)"], rows),
         "",
         _findings(product.rows),

@@ -12,13 +12,14 @@ from typing import Any, Protocol
 import numpy as np
 from matplotlib.figure import Figure
 
+from ...estimation.noise import SETTLE_BAND
 from ...model.params import PlantParams
 from ...model.scenarios import SCENARIOS, Scenario
 from ...run import Run, RunConfig, SimSettings
 from ...segments import settle_time
 
-__all__ = ["REALISTIC_NOISE", "TORQUE_STEP_S", "TRACK_PCT", "Page", "RunEntry", "Runs", "Study", "StudyRun", "config",
-           "none_if_nan", "time_to_stay_within"]
+__all__ = ["REALISTIC_NOISE", "TORQUE_STEP_S", "TRACK_PCT", "Page", "RunEntry", "Runs",
+           "Study", "StudyRun", "config", "noise_words", "none_if_nan", "time_to_stay_within"]
 
 TRACK_PCT = 0.5
 """The report's tracking rule: a run tracks when its final |error| is below this share of the
@@ -29,6 +30,13 @@ TORQUE_STEP_S = SCENARIOS["torque-step"].torque_steps[-1][0]
 
 REALISTIC_NOISE = {"omega_noise_std_rad_s": 0.1, "pressure_noise_std_pa": 5e4}
 """Realistic measurement noise (omega 0.1 rad/s, p_L 50 kPa), as `Scenario` fields."""
+
+
+def noise_words(omega_noise_std_rad_s: float, pressure_noise_std_pa: float) -> str:
+    """Measurement noise (`Scenario` fields) as the prose writes it: ``omega sigma 0.1 rad/s,
+    p_L sigma 50 kPa``."""
+    return (f"omega sigma {omega_noise_std_rad_s:g} rad/s, "
+            f"p_L sigma {pressure_noise_std_pa / 1e3:g} kPa")
 
 
 class RunEntry(Protocol):
@@ -159,8 +167,10 @@ def none_if_nan(x: float) -> float | None:
 
 
 def time_to_stay_within(t: np.ndarray, est: np.ndarray, truth: np.ndarray, t0: float,
-                        frac: float = 0.05) -> float | None:
-    """Time after ``t0`` from which |est - truth| <= frac |truth| for good (None: never)."""
+                        frac: float = SETTLE_BAND) -> float | None:
+    """Time after ``t0`` from which |est - truth| <= frac |truth| for good (None: never);
+    ``frac`` defaults to the estimators' settle band (`ehvs_analysis.estimation.noise`), the
+    studies' "time to 5 %"."""
     sel = t >= t0
     return none_if_nan(settle_time(t[sel], np.abs(est[sel] - truth[sel])
                                    <= frac * np.abs(truth[sel]), t0))

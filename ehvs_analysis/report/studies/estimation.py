@@ -30,7 +30,7 @@ from ...run import Run, RunConfig, SimSettings
 from ...tables import format_number, markdown_table
 from ..figures import new_figure
 from ..products import resolution
-from .base import REALISTIC_NOISE, Page, Runs, Study, StudyRun
+from .base import REALISTIC_NOISE, Page, Runs, Study, StudyRun, noise_words
 
 __all__ = ["ESTIMATED_RUNS", "FILTERS", "LABELS", "REALISTIC_NOISE_RUN", "STUDY",
            "EstimationStudy", "EstimatorScores", "NeesScores", "SegmentScores", "plot_estimates",
@@ -294,7 +294,7 @@ def section(product: EstimationStudy, page: Page) -> str:
         "",
         f"![estimates]({fig})",
         "",
-        "**torque-step with realistic noise** (omega sigma 0.1 rad/s, p_L sigma 50 kPa):",
+        f"**torque-step with realistic noise** ({noise_words(**REALISTIC_NOISE)}):",
         "",
         markdown_table(_EST_HEADERS, _estimator_rows(cmp[REALISTIC_NOISE_RUN], STEP_SEGMENT)),
         "",

@@ -11,6 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 from matplotlib.figure import Figure
 
+from ...estimation.noise import SETTLE_BAND
 from ...palette import ESTIMATOR_COLORS
 from ...run import Run
 from ...tables import format_number, markdown_table
@@ -45,7 +46,7 @@ class NoiseStudy:
     """The noise-study product (``reports/data/noise_study.json``): levels sorted by noise,
     the torque step's time (s), the settle band (fraction) and the offline filters run."""
 
-    BAND: ClassVar[float] = 0.05
+    BAND: ClassVar[float] = SETTLE_BAND
 
     step_time_s: float
     band: float = BAND
