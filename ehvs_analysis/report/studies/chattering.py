@@ -17,7 +17,7 @@ from ...model.scenarios import SCENARIOS
 from ...run import Run
 from ...tables import format_number, markdown_table
 from ..figures import new_figure
-from .base import Page, Runs, Study, StudyRun, config
+from .base import REALISTIC_NOISE, Page, Runs, Study, StudyRun, config, noise_words
 
 __all__ = ["STUDY", "ChatteringRow", "ChatteringStudy"]
 
@@ -49,6 +49,13 @@ class ChatteringStudy:
     window (s) of the ripple and RMS figures (TV(u) steady: from its start to the end)."""
 
     STEADY_WINDOW_S: ClassVar[tuple[float, float]] = (0.5, 1.0)
+    NOISE: ClassVar[dict[str, float]] = {"omega_noise_std_rad_s": 0.05,
+                                         "pressure_noise_std_pa": 2e4}
+    """The noisy case's measurement noise (`Scenario` fields), milder than the realistic."""
+    PROTOTYPE_LAYER: ClassVar[dict[str, float]] = {
+        "k1_rad_s2": 400.0, "phi_1_rad_s": 2.0, "tau_1_s": 2e-3, "tau_2_s": 1e-3,
+        "k2_pa_s": 2e8, "phi_2_pa": 2e5}
+    """The first prototype's wide layer (`DscGains` fields; docs/model.md), ``dsc-sat-wide``."""
 
     rows: tuple[ChatteringRow, ...] = ()
     steady_window_s: tuple[float, float] = STEADY_WINDOW_S
@@ -62,14 +69,13 @@ def runs() -> list[StudyRun]:
     """
     out = []
     noisy = dataclasses.replace(SCENARIOS["torque-step"], name="torque-step-noisy",
-                                omega_noise_std_rad_s=0.05, pressure_noise_std_pa=2e4, seed=1)
-    wide = {"k1_rad_s2": 400.0, "phi_1_rad_s": 2.0, "tau_1_s": 2e-3, "tau_2_s": 1e-3, "k2_pa_s": 2e8, "phi_2_pa": 2e5}
+                                **ChatteringStudy.NOISE, seed=1)
     for sc in (SCENARIOS["constant"], noisy):
         for sw in SWITCHINGS:
             out.append(StudyRun(f"studies/chattering/{sc.name}/dsc-{sw}.mcap",
                                 config(sc, Dsc(dsc=DscGains(switching=sw)))))
         out.append(StudyRun(f"studies/chattering/{sc.name}/dsc-sat-wide.mcap",
-                            config(sc, Dsc(dsc=DscGains(**wide)))))
+                            config(sc, Dsc(dsc=DscGains(**ChatteringStudy.PROTOTYPE_LAYER)))))
     return out
 
 
@@ -155,10 +161,12 @@ def section(product: ChatteringStudy, page: Page) -> str:
         f"## {STUDY.title}",
         "",
         "DSC with the paper's sign() and with sat()/tanh() boundary layers, on `constant` and "
-        "on `torque-step` with measurement noise (omega sigma 0.05 rad/s, p_L sigma 20 kPa: "
+        f"on `torque-step` with measurement noise ({noise_words(**product.NOISE)}: "
         "this section's `torque-step-noisy`, milder than the estimation section's realistic "
-        "0.1 rad/s and 50 kPa). "
-        "`dsc-sat-wide` is the first prototype's layer (docs/model.md) (phi_1 = 2 rad/s): less noise "
+        f"{REALISTIC_NOISE['omega_noise_std_rad_s']:g} rad/s and "
+        f"{REALISTIC_NOISE['pressure_noise_std_pa'] / 1e3:g} kPa). "
+        "`dsc-sat-wide` is the first prototype's layer (docs/model.md) "
+        f"(phi_1 = {product.PROTOTYPE_LAYER['phi_1_rad_s']:g} rad/s): less noise "
         "sensitivity, but a 1 rad/s error after the torque step. The figure shows "
         f"{1e3 * (FIGURE_WINDOW_S[1] - FIGURE_WINDOW_S[0]):.0f} ms; the "
         f"table's steady figures (ripple, RMS error) are over {t0:.1f}-{t1:.1f} s, TV(u) steady from "

@@ -9,12 +9,14 @@ from ``reports/data`` (rounded as the tables show them).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from ...analysis.metrics import RunMetrics, SegmentMetrics
 from ...controllers import DSC_FAMILY, PAPER_CONTROLLERS, PAPER_DSC
+from ...estimation.noise import SETTLE_BAND
+from ...model.scenarios import SCENARIOS
 from ...tables import format_number, markdown_table
 from ..products import omit_none
 from .adaptation import AdaptationStudy
@@ -64,7 +66,19 @@ class Claim:
 
 @dataclass(frozen=True, kw_only=True)
 class ClaimsStudy:
-    """The claims product (``reports/data/claims.json``), in the claims' order."""
+    """The claims product (``reports/data/claims.json``), in the claims' order, and the
+    cases and thresholds its rules use (their words read them from here)."""
+
+    STEP_CASES: ClassVar[tuple[str, ...]] = ("constant", "reference-change")
+    """The cases whose reference steps the speed and overshoot claims pair, DSC beside PID."""
+    MARKED_RATIO: ClassVar[float] = 3.0
+    """"Markedly less overshoot": PID's at least this many times DSC's, at every step."""
+    RECOVERY_LIMIT_S: ClassVar[float] = 0.5
+    """"Recover quickly": back within 10 % of the peak deviation for good within this (s)."""
+    LEARNT_TORQUE_NM: ClassVar[float] = SCENARIOS["torque-step"].torque_steps[-1][1]
+    """The torque the adaptive law is to take in: the torque-step case's after its step."""
+    LEARNT_WITHIN_NM: ClassVar[float] = 0.014
+    """How close (N m) its final estimate must come: 1 % of the learnt torque."""
 
     claims: tuple[Claim, ...]
 
@@ -89,6 +103,23 @@ def _margins(data: Mapping[str, Any]) -> MarginsStudy | None:
 
 def _num(x: float | None) -> float:
     return float("nan") if x is None else float(x)
+
+
+def _verdict(passes: Iterable[bool]) -> str:
+    """``holds`` where every case passes, ``depends on tuning`` where some do, else ``does
+    not hold``."""
+    passes = list(passes)
+    return "holds" if all(passes) else "depends on tuning" if any(passes) else "does not hold"
+
+
+def _step_pairs(data: Mapping[str, Any]) -> Iterator[tuple[str, SegmentMetrics, SegmentMetrics]]:
+    """Every reference step of the paper's DSC controllers in the step cases beside PID's
+    same step: (``CASE@STARTs/CONTROLLER``, its segment, PID's)."""
+    for case in ClaimsStudy.STEP_CASES:
+        for ctrl in PAPER_DSC:
+            for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
+                              _ref_segments(_m(data, case, "pid")), strict=True):
+                yield f"{case}@{sd.start_s:g}s/{ctrl}", sd, sp
 
 
 def _integrated_error_note(data: Mapping[str, Any]) -> str:
@@ -144,14 +175,16 @@ def _pid_form_note(data: Mapping[str, Any], what: str) -> str:
 def _tracking_note(finals: dict[str, float]) -> str:
     from ...controllers import DscGains
 
-    g = DscGains()
+    g, wide = DscGains(), ChatteringStudy.PROTOTYPE_LAYER
     dsc = max((v for k, v in finals.items() if k.endswith("/dsc")), default=float("nan"))
     return (f"Plain DSC passes ({dsc:.3g} %) because its speed layer phi_1 was narrowed to "
             f"{g.phi_1_rad_s:g} rad/s to meet this very {TRACK_PCT:g} % rule: after the torque "
             "step it keeps the boundary layer's offset phi_1 dT/(J k1) = "
             f"{_structural_offset_pct(g.phi_1_rad_s, g.k1_rad_s2):.3g} %, a structural error, "
-            "not a tracking one. With the prototype's layer (phi_1 = 2 rad/s, k1 = 400) it is "
-            f"{_structural_offset_pct(2.0, 400.0):.2g} % and the row fails. The PI and "
+            f"not a tracking one. With the prototype's layer (phi_1 = {wide['phi_1_rad_s']:g} "
+            f"rad/s, k1 = {wide['k1_rad_s2']:g}) it is "
+            f"{_structural_offset_pct(wide['phi_1_rad_s'], wide['k1_rad_s2']):.2g} % and the row "
+            "fails. The PI and "
             "adaptive DSC have integral action and no such offset.")
 
 
@@ -168,7 +201,8 @@ def _gamma_note(sweep: tuple[GammaSweepRow, ...], passes: dict[str, bool], lim: 
         text += (f"The trade-off: the ungated law passes only at gamma <= {fast.gamma:g}, "
                  "where it learns slowly (time constant J^2 k1/(gamma phi_1)); the passes are "
                  "partly luck: the start-up wind-up had already pushed the estimate to "
-                 f"{_num(fast.torque_hat_at_step_nm):.3g} N m before the step to -1.4 N m. "
+                 f"{_num(fast.torque_hat_at_step_nm):.3g} N m before the step to "
+                 f"{ClaimsStudy.LEARNT_TORQUE_NM:g} N m. "
                  "A larger gamma learns fast but winds up on the start-up error and "
                  "oscillates. The gate (the row above) gets both: gamma 0.3 without the "
                  "wind-up.")
@@ -187,7 +221,7 @@ def _tracking_claims(data: Mapping[str, Any]) -> list[Claim]:
     worst = max(finals, key=finals.get)
     claims.append(Claim(
         claim=TRACKS,
-        rule=f"final |error| < {TRACK_PCT} % of the reference in each of the 9 runs",
+        rule=f"final |error| < {TRACK_PCT} % of the reference in each of the {len(finals)} runs",
         verdict="holds" if all(v < TRACK_PCT for v in finals.values()) else "does not hold",
         numbers={"worst_run": worst, "worst_final_error_pct": finals[worst],
                  "final_error_pct": finals},
@@ -200,26 +234,16 @@ def _speed_claims(data: Mapping[str, Any]) -> list[Claim]:
     """DSC is faster than PID: on settling and on rise, apart."""
     claims: list[Claim] = []
     # 2. DSC is faster than PID.
-    faster = {}
-    for ctrl in PAPER_DSC:
-        for case in ("constant", "reference-change"):
-            for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
-                              _ref_segments(_m(data, case, "pid")), strict=True):
-                key = f"{case}@{sd.start_s:g}s/{ctrl}"
-                faster[key] = {
-                    "settling_s": [sd.settling_time_s, sp.settling_time_s],
-                    "rise_s": [sd.rise_time_s, sp.rise_time_s],
-                }
+    faster = {key: {"settling_s": [sd.settling_time_s, sp.settling_time_s],
+                    "rise_s": [sd.rise_time_s, sp.rise_time_s]}
+              for key, sd, sp in _step_pairs(data)}
     settle = {k: _num(v["settling_s"][1]) / _num(v["settling_s"][0]) for k, v in faster.items()}
     rise = {k: _num(v["rise_s"][1]) / _num(v["rise_s"][0]) for k, v in faster.items()}
-    settle_ok = all(r > 1.0 for r in settle.values())
-    rise_ok = all(r > 1.0 for r in rise.values())
     claims.append(Claim(
         claim=SETTLES,
         rule="2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
              "ratio PID/DSC)",
-        verdict="holds" if settle_ok else (
-            "depends on tuning" if any(r > 1.0 for r in settle.values()) else "does not hold"),
+        verdict=_verdict(r > 1.0 for r in settle.values()),
         numbers={"settling_ratio_pid_to_dsc": settle,
                  "steps": {k: {"settling_s": v["settling_s"]} for k, v in faster.items()}},
         note="Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
@@ -230,8 +254,7 @@ def _speed_claims(data: Mapping[str, Any]) -> list[Claim]:
         claim=RISES,
         rule="10-90 % rise time of every reference step, DSC below PID (pairs are "
              "[DSC, PID]; ratio PID/DSC)",
-        verdict="holds" if rise_ok else (
-            "depends on tuning" if any(r > 1.0 for r in rise.values()) else "does not hold"),
+        verdict=_verdict(r > 1.0 for r in rise.values()),
         numbers={"rise_ratio_pid_to_dsc": rise,
                  "steps": {k: {"rise_s": v["rise_s"]} for k, v in faster.items()}},
         note="The PI rises faster on a larger first voltage and pays for it in overshoot "
@@ -246,15 +269,10 @@ def _overshoot_claims(data: Mapping[str, Any]) -> list[Claim]:
     """DSC has markedly less overshoot."""
     claims: list[Claim] = []
     # 3. Markedly less overshoot.
-    os_pairs = {}
-    for case in ("constant", "reference-change"):
-        for ctrl in PAPER_DSC:
-            for sd, sp in zip(_ref_segments(_m(data, case, ctrl)),
-                              _ref_segments(_m(data, case, "pid")), strict=True):
-                os_pairs[f"{case}@{sd.start_s:g}s/{ctrl}"] = [sd.overshoot_pct,
-                                                                 sp.overshoot_pct]
-    marked = all(_num(d) <= _num(p) / 3.0 for d, p in os_pairs.values())
-    tight = min(_num(p) / 3.0 - _num(d) for d, p in os_pairs.values())
+    os_pairs = {key: [sd.overshoot_pct, sp.overshoot_pct] for key, sd, sp in _step_pairs(data)}
+    ratio = ClaimsStudy.MARKED_RATIO
+    marked = all(_num(d) <= _num(p) / ratio for d, p in os_pairs.values())
+    tight = min(_num(p) / ratio - _num(d) for d, p in os_pairs.values())
     note = ("The PI is tuned for 60 deg phase margin (MATLAB pidtune's default) and gets the "
             "bare step; its start-up overshoot comes from the proportional kick and the "
             "integrator charging while the speed climbs from rest. DSC in effect ramps the "
@@ -291,11 +309,12 @@ def _torque_step_claims(data: Mapping[str, Any]) -> list[Claim]:
     ts_dsc = _torque_segment(_m(data, "torque-step", "dsc"))
     rec = {"pid": ts_pid.recovery_10pct_s, "adaptive-dsc": ts_ad.recovery_10pct_s,
            "dsc": ts_dsc.recovery_10pct_s}
-    quick = all(v is not None and v <= 0.5 for k, v in rec.items() if k != "dsc")
+    limit = ClaimsStudy.RECOVERY_LIMIT_S
+    quick = all(v is not None and v <= limit for k, v in rec.items() if k != "dsc")
     claims.append(Claim(
         claim=RECOVERS,
         rule="recovery time (|omega - ref| back within 10 % of its peak deviation for good, "
-             "a band tied to the disturbance) <= 0.5 s; None: never (an offset remains)",
+             f"a band tied to the disturbance) <= {limit:g} s; None: never (an offset remains)",
         verdict="holds" if quick else "does not hold",
         numbers={"recovery_time_s": rec},
         note="Non-adaptive DSC (shown for comparison; the claim is not about it) keeps the "
@@ -326,7 +345,8 @@ def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
            "adaptive-dsc": ts_ad.steady_state_error_rad_s}
     learned = adaptive.final_torque_hat_nm
     t5 = adaptive.time_to_5pct_s
-    ok = (learned is not None and abs(learned - (-1.4)) <= 0.014 and t5 is not None
+    torque, within = ClaimsStudy.LEARNT_TORQUE_NM, ClaimsStudy.LEARNT_WITHIN_NM
+    ok = (learned is not None and abs(learned - torque) <= within and t5 is not None
           and abs(_num(sse["adaptive-dsc"])) < 0.1 * abs(_num(sse["dsc"])))
     paper_law = next((r for r in data.get("adaptation", AdaptationStudy()).rows
                       if not r.noisy and r.variant.startswith("paper law")), None)
@@ -337,7 +357,8 @@ def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
              "it also absorbs what is not torque (model error, the start-up transient): it "
              "removes the steady error whatever causes it. The paper's law as written is "
              "the next row.",
-        rule="estimate within 1 % of -1.4 N m at the end, within 5 % for good after the "
+        rule=f"estimate within {100 * within / abs(torque):.2g} % of {torque:g} N m at the "
+             f"end, within {100 * SETTLE_BAND:g} % for good after the "
              "step, and the steady speed error at most a tenth of non-adaptive DSC's",
         verdict="holds" if ok else "does not hold",
         numbers={"final_torque_hat_nm": learned, "time_to_5pct_s": t5,
@@ -350,8 +371,7 @@ def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
         lim = gamma_sweep.overshoot_limit_pct
         passes = {f"{r.gamma:g}": (_num(r.final_error_pct) < TRACK_PCT
                                       and _num(r.startup_overshoot_pct) < lim) for r in sweep}
-        verdict = ("holds" if all(passes.values()) else
-                   "depends on tuning" if any(passes.values()) else "does not hold")
+        verdict = _verdict(passes.values())
         claims.append(Claim(
             claim=PAPER_LAW,
             rule=f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
@@ -388,7 +408,8 @@ def _sign_claims(data: Mapping[str, Any]) -> list[Claim]:
     sign = next((r for r in chattering.rows
                  if r.switching == "sign" and r.scenario == "constant"), None)
     if sign is not None:
-        rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / 40.0
+        reference = SCENARIOS["constant"].reference_steps[-1][1]
+        rms_pct = 100.0 * _num(sign.omega_rms_error_steady_rad_s) / reference
         window = chattering.steady_window_s
         claims.append(Claim(
             claim=SIGN,
