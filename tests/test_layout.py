@@ -109,6 +109,16 @@ def test_readme_layers_are_the_import_linter_contract():
         set(item.split(", ")) for item in listed]
 
 
+def test_report_modules_stay_short_and_the_writer_is_a_frame():
+    """No module of the report application over 600 lines; writer.py (the page frame)
+    under 400: a study that grows splits into modules of its own (margins_*, claims_*)."""
+    report = ROOT / "ehvs_analysis" / "report"
+    lines = {p.relative_to(report).as_posix(): len(p.read_text().splitlines())
+             for p in report.rglob("*.py")}
+    assert len(lines) > 20 and {k: n for k, n in lines.items() if n > 600} == {}
+    assert lines["writer.py"] < 400
+
+
 def test_public_api_is_small_and_lazy_names_are_visible():
     import subprocess
     import sys
