@@ -16,7 +16,7 @@ from ..tables import format_number
 from .consistency import NeesSummary, nees_summary
 from .estimate import check_run, controller_estimate, estimate_torque
 from .files import TorqueEstimate
-from .noise import SETTLE_BAND, STEADY_FRACTION
+from .noise import SETTLE_BAND, STEADY_FRACTION, TRANSIENT_S
 
 # ---------------------------------------------------------------------------
 # Comparison
@@ -122,7 +122,7 @@ def compare_estimates(
     estimates: Mapping[str, TorqueEstimate] | None = None,
     *,
     include_controller: bool = True,
-    transient_s: float = 0.3,
+    transient_s: float = TRANSIENT_S,
 ) -> EstimationComparison:
     """Score estimators against the run's true torque, per segment, side by side.
 

@@ -12,7 +12,7 @@ from ..io.json_safe import json_safe
 from ..run import Run
 from ..segments import segment_starts
 from .files import TorqueEstimate
-from .noise import EstimationInputError
+from .noise import TRANSIENT_S, EstimationInputError
 
 # ---------------------------------------------------------------------------
 # Consistency
@@ -128,7 +128,7 @@ def nees_sequence(run: Run, est: TorqueEstimate, states: tuple[str, ...]) -> np.
 
 
 def nees_summary(
-    run: Run, est: TorqueEstimate, *, transient_s: float = 0.3
+    run: Run, est: TorqueEstimate, *, transient_s: float = TRANSIENT_S
 ) -> dict[str, NeesSummary]:
     """NEES of the torque and of the full state, over the run and outside transients.
 

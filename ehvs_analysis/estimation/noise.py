@@ -22,6 +22,10 @@ DEFAULT_RATE_HZ = {"kf": None, "ekf": 2000.0, "ukf": 1000.0}
 SETTLE_BAND = 0.05
 """Band of the settle time: fraction of the true torque."""
 
+TRANSIENT_S = 0.3
+"""The window after each torque step (s) whose NEES is kept apart: the unmodelled step's
+transient, which no filter tuned for a constant torque follows."""
+
 STEADY_FRACTION = 0.25
 """Last fraction of a segment over which bias and steady-state std are taken."""
 

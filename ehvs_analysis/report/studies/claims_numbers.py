@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from ...estimation.noise import SETTLE_BAND
 from ...tables import format_number
 
 __all__ = ["DEVIATES", "LEARNS", "NUMBERS", "OVERSHOOT", "PAPER_LAW", "RECOVERS", "RISES", "SETTLES",
@@ -67,7 +68,8 @@ def _peaks(n: dict[str, Any]) -> str:
 
 def _learned(n: dict[str, Any]) -> str:
     s = n["steady_state_error_rad_s"]
-    return (f"That_L = {format_number(n['final_torque_hat_nm'], '.4g')} N m, within 5 % after "
+    return (f"That_L = {format_number(n['final_torque_hat_nm'], '.4g')} N m, within "
+            f"{100 * SETTLE_BAND:g} % after "
             f"{format_number(n['time_to_5pct_s'], '.3g')} s; steady error {format_number(s['adaptive-dsc'], '.3g')} rad/s "
             f"vs DSC {format_number(s['dsc'], '.3g')} rad/s")
 

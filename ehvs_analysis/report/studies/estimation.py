@@ -23,6 +23,7 @@ from ...controllers import AdaptiveDsc
 from ...estimation.compare import EstimationComparison
 from ...estimation.estimate import controller_estimate
 from ...estimation.files import TorqueEstimate
+from ...estimation.noise import SETTLE_BAND, TRANSIENT_S
 from ...model.params import PlantParams
 from ...model.scenarios import SCENARIOS, Scenario
 from ...palette import ESTIMATOR_COLORS
@@ -245,8 +246,9 @@ def _estimator_rows(cmp: dict[str, EstimatorScores], seg: str) -> list[list[str]
 
 
 _EST_HEADERS = ["estimator", "rate (Hz)", "RMSE (N m)", "bias (N m)", "peak error (N m)",
-                "within 5 % after (s)", "steady std (N m)", "torque NEES, whole run",
-                "samples inside the 95 % band (%)", "torque NEES, 0.3 s after the step",
+                f"within {100 * SETTLE_BAND:g} % after (s)", "steady std (N m)",
+                "torque NEES, whole run", "samples inside the 95 % band (%)",
+                f"torque NEES, {TRANSIENT_S:g} s after the step",
                 "torque NEES, outside that window", "torque NEES, away from changes"]
 
 
@@ -259,7 +261,7 @@ def _nees_sentence(cmp: dict[str, EstimatorScores]) -> str:
         return ""
     return (f"With realistic noise, {format_number(min(inside), '.3g')} to {format_number(max(inside), '.3g')} % of the "
             "samples lie inside the single-sample 95 % band (chi-square, 1 dof): the "
-            "whole-run \"overconfident\" comes from the 0.3 s right after the unmodelled "
+            f"whole-run \"overconfident\" comes from the {TRANSIENT_S:g} s right after the unmodelled "
             f"step (NEES means {format_number(min(after), '.3g')} to {format_number(max(after), '.3g')} there), not from the "
             f"run; outside that window the means are {format_number(min(outside), '.3g')} to "
             f"{format_number(max(outside), '.3g')}.")

@@ -10,6 +10,7 @@ from typing import Any, ClassVar
 
 from ...analysis.metrics import compute_metrics
 from ...controllers import ALL_CONTROLLERS, CONTROLLERS, DSC_FAMILY
+from ...estimation.noise import SETTLE_BAND
 from ...model.scenarios import SCENARIOS
 from ...run import RunConfig
 from ...tables import format_number, markdown_table
@@ -179,7 +180,7 @@ def section(product: KfDscStudy, page: Page) -> str:
         "",
         markdown_table(["case", "controller", "IAE", "TV(u) (V)", "peak deviation (rad/s)",
                         "steady error (rad/s)", "estimate RMSE (N m)",
-                        "estimate within 5 % after (s)"], krows),
+                        f"estimate within {100 * SETTLE_BAND:g} % after (s)"], krows),
         "",
         _effort_sentence(product.cases),
         "",

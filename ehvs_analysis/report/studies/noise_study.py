@@ -103,7 +103,7 @@ def plot_noise_study(study: NoiseStudy) -> Figure:
     fig, ax = new_figure(2, 2, figsize=(10.0, 6.5), layout="constrained", squeeze=False)
     panels = (
         (ax[0, 0], lambda s: s.rmse_nm, f"RMSE after the step at {step} s (N m)", False),
-        (ax[0, 1], lambda s: s.settle_time_s, "time to stay within 5 % after the step (s)",
+        (ax[0, 1], lambda s: s.settle_time_s, f"time to stay within {100 * NoiseStudy.BAND:g} % after the step (s)",
          True),
         (ax[1, 0], lambda s: s.steady_std_nm,
          "steady-state std of the estimate (N m; 0: noiseless)", True),
@@ -170,7 +170,7 @@ def section(product: NoiseStudy, page: Page) -> str:
         f"![noise study]({fig})",
         "",
         markdown_table(["omega sigma (rad/s)", "p_L sigma (Pa)", "estimator", "RMSE (N m)",
-                        "within 5 % after (s)", "steady std (N m)"], rows),
+                        f"within {100 * product.band:g} % after (s)", "steady std (N m)"], rows),
         "",
     ])
 
