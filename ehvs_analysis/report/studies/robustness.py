@@ -117,13 +117,20 @@ def section(product: RobustnessStudy, page: Page) -> str:
             for r in product.rows]
     failing = sorted({f"{r.parameter} = {format_number(r.value, '.4g')} ({r.controller})"
                       for r in product.rows if r.final_error_pct >= TRACK_PCT})
+    nominal = product.nominal
+
+    def spread(name: str) -> str:
+        """How far the sweep moves a parameter, as +-% of its nominal value."""
+        return f"+-{100 * (max(ROBUSTNESS_SWEEP[name]) / nominal[name] - 1):.2g} %"
     return "\n".join([
         f"## {STUDY.title}",
         "",
         "The paper gives no supply pressure, oil density or voltage limit; docs/model.md assumes "
-        "10 MPa, 850 kg/m^3 and 10 V. Of Table 1's values a real drive knows the effective "
+        f"{nominal['supply_pressure_pa'] / 1e6:g} MPa, {nominal['oil_density_kg_m3']:g} kg/m^3 "
+        f"and {nominal['max_voltage_v']:g} V. Of Table 1's values a real drive knows the effective "
         "bulk modulus (entrained air), the valve gain and the load inertia least well; they "
-        "are swept by +-30 %, +-30 % and +-20 %. The *true* plant takes the other value while "
+        f"are swept by {spread('bulk_modulus_pa')}, {spread('valve_gain_m2_v')} and "
+        f"{spread('inertia_kg_m2')}. The *true* plant takes the other value while "
         "every controller keeps the nominal values in its law (`torque-step`; the DSC's "
         "valve-area reconstruction then runs on the wrong valve gain too).",
         "",
