@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from ...analysis.metrics import compute_metrics
 from ...controllers import AdaptationGains, AdaptiveDsc
 from ...estimation.noise import SETTLE_BAND
-from ...model.scenarios import SCENARIOS
+from ...model.scenarios import SCENARIOS, Scenario
 from ...run import Run
 from ...tables import format_number, markdown_table
 from ..figures import new_figure
@@ -31,7 +31,8 @@ from .base import (
     time_to_stay_within,
 )
 
-__all__ = ["ADAPTATION_VARIANTS", "STUDY", "AdaptationRow", "AdaptationStudy", "label_slug"]
+__all__ = ["ADAPTATION_VARIANTS", "STUDY", "AdaptationRow", "AdaptationStudy", "label_slug",
+           "long_case"]
 
 ADAPTATION_VARIANTS: dict[str, AdaptationGains] = {
     "gated (default)": AdaptationGains(),
@@ -78,13 +79,20 @@ def label_slug(text: str) -> str:
     return "".join(ch if ch.isalnum() else "-" for ch in text.lower()).strip("-").replace("--", "-")
 
 
+def long_case(noisy: bool) -> Scenario:
+    """The adaptive law's case: ``torque-step`` run to the end of the late window (seed 2),
+    clean or with realistic noise (the gamma sweep runs the clean one too)."""
+    duration = AdaptationStudy.LATE_WINDOW_S[1]
+    return dataclasses.replace(SCENARIOS["torque-step"],
+                               name=f"torque-step-{duration:g}s-{'noisy' if noisy else 'clean'}",
+                               duration_s=duration, seed=2, **(REALISTIC_NOISE if noisy else {}))
+
+
 def runs() -> list[StudyRun]:
-    """Adaptive-DSC variants on ``torque-step`` clean and with realistic noise, 4 s."""
+    """Adaptive-DSC variants on `long_case`, clean and with realistic noise."""
     out = []
-    for noise, tag in ((False, "clean"), (True, "noisy")):
-        sc = dataclasses.replace(SCENARIOS["torque-step"], name=f"torque-step-4s-{tag}",
-                                 duration_s=AdaptationStudy.LATE_WINDOW_S[1], seed=2,
-                                 **(REALISTIC_NOISE if noise else {}))
+    for noise in (False, True):
+        sc = long_case(noise)
         for label, gains in ADAPTATION_VARIANTS.items():
             out.append(StudyRun(f"studies/adaptation/{sc.name}/{label_slug(label)}.mcap",
                                 config(sc, AdaptiveDsc(adaptive=gains))))
@@ -174,7 +182,8 @@ def _findings(rows: tuple[AdaptationRow, ...]) -> str:
         + f"Without the gate, projection stops the wind-up at its bound "
         f"({format_number(np_.torque_hat_min_nm, '.3g')} N m) but leaves "
         f"{format_number(np_.startup_overshoot_pct, '.3g')} % "
-        "start-up overshoot. Over these 4 s, sigma-modification (sigma = 1 1/s) changes the "
+        f"start-up overshoot. Over these {AdaptationStudy.LATE_WINDOW_S[1]:g} s, "
+        "sigma-modification (sigma = 1 1/s) changes the "
         f"noisy estimate's drift from {format_number(g.torque_hat_late_drift_nm_s, '.3g')} to "
         f"{format_number(gs.torque_hat_late_drift_nm_s, '.3g')} N m/s and its spread from "
         f"{format_number(g.torque_hat_late_std_nm, '.3g')} to {format_number(gs.torque_hat_late_std_nm, '.3g')} N m: "

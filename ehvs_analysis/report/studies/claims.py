@@ -369,7 +369,7 @@ def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
         verdict = _verdict(passes.values())
         claims.append(Claim(
             claim=PAPER_LAW,
-            rule=f"the same case, 4 s, over gamma: final error < {TRACK_PCT} % and start-up "
+            rule=f"the same case, {GammaSweepStudy.CASE.duration_s:g} s, over gamma: final error < {TRACK_PCT} % and start-up "
                  f"overshoot < {lim:g} %, at every gamma (holds), at some (depends on tuning) "
                  "or at none",
             verdict=verdict,
@@ -385,7 +385,7 @@ def _adaptive_claims(data: Mapping[str, Any]) -> list[Claim]:
               and _num(paper_law.startup_overshoot_pct) < lim)
         claims.append(Claim(
             claim=PAPER_LAW,
-            rule=f"the same case, 4 s: final error < {TRACK_PCT} % and start-up overshoot "
+            rule=f"the same case, {GammaSweepStudy.CASE.duration_s:g} s: final error < {TRACK_PCT} % and start-up overshoot "
                  f"< {lim:g} %",
             verdict="holds" if ok else "does not hold",
             numbers={"paper_law": {k: getattr(paper_law, k) for k in (

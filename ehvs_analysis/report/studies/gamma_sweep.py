@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -12,8 +11,10 @@ import numpy as np
 
 from ...analysis.metrics import compute_metrics
 from ...controllers import AdaptationGains, AdaptiveDsc
-from ...model.scenarios import SCENARIOS
+from ...estimation.noise import SETTLE_BAND
+from ...model.scenarios import Scenario
 from ...tables import format_number, markdown_table
+from .adaptation import long_case
 from .base import TORQUE_STEP_S, TRACK_PCT, Page, Runs, Study, StudyRun, config, time_to_stay_within
 
 __all__ = ["GAMMA_SWEEP", "STUDY", "GammaSweepRow", "GammaSweepStudy"]
@@ -43,8 +44,10 @@ class GammaSweepStudy:
     """The gamma-sweep product (``reports/data/gamma_sweep.json``): its rows, by falling
     gamma, and the start-up overshoot (%) a gamma must stay below to pass."""
 
+    CASE: ClassVar[Scenario] = long_case(noisy=False)
+    """The adaptive law's clean long case (`adaptation.long_case`)."""
     STEP_S: ClassVar[float] = TORQUE_STEP_S
-    """The torque step of the 4 s case."""
+    """The torque step of that case."""
     OVERSHOOT_LIMIT_PCT: ClassVar[float] = 10.0
 
     rows: tuple[GammaSweepRow, ...] = ()
@@ -56,9 +59,8 @@ class GammaSweepStudy:
 
 
 def runs() -> list[StudyRun]:
-    """The paper's ungated law (40) on the clean 4 s ``torque-step`` at each `GAMMA_SWEEP`."""
-    sc = dataclasses.replace(SCENARIOS["torque-step"], name="torque-step-4s-clean",
-                             duration_s=4.0, seed=2)
+    """The paper's ungated law (40) on `GammaSweepStudy.CASE` at each `GAMMA_SWEEP`."""
+    sc = GammaSweepStudy.CASE
     return [StudyRun(f"studies/gamma-sweep/gamma={g:g}.mcap",
                      config(sc, AdaptiveDsc(adaptive=AdaptationGains(gamma=g,
                                                                      gate_rad_s=math.inf))))
@@ -106,13 +108,13 @@ def section(product: GammaSweepStudy, page: Page) -> str | None:
              "yes" if product.passes(r) else "**no**"]
             for r in product.rows]
     return "\n".join([
-        f"**{STUDY.title}** (clean, 4 s, no gate, no projection). The "
+        f"**{STUDY.title}** (clean, {product.CASE.duration_s:g} s, no gate, no projection). The "
         "learning time constant is J^2 k1/(gamma phi_1): inside the boundary layer "
         "x1 = phi_1 (T_L - That)/(J k1), and the law integrates gamma x1/J.",
         "",
         markdown_table(["gamma", "start-up overshoot (%)", "final error (%)", "min estimate (N m)",
                         "estimate at the step (N m)", "learning time constant (s)",
-                        "time to 5 % after the step (s)",
+                        f"time to {100 * SETTLE_BAND:g} % after the step (s)",
                         f"passes (final < {TRACK_PCT:g} %, overshoot < {lim:g} %)"], rows),
         "",
         "The trade-off: a large gamma learns the torque in a fraction of a second but "
