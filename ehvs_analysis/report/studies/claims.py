@@ -228,35 +228,32 @@ def _tracking_claims(data: Mapping[str, Any]) -> list[Claim]:
 def _speed_claims(data: Mapping[str, Any]) -> list[Claim]:
     """DSC is faster than PID: on settling and on rise, apart."""
     claims: list[Claim] = []
-    # 2. DSC is faster than PID.
-    faster = {key: {"settling_s": [sd.settling_time_s, sp.settling_time_s],
-                    "rise_s": [sd.rise_time_s, sp.rise_time_s]}
-              for key, sd, sp in _step_pairs(data)}
-    settle = {k: _num(v["settling_s"][1]) / _num(v["settling_s"][0]) for k, v in faster.items()}
-    rise = {k: _num(v["rise_s"][1]) / _num(v["rise_s"][0]) for k, v in faster.items()}
-    claims.append(Claim(
-        claim=SETTLES,
-        rule="2 % settling time of every reference step, DSC below PID (pairs are [DSC, PID]; "
-             "ratio PID/DSC)",
-        verdict=_verdict(r > 1.0 for r in settle.values()),
-        numbers={"settling_ratio_pid_to_dsc": settle,
-                 "steps": {k: {"settling_s": v["settling_s"]} for k, v in faster.items()}},
-        note="Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
-             "its layer without overshoot, so it settles sooner. "
-             + _integrated_error_note(data) + _pid_form_note(data, "settling"),
-    ))
-    claims.append(Claim(
-        claim=RISES,
-        rule="10-90 % rise time of every reference step, DSC below PID (pairs are "
-             "[DSC, PID]; ratio PID/DSC)",
-        verdict=_verdict(r > 1.0 for r in rise.values()),
-        numbers={"rise_ratio_pid_to_dsc": rise,
-                 "steps": {k: {"rise_s": v["rise_s"]} for k, v in faster.items()}},
-        note="The PI rises faster on a larger first voltage and pays for it in overshoot "
-             "and settling; DSC's rise is set by k1 and by the pressure the supply can "
-             "give. Which controller is 'faster' depends on the measure: DSC on settling, "
-             "the PI on rise, in every pair.",
-    ))
+    # 2. DSC is faster than PID, by each measure apart: (claim, measure, its words, note).
+    measures = (
+        (SETTLES, "settling", "2 % settling time",
+         "Outside its boundary layer DSC accelerates at k1 (rad/s^2) and lands inside "
+         "its layer without overshoot, so it settles sooner. "
+         + _integrated_error_note(data) + _pid_form_note(data, "settling")),
+        (RISES, "rise", "10-90 % rise time",
+         "The PI rises faster on a larger first voltage and pays for it in overshoot "
+         "and settling; DSC's rise is set by k1 and by the pressure the supply can "
+         "give. Which controller is 'faster' depends on the measure: DSC on settling, "
+         "the PI on rise, in every pair."),
+    )
+    pairs = list(_step_pairs(data))
+    for claim, measure, words, note in measures:
+        field = f"{measure}_time_s"
+        times = {key: [getattr(sd, field), getattr(sp, field)] for key, sd, sp in pairs}
+        ratio = {k: _num(p) / _num(d) for k, (d, p) in times.items()}
+        claims.append(Claim(
+            claim=claim,
+            rule=f"{words} of every reference step, DSC below PID (pairs are [DSC, PID]; "
+                 "ratio PID/DSC)",
+            verdict=_verdict(r > 1.0 for r in ratio.values()),
+            numbers={f"{measure}_ratio_pid_to_dsc": ratio,
+                     "steps": {k: {f"{measure}_s": v} for k, v in times.items()}},
+            note=note,
+        ))
     return claims
 
 
