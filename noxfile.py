@@ -112,9 +112,9 @@ def simulate(session: nox.Session) -> None:
 
 @nox.session(requires=["simulate"])
 def analyze(session: nox.Session) -> None:
-    """Margins, PID tuning, estimation, noise study and metrics from runs/ into reports/data/."""
+    """Every study's product (ehvs_analysis.report.studies.STUDIES) from runs/ into reports/data/."""
     python = _env(session)
-    session.log("reading runs/ back: margins, PID tuning, estimation, studies -> reports/data/")
+    session.log("reading runs/ back: each study of STUDIES -> reports/data/NAME.json")
     session.run(python, "-m", "ehvs_analysis.report", "analyze", "--runs", RUNS,
                 "--data", DATA, external=True)
 

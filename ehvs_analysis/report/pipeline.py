@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -159,7 +160,8 @@ def _main(argv: Sequence[str] | None) -> int:
         if args.stage == "simulate":
             paths = simulate_stage(args.runs)
             runs = [p for p in paths if p.suffix == ".mcap"]  # as many as the bar counted
-            print(f"wrote {len(runs)} runs and the robustness sweep under {args.runs}/")
+            other = [os.path.relpath(p, args.runs) for p in paths if p.suffix != ".mcap"]
+            print(f"wrote {len(runs)} runs{''.join(f' and {o}' for o in other)} under {args.runs}/")
         elif args.stage == "analyze":
             files = analyze_stage(args.runs, args.data, args.study)
             print(f"wrote {len(files)} data files under {args.data}/")
