@@ -41,13 +41,9 @@ from ..tuning.space import FAMILIES, family_space
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
            "run_study"]
 
-STUDY_SETTINGS: dict[str, tuple[int, int]] = {
-    "pid": (32, 25),
-    "dsc": (32, 25),
-    "adaptive-dsc": (32, 25),
-    "kf-dsc": (32, 25),
-}
-"""(population, generations) of each family."""
+STUDY_SETTINGS: dict[str, tuple[int, int]] = {name: (32, 25) for name in FAMILIES}
+"""(population, generations) of each family (`ehvs_analysis.tuning.space.FAMILIES`): the
+same budget for every one."""
 STUDY_SEED = 14
 """The optimizer's seed, every family."""
 
