@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from ehvs_analysis.analysis.outcomes import OUTCOMES
 from ehvs_analysis.cli import main
 from ehvs_analysis.errors import SpecError, StoreError
 from ehvs_analysis.io.runfile import load_run
@@ -103,6 +104,12 @@ def test_rows_cover_every_sample_and_controller_with_status(local):
     j = np.array(t.column("plant.inertia_kg_m2").to_pylist())
     assert np.all((np.array(status) == "invalid") == (j <= 0))
     assert "plant.inertia_kg_m2" in failure[status.index("invalid")]
+    outcome = np.array(t.column("outcome").to_pylist())
+    assert t.schema.field("outcome").type == pa.string() == t.schema.field("outcome_cause").type
+    assert set(outcome) <= set(OUTCOMES)
+    assert np.all((outcome == "invalid") == (np.array(status) == "invalid"))
+    assert np.all((outcome == "diverged") == bad)
+    assert set(outcome[np.array(status) == "ok"]) <= {"tracks", "offset", "limit-cycle", "stall"}
     meta = pq.read_schema(local.path).metadata
     assert json.loads(meta[b"ehvs.spec"])["samples"] == 40
     assert meta[b"ehvs.spec_sha256"].decode() == load_spec_hash(local.path)
@@ -163,6 +170,9 @@ def test_random_rows_equal_ehvs_simulate_json(local, spec_file, capsys):
                 got = row[f"seg{i}.{name}"]
                 assert got == want or (math.isnan(got) and math.isnan(want)), (seed, row, i, name)
         assert len(out["segments"]) == (2 if row["status"] == "ok" else 1)
+        # The row's outcome is the CLI's, which classifies the run's own trace (numpy).
+        assert (row["outcome"], row["outcome_cause"]) == (out["outcome"], out["outcome_cause"]), \
+            (seed, row)
 
 
 def test_worker_count_does_not_change_rows(local, spec_file, tmp_path):

@@ -7,6 +7,11 @@ the spec and its index alone. Blocks run in compiled code (`engine.run_block`) o
 the executor's workers and are committed by the parent as they come back; the rows
 that a configuration rejects (a drawn value out of a field's range) are rows with
 ``status = "invalid"`` and the reason, as failed runs are ``status = "failed"``.
+
+Every row names what happened: ``outcome`` and ``outcome_cause`` (and the tail window's
+``tail_amplitude_rad_s``, ``tail_period_s``) are `analysis.outcomes.classify_columns` of
+the row's status and the engine's tail-window columns, the classification ``ehvs simulate
+--json`` gives the same run; nothing is simulated again.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any, TextIO
 import numpy as np
 import pyarrow as pa
 
+from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
 from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
@@ -139,6 +145,7 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
         dst = np.zeros(m, dtype=src.dtype) if src.dtype.kind == "i" else np.full(m, math.nan)
         dst[slot] = src
         cols[name] = dst
+    cols.update(classify_columns(cols))
     for name in segment_columns(n_segments):
         src = res.segments[name]
         dst = (np.full(m, "", dtype=object) if name.endswith(".kind")
