@@ -176,7 +176,7 @@ def test_studies_are_the_table_of_contents_and_name_every_data_file():
     from ehvs_analysis.report.studies import STUDIES
 
     names = [s.name for s in STUDIES]
-    assert names[0] == "claims" and len(set(names)) == len(names) == 16
+    assert names[0] == "claims" and len(set(names)) == len(names) == 17
     assert all(s.title and dataclasses.is_dataclass(s.product) for s in STUDIES)
     inputs = {n for s in STUDIES for n in s.inputs}
     files = {p.stem for p in (ROOT / "reports" / "data").glob("*.json")}
@@ -187,7 +187,7 @@ def test_studies_are_the_table_of_contents_and_name_every_data_file():
 @pytest.mark.parametrize("name", [
     "claims", "metrics", "margins", "estimation", "noise_study", "kf_dsc", "chattering",
     "lyapunov", "torque_learning", "adaptation", "gamma_sweep", "robustness", "sample_rate",
-    "sweep", "tuning_study", "provenance"])
+    "sweep", "sweep_failures", "tuning_study", "provenance"])
 def test_committed_products_read_back_typed_and_write_again_as_themselves(name):
     """Each committed ``reports/data/NAME.json`` read as its study's product and written
     again the analyze stage's way (generic JSON form, then `rounded`) is the same JSON:

@@ -1,6 +1,7 @@
 """A sweep's rows classified: from tail columns, or simulated again; the failure study's parts."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -105,3 +106,92 @@ def test_sobol_outputs_and_outcome_counts():
     assert c["counts"] == {"tracks": 1, "offset": 1, "limit-cycle": 0, "stall": 1,
                            "diverged": 1, "invalid": 0}
     assert c["failure"]["value"] == 0.5 and c["causes"] == {"stall": {"authority-cap": 1}}
+
+
+# --- The report's sweep: rows classified from the engine's columns against each run's trace ---
+
+REPORT_SPEC = Path(__file__).parents[1] / "reports" / "data" / "robustness-sweep.toml"
+DATA = Path(__file__).parents[1] / "reports" / "data"
+# DSC-family failures and the plants the stall test names (issue 18), and others drawn with
+# a fixed seed from the rest of the 1,024.
+NAMED = (33, 53, 57, 149, 165, 207, 269, 511, 549, 621, 627, 810, 843, 891, 983, 1013)
+PICK_SEED = 18
+
+
+def _report_rows(samples):
+    from ehvs_analysis.sweep.runner import block_rows
+    from ehvs_analysis.sweep.sampling import draw
+    from ehvs_analysis.sweep.spec import load_spec
+
+    spec = load_spec(REPORT_SPEC)
+    values = {k: v[list(samples)] for k, v in draw(spec).items()}
+    cols = block_rows(spec, 0, values, 2)
+    cols["sample"] = np.repeat(np.array(samples), len(spec.controllers))
+    return spec, pa.table({k: pa.array(v) for k, v in cols.items()})
+
+
+@pytest.mark.slow(cost_s=40)
+def test_report_sweep_outcomes_match_an_independent_classification_of_the_same_rows():
+    """The rows' outcome (engine columns, `classify_columns`) against `resimulated_outcomes`
+    (each row's configuration simulated again, the tail statistics from its trace with
+    numpy), and the per-plant outcomes the committed failure study reports."""
+    rng = np.random.default_rng(PICK_SEED)
+    others = rng.choice(np.setdiff1d(np.arange(1024), NAMED), 12, replace=False)
+    samples = sorted({*NAMED, *map(int, others)})
+    spec, table = _report_rows(samples)
+    mine = {k: table.column(k).to_pylist() for k in ("sample", "controller", "outcome",
+                                                     "outcome_cause")}
+    indep = resimulated_outcomes(spec, table, workers=1)
+    assert mine["outcome"] == list(indep["outcome"]), PICK_SEED
+    assert mine["outcome_cause"] == list(indep["outcome_cause"]), PICK_SEED
+    got = {(s, c): o for s, c, o in zip(mine["sample"], mine["controller"], mine["outcome"],
+                                        strict=True)}
+    # The counts the issue names, on its named plants: DSC stalls on nine, cycles on three.
+    dsc = [got[(s, "dsc")] for s in NAMED]
+    assert (dsc.count("stall"), dsc.count("limit-cycle")) == (9, 3)
+    assert all(got[(s, "pid")] == "tracks" for s in samples)
+    # The committed failure study lists the same outcome for every plant it names.
+    import json
+
+    study = json.loads((DATA / "sweep_failures.json").read_text())
+    for c, m in study["stall"].items():
+        for p in m["plants"]:
+            if p["sample"] in samples:
+                assert got[(p["sample"], c)] == p["outcome"], (c, p["sample"])
+
+
+def test_the_committed_sweep_product_carries_intervals_and_sobol_indices():
+    import json
+
+    from ehvs_analysis.sweep.spec import load_spec
+
+    spec = load_spec(REPORT_SPEC)
+    data = json.loads((DATA / "sweep.json").read_text())
+    cols = {f"{v.key}:value" if v.format else v.key for v in spec.vary}
+    for c, shares in data["fractions"].items():
+        for k, s in shares.items():
+            assert set(s) == {"value", "lo", "hi"} and s["lo"] <= s["value"] <= s["hi"], (c, k)
+    n = spec.samples
+    s = data["fractions"]["dsc"]["final_error_pct"]
+    from ehvs_analysis.analysis.fractions import wilson
+
+    k = round(s["value"] * n)
+    assert (s["lo"], s["hi"]) == pytest.approx(wilson(k, n), rel=1e-3)
+    for c, outs in data["sobol"].items():
+        assert "iae" in outs and set(outs["iae"]) == cols, c
+        for ix in outs["iae"].values():
+            assert set(ix) == {"first", "total"} and set(ix["total"]) == {"value", "lo", "hi"}
+    assert all(set(cl["fraction"]) == {"value", "lo", "hi"} for cl in data["claims"])
+    # The keys it had keep their place.
+    assert {"samples", "runs", "method", "seed", "spec_sha256", "ranges", "limits", "status",
+            "fractions", "influence", "quantiles", "worst", "claims"} <= set(data)
+
+
+def test_the_report_calls_no_correlation_influence():
+    text = (DATA.parent / "README.md").read_text()
+    assert "influence" not in text.lower()
+    sweep = text[text.index("## Robustness over the plausible plants"):]
+    sweep = sweep[:sweep.index("\n## ", 5)]
+    assert "Sobol total" in sweep and "Spearman" in sweep and "PRCC" in sweep
+    failures = text[text.index("## Failure modes over the plausible plants"):]
+    assert "### The stall" in failures and "### Remedies" in failures

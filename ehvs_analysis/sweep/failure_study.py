@@ -17,8 +17,8 @@ Spearman and partial rank correlations of each output on the design's A block, t
 outcome counts (with Wilson 95 % intervals) of the full set, the half-range set and
 each remedy, and the steady-state stall test against the outcomes.
 
-Outcomes come from the rows' tail columns where the engine has them, else by
-simulating each row again (`outcomes.row_outcomes`).
+Outcomes are the rows' own ``outcome`` columns (`outcomes.row_outcomes`: classified by
+the sweep from the engine's tail columns); only the remedies simulate rows again.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Each row's outcome: from the sweep's tail columns, or by simulating the row again.
 
 `row_outcomes` gives ``outcome`` and ``outcome_cause`` (`analysis.outcomes`) for every
-row of a results table. Where the table carries the tail-window statistics (the
-compiled metrics) it classifies those columns; `resimulated_outcomes` instead builds
+row of a results table: the table's own columns (`runner.block_rows` classifies every
+row from the engine's tail columns), or, for a table that has only the tail-window
+statistics, those classified; `resimulated_outcomes` instead builds
 each row's configuration from the spec and the row's values (what ``ehvs simulate
 --set ...`` builds), simulates it and computes the statistics from its trace with
 numpy: the independent classification a sweep's columns are checked against, and the
@@ -121,8 +122,13 @@ def resimulated_outcomes(spec: SweepSpec, table: pa.Table, *, workers: int | Non
 
 def row_outcomes(spec: SweepSpec, table: pa.Table, *, workers: int | None = None,
                  scheduler: str | None = None) -> dict[str, np.ndarray]:
-    """``outcome``, ``outcome_cause`` (and the amplitude, period) of every row: from the
-    table's tail columns when it has them, else `resimulated_outcomes`."""
+    """``outcome``, ``outcome_cause`` (and the amplitude, period) of every row: the table's
+    own columns (every ``ehvs sweep`` writes them), else classified from its tail columns,
+    else `resimulated_outcomes` (a table written before either)."""
+    names = ("outcome", "outcome_cause", "tail_amplitude_rad_s", "tail_period_s")
+    if all(k in table.column_names for k in names):
+        return {k: (np.array(table.column(k).to_pylist(), dtype=object) if k.startswith("outcome")
+                    else table.column(k).to_numpy(zero_copy_only=False)) for k in names}
     if all(k in table.column_names for k in TAIL_STATS):
         cols = {k: table.column(k).to_numpy(zero_copy_only=False)
                 for k in ("samples", "duration_s", *TAIL_STATS)}

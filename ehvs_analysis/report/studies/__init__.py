@@ -54,6 +54,7 @@ from . import (
     robustness,
     sample_rate,
     sweep,
+    sweep_failures,
     torque_learning,
     tuning_study,
 )
@@ -76,6 +77,7 @@ STUDIES: tuple[Study, ...] = (
     robustness.STUDY,
     sample_rate.STUDY,
     sweep.STUDY,
+    sweep_failures.STUDY,
     tuning_study.STUDY,
 )
 STUDIES += (provenance.of(STUDIES),)  # last: the record of every run of those above
