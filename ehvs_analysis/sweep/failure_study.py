@@ -45,7 +45,8 @@ from .runner import run_sweep
 from .sensitivity import convergence, partial_rank_correlation, sobol_table, spearman
 from .spec import SweepSpec, Vary, load_spec, parse_spec
 
-__all__ = ["FAILURES", "OUTPUTS", "REMEDY_K2", "half_range_spec", "main", "outcome_counts",
+__all__ = ["FAILURES", "OUTPUTS", "REMEDY_K2", "design_params", "half_range_spec", "main",
+           "outcome_counts",
            "saltelli_spec", "sobol_outputs"]
 
 OUTPUTS = ("iae", "log_iae", "failure")
@@ -133,7 +134,9 @@ def _sweep(spec: SweepSpec, out: Path, workers: int | None, log: Any) -> tuple[p
     return res.table, time.monotonic() - t0
 
 
-def _params(spec: SweepSpec) -> list[str]:
+def design_params(spec: SweepSpec) -> list[str]:
+    """The design's parameters in its key order: the sweep's column names (``KEY:value``
+    for a formatted key)."""
     return [f"{v.key}:value" if v.format is not None else v.key for v in spec.vary]
 
 
@@ -185,7 +188,7 @@ def run_study(spec: SweepSpec, runs: Path, data: Path, *, base: int, workers: in
     """Run the study (module docstring) into ``runs`` and write ``data/sobol.json`` and
     ``data/sensitivity.json``; return what was written to the second and the timings."""
     timing: dict[str, float] = {}
-    params = _params(spec)
+    params = design_params(spec)
     d = len(params)
     sens: dict[str, Any] = {"spec_sha256": spec.hash, "base": base,
                             "design_runs": (d + 2) * base * len(spec.controllers)}

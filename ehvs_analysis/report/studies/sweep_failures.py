@@ -25,8 +25,7 @@ from typing import Any
 import numpy as np
 
 from ...analysis.authority import plant_arrays, stall_test
-from ...analysis.outcomes import OUTCOMES
-from ...sweep.failure_study import FAILURES, half_range_spec
+from ...sweep.failure_study import design_params, half_range_spec, outcome_counts
 from ...sweep.spec import SweepSpec
 from ...tables import format_number, markdown_table
 from .base import Page, Runs, Study
@@ -41,7 +40,6 @@ from .sweep_product import (
     by_controller,
     columns,
     robustness_spec,
-    share,
     shares,
 )
 from .sweep_section import WORST_COLUMNS, share_text
@@ -160,15 +158,10 @@ def runs() -> list[SweepRuns]:
 
 
 def _counts(rows: dict[str, np.ndarray]) -> OutcomeCounts:
-    oc = rows["outcome"].astype(str)
-    causes: dict[str, dict[str, int]] = {}
-    for o, c in zip(oc, rows["outcome_cause"].astype(str), strict=True):
-        if c:
-            causes.setdefault(o, {}).setdefault(c, 0)
-            causes[o][c] += 1
-    return OutcomeCounts(runs=oc.size, counts={o: int(np.sum(oc == o)) for o in OUTCOMES},
-                         shares={o: share(oc == o) for o in OUTCOMES},
-                         failure=share(np.isin(oc, FAILURES)), causes=causes)
+    c = outcome_counts(rows)
+    return OutcomeCounts(runs=c["runs"], counts=c["counts"],
+                         shares={o: Share(**f) for o, f in c["fractions"].items()},
+                         failure=Share(**c["failure"]), causes=c["causes"])
 
 
 def _spread(x: np.ndarray) -> Spread:
@@ -260,13 +253,8 @@ def compute(runs: Runs, done: Mapping[str, Any]) -> SweepFailures:
         convergence_runs=tuple(int(x["runs"]) for x in sens["convergence"]["pid"]["iae"]),
         convergence={c: {p: tuple(math.nan if x["total"][i] is None else x["total"][i]
                                   for x in sens["convergence"][c]["iae"])
-                         for i, p in enumerate(_design_params(spec))} for c in CONTROLLERS},
+                         for i, p in enumerate(design_params(spec))} for c in CONTROLLERS},
     )
-
-
-def _design_params(spec: SweepSpec) -> list[str]:
-    """The design's parameters in its key order (`sweep.failure_study`'s column names)."""
-    return [f"{v.key}:value" if v.format is not None else v.key for v in spec.vary]
 
 
 def _plot_convergence(data: SweepFailures) -> Any:

@@ -26,7 +26,7 @@ from .sweep_product import (
     columns,
 )
 
-__all__ = ["FAILURES", "WORST_COLUMNS", "section", "share_text", "top_total"]
+__all__ = ["WORST_COLUMNS", "section", "share_text", "top_total"]
 
 
 def _plot_distributions(per: dict[str, dict[str, np.ndarray]]) -> Any:
@@ -55,10 +55,6 @@ def _plot_distributions(per: dict[str, dict[str, np.ndarray]]) -> Any:
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     return fig
-
-
-FAILURES = ("stall", "limit-cycle", "diverged")
-"""The outcomes where the loop lost the reference (`sweep.failure_study.FAILURES`)."""
 
 
 def top_total(sobol: dict[str, dict[str, SobolIndex]], output: str = "iae", k: int = 2) -> list[str]:
