@@ -195,3 +195,19 @@ def test_the_report_calls_no_correlation_influence():
     assert "Sobol total" in sweep and "Spearman" in sweep and "PRCC" in sweep
     failures = text[text.index("## Failure modes over the plausible plants"):]
     assert "### The stall" in failures and "### Remedies" in failures
+
+
+def test_row_outcomes_take_a_sweeps_own_outcome_columns(monkeypatch):
+    """A table that ``ehvs sweep`` wrote carries its rows' outcomes: they are returned as
+    they are (not classified again, not simulated)."""
+    import ehvs_analysis.sweep.outcomes as mod
+
+    monkeypatch.setattr(mod, "classify_columns", lambda cols: pytest.fail("classified"))
+    monkeypatch.setattr(mod, "simulate", lambda **kw: pytest.fail("simulated"))
+    t = pa.table({"controller": ["dsc", "pid"], "status": ["ok", "ok"],
+                  "outcome": ["stall", "tracks"], "outcome_cause": ["authority-cap", ""],
+                  "tail_amplitude_rad_s": [0.1, 0.0], "tail_period_s": [math.nan, math.nan]})
+    got = row_outcomes(parse_spec(SPEC), t)
+    assert list(got["outcome"]) == ["stall", "tracks"]
+    assert list(got["outcome_cause"]) == ["authority-cap", ""]
+    assert got["tail_amplitude_rad_s"].tolist() == [0.1, 0.0]
