@@ -469,7 +469,7 @@ def _switch_lane(x, phi, mode, tanh):  # pragma: no cover - compiled
     return _switch_linear(x, phi, mode)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy")
 def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     """One controller sample of lane ``ln`` of ``S``: u_cmd (before saturation) and what
     the law reports, ``(u, x1, x2, x3, alpha1, alpha2, V, T_hat, A_hat, T_hat_std,
@@ -566,7 +566,7 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     return u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy")
 def law_update(kind, S, ln, w, ref, u_cmd, u_held, ts):  # pragma: no cover - compiled
     """Advance lane ``ln``'s controller states over one sample with the held voltage ``u_held``."""
     c = Slot.STATE
@@ -774,7 +774,7 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
     S[Slot.SEG_TAIL_AT, ln] = NEVER
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy")
 def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
     """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
     voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
@@ -1043,7 +1043,7 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
         err[k, 0] = w[k] - ref[k]
         vtr[k, 0] = v[k]
     if n >= 2:
-        k = 0
+        k = np.int64(0)  # not a literal: one compiled signature of the callees
         while k <= n:
             prev = y0 if k == 0 else ref[k - 1]
             if k < n:
@@ -1191,7 +1191,7 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
     return prof.tq_v[i, j]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _sample(S, k, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on):
     # pragma: no cover - compiled
     """Advance every lane of ``S`` by sample ``k``: check, measure, control, hold, update,
@@ -1350,46 +1350,17 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
     nmax = 0
     for ln in range(lanes):
         nmax = max(nmax, int(S[Slot.N, ln]))
-    k = 0
+    k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
         _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
         if k >= nmax:
             break
-        _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, False)
+        _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
+                        rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
         for kk in range(k + 1, k1):
             _sample(S, kk, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False)
         k = k1
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _dispatch(S, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr, scores, log):
-    # pragma: no cover - compiled
-    """`_run_lanes` with the law's kind and its tanh switching as constants (one
-    specialized loop each: no branch on them inside the lane loop)."""
-    kind = runs.kind[rows[0]]
-    tanh = runs.param[rows[0], CP.SWITCHING] == 2.0
-    if kind == Kind.PID:
-        _run_lanes(S, Kind.PID, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
-    elif kind == Kind.DSC and not tanh:
-        _run_lanes(S, Kind.DSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
-    elif kind == Kind.ADSC and not tanh:
-        _run_lanes(S, Kind.ADSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
-    elif kind == Kind.KFDSC and not tanh:
-        _run_lanes(S, Kind.KFDSC, False, rows, runs, prof, segs, nw, npr, band_frac, growth,
-                   err, vtr, scores, log)
-    elif kind == Kind.DSC:
-        _run_lanes(S, Kind.DSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
-    elif kind == Kind.ADSC:
-        _run_lanes(S, Kind.ADSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
-    else:
-        _run_lanes(S, Kind.KFDSC, True, rows, runs, prof, segs, nw, npr, band_frac, growth, err,
-                   vtr, scores, log)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1412,13 +1383,11 @@ def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
     return noisy
 
 
-@njit(cache=True, error_model="numpy")
-def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
-    switching family and substep count; a run may repeat to fill a group) that
-    advance in lockstep. Writes the rows of ``scores`` its groups name (NaN-filled
-    before: a segment a run does not reach stays NaN)."""
+    """`engine_block`'s loop over its groups, for one law ``kind`` and switching family
+    (constants of the specialized entry points below: no branch on them in the lanes)."""
     nmax = 1
     for i in range(runs.n.shape[0]):
         nmax = max(nmax, runs.n[i] + 1)
@@ -1427,12 +1396,86 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     vtr = np.empty((nmax, LANES))
     nw = np.zeros((nmax, LANES))
     npr = np.zeros((nmax, LANES))
-    log = np.empty((N_ROWS + 2, 1))
+    log = np.empty((N_ROWS + 2, 0))  # nothing logged
     dirty = False
     for g in range(groups.shape[0]):
         rows = groups[g]
         dirty = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty)
-        _dispatch(S, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr, scores, log)
+        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+                   scores, log)
+
+
+# One compiled entry point per law and switching family: numba compiles (or loads from
+# its cache) only the ones a block needs, each a fraction of the size of a single
+# function holding all seven loops.
+
+
+@njit(cache=True, error_model="numpy")
+def _block_pid(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
+    _block(Kind.PID, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_dsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
+    _block(Kind.DSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_adsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
+    _block(Kind.ADSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
+    _block(Kind.KFDSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_dsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    # pragma: no cover - compiled
+    _block(Kind.DSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_adsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    # pragma: no cover - compiled
+    _block(Kind.ADSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    # pragma: no cover - compiled
+    _block(Kind.KFDSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
+_BLOCKS = {
+    (Kind.PID, False): _block_pid,
+    (Kind.DSC, False): _block_dsc,
+    (Kind.ADSC, False): _block_adsc,
+    (Kind.KFDSC, False): _block_kfdsc,
+    (Kind.DSC, True): _block_dsc_tanh,
+    (Kind.ADSC, True): _block_adsc_tanh,
+    (Kind.KFDSC, True): _block_kfdsc_tanh,
+}
+
+
+def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
+    switching family and substep count; a run may repeat to fill a group) that
+    advance in lockstep. Writes the rows of ``scores`` its groups name (NaN-filled
+    before: a segment a run does not reach stays NaN).
+
+    The groups of each law and switching family go to that pair's compiled loop (PID
+    has no switching family); a group's rows do not depend on which groups ran before.
+    """
+    if groups.shape[0] == 0:
+        return
+    first = groups[:, 0]
+    kinds = runs.kind[first]
+    tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
+    for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist()))):
+        sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
+        _BLOCKS[(Kind(kind), bool(th))](sel, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1456,14 +1499,15 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
     kind = runs.kind[0]
     tanh = runs.param[0, CP.SWITCHING] == 2.0
     nsub = runs.substeps[0]
-    k = 0
+    k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
         _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
         if k >= n:
             break
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
         for kk in range(k, k1):
-            _sample_general(S, kk, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, True)
+            _sample_general(S, kk, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log,
+                            log.shape[1] > 0)
             if S[Slot.BAD, 0] >= 0.0:  # stop at the first bad sample
                 scores.bad[0] = int(S[Slot.BAD, 0])
                 return

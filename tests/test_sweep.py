@@ -23,6 +23,11 @@ from ehvs_analysis.sweep.runner import run_sweep
 from ehvs_analysis.sweep.sampling import draw
 from ehvs_analysis.sweep.spec import load_spec, parse_spec
 
+EVENT_TIMEOUT_S = 600.0
+"""Bound of a wait on a child's event: generous, since a child on a busy machine with a
+cold numba cache compiles for minutes before its first block (a bound only: a passing
+wait returns as soon as the event happens)."""
+
 pytestmark = pytest.mark.xdist_group("sweep")  # one worker: the module's pool and cluster once
 
 # Short torque-step runs (1.2 s, the step at 1.0 s) over plant, load, gains and noise
@@ -209,12 +214,12 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path, lo
     with open(log, "w") as stderr:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + EVENT_TIMEOUT_S
         while len(list((out / "blocks").glob("block-*.parquet"))) < 3:
             assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
             time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)
+        proc.wait(timeout=EVENT_TIMEOUT_S)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -247,20 +252,21 @@ def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path,
     _, out, cmd = _long_sweep(tmp_path, 600)
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + EVENT_TIMEOUT_S
         while not list((out / "blocks").glob("block-*.parquet")):
             assert first.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
         first.send_signal(signal.SIGSTOP)
         try:
-            second = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+            second = subprocess.run(cmd, capture_output=True, text=True,
+                                    timeout=EVENT_TIMEOUT_S)
         finally:
             first.send_signal(signal.SIGCONT)
-        _, err = first.communicate(timeout=300)
+        _, err = first.communicate(timeout=EVENT_TIMEOUT_S)
     finally:
         if first.poll() is None:
             first.kill()
-            first.wait()
+        first.communicate()  # reaped, its pipe closed
     assert second.returncode == 2, second.stderr
     assert second.stderr.strip().splitlines() == [
         f"ehvs: error: {out} is in use by another ehvs sweep; allowed: wait for it to "
