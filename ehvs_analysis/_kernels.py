@@ -424,9 +424,12 @@ class Slot(IntEnum):
     TAIL_SAT = W + 85
     TAIL_CLIP = W + 86
     TAIL_AUTH = W + 87
+    # this sample's measurement noise (copied in from the noise buffers)
+    NW = W + 88
+    NP = W + 89
 
 
-N_SLOTS = Slot.TAIL_AUTH + 1
+N_SLOTS = Slot.NP + 1
 
 NEVER = 1 << 62
 """An event index no run reaches."""
@@ -485,7 +488,8 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     first = init == 0.0
     if kind == Kind.PID:
         e = ref - w
-        wprev = w if first else S[c + CS.WPREV, ln]
+        wprev_s = S[c + CS.WPREV, ln]  # loads before the selects: no branch in the lanes
+        wprev = w if first else wprev_s
         tf = S[q + CP.TF, ln]
         # Backward-Euler derivative filter on the measurement: no kick on reference steps.
         dfilt = (tf * S[c + CS.DFILT, ln] - S[q + CP.KD, ln] * (w - wprev)) / (tf + ts)
@@ -501,14 +505,20 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     jj, ps = S[m + PC.J, ln], S[m + PC.PS, ln]
     mode = S[q + CP.SWITCHING, ln]
     # DSC family: the torque the law uses in a3 (first sample: the initial values).
+    # Every load before the selects that use it (a load under a branch keeps LLVM from
+    # turning the lane loop's branches into selects, and so from vectorizing it).
     tinit = S[q + CP.TORQUE_INITIAL, ln]
-    that = tinit if first else S[c + CS.THAT, ln]
+    that_s, kw_s, kt_s = S[c + CS.THAT, ln], S[c + CS.KF_W, ln], S[c + CS.KF_T, ln]
+    p00_s, p01_s, p11_s = S[c + CS.KF_P00, ln], S[c + CS.KF_P01, ln], S[c + CS.KF_P11, ln]
+    p00_0 = S[q + CP.KF_OMEGA_MEAS, ln] ** 2
+    p11_0 = S[q + CP.KF_TORQUE_P0, ln] ** 2
+    that = tinit if first else that_s
     that_std = nan
-    kw = w if first else S[c + CS.KF_W, ln]
-    kt = tinit if first else S[c + CS.KF_T, ln]
-    p00 = S[q + CP.KF_OMEGA_MEAS, ln] ** 2 if first else S[c + CS.KF_P00, ln]
-    p01 = 0.0 if first else S[c + CS.KF_P01, ln]
-    p11 = S[q + CP.KF_TORQUE_P0, ln] ** 2 if first else S[c + CS.KF_P11, ln]
+    kw = w if first else kw_s
+    kt = tinit if first else kt_s
+    p00 = p00_0 if first else p00_s
+    p01 = 0.0 if first else p01_s
+    p11 = p11_0 if first else p11_s
     if kind != Kind.KFDSC:  # the filter's start values, as every DSC-family state has them
         S[c + CS.KF_W, ln] = kw
         S[c + CS.KF_T, ln] = kt
@@ -536,10 +546,11 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
         that = S[q + CP.TORQUE_NOMINAL, ln]
     ahat = S[c + CS.AHAT, ln]
 
+    al1_s, al2_s = S[c + CS.ALPHA1, ln], S[c + CS.ALPHA2, ln]
     x1 = w - ref
     alpha1d = (a1 * w - that / jj - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
                                                                    tanh)) / a2
-    al1 = alpha1d if first else S[c + CS.ALPHA1, ln]
+    al1 = alpha1d if first else al1_s
     dalpha1 = (alpha1d - al1) / S[q + CP.TAU1, ln]
     x2 = p - al1
     sgn = 1.0 if ahat > 0.0 else (-1.0 if ahat < 0.0 else 0.0)
@@ -549,7 +560,7 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     rad = floor if rad < floor else rad
     s2 = _switch_lane(x2, S[q + CP.PHI2, ln], mode, tanh)
     alpha2d = (a4 * w + a5 * p + dalpha1 - S[q + CP.K2, ln] * s2) / (a6 * math.sqrt(rad))
-    al2 = alpha2d if first else S[c + CS.ALPHA2, ln]
+    al2 = alpha2d if first else al2_s
     S[c + CS.INIT, ln] = 1.0
     dalpha2 = (alpha2d - al2) / S[q + CP.TAU2, ln]
     x3 = ahat - al2
@@ -585,7 +596,8 @@ def law_update(kind, S, ln, w, ref, u_cmd, u_held, ts):  # pragma: no cover - co
     if kind == Kind.ADSC:
         x1 = w - ref
         gate = abs(x1) < S[q + CP.GATE, ln]
-        dth = S[q + CP.GAMMA, ln] * x1 / S[Slot.MODEL + PC.J, ln] if gate else 0.0
+        dgate = S[q + CP.GAMMA, ln] * x1 / S[Slot.MODEL + PC.J, ln]
+        dth = dgate if gate else 0.0
         th0 = S[c + CS.THAT, ln]
         dth -= S[q + CP.SIGMA, ln] * (th0 - S[q + CP.TORQUE_INITIAL, ln])
         th = th0 + ts * dth
@@ -778,21 +790,27 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
 def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
     """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
     voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+    # Every load before the selects that use it, `&`/`|` for `and`/`or`: no branch in
+    # the lane loop (see `law_step`).
     e = r - w
     ae = abs(e)
     S[Slot.IAE, ln] += ae
     S[Slot.ISE, ln] += e * e
     S[Slot.ITAE, ln] += t * ae
     has_prev = S[Slot.HAS_PREV, ln] != 0.0
-    S[Slot.TV, ln] += abs(u - S[Slot.U_PREV, ln]) if has_prev else 0.0
+    dtv = abs(u - S[Slot.U_PREV, ln])
+    S[Slot.TV, ln] += dtv if has_prev else 0.0
     S[Slot.U_PREV, ln] = u
     S[Slot.HAS_PREV, ln] = 1.0
     S[Slot.U_MAX, ln] = max(S[Slot.U_MAX, ln], abs(u))
     umax = S[Slot.UMAX, ln]
     S[Slot.N_SAT, ln] += 1.0 if abs(ucmd) > umax else 0.0
     vok = v == v
-    S[Slot.V_MAX, ln] = max(S[Slot.V_MAX, ln], v) if vok else S[Slot.V_MAX, ln]
-    S[Slot.V_ANY, ln] = 1.0 if vok else S[Slot.V_ANY, ln]
+    vmax = S[Slot.V_MAX, ln]
+    vany = S[Slot.V_ANY, ln]
+    vmax_new = max(vmax, v)
+    S[Slot.V_MAX, ln] = vmax_new if vok else vmax
+    S[Slot.V_ANY, ln] = 1.0 if vok else vany
     S[Slot.LAST_E, ln] = e
     S[Slot.LAST_REF, ln] = r
     # the open segment
@@ -802,28 +820,36 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     frac = (w - S[Slot.SEG_Y0, ln]) / S[Slot.SEG_STEP, ln]
     t10 = S[Slot.SEG_T10, ln]
     t90 = S[Slot.SEG_T90, ln]
-    S[Slot.SEG_T10, ln] = t if (on and t10 != t10 and frac >= 0.1) else t10
-    S[Slot.SEG_T90, ln] = t if (on and t90 != t90 and frac >= 0.9) else t90
+    S[Slot.SEG_T10, ln] = t if (on & (t10 != t10) & (frac >= 0.1)) else t10
+    S[Slot.SEG_T90, ln] = t if (on & (t90 != t90) & (frac >= 0.9)) else t90
     d = (w - S[Slot.SEG_TARGET, ln]) * S[Slot.SEG_SGN, ln]
     mx = S[Slot.SEG_MX, ln]
-    S[Slot.SEG_MX, ln] = d if (on and (d > mx or d != d)) else mx
-    S[Slot.SEG_SSE, ln] += -err if (on and S[Slot.SEG_TAIL_ON, ln] != 0.0) else 0.0
+    S[Slot.SEG_MX, ln] = d if (on & ((d > mx) | (d != d))) else mx
+    seg_tail = S[Slot.SEG_TAIL_ON, ln] != 0.0
+    S[Slot.SEG_SSE, ln] += -err if (on & seg_tail) else 0.0
     pk = S[Slot.SEG_PEAK, ln]
-    S[Slot.SEG_PEAK, ln] = aerr if (on and (aerr > pk or aerr != aerr)) else pk
-    out = on and aerr > S[Slot.SEG_BAND, ln]
-    S[Slot.SEG_T_AFTER, ln] = t if S[Slot.SEG_OUT_PREV, ln] != 0.0 else S[Slot.SEG_T_AFTER, ln]
+    S[Slot.SEG_PEAK, ln] = aerr if (on & ((aerr > pk) | (aerr != aerr))) else pk
+    out = on & (aerr > S[Slot.SEG_BAND, ln])
+    out_prev = S[Slot.SEG_OUT_PREV, ln] != 0.0
+    t_after = S[Slot.SEG_T_AFTER, ln]
+    out_ever = S[Slot.SEG_OUT_EVER, ln]
+    S[Slot.SEG_T_AFTER, ln] = t if out_prev else t_after
     S[Slot.SEG_OUT_PREV, ln] = 1.0 if out else 0.0
-    S[Slot.SEG_OUT_EVER, ln] = 1.0 if out else S[Slot.SEG_OUT_EVER, ln]
+    S[Slot.SEG_OUT_EVER, ln] = 1.0 if out else out_ever
     # the tail window: e_k = omega - omega_ref; reversals with hysteresis
     ton = S[Slot.TAIL_ON, ln] != 0.0
     first = S[Slot.TAIL_COUNT, ln] == 0.0
     S[Slot.TAIL_COUNT, ln] += 1.0 if ton else 0.0
     S[Slot.TAIL_SUM, ln] += err if ton else 0.0
-    S[Slot.TAIL_MIN, ln] = min(S[Slot.TAIL_MIN, ln], err) if ton else S[Slot.TAIL_MIN, ln]
-    S[Slot.TAIL_MAX, ln] = max(S[Slot.TAIL_MAX, ln], err) if ton else S[Slot.TAIL_MAX, ln]
-    S[Slot.TAIL_SAT, ln] += 1.0 if (ton and abs(ucmd) >= umax) else 0.0
-    S[Slot.TAIL_CLIP, ln] += 1.0 if (ton and clipped != 0.0) else 0.0
-    S[Slot.TAIL_AUTH, ln] += 1.0 if (ton and auth != 0.0) else 0.0
+    tmin = S[Slot.TAIL_MIN, ln]
+    tmax = S[Slot.TAIL_MAX, ln]
+    tmin_new = min(tmin, err)
+    tmax_new = max(tmax, err)
+    S[Slot.TAIL_MIN, ln] = tmin_new if ton else tmin
+    S[Slot.TAIL_MAX, ln] = tmax_new if ton else tmax
+    S[Slot.TAIL_SAT, ln] += 1.0 if (ton & (abs(ucmd) >= umax)) else 0.0
+    S[Slot.TAIL_CLIP, ln] += 1.0 if (ton & (clipped != 0.0)) else 0.0
+    S[Slot.TAIL_AUTH, ln] += 1.0 if (ton & (auth != 0.0)) else 0.0
     h = S[Slot.TAIL_H, ln]
     dirn = S[Slot.TAIL_DIR, ln]
     ext = S[Slot.TAIL_EXT, ln]
@@ -833,14 +859,14 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     # extends, a fall of more than h from it reverses; -1 the mirror image.
     rising = dirn > 0.0
     falling = dirn < 0.0
-    extend = (rising and err > ext) or (falling and err < ext)
-    turn = (rising and down) or (falling and up)
-    start = dirn == 0.0 and (up or down)
-    new_dir = (1.0 if up else -1.0) if (start or turn) else dirn
-    new_ext = err if (first or extend or turn or start) else ext
-    S[Slot.TAIL_DIR, ln] = new_dir if (ton and not first) else (0.0 if ton else dirn)
+    extend = (rising & (err > ext)) | (falling & (err < ext))
+    turn = (rising & down) | (falling & up)
+    start = (dirn == 0.0) & (up | down)
+    new_dir = (1.0 if up else -1.0) if (start | turn) else dirn
+    new_ext = err if (first | extend | turn | start) else ext
+    S[Slot.TAIL_DIR, ln] = new_dir if (ton & (not first)) else (0.0 if ton else dirn)
     S[Slot.TAIL_EXT, ln] = new_ext if ton else ext
-    S[Slot.TAIL_REV, ln] += 1.0 if (ton and not first and turn) else 0.0
+    S[Slot.TAIL_REV, ln] += 1.0 if (ton & (not first) & turn) else 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -1198,19 +1224,26 @@ def _sample(S, k, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log,
     integrate, score. ``general``: look the torque up at every RK4 step (a sample
     in which a step takes effect); otherwise every lane's torque is `Slot.TL`."""
     lanes = S.shape[1]
+    # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
+    # overlap check per array and row, and past its limit it does not vectorize): the
+    # noise is copied in first, the error and V traces copied out last.
+    for ln in range(lanes):
+        S[Slot.NW, ln] = nw[k, ln]
+        S[Slot.NP, ln] = npr[k, ln]
     for ln in range(lanes):
         ts = S[Slot.TS, ln]
         w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
-        fail = (not (math.isfinite(w) and math.isfinite(p) and math.isfinite(a))
-                or abs(w) > OMEGA_LIMIT_RAD_S or abs(p) > S[Slot.PLIM, ln])
-        wm = w + nw[k, ln]
-        pm = p + npr[k, ln]
+        # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
+        finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
+        fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
+        wm = w + S[Slot.NW, ln]
+        pm = p + S[Slot.NP, ln]
         r = S[Slot.REF, ln]
         u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
             kind, tanh, S, ln, wm, pm, r, ts)
-        fail = fail or not math.isfinite(u_cmd)
+        fail = fail | (not math.isfinite(u_cmd))
         bad = S[Slot.BAD, ln]
-        S[Slot.BAD, ln] = k if (fail and bad < 0.0) else bad
+        S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
         umax = S[Slot.UMAX, ln]
         u = min(max(u_cmd, -umax), umax)
         S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
@@ -1266,12 +1299,13 @@ def _sample(S, k, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log,
         w = S[Slot.W_START, ln]
         r = S[Slot.REF, ln]
         v = S[Slot.V, ln]
-        err[k, ln] = w - r
-        vtr[k, ln] = v
         if log_on:
             log[N_ROWS, k] = clips
         metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
                        S[Slot.AUTH, ln], clips)
+    for ln in range(lanes):
+        err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+        vtr[k, ln] = S[Slot.V, ln]
 
 
 @njit(cache=True, error_model="numpy")
