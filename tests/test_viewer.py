@@ -495,29 +495,84 @@ def views_of(path: Path) -> dict[str, dict]:
     return {d["name"]: d for d in raw.values() if "name" in d}
 
 
-def test_replayed_plots_have_their_legend_beside_them_listing_every_series(runs, tmp_path):
+MAIN = {"Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
+        "Valve voltage u (V)", "Torque: true against estimates (N m)", "Torque estimates ±2σ (N m)",
+        "Estimate error T̂ − T_L (N m)",
+        "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"}
+DETAIL_ONLY = {"ω measured (rad/s)": ["speed/measured"],
+               "p_L measured, α1 desired (MPa)": ["pressure/measured", "pressure/alpha_1"],
+               "Â_v reconstructed (mm²)": ["valve/area_hat"],
+               "u_cmd before saturation (V)": ["valve/u_cmd"]}
+
+
+def test_replayed_plots_have_their_legends_outside_them_listing_every_series(runs, tmp_path):
     """At 1366x768 a legend inside the plot covered the start-up and listed 11 of 12
-    series: now every plot's legend is a view of its own beside it, with the same series,
-    whose y axis lies where no value is, so it draws none and covers nothing."""
+    series, and legends beside each of eight small plots were cut at 1280x720: now the
+    main plots share one legend strip of the window's height, the detail tabs each have
+    theirs beside them, all views whose time axis is the runs' first instant (every
+    series has a sample there, so every one is listed, and none is drawn)."""
+    from ehvs_analysis.estimation.files import TorqueEstimate, write_estimates
     from ehvs_analysis.io.runfile import write_run
 
     files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
+    idx = np.arange(0, len(runs[2]), 10)
+    est = TorqueEstimate(channels={"t_s": runs[2]["t_s"][idx],
+                                   "torque_hat_nm": runs[2]["torque_nm"][idx] + 0.01,
+                                   "torque_std_nm": np.full(idx.size, 0.05)},
+                         estimator="kf", rate_hz=1000.0, sample_index=idx)
+    write_estimates({"kf": est}, files[2].with_name("pid.estimates.mcap"))
     result = rv.replay(files, save=tmp_path / "r.rrd")
     views = views_of(result.saved)
-    series, _ = read_recording(result.saved)
+    series, static = read_recording(result.saved)
     plots = {n: v for n, v in views.items() if n in PANELS}
     assert set(plots) == PANELS
-    for name, plot in plots.items():
+    strip = views["Legend: legend"]
+    assert strip["legend"] is True and strip["x_range"] == (0, 0)
+    for name in MAIN:  # no legend of their own; the strip lists what they draw
+        assert plots[name]["legend"] is False and f"{name}: legend" not in views, name
+        assert set(plots[name]["queries"]) <= set(strip["queries"]), name
+    for name, groups in DETAIL_ONLY.items():  # their own, of the detail series alone
         legend = views[f"{name}: legend"]
-        assert plot["legend"] is False and legend["legend"] is True, name
-        assert legend["queries"] == plot["queries"], name
-        # its time axis is the runs' first instant, where every series has a sample
+        assert plots[name]["legend"] is False and legend["legend"] is True, name
         assert legend["x_range"] == (0, 0), name
+        assert legend["queries"] == [f"+ {rv.run_prefix(r)}/{g}" for g in groups for r in runs]
     for path, (t, _) in series.items():
         assert t[0] == 0, path
-    # the reference heads the speed legend, the true torque the torque legend
+    # the strip lists equal names once: a run's lines share its label, a filter's
+    # estimate, band and error its name
+    names = {p: static[p].get("SeriesLines:names", static[p].get("SeriesPoints:names"))[0][0]
+             for p in static if "SeriesLines:names" in static[p] or "SeriesPoints:names" in static[p]}
+    for part in ("speed/omega", "pressure/p_load", "valve/area", "valve/u", "lyapunov/log10_V"):
+        assert names[f"/torque-step/adaptive-dsc/{part}"] == "adaptive-dsc", part
+    assert {names[f"/torque-step/pid/{p}"] for p in (
+        "torque/kf", "torque_error/kf")} == {"T̂_L kf"}
+    assert {names[f"/torque-step/pid/{p}"] for p in ("torque/kf_lo", "torque/kf_hi")} == {
+        "T̂_L kf ±2σ"}
+    assert {names[f"/torque-step/kf-dsc/{p}"] for p in (
+        "torque/controller", "torque_error/controller")} == {"kf-dsc T̂_L in-loop KF"}
+    # the reference heads the speed plot's series, the true torque the torque plot's
     assert plots["Speed ω against reference (rad/s)"]["queries"][0].endswith("/speed/reference")
     assert plots["Torque: true against estimates (N m)"]["queries"][0].endswith("/torque/true")
+
+
+def test_estimate_error_axis_fits_the_converged_errors_not_a_steps_lag():
+    """The filters lag a torque step by 0.7 N m for a few samples: an axis fitted to all
+    errors drew the rest (within 0.03 N m) as a line at 0."""
+    import dataclasses
+
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.1,
+                             torque_steps=((0.0, -0.7), (0.05, -1.4)))
+    run = simulate(sc, Pid())
+    t = run["t_s"]
+    truth = run["torque_nm"]
+    err = np.linspace(-0.01, 0.03, t.size)  # converged at once: |error| <= 0.07 N m
+    err[t.size // 2: t.size // 2 + 3] = 0.7  # the lag behind the step, 3 of 1001 samples
+    ranges = rv.data_ranges([run], [{"kf": {"t_s": t, "torque_hat_nm": truth + err}}])
+    lo, hi = ranges["error"]
+    # 1st to 99th percentile of the errors (-0.0096, 0.0296) widened by half the width
+    assert lo == pytest.approx(-0.0096 - 0.0196, abs=1e-3)
+    assert hi == pytest.approx(0.0296 + 0.0196, abs=1e-3)
+    assert "error" not in rv.data_ranges([run])
 
 
 def test_lyapunov_function_is_shown_on_a_log_scale_with_its_unit(runs, tmp_path):
@@ -676,8 +731,16 @@ def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path,
     assert rv.run_events(pid)["outcome: limit-cycle"] == [(pid["t_s"][-1], pid["omega_rad_s"][-1])]
     series, static = read_recording(save([pid], tmp_path / "ev.rrd"))
     t, v = series["/torque-step/pid/events/speed/outcome_limit-cycle"]
-    assert t.tolist() == [0, round(pid["t_s"][-1] * 1e9)]  # a NaN at 0 for the legend view
-    assert np.isnan(v[0]) and v[1] == pid["omega_rad_s"][-1]
+    # a point at 0 (at the first marker's value) for the legend views, of size 0: not drawn
+    assert t.tolist() == [0, round(pid["t_s"][-1] * 1e9)]
+    assert v.tolist() == [pid["omega_rad_s"][-1]] * 2
+    sizes = [rb.column("SeriesPoints:marker_sizes").to_pylist()
+             for chunk in RrdReader(tmp_path / "ev.rrd").stream(
+                 store=RrdReader(tmp_path / "ev.rrd").recordings()[0])
+             if chunk.entity_path == "/torque-step/pid/events/speed/outcome_limit-cycle"
+             and not chunk.is_static
+             for rb in [chunk.to_record_batch()] if "SeriesPoints:marker_sizes" in rb.schema.names]
+    assert sizes == [[[0.0], [4.0]]]
     assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
         ["torque step"]]
 
@@ -702,9 +765,14 @@ def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
             blank.putpixel((x, y), (29, 120, 220))
     assert trace_share(png(blank)) == 0.0
     drawn = blank.copy()
-    for x in range(100, 1100):  # a 2 px line in pid's red across the plot area
+    for x in range(100, 900):  # a 2 px line in pid's red across the plots
         for y in (300, 301):
             drawn.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
     share = trace_share(png(drawn))
-    assert share == pytest.approx(2000 / (1280 * 640))
+    assert share == pytest.approx(1600 / (973 * 640))  # of the 973 columns left of the strip
     assert share > MIN_TRACE_SHARE
+    legend_only = blank.copy()
+    for x in range(1100, 1110):  # a legend's swatches in the strip are no data
+        for y in range(60, 360):
+            legend_only.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
+    assert trace_share(png(legend_only)) == 0.0

@@ -70,6 +70,12 @@ class RunIdentity:
             head += f" +{len(self.varied) - max_params} more"
         return head
 
+    def short_label(self, *, with_scenario: bool = False) -> str:
+        """The controller and sample alone (``pid #12``): what a run's detail and estimate
+        series are named by, after its colour (`label` names its main lines)."""
+        head = f"{self.scenario}/{self.controller}" if with_scenario else self.controller
+        return head if self.sample is None else f"{head} #{self.sample}"
+
     def path_parts(self) -> tuple[str, ...]:
         """Entity path parts: ``(scenario, controller)`` and ``sample-N`` for a sweep's row."""
         parts = (self.scenario, self.controller)

@@ -72,7 +72,6 @@ blueprint.
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import tempfile
@@ -268,17 +267,26 @@ _TORQUE_ERROR = "Estimate error T̂ − T_L (N m)"
 _LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"
 _ONCE = {"speed/reference", "torque/true"}
 _LEGEND_SHARE = 0.26
-"""Share of a panel's width given to its legend, beside the plot (never over it)."""
+"""Share of a detail tab's width given to its legend, beside the plot (never over it)."""
+_STRIP_SHARE = 0.6
+"""Width of the legend strip at the window's right edge, against 1.0 for each column."""
 
 
 def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
                 ) -> dict[str, tuple[float, float]]:
-    """What `layout` fits to the data: ``time``, the runs' first and last instant (s), and
+    """What `layout` fits to the data: ``time``, the runs' first and last instant (s);
     ``log10_V``, the y range of the log10 V plot: from its 1st percentile less one decade
     to its maximum plus half a decade. V dips to 1e-30 for single samples where all three
     errors cross zero at once; a fitted axis spent 40 decades on those dips and drew the
-    rest as a flat line (zooming out shows them)."""
-    del estimates  # the estimates share their runs' time
+    rest as a flat line (zooming out shows them). ``error``: the y range of the estimate
+    errors, their 1st to 99th percentile (after each filter's start-up, `converged_from`)
+    widened by half its width on each side: the few samples a filter lags behind a
+    torque step (0.7 N m for about 10 ms) would otherwise flatten the errors where the
+    filters differ (within 0.03 N m) to a line at 0.
+
+    ``estimates``: one mapping per run (in ``runs``' order), name -> channels
+    (``t_s``, ``torque_hat_nm``), as `send_run` takes them.
+    """
     out: dict[str, tuple[float, float]] = {}
     ends = [(float(r["t_s"][0]), float(r["t_s"][-1])) for r in runs if len(r)]
     if ends:
@@ -289,13 +297,31 @@ def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
     if v.size:
         log_v = np.log10(v)
         out["log10_V"] = (float(np.percentile(log_v, 1.0)) - 1.0, float(log_v.max()) + 0.5)
+    pairs = [_estimate_error(run, e) for run, est in zip(runs, estimates, strict=False)
+             for e in est.values()]
+    pairs += [(r["torque_hat_nm"] - r["torque_nm"], r["torque_nm"]) for r in runs
+              if r.controller.name == "kf-dsc" and "torque_hat_nm" in r]  # the in-loop KF
+    errors = [err[converged_from(err, truth):] for err, truth in pairs]
+    e = np.concatenate(errors) if errors else np.empty(0)
+    e = e[np.isfinite(e)]
+    if e.size:
+        lo, hi = (float(x) for x in np.percentile(e, [1.0, 99.0]))
+        pad = max(0.5 * (hi - lo), 1e-4)
+        out["error"] = (lo - pad, hi + pad)
     return out
 
 
-def _plot(name: str, items: Sequence[str], legend: bool, *,
+def _estimate_error(run: Run, est: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """An estimate's error T̂ − T_L on its own samples, and the truth there."""
+    t_e = np.asarray(est["t_s"], dtype=float)
+    truth = np.interp(t_e, run["t_s"], run["torque_nm"])
+    return np.asarray(est["torque_hat_nm"], dtype=float) - truth, truth
+
+
+def _plot(name: str, items: Sequence[str], legend: bool, *, titlebar: bool = True,
           y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(
-        name=name, origin="/", contents=list(items), titlebar=legend,
+        name=name, origin="/", contents=list(items), titlebar=titlebar,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
         axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
@@ -314,18 +340,29 @@ def _legend_view(name: str, items: Sequence[str], t0_s: float) -> rrb.TimeSeries
                             zoom_lock=True),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
         background=rrb.archetypes.PlotBackground(show_grid=False),
+        # It queries that instant alone: a line of one sample draws nothing beside the legend.
+        time_ranges=rr.VisibleTimeRange(TIMELINE, span),
     )
 
 
 def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,
-           y_range: tuple[float, float] | None = None) -> rrb.Container | rrb.TimeSeriesView:
-    """A plot with its legend beside it (``time_s`` known), else inside it (top left); its
-    tab (`_tabs`) carries its title."""
+           y_range: tuple[float, float] | None = None, legend: Sequence[str] | None = None
+           ) -> rrb.Container | rrb.TimeSeriesView:
+    """A plot; with ``legend`` (the series its legend lists) and ``time_s`` known, its
+    legend is a view beside it; without ``legend`` (a main plot, listed in the window's
+    legend strip) none; without ``time_s`` (a live stream) its legend is inside it, top
+    left. Its tab (`_tabs`) carries its title."""
     if time_s is None:
         return _plot(name, items, True, y_range=y_range)
-    return rrb.Horizontal(_plot(name, items, False, y_range=y_range),
-                          _legend_view(name, items, time_s[0]),
+    if legend is None:
+        return _plot(name, items, False, y_range=y_range)
+    return rrb.Horizontal(_plot(name, items, False, titlebar=False, y_range=y_range),
+                          _legend_view(name, legend, time_s[0]),
                           column_shares=[1.0 - _LEGEND_SHARE, _LEGEND_SHARE], name=name)
+
+
+LEGEND = "Legend"
+"""Name of the legend strip at the window's right edge (its view: ``Legend: legend``)."""
 
 
 def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
@@ -341,10 +378,13 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     log10 of the Lyapunov function, and the metrics (one tab per run). Every time axis
     is linked, so zooming one plot zooms all.
 
-    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), each plot's
-    legend is a view of its own beside the plot, listing every series and covering
-    none, at any window size; without it (live streams, whose data is still to come)
-    each legend sits at the plot's top left.
+    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), the main
+    plots (and the ±2σ tab) have one legend, a strip of the window's full height at its
+    right edge (`LEGEND`), listing every series they draw: a run's lines share its name
+    (its speed, pressure, area, voltage, log10 V), as each filter's estimate, error and
+    band do, and the viewer lists equal names once. Each detail tab has its legend in
+    a view beside it. None covers a trace at any window size. Without the time span
+    (live streams, whose data is still to come) each legend sits at its plot's top left.
 
     Parameters
     ----------
@@ -373,7 +413,8 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     labels = list(labels) if labels is not None else [p.strip("/") for p in prefixes]
     if len(labels) != len(prefixes):
         raise EhvsError(f"{len(labels)} labels for {len(prefixes)} run prefixes; give one per run")
-    time_s = (ranges or {}).get("time")
+    ranges = ranges or {}
+    time_s = ranges.get("time")
     first_of_scenario = []
     seen: set[str] = set()
     for p in prefixes:
@@ -387,15 +428,26 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
         once = [f"+ {p}/{g}" for g in groups if g in _ONCE for p in first_of_scenario]
         return once + [f"+ {p}/{g}" for g in groups if g not in _ONCE for p in prefixes]
 
+    strip: list[str] = []  # what the legend strip lists: every main plot's series
+
+    def main(title: str, groups: Sequence[str], **kw: Any) -> rrb.Container | rrb.TimeSeriesView:
+        items = contents(groups)
+        strip.extend(i for i in items if i not in strip)
+        return _panel(title, items, time_s, **kw)
+
+    def detail(title: str, groups: Sequence[str], shown: Sequence[str]) -> Any:
+        # Its legend lists the detail series; the main ones drawn with them are in the strip.
+        return _panel(title, contents(groups), time_s,
+                      legend=contents([g for g in groups if g not in shown]))
+
     left = rrb.Vertical(*(
-        rrb.Tabs(_panel(title, contents(main), time_s), _panel(detail_title, contents(detail),
-                                                               time_s), name=title)
-        for title, main, detail_title, detail in _PANELS_LEFT))
+        rrb.Tabs(main(title, main_groups), detail(detail_title, detail_groups, main_groups),
+                 name=title)
+        for title, main_groups, detail_title, detail_groups in _PANELS_LEFT))
     names = [rr.escape_entity_path_part(n) for n in dict.fromkeys(estimate_names)]
     torque = rrb.Tabs(
-        _panel(_TORQUE_MAIN, contents(["torque/true", "torque/controller",
-                                       *(f"torque/{n}" for n in names)]), time_s),
-        _panel(_TORQUE_BANDS, contents(["torque/**"]), time_s),
+        main(_TORQUE_MAIN, ["torque/true", "torque/controller", *(f"torque/{n}" for n in names)]),
+        main(_TORQUE_BANDS, ["torque/**"]),
         name=_TORQUE_MAIN,
     )
     if errors is None:
@@ -407,16 +459,18 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     right_parts: list[Any] = [torque]
     shares = [1.2]
     if errors:
-        right_parts.append(rrb.Tabs(_panel(_TORQUE_ERROR, contents(["torque_error/**"]), time_s),
-                                    name=_TORQUE_ERROR))
+        right_parts.append(rrb.Tabs(main(_TORQUE_ERROR, ["torque_error/**"],
+                                         y_range=ranges.get("error")), name=_TORQUE_ERROR))
         shares.append(0.8)
-    right_parts += [rrb.Tabs(_panel(_LYAPUNOV, contents(["lyapunov/log10_V"]), time_s,
-                                    y_range=(ranges or {}).get("log10_V")), name=_LYAPUNOV),
+    right_parts += [rrb.Tabs(main(_LYAPUNOV, ["lyapunov/log10_V"], y_range=ranges.get("log10_V")),
+                             name=_LYAPUNOV),
                     rrb.Tabs(*metrics, name="Metrics")]
     shares += [0.8, 1.0]
+    columns: list[Any] = [left, rrb.Vertical(*right_parts, row_shares=shares)]
+    if time_s is not None:
+        columns.append(_legend_view(LEGEND, strip, time_s[0]))
     return rrb.Blueprint(
-        rrb.Horizontal(left, rrb.Vertical(*right_parts, row_shares=shares),
-                       column_shares=[1.0, 1.0]),
+        rrb.Horizontal(*columns, column_shares=[1.0, 1.0, _STRIP_SHARE][:len(columns)]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         # The plots get the window; the blueprint tree, the selection panel and the
         # streams open from the viewer's top-right buttons.
@@ -454,6 +508,7 @@ def send_run(
     label: str | None = None,
     color: Color | None = None,
     about: Sequence[str] = (),
+    short_label: str | None = None,
 ) -> str:
     """Send a run's series (columnwise), its event markers and its metrics to a stream.
 
@@ -478,6 +533,9 @@ def send_run(
     about : sequence of str
         Markdown list lines added to the metrics panel under the heading (what names the
         run: its sweep sample and varied parameters).
+    short_label : str, optional
+        What names the run before the name of a detail or estimate series (``pid #12
+        ω measured``); ``label`` by default. ``label`` names its main lines.
 
     Returns
     -------
@@ -486,6 +544,7 @@ def send_run(
     """
     prefix = run_prefix(run) if prefix is None else "/" + prefix.strip("/")
     label = run.controller.name if label is None else label
+    short = label if short_label is None else short_label
     base = color or CONTROLLER_COLORS.get(run.controller.name, EXTRA_COLORS[0])
     t_s = run["t_s"]
     for s in _RUN_SERIES:
@@ -494,7 +553,7 @@ def send_run(
         rgb = s.fixed or _shade(base, s.shade)
         # The reference and the true torque are one line per scenario: no run label.
         # A main plot's line is named by its run alone (the plot's title says what it is).
-        name = s.name if s.fixed is not None else f"{label} {s.name}".rstrip()
+        name = s.name if s.fixed is not None else f"{short} {s.name}" if s.name else label
         _send_series(rec, f"{prefix}/{s.path}", t_s, run[s.channel] * s.scale, name, rgb,
                      s.width)
     if "lyapunov_v" in run:
@@ -508,12 +567,13 @@ def send_run(
         name = _TORQUE_HAT_NAMES.get(run.controller.name, "T̂_L controller")
         std = run["torque_hat_std_nm"] if "torque_hat_std_nm" in run else None
         _send_estimate(rec, f"{prefix}/torque/controller", t_s, run["torque_hat_nm"], std,
-                       f"{label} {name}", base)
+                       f"{short} {name}", base)
         if run.controller.name == "kf-dsc":  # the in-loop Kalman filter: its error too
             err = run["torque_hat_nm"] - true_torque
             err = _gap_before(err, converged_from(err, true_torque))
+            # Named as the estimate: the legend strip lists the two once.
             _send_series(rec, f"{prefix}/torque_error/controller", t_s, err,
-                         f"{label} in-loop KF T̂ − T_L", base, 1.5)
+                         f"{short} {name}", base, 1.5)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
         rgb = ESTIMATE_COLORS.get(est_name, EXTRA_COLORS[k % len(EXTRA_COLORS)])
@@ -531,11 +591,13 @@ def send_run(
         # The start-up is sent as NaN (a gap): the legend views list series by their first
         # sample, and a series from k0 on would be missing from them.
         hat, err = _gap_before(hat, k0), _gap_before(err, k0)
+        # A filter's estimate, band and error are named by the filter alone, in its colour
+        # for every run: the legend strip lists each filter once (its runs' estimates of
+        # one load agree within a few mN m; each run's are in its metrics panel's list).
         _send_estimate(rec, f"{prefix}/torque/{part}", t_e, hat,
-                       None if std is None else std, f"{label} T̂_L {est_name}", rgb)
-        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err,
-                     f"{label} {est_name} T̂ − T_L", rgb, 1.5)
-    _send_events(rec, run, prefix, base, notes)
+                       None if std is None else std, f"T̂_L {est_name}", rgb)
+        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err, f"T̂_L {est_name}", rgb, 1.5)
+    _send_events(rec, run, prefix, short, base, notes)
     rec.log(f"{prefix}/metrics",
             rr.TextDocument(metrics_markdown(run, estimates=estimates, about=notes),
                             media_type=rr.MediaType.MARKDOWN),
@@ -594,22 +656,31 @@ def run_events(run: Run) -> dict[str, list[tuple[float, float]]]:
 
 
 _EVENT_PLOT = {"torque step": "speed", "saturated": "voltage"}
+_MARKER_SIZE = 4.0
 
 
-def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, rgb: Color,
+def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, label: str, rgb: Color,
                  notes: list[str]) -> None:
     for kind, points in run_events(run).items():
         part = rr.escape_entity_path_part(kind.replace(" ", "_").replace(":", ""))
         plot = _EVENT_PLOT.get(kind, "speed")
         path = f"{prefix}/events/{plot}/{part}"
         # One legend name per kind for every run (the legend groups equal names).
-        rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if kind == "torque step" else rgb],
-                                      names=[kind], markers=["circle"], marker_sizes=[4.0]),
+        # The torque step, one grey marker for all runs, is listed once; a run's own
+        # markers (saturation, outcome) in its colour under its name.
+        shared = kind == "torque step"
+        rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if shared else rgb],
+                                      names=[kind if shared else f"{label} {kind}"],
+                                      markers=["circle"]),
                 static=True)
-        # A NaN (nothing drawn) at the run's start: the legend views list series by it.
-        ts, vs = zip((float(run["t_s"][0]), math.nan), *points, strict=True)
+        # A point of size 0 (not drawn) at the run's start, at the first marker's value: the
+        # legend views list series by their sample there (a NaN there is not listed).
+        ts, vs = zip((float(run["t_s"][0]), points[0][1]), *points, strict=True)
+        sizes = np.full(len(ts), _MARKER_SIZE, dtype=np.float32)
+        sizes[0] = 0.0
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_duration_ns(np.array(ts)))],
-                         columns=rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)))
+                         columns=[*rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)),
+                                  *rr.SeriesPoints.columns(marker_sizes=sizes)])
         if kind.startswith("outcome"):
             notes.append(f"- {kind} (marked at the end of the speed plot)")
 
@@ -689,8 +760,9 @@ def _send_estimate(rec: rr.RecordingStream, path: str, t_s: np.ndarray, hat: np.
                    std: np.ndarray | None, name: str, rgb: Color) -> None:
     if not _send_series(rec, path, t_s, hat, name, rgb, 1.5) or std is None:
         return
-    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{name} − 2σ", _shade(rgb, 0.55), 1.0)
-    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{name} + 2σ", _shade(rgb, 0.55), 1.0)
+    # One name for both edges: the legend lists the band once.
+    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{name} ±2σ", _shade(rgb, 0.55), 1.0)
+    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{name} ±2σ", _shade(rgb, 0.55), 1.0)
 
 
 # --- sinks and live streams -----------------------------------------------------------

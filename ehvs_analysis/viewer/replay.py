@@ -58,6 +58,9 @@ class ReplayRun:
     color: Color
     identity: RunIdentity | None = None
     """What names it: controller, sweep sample, parameters varied from the nominal."""
+    short_label: str = ""
+    """``label`` without the varied parameters (``pid #12``): names its detail and estimate
+    series (empty: ``label``)."""
 
 
 @dataclass
@@ -202,11 +205,12 @@ def _name_and_colour(named: list[tuple[Path | None, Run, dict, RunIdentity]]) ->
             prefix = f"{base}_{n}"
         used_prefixes.add(prefix)
         label = ident.label(with_scenario=not one_scenario)
+        short = ident.short_label(with_scenario=not one_scenario)
         if n > 1:
-            label = f"{label} ({n})"
+            label, short = f"{label} ({n})", f"{short} ({n})"
         family = family_colors(CONTROLLER_COLORS.get(ident.controller, EXTRA_COLORS[0]),
                                per_controller[ident.controller])
-        out.append(ReplayRun(f, run, est, prefix, label, family[shade_index[k]], ident))
+        out.append(ReplayRun(f, run, est, prefix, label, family[shade_index[k]], ident, short))
     return out
 
 
@@ -290,7 +294,7 @@ def replay(
             for r in runs:
                 about = r.identity.describe() if r.identity is not None else []
                 send_run(rec, r.run, prefix=r.prefix, estimates=r.estimates, label=r.label,
-                         color=r.color, about=about)
+                         color=r.color, about=about, short_label=r.short_label or None)
             send_properties(rec, {r.prefix: (r.label, r.identity) for r in runs})
     except BaseException:
         if viewer is not None:

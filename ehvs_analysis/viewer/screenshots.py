@@ -41,6 +41,9 @@ MIN_TRACE_SHARE = 0.0003
 """Least share of pixels in a controller's colour for a page to show data (a blank or
 still loading viewer: 0)."""
 
+PLOT_WIDTH = 0.76
+"""Share of the window's width left of the layout's legend strip (0.6 of 2.6 shares)."""
+
 INSTALL_HINT = "chromium not found; install Debian's package first: sudo apt-get install -y chromium"
 
 CHROMIUM_FLAGS = (
@@ -62,13 +65,15 @@ class ScreenshotError(RuntimeError):
 def trace_share(png: bytes, colors: Sequence[tuple[int, int, int]] = ()) -> float:
     """Share of a screenshot's pixels within 40 of one of ``colors`` in every channel (the
     controllers' own colours by default: the viewer's interface uses none of them),
-    between the viewer's top bar and its time bar."""
+    between the viewer's top bar and its time bar, left of the legend strip (`PLOT_WIDTH`:
+    its swatches are no data drawn)."""
     import numpy as np
     from PIL import Image
 
     from .recording import CONTROLLER_COLORS
 
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)[40:-40]
+    rgb = rgb[:, :round(PLOT_WIDTH * rgb.shape[1])]
     hit = np.zeros(rgb.shape[:2], dtype=bool)
     for c in colors or CONTROLLER_COLORS.values():
         hit |= (np.abs(rgb - np.array(c, dtype=np.int16)) <= 40).all(axis=2)
