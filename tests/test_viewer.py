@@ -776,3 +776,12 @@ def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
         for y in range(60, 360):
             legend_only.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
     assert trace_share(png(legend_only)) == 0.0
+    # the top bar's latency badge: the viewer still receives data, a capture would miss it
+    from ehvs_analysis.viewer.screenshots import receiving
+
+    assert not receiving(png(drawn))
+    badge = drawn.copy()
+    for x in range(230, 300, 3):  # "73.2 s latency" in dark grey on the light bar
+        for y in range(12, 22):
+            badge.putpixel((x, y), (90, 90, 90))
+    assert receiving(png(badge))

@@ -62,11 +62,14 @@ The layout (`layout`) is a blueprint in code: speed against reference, load
 pressure, valve area and voltage, true torque against the estimates, the estimates'
 errors, log10 V and a metrics panel; each panel lists every run's prefix, so several
 runs overlay. Each main plot holds one line per run (the reference and the true
-torque once per scenario, first), so its legend stays short; the detail series
+torque once per scenario), so its legend stays short; the detail series
 (measured, desired, before saturation, ±2σ bands) are in a tab beside it. Given the
-runs' time span (`data_ranges`), each plot's legend is a view of its own beside it
-(its time axis the first instant alone: every series is listed, none drawn), so no
-legend covers a trace at any window size. Saved recordings carry the layout as their
+runs' time span (`data_ranges`), legends are views of their own outside the plots: one
+strip of the window's height at its right edge for every main plot (a run's lines all
+carry its label, a filter's estimate, band and error its name, and the viewer lists
+equal names once), and one beside each detail tab; each queries the first instant alone
+(every series is listed) on a y axis where no value lies (none is drawn), so no legend
+covers a trace at any window size. Saved recordings carry the layout as their
 blueprint.
 """
 
@@ -330,19 +333,24 @@ def _plot(name: str, items: Sequence[str], legend: bool, *, titlebar: bool = Tru
 
 def _legend_view(name: str, items: Sequence[str], t0_s: float) -> rrb.TimeSeriesView:
     """A view that only shows the legend of ``items``: its time axis spans the runs' first
-    instant alone (every series has its first sample there, so every one is listed), and a
-    line of one sample draws nothing."""
+    instant alone (every series has its first sample there, so every one is listed: the
+    viewer lists the series with data in view), and its y axis lies where no value is
+    (`_NO_DATA`), so the line from each first sample to the next is not drawn either."""
     boundary = rr.encodings.TimeRangeBoundary.absolute
     span = rr.encodings.TimeRange(start=boundary(seconds=t0_s), end=boundary(seconds=t0_s))
     return rrb.TimeSeriesView(
         name=f"{name}: legend", origin="/", contents=list(items), titlebar=False,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=span,
                             zoom_lock=True),
+        axis_y=rrb.ScalarAxis(range=_NO_DATA, zoom_lock=True),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
         background=rrb.archetypes.PlotBackground(show_grid=False),
-        # It queries that instant alone: a line of one sample draws nothing beside the legend.
-        time_ranges=rr.VisibleTimeRange(TIMELINE, span),
     )
+
+
+_NO_DATA = (1.0e6, 1.0e6 + 1.0)
+"""The legend views' y range: no series of the layout comes near (speeds below 1e3 rad/s,
+pressures below 1e3 MPa, ...)."""
 
 
 def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,

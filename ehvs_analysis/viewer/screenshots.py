@@ -31,8 +31,9 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from .. import interrupt
+from ..errors import EhvsError
 
-__all__ = ["SIZES", "Browser", "main", "trace_share"]
+__all__ = ["SIZES", "Browser", "main", "receiving", "trace_share"]
 
 SIZES: tuple[tuple[int, int], ...] = ((1280, 720), (1366, 768), (1600, 1000), (1920, 1080))
 """Window sizes (CSS pixels, device scale 1) of every screenshot."""
@@ -78,6 +79,18 @@ def trace_share(png: bytes, colors: Sequence[tuple[int, int, int]] = ()) -> floa
     for c in colors or CONTROLLER_COLORS.values():
         hit |= (np.abs(rgb - np.array(c, dtype=np.int16)) <= 40).all(axis=2)
     return float(hit.mean())
+
+
+def receiving(png: bytes) -> bool:
+    """Whether the viewer's top bar shows its latency badge (``73.2 s latency``, right of
+    the "Software rasterizer" note, at 215-370 px from the left at every window size): it
+    is still receiving the recording, so a capture now misses data."""
+    import numpy as np
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    badge = rgb[5:30, 215:370]
+    return bool(((badge.max(axis=2) < 170).sum()) > 20)  # text: dark grey on the light bar
 
 
 class Browser:
@@ -181,8 +194,8 @@ class Browser:
 
 def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float = 600.0,
                        reload_s: float = 360.0) -> bytes:
-    """A screenshot once the page shows data (`trace_share` at least `MIN_TRACE_SHARE`)
-    and two captures 3 s apart agree within 3 %; `ScreenshotError` when it shows none
+    """A screenshot once the page shows data (`trace_share` at least `MIN_TRACE_SHARE`),
+    no longer receives it (`receiving`) and two captures 3 s apart agree within 3 %; `ScreenshotError` when it shows none
     within ``timeout_s``. A page still without data after ``reload_s`` is loaded again
     (on a loaded machine the web viewer sometimes stays on its welcome page)."""
     start = time.monotonic()
@@ -204,6 +217,9 @@ def settled_screenshot(browser: Browser, what: str, url: str, timeout_s: float =
         share = trace_share(png)
         if os.environ.get("EHVS_SCREENSHOT_DEBUG"):
             Path(os.environ["EHVS_SCREENSHOT_DEBUG"]).write_bytes(png)
+        if receiving(png):
+            previous = -1.0
+            continue
         if share >= MIN_TRACE_SHARE and abs(share - previous) <= 0.03 * share:
             return png
         previous = share
@@ -344,6 +360,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ScreenshotError as exc:
             print(f"ehvs: {exc}", file=sys.stderr)
             return 1
+        except EhvsError as exc:  # a port in use, a run file unreadable: one line
+            print(f"ehvs: {exc}", file=sys.stderr)
+            return 2
         except interrupt.Interrupted as exc:
             return exc.report()
     return 0
