@@ -57,8 +57,9 @@ PANELS = {
     "Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
     "Valve voltage u (V)", "Torque: true against estimates (N m)",
     "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)",
-    "ω measured (rad/s)", "p_L measured, α1 desired (MPa)", "Â_v reconstructed (mm²)",
-    "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)", "Estimate error T̂ − T_L (N m)",
+    "ω measured: lighter (rad/s)", "p_L measured: lighter, α1 desired: darker (MPa)",
+    "Â_v reconstructed: lighter (mm²)", "u_cmd before saturation: lighter (V)",
+    "Torque estimates ±2σ: lighter (N m)", "Estimate error T̂ − T_L (N m)",
 }
 
 
@@ -206,8 +207,8 @@ def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     assert rr.components.AggregationPolicy.MinMax.value == 5
     # the true torque and the reference are one light line per scenario, unlabelled by run
     assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true"]]
-    assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [
-        ["kf-dsc T̂_L in-loop KF"]]
+    # every line in a run's colours is named by the run (the legend lists it once)
+    assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [["kf-dsc"]]
 
 
 def test_metrics_panel_is_the_runs_metrics_as_markdown(runs, tmp_path):
@@ -495,22 +496,12 @@ def views_of(path: Path) -> dict[str, dict]:
     return {d["name"]: d for d in raw.values() if "name" in d}
 
 
-MAIN = {"Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
-        "Valve voltage u (V)", "Torque: true against estimates (N m)", "Torque estimates ±2σ (N m)",
-        "Estimate error T̂ − T_L (N m)",
-        "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"}
-DETAIL_ONLY = {"ω measured (rad/s)": ["speed/measured"],
-               "p_L measured, α1 desired (MPa)": ["pressure/measured", "pressure/alpha_1"],
-               "Â_v reconstructed (mm²)": ["valve/area_hat"],
-               "u_cmd before saturation (V)": ["valve/u_cmd"]}
-
-
-def test_replayed_plots_have_their_legends_outside_them_listing_every_series(runs, tmp_path):
+def test_replayed_plots_have_their_legend_outside_them_listing_every_series(runs, tmp_path):
     """At 1366x768 a legend inside the plot covered the start-up and listed 11 of 12
-    series, and legends beside each of eight small plots were cut at 1280x720: now the
-    main plots share one legend strip of the window's height, the detail tabs each have
-    theirs beside them, all views whose time axis is the runs' first instant (every
-    series has a sample there, so every one is listed, and none is drawn)."""
+    series, and legends beside each of eight small plots were cut at 1280x720: now every
+    plot's series are listed in one legend strip of the window's height, a view whose
+    time axis is the runs' first instant (every series has a sample there, so every one
+    is listed) and whose y axis lies where no value is (none is drawn)."""
     from ehvs_analysis.estimation.files import TorqueEstimate, write_estimates
     from ehvs_analysis.io.runfile import write_run
 
@@ -526,30 +517,32 @@ def test_replayed_plots_have_their_legends_outside_them_listing_every_series(run
     series, static = read_recording(result.saved)
     plots = {n: v for n, v in views.items() if n in PANELS}
     assert set(plots) == PANELS
+    assert set(views) == PANELS | {"Legend: legend", "Runs", "adaptive-dsc", "kf-dsc", "pid"}
     strip = views["Legend: legend"]
     assert strip["legend"] is True and strip["x_range"] == (0, 0)
-    for name in MAIN:  # no legend of their own; the strip lists what they draw
-        assert plots[name]["legend"] is False and f"{name}: legend" not in views, name
-        assert set(plots[name]["queries"]) <= set(strip["queries"]), name
-    for name, groups in DETAIL_ONLY.items():  # their own, of the detail series alone
-        legend = views[f"{name}: legend"]
-        assert plots[name]["legend"] is False and legend["legend"] is True, name
-        assert legend["x_range"] == (0, 0), name
-        assert legend["queries"] == [f"+ {rv.run_prefix(r)}/{g}" for g in groups for r in runs]
-    for path, (t, _) in series.items():
-        assert t[0] == 0, path
-    # the strip lists equal names once: a run's lines share its label, a filter's
-    # estimate, band and error its name
-    names = {p: static[p].get("SeriesLines:names", static[p].get("SeriesPoints:names"))[0][0]
-             for p in static if "SeriesLines:names" in static[p] or "SeriesPoints:names" in static[p]}
-    for part in ("speed/omega", "pressure/p_load", "valve/area", "valve/u", "lyapunov/log10_V"):
-        assert names[f"/torque-step/adaptive-dsc/{part}"] == "adaptive-dsc", part
+    for name, plot in plots.items():  # no legend of their own; the strip lists what they draw
+        assert plot["legend"] is False, name
+        assert set(plot["queries"]) <= set(strip["queries"]), name
+    assert set(strip["queries"]) == set().union(*(set(p["queries"]) for p in plots.values()))
+    # its y axis lies where no value is: the line from a first sample is not drawn
+    lo, hi = strip["y_range"]
+    for path, (t, v) in series.items():
+        assert t[0] == 0, path  # every series is listed
+        assert not np.any((v >= lo - 1.0) & (v <= hi + 1.0)), path
+    # the strip lists equal names once: every line in a run's colours carries its label,
+    # a filter's estimate, band and error the filter's name
+    names = {p: static[p]["SeriesLines:names"][0][0] for p in static
+             if "SeriesLines:names" in static[p]}
+    for r in runs:
+        p = rv.run_prefix(r)
+        own = {n for path, n in names.items() if path.startswith(p + "/")
+               and not path.startswith((f"{p}/torque/kf", f"{p}/torque_error/kf"))
+               and "/events/" not in path
+               and not path.endswith(("/speed/reference", "/torque/true"))}
+        assert own == {r.controller.name}, (p, own)
     assert {names[f"/torque-step/pid/{p}"] for p in (
-        "torque/kf", "torque_error/kf")} == {"T̂_L kf"}
-    assert {names[f"/torque-step/pid/{p}"] for p in ("torque/kf_lo", "torque/kf_hi")} == {
-        "T̂_L kf ±2σ"}
-    assert {names[f"/torque-step/kf-dsc/{p}"] for p in (
-        "torque/controller", "torque_error/controller")} == {"kf-dsc T̂_L in-loop KF"}
+        "torque/kf", "torque/kf_lo", "torque/kf_hi", "torque_error/kf")} == {"T̂_L kf"}
+    assert len(set(names.values())) == 3 + 1 + 2 + 1  # runs, kf, reference and truth, step
     # the reference heads the speed plot's series, the true torque the torque plot's
     assert plots["Speed ω against reference (rad/s)"]["queries"][0].endswith("/speed/reference")
     assert plots["Torque: true against estimates (N m)"]["queries"][0].endswith("/torque/true")
@@ -696,11 +689,13 @@ def test_estimate_start_up_is_not_drawn_and_its_error_has_its_own_plot(runs, tmp
     series, static = read_recording(result.saved)
     t, v = series["/torque-step/adaptive-dsc/torque/ekf"]
     np.testing.assert_array_equal(t, np.round(run["t_s"][idx] * 1e9).astype(np.int64))
-    assert np.isnan(v[:4]).all()  # a gap: nothing drawn
+    # a gap: nothing drawn (the first sample a lone point at the converged value, for the
+    # legend views: a line of one point draws nothing)
+    assert np.isnan(v[1:4]).all() and v[0] == hat[4]
     np.testing.assert_array_equal(v[4:], hat[4:])
     _, err = series["/torque-step/adaptive-dsc/torque_error/ekf"]
     np.testing.assert_allclose(err[4:], 0.02, atol=1e-12)  # T_hat - T_L, on its own axis
-    assert np.isnan(err[:4]).all()
+    assert np.isnan(err[1:4]).all() and err[0] == err[4]
     text = static["/torque-step/adaptive-dsc/metrics"]["TextDocument:text"][0][0]
     assert f"- ekf: start-up not drawn, converged (|T̂ − T_L| ≤ 0.07 N m) at t = {run['t_s'][40]:.4f} s" in text
     assert "+ /torque-step/adaptive-dsc/torque_error/**" in views_of(result.saved)[
@@ -731,18 +726,18 @@ def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path,
     assert rv.run_events(pid)["outcome: limit-cycle"] == [(pid["t_s"][-1], pid["omega_rad_s"][-1])]
     series, static = read_recording(save([pid], tmp_path / "ev.rrd"))
     t, v = series["/torque-step/pid/events/speed/outcome_limit-cycle"]
-    # a point at 0 (at the first marker's value) for the legend views, of size 0: not drawn
-    assert t.tolist() == [0, round(pid["t_s"][-1] * 1e9)]
-    assert v.tolist() == [pid["omega_rad_s"][-1]] * 2
-    sizes = [rb.column("SeriesPoints:marker_sizes").to_pylist()
-             for chunk in RrdReader(tmp_path / "ev.rrd").stream(
-                 store=RrdReader(tmp_path / "ev.rrd").recordings()[0])
-             if chunk.entity_path == "/torque-step/pid/events/speed/outcome_limit-cycle"
-             and not chunk.is_static
-             for rb in [chunk.to_record_batch()] if "SeriesPoints:marker_sizes" in rb.schema.names]
-    assert sizes == [[[0.0], [4.0]]]
-    assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
+    # a lone sample at 0 for the legend views (a line of one point draws nothing), then a
+    # vertical tick of +-5 % of the run's speed range at the marker, ended by a NaN
+    t_end = round(pid["t_s"][-1] * 1e9)
+    assert t.tolist() == [0, 0, t_end, t_end, t_end]
+    w = pid["omega_rad_s"][-1]
+    half = 0.05 * (np.nanmax(pid["omega_rad_s"]) - np.nanmin(pid["omega_rad_s"]))
+    np.testing.assert_allclose(v[[0, 2, 3]], [w, w - half, w + half], rtol=1e-12)
+    assert np.isnan(v[[1, 4]]).all()
+    assert static["/torque-step/pid/events/speed/torque_step"]["SeriesLines:names"] == [
         ["torque step"]]
+    assert static["/torque-step/pid/events/speed/outcome_limit-cycle"]["SeriesLines:names"] == [
+        ["pid outcome: limit-cycle"]]
 
 
 def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):

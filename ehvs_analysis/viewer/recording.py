@@ -75,6 +75,7 @@ blueprint.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -255,22 +256,20 @@ def run_prefix(run: Run) -> str:
 # ONCE is sent by every run but shown for the first run of each scenario only.
 _PANELS_LEFT = (
     ("Speed ω against reference (rad/s)", ("speed/omega", "speed/reference", "events/speed/**"),
-     "ω measured (rad/s)", ("speed/omega", "speed/measured")),
+     "ω measured: lighter (rad/s)", ("speed/omega", "speed/measured")),
     ("Load pressure p_L (MPa)", ("pressure/p_load",),
-     "p_L measured, α1 desired (MPa)", ("pressure/p_load", "pressure/measured",
-                                        "pressure/alpha_1")),
+     "p_L measured: lighter, α1 desired: darker (MPa)", ("pressure/p_load", "pressure/measured",
+                                                         "pressure/alpha_1")),
     ("Valve area A_v (mm²)", ("valve/area",),
-     "Â_v reconstructed (mm²)", ("valve/area", "valve/area_hat")),
+     "Â_v reconstructed: lighter (mm²)", ("valve/area", "valve/area_hat")),
     ("Valve voltage u (V)", ("valve/u", "events/voltage/**"),
-     "u_cmd before saturation (V)", ("valve/u", "valve/u_cmd")),
+     "u_cmd before saturation: lighter (V)", ("valve/u", "valve/u_cmd")),
 )
 _TORQUE_MAIN = "Torque: true against estimates (N m)"
-_TORQUE_BANDS = "Torque estimates ±2σ (N m)"
+_TORQUE_BANDS = "Torque estimates ±2σ: lighter (N m)"
 _TORQUE_ERROR = "Estimate error T̂ − T_L (N m)"
 _LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"
 _ONCE = {"speed/reference", "torque/true"}
-_LEGEND_SHARE = 0.26
-"""Share of a detail tab's width given to its legend, beside the plot (never over it)."""
 _STRIP_SHARE = 0.6
 """Width of the legend strip at the window's right edge, against 1.0 for each column."""
 
@@ -321,10 +320,10 @@ def _estimate_error(run: Run, est: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
     return np.asarray(est["torque_hat_nm"], dtype=float) - truth, truth
 
 
-def _plot(name: str, items: Sequence[str], legend: bool, *, titlebar: bool = True,
+def _plot(name: str, items: Sequence[str], legend: bool, *,
           y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(
-        name=name, origin="/", contents=list(items), titlebar=titlebar,
+        name=name, origin="/", contents=list(items), titlebar=True,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
         axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
@@ -354,19 +353,10 @@ pressures below 1e3 MPa, ...)."""
 
 
 def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,
-           y_range: tuple[float, float] | None = None, legend: Sequence[str] | None = None
-           ) -> rrb.Container | rrb.TimeSeriesView:
-    """A plot; with ``legend`` (the series its legend lists) and ``time_s`` known, its
-    legend is a view beside it; without ``legend`` (a main plot, listed in the window's
-    legend strip) none; without ``time_s`` (a live stream) its legend is inside it, top
-    left. Its tab (`_tabs`) carries its title."""
-    if time_s is None:
-        return _plot(name, items, True, y_range=y_range)
-    if legend is None:
-        return _plot(name, items, False, y_range=y_range)
-    return rrb.Horizontal(_plot(name, items, False, titlebar=False, y_range=y_range),
-                          _legend_view(name, legend, time_s[0]),
-                          column_shares=[1.0 - _LEGEND_SHARE, _LEGEND_SHARE], name=name)
+           y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
+    """A plot; its legend is the window's legend strip when ``time_s`` is known, else
+    inside it, top left (a live stream)."""
+    return _plot(name, items, time_s is None, y_range=y_range)
 
 
 LEGEND = "Legend"
@@ -436,26 +426,20 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
         once = [f"+ {p}/{g}" for g in groups if g in _ONCE for p in first_of_scenario]
         return once + [f"+ {p}/{g}" for g in groups if g not in _ONCE for p in prefixes]
 
-    strip: list[str] = []  # what the legend strip lists: every main plot's series
+    strip: list[str] = []  # what the legend strip lists: every plot's series
 
-    def main(title: str, groups: Sequence[str], **kw: Any) -> rrb.Container | rrb.TimeSeriesView:
+    def plot(title: str, groups: Sequence[str], **kw: Any) -> rrb.TimeSeriesView:
         items = contents(groups)
         strip.extend(i for i in items if i not in strip)
         return _panel(title, items, time_s, **kw)
 
-    def detail(title: str, groups: Sequence[str], shown: Sequence[str]) -> Any:
-        # Its legend lists the detail series; the main ones drawn with them are in the strip.
-        return _panel(title, contents(groups), time_s,
-                      legend=contents([g for g in groups if g not in shown]))
-
     left = rrb.Vertical(*(
-        rrb.Tabs(main(title, main_groups), detail(detail_title, detail_groups, main_groups),
-                 name=title)
+        rrb.Tabs(plot(title, main_groups), plot(detail_title, detail_groups), name=title)
         for title, main_groups, detail_title, detail_groups in _PANELS_LEFT))
     names = [rr.escape_entity_path_part(n) for n in dict.fromkeys(estimate_names)]
     torque = rrb.Tabs(
-        main(_TORQUE_MAIN, ["torque/true", "torque/controller", *(f"torque/{n}" for n in names)]),
-        main(_TORQUE_BANDS, ["torque/**"]),
+        plot(_TORQUE_MAIN, ["torque/true", "torque/controller", *(f"torque/{n}" for n in names)]),
+        plot(_TORQUE_BANDS, ["torque/**"]),
         name=_TORQUE_MAIN,
     )
     if errors is None:
@@ -467,10 +451,10 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     right_parts: list[Any] = [torque]
     shares = [1.2]
     if errors:
-        right_parts.append(rrb.Tabs(main(_TORQUE_ERROR, ["torque_error/**"],
+        right_parts.append(rrb.Tabs(plot(_TORQUE_ERROR, ["torque_error/**"],
                                          y_range=ranges.get("error")), name=_TORQUE_ERROR))
         shares.append(0.8)
-    right_parts += [rrb.Tabs(main(_LYAPUNOV, ["lyapunov/log10_V"], y_range=ranges.get("log10_V")),
+    right_parts += [rrb.Tabs(plot(_LYAPUNOV, ["lyapunov/log10_V"], y_range=ranges.get("log10_V")),
                              name=_LYAPUNOV),
                     rrb.Tabs(*metrics, name="Metrics")]
     shares += [0.8, 1.0]
@@ -542,8 +526,8 @@ def send_run(
         Markdown list lines added to the metrics panel under the heading (what names the
         run: its sweep sample and varied parameters).
     short_label : str, optional
-        What names the run before the name of a detail or estimate series (``pid #12
-        ω measured``); ``label`` by default. ``label`` names its main lines.
+        What names the run before the name of its event markers (``pid #12 saturated``);
+        ``label`` by default, which names every line in the run's colours.
 
     Returns
     -------
@@ -560,8 +544,9 @@ def send_run(
             continue
         rgb = s.fixed or _shade(base, s.shade)
         # The reference and the true torque are one line per scenario: no run label.
-        # A main plot's line is named by its run alone (the plot's title says what it is).
-        name = s.name if s.fixed is not None else f"{short} {s.name}" if s.name else label
+        # Every line in a run's colours is named by the run alone (the plot's title says
+        # what it is, a detail tab's which shade): the legend strip lists the run once.
+        name = s.name if s.fixed is not None else label
         _send_series(rec, f"{prefix}/{s.path}", t_s, run[s.channel] * s.scale, name, rgb,
                      s.width)
     if "lyapunov_v" in run:
@@ -575,13 +560,12 @@ def send_run(
         name = _TORQUE_HAT_NAMES.get(run.controller.name, "T̂_L controller")
         std = run["torque_hat_std_nm"] if "torque_hat_std_nm" in run else None
         _send_estimate(rec, f"{prefix}/torque/controller", t_s, run["torque_hat_nm"], std,
-                       f"{short} {name}", base)
+                       label, base)
+        notes.append(f"- its line in the torque plots: {name}")
         if run.controller.name == "kf-dsc":  # the in-loop Kalman filter: its error too
             err = run["torque_hat_nm"] - true_torque
             err = _gap_before(err, converged_from(err, true_torque))
-            # Named as the estimate: the legend strip lists the two once.
-            _send_series(rec, f"{prefix}/torque_error/controller", t_s, err,
-                         f"{short} {name}", base, 1.5)
+            _send_series(rec, f"{prefix}/torque_error/controller", t_s, err, label, base, 1.5)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
         rgb = ESTIMATE_COLORS.get(est_name, EXTRA_COLORS[k % len(EXTRA_COLORS)])
@@ -596,8 +580,8 @@ def send_run(
         if k0:
             notes.append(f"- {est_name}: start-up not drawn, converged (|T̂ − T_L| ≤ "
                          f"{_tolerance(truth):.3g} N m) at t = {t_e[min(k0, len(t_e) - 1)]:.4f} s")
-        # The start-up is sent as NaN (a gap): the legend views list series by their first
-        # sample, and a series from k0 on would be missing from them.
+        # The start-up is sent as a gap (`_gap_before`): the legend views list series by
+        # their first sample, and a series from k0 on would be missing from them.
         hat, err = _gap_before(hat, k0), _gap_before(err, k0)
         # A filter's estimate, band and error are named by the filter alone, in its colour
         # for every run: the legend strip lists each filter once (its runs' estimates of
@@ -614,8 +598,13 @@ def send_run(
 
 
 def _gap_before(values: np.ndarray, k0: int) -> np.ndarray:
+    """``values`` with samples 1 to ``k0 - 1`` NaN (a gap) and the first one at the value of
+    sample ``k0``: a lone point, which a line does not draw, where the legend views list
+    the series (a NaN there hid the speed plot's torque-step marker from the legend)."""
     out = np.array(values, dtype=np.float64)
-    out[:k0] = np.nan
+    if 0 < k0 < out.size:
+        out[1:k0] = np.nan
+        out[0] = out[k0]
     return out
 
 
@@ -664,7 +653,8 @@ def run_events(run: Run) -> dict[str, list[tuple[float, float]]]:
 
 
 _EVENT_PLOT = {"torque step": "speed", "saturated": "voltage"}
-_MARKER_SIZE = 4.0
+_EVENT_CHANNEL = {"speed": "omega_rad_s", "voltage": "u_v"}
+_MARKER_WIDTH = 2.5
 
 
 def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, label: str, rgb: Color,
@@ -673,22 +663,26 @@ def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, label: str, rgb
         part = rr.escape_entity_path_part(kind.replace(" ", "_").replace(":", ""))
         plot = _EVENT_PLOT.get(kind, "speed")
         path = f"{prefix}/events/{plot}/{part}"
-        # One legend name per kind for every run (the legend groups equal names).
-        # The torque step, one grey marker for all runs, is listed once; a run's own
-        # markers (saturation, outcome) in its colour under its name.
+        # The torque step, one grey marker for all runs, is listed once (the legend groups
+        # equal names); a run's own markers (saturation, outcome) in its colour under its name.
         shared = kind == "torque step"
-        rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if shared else rgb],
-                                      names=[kind if shared else f"{label} {kind}"],
-                                      markers=["circle"]),
+        rec.log(path, rr.SeriesLines(colors=[_EVENT_COLOR if shared else rgb],
+                                     names=[kind if shared else f"{label} {kind}"],
+                                     widths=[_MARKER_WIDTH]),
                 static=True)
-        # A point of size 0 (not drawn) at the run's start, at the first marker's value: the
-        # legend views list series by their sample there (a NaN there is not listed).
-        ts, vs = zip((float(run["t_s"][0]), points[0][1]), *points, strict=True)
-        sizes = np.full(len(ts), _MARKER_SIZE, dtype=np.float32)
-        sizes[0] = 0.0
+        # Each marker a vertical tick of +-5 % of the plot's channel range at the event
+        # (rows at one instant draw a vertical line), NaN between ticks; first a lone sample
+        # at the run's start (not drawn), where the legend views list the series. (Points,
+        # SeriesPoints, are listed after every line: the first entries a full legend cuts.)
+        channel = np.asarray(run[_EVENT_CHANNEL[plot]], dtype=float)
+        finite = channel[np.isfinite(channel)]
+        half = 0.05 * float(np.ptp(finite)) if finite.size else 0.0
+        ts, vs = [float(run["t_s"][0]), float(run["t_s"][0])], [points[0][1], math.nan]
+        for t, v in points:
+            ts += [t, t, t]
+            vs += [v - half, v + half, math.nan]
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_duration_ns(np.array(ts)))],
-                         columns=[*rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)),
-                                  *rr.SeriesPoints.columns(marker_sizes=sizes)])
+                         columns=rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)))
         if kind.startswith("outcome"):
             notes.append(f"- {kind} (marked at the end of the speed plot)")
 
@@ -768,9 +762,9 @@ def _send_estimate(rec: rr.RecordingStream, path: str, t_s: np.ndarray, hat: np.
                    std: np.ndarray | None, name: str, rgb: Color) -> None:
     if not _send_series(rec, path, t_s, hat, name, rgb, 1.5) or std is None:
         return
-    # One name for both edges: the legend lists the band once.
-    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{name} ±2σ", _shade(rgb, 0.55), 1.0)
-    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{name} ±2σ", _shade(rgb, 0.55), 1.0)
+    # Named as the estimate, lighter: the legend lists the estimate and its band once.
+    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, name, _shade(rgb, 0.55), 1.0)
+    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, name, _shade(rgb, 0.55), 1.0)
 
 
 # --- sinks and live streams -----------------------------------------------------------
