@@ -523,7 +523,14 @@ def test_replayed_plots_have_their_legend_outside_them_listing_every_series(runs
     for name, plot in plots.items():  # no legend of their own; the strip lists what they draw
         assert plot["legend"] is False, name
         assert set(plot["queries"]) <= set(strip["queries"]), name
-    assert set(strip["queries"]) == set().union(*(set(p["queries"]) for p in plots.values()))
+    swatches = {f"+ {rv.run_prefix(r)}/legend" for r in runs}  # each run's, in its colour
+    assert set(strip["queries"]) == swatches.union(*(set(p["queries"]) for p in plots.values()))
+    for r in runs:
+        legend = static[f"{rv.run_prefix(r)}/legend"]
+        assert legend["SeriesLines:names"] == [[r.controller.name]]
+        assert legend["SeriesLines:colors"] == static[f"{rv.run_prefix(r)}/speed/omega"][
+            "SeriesLines:colors"]
+        assert series[f"{rv.run_prefix(r)}/legend"][0].tolist() == [0]  # one sample: no line
     # its y axis lies where no value is: the line from a first sample is not drawn
     lo, hi = strip["y_range"]
     for path, (t, v) in series.items():

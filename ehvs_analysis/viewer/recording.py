@@ -37,6 +37,8 @@ path under the prefix      run channel             unit   note
 ``events/speed/{kind}``    `run_events`            rad/s  markers: torque step, outcome
 ``events/voltage/{kind}``  `run_events`            V      markers: start of each saturation
 ``metrics``                `compute_metrics`       -      markdown text document (static)
+``legend``                 -                       -      0 at the run's start, in its colour
+                                                          and name: its legend swatch
 =========================  ======================  =====  =================================
 
 A replayed sweep row goes under ``/{scenario}/{controller}/sample-{N}``
@@ -460,7 +462,10 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     shares += [0.8, 1.0]
     columns: list[Any] = [left, rrb.Vertical(*right_parts, row_shares=shares)]
     if time_s is not None:
-        columns.append(_legend_view(LEGEND, strip, time_s[0]))
+        # Each run's swatch (``legend`` sorts before its other paths): the viewer gives an
+        # entry the colour of its first series by path, which was a detail's shade.
+        swatches = [f"+ {p}/legend" for p in prefixes]
+        columns.append(_legend_view(LEGEND, swatches + strip, time_s[0]))
     return rrb.Blueprint(
         rrb.Horizontal(*columns, column_shares=[1.0, 1.0, _STRIP_SHARE][:len(columns)]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
@@ -549,6 +554,8 @@ def send_run(
         name = s.name if s.fixed is not None else label
         _send_series(rec, f"{prefix}/{s.path}", t_s, run[s.channel] * s.scale, name, rgb,
                      s.width)
+    # The run's legend swatch: a lone sample (no line) in its own colour, under its name.
+    _send_series(rec, f"{prefix}/legend", t_s[:1], np.zeros(1), label, base, 1.5)
     if "lyapunov_v" in run:
         v = run["lyapunov_v"]
         with np.errstate(divide="ignore", invalid="ignore"):
