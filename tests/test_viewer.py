@@ -771,7 +771,7 @@ def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
         for y in (300, 301):
             drawn.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
     share = trace_share(png(drawn))
-    assert share == pytest.approx(1600 / (973 * 640))  # of the 973 columns left of the strip
+    assert share == pytest.approx(1600 / (934 * 640))  # of the 934 columns left of the strip
     assert share > MIN_TRACE_SHARE
     legend_only = blank.copy()
     for x in range(1100, 1110):  # a legend's swatches in the strip are no data

@@ -272,7 +272,7 @@ _TORQUE_BANDS = "Torque estimates ±2σ: lighter (N m)"
 _TORQUE_ERROR = "Estimate error T̂ − T_L (N m)"
 _LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"
 _ONCE = {"speed/reference", "torque/true"}
-_STRIP_SHARE = 0.6
+_STRIP_SHARE = 0.7
 """Width of the legend strip at the window's right edge, against 1.0 for each column."""
 
 
@@ -349,9 +349,11 @@ def _legend_view(name: str, items: Sequence[str], t0_s: float) -> rrb.TimeSeries
     )
 
 
-_NO_DATA = (1.0e6, 1.0e6 + 1.0)
-"""The legend views' y range: no series of the layout comes near (speeds below 1e3 rad/s,
-pressures below 1e3 MPa, ...)."""
+_NO_DATA = (900.0, 901.0)
+"""The legend views' y range: no series comes near it at the runs' start, which is all a
+legend view shows (speeds of tens of rad/s, pressures of tens of MPa, log10 V below 30,
+...), and its tick labels are short ("900.2"; 1e6 gave "1000000.2", which took a third
+of the strip's width at 1280x720 and cut a sweep run's name)."""
 
 
 def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,

@@ -42,8 +42,8 @@ MIN_TRACE_SHARE = 0.0003
 """Least share of pixels in a controller's colour for a page to show data (a blank or
 still loading viewer: 0)."""
 
-PLOT_WIDTH = 0.76
-"""Share of the window's width left of the layout's legend strip (0.6 of 2.6 shares)."""
+PLOT_WIDTH = 0.73
+"""Share of the window's width left of the layout's legend strip (0.7 of 2.7 shares)."""
 
 INSTALL_HINT = "chromium not found; install Debian's package first: sudo apt-get install -y chromium"
 
