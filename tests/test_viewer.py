@@ -599,6 +599,26 @@ def test_family_colors_keep_the_controllers_hue_and_differ_in_lightness():
         assert min(np.diff(sorted(lightness))) > 0.05, name
 
 
+def test_estimates_that_agree_still_show_each_a_band_around_the_next(runs, tmp_path):
+    """kf, ekf and ukf agree within 0.03 N m: ekf never appeared under ukf's pink. Drawn in
+    path order (ekf, kf, ukf), each is narrower than the one under it."""
+    import dataclasses
+
+    from ehvs_analysis.estimation.files import TorqueEstimate
+
+    run = runs[2]
+    idx = np.arange(0, len(run), 10)
+    est = {n: dataclasses.asdict(TorqueEstimate(
+        channels={"t_s": run["t_s"][idx], "torque_hat_nm": run["torque_nm"][idx]},
+        estimator=n, rate_hz=1000.0, sample_index=idx))["channels"] for n in ("ukf", "kf", "ekf")}
+    _, static = read_recording(save([run], tmp_path / "w.rrd", estimates=est))
+    widths = {n: static[f"/torque-step/pid/torque/{n}"]["SeriesLines:widths"][0][0]
+              for n in est}
+    assert sorted(widths, key=widths.get, reverse=True) == sorted(est)  # by path order
+    for n in est:
+        assert static[f"/torque-step/pid/torque_error/{n}"]["SeriesLines:widths"] == [[widths[n]]]
+
+
 def test_estimate_colours_are_far_apart():
     """ekf's light brown (196, 156, 148) was hard to tell from ukf's pink."""
     cols = list(rv.ESTIMATE_COLORS.values())

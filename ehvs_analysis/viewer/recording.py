@@ -66,12 +66,12 @@ errors, log10 V and a metrics panel; each panel lists every run's prefix, so sev
 runs overlay. Each main plot holds one line per run (the reference and the true
 torque once per scenario), so its legend stays short; the detail series
 (measured, desired, before saturation, ±2σ bands) are in a tab beside it. Given the
-runs' time span (`data_ranges`), legends are views of their own outside the plots: one
-strip of the window's height at its right edge for every main plot (a run's lines all
-carry its label, a filter's estimate, band and error its name, and the viewer lists
-equal names once), and one beside each detail tab; each queries the first instant alone
-(every series is listed) on a y axis where no value lies (none is drawn), so no legend
-covers a trace at any window size. Saved recordings carry the layout as their
+runs' time span (`data_ranges`), the legend is a view of its own outside the plots: one
+strip of the window's height at its right edge for every plot, tabs included (every
+line in a run's colours carries the run's label, a filter's estimate, band and error
+the filter's name, and the viewer lists equal names once); it shows the first instant
+alone (every series is listed) on a y axis where no value lies (none is drawn), so no
+legend covers a trace at any window size. Saved recordings carry the layout as their
 blueprint.
 """
 
@@ -147,6 +147,11 @@ ESTIMATE_COLORS: dict[str, Color] = {
 }
 """Colour of each offline estimate (kf and ukf the report's, ekf cyan here); the same for
 every run, far from each other and from the controllers' hues."""
+
+ESTIMATE_WIDTHS: dict[str, float] = {"ekf": 4.5, "kf": 3.0, "ukf": 1.5}
+"""Line width of each offline estimate (and its error): ekf, drawn first (paths in name
+order), widest and ukf, drawn last, narrowest, so where the filters agree within a pixel
+each still shows as a band around the next (ekf never appeared under ukf's pink)."""
 
 EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
@@ -380,13 +385,15 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     log10 of the Lyapunov function, and the metrics (one tab per run). Every time axis
     is linked, so zooming one plot zooms all.
 
-    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), the main
-    plots (and the ±2σ tab) have one legend, a strip of the window's full height at its
-    right edge (`LEGEND`), listing every series they draw: a run's lines share its name
-    (its speed, pressure, area, voltage, log10 V), as each filter's estimate, error and
-    band do, and the viewer lists equal names once. Each detail tab has its legend in
-    a view beside it. None covers a trace at any window size. Without the time span
-    (live streams, whose data is still to come) each legend sits at its plot's top left.
+    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), every plot
+    (tabs included) has one legend, a strip of the window's full height at its right
+    edge (`LEGEND`), listing every series they draw: a run's lines share its name (its
+    speed, pressure, area, voltage, torque estimate, log10 V; a detail tab's title says
+    which shade is which), as each filter's estimate, error and band do, and the viewer
+    lists equal names once; it covers no trace at any window size. The viewer's legend
+    holds about half its view's height: 13 entries at 1280x720, 20 at 1920x1080. Without
+    the time span (live streams, whose data is still to come) each legend sits at its
+    plot's top left.
 
     Parameters
     ----------
@@ -595,9 +602,11 @@ def send_run(
         # A filter's estimate, band and error are named by the filter alone, in its colour
         # for every run: the legend strip lists each filter once (its runs' estimates of
         # one load agree within a few mN m; each run's are in its metrics panel's list).
+        width = ESTIMATE_WIDTHS.get(est_name, 1.5)
         _send_estimate(rec, f"{prefix}/torque/{part}", t_e, hat,
-                       None if std is None else std, f"T̂_L {est_name}", rgb)
-        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err, f"T̂_L {est_name}", rgb, 1.5)
+                       None if std is None else std, f"T̂_L {est_name}", rgb, width)
+        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err, f"T̂_L {est_name}", rgb,
+                     width)
     _send_events(rec, run, prefix, short, base, notes)
     rec.log(f"{prefix}/metrics",
             rr.TextDocument(metrics_markdown(run, estimates=estimates, about=notes),
@@ -768,8 +777,8 @@ def _send_series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np
 
 
 def _send_estimate(rec: rr.RecordingStream, path: str, t_s: np.ndarray, hat: np.ndarray,
-                   std: np.ndarray | None, name: str, rgb: Color) -> None:
-    if not _send_series(rec, path, t_s, hat, name, rgb, 1.5) or std is None:
+                   std: np.ndarray | None, name: str, rgb: Color, width: float = 1.5) -> None:
+    if not _send_series(rec, path, t_s, hat, name, rgb, width) or std is None:
         return
     # Named as the estimate, lighter: the legend lists the estimate and its band once.
     _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, name, _shade(rgb, 0.55), 1.0)
