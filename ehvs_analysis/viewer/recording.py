@@ -391,7 +391,7 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     speed, pressure, area, voltage, torque estimate, log10 V; a detail tab's title says
     which shade is which), as each filter's estimate, error and band do, and the viewer
     lists equal names once; it covers no trace at any window size. The viewer's legend
-    holds about half its view's height: 13 entries at 1280x720, 20 at 1920x1080. Without
+    holds about half its view's height: 13 entries at 1280x720, about 20 at 1920x1080. Without
     the time span (live streams, whose data is still to come) each legend sits at its
     plot's top left.
 
