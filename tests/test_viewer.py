@@ -57,8 +57,9 @@ PANELS = {
     "Speed ω against reference (rad/s)", "Load pressure p_L (MPa)", "Valve area A_v (mm²)",
     "Valve voltage u (V)", "Torque: true against estimates (N m)",
     "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)",
-    "ω measured (rad/s)", "p_L measured, α1 desired (MPa)", "Â_v reconstructed (mm²)",
-    "u_cmd before saturation (V)", "Torque estimates ±2σ (N m)", "Estimate error T̂ − T_L (N m)",
+    "ω measured: lighter (rad/s)", "p_L measured: lighter, α1 desired: darker (MPa)",
+    "Â_v reconstructed: lighter (mm²)", "u_cmd before saturation: lighter (V)",
+    "Torque estimates ±2σ: lighter (N m)", "Estimate error T̂ − T_L (N m)",
 }
 
 
@@ -206,8 +207,8 @@ def test_series_are_named_and_coloured_per_run(runs, tmp_path):
     assert rr.components.AggregationPolicy.MinMax.value == 5
     # the true torque and the reference are one light line per scenario, unlabelled by run
     assert static["/torque-step/pid/torque/true"]["SeriesLines:names"] == [["T_L true"]]
-    assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [
-        ["kf-dsc T̂_L in-loop KF"]]
+    # every line in a run's colours is named by the run (the legend lists it once)
+    assert static["/torque-step/kf-dsc/torque/controller"]["SeriesLines:names"] == [["kf-dsc"]]
 
 
 def test_metrics_panel_is_the_runs_metrics_as_markdown(runs, tmp_path):
@@ -495,29 +496,83 @@ def views_of(path: Path) -> dict[str, dict]:
     return {d["name"]: d for d in raw.values() if "name" in d}
 
 
-def test_replayed_plots_have_their_legend_beside_them_listing_every_series(runs, tmp_path):
+def test_replayed_plots_have_their_legend_outside_them_listing_every_series(runs, tmp_path):
     """At 1366x768 a legend inside the plot covered the start-up and listed 11 of 12
-    series: now every plot's legend is a view of its own beside it, with the same series,
-    whose y axis lies where no value is, so it draws none and covers nothing."""
+    series, and legends beside each of eight small plots were cut at 1280x720: now every
+    plot's series are listed in one legend strip of the window's height, a view whose
+    time axis is the runs' first instant (every series has a sample there, so every one
+    is listed) and whose y axis lies where no value is (none is drawn)."""
+    from ehvs_analysis.estimation.files import TorqueEstimate, write_estimates
     from ehvs_analysis.io.runfile import write_run
 
     files = [write_run(r, tmp_path / "torque-step" / f"{r.controller.name}.mcap") for r in runs]
+    idx = np.arange(0, len(runs[2]), 10)
+    est = TorqueEstimate(channels={"t_s": runs[2]["t_s"][idx],
+                                   "torque_hat_nm": runs[2]["torque_nm"][idx] + 0.01,
+                                   "torque_std_nm": np.full(idx.size, 0.05)},
+                         estimator="kf", rate_hz=1000.0, sample_index=idx)
+    write_estimates({"kf": est}, files[2].with_name("pid.estimates.mcap"))
     result = rv.replay(files, save=tmp_path / "r.rrd")
     views = views_of(result.saved)
-    series, _ = read_recording(result.saved)
+    series, static = read_recording(result.saved)
     plots = {n: v for n, v in views.items() if n in PANELS}
     assert set(plots) == PANELS
-    for name, plot in plots.items():
-        legend = views[f"{name}: legend"]
-        assert plot["legend"] is False and legend["legend"] is True, name
-        assert legend["queries"] == plot["queries"], name
-        # its time axis is the runs' first instant, where every series has a sample
-        assert legend["x_range"] == (0, 0), name
-    for path, (t, _) in series.items():
-        assert t[0] == 0, path
-    # the reference heads the speed legend, the true torque the torque legend
+    assert set(views) == PANELS | {"Legend: legend", "Runs", "adaptive-dsc", "kf-dsc", "pid"}
+    strip = views["Legend: legend"]
+    assert strip["legend"] is True and strip["x_range"] == (0, 0)
+    for name, plot in plots.items():  # no legend of their own; the strip lists what they draw
+        assert plot["legend"] is False, name
+        assert set(plot["queries"]) <= set(strip["queries"]), name
+    swatches = {f"+ {rv.run_prefix(r)}/legend" for r in runs}  # each run's, in its colour
+    assert set(strip["queries"]) == swatches.union(*(set(p["queries"]) for p in plots.values()))
+    for r in runs:
+        legend = static[f"{rv.run_prefix(r)}/legend"]
+        assert legend["SeriesLines:names"] == [[r.controller.name]]
+        assert legend["SeriesLines:colors"] == static[f"{rv.run_prefix(r)}/speed/omega"][
+            "SeriesLines:colors"]
+        assert series[f"{rv.run_prefix(r)}/legend"][0].tolist() == [0]  # one sample: no line
+    # its y axis lies where no value is: the line from a first sample is not drawn
+    lo, hi = strip["y_range"]
+    for path, (t, v) in series.items():
+        assert t[0] == 0, path  # every series is listed
+        assert not np.any((v >= lo - 1.0) & (v <= hi + 1.0)), path
+    # the strip lists equal names once: every line in a run's colours carries its label,
+    # a filter's estimate, band and error the filter's name
+    names = {p: static[p]["SeriesLines:names"][0][0] for p in static
+             if "SeriesLines:names" in static[p]}
+    for r in runs:
+        p = rv.run_prefix(r)
+        own = {n for path, n in names.items() if path.startswith(p + "/")
+               and not path.startswith((f"{p}/torque/kf", f"{p}/torque_error/kf"))
+               and "/events/" not in path
+               and not path.endswith(("/speed/reference", "/torque/true"))}
+        assert own == {r.controller.name}, (p, own)
+    assert {names[f"/torque-step/pid/{p}"] for p in (
+        "torque/kf", "torque/kf_lo", "torque/kf_hi", "torque_error/kf")} == {"T̂_L kf"}
+    assert len(set(names.values())) == 3 + 1 + 2 + 1  # runs, kf, reference and truth, step
+    # the reference heads the speed plot's series, the true torque the torque plot's
     assert plots["Speed ω against reference (rad/s)"]["queries"][0].endswith("/speed/reference")
     assert plots["Torque: true against estimates (N m)"]["queries"][0].endswith("/torque/true")
+
+
+def test_estimate_error_axis_fits_the_converged_errors_not_a_steps_lag():
+    """The filters lag a torque step by 0.7 N m for a few samples: an axis fitted to all
+    errors drew the rest (within 0.03 N m) as a line at 0."""
+    import dataclasses
+
+    sc = dataclasses.replace(SCENARIOS["torque-step"], duration_s=0.1,
+                             torque_steps=((0.0, -0.7), (0.05, -1.4)))
+    run = simulate(sc, Pid())
+    t = run["t_s"]
+    truth = run["torque_nm"]
+    err = np.linspace(-0.01, 0.03, t.size)  # converged at once: |error| <= 0.07 N m
+    err[t.size // 2: t.size // 2 + 3] = 0.7  # the lag behind the step, 3 of 1001 samples
+    ranges = rv.data_ranges([run], [{"kf": {"t_s": t, "torque_hat_nm": truth + err}}])
+    lo, hi = ranges["error"]
+    # 1st to 99th percentile of the errors (-0.0096, 0.0296) widened by half the width
+    assert lo == pytest.approx(-0.0096 - 0.0196, abs=1e-3)
+    assert hi == pytest.approx(0.0296 + 0.0196, abs=1e-3)
+    assert "error" not in rv.data_ranges([run])
 
 
 def test_lyapunov_function_is_shown_on_a_log_scale_with_its_unit(runs, tmp_path):
@@ -542,6 +597,26 @@ def test_family_colors_keep_the_controllers_hue_and_differ_in_lightness():
             assert min(hue_gap(c, o) for n, o in bases.items() if n != name) > 30.0, (name, c)
         lightness = [colorsys.rgb_to_hls(*(x / 255 for x in c))[1] for c in shades]
         assert min(np.diff(sorted(lightness))) > 0.05, name
+
+
+def test_estimates_that_agree_still_show_each_a_band_around_the_next(runs, tmp_path):
+    """kf, ekf and ukf agree within 0.03 N m: ekf never appeared under ukf's pink. Drawn in
+    path order (ekf, kf, ukf), each is narrower than the one under it."""
+    import dataclasses
+
+    from ehvs_analysis.estimation.files import TorqueEstimate
+
+    run = runs[2]
+    idx = np.arange(0, len(run), 10)
+    est = {n: dataclasses.asdict(TorqueEstimate(
+        channels={"t_s": run["t_s"][idx], "torque_hat_nm": run["torque_nm"][idx]},
+        estimator=n, rate_hz=1000.0, sample_index=idx))["channels"] for n in ("ukf", "kf", "ekf")}
+    _, static = read_recording(save([run], tmp_path / "w.rrd", estimates=est))
+    widths = {n: static[f"/torque-step/pid/torque/{n}"]["SeriesLines:widths"][0][0]
+              for n in est}
+    assert sorted(widths, key=widths.get, reverse=True) == sorted(est)  # by path order
+    for n in est:
+        assert static[f"/torque-step/pid/torque_error/{n}"]["SeriesLines:widths"] == [[widths[n]]]
 
 
 def test_estimate_colours_are_far_apart():
@@ -641,11 +716,13 @@ def test_estimate_start_up_is_not_drawn_and_its_error_has_its_own_plot(runs, tmp
     series, static = read_recording(result.saved)
     t, v = series["/torque-step/adaptive-dsc/torque/ekf"]
     np.testing.assert_array_equal(t, np.round(run["t_s"][idx] * 1e9).astype(np.int64))
-    assert np.isnan(v[:4]).all()  # a gap: nothing drawn
+    # a gap: nothing drawn (the first sample a lone point at the converged value, for the
+    # legend views: a line of one point draws nothing)
+    assert np.isnan(v[1:4]).all() and v[0] == hat[4]
     np.testing.assert_array_equal(v[4:], hat[4:])
     _, err = series["/torque-step/adaptive-dsc/torque_error/ekf"]
     np.testing.assert_allclose(err[4:], 0.02, atol=1e-12)  # T_hat - T_L, on its own axis
-    assert np.isnan(err[:4]).all()
+    assert np.isnan(err[1:4]).all() and err[0] == err[4]
     text = static["/torque-step/adaptive-dsc/metrics"]["TextDocument:text"][0][0]
     assert f"- ekf: start-up not drawn, converged (|T̂ − T_L| ≤ 0.07 N m) at t = {run['t_s'][40]:.4f} s" in text
     assert "+ /torque-step/adaptive-dsc/torque_error/**" in views_of(result.saved)[
@@ -676,10 +753,18 @@ def test_events_are_marked_torque_step_saturation_and_an_outcome(runs, tmp_path,
     assert rv.run_events(pid)["outcome: limit-cycle"] == [(pid["t_s"][-1], pid["omega_rad_s"][-1])]
     series, static = read_recording(save([pid], tmp_path / "ev.rrd"))
     t, v = series["/torque-step/pid/events/speed/outcome_limit-cycle"]
-    assert t.tolist() == [0, round(pid["t_s"][-1] * 1e9)]  # a NaN at 0 for the legend view
-    assert np.isnan(v[0]) and v[1] == pid["omega_rad_s"][-1]
-    assert static["/torque-step/pid/events/speed/torque_step"]["SeriesPoints:names"] == [
+    # a lone sample at 0 for the legend views (a line of one point draws nothing), then a
+    # vertical tick of +-5 % of the run's speed range at the marker, ended by a NaN
+    t_end = round(pid["t_s"][-1] * 1e9)
+    assert t.tolist() == [0, 0, t_end, t_end, t_end]
+    w = pid["omega_rad_s"][-1]
+    half = 0.05 * (np.nanmax(pid["omega_rad_s"]) - np.nanmin(pid["omega_rad_s"]))
+    np.testing.assert_allclose(v[[0, 2, 3]], [w, w - half, w + half], rtol=1e-12)
+    assert np.isnan(v[[1, 4]]).all()
+    assert static["/torque-step/pid/events/speed/torque_step"]["SeriesLines:names"] == [
         ["torque step"]]
+    assert static["/torque-step/pid/events/speed/outcome_limit-cycle"]["SeriesLines:names"] == [
+        ["pid outcome: limit-cycle"]]
 
 
 def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
@@ -702,9 +787,23 @@ def test_screenshot_data_check_counts_trace_pixels_only(tmp_path):
             blank.putpixel((x, y), (29, 120, 220))
     assert trace_share(png(blank)) == 0.0
     drawn = blank.copy()
-    for x in range(100, 1100):  # a 2 px line in pid's red across the plot area
+    for x in range(100, 900):  # a 2 px line in pid's red across the plots
         for y in (300, 301):
             drawn.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
     share = trace_share(png(drawn))
-    assert share == pytest.approx(2000 / (1280 * 640))
+    assert share == pytest.approx(1600 / (934 * 640))  # of the 934 columns left of the strip
     assert share > MIN_TRACE_SHARE
+    legend_only = blank.copy()
+    for x in range(1100, 1110):  # a legend's swatches in the strip are no data
+        for y in range(60, 360):
+            legend_only.putpixel((x, y), rv.CONTROLLER_COLORS["pid"])
+    assert trace_share(png(legend_only)) == 0.0
+    # the top bar's latency badge: the viewer still receives data, a capture would miss it
+    from ehvs_analysis.viewer.screenshots import receiving
+
+    assert not receiving(png(drawn))
+    badge = drawn.copy()
+    for x in range(230, 300, 3):  # "73.2 s latency" in dark grey on the light bar
+        for y in range(12, 22):
+            badge.putpixel((x, y), (90, 90, 90))
+    assert receiving(png(badge))

@@ -37,6 +37,8 @@ path under the prefix      run channel             unit   note
 ``events/speed/{kind}``    `run_events`            rad/s  markers: torque step, outcome
 ``events/voltage/{kind}``  `run_events`            V      markers: start of each saturation
 ``metrics``                `compute_metrics`       -      markdown text document (static)
+``legend``                 -                       -      0 at the run's start, in its colour
+                                                          and name: its legend swatch
 =========================  ======================  =====  =================================
 
 A replayed sweep row goes under ``/{scenario}/{controller}/sample-{N}``
@@ -62,10 +64,13 @@ The layout (`layout`) is a blueprint in code: speed against reference, load
 pressure, valve area and voltage, true torque against the estimates, the estimates'
 errors, log10 V and a metrics panel; each panel lists every run's prefix, so several
 runs overlay. Each main plot holds one line per run (the reference and the true
-torque once per scenario, first), so its legend stays short; the detail series
+torque once per scenario), so its legend stays short; the detail series
 (measured, desired, before saturation, ±2σ bands) are in a tab beside it. Given the
-runs' time span (`data_ranges`), each plot's legend is a view of its own beside it
-(its time axis the first instant alone: every series is listed, none drawn), so no
+runs' time span (`data_ranges`), the legend is a view of its own outside the plots: one
+strip of the window's height at its right edge for every plot, tabs included (every
+line in a run's colours carries the run's label, a filter's estimate, band and error
+the filter's name, and the viewer lists equal names once); it shows the first instant
+alone (every series is listed) on a y axis where no value lies (none is drawn), so no
 legend covers a trace at any window size. Saved recordings carry the layout as their
 blueprint.
 """
@@ -142,6 +147,11 @@ ESTIMATE_COLORS: dict[str, Color] = {
 }
 """Colour of each offline estimate (kf and ukf the report's, ekf cyan here); the same for
 every run, far from each other and from the controllers' hues."""
+
+ESTIMATE_WIDTHS: dict[str, float] = {"ekf": 4.5, "kf": 3.0, "ukf": 1.5}
+"""Line width of each offline estimate (and its error): ekf, drawn first (paths in name
+order), widest and ukf, drawn last, narrowest, so where the filters agree within a pixel
+each still shows as a band around the next (ekf never appeared under ukf's pink)."""
 
 EXTRA_COLORS: tuple[Color, ...] = (
     (255, 187, 120), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
@@ -253,32 +263,39 @@ def run_prefix(run: Run) -> str:
 # ONCE is sent by every run but shown for the first run of each scenario only.
 _PANELS_LEFT = (
     ("Speed ω against reference (rad/s)", ("speed/omega", "speed/reference", "events/speed/**"),
-     "ω measured (rad/s)", ("speed/omega", "speed/measured")),
+     "ω measured: lighter (rad/s)", ("speed/omega", "speed/measured")),
     ("Load pressure p_L (MPa)", ("pressure/p_load",),
-     "p_L measured, α1 desired (MPa)", ("pressure/p_load", "pressure/measured",
-                                        "pressure/alpha_1")),
+     "p_L measured: lighter, α1 desired: darker (MPa)", ("pressure/p_load", "pressure/measured",
+                                                         "pressure/alpha_1")),
     ("Valve area A_v (mm²)", ("valve/area",),
-     "Â_v reconstructed (mm²)", ("valve/area", "valve/area_hat")),
+     "Â_v reconstructed: lighter (mm²)", ("valve/area", "valve/area_hat")),
     ("Valve voltage u (V)", ("valve/u", "events/voltage/**"),
-     "u_cmd before saturation (V)", ("valve/u", "valve/u_cmd")),
+     "u_cmd before saturation: lighter (V)", ("valve/u", "valve/u_cmd")),
 )
 _TORQUE_MAIN = "Torque: true against estimates (N m)"
-_TORQUE_BANDS = "Torque estimates ±2σ (N m)"
+_TORQUE_BANDS = "Torque estimates ±2σ: lighter (N m)"
 _TORQUE_ERROR = "Estimate error T̂ − T_L (N m)"
 _LYAPUNOV = "log₁₀ V, V = ½(x₁² + x₂² + x₃²) in SI units (x: rad/s, Pa, m²)"
 _ONCE = {"speed/reference", "torque/true"}
-_LEGEND_SHARE = 0.26
-"""Share of a panel's width given to its legend, beside the plot (never over it)."""
+_STRIP_SHARE = 0.7
+"""Width of the legend strip at the window's right edge, against 1.0 for each column."""
 
 
 def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
                 ) -> dict[str, tuple[float, float]]:
-    """What `layout` fits to the data: ``time``, the runs' first and last instant (s), and
+    """What `layout` fits to the data: ``time``, the runs' first and last instant (s);
     ``log10_V``, the y range of the log10 V plot: from its 1st percentile less one decade
     to its maximum plus half a decade. V dips to 1e-30 for single samples where all three
     errors cross zero at once; a fitted axis spent 40 decades on those dips and drew the
-    rest as a flat line (zooming out shows them)."""
-    del estimates  # the estimates share their runs' time
+    rest as a flat line (zooming out shows them). ``error``: the y range of the estimate
+    errors, their 1st to 99th percentile (after each filter's start-up, `converged_from`)
+    widened by half its width on each side: the few samples a filter lags behind a
+    torque step (0.7 N m for about 10 ms) would otherwise flatten the errors where the
+    filters differ (within 0.03 N m) to a line at 0.
+
+    ``estimates``: one mapping per run (in ``runs``' order), name -> channels
+    (``t_s``, ``torque_hat_nm``), as `send_run` takes them.
+    """
     out: dict[str, tuple[float, float]] = {}
     ends = [(float(r["t_s"][0]), float(r["t_s"][-1])) for r in runs if len(r)]
     if ends:
@@ -289,13 +306,31 @@ def data_ranges(runs: Sequence[Run], estimates: Sequence[Mapping[str, Any]] = ()
     if v.size:
         log_v = np.log10(v)
         out["log10_V"] = (float(np.percentile(log_v, 1.0)) - 1.0, float(log_v.max()) + 0.5)
+    pairs = [_estimate_error(run, e) for run, est in zip(runs, estimates, strict=False)
+             for e in est.values()]
+    pairs += [(r["torque_hat_nm"] - r["torque_nm"], r["torque_nm"]) for r in runs
+              if r.controller.name == "kf-dsc" and "torque_hat_nm" in r]  # the in-loop KF
+    errors = [err[converged_from(err, truth):] for err, truth in pairs]
+    e = np.concatenate(errors) if errors else np.empty(0)
+    e = e[np.isfinite(e)]
+    if e.size:
+        lo, hi = (float(x) for x in np.percentile(e, [1.0, 99.0]))
+        pad = max(0.5 * (hi - lo), 1e-4)
+        out["error"] = (lo - pad, hi + pad)
     return out
+
+
+def _estimate_error(run: Run, est: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """An estimate's error T̂ − T_L on its own samples, and the truth there."""
+    t_e = np.asarray(est["t_s"], dtype=float)
+    truth = np.interp(t_e, run["t_s"], run["torque_nm"])
+    return np.asarray(est["torque_hat_nm"], dtype=float) - truth, truth
 
 
 def _plot(name: str, items: Sequence[str], legend: bool, *,
           y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(
-        name=name, origin="/", contents=list(items), titlebar=legend,
+        name=name, origin="/", contents=list(items), titlebar=True,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal),
         axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
@@ -304,28 +339,37 @@ def _plot(name: str, items: Sequence[str], legend: bool, *,
 
 def _legend_view(name: str, items: Sequence[str], t0_s: float) -> rrb.TimeSeriesView:
     """A view that only shows the legend of ``items``: its time axis spans the runs' first
-    instant alone (every series has its first sample there, so every one is listed), and a
-    line of one sample draws nothing."""
+    instant alone (every series has its first sample there, so every one is listed: the
+    viewer lists the series with data in view), and its y axis lies where no value is
+    (`_NO_DATA`), so the line from each first sample to the next is not drawn either."""
     boundary = rr.encodings.TimeRangeBoundary.absolute
     span = rr.encodings.TimeRange(start=boundary(seconds=t0_s), end=boundary(seconds=t0_s))
     return rrb.TimeSeriesView(
         name=f"{name}: legend", origin="/", contents=list(items), titlebar=False,
         axis_x=rrb.TimeAxis(link=rrb.components.LinkAxis.Independent, view_range=span,
                             zoom_lock=True),
+        axis_y=rrb.ScalarAxis(range=_NO_DATA, zoom_lock=True),
         plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
         background=rrb.archetypes.PlotBackground(show_grid=False),
     )
 
 
+_NO_DATA = (900.0, 901.0)
+"""The legend views' y range: no series comes near it at the runs' start, which is all a
+legend view shows (speeds of tens of rad/s, pressures of tens of MPa, log10 V below 30,
+...), and its tick labels are short ("900.2"; 1e6 gave "1000000.2", which took a third
+of the strip's width at 1280x720 and cut a sweep run's name)."""
+
+
 def _panel(name: str, items: Sequence[str], time_s: tuple[float, float] | None, *,
-           y_range: tuple[float, float] | None = None) -> rrb.Container | rrb.TimeSeriesView:
-    """A plot with its legend beside it (``time_s`` known), else inside it (top left); its
-    tab (`_tabs`) carries its title."""
-    if time_s is None:
-        return _plot(name, items, True, y_range=y_range)
-    return rrb.Horizontal(_plot(name, items, False, y_range=y_range),
-                          _legend_view(name, items, time_s[0]),
-                          column_shares=[1.0 - _LEGEND_SHARE, _LEGEND_SHARE], name=name)
+           y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
+    """A plot; its legend is the window's legend strip when ``time_s`` is known, else
+    inside it, top left (a live stream)."""
+    return _plot(name, items, time_s is None, y_range=y_range)
+
+
+LEGEND = "Legend"
+"""Name of the legend strip at the window's right edge (its view: ``Legend: legend``)."""
 
 
 def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
@@ -341,10 +385,15 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     log10 of the Lyapunov function, and the metrics (one tab per run). Every time axis
     is linked, so zooming one plot zooms all.
 
-    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), each plot's
-    legend is a view of its own beside the plot, listing every series and covering
-    none, at any window size; without it (live streams, whose data is still to come)
-    each legend sits at the plot's top left.
+    Legends: given the runs' time span (``ranges["time"]``, `data_ranges`), every plot
+    (tabs included) has one legend, a strip of the window's full height at its right
+    edge (`LEGEND`), listing every series they draw: a run's lines share its name (its
+    speed, pressure, area, voltage, torque estimate, log10 V; a detail tab's title says
+    which shade is which), as each filter's estimate, error and band do, and the viewer
+    lists equal names once; it covers no trace at any window size. The viewer's legend
+    holds about half its view's height: 13 entries at 1280x720, about 20 at 1920x1080. Without
+    the time span (live streams, whose data is still to come) each legend sits at its
+    plot's top left.
 
     Parameters
     ----------
@@ -373,7 +422,8 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     labels = list(labels) if labels is not None else [p.strip("/") for p in prefixes]
     if len(labels) != len(prefixes):
         raise EhvsError(f"{len(labels)} labels for {len(prefixes)} run prefixes; give one per run")
-    time_s = (ranges or {}).get("time")
+    ranges = ranges or {}
+    time_s = ranges.get("time")
     first_of_scenario = []
     seen: set[str] = set()
     for p in prefixes:
@@ -387,15 +437,20 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
         once = [f"+ {p}/{g}" for g in groups if g in _ONCE for p in first_of_scenario]
         return once + [f"+ {p}/{g}" for g in groups if g not in _ONCE for p in prefixes]
 
+    strip: list[str] = []  # what the legend strip lists: every plot's series
+
+    def plot(title: str, groups: Sequence[str], **kw: Any) -> rrb.TimeSeriesView:
+        items = contents(groups)
+        strip.extend(i for i in items if i not in strip)
+        return _panel(title, items, time_s, **kw)
+
     left = rrb.Vertical(*(
-        rrb.Tabs(_panel(title, contents(main), time_s), _panel(detail_title, contents(detail),
-                                                               time_s), name=title)
-        for title, main, detail_title, detail in _PANELS_LEFT))
+        rrb.Tabs(plot(title, main_groups), plot(detail_title, detail_groups), name=title)
+        for title, main_groups, detail_title, detail_groups in _PANELS_LEFT))
     names = [rr.escape_entity_path_part(n) for n in dict.fromkeys(estimate_names)]
     torque = rrb.Tabs(
-        _panel(_TORQUE_MAIN, contents(["torque/true", "torque/controller",
-                                       *(f"torque/{n}" for n in names)]), time_s),
-        _panel(_TORQUE_BANDS, contents(["torque/**"]), time_s),
+        plot(_TORQUE_MAIN, ["torque/true", "torque/controller", *(f"torque/{n}" for n in names)]),
+        plot(_TORQUE_BANDS, ["torque/**"]),
         name=_TORQUE_MAIN,
     )
     if errors is None:
@@ -407,16 +462,21 @@ def layout(prefixes: Sequence[str], labels: Sequence[str] | None = None, *,
     right_parts: list[Any] = [torque]
     shares = [1.2]
     if errors:
-        right_parts.append(rrb.Tabs(_panel(_TORQUE_ERROR, contents(["torque_error/**"]), time_s),
-                                    name=_TORQUE_ERROR))
+        right_parts.append(rrb.Tabs(plot(_TORQUE_ERROR, ["torque_error/**"],
+                                         y_range=ranges.get("error")), name=_TORQUE_ERROR))
         shares.append(0.8)
-    right_parts += [rrb.Tabs(_panel(_LYAPUNOV, contents(["lyapunov/log10_V"]), time_s,
-                                    y_range=(ranges or {}).get("log10_V")), name=_LYAPUNOV),
+    right_parts += [rrb.Tabs(plot(_LYAPUNOV, ["lyapunov/log10_V"], y_range=ranges.get("log10_V")),
+                             name=_LYAPUNOV),
                     rrb.Tabs(*metrics, name="Metrics")]
     shares += [0.8, 1.0]
+    columns: list[Any] = [left, rrb.Vertical(*right_parts, row_shares=shares)]
+    if time_s is not None:
+        # Each run's swatch (``legend`` sorts before its other paths): the viewer gives an
+        # entry the colour of its first series by path, which was a detail's shade.
+        swatches = [f"+ {p}/legend" for p in prefixes]
+        columns.append(_legend_view(LEGEND, swatches + strip, time_s[0]))
     return rrb.Blueprint(
-        rrb.Horizontal(left, rrb.Vertical(*right_parts, row_shares=shares),
-                       column_shares=[1.0, 1.0]),
+        rrb.Horizontal(*columns, column_shares=[1.0, 1.0, _STRIP_SHARE][:len(columns)]),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         # The plots get the window; the blueprint tree, the selection panel and the
         # streams open from the viewer's top-right buttons.
@@ -454,6 +514,7 @@ def send_run(
     label: str | None = None,
     color: Color | None = None,
     about: Sequence[str] = (),
+    short_label: str | None = None,
 ) -> str:
     """Send a run's series (columnwise), its event markers and its metrics to a stream.
 
@@ -478,6 +539,9 @@ def send_run(
     about : sequence of str
         Markdown list lines added to the metrics panel under the heading (what names the
         run: its sweep sample and varied parameters).
+    short_label : str, optional
+        What names the run before the name of its event markers (``pid #12 saturated``);
+        ``label`` by default, which names every line in the run's colours.
 
     Returns
     -------
@@ -486,6 +550,7 @@ def send_run(
     """
     prefix = run_prefix(run) if prefix is None else "/" + prefix.strip("/")
     label = run.controller.name if label is None else label
+    short = label if short_label is None else short_label
     base = color or CONTROLLER_COLORS.get(run.controller.name, EXTRA_COLORS[0])
     t_s = run["t_s"]
     for s in _RUN_SERIES:
@@ -493,10 +558,13 @@ def send_run(
             continue
         rgb = s.fixed or _shade(base, s.shade)
         # The reference and the true torque are one line per scenario: no run label.
-        # A main plot's line is named by its run alone (the plot's title says what it is).
-        name = s.name if s.fixed is not None else f"{label} {s.name}".rstrip()
+        # Every line in a run's colours is named by the run alone (the plot's title says
+        # what it is, a detail tab's which shade): the legend strip lists the run once.
+        name = s.name if s.fixed is not None else label
         _send_series(rec, f"{prefix}/{s.path}", t_s, run[s.channel] * s.scale, name, rgb,
                      s.width)
+    # The run's legend swatch: a lone sample (no line) in its own colour, under its name.
+    _send_series(rec, f"{prefix}/legend", t_s[:1], np.zeros(1), label, base, 1.5)
     if "lyapunov_v" in run:
         v = run["lyapunov_v"]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -508,12 +576,12 @@ def send_run(
         name = _TORQUE_HAT_NAMES.get(run.controller.name, "T̂_L controller")
         std = run["torque_hat_std_nm"] if "torque_hat_std_nm" in run else None
         _send_estimate(rec, f"{prefix}/torque/controller", t_s, run["torque_hat_nm"], std,
-                       f"{label} {name}", base)
+                       label, base)
+        notes.append(f"- its line in the torque plots: {name}")
         if run.controller.name == "kf-dsc":  # the in-loop Kalman filter: its error too
             err = run["torque_hat_nm"] - true_torque
             err = _gap_before(err, converged_from(err, true_torque))
-            _send_series(rec, f"{prefix}/torque_error/controller", t_s, err,
-                         f"{label} in-loop KF T̂ − T_L", base, 1.5)
+            _send_series(rec, f"{prefix}/torque_error/controller", t_s, err, label, base, 1.5)
     for k, (est_name, est) in enumerate((estimates or {}).items()):
         part = rr.escape_entity_path_part(est_name)
         rgb = ESTIMATE_COLORS.get(est_name, EXTRA_COLORS[k % len(EXTRA_COLORS)])
@@ -528,14 +596,18 @@ def send_run(
         if k0:
             notes.append(f"- {est_name}: start-up not drawn, converged (|T̂ − T_L| ≤ "
                          f"{_tolerance(truth):.3g} N m) at t = {t_e[min(k0, len(t_e) - 1)]:.4f} s")
-        # The start-up is sent as NaN (a gap): the legend views list series by their first
-        # sample, and a series from k0 on would be missing from them.
+        # The start-up is sent as a gap (`_gap_before`): the legend views list series by
+        # their first sample, and a series from k0 on would be missing from them.
         hat, err = _gap_before(hat, k0), _gap_before(err, k0)
+        # A filter's estimate, band and error are named by the filter alone, in its colour
+        # for every run: the legend strip lists each filter once (its runs' estimates of
+        # one load agree within a few mN m; each run's are in its metrics panel's list).
+        width = ESTIMATE_WIDTHS.get(est_name, 1.5)
         _send_estimate(rec, f"{prefix}/torque/{part}", t_e, hat,
-                       None if std is None else std, f"{label} T̂_L {est_name}", rgb)
-        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err,
-                     f"{label} {est_name} T̂ − T_L", rgb, 1.5)
-    _send_events(rec, run, prefix, base, notes)
+                       None if std is None else std, f"T̂_L {est_name}", rgb, width)
+        _send_series(rec, f"{prefix}/torque_error/{part}", t_e, err, f"T̂_L {est_name}", rgb,
+                     width)
+    _send_events(rec, run, prefix, short, base, notes)
     rec.log(f"{prefix}/metrics",
             rr.TextDocument(metrics_markdown(run, estimates=estimates, about=notes),
                             media_type=rr.MediaType.MARKDOWN),
@@ -544,8 +616,13 @@ def send_run(
 
 
 def _gap_before(values: np.ndarray, k0: int) -> np.ndarray:
+    """``values`` with samples 1 to ``k0 - 1`` NaN (a gap) and the first one at the value of
+    sample ``k0``: a lone point, which a line does not draw, where the legend views list
+    the series (a NaN there hid the speed plot's torque-step marker from the legend)."""
     out = np.array(values, dtype=np.float64)
-    out[:k0] = np.nan
+    if 0 < k0 < out.size:
+        out[1:k0] = np.nan
+        out[0] = out[k0]
     return out
 
 
@@ -594,20 +671,34 @@ def run_events(run: Run) -> dict[str, list[tuple[float, float]]]:
 
 
 _EVENT_PLOT = {"torque step": "speed", "saturated": "voltage"}
+_EVENT_CHANNEL = {"speed": "omega_rad_s", "voltage": "u_v"}
+_MARKER_WIDTH = 2.5
 
 
-def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, rgb: Color,
+def _send_events(rec: rr.RecordingStream, run: Run, prefix: str, label: str, rgb: Color,
                  notes: list[str]) -> None:
     for kind, points in run_events(run).items():
         part = rr.escape_entity_path_part(kind.replace(" ", "_").replace(":", ""))
         plot = _EVENT_PLOT.get(kind, "speed")
         path = f"{prefix}/events/{plot}/{part}"
-        # One legend name per kind for every run (the legend groups equal names).
-        rec.log(path, rr.SeriesPoints(colors=[_EVENT_COLOR if kind == "torque step" else rgb],
-                                      names=[kind], markers=["circle"], marker_sizes=[4.0]),
+        # The torque step, one grey marker for all runs, is listed once (the legend groups
+        # equal names); a run's own markers (saturation, outcome) in its colour under its name.
+        shared = kind == "torque step"
+        rec.log(path, rr.SeriesLines(colors=[_EVENT_COLOR if shared else rgb],
+                                     names=[kind if shared else f"{label} {kind}"],
+                                     widths=[_MARKER_WIDTH]),
                 static=True)
-        # A NaN (nothing drawn) at the run's start: the legend views list series by it.
-        ts, vs = zip((float(run["t_s"][0]), math.nan), *points, strict=True)
+        # Each marker a vertical tick of +-5 % of the plot's channel range at the event
+        # (rows at one instant draw a vertical line), NaN between ticks; first a lone sample
+        # at the run's start (not drawn), where the legend views list the series. (Points,
+        # SeriesPoints, are listed after every line: the first entries a full legend cuts.)
+        channel = np.asarray(run[_EVENT_CHANNEL[plot]], dtype=float)
+        finite = channel[np.isfinite(channel)]
+        half = 0.05 * float(np.ptp(finite)) if finite.size else 0.0
+        ts, vs = [float(run["t_s"][0]), float(run["t_s"][0])], [points[0][1], math.nan]
+        for t, v in points:
+            ts += [t, t, t]
+            vs += [v - half, v + half, math.nan]
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_duration_ns(np.array(ts)))],
                          columns=rr.Scalars.columns(scalars=np.array(vs, dtype=np.float64)))
         if kind.startswith("outcome"):
@@ -686,11 +777,12 @@ def _send_series(rec: rr.RecordingStream, path: str, t_s: np.ndarray, values: np
 
 
 def _send_estimate(rec: rr.RecordingStream, path: str, t_s: np.ndarray, hat: np.ndarray,
-                   std: np.ndarray | None, name: str, rgb: Color) -> None:
-    if not _send_series(rec, path, t_s, hat, name, rgb, 1.5) or std is None:
+                   std: np.ndarray | None, name: str, rgb: Color, width: float = 1.5) -> None:
+    if not _send_series(rec, path, t_s, hat, name, rgb, width) or std is None:
         return
-    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, f"{name} − 2σ", _shade(rgb, 0.55), 1.0)
-    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, f"{name} + 2σ", _shade(rgb, 0.55), 1.0)
+    # Named as the estimate, lighter: the legend lists the estimate and its band once.
+    _send_series(rec, f"{path}_lo", t_s, hat - 2.0 * std, name, _shade(rgb, 0.55), 1.0)
+    _send_series(rec, f"{path}_hi", t_s, hat + 2.0 * std, name, _shade(rgb, 0.55), 1.0)
 
 
 # --- sinks and live streams -----------------------------------------------------------
