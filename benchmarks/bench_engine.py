@@ -16,7 +16,7 @@ modulus:
   `controller_update`, `rk4_step`);
 * `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it).
 
-It also checks the generated code: `engine_block` compiled afresh (numba shows no
+It also checks the generated code: DSC's loop of `engine_block` compiled afresh (numba shows no
 assembly of cached code) in a child process with an empty cache, counting packed
 ``vdivpd``/``vsqrtpd`` on ymm/zmm registers against scalar ``vdivsd``/``vsqrtsd``.
 
@@ -104,13 +104,13 @@ def scalar_floor(old):
 
 _ASM = """
 import re
-from ehvs_analysis._kernels import engine_block
+from ehvs_analysis._kernels import Kind, engine_kernel
 from ehvs_analysis.run import RunConfig
 from ehvs_analysis.model.scenarios import SCENARIOS
 from ehvs_analysis.controllers import CONTROLLERS
 from ehvs_analysis.sweep.engine import run_block
 run_block([RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["dsc"]())], 2)
-asm = "\\n".join(engine_block.inspect_asm().values())
+asm = "\\n".join(engine_kernel(Kind.DSC, False).inspect_asm().values())
 for op in ("vdivpd", "vsqrtpd"):
     for reg in ("xmm", "ymm", "zmm"):
         print(op, reg, len(re.findall(op + r"\\s+[^\\n]*%" + reg, asm)))
@@ -120,7 +120,7 @@ print("vsqrtsd", "-", len(re.findall(r"vsqrtsd", asm)))
 
 
 def packed_instructions() -> dict[tuple[str, str], int]:
-    """Counts of packed and scalar divisions and square roots in `engine_block` (fresh)."""
+    """Counts of packed and scalar divisions and square roots in DSC's loop (fresh)."""
     import os
 
     with tempfile.TemporaryDirectory() as cache:
@@ -205,7 +205,7 @@ def main() -> None:
     if not args.no_asm:
         counts = packed_instructions()
         wide = sum(v for (op, reg), v in counts.items() if reg in ("ymm", "zmm"))
-        print("generated code of engine_block (fresh compile): " + ", ".join(
+        print("generated code of DSC's engine_block loop (fresh compile): " + ", ".join(
             f"{op} {reg} {v}" for (op, reg), v in counts.items()) + f"; packed on ymm/zmm: "
             f"{'yes' if wide else 'NO'}")
     sim = np.array(sim_times)

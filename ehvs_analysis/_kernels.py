@@ -77,6 +77,7 @@ __all__ = [
     "controller_step",
     "controller_update",
     "engine_block",
+    "engine_kernel",
     "engine_one",
     "law_step",
     "law_update",
@@ -1493,6 +1494,12 @@ _BLOCKS = {
 }
 
 
+def engine_kernel(kind: int, tanh: bool):
+    """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
+    switching or not on (PID has one); for inspecting its generated code."""
+    return _BLOCKS[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+
+
 def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
     switching family and substep count; a run may repeat to fill a group) that
@@ -1507,9 +1514,9 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     first = groups[:, 0]
     kinds = runs.kind[first]
     tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
-    for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist()))):
+    for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
         sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        _BLOCKS[(Kind(kind), bool(th))](sel, runs, prof, segs, noise, band_frac, growth, scores)
+        engine_kernel(kind, th)(sel, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy")
