@@ -245,9 +245,15 @@ def test_the_checked_specs_are_valid_one_step_away():
         assert parse_spec(data).samples == data["samples"]
 
 
-@pytest.mark.xfail(raises=KeyError, reason="spec.py reads low/high of every integer key, a "
-                   "choice has none: a KeyError traceback instead of a valid spec (left to the "
-                   "branch that rewrites the spec's validation)")
 def test_an_integer_key_may_be_a_choice():
+    """A choice of integers for an integer key (it has no low/high: reading them was a
+    KeyError traceback); its draws are those integers, as integers."""
     spec = parse_spec(_vary("scenario.seed", dist="choice", values=[1, 2]))
-    assert set(draw(spec)["scenario.seed"].tolist()) <= {1, 2}
+    drawn = draw(spec)["scenario.seed"]
+    assert drawn.dtype == np.int64
+    assert set(drawn.tolist()) == {1, 2}
+
+
+def test_an_integer_key_refuses_a_choice_of_fractions():
+    with pytest.raises(SpecError, match=r"allowed: integers \(scenario.seed is one\)"):
+        parse_spec(_vary("scenario.seed", dist="choice", values=[1, 2.5]))

@@ -262,7 +262,7 @@ def _parse_vary(key: str, table: Any, method: str) -> Vary:
     if integer and dist not in ("uniform", "choice"):
         raise SpecError(f"{where}: {key} is an integer; allowed: dist = \"uniform\" (low..high "
                         "inclusive) or \"choice\"")
-    if integer:
+    if integer and dist == "uniform":  # a choice's values were checked above
         for k in ("low", "high"):
             if not float(kw[k]).is_integer():
                 raise SpecError(f"{where} {k} = {kw[k]!r}; allowed: an integer ({key} is one)")
