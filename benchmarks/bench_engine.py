@@ -133,7 +133,7 @@ def packed_instructions() -> dict[tuple[str, str], int]:
 def configs(n: int) -> list[RunConfig]:
     base = RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["dsc"]())
     beta = np.linspace(2.45e8, 4.55e8, n)
-    return [apply_overrides(base, [f"plant.bulk_modulus_pa={b!r}"]) for b in beta]
+    return [apply_overrides(base, [f"plant.bulk_modulus_pa={float(b)!r}"]) for b in beta]
 
 
 def main() -> None:
