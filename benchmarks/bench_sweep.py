@@ -72,7 +72,8 @@ def main() -> None:
 
     load0 = os.getloadavg()[0]
     n_single = 40
-    simulate(config=configs[0])
+    for c in configs:  # every controller's loop compiled (or loaded) before the clock
+        compute_metrics(simulate(config=c))
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n_single):
         compute_metrics(simulate(config=configs[i % 2]))
@@ -104,6 +105,7 @@ def main() -> None:
                              progress=None)
             wall_dask = time.perf_counter() - t0
         same = _same(local.table, dask.table)
+        n_rows = local.table.num_rows  # read while the folder exists
 
     runs = spec.runs
     print(f"sweep: {spec.scenario}, {spec.samples} plants x {len(spec.controllers)} controllers "
@@ -122,7 +124,7 @@ def main() -> None:
     print(f"local pool: {wall_local:.1f} s wall ({'within' if wall_local <= 20 else 'OVER'} the "
           f"20 s target); its {cpu_local:.1f} CPU s over {cores} idle cores would be {idle:.1f} s")
     print(f"dask rows {'identical to' if same else 'DIFFER from'} the local pool's "
-          f"({local.table.num_rows} rows, every column, to the bit)")
+          f"({n_rows} rows, every column, to the bit)")
 
 
 if __name__ == "__main__":

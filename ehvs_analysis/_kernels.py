@@ -1219,94 +1219,102 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _sample(S, k, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on):
-    # pragma: no cover - compiled
-    """Advance every lane of ``S`` by sample ``k``: check, measure, control, hold, update,
-    integrate, score. ``general``: look the torque up at every RK4 step (a sample
-    in which a step takes effect); otherwise every lane's torque is `Slot.TL`."""
+def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
+             stop):  # pragma: no cover - compiled
+    """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
+    control, hold, update, integrate, score. ``general``: look the torque up at every RK4
+    step (samples in which a step takes effect); otherwise every lane's torque is
+    `Slot.TL`. ``stop``: return at lane 0's first bad sample. Returns True if stopped.
+
+    The sample loop is inside: a call per sample, passing a dozen arrays, cost more
+    than the sample (their reference counts, taken and dropped at every call)."""
     lanes = S.shape[1]
-    # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
-    # overlap check per array and row, and past its limit it does not vectorize): the
-    # noise is copied in first, the error and V traces copied out last.
-    for ln in range(lanes):
-        S[Slot.NW, ln] = nw[k, ln]
-        S[Slot.NP, ln] = npr[k, ln]
-    for ln in range(lanes):
-        ts = S[Slot.TS, ln]
-        w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
-        # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
-        finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
-        fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
-        wm = w + S[Slot.NW, ln]
-        pm = p + S[Slot.NP, ln]
-        r = S[Slot.REF, ln]
-        u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
-            kind, tanh, S, ln, wm, pm, r, ts)
-        fail = fail | (not math.isfinite(u_cmd))
-        bad = S[Slot.BAD, ln]
-        S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
-        umax = S[Slot.UMAX, ln]
-        u = min(max(u_cmd, -umax), umax)
-        S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
-        S[Slot.N_FLOORED, ln] += floored
-        S[Slot.W_START, ln] = w
-        S[Slot.U, ln] = u
-        S[Slot.UCMD, ln] = u_cmd
-        S[Slot.V, ln] = v
-        S[Slot.AUTH, ln] = auth
-        S[Slot.CLIPS, ln] = 0.0
-        if log_on:
-            log[Row.t_s, k] = k * ts
-            log[Row.omega_rad_s, k] = w
-            log[Row.omega_ref_rad_s, k] = r
-            log[Row.p_load_pa, k] = p
-            log[Row.valve_area_m2, k] = a
-            log[Row.u_v, k] = u
-            log[Row.u_cmd_v, k] = u_cmd
-            log[Row.omega_meas_rad_s, k] = wm
-            log[Row.p_load_meas_pa, k] = pm
-            log[Row.x1, k] = x1
-            log[Row.x2, k] = x2
-            log[Row.x3, k] = x3
-            log[Row.alpha_1, k] = al1
-            log[Row.alpha_2, k] = al2
-            log[Row.lyapunov_v, k] = v
-            log[Row.torque_hat_nm, k] = that
-            log[Row.torque_hat_std_nm, k] = that_std
-            log[Row.valve_area_hat_m2, k] = ahat
-            log[N_ROWS + 1, k] = auth
-        law_update(kind, S, ln, wm, r, u_cmd, u, ts)
-    c = Slot.PLANT
-    for j in range(nsub):
+    for k in range(k0, k1):
+        # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
+        # overlap check per array and row, and past its limit it does not vectorize): the
+        # noise is copied in first, the error and V traces copied out last.
         for ln in range(lanes):
-            h = S[Slot.H, ln]
-            if general:
-                tl = _torque_at(S, ln, rows[ln], prof, k * S[Slot.TS, ln] + j * h)
-            else:
-                tl = S[Slot.TL, ln]
-            if log_on and j == 0:
-                log[Row.torque_nm, k] = tl
-            w, p, a, clips = plant_rk4(S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln], S[Slot.U, ln], tl,
-                                       h, S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
-                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
-                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
-            S[Slot.W, ln] = w
-            S[Slot.P, ln] = p
-            S[Slot.A, ln] = a
-            S[Slot.CLIPS, ln] += clips
-    for ln in range(lanes):
-        clips = S[Slot.CLIPS, ln]
-        S[Slot.N_CLIPPED, ln] += clips
-        w = S[Slot.W_START, ln]
-        r = S[Slot.REF, ln]
-        v = S[Slot.V, ln]
-        if log_on:
-            log[N_ROWS, k] = clips
-        metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
-                       S[Slot.AUTH, ln], clips)
-    for ln in range(lanes):
-        err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
-        vtr[k, ln] = S[Slot.V, ln]
+            S[Slot.NW, ln] = nw[k, ln]
+            S[Slot.NP, ln] = npr[k, ln]
+        for ln in range(lanes):
+            ts = S[Slot.TS, ln]
+            w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
+            # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
+            finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
+            fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
+            wm = w + S[Slot.NW, ln]
+            pm = p + S[Slot.NP, ln]
+            r = S[Slot.REF, ln]
+            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
+                kind, tanh, S, ln, wm, pm, r, ts)
+            fail = fail | (not math.isfinite(u_cmd))
+            bad = S[Slot.BAD, ln]
+            S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
+            umax = S[Slot.UMAX, ln]
+            u = min(max(u_cmd, -umax), umax)
+            S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
+            S[Slot.N_FLOORED, ln] += floored
+            S[Slot.W_START, ln] = w
+            S[Slot.U, ln] = u
+            S[Slot.UCMD, ln] = u_cmd
+            S[Slot.V, ln] = v
+            S[Slot.AUTH, ln] = auth
+            S[Slot.CLIPS, ln] = 0.0
+            if log_on:
+                log[Row.t_s, k] = k * ts
+                log[Row.omega_rad_s, k] = w
+                log[Row.omega_ref_rad_s, k] = r
+                log[Row.p_load_pa, k] = p
+                log[Row.valve_area_m2, k] = a
+                log[Row.u_v, k] = u
+                log[Row.u_cmd_v, k] = u_cmd
+                log[Row.omega_meas_rad_s, k] = wm
+                log[Row.p_load_meas_pa, k] = pm
+                log[Row.x1, k] = x1
+                log[Row.x2, k] = x2
+                log[Row.x3, k] = x3
+                log[Row.alpha_1, k] = al1
+                log[Row.alpha_2, k] = al2
+                log[Row.lyapunov_v, k] = v
+                log[Row.torque_hat_nm, k] = that
+                log[Row.torque_hat_std_nm, k] = that_std
+                log[Row.valve_area_hat_m2, k] = ahat
+                log[N_ROWS + 1, k] = auth
+            law_update(kind, S, ln, wm, r, u_cmd, u, ts)
+        c = Slot.PLANT
+        for j in range(nsub):
+            for ln in range(lanes):
+                h = S[Slot.H, ln]
+                if general:
+                    tl = _torque_at(S, ln, rows[ln], prof, k * S[Slot.TS, ln] + j * h)
+                else:
+                    tl = S[Slot.TL, ln]
+                if log_on and j == 0:
+                    log[Row.torque_nm, k] = tl
+                w, p, a, clips = plant_rk4(S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln], S[Slot.U, ln], tl,
+                                           h, S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                                           S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
+                                           S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
+                S[Slot.W, ln] = w
+                S[Slot.P, ln] = p
+                S[Slot.A, ln] = a
+                S[Slot.CLIPS, ln] += clips
+        for ln in range(lanes):
+            clips = S[Slot.CLIPS, ln]
+            S[Slot.N_CLIPPED, ln] += clips
+            w = S[Slot.W_START, ln]
+            r = S[Slot.REF, ln]
+            v = S[Slot.V, ln]
+            if log_on:
+                log[N_ROWS, k] = clips
+            metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
+                           S[Slot.AUTH, ln], clips)
+        for ln in range(lanes):
+            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+            vtr[k, ln] = S[Slot.V, ln]
+        if stop and S[Slot.BAD, 0] >= 0.0:
+            return True
+    return False
 
 
 @njit(cache=True, error_model="numpy")
@@ -1347,7 +1355,8 @@ def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, 
     # pragma: no cover - compiled
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
     (one compiled copy: event samples, and every sample of `engine_one`)."""
-    _sample(S, k, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on)
+    _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
+             False)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1393,8 +1402,8 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
         _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
                         rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
-        for kk in range(k + 1, k1):
-            _sample(S, kk, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False)
+        _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False,
+                 False)
         k = k1
 
 
@@ -1540,18 +1549,17 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
     kind = runs.kind[0]
     tanh = runs.param[0, CP.SWITCHING] == 2.0
     nsub = runs.substeps[0]
+    log_on = log.shape[1] > 0
     k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
         _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
         if k >= n:
             break
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
-        for kk in range(k, k1):
-            _sample_general(S, kk, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log,
-                            log.shape[1] > 0)
-            if S[Slot.BAD, 0] >= 0.0:  # stop at the first bad sample
-                scores.bad[0] = int(S[Slot.BAD, 0])
-                return
+        if _samples(S, k, k1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
+                    True):  # stopped at the first bad sample
+            scores.bad[0] = int(S[Slot.BAD, 0])
+            return
         k = k1
 
 
