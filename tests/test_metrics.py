@@ -27,11 +27,12 @@ TS = 1e-4
 REF = 40.0
 
 
-def _run(omega, *, ref=None, torque_steps=((0.0, -0.7),), u=None, u_cmd=None, v=None) -> Run:
+def _run(omega, *, ref=None, torque_steps=((0.0, -0.7),), u=None, u_cmd=None, v=None,
+         reference_steps=((0.0, REF),)) -> Run:
     n = len(omega)
     t = np.arange(n) * TS
     sc = dataclasses.replace(SCENARIOS["constant"], duration_s=(n - 1) * TS,
-                             reference_steps=((0.0, REF),), torque_steps=torque_steps)
+                             reference_steps=reference_steps, torque_steps=torque_steps)
     ch = {name: np.zeros(n) for name in CHANNELS}
     ch.update(t_s=t, omega_rad_s=np.asarray(omega, float),
               omega_ref_rad_s=np.full(n, REF) if ref is None else ref,
@@ -90,6 +91,36 @@ def test_torque_segment_peak_and_recovery():
     assert s.recovery_time_s == pytest.approx(back, abs=TS)
     back10 = brentq(lambda x: (x / tau) * math.exp(1 - x / tau) - 0.1, tau, 100 * tau)
     assert s.recovery_10pct_s == pytest.approx(back10, abs=TS)
+
+
+def test_a_later_steps_settling_band_is_two_percent_of_its_step_not_its_target():
+    """A step from 20 to 40 rad/s at 0.5 s, the speed first-order behind it: the 2 % band is
+    0.4 rad/s (of the 20 rad/s step; 2 % of the 40 rad/s target would be 0.8), and the
+    settling time is the sample after the last one outside it, counted from the step."""
+    tau, t1, n = 0.02, 0.5, 10001
+    t = np.arange(n) * TS
+    i1 = round(t1 / TS)
+    ref = np.where(np.arange(n) >= i1, REF, REF / 2)
+    w = np.where(t >= t[i1], REF - REF / 2 * np.exp(-(t - t[i1]) / tau), REF / 2)
+    s = compute_metrics(_run(w, ref=ref, reference_steps=((0.0, REF / 2), (t1, REF)))).segments[-1]
+    assert s.kind == "reference" and s.step_rad_s == REF / 2 and s.start_s == pytest.approx(t1)
+    outside = np.flatnonzero((np.arange(n) >= i1) & (np.abs(w - ref) > 0.02 * REF / 2))
+    assert s.settling_time_s == pytest.approx(t[outside[-1] + 1] - t[i1], abs=1e-12)
+    assert s.settling_time_s == pytest.approx(tau * math.log(50.0), abs=TS)
+
+
+def test_torque_recovery_to_ten_percent_is_the_sample_after_the_last_one_beyond():
+    """The sample-exact rule behind the closed form above: the first sample after which
+    |omega - ref| stays within 10 % of the segment's peak, counted from the step."""
+    a, tau, t1, n = 3.0, 0.01, 0.5, 10001
+    t = np.arange(n) * TS
+    dt = np.clip(t - t1, 0.0, None)
+    w = REF - a * (dt / tau) * np.exp(1 - dt / tau)
+    s = compute_metrics(_run(w, torque_steps=((0.0, -0.7), (t1, -1.4)))).segments[-1]
+    i1 = round(t1 / TS)
+    err = np.abs(w[i1:] - REF)
+    last = np.flatnonzero(err > 0.1 * err.max())[-1]
+    assert s.recovery_10pct_s == pytest.approx(t[i1 + last + 1] - t[i1], abs=1e-12)
 
 
 def test_chattering_saturation_and_lyapunov_growth():
