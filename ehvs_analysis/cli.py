@@ -88,10 +88,10 @@ def _write_runs(runs: list, args: argparse.Namespace) -> None:
 def _print_metrics(runs: list, as_json: bool) -> None:
     metrics = [compute_metrics(r) for r in runs]
     if as_json:
-        from .analysis.outcomes import run_outcome
+        from .analysis.outcomes import metrics_outcome
 
         for run, m in zip(runs, metrics, strict=True):
-            outcome, cause, _ = run_outcome(run)
+            outcome, cause = metrics_outcome(run.status, m)
             print(json.dumps(m.to_dict() | {"outcome": outcome, "outcome_cause": cause},
                              sort_keys=True))
     else:

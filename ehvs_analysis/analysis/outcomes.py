@@ -59,6 +59,7 @@ __all__ = [
     "classify",
     "classify_columns",
     "count_reversals",
+    "metrics_outcome",
     "outcome_cause",
     "period_s",
     "run_outcome",
@@ -221,6 +222,16 @@ def classify_columns(cols: Mapping[str, Any]) -> dict[str, np.ndarray]:
             "tail_amplitude_rad_s": np.asarray(amplitude(s["tail_min_error_rad_s"],
                                                          s["tail_max_error_rad_s"])),
             "tail_period_s": np.asarray(period_s(s["tail_reversals"]))}
+
+
+def metrics_outcome(status: str, metrics: Any) -> tuple[str, str]:
+    """``(outcome, outcome_cause)`` of one run from its `RunMetrics` (the compiled tail
+    statistics `compute_metrics` already holds): the rule `classify_columns` applies to a
+    sweep's rows, so a run and its sweep row are named alike by construction."""
+    cols = {k: np.array([getattr(metrics, k)], dtype=float)
+            for k in ("samples", "duration_s", *TAIL_STATS)}
+    got = classify_columns({"status": np.array([status], dtype=object), **cols})
+    return str(got["outcome"][0]), str(got["outcome_cause"][0])
 
 
 # ---------------------------------------------------------------------------
