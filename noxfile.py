@@ -130,14 +130,15 @@ def report(session: nox.Session) -> None:
 
 @nox.session
 def tune(session: nox.Session) -> None:
-    """Tune every controller family (NSGA-II, same objectives) into reports/data/tuning.json.
+    """Tune every controller family over five seeds, to convergence, on a growing plant set;
+    validate the fronts on 1,024 held-out plants; write reports/data/tuning.json and
+    tuning_assessments.json.
 
-    Not part of ``report``, which reads the committed file. Resumable: checkpoints under
-    runs/tuning/ are replayed. ``-- --families pid dsc`` re-tunes some; ``-- --scheduler
-    tcp://HOST:PORT`` evaluates on a dask cluster.
+    Not part of ``report``, which reads the committed files. Resumable: checkpoints under
+    runs/tuning/ are replayed. ``-- --scheduler tcp://HOST:PORT`` evaluates on a dask cluster.
     """
     python = _env(session)
-    session.log("tuning pid, dsc, adaptive-dsc, kf-dsc (checkpoints in runs/tuning/)")
+    session.log("tuning pid, dsc, adaptive-dsc, kf-dsc over 5 seeds (checkpoints in runs/tuning/)")
     session.run(python, "-m", "ehvs_analysis.report.tune", "--out", f"{DATA}/tuning.json",
                 "--checkpoints", f"{RUNS}/tuning", *session.posargs, external=True)
 

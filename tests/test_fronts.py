@@ -229,6 +229,21 @@ def test_validation_repeats_the_nominal_objectives_and_averages_tv(small_run):
     assert v["settling_s"] == pytest.approx(settle, rel=5e-6)
 
 
+@pytest.mark.slow(cost_s=40)  # the small run: about 100 evaluations
+def test_validation_names_each_held_out_run_as_simulate_does(small_run):
+    from ehvs_analysis.analysis.outcomes import OUTCOMES, metrics_outcome
+    from ehvs_analysis.tuning.objectives import build_controller, plant_configs
+
+    entry, _ = small_run
+    plants = held_out_plants(SMALL.validation_plants)
+    for p, v in zip(entry["front"][:2], entry["validation"]["front"][:2], strict=False):
+        counts = dict.fromkeys(OUTCOMES, 0)
+        for cfg in plant_configs(build_controller("pid", p["gains"]), plants):
+            run = simulate(config=cfg)
+            counts[metrics_outcome(run.status, compute_metrics(run))[0]] += 1
+        assert v["outcomes"] == counts
+
+
 def test_cheap_improvements_find_a_point_that_is_worse_than_its_neighbours():
     job = PlantsJob(plant_set())
     real = job(("pid", {"pid.kp": 0.2, "pid.ki": 5.0, "pid.kd": 1e-4, "pid.tf_s": 5e-4}))["objectives"]

@@ -1,23 +1,21 @@
-"""Every controller family tuned in turn, with one budget and seed, into one ``tuning.json``.
+"""Every controller family tuned over several seeds, validated out of sample, into ``tuning.json``.
 
 The tuning study's inputs, and so the report application's (``nox -s tune``), not the
-library's: the library tunes one family (`ehvs_analysis.tuning.tune`, ``ehvs tune FAMILY``).
+library's: the library tunes one family (`ehvs_analysis.tuning.tune`, ``ehvs tune FAMILY``)
+and holds the multi-seed machinery (`ehvs_analysis.tuning.fronts`).
 
 ``python -m ehvs_analysis.report.tune --out FILE`` (the ``nox -s tune`` session writes
-``reports/data/tuning.json``) runs `ehvs_analysis.tuning.tune` for each family with
-`STUDY_SETTINGS` and `STUDY_SEED`, on a local process pool (or ``--scheduler
-tcp://HOST:PORT``), checkpointing each family under ``--checkpoints`` (default
-``runs/tuning/``), so a stopped study continues where it stopped. Beside it,
-`ASSESSMENTS_NAME` holds today's default gains of each family and the front point
-proposed in their place, assessed (`defaults_against_fronts`). The report's study
-(`ehvs_analysis.report.studies.tuning_study`) reads, compares and presents these two
-files.
-
-Budget: a family's evaluation is 20 two- to three-second closed-loop runs (one batched
-call) and a linearization, about 0.1 s of CPU on this 2-core machine at the default
-step; 32 individuals for 25 generations (800 evaluations) take 1 to 4 minutes per family
-on 2 workers (the machine is shared), within the 10-minute budget, and the four families
-well under 30 minutes.
+``reports/data/tuning.json``) runs `ehvs_analysis.tuning.fronts.run_fronts` with
+`STUDY_SETTINGS` for every family: five seeds, each to convergence on a plant set that grows
+towards the plants where the fronts do worst, the seeds' non-dominated union as the family's
+front, checked for cheap improvements, every point re-evaluated on 1,024 held-out plants and
+fresh noise seeds, and the verdict curves over the budgets of `ehvs_analysis.tuning.budgets`.
+It runs on a local process pool (or ``--scheduler tcp://HOST:PORT``) and checkpoints every
+generation of every seed under ``--checkpoints`` (default ``runs/tuning/``), so a stopped
+study continues where it stopped. Beside it, `ASSESSMENTS_NAME` holds today's default gains
+of each family and the front point proposed in their place, both assessed on the family's
+tuned plant set and on the held-out set (`defaults_against_fronts`). The report's study
+(`ehvs_analysis.report.studies.tuning_study`) reads, compares and presents these two files.
 """
 
 from __future__ import annotations
@@ -25,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -33,68 +30,39 @@ from typing import Any
 import numpy as np
 
 from ..errors import EhvsError
-from ..progress import Progress
-from ..tuning.objectives import OBJECTIVES, assess
-from ..tuning.optimizer import Front, checkpoint_matches, dominates, tune
+from ..tuning.fronts import FrontSettings, run_fronts
+from ..tuning.objectives import OBJECTIVES
+from ..tuning.optimizer import dominates
 from ..tuning.space import FAMILIES, family_space
 
-__all__ = ["ASSESSMENTS_NAME", "STUDY_SEED", "STUDY_SETTINGS", "defaults_against_fronts", "main",
-           "run_study"]
+__all__ = ["ASSESSMENTS_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "run_study"]
 
-STUDY_SETTINGS: dict[str, tuple[int, int]] = {name: (32, 25) for name in FAMILIES}
-"""(population, generations) of each family (`ehvs_analysis.tuning.space.FAMILIES`): the
-same budget for every one."""
-STUDY_SEED = 14
-"""The optimizer's seed, every family."""
+STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stage_generations=10,
+                               max_generations=30)
+"""How every family is tuned (`ehvs_analysis.tuning.fronts.FrontSettings`): the same budget
+for each; the last stage stops on convergence or after ``max_generations``."""
 
 
 def run_study(out: str | Path, *, families: Sequence[str] | None = None,
               workers: int | None = None, scheduler: str | None = None,
               checkpoints: str | Path = "runs/tuning") -> Path:
-    """Tune each family with `STUDY_SETTINGS` and write ``out`` in the tuning.json shape.
-
-    Families not tuned this time keep their entry of an existing ``out``.
-    """
-    from ..sweep.executors import open_executor
-
-    names = list(families) if families else list(STUDY_SETTINGS)
+    """Tune, validate and judge every family with `STUDY_SETTINGS` into ``out``, and write
+    the assessments beside it."""
+    names = list(families) if families else list(FAMILIES)
     for name in names:
         family_space(name)
-    out = Path(out)
-    fronts: dict[str, Any] = {}
-    if out.exists():
-        try:
-            fronts = dict(json.loads(out.read_text())["families"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise EhvsError(f"{out} is not a tuning.json ({exc}); allowed: a file written by "
-                            "this study, or a new path") from None
     if scheduler is None:
         from ..sweep.engine import warm_up
         from ..sweep.executors import warmed
 
         warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
-    with open_executor(workers, scheduler) as ex:
-        for name in names:
-            pop, gens = STUDY_SETTINGS[name]
-            ck = Path(checkpoints) / f"{name}.json"
-            if ck.exists() and not checkpoint_matches(ck, name, pop, STUDY_SEED):
-                print(f"{name}: {ck} is truncated or unreadable, or was written by other code "
-                      "or settings; starting afresh", file=sys.stderr)
-                ck.unlink()
-            start = time.perf_counter()
-            with Progress(pop * gens, sys.stderr, f"tune {name}", "eval",
-                          where=ex.description) as bar:
-                front: Front = tune(name, generations=gens, population=pop, seed=STUDY_SEED,
-                                    executor=ex, checkpoint=ck,
-                                    progress=bar.update)
-            fronts[name] = front.to_dict()
-            print(f"{name}: {len(front.points)} front points from {front.evaluations} "
-                  f"evaluations ({front.feasible_evaluations} feasible) in "
-                  f"{time.perf_counter() - start:.0f} s on {ex.description}", file=sys.stderr)
-    doc = {"families": {k: fronts[k] for k in FAMILIES if k in fronts}}
-    _write(out, doc)
-    _write(out.with_name(ASSESSMENTS_NAME), defaults_against_fronts(doc))
-    return out
+    out = Path(out)
+    path = run_fronts(out, families=names, settings=STUDY_SETTINGS, workers=workers,
+                      scheduler=scheduler, checkpoints=checkpoints)
+    doc = json.loads(path.read_text())
+    _write(out.with_name(ASSESSMENTS_NAME), defaults_against_fronts(doc, workers=workers,
+                                                                    scheduler=scheduler))
+    return path
 
 
 def _least_gain(p: dict[str, Any], dvec: np.ndarray) -> tuple[float, str]:
@@ -114,25 +82,58 @@ def _write(path: Path, obj: Any) -> None:
         f.write((json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
 
 
-def defaults_against_fronts(doc: dict[str, Any]) -> dict[str, Any]:
+def _assessed(family: str, gains: dict[str, float], job: Any) -> dict[str, Any]:
+    got = job((family, gains))
+    return {"controller": family, "gains": dict(gains), **got}
+
+
+def defaults_against_fronts(doc: dict[str, Any], *, workers: int | None = None,
+                            scheduler: str | None = None) -> dict[str, Any]:
     """Today's default gains of each family assessed, and the front point proposed instead.
 
-    A front point is proposed where some dominate the defaults: among those, the one whose
-    least improved objective improves most (relative to the default), so it is better
-    everywhere by as much as possible. It is assessed again for its constraints and disk
-    margin. Nothing is switched: the report states the proposal.
+    Both are assessed as the front was (`ehvs_analysis.tuning.plants.PlantsJob` on the
+    family's tuned plant set ``plants.set``: objectives, constraints, disk margin) and on
+    the held-out set (`ehvs_analysis.tuning.validation.validate`). A front point is a
+    candidate where some dominate the defaults: among those, the one whose least improved
+    objective improves most (relative to the default). It is proposed only if, on the
+    held-out plants, it fails no more plants than the defaults and its worst IAE is no
+    larger (``proposed``, with ``held_out_check`` saying which held). Nothing is switched:
+    the report states the proposal.
     """
+    from ..sweep.executors import open_executor
+    from ..tuning.plants import PlantsJob, plants_from_json
+    from ..tuning.validation import validate
+
     out: dict[str, Any] = {}
-    for name, entry in doc["families"].items():
-        d = assess(name, {})
-        dvec = np.array([d.objectives[k] for k in OBJECTIVES])
-        dom = [p for p in entry["front"]
-               if dominates(np.array([p["objectives"][k] for k in OBJECTIVES]), dvec)]
-        proposal = None
-        if dom:
-            best = max(dom, key=lambda p, dv=dvec: _least_gain(p, dv))
-            proposal = assess(name, best["gains"]).to_dict()
-        out[name] = {"defaults": d.to_dict(), "dominated_by": len(dom), "proposal": proposal}
+    with open_executor(workers, scheduler) as ex:
+        for name, entry in doc["families"].items():
+            job = PlantsJob(plants_from_json(entry["plants"]["set"]))
+            d = _assessed(name, {}, job)
+            dvec = np.array([d["objectives"][k] for k in OBJECTIVES])
+            dom = [p for p in entry["front"]
+                   if dominates(np.array([p["objectives"][k] for k in OBJECTIVES]), dvec)]
+            best = max(dom, key=lambda p, dv=dvec: _least_gain(p, dv)) if dom else None
+            pts = [{"gains": {}}] + ([best] if best is not None else [])
+            held = validate(name, pts, n=entry["validation"]["plants"],
+                            seed=entry["validation"]["seed"],
+                            noise_seeds=entry["validation"]["noise_seeds"], executor=ex)["front"]
+            row: dict[str, Any] = {"defaults": d, "defaults_held_out": held[0],
+                                   "dominated_by": len(dom), "proposal": None,
+                                   "proposal_held_out": None, "proposed": False,
+                                   "held_out_check": "no front point dominates the defaults"}
+            if best is not None:
+                p, h = held[1]["objectives"], held[0]["objectives"]
+                fails_ok = p["failed_plants"] is not None and p["failed_plants"] <= h["failed_plants"]
+                worst_ok = (p["worst_iae_rad"] is not None and h["worst_iae_rad"] is not None
+                            and p["worst_iae_rad"] <= h["worst_iae_rad"])
+                row.update(proposal=_assessed(name, dict(best["gains"]), job),
+                           proposal_held_out=held[1], proposed=bool(fails_ok and worst_ok),
+                           held_out_check=(
+                               f"held-out failed plants {p['failed_plants']:g} vs "
+                               f"{h['failed_plants']:g} ({'ok' if fails_ok else 'worse'}), "
+                               f"held-out worst IAE {p['worst_iae_rad']} vs {h['worst_iae_rad']} rad "
+                               f"({'ok' if worst_ok else 'worse'})"))
+            out[name] = row
     return out
 
 

@@ -15,7 +15,8 @@
 that beats a front point by more than 1 % in every objective joins the front (the record
 says how many did: none, on a converged front). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
 `plants.PlantsJob`). The family's front is the non-dominated union of the seeds' last-stage
-archives, kept whole. Each seed's hypervolume against evaluations (fixed normalization,
+archives, kept whole up to ``front_points`` (200) and otherwise the ``front_points`` spread
+picks of `plants.representatives` (``front_found`` says how many the union had). Each seed's hypervolume against evaluations (fixed normalization,
 `convergence.NORMALIZATION`) is recorded; the front is then re-evaluated out of sample
 (`validation.validate`) and the verdict curves drawn (`verdicts`).
 
@@ -90,6 +91,7 @@ class FrontSettings:
     tol: float = 2e-3
     min_generations: int = 10
     validation_plants: int = 1024
+    front_points: int = 200
     refine_perturbations: int = 1
     refine_random: int = 40
 
@@ -97,7 +99,7 @@ class FrontSettings:
         """`ParameterError` naming the first bad setting."""
         for name in ("population", "max_generations", "stages", "stage_generations", "grow_add",
                      "grow_points", "period", "min_generations", "validation_plants",
-                     "refine_perturbations", "refine_random"):
+                     "refine_perturbations", "refine_random", "front_points"):
             v = getattr(self, name)
             low = 4 if name == "population" else (
                 0 if name in ("validation_plants", "refine_perturbations", "refine_random") else 1)
@@ -187,7 +189,8 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
     -------
     dict
         ``bounds``, ``objectives``, ``front`` (every union point: ``gains``, ``objectives``),
-        ``front_seeds`` (the seeds that found each point), ``seeds``, ``convergence``
+        ``front_seeds`` (the seeds that found each point), ``front_found`` (the union's
+        size before the ``front_points`` cap), ``seeds``, ``convergence``
         (``ideal``, ``nadir``, ``log``, ``reference``, ``seeds``: ``{SEED: [[evaluations,
         hypervolume], ...]}`` of the last stage, evaluations counted from the run's start),
         ``hypervolume`` (of the union), ``evaluations`` (per seed), ``generations`` (per
@@ -245,12 +248,17 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
                     f"{len(front.points)} front points, {front.evaluations} evaluations in "
                     f"{time.perf_counter() - start:.0f} s")
     union, origin = union_front(prev)
+    found = len(union)
+    if found > settings.front_points:  # spread picks, in the union's order
+        keep = sorted(representatives(_points_objectives(union), settings.front_points))
+        union, origin = [union[i] for i in keep], [origin[i] for i in keep]
     rows = [{"objectives": p.objectives, "constraints": {}} for p in union]
     return {
         "bounds": {b.name: [b.low, b.high] for b in space},
         "objectives": list(OBJECTIVES),
         "front": [p.to_dict() for p in union],
         "front_seeds": origin,
+        "front_found": found,
         "seeds": list(settings.seeds),
         "algorithm": algorithm,
         "convergence": {**NORMALIZATION.to_dict(),

@@ -77,6 +77,7 @@ __all__ = [
     "PlantCase",
     "assess",
     "build_controller",
+    "cases_of",
     "disk_margin_check",
     "evaluate",
     "evaluation_configs",
@@ -317,8 +318,13 @@ def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
     """
     from ..sweep.engine import run_block
 
-    n_seg = 3  # the paper cases have at most three segments
-    block = run_block(list(configs), n_seg)
+    return cases_of(run_block(list(configs), 3))  # the paper cases have at most three segments
+
+
+def cases_of(block: Any) -> list[CaseResult]:
+    """Each run of a `sweep.engine.BlockResult` (three segment columns or more) reduced to a
+    `CaseResult`, the reduction `run_cases` applies."""
+    n_seg = 3
     m, seg = block.metrics, block.segments
     out = []
     for i, status in enumerate(block.status):

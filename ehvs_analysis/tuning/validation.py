@@ -19,6 +19,10 @@ never drew from) and on `NOISE_SEEDS`, and reports per point:
     reference, or the run left its bounds).
 ``disk_margin``
     Balanced disk margin alpha at the operating point.
+
+and, beside the objectives, ``outcomes``: how many held-out plants' runs end in each of
+`analysis.outcomes.OUTCOMES` (``tracks``, ``offset``, ``limit-cycle``, ``stall``,
+``diverged``, ``invalid``), the sweep's classification of the same engine columns.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis.outcomes import OUTCOMES, classify_columns
 from ..model.params import PlantParams
 from ..model.scenarios import SCENARIOS
 from ..run import RunConfig, SimSettings
@@ -40,6 +45,7 @@ from .objectives import (
     PAPER_CASES,
     PlantCase,
     build_controller,
+    cases_of,
     disk_margin_check,
     plant_configs,
     plausible_plants,
@@ -64,7 +70,7 @@ def held_out_plants(n: int = VALIDATION_PLANTS, seed: int = VALIDATION_SEED) -> 
 
 
 def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tuple[int, ...]]
-               ) -> dict[str, float]:
+               ) -> dict[str, Any]:
     from ..sweep.engine import run_block
 
     family, gains, plants, seeds = item
@@ -78,9 +84,11 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
         pressure_noise_std_pa=NOISE_PRESSURE_PA, seed=s), controller=ctrl, params=nominal,
         settings=settings) for s in seeds]
     on_plants = plant_configs(ctrl, plants)
-    res = run_cases(paper + noisy + on_plants)
+    res = run_cases(paper + noisy)
+    block = run_block(on_plants, 3)
+    pl = cases_of(block)
     settle = run_block(paper[:1], 1).segments["seg0.settling_time_s"][0]
-    p, nz, pl = res[:3], res[3:3 + len(seeds)], res[3 + len(seeds):]
+    p, nz = res[:3], res[3:3 + len(seeds)]
     nan = math.nan
     tv = np.array([r.tv_u_v if r.ok else nan for r in nz])
     iae = np.array([r.iae_rad if r.ok else math.inf for r in pl])
@@ -100,22 +108,27 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
         "disk_margin": float(alpha),
     }
     # JSON has no NaN or inf: a measure that does not exist (no settling, a failed run) is None.
-    return {k: (round_significant(v) if math.isfinite(v) else None) for k, v in out.items()}
+    objectives = {k: (round_significant(v) if math.isfinite(v) else None) for k, v in out.items()}
+    named = classify_columns({"status": np.array(block.status, dtype=object), **block.metrics})
+    counts = {k: int(np.count_nonzero(named["outcome"] == k)) for k in OUTCOMES}
+    return {"objectives": objectives, "outcomes": counts}
 
 
 def validate_point(family: str, gains: Mapping[str, float], plants: Sequence[PlantCase],
-                   seeds: Sequence[int] = NOISE_SEEDS) -> dict[str, float | None]:
-    """The held-out measures (module docstring) of one set of gains."""
+                   seeds: Sequence[int] = NOISE_SEEDS) -> dict[str, Any]:
+    """``{"objectives": {...}, "outcomes": {...}}``: the held-out measures and outcome
+    counts (module docstring) of one set of gains."""
     return _point_job((family, dict(gains), tuple(plants), tuple(seeds)))
 
 
 def validate(family: str, front: Sequence[Mapping[str, Any]], *, n: int = VALIDATION_PLANTS,
              seed: int = VALIDATION_SEED, noise_seeds: Sequence[int] = NOISE_SEEDS,
              executor: Any = None) -> dict[str, Any]:
-    """``{"plants": n, "seed", "noise_seeds", "front": [{"objectives": {...}}, ...]}``: every
-    front point (``{"gains", ...}``), in the front's order, on ``n`` held-out plants."""
+    """``{"plants": n, "seed", "noise_seeds", "front": [{"objectives": {...}, "outcomes":
+    {...}}, ...]}``: every front point (``{"gains", ...}``), in the front's order, on ``n``
+    held-out plants."""
     plants = held_out_plants(n, seed)
     items = [(family, dict(p["gains"]), plants, tuple(noise_seeds)) for p in front]
     rows = list(executor.map(_point_job, items)) if executor is not None else [_point_job(i) for i in items]
     return {"plants": n, "seed": seed, "noise_seeds": list(noise_seeds),
-            "front": [{"objectives": r} for r in rows]}
+            "front": rows}
