@@ -43,7 +43,7 @@ import numpy as np
 
 from ._kernels import CP, N_CPARAMS, SWITCHING, Kind
 from .errors import ParameterError, require_type
-from .model.params import PlantParams, check_range
+from .model.params import PlantParams, Range
 
 __all__ = [
     "ALL_CONTROLLERS",
@@ -63,11 +63,6 @@ __all__ = [
     "resolve_controller",
 ]
 
-
-
-def _finite(owner: str, name: str, value: float, low: float, high: float, **kw: Any) -> float:
-    check_range(owner, name, value, low, high, **kw)
-    return float(value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,15 +106,17 @@ class DscGains:
     torque_nominal_nm: float = -0.7
     radicand_floor_pa: float = 1e5
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "k1_rad_s2": Range(0.0, 1e8), "k2_pa_s": Range(0.0, 1e15), "k3_m2_s": Range(0.0, 1e2),
+        "tau_1_s": Range(0.0, 10.0), "tau_2_s": Range(0.0, 10.0),
+        "phi_1_rad_s": Range(0.0, 1e4), "phi_2_pa": Range(0.0, 1e9), "phi_3_m2": Range(0.0, 1.0),
+        "torque_nominal_nm": Range(-1e4, 1e4), "radicand_floor_pa": Range(0.0, 1e9),
+    }
+    """The allowed range of each numeric field (checked here and by the sweep's array checks)."""
+
     def __post_init__(self) -> None:
-        o = "dsc"
-        for name, low, high in (
-            ("k1_rad_s2", 0.0, 1e8), ("k2_pa_s", 0.0, 1e15), ("k3_m2_s", 0.0, 1e2),
-            ("tau_1_s", 0.0, 10.0), ("tau_2_s", 0.0, 10.0),
-            ("phi_1_rad_s", 0.0, 1e4), ("phi_2_pa", 0.0, 1e9), ("phi_3_m2", 0.0, 1.0),
-            ("torque_nominal_nm", -1e4, 1e4), ("radicand_floor_pa", 0.0, 1e9),
-        ):
-            object.__setattr__(self, name, _finite(o, name, getattr(self, name), low, high))
+        for name, r in self.RANGES.items():
+            object.__setattr__(self, name, r.check("dsc", name, getattr(self, name)))
         if self.switching not in SWITCHING:
             raise ParameterError(
                 f"dsc.switching = {self.switching!r}; allowed: {', '.join(SWITCHING)}"
@@ -159,10 +156,18 @@ class AdaptationGains:
     sigma_1_s: float = 0.0
     initial_torque_nm: float | None = None
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "gamma": Range(0.0, 1e6, low_inclusive=True), "gate_rad_s": Range(0.0, math.inf),
+        "sigma_1_s": Range(0.0, 1e6, low_inclusive=True),
+        "initial_torque_nm": Range(-1e4, 1e4),
+    }
+    """The allowed range of the fields checked one by one (``initial_torque_nm`` when not
+    None); the projection bounds are checked together (``torque_min_nm < torque_max_nm``)."""
+
     def __post_init__(self) -> None:
-        o = "adaptive"
-        object.__setattr__(self, "gamma", _finite(o, "gamma", self.gamma, 0.0, 1e6, low_inclusive=True))
-        object.__setattr__(self, "gate_rad_s", _finite(o, "gate_rad_s", self.gate_rad_s, 0.0, math.inf))
+        o, r = "adaptive", self.RANGES
+        object.__setattr__(self, "gamma", r["gamma"].check(o, "gamma", self.gamma))
+        object.__setattr__(self, "gate_rad_s", r["gate_rad_s"].check(o, "gate_rad_s", self.gate_rad_s))
         for name in ("torque_min_nm", "torque_max_nm"):
             raw = getattr(self, name)
             try:
@@ -180,11 +185,10 @@ class AdaptationGains:
                 f"adaptive.torque_min_nm = {self.torque_min_nm:g} must be below "
                 f"adaptive.torque_max_nm = {self.torque_max_nm:g}"
             )
-        object.__setattr__(self, "sigma_1_s", _finite(o, "sigma_1_s", self.sigma_1_s, 0.0, 1e6,
-                                                      low_inclusive=True))
+        object.__setattr__(self, "sigma_1_s", r["sigma_1_s"].check(o, "sigma_1_s", self.sigma_1_s))
         if self.initial_torque_nm is not None:
-            object.__setattr__(self, "initial_torque_nm",
-                               _finite(o, "initial_torque_nm", self.initial_torque_nm, -1e4, 1e4))
+            object.__setattr__(self, "initial_torque_nm", r["initial_torque_nm"].check(
+                o, "initial_torque_nm", self.initial_torque_nm))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -220,26 +224,42 @@ class PidGains:
     tf_s: float = 1e-3
     tracking_time_s: float | None = None
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "kp": Range(0.0, 1e6, low_inclusive=True), "ki": Range(0.0, 1e8, low_inclusive=True),
+        "kd": Range(0.0, 1e6, low_inclusive=True), "tf_s": Range(0.0, 10.0),
+        "tracking_time_s": Range(0.0, 1e3),
+    }
+    """The allowed range of each numeric field (``tracking_time_s`` when not None); besides,
+    kp, ki and kd must not all be 0 (`all_zero`)."""
+
     def __post_init__(self) -> None:
-        o = "pid"
-        for name, low, high in (("kp", 0.0, 1e6), ("ki", 0.0, 1e8), ("kd", 0.0, 1e6)):
-            object.__setattr__(self, name, _finite(o, name, getattr(self, name), low, high,
-                                                   low_inclusive=True))
-        object.__setattr__(self, "tf_s", _finite(o, "tf_s", self.tf_s, 0.0, 10.0))
-        if self.kp == 0.0 and self.ki == 0.0 and self.kd == 0.0:
+        for name in ("kp", "ki", "kd", "tf_s"):
+            object.__setattr__(self, name, self.RANGES[name].check("pid", name, getattr(self, name)))
+        if all_zero(self.kp, self.ki, self.kd):
             raise ParameterError("pid gains are all zero; allowed: at least one of kp, ki, kd > 0")
         if self.tracking_time_s is not None:
-            object.__setattr__(self, "tracking_time_s",
-                               _finite(o, "tracking_time_s", self.tracking_time_s, 0.0, 1e3))
+            object.__setattr__(self, "tracking_time_s", self.RANGES["tracking_time_s"].check(
+                "pid", "tracking_time_s", self.tracking_time_s))
 
     @property
     def anti_windup_gain_1_s(self) -> float:
         """Back-calculation gain 1/T_t (1/s) applied to (u_sat - u_cmd)."""
-        if self.tracking_time_s is not None:
-            return 1.0 / self.tracking_time_s
-        if self.ki > 0.0 and self.kp > 0.0:
-            return self.ki / self.kp
-        return 0.0
+        return float(anti_windup_gain(self.kp, self.ki, self.tracking_time_s))
+
+
+def all_zero(kp: Any, ki: Any, kd: Any) -> Any:
+    """Whether the PID gains are all 0 (refused), elementwise for arrays."""
+    return (kp == 0.0) & (ki == 0.0) & (kd == 0.0)
+
+
+def anti_windup_gain(kp: Any, ki: Any, tracking_time_s: Any) -> Any:
+    """`PidGains.anti_windup_gain_1_s` of the gains given, elementwise for arrays: 1/T_t with
+    a tracking time, else ki/kp when both are > 0, else 0."""
+    if tracking_time_s is not None:
+        return 1.0 / np.asarray(tracking_time_s, dtype=float)
+    kp, ki = np.asarray(kp, dtype=float), np.asarray(ki, dtype=float)
+    both = (ki > 0.0) & (kp > 0.0)
+    return np.where(both, ki / np.where(both, kp, 1.0), 0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -273,10 +293,15 @@ class KalmanNoise:
     pressure_meas_std_pa: float = 2e4
     torque_initial_std_nm: float = 1.0
 
+    RANGES: ClassVar[dict[str, Range]] = dict.fromkeys(
+        ("torque_walk_std_nm_sqrt_s", "omega_process_std_rad_s2", "omega_meas_std_rad_s",
+         "pressure_meas_std_pa", "torque_initial_std_nm"), Range(0.0, 1e9))
+    """The allowed range of each field."""
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, _finite("kalman", f.name, getattr(self, f.name),
-                                                     0.0, 1e9))
+            object.__setattr__(self, f.name, self.RANGES[f.name].check("kalman", f.name,
+                                                                     getattr(self, f.name)))
 
 
 SECTION_TYPES: dict[str, type] = {"dsc": DscGains, "adaptive": AdaptationGains,
@@ -305,7 +330,15 @@ class Controller:
                          hint=" or None (the true plant)" if f.name == "model" else "")
 
     def pack(self) -> np.ndarray:
-        """Packed parameter vector for the compiled loop."""
+        """Packed parameter vector for the compiled loop (the `CP` layout)."""
+        return self.pack_into(self, np.zeros(N_CPARAMS))
+
+    @staticmethod
+    def pack_into(sections: Any, cp: np.ndarray) -> np.ndarray:
+        """Write the `CP` layout of ``sections`` into ``cp`` (shape ``(N_CPARAMS, ...)``) and
+        return it. ``sections`` is a controller of this class, or any object with its gains
+        sections as attributes whose numeric fields may be arrays of one length (the sweep
+        packs a block's gains as columns with the very assignments of one controller)."""
         raise NotImplementedError
 
     def to_dict(self) -> dict[str, Any]:
@@ -335,9 +368,9 @@ class Dsc(Controller):
     kind: ClassVar[Kind] = Kind.DSC
     dsc: DscGains = DscGains()
 
-    def pack(self) -> np.ndarray:
-        cp = np.zeros(N_CPARAMS)
-        _pack_dsc(self.dsc, cp)
+    @staticmethod
+    def pack_into(sections: Any, cp: np.ndarray) -> np.ndarray:
+        _pack_dsc(sections.dsc, cp)
         return cp
 
 
@@ -350,13 +383,14 @@ class AdaptiveDsc(Controller):
     dsc: DscGains = DscGains()
     adaptive: AdaptationGains = AdaptationGains()
 
-    def pack(self) -> np.ndarray:
-        cp = np.zeros(N_CPARAMS)
-        _pack_dsc(self.dsc, cp)
-        a = self.adaptive
+    @staticmethod
+    def pack_into(sections: Any, cp: np.ndarray) -> np.ndarray:
+        _pack_dsc(sections.dsc, cp)
+        a = sections.adaptive
         cp[CP.GAMMA], cp[CP.GATE] = a.gamma, a.gate_rad_s
         cp[CP.TORQUE_MIN], cp[CP.TORQUE_MAX], cp[CP.SIGMA] = a.torque_min_nm, a.torque_max_nm, a.sigma_1_s
-        cp[CP.TORQUE_INITIAL] = self.dsc.torque_nominal_nm if a.initial_torque_nm is None else a.initial_torque_nm
+        cp[CP.TORQUE_INITIAL] = (sections.dsc.torque_nominal_nm if a.initial_torque_nm is None
+                                 else a.initial_torque_nm)
         return cp
 
 
@@ -373,10 +407,10 @@ class KfDsc(Controller):
     dsc: DscGains = DscGains()
     kalman: KalmanNoise = KalmanNoise()
 
-    def pack(self) -> np.ndarray:
-        cp = np.zeros(N_CPARAMS)
-        _pack_dsc(self.dsc, cp)
-        k = self.kalman
+    @staticmethod
+    def pack_into(sections: Any, cp: np.ndarray) -> np.ndarray:
+        _pack_dsc(sections.dsc, cp)
+        k = sections.kalman
         cp[CP.KF_TORQUE_WALK], cp[CP.KF_OMEGA_PROCESS] = k.torque_walk_std_nm_sqrt_s, k.omega_process_std_rad_s2
         cp[CP.KF_OMEGA_MEAS], cp[CP.KF_PRESSURE_MEAS] = k.omega_meas_std_rad_s, k.pressure_meas_std_pa
         cp[CP.KF_TORQUE_P0] = k.torque_initial_std_nm
@@ -391,11 +425,11 @@ class Pid(Controller):
     kind: ClassVar[Kind] = Kind.PID
     pid: PidGains = PidGains()
 
-    def pack(self) -> np.ndarray:
-        cp = np.zeros(N_CPARAMS)
-        g = self.pid
+    @staticmethod
+    def pack_into(sections: Any, cp: np.ndarray) -> np.ndarray:
+        g = sections.pid
         cp[CP.KP], cp[CP.KI], cp[CP.KD], cp[CP.TF] = g.kp, g.ki, g.kd, g.tf_s
-        cp[CP.KAW] = g.anti_windup_gain_1_s
+        cp[CP.KAW] = anti_windup_gain(g.kp, g.ki, g.tracking_time_s)
         return cp
 
 

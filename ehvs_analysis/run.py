@@ -11,17 +11,18 @@ import hashlib
 import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ._kernels import Row
 from .controllers import Controller, controller_from_dict
 from .errors import DivergenceError, ParameterError, require_type
-from .model.params import PlantParams, check_range
+from .model.params import PlantParams, Range
 from .model.scenarios import Scenario
 
-__all__ = ["CHANNELS", "SPEED_ERROR_BUDGET_RAD_S", "Run", "RunConfig", "SimSettings"]
+__all__ = ["CHANNELS", "SPEED_ERROR_BUDGET_RAD_S", "Run", "RunConfig", "SimSettings",
+           "substeps_of"]
 
 CHANNELS: dict[str, str] = {
     "t_s": "simulation time at the controller sample (s)",
@@ -73,21 +74,29 @@ class SimSettings:
     sample_time_s: float = 1e-4
     max_substep_s: float = 1e-4
 
+    RANGES: ClassVar[dict[str, Range]] = {"sample_time_s": Range(1e-7, 1.0),
+                                          "max_substep_s": Range(1e-9, 1.0)}
+    """The allowed range of each field."""
+
     def __post_init__(self) -> None:
-        check_range("sim", "sample_time_s", self.sample_time_s, 1e-7, 1.0)
-        check_range("sim", "max_substep_s", self.max_substep_s, 1e-9, 1.0)
-        object.__setattr__(self, "sample_time_s", float(self.sample_time_s))
-        object.__setattr__(self, "max_substep_s", float(self.max_substep_s))
+        for name, r in self.RANGES.items():
+            object.__setattr__(self, name, r.check("sim", name, getattr(self, name)))
 
     @property
     def substeps(self) -> int:
         """RK4 steps per controller sample."""
-        return max(1, int(np.ceil(self.sample_time_s / self.max_substep_s - 1e-9)))
+        return int(substeps_of(self.sample_time_s, self.max_substep_s))
 
     @property
     def substep_s(self) -> float:
         """The RK4 step actually used (s)."""
         return self.sample_time_s / self.substeps
+
+
+def substeps_of(sample_time_s: Any, max_substep_s: Any) -> Any:
+    """`SimSettings.substeps` of the settings given, elementwise for arrays (int64)."""
+    steps = np.ceil(np.asarray(sample_time_s) / max_substep_s - 1e-9).astype(np.int64)
+    return np.maximum(steps, 1)
 
 
 SPEED_ERROR_BUDGET_RAD_S = 1e-4

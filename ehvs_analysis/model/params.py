@@ -9,16 +9,25 @@ valve voltage limit). The field names are a public interface: the CLI's
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .._kernels import N_PC, PC
 from ..errors import ParameterError, require_type
 
-__all__ = ["PlantParams", "check_range", "plant_coefficients"]
+__all__ = ["PLANT_RANGES", "PlantParams", "Range", "check_range", "coefficients_into",
+           "in_range", "plant_coefficients"]
+
+
+def in_range(value: Any, low: float, high: float, *, low_inclusive: bool = False,
+             high_inclusive: bool = True) -> Any:
+    """Whether ``low < value <= high`` (bounds as flagged), elementwise for an array; NaN is
+    never in range. The one comparison `check_range` and the sweep's array checks make."""
+    ok_low = value >= low if low_inclusive else value > low
+    ok_high = value <= high if high_inclusive else value < high
+    return ok_low & ok_high  # NaN fails both comparisons
 
 
 def check_range(
@@ -48,13 +57,31 @@ def check_range(
             f"{owner}.{name} = {_short(value)} is not a number; allowed: a number in "
             f"{_range_text(low, high, low_inclusive, high_inclusive)}"
         ) from None
-    ok_low = v >= low if low_inclusive else v > low
-    ok_high = v <= high if high_inclusive else v < high
-    if math.isnan(v) or not (ok_low and ok_high):
+    if not in_range(v, low, high, low_inclusive=low_inclusive, high_inclusive=high_inclusive):
         raise ParameterError(
             f"{owner}.{name} = {_short(value)} is out of range; allowed: "
             f"{_range_text(low, high, low_inclusive, high_inclusive)}"
         )
+
+
+class Range(NamedTuple):
+    """A field's allowed interval, ``low < value <= high`` by default (`check_range`)."""
+
+    low: float
+    high: float
+    low_inclusive: bool = False
+    high_inclusive: bool = True
+
+    def check(self, owner: str, name: str, value: Any) -> float:
+        """``float(value)`` if in range, else `ParameterError` naming ``owner.name``."""
+        check_range(owner, name, value, self.low, self.high, low_inclusive=self.low_inclusive,
+                    high_inclusive=self.high_inclusive)
+        return float(value)
+
+    def holds(self, values: np.ndarray) -> np.ndarray:
+        """Elementwise: which ``values`` are in range (`in_range`)."""
+        return in_range(values, self.low, self.high, low_inclusive=self.low_inclusive,
+                        high_inclusive=self.high_inclusive)
 
 
 def as_number(name: str, value: Any) -> float:
@@ -78,23 +105,23 @@ def _range_text(low: float, high: float, low_inc: bool, high_inc: bool) -> str:
     return f"{'[' if low_inc else '('}{low:g}, {high:g}{']' if high_inc else ')'}"
 
 
-# (low, high) open-closed bounds: wide enough for any real servo drive, narrow
-# enough to catch unit mistakes (bar for Pa, cm^3 for m^3).
-_PLANT_BOUNDS: dict[str, tuple[float, float]] = {
-    "inertia_kg_m2": (0.0, 1e3),
-    "displacement_m3_rad": (0.0, 1e-2),
-    "viscous_damping_nm_s_rad": (-0.0, 1e3),
-    "leakage_m5_n_s": (-0.0, 1e-6),
-    "bulk_modulus_pa": (1e6, 1e11),
-    "chamber_volume_m3": (0.0, 1.0),
-    "discharge_coefficient": (0.0, 1.0),
-    "valve_gain_m2_v": (0.0, 1e-2),
-    "valve_time_constant_s": (0.0, 10.0),
-    "supply_pressure_pa": (1e4, 1e9),
-    "oil_density_kg_m3": (100.0, 5000.0),
-    "max_voltage_v": (0.0, 1e3),
+# Open-closed bounds (damping and leakage may be 0): wide enough for any real servo drive,
+# narrow enough to catch unit mistakes (bar for Pa, cm^3 for m^3).
+PLANT_RANGES: dict[str, Range] = {
+    "inertia_kg_m2": Range(0.0, 1e3),
+    "displacement_m3_rad": Range(0.0, 1e-2),
+    "viscous_damping_nm_s_rad": Range(-0.0, 1e3, low_inclusive=True),
+    "leakage_m5_n_s": Range(-0.0, 1e-6, low_inclusive=True),
+    "bulk_modulus_pa": Range(1e6, 1e11),
+    "chamber_volume_m3": Range(0.0, 1.0),
+    "discharge_coefficient": Range(0.0, 1.0),
+    "valve_gain_m2_v": Range(0.0, 1e-2),
+    "valve_time_constant_s": Range(0.0, 10.0),
+    "supply_pressure_pa": Range(1e4, 1e9),
+    "oil_density_kg_m3": Range(100.0, 5000.0),
+    "max_voltage_v": Range(0.0, 1e3),
 }
-_NON_NEGATIVE = {"viscous_damping_nm_s_rad", "leakage_m5_n_s"}
+"""Each field's allowed range (`PlantParams` checks them; so do the sweep's array checks)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,12 +171,8 @@ class PlantParams:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            low, high = _PLANT_BOUNDS[f.name]
-            check_range(
-                "plant", f.name, getattr(self, f.name), low, high,
-                low_inclusive=f.name in _NON_NEGATIVE,
-            )
-            object.__setattr__(self, f.name, float(getattr(self, f.name)))
+            object.__setattr__(self, f.name,
+                               PLANT_RANGES[f.name].check("plant", f.name, getattr(self, f.name)))
 
     def to_dict(self) -> dict[str, Any]:
         """Return the fields as a plain dict (JSON-ready)."""
@@ -173,14 +196,19 @@ def plant_coefficients(params: PlantParams) -> np.ndarray:
         a6 = 2 beta C_d/(V_0 sqrt(rho)), a7 = 1/tau_sv, a8 = K_sv/tau_sv.
     """
     require_type("params", params, PlantParams)
-    p = params
+    return coefficients_into(params, np.empty(N_PC))
+
+
+def coefficients_into(p: Any, c: np.ndarray) -> np.ndarray:
+    """`plant_coefficients` of ``p`` (a `PlantParams`, or any object with its field names as
+    attributes, arrays of one length included) written into ``c``, shape ``(N_PC, ...)``:
+    the sweep packs a block's plants as columns with the very operations of one plant."""
     k = 2.0 * p.bulk_modulus_pa / p.chamber_volume_m3
-    c = np.empty(N_PC)
     c[PC.A1] = p.viscous_damping_nm_s_rad / p.inertia_kg_m2
     c[PC.A2] = p.displacement_m3_rad / p.inertia_kg_m2
     c[PC.A4] = k * p.displacement_m3_rad
     c[PC.A5] = k * p.leakage_m5_n_s
-    c[PC.A6] = k * p.discharge_coefficient / math.sqrt(p.oil_density_kg_m3)
+    c[PC.A6] = k * p.discharge_coefficient / np.sqrt(p.oil_density_kg_m3)
     c[PC.A7] = 1.0 / p.valve_time_constant_s
     c[PC.A8] = p.valve_gain_m2_v / p.valve_time_constant_s
     c[PC.J] = p.inertia_kg_m2

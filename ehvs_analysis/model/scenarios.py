@@ -13,13 +13,13 @@ import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from .._kernels import OMEGA_LIMIT_RAD_S
 from ..errors import ParameterError
-from .params import check_range
+from .params import Range
 
 __all__ = ["SCENARIOS", "Scenario", "parse_steps", "resolve_scenario"]
 
@@ -111,6 +111,14 @@ class Scenario:
     pressure_noise_std_pa: float = 0.0
     seed: int = 0
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "duration_s": Range(0.0, math.inf, high_inclusive=False),
+        "omega_noise_std_rad_s": Range(0.0, 1e3, low_inclusive=True),
+        "pressure_noise_std_pa": Range(0.0, 1e8, low_inclusive=True),
+    }
+    """The allowed range of the numeric fields (how long a run may be is `RunConfig`'s
+    limit on its sample count; the seed is an integer >= 0)."""
+
     def __post_init__(self) -> None:
         if (not isinstance(self.name, str) or not self.name or self.name.startswith(".")
                 or any(c in "/\\" or c.isspace() or not c.isprintable() for c in self.name)):
@@ -120,9 +128,9 @@ class Scenario:
             )
         # Finite and positive; how long a run may be is one limit, on its sample count,
         # checked where the sample time is known (RunConfig: 1000 s at 10 kHz).
-        check_range("scenario", "duration_s", self.duration_s, 0.0, math.inf, high_inclusive=False)
         set_ = object.__setattr__
-        set_(self, "duration_s", float(self.duration_s))
+        r = self.RANGES
+        set_(self, "duration_s", r["duration_s"].check("scenario", "duration_s", self.duration_s))
         set_(self, "reference_steps", _check_steps(
             "reference_steps", self.reference_steps, self.duration_s, OMEGA_LIMIT_RAD_S, "rad/s"))
         set_(self, "torque_steps", _check_steps(
@@ -140,12 +148,8 @@ class Scenario:
                 "(omega_rad_s, p_load_pa, valve_area_m2)"
             )
         set_(self, "initial_state", init)
-        check_range("scenario", "omega_noise_std_rad_s", self.omega_noise_std_rad_s, 0.0, 1e3,
-                    low_inclusive=True)
-        check_range("scenario", "pressure_noise_std_pa", self.pressure_noise_std_pa, 0.0, 1e8,
-                    low_inclusive=True)
-        set_(self, "omega_noise_std_rad_s", float(self.omega_noise_std_rad_s))
-        set_(self, "pressure_noise_std_pa", float(self.pressure_noise_std_pa))
+        for name in ("omega_noise_std_rad_s", "pressure_noise_std_pa"):
+            set_(self, name, r[name].check("scenario", name, getattr(self, name)))
         seed = self.seed
         if isinstance(seed, float) and seed.is_integer():
             seed = int(seed)
