@@ -57,10 +57,14 @@ def measurement_noise(scenario: Scenario, n: int) -> tuple[np.ndarray, np.ndarra
     Speed noise is drawn first, then pressure noise, from
     ``np.random.default_rng(scenario.seed)``.
     """
-    rng = np.random.default_rng(scenario.seed)
-    nw = rng.standard_normal(n) * scenario.omega_noise_std_rad_s
-    npr = rng.standard_normal(n) * scenario.pressure_noise_std_pa
-    return nw, npr
+    return noise_of(scenario.seed, scenario.omega_noise_std_rad_s, scenario.pressure_noise_std_pa, n)
+
+
+def noise_of(seed: int, omega_std: float, pressure_std: float, n: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """`measurement_noise` of a scenario with this seed and these standard deviations."""
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal(n) * omega_std, rng.standard_normal(n) * pressure_std
 
 
 def samples_of(config: RunConfig) -> int:

@@ -3,10 +3,12 @@
 A block is ``block_size`` consecutive samples, each run with every controller of the
 spec (sample-major rows). The parent draws every row's values (`sampling.draw`)
 before anything runs and sends each block its slice, so what a row holds depends on
-the spec and its index alone. Blocks run in compiled code (`engine.run_block`) on
-the executor's workers and are committed by the parent as they come back; the rows
-that a configuration rejects (a drawn value out of a field's range) are rows with
-``status = "invalid"`` and the reason, as failed runs are ``status = "failed"``.
+the spec and its index alone. On the executor's workers a block is checked and packed
+as arrays (`packing.pack_block`: no configuration per row) and runs in compiled code
+(`engine.run_packed`); the parent commits blocks as they come back. The rows that a
+configuration rejects (a drawn value out of a field's range) are rows with ``status =
+"invalid"`` and the reason (the text of ``ehvs simulate --set ...``), as failed runs are
+``status = "failed"``.
 
 Every row names what happened: ``outcome`` and ``outcome_cause`` (and the tail window's
 ``tail_amplitude_rad_s``, ``tail_period_s``) are `analysis.outcomes.classify_columns` of
@@ -30,8 +32,9 @@ import pyarrow as pa
 from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
-from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
+from .engine import COUNTERS, RUN_METRICS, block_result, run_packed, segment_columns, warm_up
 from .executors import ExecutorError, open_executor, warmed
+from .packing import array_key, pack_block
 from .sampling import draw
 from .spec import SweepSpec
 from .store import SweepStore, Written, count_rows, read_results
@@ -77,7 +80,14 @@ def value_columns(spec: SweepSpec, values: dict[str, np.ndarray]) -> dict[str, n
 
 
 def _n_segments(spec: SweepSpec, values: dict[str, np.ndarray]) -> int:
-    """The most segments a row can have: distinct step times of its scenario."""
+    """The most segments a row can have: distinct step times of its scenario (a sample whose
+    scenario is refused has none).
+
+    A scenario key that is an array key (`packing.array_key`: a number, or a step's value)
+    changes no step time, so the samples count by the texts of the other scenario keys:
+    one configuration for each distinct text, the first of its samples whose scenario is
+    valid (whose scenario keys, array keys included, make a valid configuration).
+    """
     def count(cfg: Any) -> int:
         sc = cfg.scenario
         return len({s[0] for s in sc.reference_steps} | {s[0] for s in sc.torque_steps})
@@ -85,11 +95,16 @@ def _n_segments(spec: SweepSpec, values: dict[str, np.ndarray]) -> int:
     c = spec.controllers[0]
     n = count(spec.config(c))
     changes = [v for v in spec.vary if v.key.startswith("scenario.")]
-    if changes:
-        for i in range(spec.samples):
+    texts = [v for v in changes if not array_key(v, values[v.key])]
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for i in range(spec.samples) if changes else ():
+        groups.setdefault(tuple(v.text(values[v.key][i]) for v in texts), []).append(i)
+    for members in groups.values():
+        for i in members:
             try:
                 n = max(n, count(spec.config(c, {v.key: v.text(values[v.key][i])
                                                   for v in changes})))
+                break
             except EhvsError:
                 continue
     return n
@@ -109,34 +124,23 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     """The rows of samples ``start .. start + len(values)`` (every controller): a column dict."""
     n = len(next(iter(values.values()))) if values else min(spec.block_size,
                                                            spec.samples - start)
-    rows: list[tuple[int, str]] = []
-    configs, slots, invalid = [], [], {}
-    for i in range(n):
-        texts = {v.key: v.text(values[v.key][i]) for v in spec.vary}
-        for c in spec.controllers:
-            r = len(rows)
-            rows.append((start + i, c))
-            try:
-                configs.append(spec.config(c, texts))
-                slots.append(r)
-            except EhvsError as exc:
-                invalid[r] = str(exc)
-    res = run_block(configs, n_segments)
-    m = len(rows)
+    packed = pack_block(spec, values, n)
+    res = block_result(run_packed(*packed.inputs), packed.inputs[0].ts, n_segments)
+    reps = len(spec.controllers)
+    m = n * reps
     cols: dict[str, Any] = {
-        "sample": np.array([s for s, _ in rows], dtype=np.int64),
-        "controller": np.array([c for _, c in rows], dtype=object),
+        "sample": np.repeat(np.arange(start, start + n, dtype=np.int64), reps),
+        "controller": np.array(list(spec.controllers) * n, dtype=object),
         "scenario": np.full(m, spec.scenario, dtype=object),
     }
     per_sample = value_columns(spec, values)
-    reps = len(spec.controllers)
     for k, x in per_sample.items():
         cols[k] = np.repeat(np.asarray(x), reps)
     status = np.full(m, "invalid", dtype=object)
     failure = np.full(m, "", dtype=object)
-    for r, text in invalid.items():
+    for r, text in packed.invalid.items():
         failure[r] = text
-    slot = np.array(slots, dtype=np.int64)
+    slot = packed.slots
     status[slot] = res.status
     failure[slot] = res.failure
     cols["status"], cols["failure"] = status, failure
