@@ -76,6 +76,7 @@ __all__ = [
     "CaseResult",
     "PlantCase",
     "assess",
+    "assess_batch",
     "build_controller",
     "disk_margin_check",
     "evaluate",
@@ -86,6 +87,7 @@ __all__ = [
     "plausible_plants",
     "round_significant",
     "run_cases",
+    "run_evaluations",
     "score",
 ]
 
@@ -312,13 +314,20 @@ def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
 
     One compiled call for the whole list (`ehvs_analysis.sweep.engine.run_block`: the
     lockstep engine, its runs in lanes of `_kernels.LANES`, each lane the loop of
-    `simulate` and the metrics of `compute_metrics`, the same bits); the one place that
-    turns configurations into metrics.
+    `simulate` and the metrics of `compute_metrics`, the same bits). `run_evaluations`
+    runs the same cases for many controllers without a configuration per run.
     """
     from ..sweep.engine import run_block
 
-    n_seg = 3  # the paper cases have at most three segments
-    block = run_block(list(configs), n_seg)
+    return _case_results(run_block(list(configs), _N_SEGMENTS))
+
+
+_N_SEGMENTS = 3
+"""Segments a case has at most (the paper cases)."""
+
+
+def _case_results(block: Any) -> list[CaseResult]:
+    """The `CaseResult` of each run of an engine block (`engine.BlockResult`)."""
     m, seg = block.metrics, block.segments
     out = []
     for i, status in enumerate(block.status):
@@ -326,7 +335,7 @@ def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
             nan = math.nan
             out.append(CaseResult(False, nan, nan, nan, nan, nan))
             continue
-        dips = [seg[f"seg{j}.peak_deviation_rad_s"][i] for j in range(n_seg)
+        dips = [seg[f"seg{j}.peak_deviation_rad_s"][i] for j in range(_N_SEGMENTS)
                 if seg[f"seg{j}.kind"][i] == "torque"]
         out.append(CaseResult(
             ok=True, iae_rad=float(m["iae"][i]),
@@ -336,6 +345,44 @@ def run_cases(configs: Sequence[RunConfig]) -> list[CaseResult]:
             saturated_fraction=float(m["saturated_fraction"][i]),
         ))
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _packed_cases(plants: tuple[PlantCase, ...]) -> tuple[Any, ...]:
+    """`pack_runs` of the cases of an evaluation on ``plants`` (the four cases of
+    `evaluation_configs`, then `plant_configs`) with the default PID: every array but the
+    controller's kind and parameters (and, for a controller with a model of its own, the
+    first four cases' model) is the same for every controller."""
+    from ..simulation import pack_runs
+
+    ctrl = build_controller("pid", {})
+    return pack_runs(evaluation_configs(ctrl)[:4] + plant_configs(ctrl, plants))
+
+
+def run_evaluations(ctrls: Sequence[Controller], plants: Sequence[PlantCase]
+                    ) -> list[list[CaseResult]]:
+    """The `CaseResult` of each case of each controller's evaluation on ``plants`` (the runs
+    of ``run_cases(evaluation_configs(ctrl)[:4] + plant_configs(ctrl, plants))``, the same
+    bits), all controllers' runs in one compiled call (`engine.run_packed`), packed from
+    the cases packed once (`_packed_cases`) instead of a configuration per run."""
+    from ..model.params import plant_coefficients
+    from ..sweep.engine import block_result, run_packed
+
+    runs, prof, segs, noise = _packed_cases(tuple(plants))
+    m, e = len(runs.n), len(ctrls)
+    rep = np.tile(np.arange(m), e)
+    model = runs.model[rep]
+    for i, ctrl in enumerate(ctrls):
+        if ctrl.model is not None:  # the first four cases' controller has this model
+            model[i * m: i * m + 4] = plant_coefficients(ctrl.model)
+    batch = runs._replace(kind=np.repeat(np.array([int(c.kind) for c in ctrls], dtype=np.int64), m),
+                          param=np.repeat(np.stack([c.pack() for c in ctrls]), m, axis=0),
+                          model=model, plant=runs.plant[rep], x0=runs.x0[rep], n=runs.n[rep],
+                          substeps=runs.substeps[rep], ts=runs.ts[rep])
+    packed = (batch, type(prof)(*(a[rep] for a in prof)), type(segs)(*(a[rep] for a in segs)),
+              noise._replace(row=noise.row[rep]))  # the noisy cases share their noise rows
+    results = _case_results(block_result(run_packed(*packed), batch.ts, _N_SEGMENTS))
+    return [results[i * m:(i + 1) * m] for i in range(e)]
 
 
 @dataclass(frozen=True)
@@ -403,17 +450,28 @@ def evaluate(controller: str, gains: dict[str, float]) -> dict[str, float]:
 
 def assess(controller: str, gains: Mapping[str, float]) -> Assessment:
     """`evaluate`'s objectives with the constraints, the disk margin and any failure."""
-    ctrl = build_controller(controller, gains)
-    configs = evaluation_configs(ctrl)
-    results = run_cases(configs)
-    alpha, linear_note = _linear_check(ctrl)
-    objectives, constraints = score(results, alpha)
-    failures = [c.scenario.name for c, r in zip(configs, results, strict=True) if not r.ok]
-    notes = [f"runs failed: {', '.join(failures)}"] if failures else []
-    if linear_note:
-        notes.append(linear_note)
-    return Assessment(controller=controller, gains=dict(gains), objectives=objectives,
-                      constraints=constraints, disk_margin=_sig(alpha), failure="; ".join(notes))
+    return assess_batch([(controller, gains)])[0]
+
+
+def assess_batch(items: Sequence[tuple[str, Mapping[str, float]]]) -> list[Assessment]:
+    """`assess` of each ``(controller, gains)``, the runs of all of them in one compiled call
+    (`run_evaluations`); each result equals `assess` of its item alone."""
+    ctrls = [build_controller(controller, gains) for controller, gains in items]
+    plants = plant_set()
+    names = [c.scenario.name for c in evaluation_configs(build_controller("pid", {}))]
+    out = []
+    for (controller, gains), ctrl, results in zip(items, ctrls, run_evaluations(ctrls, plants),
+                                                  strict=True):
+        alpha, linear_note = _linear_check(ctrl)
+        objectives, constraints = score(results, alpha)
+        failures = [name for name, r in zip(names, results, strict=True) if not r.ok]
+        notes = [f"runs failed: {', '.join(failures)}"] if failures else []
+        if linear_note:
+            notes.append(linear_note)
+        out.append(Assessment(controller=controller, gains=dict(gains), objectives=objectives,
+                              constraints=constraints, disk_margin=_sig(alpha),
+                              failure="; ".join(notes)))
+    return out
 
 
 def score(results: Sequence[CaseResult], disk_margin: float

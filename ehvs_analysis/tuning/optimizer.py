@@ -46,7 +46,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..errors import EhvsError, ParameterError
-from .objectives import CONSTRAINTS, OBJECTIVES, assess, evaluation_fingerprint
+from .objectives import CONSTRAINTS, OBJECTIVES, assess_batch, evaluation_fingerprint
 from .space import GainBound, decode, encode, family_space
 
 __all__ = [
@@ -159,15 +159,48 @@ def non_dominated(f: np.ndarray) -> np.ndarray:
     return np.array(keep, dtype=np.int64)
 
 
-def _assess_job(item: tuple[str, dict[str, float]]) -> dict[str, Any]:
-    """Executor job: one evaluation, as plain data (picklable for any executor)."""
-    from ..sweep.engine import warm_up
-    from ..sweep.executors import warmed
+class _AssessJob:
+    """Executor job: one evaluation (``(family, gains)`` to ``{"objectives", "constraints"}``,
+    plain data), or with `batch` several, their runs in one compiled call."""
 
-    warmed(warm_up)  # a cold numba cache: one worker of the host compiles, the others wait
-    family, gains = item
-    a = assess(family, gains)
-    return {"objectives": a.objectives, "constraints": a.constraints}
+    def __call__(self, item: tuple[str, dict[str, float]]) -> dict[str, Any]:
+        return self.batch([item])[0]
+
+    @staticmethod
+    def batch(items: Sequence[tuple[str, dict[str, float]]]) -> list[dict[str, Any]]:
+        from ..sweep.engine import warm_up
+        from ..sweep.executors import warmed
+
+        warmed(warm_up)  # a cold numba cache: one worker of the host compiles, the others wait
+        return [{"objectives": a.objectives, "constraints": a.constraints}
+                for a in assess_batch(items)]
+
+
+_assess_job = _AssessJob()
+"""The default evaluator of `tune` (`objectives.assess` on the fixed plant set)."""
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """Executor job: a chunk of a generation's items through ``job.batch`` (picklable)."""
+
+    job: Any
+
+    def __call__(self, items: list[Any]) -> list[Any]:
+        return self.job.batch(items)
+
+
+def _evaluate(executor: MapExecutor, job: Callable[[Any], Any], items: list[Any]) -> list[Any]:
+    """``job`` of each item, in order. A job with a ``batch`` method (`PlantsJob`, the
+    default) gets the items in one chunk per worker of the executor (its ``workers``, or
+    1), so that each worker runs its share of the generation in one compiled call; the
+    results are the same as item by item (each run's bits are its own)."""
+    if not hasattr(job, "batch"):
+        return list(executor.map(job, items))
+    chunks = max(1, min(len(items), int(getattr(executor, "workers", 1))))
+    size = -(-len(items) // chunks)
+    parts = [items[i:i + size] for i in range(0, len(items), size)]
+    return [r for part in executor.map(_Chunk(job), parts) for r in part]
 
 
 class _SerialExecutor:
@@ -389,7 +422,9 @@ def tune(
     evaluator : callable, optional
         Executor job mapping ``(family, gains)`` to ``{"objectives", "constraints"}``
         (picklable; default: `objectives.assess` on the fixed plant set), with the
-        constraints named by ``constraints``.
+        constraints named by ``constraints``. One with a ``batch(items)`` method
+        returning the results of a list of items (`plants.PlantsJob`, the default) gets
+        each generation in one chunk per worker of ``executor`` (`_evaluate`).
     constraints : sequence of str
         The constraint names the evaluator returns (default `CONSTRAINTS`).
     sampling : array, optional
@@ -428,7 +463,7 @@ def tune(
                                 "written by other code); allowed: delete it to start afresh")
             replayed += 1
         else:
-            results = list(executor.map(job, [(family, gs) for gs in gains]))
+            results = _evaluate(executor, job, [(family, gs) for gs in gains])
             rows = [{"gains": gs, **r} for gs, r in zip(gains, results, strict=True)]
         f = np.array([[r["objectives"][k] for k in OBJECTIVES] for r in rows])
         c = np.array([[r["constraints"][k] for k in constraints] for r in rows])

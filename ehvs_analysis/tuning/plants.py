@@ -29,10 +29,10 @@ from .objectives import (
     PlantCase,
     build_controller,
     disk_margin_check,
-    evaluation_configs,
     plant_configs,
     round_significant,
     run_cases,
+    run_evaluations,
     score,
 )
 
@@ -56,14 +56,21 @@ class PlantsJob:
     plants: tuple[PlantCase, ...]
 
     def __call__(self, item: tuple[str, Mapping[str, float]]) -> dict[str, Any]:
-        family, gains = item
-        ctrl = build_controller(family, gains)
-        results = run_cases(evaluation_configs(ctrl)[:4] + plant_configs(ctrl, self.plants))
-        alpha, _ = disk_margin_check(ctrl)
-        objectives, constraints = score(results, alpha)
-        constraints["disk_margin"] = round_significant(ALPHA_FLOOR - alpha) if alpha > 0.0 else FAILED_VALUE
-        return {"objectives": objectives, "constraints": constraints,
-                "disk_margin": round_significant(alpha)}
+        return self.batch([item])[0]
+
+    def batch(self, items: Sequence[tuple[str, Mapping[str, float]]]) -> list[dict[str, Any]]:
+        """The results of several items, their runs in one compiled call
+        (`objectives.run_evaluations`); each equals the job's result for its item alone."""
+        ctrls = [build_controller(family, gains) for family, gains in items]
+        out = []
+        for ctrl, results in zip(ctrls, run_evaluations(ctrls, self.plants), strict=True):
+            alpha, _ = disk_margin_check(ctrl)
+            objectives, constraints = score(results, alpha)
+            constraints["disk_margin"] = (round_significant(ALPHA_FLOOR - alpha) if alpha > 0.0
+                                          else FAILED_VALUE)
+            out.append({"objectives": objectives, "constraints": constraints,
+                        "disk_margin": round_significant(alpha)})
+        return out
 
 
 def plants_to_json(plants: Sequence[PlantCase]) -> list[dict[str, Any]]:
