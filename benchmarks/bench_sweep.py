@@ -9,11 +9,20 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
 * the engine in this process: `engine.run_block` on blocks of 64 configurations (the
   compiled per-run cost, no pool);
 * ``ehvs sweep`` on the local pool (all cores) and on a dask cluster of 2 single-thread
-  worker processes on 127.0.0.1 (`distributed.LocalCluster`), whole sweeps, wall time
-  from the call to the Parquet file; the two tables are compared row for row.
+  worker processes on 127.0.0.1 (`distributed.LocalCluster`), whole sweeps: the sweep
+  time (`SweepResult.elapsed_s`, the ``N runs in X s`` of ``ehvs sweep``: the runs
+  themselves) and the wall time from the call to the Parquet file; the two tables are
+  compared row for row.
+
+Then how a block's rows are configured, per row: a `RunConfig` per row
+(`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
+`packing.pack_block`; and the start-up of a sweep in a fresh process, phase by phase
+(imports, the draw, the segment count, compiling the engine from numba's cache, the
+pool's start, the Parquet commits and the final join).
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
-not into the deterministic report. Target (issue): 10,000 runs within 20 s on 2 cores.
+not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
+of sweep time on 2 cores; dask >= 90 % of the local pool's runs per second.
 
 Usage: ``python benchmarks/bench_sweep.py [--samples 5000]``
 """
@@ -21,9 +30,12 @@ Usage: ``python benchmarks/bench_sweep.py [--samples 5000]``
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -62,10 +74,63 @@ def _same(a: pa.Table, b: pa.Table) -> bool:
     return True
 
 
+def _pid(_: object) -> int:
+    return os.getpid()
+
+
+def startup(samples: int) -> dict[str, float]:
+    """The phases of a sweep's start in this (fresh) process, in s: run with ``--startup``."""
+    t0 = time.perf_counter()
+    from ehvs_analysis.cli import main as _cli  # noqa: F401  (what ``ehvs sweep`` imports)
+    from ehvs_analysis.sweep import runner
+    from ehvs_analysis.sweep.engine import warm_up
+    from ehvs_analysis.sweep.executors import open_executor, warmed
+    from ehvs_analysis.sweep.sampling import draw
+    from ehvs_analysis.sweep.store import SweepStore
+
+    t = {"import": time.perf_counter() - t0}
+    spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
+    t0 = time.perf_counter()
+    values = draw(spec)
+    t["draw"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runner._n_segments(spec, values)
+    t["segment count"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    warmed(warm_up)
+    t["engine from cache"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with open_executor() as ex:
+        list(ex.map(_pid, range(ex.workers)))
+    t["pool start and stop"] = time.perf_counter() - t0
+    spent = {"commit": 0.0, "finish": 0.0}
+    for name in spent:
+        def timed(self, *a, _f=getattr(SweepStore, name), _n=name):
+            t1 = time.perf_counter()
+            try:
+                return _f(self, *a)
+            finally:
+                spent[_n] += time.perf_counter() - t1
+        setattr(SweepStore, name, timed)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = runner.run_sweep(spec, Path(tmp) / "s", progress=None)
+        wall = time.perf_counter() - t0
+    t["Parquet: block commits (in the sweep time)"] = spent["commit"]
+    t["Parquet: joining the blocks"] = spent["finish"]
+    t["sweep time (the runs)"] = res.elapsed_s
+    t["run_sweep wall"] = wall
+    return t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=5000, help="plants (x 2 controllers)")
+    ap.add_argument("--startup", action="store_true", help="time a sweep's start (JSON)")
     args = ap.parse_args()
+    if args.startup:
+        print(json.dumps(startup(args.samples)))
+        return
     spec = parse_spec({**SPEC, "samples": args.samples}, "benchmark spec")
     configs = [spec.config(c) for c in spec.controllers]
     cores = len(os.sched_getaffinity(0))
@@ -96,6 +161,7 @@ def main() -> None:
         t0, c0 = time.perf_counter(), cpu_all()
         local = run_sweep(spec, Path(tmp) / "local", progress=None)
         wall_local, cpu_local = time.perf_counter() - t0, cpu_all() - c0
+        x_local = local.elapsed_s
         from distributed import LocalCluster
 
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -104,8 +170,31 @@ def main() -> None:
             dask = run_sweep(spec, Path(tmp) / "dask", scheduler=cluster.scheduler_address,
                              progress=None)
             wall_dask = time.perf_counter() - t0
+            x_dask = dask.elapsed_s
         same = _same(local.table, dask.table)
         n_rows = local.table.num_rows  # read while the folder exists
+
+    # How the rows are configured: a RunConfig per row, or the block as arrays.
+    from ehvs_analysis.simulation import pack_runs
+    from ehvs_analysis.sweep.packing import pack_block
+    from ehvs_analysis.sweep.sampling import draw
+
+    values = draw(spec)
+    per_row = {}
+    for size in (spec.block_size, 1024):
+        blk = {k: v[:size] for k, v in values.items()}
+        best_old = best_new = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            texts = [{v.key: v.text(blk[v.key][i]) for v in spec.vary} for i in range(size)]
+            pack_runs([spec.config(c, tx) for tx in texts for c in spec.controllers])
+            t1 = time.perf_counter()
+            pack_block(spec, blk, size)
+            best_old, best_new = min(best_old, t1 - t0), min(best_new, time.perf_counter() - t1)
+        per_row[size] = (best_old, best_new, size * len(spec.controllers))
+    child = subprocess.run([sys.executable, __file__, "--startup", "--samples", str(args.samples)],
+                           capture_output=True, text=True, check=True)
+    phases = json.loads(child.stdout.strip().splitlines()[-1])
 
     runs = spec.runs
     print(f"sweep: {spec.scenario}, {spec.samples} plants x {len(spec.controllers)} controllers "
@@ -121,10 +210,22 @@ def main() -> None:
         print(f"{name:<38}{wall:>9.2f}{runs / wall:>9.0f}{wall / runs * 1e3:>9.3f}"
               f"{per_simulate * runs / wall:>7.2f}{cpu * 1e3:>12.3f}{est}")
     idle = cpu_local / cores
-    print(f"local pool: {wall_local:.1f} s wall ({'within' if wall_local <= 20 else 'OVER'} the "
-          f"20 s target); its {cpu_local:.1f} CPU s over {cores} idle cores would be {idle:.1f} s")
-    print(f"dask rows {'identical to' if same else 'DIFFER from'} the local pool's "
-          f"({n_rows} rows, every column, to the bit)")
+    scale = 10_000 / runs
+    print(f"sweep time (the runs, `N runs in X s`): local pool {x_local:.2f} s, dask "
+          f"{x_dask:.2f} s; for 10,000 runs {x_local * scale:.2f} s "
+          f"({'within' if x_local * scale <= 4 else 'OVER'} the 4 s target); its "
+          f"{cpu_local:.1f} CPU s over {cores} idle cores would be {idle:.1f} s of wall")
+    print(f"dask runs/s = {x_local / x_dask:.0%} of the local pool's (target >= 90 %); dask rows "
+          f"{'identical to' if same else 'DIFFER from'} the local pool's ({n_rows} rows, "
+          "every column, to the bit)")
+    print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"
+          f"{'ratio':>7}")
+    for size, (old, new, rows_) in per_row.items():
+        print(f"{'  block of ' + str(size) + ' samples':<38}{rows_:>6}{old / rows_ * 1e6:>18.1f}"
+              f"{new / rows_ * 1e6:>15.2f}{old / new:>7.1f}")
+    print("start-up of a sweep in a fresh process (s):")
+    for name, sec in phases.items():
+        print(f"  {name:<44}{sec:>8.3f}")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
 from .spec import SweepSpec, Vary
 
@@ -93,6 +92,9 @@ def _inverse(v: Vary, u: np.ndarray) -> np.ndarray:
         a, b = math.log(v.low), math.log(v.high)
         return np.exp(a + u * (b - a))
     if v.dist in ("normal", "lognormal"):
+        # scipy.special takes 0.4 s to import: only where a normal is drawn (the parent).
+        from scipy.special import ndtr, ndtri
+
         log = v.dist == "lognormal"
         m, s = (math.log(v.median), v.sigma) if log else (v.mean, v.std)
 

@@ -191,19 +191,22 @@ class _Chunk:
 
 
 def _evaluate(executor: MapExecutor, job: Callable[[Any], Any], items: list[Any]) -> list[Any]:
-    """``job`` of each item, in order. A job with a ``batch`` method (`PlantsJob`, the
-    default) gets the items in one chunk per worker of the executor (its ``workers``, or
-    1), so that each worker runs its share of the generation in one compiled call; the
-    results are the same as item by item (each run's bits are its own)."""
-    if not hasattr(job, "batch"):
+    """``job`` of each item, in order. On an executor that says how many ``workers`` it
+    has (`open_executor`'s, and this process), a job with a ``batch`` method (`PlantsJob`,
+    the default) gets the items in one chunk per worker, so that each worker runs its
+    share of the generation in one compiled call; the results are the same as item by
+    item (each run's bits are its own). Other executors get the items one by one."""
+    if not (hasattr(job, "batch") and hasattr(executor, "workers")):
         return list(executor.map(job, items))
-    chunks = max(1, min(len(items), int(getattr(executor, "workers", 1))))
+    chunks = max(1, min(len(items), int(executor.workers)))
     size = -(-len(items) // chunks)
     parts = [items[i:i + size] for i in range(0, len(items), size)]
     return [r for part in executor.map(_Chunk(job), parts) for r in part]
 
 
 class _SerialExecutor:
+    workers = 1
+
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
         return map(fn, items)
 
@@ -424,7 +427,8 @@ def tune(
         (picklable; default: `objectives.assess` on the fixed plant set), with the
         constraints named by ``constraints``. One with a ``batch(items)`` method
         returning the results of a list of items (`plants.PlantsJob`, the default) gets
-        each generation in one chunk per worker of ``executor`` (`_evaluate`).
+        each generation in one chunk per worker of an executor with ``workers``
+        (`_evaluate`).
     constraints : sequence of str
         The constraint names the evaluator returns (default `CONSTRAINTS`).
     sampling : array, optional
