@@ -80,15 +80,23 @@ def _pid(_: object) -> int:
 
 def startup(samples: int) -> dict[str, float]:
     """The phases of a sweep's start in this (fresh) process, in s: run with ``--startup``."""
-    t0 = time.perf_counter()
-    from ehvs_analysis.cli import main as _cli  # noqa: F401  (what ``ehvs sweep`` imports)
     from ehvs_analysis.sweep import runner
     from ehvs_analysis.sweep.engine import warm_up
-    from ehvs_analysis.sweep.executors import open_executor, warmed
+    from ehvs_analysis.sweep.executors import compile_lock, open_executor, warmed
     from ehvs_analysis.sweep.sampling import draw
     from ehvs_analysis.sweep.store import SweepStore
 
-    t = {"import": time.perf_counter() - t0}
+    def interpreter(code: str) -> float:  # best of 3, a fresh interpreter each
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True)
+            best = min(best, time.perf_counter() - t0)
+        return best
+
+    bare = interpreter("pass")
+    t = {"import (ehvs_analysis.cli and sweep.runner)":
+         interpreter("import ehvs_analysis.cli, ehvs_analysis.sweep.runner") - bare}
     spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
     t0 = time.perf_counter()
     values = draw(spec)
@@ -98,7 +106,9 @@ def startup(samples: int) -> dict[str, float]:
     t["segment count"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     warmed(warm_up)
-    t["engine from cache"] = time.perf_counter() - t0
+    with compile_lock():
+        warm_up(spec.controllers)
+    t["engine and the spec's laws from cache"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     with open_executor() as ex:
         list(ex.map(_pid, range(ex.workers)))

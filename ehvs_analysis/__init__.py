@@ -12,8 +12,9 @@ The user-facing names, by the way data flows:
 - errors: `EhvsError` (every error of the package) and `ParameterError`.
 
 Everything else lives in its module (``ehvs_analysis.model.plant.plant_rhs``,
-``ehvs_analysis.analysis.margins.Margins``, ...). The analysis and estimation names are
-imported on first use: python-control and filterpy add about a second to start-up.
+``ehvs_analysis.analysis.margins.Margins``, ...). The analysis, estimation and run-file
+names are imported on first use: python-control and filterpy add about a second to
+start-up, the MCAP and protobuf modules a tenth (a sweep's workers never need them).
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ from .controllers import (
 )
 from .errors import EhvsError, ParameterError
 from .io.provenance import package_version as _package_version
-from .io.runfile import load_run, write_run
 from .model.params import PlantParams
 from .model.scenarios import SCENARIOS, Scenario
 from .run import Run, RunConfig, SimSettings
@@ -46,6 +46,7 @@ if TYPE_CHECKING:
     from .analysis.metrics import compute_metrics
     from .analysis.pidtune import tune_pid
     from .estimation.estimate import estimate_torque
+    from .io.runfile import load_run, write_run
 
 __version__ = _package_version()
 """The installed version (package metadata)."""
@@ -56,6 +57,8 @@ _LAZY = {
     "stability_margins": "analysis.margins",
     "tune_pid": "analysis.pidtune",
     "estimate_torque": "estimation.estimate",
+    "load_run": "io.runfile",
+    "write_run": "io.runfile",
 }
 """Names imported on first use (PEP 562), by module."""
 

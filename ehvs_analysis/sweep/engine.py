@@ -174,16 +174,18 @@ def block_result(scores: Scores, ts: np.ndarray, n_segments: int) -> BlockResult
     return BlockResult(status=status, failure=failure, metrics=metrics, segments=segments)
 
 
-def warm_up() -> None:
-    """Compile the block entry point (or read it back out of numba's on-disk cache): a two-sample run.
+def warm_up(controllers: tuple[str, ...] = ("pid",)) -> None:
+    """Compile the block entry point and the loops of ``controllers`` (or read them back out
+    of numba's on-disk cache): a two-sample run of each.
 
     Processes forked afterwards inherit the compiled code instead of loading it each.
     """
     import dataclasses
 
-    from ..controllers import Pid
+    from ..controllers import CONTROLLERS
     from ..model.scenarios import SCENARIOS
     from ..run import SimSettings
 
     sc = dataclasses.replace(SCENARIOS["constant"], duration_s=2e-4, omega_noise_std_rad_s=1e-3)
-    run_block([RunConfig(scenario=sc, controller=Pid(), settings=SimSettings())], 1)
+    run_block([RunConfig(scenario=sc, controller=CONTROLLERS[c](), settings=SimSettings())
+               for c in controllers], 1)

@@ -33,7 +33,7 @@ from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
 from .engine import COUNTERS, RUN_METRICS, block_result, run_packed, segment_columns, warm_up
-from .executors import ExecutorError, open_executor, warmed
+from .executors import ExecutorError, compile_lock, open_executor, warmed
 from .packing import array_key, pack_block
 from .sampling import draw
 from .spec import SweepSpec
@@ -226,7 +226,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
             on_commit(committed, spec.runs)
         if todo:
             if scheduler is None:
-                warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
+                # Before the fork: the local workers inherit the compiled engine and each law
+                # of the spec (compiled under the host's lock, never by two workers at once).
+                warmed(warm_up)
+                with compile_lock():
+                    warm_up(spec.controllers)
             with executor as ex:
                 where = ex.description
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
