@@ -10,7 +10,7 @@ from ehvs_analysis.sweep.packing import array_key, pack_block
 from ehvs_analysis.sweep.sampling import draw
 from ehvs_analysis.sweep.spec import parse_spec
 
-# Plant, model, controller gains (DSC, adaptive, PID, Kalman), scenario (a torque step's
+# Plant, model (one key fixed: the model still starts from each row's plant), controller gains (DSC, adaptive, PID, Kalman), scenario (a torque step's
 # value, noise level and seed, the duration) and sim fields, a choice of texts (the
 # switching: one group per text). Each range passes the spec's check at its ends, but
 # some rows are refused: a negative inertia and a torque beyond 1e4 N m (untruncated
@@ -19,7 +19,7 @@ from ehvs_analysis.sweep.spec import parse_spec
 SPEC = {
     "scenario": "torque-step", "controllers": ["pid", "adaptive-dsc", "kf-dsc", "dsc"],
     "samples": 96, "seed": 20261218, "method": "random", "block_size": 96,
-    "set": {"scenario.omega_noise_std_rad_s": 0.05},
+    "set": {"scenario.omega_noise_std_rad_s": 0.05, "model.discharge_coefficient": 0.6},
     "vary": {
         "plant.inertia_kg_m2": {"dist": "normal", "mean": 3.4e-3, "std": 2.5e-3},
         "plant.bulk_modulus_pa": {"dist": "uniform", "low": 2.45e8, "high": 4.55e8},

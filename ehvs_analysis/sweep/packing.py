@@ -149,10 +149,11 @@ def _grid_refused(sc: Scenario, duration: np.ndarray, ts: np.ndarray,
     return bad
 
 
-def _group(spec: SweepSpec, c: str, base: RunConfig, rows: np.ndarray,
-           cols: dict[str, np.ndarray], slots: dict[str, int]) -> tuple[_Part, np.ndarray]:
+def _group(c: str, base: RunConfig, rows: np.ndarray, cols: dict[str, np.ndarray],
+           slots: dict[str, int], set_keys: set[str]) -> tuple[_Part, np.ndarray]:
     """The rows of one group: ``base`` with the array keys ``cols`` written in; and which
-    rows the checks on the columns refuse."""
+    rows the checks on the columns refuse. ``set_keys`` are every key that sets the
+    rows of ``c`` (the fixed ones and the varied ones)."""
     k = len(rows)
     bad = np.zeros(k, dtype=bool)
 
@@ -175,6 +176,7 @@ def _group(spec: SweepSpec, c: str, base: RunConfig, rows: np.ndarray,
             bad |= ~r.holds(x)
     ctrl = base.controller
     plant = section("plant", base.params)
+    assert set(vars(plant)) == set(PLANT_RANGES)
     gains = {f: section(f, v) for f, v in _fields(ctrl).items() if f != "model"}
     if "pid" in gains and any(k_.startswith("pid.") for k_ in cols):
         g = gains["pid"]
@@ -185,7 +187,6 @@ def _group(spec: SweepSpec, c: str, base: RunConfig, rows: np.ndarray,
     substeps = np.broadcast_to(substeps_of(sim.sample_time_s, sim.max_substep_s), (k,))
     timing = [key for key in cols if key.startswith("sim.") or key == "scenario.duration_s"]
     if timing:
-        set_keys = {key for key, _ in spec.fixed} | set(cols)
         if "sim.max_substep_s" in set_keys:
             bad |= np.asarray(sim.max_substep_s) > sim.sample_time_s
         bad |= _grid_refused(base.scenario, np.asarray(sc.duration_s, dtype=float), ts, substeps)
@@ -195,14 +196,16 @@ def _group(spec: SweepSpec, c: str, base: RunConfig, rows: np.ndarray,
     runs = RunInputs(*(np.ascontiguousarray(a[rep]) for a in one))
     pl = coefficients_into(plant, np.empty((N_PC, k)))
     runs.plant[:] = pl.T
-    if any(key.startswith("model.") for key in cols):
-        start = ctrl.model if ctrl.model is not None else plant
-        model = SimpleNamespace(**{f: getattr(start, f) for f in PLANT_RANGES})  # a plant's fields
-        for key, x in cols.items():
-            if key.startswith("model."):
-                setattr(model, key.partition(".")[2], x)
+    model_keys = {key.partition(".")[2] for key in set_keys if key.startswith("model.")}
+    if model_keys:
+        # `apply_overrides` starts a model from the row's own plant (a controller's model is
+        # None until a model.* key sets it), then sets the model keys: the fixed and text ones
+        # as in the group's configuration, the array ones from their columns.
+        model = SimpleNamespace(**vars(plant))
+        for name in model_keys:
+            setattr(model, name, cols.get(f"model.{name}", getattr(ctrl.model, name)))
         runs.model[:] = coefficients_into(model, np.empty((N_PC, k))).T
-    elif ctrl.model is None:
+    else:
         runs.model[:] = pl.T
     cp = np.zeros((N_CPARAMS, k))
     CONTROLLERS[c].pack_into(SimpleNamespace(**gains), cp)
@@ -242,6 +245,7 @@ def pack_block(spec: SweepSpec, values: dict[str, np.ndarray], n: int) -> Packed
         arrays = [v for v in keys if array_key(v, values[v.key])]
         others = [v for v in keys if v not in arrays]
         slots = {v.key: j for v in arrays if (j := _profile_slot(v)) is not None}
+        set_keys = {key for key, _ in spec.fixed if spec.applies(key, c)} | {v.key for v in keys}
         groups: dict[tuple[str, ...], list[int]] = {}
         for i in range(n) if others else ():
             groups.setdefault(tuple(v.text(values[v.key][i]) for v in others), []).append(i)
@@ -258,8 +262,8 @@ def pack_block(spec: SweepSpec, values: dict[str, np.ndarray], n: int) -> Packed
                 for i, row in zip(idx, rows, strict=True):
                     alone(int(row), c, int(i))
                 continue
-            part, bad = _group(spec, c, base, rows, {v.key: values[v.key][idx] for v in arrays},
-                               slots)
+            part, bad = _group(c, base, rows, {v.key: values[v.key][idx] for v in arrays},
+                               slots, set_keys)
             if bad.any():
                 part = part.take(~bad)
                 for i, row in zip(idx[bad], rows[bad], strict=True):
