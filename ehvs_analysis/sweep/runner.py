@@ -4,7 +4,9 @@ A block is ``block_size`` consecutive samples, each run with every controller of
 spec (sample-major rows). The parent draws every row's values (`sampling.draw`)
 before anything runs and sends each block its slice, so what a row holds depends on
 the spec and its index alone. Blocks run in compiled code (`engine.run_block`) on
-the executor's workers and are committed by the parent as they come back; the rows
+the executor's workers, which write each block's file into ``DIR`` themselves
+(`store.place_block`); the parent commits a block by its checksum as its receipt comes
+back, and so never holds more than a block's rows (the drawn values aside); the rows
 that a configuration rejects (a drawn value out of a field's range) are rows with
 ``status = "invalid"`` and the reason, as failed runs are ``status = "failed"``.
 
@@ -16,6 +18,7 @@ the row's status and the engine's tail-window columns, the classification ``ehvs
 
 from __future__ import annotations
 
+import hashlib
 import math
 import sys
 import time
@@ -34,7 +37,7 @@ from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
 from .executors import ExecutorError, open_executor, warmed
 from .sampling import draw
 from .spec import SweepSpec
-from .store import SweepStore, Written, count_rows, read_results
+from .store import SweepStore, Written, count_rows, encode_block, place_block, read_results
 
 __all__ = ["LOG_INTERVAL_S", "SweepResult", "block_rows", "run_sweep", "value_columns"]
 
@@ -102,6 +105,20 @@ class _Task:
     start: int
     values: dict[str, np.ndarray]
     n_segments: int
+    out: str
+    """The sweep's folder, absolute (the worker writes the block there)."""
+    token: str
+    """The running sweep's token (`store.place_block`)."""
+
+
+@dataclass(frozen=True)
+class _Receipt:
+    """What a worker returns for a block: its checksum, and its bytes only if it could
+    not write them into the sweep's folder itself."""
+
+    index: int
+    sha256: str
+    data: bytes | None
 
 
 def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
@@ -155,9 +172,13 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     return cols
 
 
-def _run_task(task: _Task) -> tuple[int, dict[str, Any]]:
+def _run_task(task: _Task) -> _Receipt:
     warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
-    return task.index, block_rows(task.spec, task.start, task.values, task.n_segments)
+    table = _null_unapplied(task.spec, _table(block_rows(task.spec, task.start, task.values,
+                                                         task.n_segments)))
+    data = encode_block(table)
+    placed = place_block(task.out, task.index, data, task.token)
+    return _Receipt(task.index, hashlib.sha256(data).hexdigest(), None if placed else data)
 
 
 def _table(cols: dict[str, Any]) -> pa.Table:
@@ -213,9 +234,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
 
         todo = [i for i in range(n_blocks) if i not in done]
         committed = sum(rows_in(i) for i in done)
+        folder = str(store.out.resolve())
         tasks = (_Task(spec, i, i * spec.block_size,
                        {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
-                       n_seg) for i in todo)
+                       n_seg, folder, store.token) for i in todo)
         t0 = time.monotonic()
         where = ""
         if on_commit is not None:
@@ -228,8 +250,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
                        if progress else None)
                 try:
-                    for index, cols in ex.map(_run_task, tasks, ordered=False):
-                        store.commit(index, _null_unapplied(spec, _table(cols)))
+                    for receipt in ex.map(_run_task, tasks, ordered=False):
+                        index = receipt.index
+                        if receipt.data is not None:  # a worker without this folder
+                            store.place(index, receipt.data)
+                        store.record(index, receipt.sha256)
                         ran += rows_in(index)
                         committed += rows_in(index)
                         if bar is not None:
@@ -250,6 +275,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                         "kept: the same command continues (on a cluster or the local "
                         "pool)") from None
     finally:
+        store.retire()  # no worker writes into --out any more; blocks in flight are removed
         if committed == 0:
             store.abandon()  # nothing ran: leave --out as it was found
         store.close()

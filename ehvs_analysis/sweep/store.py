@@ -14,6 +14,16 @@ at most a temporary, which the next start removes. Starting again with the same 
 runs only the blocks not committed; a different spec in the same ``DIR`` is refused
 unless ``force`` (which removes this module's files, nothing else).
 
+Blocks are written where they are computed: the worker that ran a block encodes it and
+places it under its final name itself (`place_block`, atomically), and the sweep's client
+only appends the block's checksum line (`SweepStore.record`) and, at the end, merges the
+files one at a time; it never holds more than one block's rows. A worker that cannot see
+the client's ``DIR`` (another machine, no shared file system) returns the encoded block and
+the client places it. The lock file holds a token of the running sweep: a worker places a
+block only under that token, so a worker still busy after its sweep was stopped (a dask
+task outlives its client) writes nothing into the folder, and the blocks placed but never
+recorded when a sweep stops are removed (`SweepStore.retire`): in flight, not committed.
+
 A block counts as committed when its file is whole and its line in ``blocks.sha256``
 (appended and fsynced after the block's rename) matches its bytes: a block truncated or
 corrupted on disk after its commit, or one whose line never got written (a crash, a full
@@ -33,6 +43,7 @@ import hashlib
 import io
 import json
 import os
+import secrets
 import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -46,7 +57,8 @@ from ..io.atomic import atomic_output
 from ..io.provenance import git_state, package_version
 from .spec import SweepSpec
 
-__all__ = ["StoreError", "SweepStore", "Written", "count_rows", "read_results"]
+__all__ = ["StoreError", "SweepStore", "Written", "block_path", "count_rows", "encode_block",
+           "place_block", "read_results"]
 
 MANIFEST = "sweep.json"
 RESULTS = "results.parquet"
@@ -65,6 +77,45 @@ class Written:
     """Rows per ``status`` (ok, failed, invalid)."""
     reasons: dict[tuple[str, str], int] = field(default_factory=dict)
     """Rows per (status, ``failure`` text) of the rows that are not ok."""
+
+
+def block_path(out: str | Path, index: int) -> Path:
+    """Where block ``index`` of the sweep in ``out`` is committed."""
+    return Path(out) / BLOCKS / f"block-{index:06d}.parquet"
+
+
+def encode_block(table: pa.Table) -> bytes:
+    """A block's rows as the bytes of its Parquet file (what its checksum is of)."""
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    return buf.getvalue()
+
+
+def _holds(out: Path, token: str) -> bool:
+    """Whether the sweep running in ``out`` (its lock file) is the one of ``token``."""
+    try:
+        return (out / LOCK).read_text() == token
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def place_block(out: str | Path, index: int, data: bytes, token: str) -> bool:
+    """Write block ``index`` (encoded, `encode_block`) into the sweep in ``out`` whose lock
+    holds ``token``, atomically; False, writing nothing, if this process does not see that
+    running sweep there (another machine, or the sweep has stopped). The checksum line is
+    the client's (`SweepStore.record`): until it is written the block is not committed.
+
+    Raises `OutputError` (one line) on a full disk or a folder that may not be written."""
+    out = Path(out)
+    if not _holds(out, token):
+        return False
+    path = block_path(out, index)
+    with atomic_output(path) as f:
+        f.write(data)
+    if not _holds(out, token):  # stopped while this was written: `retire` may have run
+        path.unlink(missing_ok=True)
+        return False
+    return True
 
 
 def read_results(path: str | Path) -> pa.Table:
@@ -88,6 +139,8 @@ class SweepStore:
         self._lock: int | None = None
         self._created: list[Path] = []  # folders this store made, outermost first
         self._wrote_manifest = False
+        self.token = ""
+        """What the lock file holds while this sweep runs (`place_block` checks it)."""
         self.damaged: list[int] = []
         """Blocks found damaged (checksum) by `committed` and removed, to be run again."""
 
@@ -109,6 +162,9 @@ class SweepStore:
             raise StoreError(f"{self.out} is in use by another ehvs sweep; allowed: wait for it "
                              "to finish, or another --out") from None
         self._lock = fd
+        self.token = secrets.token_hex(16)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, self.token.encode(), 0)
 
     def close(self) -> None:
         """Release the folder's lock."""
@@ -128,7 +184,7 @@ class SweepStore:
 
     def block_path(self, index: int) -> Path:
         """Where block ``index`` is committed."""
-        return self.out / BLOCKS / f"block-{index:06d}.parquet"
+        return block_path(self.out, index)
 
     def open(self, *, force: bool = False) -> None:
         """Refuse another sweep's folder (unless ``force``), remove temporaries, write the manifest."""
@@ -248,13 +304,20 @@ class SweepStore:
 
     def commit(self, index: int, table: pa.Table) -> None:
         """Write block ``index`` atomically, then append its checksum (fsynced)."""
-        buf = io.BytesIO()
-        pq.write_table(table, buf)
-        data = buf.getvalue()
-        path = self.block_path(index)
-        with atomic_output(path) as f:
+        data = encode_block(table)
+        self.place(index, data)
+        self.record(index, hashlib.sha256(data).hexdigest())
+
+    def place(self, index: int, data: bytes) -> None:
+        """Write block ``index`` (its encoded bytes) atomically, not yet committed."""
+        with atomic_output(self.block_path(index)) as f:
             f.write(data)
-        line = f"{hashlib.sha256(data).hexdigest()}  {BLOCKS}/{path.name}\n"
+
+    def record(self, index: int, sha256: str) -> None:
+        """Commit block ``index``, placed whole with these bytes' SHA-256: append its
+        checksum line (fsynced). A full disk removes the block and is one line."""
+        path = self.block_path(index)
+        line = f"{sha256}  {BLOCKS}/{path.name}\n"
         try:
             fd = os.open(self.out / CHECKSUMS, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             try:
@@ -273,6 +336,21 @@ class SweepStore:
                                   "half-written left); allowed: free space, or another "
                                   "folder") from None
             raise
+
+    def retire(self) -> None:
+        """The sweep stops: no worker may place another block (the token is cleared), and
+        the blocks placed but not recorded (in flight when it stopped) are removed."""
+        if self._lock is None:
+            return
+        os.ftruncate(self._lock, 0)
+        self.token = ""
+        folder = self.out / BLOCKS
+        if not folder.is_dir():
+            return
+        sums = self._checksums()
+        for p in folder.glob("block-*.parquet"):
+            if f"{BLOCKS}/{p.name}" not in sums:
+                p.unlink(missing_ok=True)
 
     def finish(self) -> Written:
         """Join the blocks into ``results.parquet`` (atomically, one block in memory at a
