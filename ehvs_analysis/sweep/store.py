@@ -93,6 +93,8 @@ def encode_block(table: pa.Table) -> bytes:
 
 def _holds(out: Path, token: str) -> bool:
     """Whether the sweep running in ``out`` (its lock file) is the one of ``token``."""
+    if not token:  # a stopped sweep's (cleared) token is nobody's
+        return False
     try:
         return (out / LOCK).read_text() == token
     except (OSError, UnicodeDecodeError):
