@@ -82,6 +82,7 @@ __all__ = [
     "law_step",
     "law_update",
     "metrics_sample",
+    "one_kernel",
     "plant_rhs",
     "plant_rk4",
     "rhs",
@@ -1220,11 +1221,13 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
 
 @njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
-             stop):  # pragma: no cover - compiled
+             stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
     control, hold, update, integrate, score. ``general``: look the torque up at every RK4
     step (samples in which a step takes effect); otherwise every lane's torque is
     `Slot.TL`. ``stop``: return at lane 0's first bad sample. Returns True if stopped.
+    ``score``: add each sample to the running metrics (`metrics_sample`; a logged run
+    is scored from its channels instead, so `engine_one` leaves them out).
 
     The sample loop is inside: a call per sample, passing a dozen arrays, cost more
     than the sample (their reference counts, taken and dropped at every call)."""
@@ -1307,8 +1310,9 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             v = S[Slot.V, ln]
             if log_on:
                 log[N_ROWS, k] = clips
-            metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
-                           S[Slot.AUTH, ln], clips)
+            if score:
+                metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln],
+                               v, S[Slot.AUTH, ln], clips)
         for ln in range(lanes):
             err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
             vtr[k, ln] = S[Slot.V, ln]
@@ -1356,7 +1360,7 @@ def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, 
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
     (one compiled copy: event samples, and every sample of `engine_one`)."""
     _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
-             False)
+             False, True)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1403,7 +1407,7 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
                         rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
         _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False,
-                 False)
+                 False, True)
         k = k1
 
 
@@ -1528,12 +1532,13 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
         engine_kernel(kind, th)(sel, runs, prof, segs, noise, band_frac, growth, scores)
 
 
-@njit(cache=True, error_model="numpy")
-def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    """`engine_block` for the one run of ``runs`` in one lane, logging its channels
-    (`Row` rows of ``log``; row N_ROWS: RK4 stages that clipped the radicand, row
-    N_ROWS + 1: the authority flag). Stops at the run's first bad sample."""
+    """`engine_one`'s loop for one law ``kind`` and switching family (constants of the
+    entry points below), as `_run_lanes` runs a group: a sample with an event (a step, a
+    segment edge) with the torque looked up at every RK4 step, the samples in between with
+    the lane's held torque; every sample logged, none scored."""
     n = runs.n[0]
     S = np.zeros((N_SLOTS, 1))
     err = np.empty((n + 1, 1))
@@ -1541,26 +1546,94 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
     nw = np.zeros((n + 1, 1))
     npr = np.zeros((n + 1, 1))
     rows = np.zeros(1, dtype=np.int64)
-    scores.metrics[:, :] = math.nan
-    scores.segments[:, :, :] = math.nan
-    scores.segment_kind[:, :] = SegmentKind.NONE
     scores.bad[0] = -1
     _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, False)
-    kind = runs.kind[0]
-    tanh = runs.param[0, CP.SWITCHING] == 2.0
     nsub = runs.substeps[0]
-    log_on = log.shape[1] > 0
     k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
         _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
         if k >= n:
             break
+        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr,
+                           log, True, True, False)
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
-        if _samples(S, k, k1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
-                    True):  # stopped at the first bad sample
+        if not stopped:
+            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err,
+                               vtr, log, True, True, False)
+        if stopped:  # at the first bad sample
             scores.bad[0] = int(S[Slot.BAD, 0])
-            return
+            break
         k = k1
+    # Not scored here (`compute_metrics` scores the channels): no metric is left behind.
+    scores.metrics[:, :] = math.nan
+    scores.segments[:, :, :] = math.nan
+    scores.segment_kind[:, :] = SegmentKind.NONE
+
+
+@njit(cache=True, error_model="numpy")
+def _one_pid(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.PID, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_dsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.DSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_adsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.ADSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_kfdsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.KFDSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_dsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.DSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_adsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
+    _one(Kind.ADSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy")
+def _one_kfdsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.KFDSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+_ONES = {
+    (Kind.PID, False): _one_pid,
+    (Kind.DSC, False): _one_dsc,
+    (Kind.ADSC, False): _one_adsc,
+    (Kind.KFDSC, False): _one_kfdsc,
+    (Kind.DSC, True): _one_dsc_tanh,
+    (Kind.ADSC, True): _one_adsc_tanh,
+    (Kind.KFDSC, True): _one_kfdsc_tanh,
+}
+
+
+def one_kernel(kind: int, tanh: bool):
+    """The compiled loop `engine_one` runs a run of law ``kind`` with tanh switching or not
+    on (PID has one)."""
+    return _ONES[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+
+
+def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
+    """`engine_block` for the one run of ``runs`` in one lane, logging its channels into
+    ``log`` (shape ``(N_ROWS + 2, n)``: the `Row` rows; row N_ROWS: RK4 stages that
+    clipped the radicand, row N_ROWS + 1: the authority flag). Stops at the run's first
+    bad sample (``scores.bad``); fills ``scores.counters``, not its metrics (NaN: a logged
+    run is scored from its channels, `compute_metrics`).
+
+    The law and switching family are constants of the compiled loop it calls (one per
+    pair, compiled or loaded only when used), as in `engine_block`."""
+    one_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
+        runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------

@@ -187,7 +187,7 @@ def simulate(
     packed = pack_runs([config])
     n = int(packed[0].n[0])
     scores = new_scores(1, int(packed[2].count[0]))
-    out = np.full((N_ROWS + 2, n), np.nan)
+    out = np.empty((N_ROWS + 2, n))  # every row of every sample run is written
     engine_one(*packed, SETTLING_BAND, GROWTH_RESOLUTION, scores, out)
     bad = int(scores.bad[0])
     status, failure = "ok", ""
@@ -196,7 +196,7 @@ def simulate(
         status = "failed"
         failure = divergence_failure(bad, config.settings.sample_time_s)
         packed = pack_runs([config], np.array([bad]))
-        out = np.full((N_ROWS + 2, bad), np.nan)
+        out = np.empty((N_ROWS + 2, bad))
         engine_one(*packed, SETTLING_BAND, GROWTH_RESOLUTION, scores, out)
     channels = {r.name: np.ascontiguousarray(out[r]) for r in Row}
     if config.controller.kind == Kind.PID:

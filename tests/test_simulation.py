@@ -312,8 +312,10 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                     ignore=shutil.ignore_patterns("__pycache__"))
     (src / "__pycache__").mkdir()
     cached = Path(_kernels.__file__).parent / "__pycache__"
-    loop = _kernels.engine_one  # what simulate calls (its callees are linked into it)
-    for p in cached.glob(f"_kernels.engine_one-{loop.py_func.__code__.co_firstlineno}.*"):
+    # what simulate('constant', 'dsc') calls (its callees are linked into it)
+    loop = _kernels.one_kernel(_kernels.Kind.DSC, False)
+    name = loop.py_func.__name__
+    for p in cached.glob(f"_kernels.{name}-{loop.py_func.__code__.co_firstlineno}.*"):
         shutil.copy2(p, src / "__pycache__" / p.name)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["PYTHONPATH"] = str(tmp_path)
@@ -324,7 +326,7 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
                               capture_output=True, text=True).stdout.strip()
 
     first = run()
-    (index,) = (src / "__pycache__").glob("_kernels.engine_one-*.nbi")
+    (index,) = (src / "__pycache__").glob(f"_kernels.{name}-*.nbi")
     before = index.read_bytes()
     with open(src / "_kernels.py", "a") as f:
         f.write("\n# an edit\n")
