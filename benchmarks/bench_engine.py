@@ -11,34 +11,40 @@ modulus:
 * today's engine: the `run_block` of the commit before the lockstep engine (its
   `_kernels.sweep_block`, read out of git history: one run after the other, each
   logging 19 rows and scoring them afterwards);
-* the scalar floor: a minimal compiled loop of the same plant RK4 and DSC law, one
-  plant at a time, nothing logged or scored (that commit's `controller_step`,
-  `controller_update`, `rk4_step`);
+* the floors (`minimal_loops`): the same plant RK4 and DSC law written out, nothing
+  logged, scored or counted, no per-call arrays: one plant at a time (the scalar floor)
+  and `LANES` plants in lockstep (the lockstep floor; scalar / lockstep is the lane
+  speed-up). Both end each plant at `simulate`'s last speed to the bit (checked);
 * `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it).
+
+The targets (issue 20): the engine per run within 1.5x of the lockstep floor (the scalar
+floor divided by the lane speed-up), and at least 5x faster than today's run_block;
+`simulate` of the 2 s paper run within 2 ms. ``--json PATH`` writes the figures.
 
 It also checks the generated code: DSC's loop of `engine_block` compiled afresh (numba shows no
 assembly of cached code) in a child process with an empty cache, counting packed
 ``vdivpd``/``vsqrtpd`` on ymm/zmm registers against scalar ``vdivsd``/``vsqrtsd``.
 
 Figures: ns per sample per plant, and ratios. Usage:
-``python benchmarks/bench_engine.py [--rounds 7] [--baseline-commit aa52ac1]``.
+``python benchmarks/bench_engine.py [--rounds 7] [--baseline-commit aa52ac1] [--json PATH]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import minimal_loops
 import numpy as np
-from numba import njit
 
 from ehvs_analysis import SCENARIOS, simulate
-from ehvs_analysis._kernels import LANES, N_CPARAMS
+from ehvs_analysis._kernels import LANES
 from ehvs_analysis.controllers import CONTROLLERS
 from ehvs_analysis.overrides import apply_overrides
 from ehvs_analysis.run import RunConfig
@@ -82,26 +88,6 @@ def baseline_block(old, packed):
     return call
 
 
-def scalar_floor(old):
-    """The floor: plant RK4 and the law, one plant at a time, nothing kept but the state."""
-    step, update, rk4 = old.controller_step, old.controller_update, old.rk4_step
-
-    @njit(error_model="numpy")
-    def loop(kind, cp, cm, c, x0, n, ts, ref, tl):
-        cs = np.zeros(old.N_CSTATE)
-        internals = np.zeros(old.N_INTERNALS)
-        umax = c[9]
-        w, p, a = x0[0], x0[1], x0[2]
-        for k in range(n):
-            u_cmd = step(kind, cp, cm, cs, w, p, ref[k], ts, internals)
-            u = min(max(u_cmd, -umax), umax)
-            update(kind, cp, cm, cs, w, ref[k], u_cmd, u, ts)
-            w, p, a, _ = rk4(w, p, a, u, tl[k], c, ts)
-        return w
-
-    return loop
-
-
 _ASM = """
 import re
 from ehvs_analysis._kernels import Kind, engine_kernel
@@ -142,39 +128,44 @@ def main() -> None:
     ap.add_argument("--baseline-commit", default="aa52ac1")
     ap.add_argument("--plants", type=int, default=64)
     ap.add_argument("--no-asm", action="store_true", help="skip the generated-code check")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     args = ap.parse_args()
-    cfgs = configs(args.plants)
+    lanes = minimal_loops.LANES
+    plants = args.plants - args.plants % lanes
+    cfgs = configs(plants)
     packed = pack_runs(cfgs)
-    n = int(packed[0].n[0])
+    runs = packed[0]
+    n = int(runs.n[0])
     paper = RunConfig(scenario=SCENARIOS["constant"], controller=CONTROLLERS["dsc"]())
+    floors_exact = minimal_loops.check(cfgs, packed, [simulate(config=c) for c in cfgs[:lanes]])
+    ts, ref, tl, cp = minimal_loops.inputs(cfgs[0], packed)
+
+    def scalar_floor():
+        return [minimal_loops.scalar_dsc(cp, runs.model[i], runs.plant[i], runs.x0[i], n, ts,
+                                         ref, tl) for i in range(plants)]
+
+    def lockstep_floor():
+        return [minimal_loops.lockstep_dsc(cp, runs.model[g:g + lanes], runs.plant[g:g + lanes],
+                                           runs.x0[g:g + lanes], n, ts, ref, tl)
+                for g in range(0, plants, lanes)]
+
     with tempfile.TemporaryDirectory() as tmp:
         old = load_baseline(args.baseline_commit, Path(tmp))
         block_old = baseline_block(old, packed)
-        floor = scalar_floor(old)
-        cfg = cfgs[0]
-        sc = cfg.scenario
-        t = np.arange(n) * cfg.settings.sample_time_s
-        ref, tl = sc.reference_at(t), sc.torque_at(t)
-        cp = np.zeros(N_CPARAMS)
-        cp[: len(cfg.controller.pack())] = cfg.controller.pack()
-        floor_args = [(int(cfgs[i].controller.kind), cp, packed[0].model[i], packed[0].plant[i],
-                       packed[0].x0[i], n, cfg.settings.sample_time_s, ref, tl)
-                      for i in range(args.plants)]
-
-        def floor_all():
-            return [floor(*a) for a in floor_args]
-
         new = run_packed(*packed)
         got_old = block_old()
         same = np.array_equal(new.metrics[:, : got_old.shape[1]][:, [0, 1, 6, 7, 9]],
                               got_old[:, [0, 1, 6, 7, 9]], equal_nan=True)
-        floor_all()
+        scalar_floor()
+        lockstep_floor()
         simulate(config=paper)
+        old_name = f"today's run_block ({args.baseline_commit})"
         ways = {
             "lockstep engine (run_packed)": lambda: run_packed(*packed),
             "lockstep engine (run_block, packing incl.)": lambda: run_block(cfgs, 2),
-            f"today's run_block ({args.baseline_commit})": block_old,
-            "scalar floor (RK4 + law, nothing logged)": floor_all,
+            old_name: block_old,
+            "scalar floor (minimal loop, one plant)": scalar_floor,
+            f"lockstep floor (minimal loop, {lanes} plants)": lockstep_floor,
         }
         times: dict[str, list[float]] = {k: [] for k in ways}
         sim_times = []
@@ -183,25 +174,31 @@ def main() -> None:
                 t0 = time.perf_counter()
                 fn()
                 times[name].append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            simulate(config=paper)
-            sim_times.append(time.perf_counter() - t0)
-    per = args.plants * n
+            for _ in range(3):
+                t0 = time.perf_counter()
+                simulate(config=paper)
+                sim_times.append(time.perf_counter() - t0)
+    per = plants * n
     med = {k: float(np.median(v)) / per * 1e9 for k, v in times.items()}
     best = {k: min(v) / per * 1e9 for k, v in times.items()}
-    floor_ns = med["scalar floor (RK4 + law, nothing logged)"]
-    old_ns = med[f"today's run_block ({args.baseline_commit})"]
-    print(f"{args.plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES}; "
+    floor_ns = med["scalar floor (minimal loop, one plant)"]
+    lock_ns = med[f"lockstep floor (minimal loop, {lanes} plants)"]
+    old_ns = med[old_name]
+    print(f"{plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES}; "
           f"{args.rounds} interleaved rounds; ns per sample per plant, median (best)")
-    print(f"{'way':<46}{'ns':>8}{'best':>8}{'vs floor':>10}{'vs today':>10}")
+    print(f"{'way':<46}{'ns':>8}{'best':>8}{'vs floor':>10}{'vs lockstep':>12}{'vs today':>10}")
     for k in ways:
         print(f"{k:<46}{med[k]:>8.1f}{best[k]:>8.1f}{med[k] / floor_ns:>9.2f}x"
-              f"{old_ns / med[k]:>9.2f}x")
+              f"{med[k] / lock_ns:>11.2f}x{old_ns / med[k]:>9.2f}x")
     engine = med["lockstep engine (run_packed)"]
-    print(f"lockstep engine: {old_ns / engine:.1f}x faster per run than today's run_block "
-          f"(target >= 5x); {engine / floor_ns:.2f} of the scalar floor")
+    print(f"lane speed-up of the floor: {floor_ns / lock_ns:.2f}x; the engine per run: "
+          f"{engine / lock_ns:.2f}x the lockstep floor (target <= 1.5x), "
+          f"{old_ns / engine:.1f}x faster than today's run_block (target >= 5x)")
+    print(f"the floors end every plant at simulate's last speed, to the bit: "
+          f"{'yes' if floors_exact else 'NO'}")
     print(f"rows equal today's engine on the unchanged metrics (samples, duration, max |u|, "
           f"saturation, final error): {'yes' if same else 'NO'}")
+    wide = None
     if not args.no_asm:
         counts = packed_instructions()
         wide = sum(v for (op, reg), v in counts.items() if reg in ("ymm", "zmm"))
@@ -210,8 +207,15 @@ def main() -> None:
             f"{'yes' if wide else 'NO'}")
     sim = np.array(sim_times)
     print(f"simulate, one 2 s paper run (constant / dsc, {len(simulate(config=paper))} samples, "
-          f"logged): {np.median(sim) * 1e3:.2f} ms median, {sim.min() * 1e3:.2f} ms best "
-          f"(target <= 2 ms)")
+          f"logged): {np.median(sim) * 1e3:.2f} ms median, {sim.min() * 1e3:.2f} ms best of "
+          f"{len(sim)} (target <= 2 ms); the scalar floor's 2 s run: "
+          f"{floor_ns * n * 1e-6:.2f} ms")
+    if args.json is not None:
+        args.json.write_text(json.dumps({
+            "engine_ns": engine, "old_ns": old_ns, "floor_ns": floor_ns, "lockstep_ns": lock_ns,
+            "engine_vs_lockstep": engine / lock_ns, "speedup_vs_old": old_ns / engine,
+            "simulate_ms": float(np.median(sim)) * 1e3, "simulate_best_ms": float(sim.min()) * 1e3,
+            "floors_exact": floors_exact, "packed": wide}, indent=2) + "\n")
 
 
 if __name__ == "__main__":
