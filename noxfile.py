@@ -157,35 +157,98 @@ def sensitivity(session: nox.Session) -> None:
                 *session.posargs, external=True)
 
 
+def _targets_module():
+    """benchmarks/targets.py (standard library only), loaded from its file."""
+    spec = importlib.util.spec_from_file_location("_ehvs_targets", ROOT / "benchmarks" / "targets.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+BENCHMARK_MD = ROOT / "reports" / "benchmark.md"
+BENCHMARK_FIGURES = ROOT / "reports" / "benchmark.json"
+"""The figures of the last ``nox -s benchmark`` that its targets table shows."""
+MILLION_RECORD = ROOT / "reports" / "benchmark-million.json"
+"""The last ``nox -s benchmark-million`` record (its commit inside)."""
+
+
+def _load_json(path: Path) -> dict | None:
+    import json
+
+    return json.loads(path.read_text()) if path.exists() else None
+
+
 @nox.session
 def benchmark(session: nox.Session) -> None:
-    """Time the engine, the closed loop and the sweeps side by side; write reports/benchmark.md.
+    """Time the engine, the closed loop, the sweeps and the filters side by side; write
+    reports/benchmark.md, its targets table first (issue 20's targets as shares of their
+    budgets) and the million-run record of ``nox -s benchmark-million`` last.
 
     Timings depend on the machine, so they live outside the deterministic report.
     """
+    import json
+    import tempfile
+
+    targets = _targets_module()
     python = _env(session)
-    session.log("timing the lockstep engine against the engine it replaced and the scalar floor")
-    engine = session.run(python, "benchmarks/bench_engine.py", external=True, silent=True)
+    session.log("timing the lockstep engine against the engine it replaced and the floors")
+    with tempfile.TemporaryDirectory() as tmp:
+        engine_json = Path(tmp) / "engine.json"
+        engine = session.run(python, "benchmarks/bench_engine.py", "--json", str(engine_json),
+                             external=True, silent=True)
+        engine_fig = json.loads(engine_json.read_text())
     session.log("timing the closed loop three ways (this package, scipy, python-control)")
     text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
                        external=True, silent=True)
     files = session.run(python, "benchmarks/bench_runfile.py", external=True, silent=True)
     session.log("timing 10,000-run sweeps: local pool and a 2-worker dask cluster")
     sweeps = session.run(python, "benchmarks/bench_sweep.py", external=True, silent=True)
-    out = ROOT / "reports" / "benchmark.md"
-    out.write_text(
-        "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark`; not part of the "
-        "deterministic report.\n\n## Engine\n\n```\n" + str(engine).strip()
-        + "\n```\n\n## Closed loop\n\n```\n" + str(text).strip()
-        + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
-        + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
-    )
     # The Kalman filters: compiled against filterpy's step per sample (issue 20).
     session.log("timing the KF, EKF and UKF: compiled and filterpy, alternating")
     filters = session.run(python, "benchmarks/bench_filters.py", external=True, silent=True)
-    with out.open("a") as f:
-        f.write("\n## Kalman filters\n\n```\n" + str(filters).strip() + "\n```\n")
-    session.log(out.read_text())
+    fig = targets.figures(engine_fig, str(sweeps), str(filters))
+    BENCHMARK_FIGURES.write_text(json.dumps(fig, indent=2, sort_keys=True) + "\n")
+    million = _load_json(MILLION_RECORD)
+    BENCHMARK_MD.write_text(
+        "# Benchmarks\n\nMachine-dependent timings from `nox -s benchmark` (the million-run "
+        "record from `nox -s benchmark-million`); not part of the deterministic report.\n\n"
+        f"## {targets.TARGETS}\n\n" + targets.targets_table(fig, million)
+        + "\n\n## Engine\n\n```\n" + str(engine).strip()
+        + "\n```\n\n## Closed loop\n\n```\n" + str(text).strip()
+        + "\n```\n\n## Run files\n\n```\n" + str(files).strip() + "\n```\n"
+        + "\n## Sweeps\n\n```\n" + str(sweeps).strip() + "\n```\n"
+        + "\n## Kalman filters\n\n```\n" + str(filters).strip() + "\n```\n"
+        + f"\n## {targets.MILLION}\n\n" + targets.million_section(million)
+    )
+    session.log(BENCHMARK_MD.read_text())
+
+
+@nox.session(name="benchmark-million")
+def benchmark_million(session: nox.Session) -> None:
+    """A million two-second runs through ``ehvs sweep`` on a local dask cluster (started and
+    stopped by benchmarks/bench_million.py): wall time, runs/s, the client's and workers'
+    peak memory, 1 -> 2 worker scaling into reports/benchmark.md's million-run record
+    (and its targets table). Not in ``tests`` nor ``benchmark``: 15-30 minutes of both
+    cores. ``-- --runs N`` runs N instead (the record then says it extrapolates).
+    """
+    import tempfile
+
+    targets = _targets_module()
+    python = _env(session)
+    session.log("a local dask cluster on 127.0.0.1; ehvs sweep --scheduler on it")
+    with tempfile.TemporaryDirectory() as tmp:
+        record = Path(tmp) / "million.json"
+        session.run(python, "benchmarks/bench_million.py", "--json", str(record),
+                    *session.posargs, external=True)
+        MILLION_RECORD.write_text(record.read_text())
+    million = _load_json(MILLION_RECORD)
+    text = BENCHMARK_MD.read_text() if BENCHMARK_MD.exists() else "# Benchmarks\n"
+    fig = _load_json(BENCHMARK_FIGURES) or {}
+    text = targets.splice(text, targets.TARGETS, targets.targets_table(fig, million),
+                          after="Engine")
+    BENCHMARK_MD.write_text(targets.splice(text, targets.MILLION,
+                                           targets.million_section(million)))
+    session.log(BENCHMARK_MD.read_text())
 
 
 @nox.session

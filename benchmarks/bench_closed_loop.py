@@ -19,6 +19,11 @@ that all see the same load; the medians are compared per simulated second, the
 package's from its full 2 s case (a 0.3 s window would carry `simulate`'s fixed cost,
 packing and allocation, into a per-second figure).
 
+Beside them, the floors of the same 2 s case (`minimal_loops`: the plant RK4 and the DSC
+law written out, nothing logged, no per-call arrays): one plant, and `LANES` identical
+plants in lockstep (per plant), timed in the package's rounds; both end at
+`simulate`'s last speed to the bit (checked).
+
 Usage: ``python benchmarks/bench_closed_loop.py [--window-s 0.3] [--repeat 20]
 [--baseline-repeat 3]``
 """
@@ -32,6 +37,7 @@ import time
 from pathlib import Path
 
 import control as ct
+import minimal_loops
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -44,6 +50,7 @@ from ehvs_analysis import (
 from ehvs_analysis._kernels import N_CSTATE, N_INTERNALS, controller_step, controller_update
 from ehvs_analysis.model.params import plant_coefficients
 from ehvs_analysis.model.plant import plant_rhs
+from ehvs_analysis.simulation import pack_runs
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_loop import reference_run
@@ -117,11 +124,27 @@ def main() -> None:
                    "python-control": control_step(run.config.params)}
     times: dict[str, list[float]] = {"ehvs-analysis": [], "scipy": [], "python-control": []}
     omega: dict[str, np.ndarray] = {}
+    lanes = minimal_loops.LANES
+    packed = pack_runs([run.config] * lanes)
+    floors_exact = minimal_loops.check([run.config] * lanes, packed, [run] * lanes)
+    p = packed[0]
+    rk, ref, tl, cp = minimal_loops.inputs(run.config, packed)
+    floors = {
+        "scalar floor": lambda: minimal_loops.scalar_dsc(cp, p.model[0], p.plant[0], p.x0[0],
+                                                         len(run), rk, ref, tl),
+        "lockstep floor": lambda: minimal_loops.lockstep_dsc(cp, p.model, p.plant, p.x0,
+                                                             len(run), rk, ref, tl),
+    }
+    floor_times: dict[str, list[float]] = {k: [] for k in floors}
 
     def time_full() -> None:
         t0 = time.perf_counter()
         simulate(sc, "dsc")
         times["ehvs-analysis"].append(time.perf_counter() - t0)
+        for name, fn in floors.items():
+            t0 = time.perf_counter()
+            fn()
+            floor_times[name].append(time.perf_counter() - t0)
 
     for r in range(max(args.repeat, args.baseline_repeat)):
         time_full()
@@ -157,6 +180,16 @@ def main() -> None:
     for name in times:
         print(f"{name:<16}{simulated[name]:>12.3g}{len(times[name]):>8}{med[name]:>11.4g}"
               f"{per_s[name]:>12.4g}{per_s[name] / per_s['ehvs-analysis']:>9.0f}x")
+    sim = med["ehvs-analysis"]
+    scalar = float(np.median(floor_times["scalar floor"]))
+    lock = float(np.median(floor_times["lockstep floor"])) / lanes
+    print(f"\nthe floors of the full case, medians of {len(times['ehvs-analysis'])} rounds "
+          f"(ns per sample; simulate logs 21 rows):")
+    for name, t in (("simulate", sim), ("scalar floor (minimal loop)", scalar),
+                    (f"lockstep floor, per plant of {lanes}", lock)):
+        print(f"  {name:<34}{t / len(run) * 1e9:>8.1f} ns  {t / scalar:>6.2f}x the scalar floor")
+    print(f"  the floors end at simulate's last speed, to the bit: "
+          f"{'yes' if floors_exact else 'NO'}")
 
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from targets import record_text  # beside this script
+
 import ehvs_analysis  # noqa: F401  (pins numpy's kernels in the environment the cluster inherits)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,34 +195,6 @@ def git_commit() -> str:
     dirty = bool(git("status", "--porcelain", "--untracked-files=no", "--", "ehvs_analysis",
                      "benchmarks").strip())
     return head + ("+dirty" if dirty else "")
-
-
-def record_text(r: dict) -> str:
-    """The million-run record as printed and put into reports/benchmark.md."""
-    one, two = r["one_worker"], r["two_workers"]
-    est = two["wall_s"] * 1_000_000 / two["runs"]
-    lines = [
-        f"recorded on commit {r['commit']}, {r['date']}; {r['cores']} cores, load average "
-        f"{r['load_before']:.2f} before, {r['load_after']:.2f} after",
-        f"spec: torque-step, 2 s at 10 kHz, pid + adaptive-dsc, blocks of {r['block_runs']} "
-        "runs; a local dask cluster (scheduler + single-thread workers on 127.0.0.1, no "
-        "nanny); the client is `ehvs sweep --scheduler`, its workers write their blocks",
-        f"{'point':<24}{'runs':>10}{'wall s':>9}{'runs s':>9}{'runs/s':>9}{'client MB':>11}"
-        f"{'workers MB':>16}",
-    ]
-    for name, p in (("1 worker (shorter run)", one), ("2 workers", two)):
-        lines.append(f"{name:<24}{p['runs']:>10}{p['wall_s']:>9.1f}{p['runs_time_s']:>9.1f}"
-                     f"{p['runs_per_s']:>9.0f}{p['client_peak_mb']:>11.0f}"
-                     f"{' / '.join(f'{x:.0f}' for x in p['worker_peaks_mb']):>16}")
-    lines.append(f"scaling 1 -> 2 workers: {r['scaling']:.2f}x runs/s "
-                 f"({r['scaling'] / 2:.0%} of linear; runs/s from each summary's runs time, "
-                 f"the 1-worker sweep {one['runs']} runs)")
-    verdict = "within" if est <= TARGET_S else "OVER"
-    lines.append(f"a million runs: {est:.0f} s wall"
-                 + (" (measured)" if two["runs"] == 1_000_000 else
-                    f" (extrapolated from {two['runs']} runs)")
-                 + f", {verdict} the {TARGET_S:.0f} s target")
-    return "\n".join(lines)
 
 
 def main() -> None:

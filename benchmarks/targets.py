@@ -1,0 +1,137 @@
+"""Issue 20's targets, side by side: the figures of one ``nox -s benchmark`` and the record
+of ``nox -s benchmark-million``, rendered into reports/benchmark.md.
+
+Standard library only: the noxfile (whose Python has no ehvs) loads it from its file.
+``figures`` reads the outputs of one benchmark run (bench_engine's JSON, the texts of
+bench_sweep and bench_filters); ``targets_table`` sets each target beside its figure as a
+share of its budget (<= 1 meets it); ``million_section`` renders the million-run record
+(`bench_million.py --json`); ``splice`` replaces one ``## `` section of the file.
+"""
+
+from __future__ import annotations
+
+import re
+
+MILLION = "Million-run record"
+TARGETS = "Targets"
+
+
+def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
+    """The figures the targets need, from one benchmark run (missing ones left out)."""
+    fig: dict = {}
+    if engine:
+        fig.update({k: engine[k] for k in ("engine_ns", "old_ns", "floor_ns", "lockstep_ns",
+                                           "engine_vs_lockstep", "speedup_vs_old",
+                                           "simulate_ms", "simulate_best_ms") if k in engine})
+    for key, pattern in (("local_s", r"ehvs sweep, local pool[^\n]*?\s+([\d.]+)\s"),
+                         ("dask_s", r"ehvs sweep, dask[^\n]*?workers\s+([\d.]+)\s")):
+        m = re.search(pattern, sweeps)
+        if m:
+            fig[key] = float(m[1])
+    for m in re.finditer(r"^(kf|ekf|ukf)\s+at[^\n]*?compiled\s+([\d.]+) \(\s*([\d.]+)\) ms",
+                         filters, re.M):
+        fig[f"{m[1]}_ms"] = float(m[3])
+    return fig
+
+
+def _row(target: str, measured: str, share: float | None) -> str:
+    if share is None:
+        return f"| {target} | {measured} | - | not measured |"
+    return f"| {target} | {measured} | {share:.2f} | {'yes' if share <= 1.0 else 'no'} |"
+
+
+def targets_table(fig: dict, million: dict | None) -> str:
+    """One row per target: what was measured, its share of the budget, met or not."""
+    rows = ["| target | measured | share of budget | met |", "|---|---|---|---|"]
+    if "engine_vs_lockstep" in fig:
+        rows.append(_row(
+            "engine per run <= 1.5x the scalar floor / lane speed-up (the lockstep floor)",
+            f"{fig['engine_ns']:.0f} ns per plant-sample, {fig['engine_vs_lockstep']:.2f}x the "
+            f"lockstep floor's {fig['lockstep_ns']:.0f} (scalar floor {fig['floor_ns']:.0f})",
+            fig["engine_vs_lockstep"] / 1.5))
+        rows.append(_row("engine per run >= 5x today's run_block",
+                         f"{fig['speedup_vs_old']:.1f}x ({fig['old_ns']:.0f} ns)",
+                         5.0 / fig["speedup_vs_old"]))
+    else:
+        rows.append(_row("engine per run vs the floors and today's run_block", "-", None))
+    if "local_s" in fig:
+        rows.append(_row("10,000 two-second runs <= 4 s of sweep time on 2 cores (local pool)",
+                         f"{fig['local_s']:.2f} s", fig["local_s"] / 4.0))
+    else:
+        rows.append(_row("10,000 two-second runs <= 4 s (local pool)", "-", None))
+    if "local_s" in fig and "dask_s" in fig:
+        rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
+                         f"{fig['local_s'] / fig['dask_s']:.0%} ({fig['dask_s']:.2f} s)",
+                         0.9 / (fig["local_s"] / fig["dask_s"])))
+    else:
+        rows.append(_row("Dask >= 90 % of the local pool", "-", None))
+    if "simulate_ms" in fig:
+        rows.append(_row("`simulate` of a 2 s paper run <= 2 ms",
+                         f"{fig['simulate_ms']:.2f} ms median ({fig['simulate_best_ms']:.2f} best)",
+                         fig["simulate_ms"] / 2.0))
+    else:
+        rows.append(_row("`simulate` of a 2 s paper run <= 2 ms", "-", None))
+    for f in ("kf", "ekf", "ukf"):
+        key = f"{f}_ms"
+        rows.append(_row(f"{f.upper()} <= 50 ms for a 2 s run",
+                         f"{fig[key]:.1f} ms median" if key in fig else "-",
+                         fig[key] / 50.0 if key in fig else None))
+    if million:
+        how = ("measured" if million["measured_runs"] == 1_000_000 else
+               f"from {million['measured_runs']:,} runs")
+        rows.append(_row("a million runs <= 10 minutes on 2 cores (dask)",
+                         f"{million['million_wall_s']:.0f} s ({how}, commit {million['commit']})",
+                         million["million_wall_s"] / million["target_s"]))
+    else:
+        rows.append(_row("a million runs <= 10 minutes on 2 cores (dask)",
+                         "not yet recorded: `nox -s benchmark-million`", None))
+    return "\n".join(rows)
+
+
+def record_text(r: dict) -> str:
+    """The million-run record (`bench_million.py`'s JSON) as text."""
+    one, two = r["one_worker"], r["two_workers"]
+    lines = [
+        f"recorded on commit {r['commit']}, {r['date']}; {r['cores']} cores, load average "
+        f"{r['load_before']:.2f} before, {r['load_after']:.2f} after",
+        f"spec: torque-step, 2 s at 10 kHz, pid + adaptive-dsc, blocks of {r['block_runs']} "
+        "runs; a local dask cluster (scheduler + single-thread workers on 127.0.0.1, no "
+        "nanny); the client is `ehvs sweep --scheduler`, its workers write their blocks",
+        f"{'point':<24}{'runs':>10}{'wall s':>9}{'runs s':>9}{'runs/s':>9}{'client MB':>11}"
+        f"{'workers MB':>16}",
+    ]
+    for name, p in (("1 worker (shorter run)", one), ("2 workers", two)):
+        lines.append(f"{name:<24}{p['runs']:>10}{p['wall_s']:>9.1f}{p['runs_time_s']:>9.1f}"
+                     f"{p['runs_per_s']:>9.0f}{p['client_peak_mb']:>11.0f}"
+                     f"{' / '.join(f'{x:.0f}' for x in p['worker_peaks_mb']):>16}")
+    lines.append(f"scaling 1 -> 2 workers: {r['scaling']:.2f}x runs/s ({r['scaling'] / 2:.0%} "
+                 f"of linear; runs/s from each summary's runs time; the 1-worker sweep is "
+                 f"{one['runs']} runs)")
+    how = ("measured" if two["runs"] == 1_000_000 else
+           f"extrapolated from {two['runs']} runs")
+    verdict = "within" if r["million_wall_s"] <= r["target_s"] else "OVER"
+    lines.append(f"a million runs: {r['million_wall_s']:.0f} s wall ({how}), {verdict} the "
+                 f"{r['target_s']:.0f} s target")
+    return "\n".join(lines)
+
+
+def million_section(record: dict | None) -> str:
+    """The body of the million-run section."""
+    if record is None:
+        return ("Not yet recorded on this commit: `nox -s benchmark-million` (about 15-30 "
+                "minutes of both cores; `-- --runs N` for a shorter one) writes it here.\n")
+    return "```\n" + record_text(record) + "\n```\n"
+
+
+def splice(text: str, heading: str, body: str, *, after: str | None = None) -> str:
+    """``text`` with the section ``## heading`` replaced by ``body`` (appended if absent,
+    or inserted before the section ``## after`` if given and present)."""
+    block = f"## {heading}\n\n{body.rstrip()}\n\n"
+    m = re.search(rf"^## {re.escape(heading)}\n.*?(?=^## |\Z)", text, re.M | re.S)
+    if m:
+        return text[: m.start()] + block + text[m.end():]
+    if after is not None:
+        n = re.search(rf"^## {re.escape(after)}\n", text, re.M)
+        if n:
+            return text[: n.start()] + block + text[n.start():]
+    return text.rstrip() + "\n\n" + block
