@@ -82,7 +82,6 @@ __all__ = [
     "law_step",
     "law_update",
     "metrics_sample",
-    "one_kernel",
     "plant_rhs",
     "plant_rk4",
     "rhs",
@@ -1453,90 +1452,11 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
                    scores, log)
 
 
-# One compiled entry point per law and switching family: numba compiles (or loads from
-# its cache) only the ones a block needs, each a fraction of the size of a single
-# function holding all seven loops.
-
-
-@njit(cache=True, error_model="numpy")
-def _block_pid(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.PID, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_dsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.DSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_adsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.ADSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_kfdsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.KFDSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_dsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
-    # pragma: no cover - compiled
-    _block(Kind.DSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_adsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
-    # pragma: no cover - compiled
-    _block(Kind.ADSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_kfdsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
-    # pragma: no cover - compiled
-    _block(Kind.KFDSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-_BLOCKS = {
-    (Kind.PID, False): _block_pid,
-    (Kind.DSC, False): _block_dsc,
-    (Kind.ADSC, False): _block_adsc,
-    (Kind.KFDSC, False): _block_kfdsc,
-    (Kind.DSC, True): _block_dsc_tanh,
-    (Kind.ADSC, True): _block_adsc_tanh,
-    (Kind.KFDSC, True): _block_kfdsc_tanh,
-}
-
-
-def engine_kernel(kind: int, tanh: bool):
-    """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
-    switching or not on (PID has one); for inspecting its generated code."""
-    return _BLOCKS[(Kind(kind), bool(tanh) and kind != Kind.PID)]
-
-
-def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
-    """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
-    switching family and substep count; a run may repeat to fill a group) that
-    advance in lockstep. Writes the rows of ``scores`` its groups name (NaN-filled
-    before: a segment a run does not reach stays NaN).
-
-    The groups of each law and switching family go to that pair's compiled loop (PID
-    has no switching family); a group's rows do not depend on which groups ran before.
-    """
-    if groups.shape[0] == 0:
-        return
-    first = groups[:, 0]
-    kinds = runs.kind[first]
-    tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
-    for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
-        sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        engine_kernel(kind, th)(sel, runs, prof, segs, noise, band_frac, growth, scores)
-
-
 @njit(cache=True, forceinline=True, error_model="numpy")
 def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     """`engine_one`'s loop for one law ``kind`` and switching family (constants of the
-    entry points below), as `_run_lanes` runs a group: a sample with an event (a step, a
+    entry points, `_entry`), as `_run_lanes` runs a group: a sample with an event (a step, a
     segment edge) with the torque looked up at every RK4 step, the samples in between with
     the lane's held torque; every sample logged, none scored."""
     n = runs.n[0]
@@ -1570,57 +1490,112 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     scores.segment_kind[:, :] = SegmentKind.NONE
 
 
-@njit(cache=True, error_model="numpy")
-def _one_pid(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.PID, False, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_dsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.DSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_adsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.ADSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_kfdsc(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.KFDSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_dsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.DSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_adsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):  # pragma: no cover
-    _one(Kind.ADSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
-
-
-@njit(cache=True, error_model="numpy")
-def _one_kfdsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _entry(kind, tanh, logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    _one(Kind.KFDSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+    """What an entry point below runs: a block's groups in lockstep (`engine_block`), or
+    (``logged``) its one run in one lane, logged (`engine_one`): one closed loop, the
+    same per-sample code, either way."""
+    if logged:
+        _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log)
+    else:
+        _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
-_ONES = {
-    (Kind.PID, False): _one_pid,
-    (Kind.DSC, False): _one_dsc,
-    (Kind.ADSC, False): _one_adsc,
-    (Kind.KFDSC, False): _one_kfdsc,
-    (Kind.DSC, True): _one_dsc_tanh,
-    (Kind.ADSC, True): _one_adsc_tanh,
-    (Kind.KFDSC, True): _one_kfdsc_tanh,
+# One compiled entry point per law and switching family: numba compiles (or loads from
+# its cache) only the ones a block or a run needs, each a fraction of the size of a single
+# function holding all seven loops.
+
+
+@njit(cache=True, error_model="numpy")
+def _block_pid(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.PID, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_dsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.DSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_adsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.ADSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.KFDSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_dsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.DSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_adsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.ADSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.KFDSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth,
+           scores, log)
+
+
+_BLOCKS = {
+    (Kind.PID, False): _block_pid,
+    (Kind.DSC, False): _block_dsc,
+    (Kind.ADSC, False): _block_adsc,
+    (Kind.KFDSC, False): _block_kfdsc,
+    (Kind.DSC, True): _block_dsc_tanh,
+    (Kind.ADSC, True): _block_adsc_tanh,
+    (Kind.KFDSC, True): _block_kfdsc_tanh,
 }
 
 
-def one_kernel(kind: int, tanh: bool):
-    """The compiled loop `engine_one` runs a run of law ``kind`` with tanh switching or not
-    on (PID has one)."""
-    return _ONES[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+def engine_kernel(kind: int, tanh: bool):
+    """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
+    switching or not on (PID has one), and `engine_one` a run of it; for inspecting its
+    generated code."""
+    return _BLOCKS[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+
+
+_NO_LOG = np.empty((N_ROWS + 2, 0))
+_NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
+
+
+def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
+    """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
+    switching family and substep count; a run may repeat to fill a group) that
+    advance in lockstep. Writes the rows of ``scores`` its groups name (NaN-filled
+    before: a segment a run does not reach stays NaN).
+
+    The groups of each law and switching family go to that pair's compiled loop (PID
+    has no switching family); a group's rows do not depend on which groups ran before.
+    """
+    if groups.shape[0] == 0:
+        return
+    first = groups[:, 0]
+    kinds = runs.kind[first]
+    tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
+    for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
+        sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
+        engine_kernel(kind, th)(False, sel, runs, prof, segs, noise, band_frac, growth, scores,
+                                _NO_LOG)
 
 
 def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
@@ -1630,10 +1605,10 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
     bad sample (``scores.bad``); fills ``scores.counters``, not its metrics (NaN: a logged
     run is scored from its channels, `compute_metrics`).
 
-    The law and switching family are constants of the compiled loop it calls (one per
-    pair, compiled or loaded only when used), as in `engine_block`."""
-    one_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
-        runs, prof, segs, noise, band_frac, growth, scores, log)
+    The law and switching family are constants of the compiled loop it calls, the entry
+    point `engine_block` calls for them (`engine_kernel`)."""
+    engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
+        True, _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------

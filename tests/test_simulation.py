@@ -313,7 +313,7 @@ def test_editing_a_dependency_recompiles_the_loop(tmp_path):
     (src / "__pycache__").mkdir()
     cached = Path(_kernels.__file__).parent / "__pycache__"
     # what simulate('constant', 'dsc') calls (its callees are linked into it)
-    loop = _kernels.one_kernel(_kernels.Kind.DSC, False)
+    loop = _kernels.engine_kernel(_kernels.Kind.DSC, False)
     name = loop.py_func.__name__
     for p in cached.glob(f"_kernels.{name}-{loop.py_func.__code__.co_firstlineno}.*"):
         shutil.copy2(p, src / "__pycache__" / p.name)
