@@ -4,7 +4,8 @@ The cluster is real processes on 127.0.0.1, started and stopped here: a ``dask s
 and single-thread ``dask worker`` processes (no nanny: the worker is the process whose
 memory is read), each in a session of its own and killed with this process however it
 ends (Linux's parent-death signal; SIGTERM, SIGHUP and SIGINT stop it through its
-``finally``), so nothing is left behind. The client is ``ehvs sweep SPEC --out DIR
+``finally``), so no process or port is left behind; the temporary folder of a run killed
+by SIGKILL is removed by the next run. The client is ``ehvs sweep SPEC --out DIR
 --scheduler tcp://...`` as a user runs it, its own process; its workers write their
 blocks into ``DIR`` themselves and the client records their checksums, so its memory
 does not grow with the run count.
@@ -197,6 +198,25 @@ def git_commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
+PREFIX = "ehvs-million-"
+"""The temporary folder's prefix; it holds ``owner.pid``, the pid of the run it is for."""
+
+
+def remove_stale() -> None:
+    """Remove the temporary folders of runs that were killed (SIGKILL: no ``finally``); their
+    processes died with them (the parent-death signal)."""
+    import shutil
+
+    for folder in Path(tempfile.gettempdir()).glob(PREFIX + "*"):
+        try:
+            pid = int((folder / "owner.pid").read_text())
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except (OSError, ValueError):
+            continue  # not ours to judge (no or unreadable pid file, another user's)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1_000_000, help="runs of the 2-worker sweep")
@@ -212,8 +232,10 @@ def main() -> None:
     for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
         signal.signal(sig, _on_signal)
     load0 = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory(prefix="ehvs-million-") as tmp:
+    remove_stale()
+    with tempfile.TemporaryDirectory(prefix=PREFIX) as tmp:
         folder = Path(tmp)
+        (folder / "owner.pid").write_text(str(os.getpid()))
         specs = {}
         for name, runs in (("one", short), ("two", args.runs)):
             specs[name] = folder / f"{name}.toml"
