@@ -45,6 +45,12 @@ from .segments import segment_starts
 __all__ = ["new_scores", "pack_runs", "samples_of", "simulate"]
 
 
+_ROWS = tuple((r.name, int(r)) for r in Row)
+_COUNTERS = tuple((c.name.lower(), int(c)) for c in Counter)
+"""`Row` and `Counter` names and indices, read once (an enum member's name is a slow
+property, and a run reads 22 of them)."""
+
+
 def divergence_failure(bad: int, sample_time_s: float) -> str:
     """A diverged run's ``failure`` text: the bounds it left and when (sample ``bad``)."""
     return (f"state left finite values or plausibility bounds (|omega| <= {OMEGA_LIMIT_RAD_S:g} "
@@ -198,7 +204,7 @@ def simulate(
         packed = pack_runs([config], np.array([bad]))
         out = np.empty((N_ROWS + 2, bad))
         engine_one(*packed, SETTLING_BAND, GROWTH_RESOLUTION, scores, out)
-    channels = {r.name: np.ascontiguousarray(out[r]) for r in Row}
+    channels = {name: out[r] for name, r in _ROWS}  # rows of a C array: contiguous views
     if config.controller.kind == Kind.PID:
         channels["torque_hat_nm"][:] = np.nan
     return Run(
@@ -206,6 +212,6 @@ def simulate(
         config=config,
         status=status,
         failure=failure,
-        counters={c.name.lower(): int(scores.counters[0, c]) for c in Counter},
+        counters={name: int(scores.counters[0, c]) for name, c in _COUNTERS},
         sample_counts={"plant_radicand_clipped": np.ascontiguousarray(out[N_ROWS])},
     )

@@ -49,6 +49,15 @@ def _blocks(out: Path) -> list[Path]:
     return sorted((out / "blocks").glob("block-*.parquet"))
 
 
+def _committed(out: Path) -> bool:
+    """Whether a block is committed: its line in ``blocks.sha256`` (a worker writes the
+    block's file first, the client then commits it by that line)."""
+    try:
+        return bool((out / "blocks.sha256").read_text().strip())
+    except FileNotFoundError:
+        return False
+
+
 def _verified_blocks(out: Path) -> list[Path]:
     """The committed blocks whose bytes match their line of ``blocks.sha256``."""
     sums = dict(reversed(line.split("  ", 1)) for line in
@@ -97,7 +106,7 @@ def test_a_worker_killed_mid_sweep_changes_no_row(reference, cluster, tmp_path):
     victim = sorted(cluster.worker_pids().values())[0]
     out = tmp_path / "out"
     code, _, err = _run_to_the_end(
-        _sweep_cmd(spec, out, "--scheduler", cluster.address), lambda: _blocks(out),
+        _sweep_cmd(spec, out, "--scheduler", cluster.address), lambda: _committed(out),
         "the first committed block", lambda: os.kill(victim, signal.SIGKILL))
     assert code == 0, err
     assert not alive(victim)
@@ -148,7 +157,7 @@ def test_a_scheduler_killed_mid_sweep_then_the_local_pool_resumes(reference, clu
     cluster.wait_workers(2)
     out = tmp_path / "out"
     code, _, err = _run_to_the_end(
-        _sweep_cmd(spec, out, "--scheduler", cluster.address), lambda: _blocks(out),
+        _sweep_cmd(spec, out, "--scheduler", cluster.address), lambda: _committed(out),
         "the first committed block", lambda: os.killpg(cluster.scheduler.pid, signal.SIGKILL),
         timeout_s=120)
     assert code == 2, err
