@@ -10,9 +10,10 @@ by SIGKILL is removed by the next run. The client is ``ehvs sweep SPEC --out DIR
 blocks into ``DIR`` themselves and the client records their checksums, so its memory
 does not grow with the run count.
 
-The spec: the torque-step case (2 s at 10 kHz, the default RK4 step), ``RUNS / 2``
-random plants over bulk modulus and inertia, each with PID and adaptive DSC, blocks of
-``--block-size`` samples (500: 1,000 runs, about a second of one core's work).
+The spec: bench_sweep's (the torque-step case, 2 s at 10 kHz, the default RK4 step; Sobol
+plants over bulk modulus and inertia, each with PID and adaptive DSC) with ``RUNS / 2``
+plants, in blocks of ``--block-size`` samples (500: 1,000 runs, about a second of one
+core's work).
 
 Measured, in order:
 
@@ -45,7 +46,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from targets import record_text  # beside this script
+from bench_sweep import SPEC as SWEEP_SPEC  # beside this script
+from targets import record_text
 
 import ehvs_analysis  # noqa: F401  (pins numpy's kernels in the environment the cluster inherits)
 
@@ -54,29 +56,19 @@ TARGET_S = 600.0
 """The issue's target: a million runs within 10 minutes on this machine's 2 cores."""
 START_TIMEOUT_S = 180.0
 
-SPEC = """\
-scenario = "torque-step"
-controllers = ["pid", "adaptive-dsc"]
-samples = {samples}
-seed = 9173
-method = "random"
-block_size = {block}
+def spec_toml(samples: int, block: int) -> str:
+    """bench_sweep's spec (the 10,000-run benchmark's) with ``samples`` and ``block``, as
+    the TOML ``ehvs sweep`` reads."""
+    spec = {**SWEEP_SPEC, "samples": samples, "block_size": block}
+    lines = [f"{k} = {json.dumps(v)}" for k, v in spec.items() if not isinstance(v, dict)]
+    for key, value in spec.get("set", {}).items():
+        lines += ["", "[set]"] if "[set]" not in lines else []
+        lines.append(f"{json.dumps(key)} = {json.dumps(value)}")
+    for key, table in spec.get("vary", {}).items():
+        lines += ["", f"[vary.{json.dumps(key)}]"]
+        lines += [f"{k} = {json.dumps(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
 
-[set]
-"scenario.torque_steps" = "0:-0.7,1.0:-1.2"
-
-[vary."plant.bulk_modulus_pa"]
-dist = "uniform"
-low = 2.45e8
-high = 4.55e8
-
-[vary."plant.inertia_kg_m2"]
-dist = "normal"
-mean = 3.4e-3
-std = 0.34e-3
-low = 2.72e-3
-high = 4.08e-3
-"""
 
 try:  # loaded before any fork: the child may only call it
     import ctypes
@@ -239,7 +231,7 @@ def main() -> None:
         specs = {}
         for name, runs in (("one", short), ("two", args.runs)):
             specs[name] = folder / f"{name}.toml"
-            specs[name].write_text(SPEC.format(samples=runs // 2, block=args.block_size))
+            specs[name].write_text(spec_toml(runs // 2, args.block_size))
         cluster = Cluster(folder)
         try:
             cluster.start()
