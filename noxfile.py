@@ -187,10 +187,12 @@ def benchmark(session: nox.Session) -> None:
     Timings depend on the machine, so they live outside the deterministic report.
     """
     import json
+    import os
     import tempfile
 
     targets = _targets_module()
     python = _env(session)
+    load0 = os.getloadavg()[0]
     session.log("timing the lockstep engine against the engine it replaced and the floors")
     with tempfile.TemporaryDirectory() as tmp:
         engine_json = Path(tmp) / "engine.json"
@@ -207,6 +209,7 @@ def benchmark(session: nox.Session) -> None:
     session.log("timing the KF, EKF and UKF: compiled and filterpy, alternating")
     filters = session.run(python, "benchmarks/bench_filters.py", external=True, silent=True)
     fig = targets.figures(engine_fig, str(sweeps), str(filters))
+    fig["load"] = [load0, os.getloadavg()[0]]
     BENCHMARK_FIGURES.write_text(json.dumps(fig, indent=2, sort_keys=True) + "\n")
     million = _load_json(MILLION_RECORD)
     BENCHMARK_MD.write_text(

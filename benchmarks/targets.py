@@ -23,8 +23,8 @@ def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
         fig.update({k: engine[k] for k in ("engine_ns", "old_ns", "floor_ns", "lockstep_ns",
                                            "engine_vs_lockstep", "speedup_vs_old",
                                            "simulate_ms", "simulate_best_ms") if k in engine})
-    for key, pattern in (("local_s", r"ehvs sweep, local pool[^\n]*?\s+([\d.]+)\s"),
-                         ("dask_s", r"ehvs sweep, dask[^\n]*?workers\s+([\d.]+)\s")):
+    for key, pattern in (("local_s", r"ehvs sweep, local pool, \d+ proc\s+([\d.]+)\s"),
+                         ("dask_s", r"ehvs sweep, dask, \d+ workers\s+([\d.]+)\s")):
         m = re.search(pattern, sweeps)
         if m:
             fig[key] = float(m[1])
@@ -85,6 +85,11 @@ def targets_table(fig: dict, million: dict | None) -> str:
     else:
         rows.append(_row("a million runs <= 10 minutes on 2 cores (dask)",
                          "not yet recorded: `nox -s benchmark-million`", None))
+    if "load" in fig:
+        before, after = fig["load"]
+        rows.append(f"\nOne run of `nox -s benchmark`, load average {before:.2f} before and "
+                    f"{after:.2f} after on this machine's cores (other processes share them: "
+                    "times grow with the load, ratios of ways timed side by side less).")
     return "\n".join(rows)
 
 
