@@ -4,11 +4,13 @@ A block is ``block_size`` consecutive samples, each run with every controller of
 spec (sample-major rows). The parent draws every row's values (`sampling.draw`)
 before anything runs and sends each block its slice, so what a row holds depends on
 the spec and its index alone. On the executor's workers a block is checked and packed
-as arrays (`packing.pack_block`: no configuration per row) and runs in compiled code
-(`engine.run_packed`); the parent commits blocks as they come back. The rows that a
-configuration rejects (a drawn value out of a field's range) are rows with ``status =
-"invalid"`` and the reason (the text of ``ehvs simulate --set ...``), as failed runs are
-``status = "failed"``.
+as arrays (`packing.pack_block`: no configuration per row), runs in compiled code
+(`engine.run_packed`), and its file is written into ``DIR`` by the worker itself
+(`store.place_block`); the parent commits a block by its checksum as its receipt comes
+back, and so never holds more than a block's rows (the drawn values aside). The rows
+that a configuration rejects (a drawn value out of a field's range) are rows with
+``status = "invalid"`` and the reason (the text of ``ehvs simulate --set ...``), as
+failed runs are ``status = "failed"``.
 
 Every row names what happened: ``outcome`` and ``outcome_cause`` (and the tail window's
 ``tail_amplitude_rad_s``, ``tail_period_s``) are `analysis.outcomes.classify_columns` of
@@ -18,6 +20,7 @@ the row's status and the engine's tail-window columns, the classification ``ehvs
 
 from __future__ import annotations
 
+import hashlib
 import math
 import sys
 import time
@@ -37,7 +40,7 @@ from .executors import ExecutorError, compile_lock, open_executor, warmed
 from .packing import array_key, pack_block
 from .sampling import draw
 from .spec import SweepSpec
-from .store import SweepStore, Written, count_rows, read_results
+from .store import SweepStore, Written, count_rows, encode_block, place_block, read_results
 
 __all__ = ["LOG_INTERVAL_S", "SweepResult", "block_rows", "run_sweep", "value_columns"]
 
@@ -117,6 +120,20 @@ class _Task:
     start: int
     values: dict[str, np.ndarray]
     n_segments: int
+    out: str
+    """The sweep's folder, absolute (the worker writes the block there)."""
+    token: str
+    """The running sweep's token (`store.place_block`)."""
+
+
+@dataclass(frozen=True)
+class _Receipt:
+    """What a worker returns for a block: its checksum, and its bytes only if it could
+    not write them into the sweep's folder itself."""
+
+    index: int
+    sha256: str
+    data: bytes | None
 
 
 def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
@@ -159,9 +176,13 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     return cols
 
 
-def _run_task(task: _Task) -> tuple[int, dict[str, Any]]:
+def _run_task(task: _Task) -> _Receipt:
     warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
-    return task.index, block_rows(task.spec, task.start, task.values, task.n_segments)
+    table = _null_unapplied(task.spec, _table(block_rows(task.spec, task.start, task.values,
+                                                         task.n_segments)))
+    data = encode_block(table)
+    placed = place_block(task.out, task.index, data, task.token)
+    return _Receipt(task.index, hashlib.sha256(data).hexdigest(), None if placed else data)
 
 
 def _table(cols: dict[str, Any]) -> pa.Table:
@@ -217,9 +238,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
 
         todo = [i for i in range(n_blocks) if i not in done]
         committed = sum(rows_in(i) for i in done)
+        folder = str(store.out.resolve())
         tasks = (_Task(spec, i, i * spec.block_size,
                        {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
-                       n_seg) for i in todo)
+                       n_seg, folder, store.token) for i in todo)
         t0 = time.monotonic()
         where = ""
         if on_commit is not None:
@@ -236,8 +258,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
                        if progress else None)
                 try:
-                    for index, cols in ex.map(_run_task, tasks, ordered=False):
-                        store.commit(index, _null_unapplied(spec, _table(cols)))
+                    for receipt in ex.map(_run_task, tasks, ordered=False):
+                        index = receipt.index
+                        if receipt.data is not None:  # a worker without this folder
+                            store.place(index, receipt.data)
+                        store.record(index, receipt.sha256)
                         ran += rows_in(index)
                         committed += rows_in(index)
                         if bar is not None:
@@ -258,6 +283,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                         "kept: the same command continues (on a cluster or the local "
                         "pool)") from None
     finally:
+        store.retire()  # no worker writes into --out any more; blocks in flight are removed
         if committed == 0:
             store.abandon()  # nothing ran: leave --out as it was found
         store.close()
