@@ -1220,11 +1220,13 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
 
 @njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
-             stop):  # pragma: no cover - compiled
+             stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
     control, hold, update, integrate, score. ``general``: look the torque up at every RK4
     step (samples in which a step takes effect); otherwise every lane's torque is
     `Slot.TL`. ``stop``: return at lane 0's first bad sample. Returns True if stopped.
+    ``score``: add each sample to the running metrics (`metrics_sample`; a logged run
+    is scored from its channels instead, so `engine_one` leaves them out).
 
     The sample loop is inside: a call per sample, passing a dozen arrays, cost more
     than the sample (their reference counts, taken and dropped at every call)."""
@@ -1307,8 +1309,9 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             v = S[Slot.V, ln]
             if log_on:
                 log[N_ROWS, k] = clips
-            metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln], v,
-                           S[Slot.AUTH, ln], clips)
+            if score:
+                metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln],
+                               v, S[Slot.AUTH, ln], clips)
         for ln in range(lanes):
             err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
             vtr[k, ln] = S[Slot.V, ln]
@@ -1356,7 +1359,7 @@ def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, 
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
     (one compiled copy: event samples, and every sample of `engine_one`)."""
     _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
-             False)
+             False, True)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1403,7 +1406,7 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
                         rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
         _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False,
-                 False)
+                 False, True)
         k = k1
 
 
@@ -1449,47 +1452,108 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
                    scores, log)
 
 
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    """`engine_one`'s loop for one law ``kind`` and switching family (constants of the
+    entry points, `_entry`), as `_run_lanes` runs a group: a sample with an event (a step, a
+    segment edge) with the torque looked up at every RK4 step, the samples in between with
+    the lane's held torque; every sample logged, none scored."""
+    n = runs.n[0]
+    S = np.zeros((N_SLOTS, 1))
+    err = np.empty((n + 1, 1))
+    vtr = np.empty((n + 1, 1))
+    nw = np.zeros((n + 1, 1))
+    npr = np.zeros((n + 1, 1))
+    rows = np.zeros(1, dtype=np.int64)
+    scores.bad[0] = -1
+    _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, False)
+    nsub = runs.substeps[0]
+    k = np.int64(0)  # not a literal: one compiled signature of the callees
+    while True:
+        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
+        if k >= n:
+            break
+        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr,
+                           log, True, True, False)
+        k1 = _next_events(S, k, n, rows, runs, prof, segs)
+        if not stopped:
+            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err,
+                               vtr, log, True, True, False)
+        if stopped:  # at the first bad sample
+            scores.bad[0] = int(S[Slot.BAD, 0])
+            break
+        k = k1
+    # Not scored here (`compute_metrics` scores the channels): no metric is left behind.
+    scores.metrics[:, :] = math.nan
+    scores.segments[:, :, :] = math.nan
+    scores.segment_kind[:, :] = SegmentKind.NONE
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _entry(kind, tanh, logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    """What an entry point below runs: a block's groups in lockstep (`engine_block`), or
+    (``logged``) its one run in one lane, logged (`engine_one`): one closed loop, the
+    same per-sample code, either way."""
+    if logged:
+        _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log)
+    else:
+        _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores)
+
+
 # One compiled entry point per law and switching family: numba compiles (or loads from
-# its cache) only the ones a block needs, each a fraction of the size of a single
+# its cache) only the ones a block or a run needs, each a fraction of the size of a single
 # function holding all seven loops.
 
 
 @njit(cache=True, error_model="numpy")
-def _block_pid(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.PID, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_dsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.DSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_adsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.ADSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_kfdsc(groups, runs, prof, segs, noise, band_frac, growth, scores):  # pragma: no cover
-    _block(Kind.KFDSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-@njit(cache=True, error_model="numpy")
-def _block_dsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+def _block_pid(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    _block(Kind.DSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+    _entry(Kind.PID, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
 
 
 @njit(cache=True, error_model="numpy")
-def _block_adsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+def _block_dsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    _block(Kind.ADSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+    _entry(Kind.DSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
 
 
 @njit(cache=True, error_model="numpy")
-def _block_kfdsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
+def _block_adsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    _block(Kind.KFDSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
+    _entry(Kind.ADSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.KFDSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_dsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.DSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_adsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.ADSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
+           log)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_kfdsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _entry(Kind.KFDSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth,
+           scores, log)
 
 
 _BLOCKS = {
@@ -1505,8 +1569,13 @@ _BLOCKS = {
 
 def engine_kernel(kind: int, tanh: bool):
     """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
-    switching or not on (PID has one); for inspecting its generated code."""
+    switching or not on (PID has one), and `engine_one` a run of it; for inspecting its
+    generated code."""
     return _BLOCKS[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+
+
+_NO_LOG = np.empty((N_ROWS + 2, 0))
+_NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
 
 
 def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
@@ -1525,42 +1594,21 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
     for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
         sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        engine_kernel(kind, th)(sel, runs, prof, segs, noise, band_frac, growth, scores)
+        engine_kernel(kind, th)(False, sel, runs, prof, segs, noise, band_frac, growth, scores,
+                                _NO_LOG)
 
 
-@njit(cache=True, error_model="numpy")
 def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
-    # pragma: no cover - compiled
-    """`engine_block` for the one run of ``runs`` in one lane, logging its channels
-    (`Row` rows of ``log``; row N_ROWS: RK4 stages that clipped the radicand, row
-    N_ROWS + 1: the authority flag). Stops at the run's first bad sample."""
-    n = runs.n[0]
-    S = np.zeros((N_SLOTS, 1))
-    err = np.empty((n + 1, 1))
-    vtr = np.empty((n + 1, 1))
-    nw = np.zeros((n + 1, 1))
-    npr = np.zeros((n + 1, 1))
-    rows = np.zeros(1, dtype=np.int64)
-    scores.metrics[:, :] = math.nan
-    scores.segments[:, :, :] = math.nan
-    scores.segment_kind[:, :] = SegmentKind.NONE
-    scores.bad[0] = -1
-    _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, False)
-    kind = runs.kind[0]
-    tanh = runs.param[0, CP.SWITCHING] == 2.0
-    nsub = runs.substeps[0]
-    log_on = log.shape[1] > 0
-    k = np.int64(0)  # not a literal: one compiled signature of the callees
-    while True:
-        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
-        if k >= n:
-            break
-        k1 = _next_events(S, k, n, rows, runs, prof, segs)
-        if _samples(S, k, k1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
-                    True):  # stopped at the first bad sample
-            scores.bad[0] = int(S[Slot.BAD, 0])
-            return
-        k = k1
+    """`engine_block` for the one run of ``runs`` in one lane, logging its channels into
+    ``log`` (shape ``(N_ROWS + 2, n)``: the `Row` rows; row N_ROWS: RK4 stages that
+    clipped the radicand, row N_ROWS + 1: the authority flag). Stops at the run's first
+    bad sample (``scores.bad``); fills ``scores.counters``, not its metrics (NaN: a logged
+    run is scored from its channels, `compute_metrics`).
+
+    The law and switching family are constants of the compiled loop it calls, the entry
+    point `engine_block` calls for them (`engine_kernel`)."""
+    engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
+        True, _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------

@@ -45,6 +45,12 @@ from .segments import segment_starts
 __all__ = ["new_scores", "pack_runs", "samples_of", "simulate"]
 
 
+_ROWS = tuple((r.name, int(r)) for r in Row)
+_COUNTERS = tuple((c.name.lower(), int(c)) for c in Counter)
+"""`Row` and `Counter` names and indices, read once (an enum member's name is a slow
+property, and a run reads 22 of them)."""
+
+
 def divergence_failure(bad: int, sample_time_s: float) -> str:
     """A diverged run's ``failure`` text: the bounds it left and when (sample ``bad``)."""
     return (f"state left finite values or plausibility bounds (|omega| <= {OMEGA_LIMIT_RAD_S:g} "
@@ -57,10 +63,14 @@ def measurement_noise(scenario: Scenario, n: int) -> tuple[np.ndarray, np.ndarra
     Speed noise is drawn first, then pressure noise, from
     ``np.random.default_rng(scenario.seed)``.
     """
-    rng = np.random.default_rng(scenario.seed)
-    nw = rng.standard_normal(n) * scenario.omega_noise_std_rad_s
-    npr = rng.standard_normal(n) * scenario.pressure_noise_std_pa
-    return nw, npr
+    return noise_of(scenario.seed, scenario.omega_noise_std_rad_s, scenario.pressure_noise_std_pa, n)
+
+
+def noise_of(seed: int, omega_std: float, pressure_std: float, n: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """`measurement_noise` of a scenario with this seed and these standard deviations."""
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal(n) * omega_std, rng.standard_normal(n) * pressure_std
 
 
 def samples_of(config: RunConfig) -> int:
@@ -187,7 +197,7 @@ def simulate(
     packed = pack_runs([config])
     n = int(packed[0].n[0])
     scores = new_scores(1, int(packed[2].count[0]))
-    out = np.full((N_ROWS + 2, n), np.nan)
+    out = np.empty((N_ROWS + 2, n))  # every row of every sample run is written
     engine_one(*packed, SETTLING_BAND, GROWTH_RESOLUTION, scores, out)
     bad = int(scores.bad[0])
     status, failure = "ok", ""
@@ -196,9 +206,9 @@ def simulate(
         status = "failed"
         failure = divergence_failure(bad, config.settings.sample_time_s)
         packed = pack_runs([config], np.array([bad]))
-        out = np.full((N_ROWS + 2, bad), np.nan)
+        out = np.empty((N_ROWS + 2, bad))
         engine_one(*packed, SETTLING_BAND, GROWTH_RESOLUTION, scores, out)
-    channels = {r.name: np.ascontiguousarray(out[r]) for r in Row}
+    channels = {name: out[r] for name, r in _ROWS}  # rows of a C array: contiguous views
     if config.controller.kind == Kind.PID:
         channels["torque_hat_nm"][:] = np.nan
     return Run(
@@ -206,6 +216,6 @@ def simulate(
         config=config,
         status=status,
         failure=failure,
-        counters={c.name.lower(): int(scores.counters[0, c]) for c in Counter},
+        counters={name: int(scores.counters[0, c]) for name, c in _COUNTERS},
         sample_counts={"plant_radicand_clipped": np.ascontiguousarray(out[N_ROWS])},
     )

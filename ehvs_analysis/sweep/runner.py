@@ -3,10 +3,14 @@
 A block is ``block_size`` consecutive samples, each run with every controller of the
 spec (sample-major rows). The parent draws every row's values (`sampling.draw`)
 before anything runs and sends each block its slice, so what a row holds depends on
-the spec and its index alone. Blocks run in compiled code (`engine.run_block`) on
-the executor's workers and are committed by the parent as they come back; the rows
+the spec and its index alone. On the executor's workers a block is checked and packed
+as arrays (`packing.pack_block`: no configuration per row), runs in compiled code
+(`engine.run_packed`), and its file is written into ``DIR`` by the worker itself
+(`store.place_block`); the parent commits a block by its checksum as its receipt comes
+back, and so never holds more than a block's rows (the drawn values aside). The rows
 that a configuration rejects (a drawn value out of a field's range) are rows with
-``status = "invalid"`` and the reason, as failed runs are ``status = "failed"``.
+``status = "invalid"`` and the reason (the text of ``ehvs simulate --set ...``), as
+failed runs are ``status = "failed"``.
 
 Every row names what happened: ``outcome`` and ``outcome_cause`` (and the tail window's
 ``tail_amplitude_rad_s``, ``tail_period_s``) are `analysis.outcomes.classify_columns` of
@@ -16,6 +20,7 @@ the row's status and the engine's tail-window columns, the classification ``ehvs
 
 from __future__ import annotations
 
+import hashlib
 import math
 import sys
 import time
@@ -30,11 +35,12 @@ import pyarrow as pa
 from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
-from .engine import COUNTERS, RUN_METRICS, run_block, segment_columns, warm_up
-from .executors import ExecutorError, open_executor, warmed
+from .engine import COUNTERS, RUN_METRICS, block_result, run_packed, segment_columns, warm_up
+from .executors import ExecutorError, compile_lock, open_executor, warmed
+from .packing import array_key, pack_block
 from .sampling import draw
 from .spec import SweepSpec
-from .store import SweepStore, Written, count_rows, read_results
+from .store import SweepStore, Written, count_rows, encode_block, place_block, read_results
 
 __all__ = ["LOG_INTERVAL_S", "SweepResult", "block_rows", "run_sweep", "value_columns"]
 
@@ -77,7 +83,14 @@ def value_columns(spec: SweepSpec, values: dict[str, np.ndarray]) -> dict[str, n
 
 
 def _n_segments(spec: SweepSpec, values: dict[str, np.ndarray]) -> int:
-    """The most segments a row can have: distinct step times of its scenario."""
+    """The most segments a row can have: distinct step times of its scenario (a sample whose
+    scenario is refused has none).
+
+    A scenario key that is an array key (`packing.array_key`: a number, or a step's value)
+    changes no step time, so the samples count by the texts of the other scenario keys:
+    one configuration for each distinct text, the first of its samples whose scenario is
+    valid (whose scenario keys, array keys included, make a valid configuration).
+    """
     def count(cfg: Any) -> int:
         sc = cfg.scenario
         return len({s[0] for s in sc.reference_steps} | {s[0] for s in sc.torque_steps})
@@ -85,11 +98,16 @@ def _n_segments(spec: SweepSpec, values: dict[str, np.ndarray]) -> int:
     c = spec.controllers[0]
     n = count(spec.config(c))
     changes = [v for v in spec.vary if v.key.startswith("scenario.")]
-    if changes:
-        for i in range(spec.samples):
+    texts = [v for v in changes if not array_key(v, values[v.key])]
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for i in range(spec.samples) if changes else ():
+        groups.setdefault(tuple(v.text(values[v.key][i]) for v in texts), []).append(i)
+    for members in groups.values():
+        for i in members:
             try:
                 n = max(n, count(spec.config(c, {v.key: v.text(values[v.key][i])
                                                   for v in changes})))
+                break
             except EhvsError:
                 continue
     return n
@@ -102,6 +120,20 @@ class _Task:
     start: int
     values: dict[str, np.ndarray]
     n_segments: int
+    out: str
+    """The sweep's folder, absolute (the worker writes the block there)."""
+    token: str
+    """The running sweep's token (`store.place_block`)."""
+
+
+@dataclass(frozen=True)
+class _Receipt:
+    """What a worker returns for a block: its checksum, and its bytes only if it could
+    not write them into the sweep's folder itself."""
+
+    index: int
+    sha256: str
+    data: bytes | None
 
 
 def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
@@ -109,34 +141,23 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     """The rows of samples ``start .. start + len(values)`` (every controller): a column dict."""
     n = len(next(iter(values.values()))) if values else min(spec.block_size,
                                                            spec.samples - start)
-    rows: list[tuple[int, str]] = []
-    configs, slots, invalid = [], [], {}
-    for i in range(n):
-        texts = {v.key: v.text(values[v.key][i]) for v in spec.vary}
-        for c in spec.controllers:
-            r = len(rows)
-            rows.append((start + i, c))
-            try:
-                configs.append(spec.config(c, texts))
-                slots.append(r)
-            except EhvsError as exc:
-                invalid[r] = str(exc)
-    res = run_block(configs, n_segments)
-    m = len(rows)
+    packed = pack_block(spec, values, n)
+    res = block_result(run_packed(*packed.inputs), packed.inputs[0].ts, n_segments)
+    reps = len(spec.controllers)
+    m = n * reps
     cols: dict[str, Any] = {
-        "sample": np.array([s for s, _ in rows], dtype=np.int64),
-        "controller": np.array([c for _, c in rows], dtype=object),
+        "sample": np.repeat(np.arange(start, start + n, dtype=np.int64), reps),
+        "controller": np.array(list(spec.controllers) * n, dtype=object),
         "scenario": np.full(m, spec.scenario, dtype=object),
     }
     per_sample = value_columns(spec, values)
-    reps = len(spec.controllers)
     for k, x in per_sample.items():
         cols[k] = np.repeat(np.asarray(x), reps)
     status = np.full(m, "invalid", dtype=object)
     failure = np.full(m, "", dtype=object)
-    for r, text in invalid.items():
+    for r, text in packed.invalid.items():
         failure[r] = text
-    slot = np.array(slots, dtype=np.int64)
+    slot = packed.slots
     status[slot] = res.status
     failure[slot] = res.failure
     cols["status"], cols["failure"] = status, failure
@@ -155,9 +176,13 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     return cols
 
 
-def _run_task(task: _Task) -> tuple[int, dict[str, Any]]:
+def _run_task(task: _Task) -> _Receipt:
     warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
-    return task.index, block_rows(task.spec, task.start, task.values, task.n_segments)
+    table = _null_unapplied(task.spec, _table(block_rows(task.spec, task.start, task.values,
+                                                         task.n_segments)))
+    data = encode_block(table)
+    placed = place_block(task.out, task.index, data, task.token)
+    return _Receipt(task.index, hashlib.sha256(data).hexdigest(), None if placed else data)
 
 
 def _table(cols: dict[str, Any]) -> pa.Table:
@@ -213,23 +238,31 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
 
         todo = [i for i in range(n_blocks) if i not in done]
         committed = sum(rows_in(i) for i in done)
+        folder = str(store.out.resolve())
         tasks = (_Task(spec, i, i * spec.block_size,
                        {k: v[i * spec.block_size:(i + 1) * spec.block_size] for k, v in values.items()},
-                       n_seg) for i in todo)
+                       n_seg, folder, store.token) for i in todo)
         t0 = time.monotonic()
         where = ""
         if on_commit is not None:
             on_commit(committed, spec.runs)
         if todo:
             if scheduler is None:
-                warmed(warm_up)  # before the fork: the local workers inherit the compiled engine
+                # Before the fork: the local workers inherit the compiled engine and each law
+                # of the spec (compiled under the host's lock, never by two workers at once).
+                warmed(warm_up)
+                with compile_lock():
+                    warm_up(spec.controllers)
             with executor as ex:
                 where = ex.description
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
                        if progress else None)
                 try:
-                    for index, cols in ex.map(_run_task, tasks, ordered=False):
-                        store.commit(index, _null_unapplied(spec, _table(cols)))
+                    for receipt in ex.map(_run_task, tasks, ordered=False):
+                        index = receipt.index
+                        if receipt.data is not None:  # a worker without this folder
+                            store.place(index, receipt.data)
+                        store.record(index, receipt.sha256)
                         ran += rows_in(index)
                         committed += rows_in(index)
                         if bar is not None:
@@ -250,6 +283,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                         "kept: the same command continues (on a cluster or the local "
                         "pool)") from None
     finally:
+        store.retire()  # no worker writes into --out any more; blocks in flight are removed
         if committed == 0:
             store.abandon()  # nothing ran: leave --out as it was found
         store.close()
