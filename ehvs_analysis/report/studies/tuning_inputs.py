@@ -1,0 +1,57 @@
+"""The tuning study's inputs, read: ``tuning.json`` (the multi-seed fronts) and
+``tuning_assessments.json`` beside it (today's defaults and the proposals), as
+``nox -s tune`` writes them."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ...controllers import ALL_CONTROLLERS
+from ...errors import EhvsError
+
+__all__ = ["ASSESSMENTS_NAME", "families_of", "outcomes_of", "read_assessments", "read_tuning"]
+
+ASSESSMENTS_NAME = "tuning_assessments.json"
+"""Beside tuning.json: today's defaults and the proposed front points, assessed."""
+
+
+def read_tuning(data_dir: str | Path) -> dict[str, Any]:
+    """``data_dir/tuning.json``; `EhvsError` saying how to make it if it is missing or is
+    not the multi-seed study's document."""
+    path = Path(data_dir) / "tuning.json"
+    try:
+        doc = json.loads(path.read_text())
+        fams = doc["families"]
+        doc["verdicts"]["curves"], doc["budgets"]["tv_caps_v"]
+        for e in fams.values():
+            e["seeds"], e["convergence"]["seeds"], e["validation"]["front"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise EhvsError(f"{path} is missing or not a multi-seed tuning.json "
+                        f"({type(exc).__name__}: {exc}); run the tuning study first: "
+                        "nox -s tune") from None
+    return doc
+
+
+def read_assessments(data_dir: str | Path) -> dict[str, Any]:
+    """``data_dir/tuning_assessments.json`` (written by ``nox -s tune`` beside tuning.json)."""
+    path = Path(data_dir) / ASSESSMENTS_NAME
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EhvsError(f"{path} is missing or unreadable ({type(exc).__name__}); run the "
+                        "tuning study first: nox -s tune") from None
+
+
+def families_of(tuning: Mapping[str, Any]) -> list[str]:
+    """The document's families in the package's controller order."""
+    return [f for f in ALL_CONTROLLERS if f in tuning["families"]]
+
+
+def outcomes_of(entry: Mapping[str, Any]) -> dict[str, int] | None:
+    """A validation entry's outcome counts (``{OUTCOME: plants}``), beside its objectives or
+    inside them; None where it has none."""
+    out = entry.get("outcomes", entry.get("objectives", {}).get("outcomes"))
+    return None if out is None else {k: int(v) for k, v in out.items()}
