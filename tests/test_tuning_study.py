@@ -1,0 +1,217 @@
+"""The report's tuning study: its section and figures from a small multi-seed document of the
+study's shape (tests/data, two seeds, 8 individuals, 16 held-out plants), its numbers against
+the document read independently, and the committed reports/data/tuning.json held to the
+issue's checks (skipped while that file is the single-seed one)."""
+
+import json
+import shutil
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehvs_analysis.errors import EhvsError
+from ehvs_analysis.report.products import json_form, read, rounded
+from ehvs_analysis.report.studies import tuning_study as ts
+from ehvs_analysis.report.studies.base import Page, Runs
+from ehvs_analysis.report.studies.tuning_inputs import outcomes_of, read_tuning
+from ehvs_analysis.tuning import OBJECTIVES
+
+DATA = Path(__file__).parent / "data"
+COMMITTED = Path(__file__).parents[1] / "reports" / "data" / "tuning.json"
+
+
+def _data_dir(tmp_path: Path, edit=None) -> Path:
+    """A data folder with the trial document (edited by ``edit(doc)``) and its assessments."""
+    d = tmp_path / "data"
+    d.mkdir()
+    doc = json.loads((DATA / "tuning-trial.json").read_text())
+    if edit is not None:
+        edit(doc)
+    (d / "tuning.json").write_text(json.dumps(doc))
+    shutil.copy(DATA / "tuning_assessments-trial.json", d / "tuning_assessments.json")
+    return d
+
+
+def _study_and_text(tmp_path: Path, edit=None, render=True):
+    """The study written and read back as the pipeline does, its section (None unless
+    ``render``: the figures take seconds) and the document."""
+    d = _data_dir(tmp_path, edit)
+    study = ts.compute(Runs([], tmp_path / "runs", d), {})
+    form = rounded(json_form(study))
+    back = read(ts.TuningStudy, form)
+    assert rounded(json_form(back)) == form
+    page = Page(runs_dir=tmp_path / "runs", data_dir=d, out_dir=tmp_path / "out", products={})
+    text = ts.section(back, page) if render else None
+    return back, text, json.loads((d / "tuning.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """The trial document's study, section and document, rendered once for the module."""
+    tmp = tmp_path_factory.mktemp("tuning-study")
+    return tmp, *_study_and_text(tmp)
+
+
+def test_section_renders_every_figure_and_says_what_it_rests_on(rendered):
+    tmp_path, study, text, doc = rendered
+    for name in ("tuning-fronts", "tuning-convergence", "tuning-verdicts", "tuning-held-out"):
+        png = tmp_path / "out" / "figures" / f"{name}.png"
+        assert png.stat().st_size > 10_000 and f"(figures/{name}.png)" in text
+    pid = doc["families"]["pid"]
+    n_eval = sum(pid["evaluations"].values())
+    assert n_eval == 96
+    assert f"2 seeds, {n_eval} evaluations, tuned on {pid['plants']['tuned_on']} plants" in text
+    assert "on 16 held-out plants" in text and "5 fresh noise seeds (11, 12, 13, 14, 15" in text
+    assert "TV(u) caps of 30, 100, 300, 1,000, 3,000, 10,000, 30,000, 100,000 V" in text
+    assert text.count("`ehvs_analysis.tuning.budgets`") == 1  # the budgets, stated once
+    assert f"not found in {n_eval} evaluations" in text and "seeds disagree" in text
+    assert "smsemoa 0.381 against nsga2 0.341" in text and "The fronts here ran: pid nsga2" in text
+    assert "not a measure of speed" in text and "settling" in text
+    for stale in ("cannot be had", "stands for speed", "winning point exists", "STUDY_SEED"):
+        assert stale not in text
+    # The proposals' held-out check is in the table, from the assessments file.
+    a = json.loads((DATA / "tuning_assessments-trial.json").read_text())
+    worst = a["dsc"]["proposal_held_out"]["objectives"]["worst_iae_rad"]
+    assert f"| dsc | proposed | {worst:.3g} |" in text
+
+
+def test_search_and_out_of_sample_numbers_are_the_documents(rendered):
+    _, study, _, doc = rendered
+    for name, e in doc["families"].items():
+        s = study.families[name].search
+        assert s.evaluations == sum(e["evaluations"].values())
+        assert s.converged == list(e["stopped"].values()).count("converged")
+        assert s.front_size == len(e["front"]) == len(e["validation"]["front"])
+        assert s.plants_added == s.tuned_on - 16
+        np.testing.assert_allclose(s.hypervolume, e["hypervolume"], rtol=1e-3)
+        o = study.families[name].out_of_sample
+        held = [v["objectives"] for v in e["validation"]["front"]]
+        ratios = [h["worst_iae_rad"] / p["objectives"]["worst_iae_rad"]
+                  for h, p in zip(held, e["front"], strict=True)]
+        np.testing.assert_allclose(o.moves["worst_iae_rad"],
+                                   [min(ratios), statistics.median(ratios), max(ratios)], rtol=1e-3)
+        # The paper cases are noise-free on the nominal plant: they repeat out of sample.
+        np.testing.assert_allclose(o.moves["iae_rad"], [1.0, 1.0, 1.0], rtol=1e-4)
+        assert o.failing_points == sum(1 for h in held if h["failed_plants"] > 0)
+        assert o.most_failed == max(int(h["failed_plants"]) for h in held)
+        assert o.outcome_points is None  # the trial document records no outcomes
+
+
+def _band(curve, k):
+    vals = [v[k] for v in curve["seeds"].values()]
+    return None if any(v is None for v in vals) else (min(vals), max(vals))
+
+
+def test_a_seeded_claim_holds_only_where_every_seed_agrees(rendered):
+    """Each verdict of a claim on a tuned measure, read again from the stored curves: holds
+    where the better family's worst seed beats the other's best, does not hold the other way
+    round, seeds disagree where the bands overlap, not found where a family has no point."""
+    _, study, _, doc = rendered
+    curves = doc["verdicts"]["curves"]
+    checked = set()
+    for c in study.claims:
+        if not c.seeded:
+            assert all(v.startswith(("not found", "holds on the union", "does not hold on the union",
+                                     "equal on the union")) for v in c.verdicts)
+            continue
+        cw, cb = curves[c.worse][c.measure], curves[c.better][c.measure]
+        for k, verdict in enumerate(c.verdicts):
+            if cw["union"][k] is None or cb["union"][k] is None:
+                missing = [f for f, cur in ((c.worse, cw), (c.better, cb)) if cur["union"][k] is None]
+                assert verdict.startswith("not found in 96 evaluations") and all(
+                    m in verdict for m in missing)
+                continue
+            bw, bb = _band(cw, k), _band(cb, k)
+            expected = ("seeds disagree" if bw is None or bb is None else
+                        "holds" if bb[1] < bw[0] else "does not hold" if bw[1] < bb[0]
+                        else "seeds disagree")
+            assert verdict == expected, (c.claim, k)
+            checked.add(verdict)
+    assert {"holds", "does not hold", "seeds disagree"} <= checked
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_outcome_counts_beside_or_inside_the_objectives(tmp_path, inside):
+    def add(doc):
+        for e in doc["families"].values():
+            for v in e["validation"]["front"]:
+                n = int(v["objectives"]["failed_plants"])
+                counts = {"tracks": 16 - n, "offset": n // 2, "stall": n - n // 2}
+                (v["objectives"] if inside else v)["outcomes"] = counts
+
+    study, text, doc = _study_and_text(tmp_path, add, render=not inside)
+    for name, e in doc["families"].items():
+        o = study.families[name].out_of_sample
+        counts = [outcomes_of(v) for v in e["validation"]["front"]]
+        assert o.outcome_runs["stall"] == sum(c["stall"] for c in counts)
+        assert o.outcome_points["offset"] == sum(1 for c in counts if c["offset"] > 0)
+        assert o.outcome_runs["tracks"] + o.outcome_runs["offset"] + o.outcome_runs["stall"] \
+            == 16 * len(counts)
+    if text is not None:
+        assert "Outcomes of the held-out runs" in text and "| dsc | stall |" in text
+
+
+def test_an_old_single_seed_document_is_refused_in_one_line(tmp_path):
+    (tmp_path / "tuning.json").write_text(json.dumps(
+        {"families": {"pid": {"front": [], "bounds": {}, "objectives": list(OBJECTIVES)}}}))
+    with pytest.raises(EhvsError, match="not a multi-seed tuning.json .*nox -s tune") as err:
+        read_tuning(tmp_path)
+    assert "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------------------
+# The committed study (it bites once reports/data/tuning.json is the multi-seed document).
+
+def _committed():
+    doc = json.loads(COMMITTED.read_text())
+    if not all("seeds" in e for e in doc["families"].values()):
+        pytest.skip("reports/data/tuning.json is the single-seed study (no 'seeds'): nox -s tune")
+    return doc
+
+
+def test_committed_document_has_the_issues_shape_and_budgets():
+    from ehvs_analysis.tuning.budgets import ALPHA_FLOOR, FAIL_PCT, TV_CAPS_V
+    from ehvs_analysis.tuning.convergence import nondominated_mask
+    from ehvs_analysis.tuning.fronts import check_document
+
+    doc = _committed()
+    assert check_document(doc, min_seeds=5, min_plants=1000) == []
+    assert doc["budgets"] == {"tv_caps_v": list(TV_CAPS_V), "alpha_floor": ALPHA_FLOOR,
+                              "fail_pct": FAIL_PCT}
+    for e in doc["families"].values():
+        f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in e["front"]])
+        # No front point dominates another (pairwise, independent of nondominated_mask too).
+        le = np.all(f[:, None, :] <= f[None, :, :], axis=2) & np.any(f[:, None, :] < f[None, :, :], axis=2)
+        assert not le.any() and nondominated_mask(f).all()
+
+
+@pytest.mark.slow(cost_s=40)
+def test_committed_front_points_reevaluate_and_no_cheap_improvement_is_left():
+    """Three points per family re-run on the family's stored plant set give their stored
+    objectives; the refinement's finds are on the front (or dominated by it); and 8 random
+    in-bounds gain sets (seed printed) beat no front point by 1 % in every objective."""
+    from ehvs_analysis.tuning.plants import PlantsJob, plants_from_json
+    from ehvs_analysis.tuning.refine import cheap_improvements
+
+    doc = _committed()
+    seed = 20261218
+    print(f"random candidates' seed: {seed}")
+    for name, e in doc["families"].items():
+        job = PlantsJob(plants_from_json(e["plants"]["set"]))
+        front = e["front"]
+        for i in sorted({0, len(front) // 2, len(front) - 1}):
+            got = job((name, front[i]["gains"]))
+            assert all(v <= 0.0 for v in got["constraints"].values()), (name, i)
+            np.testing.assert_allclose([got["objectives"][k] for k in OBJECTIVES],
+                                       [front[i]["objectives"][k] for k in OBJECTIVES],
+                                       rtol=1e-9, err_msg=f"{name} front point {i}")
+        f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in front])
+        on_front = {json.dumps(p["gains"], sort_keys=True) for p in front}
+        for c in e.get("refinement", {}).get("found", []):
+            g = np.array([c["objectives"][k] for k in OBJECTIVES])
+            assert json.dumps(c["gains"], sort_keys=True) in on_front or bool(
+                np.any(np.all(f <= g, axis=1))), (name, c["gains"])
+        found = cheap_improvements(name, front, job, perturbations=0, random=8, seed=seed)
+        assert found == [], (name, seed, found)
