@@ -55,7 +55,7 @@ def rendered(tmp_path_factory):
 
 
 def test_section_renders_every_figure_and_says_what_it_rests_on(rendered):
-    tmp_path, study, text, doc = rendered
+    tmp_path, _, text, doc = rendered
     for name in ("tuning-fronts", "tuning-convergence", "tuning-verdicts", "tuning-held-out"):
         png = tmp_path / "out" / "figures" / f"{name}.png"
         assert png.stat().st_size > 10_000 and f"(figures/{name}.png)" in text
@@ -156,7 +156,7 @@ def test_outcome_counts_beside_or_inside_the_objectives(tmp_path, inside):
 def test_an_old_single_seed_document_is_refused_in_one_line(tmp_path):
     (tmp_path / "tuning.json").write_text(json.dumps(
         {"families": {"pid": {"front": [], "bounds": {}, "objectives": list(OBJECTIVES)}}}))
-    with pytest.raises(EhvsError, match="not a multi-seed tuning.json .*nox -s tune") as err:
+    with pytest.raises(EhvsError, match=r"not a multi-seed tuning\.json .*nox -s tune") as err:
         read_tuning(tmp_path)
     assert "\n" not in str(err.value)
 
