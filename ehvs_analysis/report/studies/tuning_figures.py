@@ -11,6 +11,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter
 
+from ...controllers import ALL_CONTROLLERS
 from ...palette import CONTROLLER_COLORS
 from ...tuning import OBJECTIVES
 from ..figures import log_axis, new_figure
@@ -125,8 +126,8 @@ def plot_verdict_curves(study: TuningStudy) -> Figure:
     fig, axes = new_figure(1, len(measures), figsize=(3.5 * len(measures), 3.8))
     for ax, m in zip(axes, measures, strict=True):
         vals: list[float | None] = []
-        for n, fam in study.families.items():
-            cur = fam.curves[m]
+        for n in [f for f in ALL_CONTROLLERS if f in study.families]:  # JSON sorts the keys
+            cur = study.families[n].curves[m]
             c = _color(n)
             ax.plot(caps, _nan(cur.union), color=c, marker=".", lw=1.4, label=n)
             vals += list(cur.union)
