@@ -212,8 +212,9 @@ def _refinement_lines(study: TuningStudy, names: list[str]) -> list[str]:
         if r is None:
             lines.append(f"- **{n}**: not checked (tuning.json has no refinement record).")
             continue
-        head = (f"- **{n}** ({_basis(fam)}): {_n(r.candidates)} candidates, {r.perturbations} "
-                f"perturbation(s) of each front point in log-gain space and {r.random} gain "
+        each = "a perturbation" if r.perturbations == 1 else f"{r.perturbations} perturbations"
+        head = (f"- **{n}** ({_basis(fam)}): {_n(r.candidates)} candidates, {each} of each "
+                f"front point in log-gain space and {r.random} gain "
                 "sets drawn at random inside the bounds, run on the tuning plants:")
         if r.found == 0:
             lines.append(f"{head} none beats a front point by more than "
