@@ -4,7 +4,6 @@ the document read independently, and the committed reports/data/tuning.json held
 issue's checks (skipped while that file is the single-seed one)."""
 
 import json
-import shutil
 import statistics
 from pathlib import Path
 
@@ -22,22 +21,25 @@ DATA = Path(__file__).parent / "data"
 COMMITTED = Path(__file__).parents[1] / "reports" / "data" / "tuning.json"
 
 
-def _data_dir(tmp_path: Path, edit=None) -> Path:
-    """A data folder with the trial document (edited by ``edit(doc)``) and its assessments."""
+def _data_dir(tmp_path: Path, edit=None, edit_assessments=None) -> Path:
+    """A data folder with the trial document and its assessments (edited by ``edit(doc)``,
+    ``edit_assessments(doc)``)."""
     d = tmp_path / "data"
     d.mkdir()
-    doc = json.loads((DATA / "tuning-trial.json").read_text())
-    if edit is not None:
-        edit(doc)
-    (d / "tuning.json").write_text(json.dumps(doc))
-    shutil.copy(DATA / "tuning_assessments-trial.json", d / "tuning_assessments.json")
+    for name, target, change in (("tuning-trial.json", "tuning.json", edit),
+                                 ("tuning_assessments-trial.json", "tuning_assessments.json",
+                                  edit_assessments)):
+        doc = json.loads((DATA / name).read_text())
+        if change is not None:
+            change(doc)
+        (d / target).write_text(json.dumps(doc))
     return d
 
 
-def _study_and_text(tmp_path: Path, edit=None, render=True):
+def _study_and_text(tmp_path: Path, edit=None, render=True, edit_assessments=None):
     """The study written and read back as the pipeline does, its section (None unless
     ``render``: the figures take seconds) and the document."""
-    d = _data_dir(tmp_path, edit)
+    d = _data_dir(tmp_path, edit, edit_assessments)
     study = ts.compute(Runs([], tmp_path / "runs", d), {})
     form = rounded(json_form(study))
     back = read(ts.TuningStudy, form)
@@ -138,7 +140,8 @@ def test_outcome_counts_beside_or_inside_the_objectives(tmp_path, inside):
         for e in doc["families"].values():
             for v in e["validation"]["front"]:
                 n = int(v["objectives"]["failed_plants"])
-                counts = {"tracks": 16 - n, "offset": n // 2, "stall": n - n // 2}
+                counts = {"tracks": 16 - n, "offset": n // 2, "stall": n - n // 2,
+                          "limit-cycle": 0}
                 (v["objectives"] if inside else v)["outcomes"] = counts
 
     study, text, doc = _study_and_text(tmp_path, add, render=not inside)
@@ -151,6 +154,26 @@ def test_outcome_counts_beside_or_inside_the_objectives(tmp_path, inside):
             == 16 * len(counts)
     if text is not None:
         assert "Outcomes of the held-out runs" in text and "| dsc | stall |" in text
+        assert "| limit-cycle |" not in text  # an outcome no run had
+
+
+def test_a_candidate_that_fails_out_of_sample_is_not_proposed(tmp_path):
+    def fail(a):
+        a["kf-dsc"].update(proposed=False, held_out_check="held-out failed plants 3 vs 0 (worse)")
+
+    def cap(doc):
+        doc["families"]["pid"]["front_found"] = 345
+        for e in doc["families"].values():
+            e["settings"]["front_points"] = 200
+
+    study, text, _ = _study_and_text(tmp_path, cap, render=True, edit_assessments=fail)
+    assert study.families["dsc"].proposal.proposed and not study.families["kf-dsc"].proposal.proposed
+    assert "- **dsc** (2 seeds, 96 evaluations, tuned on 24 plants): proposed (not switched)" in text
+    assert ("- **kf-dsc** (2 seeds, 96 evaluations, tuned on 24 plants): the front point "
+            "dominating today's default by most is not proposed") in text
+    assert "Held-out check: held-out failed plants 3 vs 0 (worse)." in text
+    assert "| kf-dsc | candidate, not proposed |" in text
+    assert "| 42 of 345 |" in text and "kept whole up to 200 points" in text
 
 
 def test_an_old_single_seed_document_is_refused_in_one_line(tmp_path):

@@ -51,8 +51,8 @@ class TuningSettings:
     """How every family was searched (tuning.json's ``settings``, the same for each): the
     population, the generations' cap, the stages and their generations, the convergence
     rule (hypervolume gain below ``tol`` over ``period`` generations, at least
-    ``min_generations``), the plants added per growth, and the held-out check's plants,
-    plant seed and noise seeds."""
+    ``min_generations``), the plants added per growth, the cap on a union front's points
+    (None: none), and the held-out check's plants, plant seed and noise seeds."""
 
     population: int
     max_generations: int
@@ -62,6 +62,7 @@ class TuningSettings:
     tol: float
     min_generations: int
     grow_add: int
+    front_points: int | None
     held_out_plants: int
     held_out_seed: int
     noise_seeds: tuple[int, ...]
@@ -71,9 +72,9 @@ class TuningSettings:
 class Search:
     """One family's search: its seeds and algorithm, evaluations (all seeds, and the least
     and most of one seed), the seeds stopped by convergence (the others at the cap), each
-    seed's last hypervolume and the union front's, the union front's size, the plants it
-    was tuned on (started from, added from how many candidates), each objective's
-    [min, max] on the front."""
+    seed's last hypervolume and the union front's, the union front's size (kept, and found
+    before the cap on its points), the plants it was tuned on (in all, added, from how many
+    candidates), each objective's [min, max] on the front."""
 
     seeds: tuple[int, ...]
     algorithm: str
@@ -83,6 +84,7 @@ class Search:
     seed_hypervolume: dict[str, float]
     hypervolume: float
     front_size: int
+    front_found: int
     tuned_on: int
     plants_added: int
     candidates: int
@@ -160,8 +162,9 @@ class DefaultPoint:
 
 @dataclass(frozen=True, kw_only=True)
 class Proposal:
-    """A front point proposed in place of today's default: its gains, objectives, each
-    objective's change against today's (%), constraints, disk margin, held-out check."""
+    """The front point that dominates today's default by most: its gains, objectives, each
+    objective's change against today's (%), constraints, disk margin, held-out check,
+    whether it is proposed (it holds out of sample) and the check in words."""
 
     gains: dict[str, float]
     objectives: dict[str, float]
@@ -169,6 +172,8 @@ class Proposal:
     constraints: dict[str, float]
     disk_margin: float
     held_out: HeldOutCheck | None
+    proposed: bool
+    held_out_check: str
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -146,6 +146,13 @@ def _seed_words(study: TuningStudy, names: list[str]) -> str:
     return "its own seeds (below)"
 
 
+def _kept(cap: int | None) -> str:
+    if cap is None:
+        return "kept whole"
+    return (f"kept whole up to {cap} points (beyond, {cap} spread picks: each objective's best, "
+            "then the farthest from those chosen; the table above says of how many)")
+
+
 def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
                   figs: dict[str, str]) -> list[str]:
     """How the fronts were searched and converged, and the union fronts."""
@@ -159,7 +166,8 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
                      _n(s.evaluations_per_seed[0]) if len(set(s.evaluations_per_seed)) == 1
                      else f"{_n(s.evaluations_per_seed[0])} to {_n(s.evaluations_per_seed[1])}",
                      f"{s.converged} of {len(s.seeds)}", f"{_g(min(hv))} to {_g(max(hv))}",
-                     _g(s.hypervolume), s.front_size,
+                     _g(s.hypervolume), s.front_size if s.front_found == s.front_size
+                     else f"{s.front_size} of {_n(s.front_found)}",
                      f"{s.tuned_on - s.plants_added} + {s.plants_added}"])
     range_rows = [[n, study.families[n].search.front_size]
                   + [f"{_g(study.families[n].search.ranges[k][0])} to "
@@ -196,7 +204,8 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
         f"![Union fronts]({figs['fronts']})",
         "",
         "The union front of a family is every point no other point of any seed's last-stage "
-        "archive dominates, kept whole; its points and each objective's span on it:",
+        f"archive dominates, {_kept(st.front_points)}, with the refinement's finds; its points "
+        "and each objective's span on it:",
         "",
         markdown_table(["family", "points"] + [LABELS[k] for k in OBJECTIVES], range_rows),
         "",
@@ -270,11 +279,12 @@ def _held_out_lines(study: TuningStudy, names: list[str], fig: str) -> list[str]
     outcome_rows = [[n, o, study.families[n].out_of_sample.outcome_points[o],
                      _n(study.families[n].out_of_sample.outcome_runs[o])]
                     for n in names if study.families[n].out_of_sample.outcome_points
-                    for o in study.families[n].out_of_sample.outcome_points]
+                    for o in study.families[n].out_of_sample.outcome_points
+                    if study.families[n].out_of_sample.outcome_runs[o] > 0]
     if outcome_rows:
         out += ["Outcomes of the held-out runs (the sweep's outcome names): per family and "
                 "outcome, the front points with at least one held-out plant of it, and the "
-                "plant runs of it over the whole front:", "",
+                "plant runs of it over the whole front (outcomes no run had left out):", "",
                 markdown_table(["family", "outcome", "front points", "plant runs"],
                                outcome_rows), ""]
     return out
@@ -410,15 +420,22 @@ def _default_lines(study: TuningStudy, names: list[str]) -> list[str]:
             parts.append(f"- **{n}** ({_basis(f)}): no point is proposed in place of today's "
                          "default, which stays.")
             continue
-        checks.append([n, "proposed", *_check_cells(prop.held_out)])
+        checks.append([n, "proposed" if prop.proposed else "candidate, not proposed",
+                       *_check_cells(prop.held_out)])
         ch = ", ".join(f"{SHORT[k]} {prop.change_pct[k]:+.0f} %" for k in OBJECTIVES)
+        check = f" Held-out check: {prop.held_out_check}." if prop.held_out_check else ""
+        what = ("proposed (not switched)" if prop.proposed else
+                "the front point dominating today's default by most is not proposed, since it "
+                "does not hold out of sample:")
         parts.append(
-            f"- **{n}** ({_basis(f)}): proposed (not switched) {_gains_text(prop.gains)}, "
-            f"inside the margin floor (alpha {_g(prop.disk_margin)}, today "
-            f"{_g(f.defaults.disk_margin)}); against today's default it changes {ch}.")
-    parts += ["", f"The held-out check of today's defaults and of the proposals, on the "
+            f"- **{n}** ({_basis(f)}): {what} {_gains_text(prop.gains)}, alpha "
+            f"{_g(prop.disk_margin)} (today {_g(f.defaults.disk_margin)}, the floor "
+            f"{_g(study.budgets.alpha_floor)}); against today's default it changes {ch}.{check}")
+    parts += ["", f"The held-out check of today's defaults and of the candidates, on the "
               f"{_n(st.held_out_plants)} held-out plants and {len(st.noise_seeds)} fresh noise "
-              "seeds, before anything is proposed:", "",
+              "seeds, before anything is proposed (a candidate is proposed only if it fails no "
+              "more held-out plants than today's default and its held-out worst IAE is no "
+              "larger):", "",
               markdown_table(["family", "gains", "held-out worst IAE (rad)", "95th percentile "
                               "IAE (rad)", "failed plants", "TV(u) mean ± sd (V)",
                               "settling (s)", "disk margin alpha"], checks), ""]

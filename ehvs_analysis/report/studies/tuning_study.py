@@ -91,7 +91,8 @@ def _search(e: Mapping[str, Any]) -> Search:
         evaluations_per_seed=(min(per_seed), max(per_seed)),
         converged=sum(1 for v in e["stopped"].values() if v == "converged"),
         seed_hypervolume={s: h[-1][1] for s, h in e["convergence"]["seeds"].items()},
-        hypervolume=e["hypervolume"], front_size=len(front), tuned_on=e["plants"]["tuned_on"],
+        hypervolume=e["hypervolume"], front_size=len(front),
+        front_found=max(len(front), e.get("front_found", 0)), tuned_on=e["plants"]["tuned_on"],
         plants_added=sum(len(r["added"]) for r in grown),
         candidates=max((r["candidates"] for r in grown), default=0),
         ranges={k: (float(f[:, i].min()), float(f[:, i].max())) for i, k in enumerate(OBJECTIVES)},
@@ -165,7 +166,9 @@ def _standing(a: Mapping[str, Any]) -> tuple[DefaultPoint, int, Proposal | None]
             change_pct={k: 100.0 * (p["objectives"][k] - d["objectives"][k]) / d["objectives"][k]
                         for k in OBJECTIVES},
             constraints=p["constraints"], disk_margin=p["disk_margin"],
-            held_out=_held_out(a.get("proposal_held_out")))
+            held_out=_held_out(a.get("proposal_held_out")),
+            # An assessments file without the held-out rule proposes what dominates.
+            proposed=bool(a.get("proposed", True)), held_out_check=a.get("held_out_check", ""))
     return defaults, int(a["dominated_by"]), proposal
 
 
@@ -209,7 +212,8 @@ def _settings(tuning: Mapping[str, Any], names: Sequence[str]) -> TuningSettings
     return TuningSettings(population=s["population"], max_generations=s["max_generations"],
                           stages=s["stages"], stage_generations=s["stage_generations"],
                           period=s["period"], tol=s["tol"], min_generations=s["min_generations"],
-                          grow_add=s["grow_add"], held_out_plants=v["plants"],
+                          grow_add=s["grow_add"], front_points=s.get("front_points"),
+                          held_out_plants=v["plants"],
                           held_out_seed=v["seed"], noise_seeds=tuple(v["noise_seeds"]))
 
 
