@@ -169,8 +169,9 @@ def test_a_candidate_that_fails_out_of_sample_is_not_proposed(tmp_path):
     study, text, _ = _study_and_text(tmp_path, cap, render=True, edit_assessments=fail)
     assert study.families["dsc"].proposal.proposed and not study.families["kf-dsc"].proposal.proposed
     assert "- **dsc** (2 seeds, 96 evaluations, tuned on 24 plants): proposed (not switched)" in text
-    assert ("- **kf-dsc** (2 seeds, 96 evaluations, tuned on 24 plants): the front point "
-            "dominating today's default by most is not proposed") in text
+    assert ("- **kf-dsc** (2 seeds, 96 evaluations, tuned on 24 plants): nothing is proposed, "
+            "since the front point dominating today's default by most does not hold out of "
+            "sample (`dsc.k1_rad_s2=") in text
     assert "Held-out check: held-out failed plants 3 vs 0 (worse)." in text
     assert "| kf-dsc | candidate, not proposed |" in text
     assert "| 42 of 345 |" in text and "kept whole up to 200 points" in text

@@ -424,13 +424,15 @@ def _default_lines(study: TuningStudy, names: list[str]) -> list[str]:
                        *_check_cells(prop.held_out)])
         ch = ", ".join(f"{SHORT[k]} {prop.change_pct[k]:+.0f} %" for k in OBJECTIVES)
         check = f" Held-out check: {prop.held_out_check}." if prop.held_out_check else ""
-        what = ("proposed (not switched)" if prop.proposed else
-                "the front point dominating today's default by most is not proposed, since it "
-                "does not hold out of sample:")
-        parts.append(
-            f"- **{n}** ({_basis(f)}): {what} {_gains_text(prop.gains)}, alpha "
-            f"{_g(prop.disk_margin)} (today {_g(f.defaults.disk_margin)}, the floor "
-            f"{_g(study.budgets.alpha_floor)}); against today's default it changes {ch}.{check}")
+        point = (f"{_gains_text(prop.gains)}, alpha {_g(prop.disk_margin)} (today "
+                 f"{_g(f.defaults.disk_margin)}, the floor {_g(study.budgets.alpha_floor)}); "
+                 f"against today's default it changes {ch}")
+        if prop.proposed:
+            parts.append(f"- **{n}** ({_basis(f)}): proposed (not switched) {point}.{check}")
+        else:
+            parts.append(f"- **{n}** ({_basis(f)}): nothing is proposed, since the front point "
+                         f"dominating today's default by most does not hold out of sample "
+                         f"({point}).{check}")
     parts += ["", f"The held-out check of today's defaults and of the candidates, on the "
               f"{_n(st.held_out_plants)} held-out plants and {len(st.noise_seeds)} fresh noise "
               "seeds, before anything is proposed (a candidate is proposed only if it fails no "

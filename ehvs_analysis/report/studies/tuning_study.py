@@ -174,12 +174,13 @@ def _standing(a: Mapping[str, Any]) -> tuple[DefaultPoint, int, Proposal | None]
 
 def _not_found(stored: str) -> str:
     """`verdicts.claim`'s "not found in N evaluations: A, M evaluations: B" in short: "not
-    found in N evaluations: A" or "not found in N evaluations each: A, B"."""
-    found = re.findall(r"(\d+) evaluations: ([\w-]+)", stored)
+    found in N evaluations: A", "not found in N evaluations each: A, B" or "not found in N
+    evaluations (A), M evaluations (B)"."""
+    found = [(f"{int(n):,}", f) for n, f in re.findall(r"(\d+) evaluations: ([\w-]+)", stored)]
     if len({n for n, _ in found}) == 1:
         each = " each" if len(found) > 1 else ""
         return f"not found in {found[0][0]} evaluations{each}: " + ", ".join(f for _, f in found)
-    return "not found in " + "; ".join(f"{n} evaluations: {f}" for n, f in found)
+    return "not found in " + ", ".join(f"{n} evaluations ({f})" for n, f in found)
 
 
 def _claims(tuning: Mapping[str, Any], names: Sequence[str]) -> tuple[ClaimCurve, ...]:
