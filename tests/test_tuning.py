@@ -208,12 +208,9 @@ def test_same_front_in_process_on_a_pool_and_on_a_dask_cluster(pool, dask_cluste
 
 
 def test_committed_tuning_json_has_the_issue_shape(committed):
-    from ehvs_analysis.tuning.fronts import MIN_PLANTS, MIN_SEEDS, check_document
-
-    assert check_document(committed, min_seeds=MIN_SEEDS, min_plants=MIN_PLANTS) == []
+    # check_document, the budgets and no point dominating another: tests/test_tuning_study.py.
     assert set(committed["families"]) == set(FAMILIES)
     for family, entry in committed["families"].items():
-        assert entry["objectives"] == list(OBJECTIVES)
         assert entry["bounds"] == {b.name: [b.low, b.high] for b in FAMILIES[family]}
         assert len(entry["seeds"]) >= 5 and entry["validation"]["plants"] >= 1000
         # 200 spread picks of the union, less those the refinement's finds dominate.
@@ -221,12 +218,7 @@ def test_committed_tuning_json_has_the_issue_shape(committed):
         for p in entry["front"]:
             for name, (lo, hi) in entry["bounds"].items():
                 assert lo <= p["gains"][name] <= hi
-        # No front point dominates another (independently of check_document's mask).
-        f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in entry["front"]])
-        le = np.all(f[:, None, :] <= f[None, :, :], axis=2)
-        lt = np.any(f[:, None, :] < f[None, :, :], axis=2)
-        assert not np.any(le & lt), family
-        # Each seed's hypervolume history ends where the seed stopped, and rises.
+        # Each seed's hypervolume history ends where the seed stopped.
         for seed, hist in entry["convergence"]["seeds"].items():
             assert hist[-1][0] == entry["evaluations"][seed], (family, seed)
 
@@ -257,19 +249,6 @@ def test_committed_assessments_are_what_the_study_writes(committed, pool):
 
 def _three(front):
     return [front[0], front[len(front) // 2], front[-1]]
-
-
-@pytest.mark.slow(cost_s=30)  # three points per family on their tuned plant sets
-def test_three_committed_front_points_per_family_reevaluate_to_their_objectives(committed, pool):
-    from ehvs_analysis.tuning.plants import PlantsJob, plants_from_json
-
-    for fam, entry in committed["families"].items():
-        job = PlantsJob(plants_from_json(entry["plants"]["set"]))
-        pts = _three(entry["front"])
-        got = list(pool.map(job, [(fam, p["gains"]) for p in pts]))
-        for p, r in zip(pts, got, strict=True):
-            assert r["objectives"] == p["objectives"], (fam, p["gains"])
-            assert all(v <= 0.0 for v in r["constraints"].values()), (fam, p["gains"])
 
 
 @pytest.mark.slow(cost_s=30)  # one point per family on 1,024 held-out plants

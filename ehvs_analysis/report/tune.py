@@ -34,6 +34,7 @@ from ..tuning.fronts import FrontSettings, run_fronts
 from ..tuning.objectives import OBJECTIVES
 from ..tuning.optimizer import dominates
 from ..tuning.space import FAMILIES, family_space
+from .studies.tuning_inputs import ASSESSMENTS_NAME
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "run_study"]
 
@@ -69,10 +70,6 @@ def _least_gain(p: dict[str, Any], dvec: np.ndarray) -> tuple[float, str]:
     """(smallest relative improvement of p over the defaults, its gains as text for ties)."""
     f = np.array([p["objectives"][k] for k in OBJECTIVES])
     return float(np.min((dvec - f) / dvec)), json.dumps(p["gains"], sort_keys=True)
-
-
-ASSESSMENTS_NAME = "tuning_assessments.json"
-"""Written beside tuning.json: today's defaults and the proposed front points, assessed."""
 
 
 def _write(path: Path, obj: Any) -> None:
