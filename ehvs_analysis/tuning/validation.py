@@ -50,7 +50,6 @@ from .objectives import (
     plant_configs,
     plausible_plants,
     round_significant,
-    run_cases,
 )
 
 __all__ = ["NOISE_SEEDS", "VALIDATION_PLANTS", "VALIDATION_SEED", "held_out_plants", "validate",
@@ -84,11 +83,13 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
         pressure_noise_std_pa=NOISE_PRESSURE_PA, seed=s), controller=ctrl, params=nominal,
         settings=settings) for s in seeds]
     on_plants = plant_configs(ctrl, plants)
-    res = run_cases(paper + noisy)
-    block = run_block(on_plants, 3)
-    pl = cases_of(block)
-    settle = run_block(paper[:1], 1).segments["seg0.settling_time_s"][0]
-    p, nz = res[:3], res[3:3 + len(seeds)]
+    # One compiled call for every run of the point (each lane its own run: the same bits as
+    # separate calls); the constant case's settling time is its first segment's.
+    block = run_block(paper + noisy + on_plants, 3)
+    res = cases_of(block)
+    k = len(paper) + len(noisy)
+    settle = block.segments["seg0.settling_time_s"][0]
+    p, nz, pl = res[:3], res[3:k], res[k:]
     nan = math.nan
     tv = np.array([r.tv_u_v if r.ok else nan for r in nz])
     iae = np.array([r.iae_rad if r.ok else math.inf for r in pl])
@@ -109,7 +110,8 @@ def _point_job(item: tuple[str, Mapping[str, float], tuple[PlantCase, ...], tupl
     }
     # JSON has no NaN or inf: a measure that does not exist (no settling, a failed run) is None.
     objectives = {k: (round_significant(v) if math.isfinite(v) else None) for k, v in out.items()}
-    named = classify_columns({"status": np.array(block.status, dtype=object), **block.metrics})
+    named = classify_columns({"status": np.array(block.status[k:], dtype=object),
+                              **{name: col[k:] for name, col in block.metrics.items()}})
     counts = {k: int(np.count_nonzero(named["outcome"] == k)) for k in OUTCOMES}
     return {"objectives": objectives, "outcomes": counts}
 
