@@ -256,6 +256,31 @@ def test_cheap_improvements_find_a_point_that_is_worse_than_its_neighbours():
     assert dominates_by([0.98, 1.0], [1.0, 1.02]) and not dominates_by([0.995, 0.5], [1.0, 1.0])
 
 
+@pytest.mark.slow(cost_s=20)
+def test_refinement_runs_rounds_on_the_grown_front_until_one_finds_none(small_run, pool):
+    from ehvs_analysis.tuning.fronts import _merge_refinement, _merged, _refine
+
+    entry, _ = small_run
+    settings = dataclasses.replace(SMALL, refine_perturbations=1, refine_random=3, refine_rounds=3)
+    rec = _refine("pid", entry, settings, pool)
+    rounds = rec["rounds"]
+    assert 1 <= len(rounds) <= 3 and [r["seed"] for r in rounds] == list(range(len(rounds)))
+    assert rec["candidates"] == sum(r["candidates"] for r in rounds)
+    assert rec["clean"] == (rounds[-1]["found"] == 0)
+    assert len(rounds) == 3 or rec["clean"]  # it stops at the first round finding none
+    assert [sum(f["round"] == r["seed"] for f in rec["found"]) for r in rounds] == [r["found"] for r in rounds]
+    # Each round perturbs the front the earlier rounds' finds joined.
+    front = entry["front"]
+    for r in rounds:
+        assert r["front"] == len(front) and r["candidates"] == len(front) + 3
+        front = _merged(front, [f for f in rec["found"] if f["round"] == r["seed"]])
+    merged = {**entry, "refinement": rec, "front": list(entry["front"]), "front_seeds": list(entry["front_seeds"])}
+    _merge_refinement(merged)
+    assert merged["front"] == front  # merging every find at once ends on the same front
+    f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in merged["front"]])
+    assert np.all(nondominated_mask(f)) and len(merged["front_seeds"]) == len(merged["front"])
+
+
 def test_verdict_curves_and_claims():
     pts = [{"iae_rad": 3.0, "tv_u_noise_v": 50.0}, {"iae_rad": 2.0, "tv_u_noise_v": 500.0}]
     assert best_under_caps(pts, "iae_rad", caps=(10.0, 100.0, 1e3)) == [None, 3.0, 2.0]

@@ -38,10 +38,12 @@ from .studies.tuning_inputs import ASSESSMENTS_NAME
 
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "run_study"]
 
-STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stage_generations=10,
-                               max_generations=30)
+STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stages=3, stage_generations=10,
+                               max_generations=80, refine_perturbations=2, refine_rounds=6)
 """How every family is tuned (`ehvs_analysis.tuning.fronts.FrontSettings`): the same budget
-for each; the last stage stops on convergence or after ``max_generations``."""
+for each; two growths of the robustness plant set (16 to 24 to 32 plants), 10 generations
+before each; the last stage stops on convergence or after ``max_generations``; the
+cheap-improvement check in rounds until one finds nothing (6 at most)."""
 
 
 def run_study(out: str | Path, *, families: Sequence[str] | None = None,

@@ -11,9 +11,10 @@
    hypercube) on the grown set; the last stage runs until `convergence.HypervolumeTermination`
    says it has converged, or to ``max_generations``.
 
-`run_fronts` then perturbs every front point and draws random gains (`refine`); a candidate
-that beats a front point by more than 1 % in every objective joins the front (the record
-says how many did: none, on a converged front). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
+`run_fronts` then perturbs every front point and draws random gains (`refine`) in rounds: a
+candidate that beats a front point by more than 1 % in every objective joins the front, and
+the next round perturbs the front so grown, until a round finds none (``refine_rounds`` at
+most; the record lists every round, and ``clean`` says whether the last found nothing). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
 `plants.PlantsJob`). The family's front is the non-dominated union of the seeds' last-stage
 archives, kept whole up to ``front_points`` (200) and otherwise the ``front_points`` spread
 picks of `plants.representatives` (``front_found`` says how many the union had). Each seed's hypervolume against evaluations (fixed normalization,
@@ -94,12 +95,13 @@ class FrontSettings:
     front_points: int = 200
     refine_perturbations: int = 1
     refine_random: int = 40
+    refine_rounds: int = 1
 
     def check(self) -> None:
         """`ParameterError` naming the first bad setting."""
         for name in ("population", "max_generations", "stages", "stage_generations", "grow_add",
                      "grow_points", "period", "min_generations", "validation_plants",
-                     "refine_perturbations", "refine_random", "front_points"):
+                     "refine_perturbations", "refine_random", "refine_rounds", "front_points"):
             v = getattr(self, name)
             low = 4 if name == "population" else (
                 0 if name in ("validation_plants", "refine_perturbations", "refine_random") else 1)
@@ -368,15 +370,37 @@ def _cached(path: Path, front: Any, compute: Any) -> Any:
 
 
 def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, executor: Any) -> dict[str, Any]:
-    """`refine.cheap_improvements` of a family's union front, with the job it was tuned with."""
+    """`refine.cheap_improvements` of a family's union front, with the job it was tuned with,
+    in rounds: each round's finds join the front the next round perturbs, until a round finds
+    none or ``settings.refine_rounds`` have run. ``found`` holds every round's finds."""
     from .refine import MARGIN, cheap_improvements
 
     job = PlantsJob(plants_from_json(entry["plants"]["set"]))
-    found = cheap_improvements(family, entry["front"], job, perturbations=settings.refine_perturbations,
-                               random=settings.refine_random, seed=0, executor=executor)
+    front = [dict(p) for p in entry["front"]]
+    found: list[dict[str, Any]] = []
+    rounds = []
+    for r in range(settings.refine_rounds):
+        new = cheap_improvements(family, front, job, perturbations=settings.refine_perturbations,
+                                 random=settings.refine_random, seed=r, executor=executor)
+        rounds.append({"seed": r, "front": len(front),
+                       "candidates": settings.refine_perturbations * len(front) + settings.refine_random,
+                       "found": len(new)})
+        found += [{**f, "round": r} for f in new]
+        if not new:
+            break
+        front = _merged(front, new)
     return {"perturbations": settings.refine_perturbations, "random": settings.refine_random,
-            "candidates": settings.refine_perturbations * len(entry["front"]) + settings.refine_random,
-            "margin": MARGIN, "found": found}
+            "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN, "found": found,
+            "rounds": rounds, "clean": not rounds[-1]["found"]}
+
+
+def _merged(front: Sequence[Mapping[str, Any]], found: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The non-dominated union of front points and refinement finds (``gains``, ``objectives``)."""
+    pts = {-1: [FrontPoint(gains=f["gains"], objectives=f["objectives"]) for f in found]}
+    for i, p in enumerate(front):
+        pts[i] = [FrontPoint(gains=p["gains"], objectives=p["objectives"])]
+    union, _ = union_front(pts)
+    return [p.to_dict() for p in union]
 
 
 def _merge_refinement(entry: dict[str, Any]) -> None:
@@ -384,17 +408,13 @@ def _merge_refinement(entry: dict[str, Any]) -> None:
     found = entry["refinement"]["found"]
     if not found:
         return
-    pts = {-1: [FrontPoint(gains=f["gains"], objectives=f["objectives"]) for f in found]}
     seeds = dict(zip((json.dumps(p["gains"], sort_keys=True) for p in entry["front"]),
                      entry["front_seeds"], strict=True))
-    for i, p in enumerate(entry["front"]):
-        pts[i] = [FrontPoint(gains=p["gains"], objectives=p["objectives"])]
-    union, _ = union_front(pts)
-    entry["front"] = [p.to_dict() for p in union]
-    entry["front_seeds"] = [seeds.get(json.dumps(dict(sorted(p.gains.items())), sort_keys=True), [])
-                            for p in union]
-    entry["hypervolume"] = archive_hypervolume([{"objectives": p.objectives, "constraints": {}}
-                                                for p in union])
+    entry["front"] = _merged(entry["front"], found)
+    entry["front_seeds"] = [seeds.get(json.dumps(dict(sorted(p["gains"].items())), sort_keys=True), [])
+                            for p in entry["front"]]
+    entry["hypervolume"] = archive_hypervolume([{"objectives": p["objectives"], "constraints": {}}
+                                                for p in entry["front"]])
 
 
 def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,

@@ -103,6 +103,9 @@ class Refinement:
     margin: float
     found: int
     merged: int
+    rounds: tuple[int, ...] = ()
+    """Finds per round (each round perturbs the front the earlier rounds' finds joined);
+    empty for a one-round record."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -224,15 +224,23 @@ def _refinement_lines(study: TuningStudy, names: list[str]) -> list[str]:
         each = "a perturbation" if r.perturbations == 1 else f"{r.perturbations} perturbations"
         head = (f"- **{n}** ({_basis(fam)}): {_n(r.candidates)} candidates, {each} of each "
                 f"front point in log-gain space and {r.random} gain "
-                "sets drawn at random inside the bounds, run on the tuning plants:")
+                "sets drawn at random inside the bounds, run on the tuning plants")
+        if len(r.rounds) > 1:
+            head += (f", in {len(r.rounds)} rounds (each perturbing the front grown by the "
+                     f"earlier rounds' finds; finds per round: {', '.join(map(str, r.rounds))})")
+        head += ":"
         if r.found == 0:
             lines.append(f"{head} none beats a front point by more than "
                          f"{_g(100 * r.margin)} % in every objective.")
         else:
+            last = ""
+            if r.rounds:
+                last = (" The last round found none." if r.rounds[-1] == 0 else
+                        f" The last round still found {r.rounds[-1]}: the check does not pass.")
             lines.append(f"{head} {r.found} beat a front point by more than "
                          f"{_g(100 * r.margin)} % in every objective; they were merged into "
                          f"the front before it was validated ({r.merged} of them are on it, "
-                         "the others dominated by the merged front).")
+                         f"the others dominated by the merged front).{last}")
     return [*lines, ""]
 
 

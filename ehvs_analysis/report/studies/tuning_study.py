@@ -107,7 +107,8 @@ def _refinement(e: Mapping[str, Any]) -> Refinement | None:
     return Refinement(candidates=r["candidates"], perturbations=r["perturbations"],
                       random=r["random"], margin=r["margin"], found=len(r["found"]),
                       merged=sum(json.dumps(c["gains"], sort_keys=True) in on_front
-                                 for c in r["found"]))
+                                 for c in r["found"]),
+                      rounds=tuple(x["found"] for x in r.get("rounds", ())))
 
 
 def _out_of_sample(e: Mapping[str, Any]) -> OutOfSample:
