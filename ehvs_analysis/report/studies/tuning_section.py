@@ -179,8 +179,9 @@ def _search_lines(tuning: dict[str, Any], study: TuningStudy, names: list[str],
         "### How the fronts were searched, and whether they converged",
         "",
         f"Each family is searched from {_seed_words(study, names)}, {st.population} individuals a "
-        f"generation, in {st.stages} stages: the first runs {st.stage_generations} "
-        "generations; between stages the union of the seeds' fronts runs on the candidate "
+        f"generation, in {st.stages} stages: "
+        + ("the first runs " if st.stages == 2 else "each but the last runs ")
+        + f"{st.stage_generations} generations; between stages the union of the seeds' fronts runs on the candidate "
         f"plants and the {st.grow_add} where it does worst join the tuning plants; each "
         "later stage starts every seed from its own front, and the last runs until the "
         f"hypervolume of the seed's archive gains less than {_g(st.tol)} over {st.period} "
