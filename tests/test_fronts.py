@@ -279,6 +279,11 @@ def test_refinement_runs_rounds_on_the_grown_front_until_one_finds_none(small_ru
     assert merged["front"] == front  # merging every find at once ends on the same front
     f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in merged["front"]])
     assert np.all(nondominated_mask(f)) and len(merged["front_seeds"]) == len(merged["front"])
+    # A check stopped after its first round goes on to the same record, saving every round.
+    first = _refine("pid", entry, dataclasses.replace(settings, refine_rounds=1), pool)
+    saved = []
+    assert _refine("pid", entry, settings, pool, previous=first, save=saved.append) == rec
+    assert [len(x["rounds"]) for x in saved] == list(range(2, len(rounds) + 1))
 
 
 def test_verdict_curves_and_claims():

@@ -369,29 +369,65 @@ def _cached(path: Path, front: Any, compute: Any) -> Any:
     return result
 
 
-def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, executor: Any) -> dict[str, Any]:
+def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, executor: Any, *,
+            previous: Mapping[str, Any] | None = None, save: Any = None) -> dict[str, Any]:
     """`refine.cheap_improvements` of a family's union front, with the job it was tuned with,
     in rounds: each round's finds join the front the next round perturbs, until a round finds
-    none or ``settings.refine_rounds`` have run. ``found`` holds every round's finds."""
+    none or ``settings.refine_rounds`` have run. ``found`` holds every round's finds.
+
+    Round ``r`` draws with seed ``r`` from the front the earlier rounds left, so the rounds of
+    ``previous`` (an earlier record of the same front, candidates per point and random draws)
+    are taken as they are and the check goes on after them; ``save`` gets the record after
+    every round (a stopped check resumes where it stopped)."""
     from .refine import MARGIN, cheap_improvements
 
     job = PlantsJob(plants_from_json(entry["plants"]["set"]))
     front = [dict(p) for p in entry["front"]]
     found: list[dict[str, Any]] = []
-    rounds = []
-    for r in range(settings.refine_rounds):
+    rounds: list[dict[str, Any]] = []
+    if (previous is not None and "rounds" in previous
+            and previous.get("perturbations") == settings.refine_perturbations
+            and previous.get("random") == settings.refine_random):
+        rounds = [dict(r) for r in previous["rounds"][:settings.refine_rounds]]
+        found = [dict(f) for f in previous["found"] if f["round"] < len(rounds)]
+        for r in rounds:
+            new = [f for f in found if f["round"] == r["seed"]]
+            if new:
+                front = _merged(front, new)
+
+    def record() -> dict[str, Any]:
+        return {"perturbations": settings.refine_perturbations, "random": settings.refine_random,
+                "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN,
+                "found": found, "rounds": rounds, "clean": bool(rounds) and not rounds[-1]["found"]}
+
+    while len(rounds) < settings.refine_rounds and not (rounds and rounds[-1]["found"] == 0):
+        r = len(rounds)
         new = cheap_improvements(family, front, job, perturbations=settings.refine_perturbations,
                                  random=settings.refine_random, seed=r, executor=executor)
         rounds.append({"seed": r, "front": len(front),
                        "candidates": settings.refine_perturbations * len(front) + settings.refine_random,
                        "found": len(new)})
         found += [{**f, "round": r} for f in new]
-        if not new:
-            break
-        front = _merged(front, new)
-    return {"perturbations": settings.refine_perturbations, "random": settings.refine_random,
-            "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN, "found": found,
-            "rounds": rounds, "clean": not rounds[-1]["found"]}
+        if new:
+            front = _merged(front, new)
+        if save is not None:
+            save(record())
+    return record()
+
+
+def _refinement(path: Path, family: str, entry: Mapping[str, Any], settings: FrontSettings,
+                executor: Any) -> dict[str, Any]:
+    """`_refine`, continued from what an earlier run wrote to ``path`` for the same front."""
+    key = json.dumps(entry["front"], sort_keys=True)
+    data = _read_json(path) if path.exists() else None
+    previous = data["result"] if isinstance(data, dict) and data.get("front_of") == key else None
+
+    def save(rec: dict[str, Any]) -> None:
+        _write_json(path, {"front_of": key, "result": rec})
+
+    rec = _refine(family, entry, settings, executor, previous=previous, save=save)
+    save(rec)
+    return rec
 
 
 def _merged(front: Sequence[Mapping[str, Any]], found: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -440,8 +476,7 @@ def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
                                 log=lambda s: print(s, file=sys.stderr))
             ckdir = Path(checkpoints) / name
             if settings.refine_perturbations or settings.refine_random:
-                entry["refinement"] = _cached(ckdir / "refinement.json", entry["front"], lambda e=entry, n=name: (
-                    _refine(n, e, settings, ex)))
+                entry["refinement"] = _refinement(ckdir / "refinement.json", name, entry, settings, ex)
                 _merge_refinement(entry)
             vstart = time.perf_counter()
             entry["validation"] = _cached(
