@@ -263,9 +263,6 @@ def test_a_committed_front_point_per_family_validates_to_its_held_out_record(com
         assert got == v["front"][i], fam
 
 
-@pytest.mark.xfail(strict=True, reason="issue 19 item 2 not met yet: the committed fronts (30 "
-                   "generations a seed) are still beaten by 1 % in every objective by perturbed "
-                   "gains (the study's own check found 2-12 per family and merged them)")
 @pytest.mark.slow(cost_s=30)
 def test_random_and_perturbed_gains_do_not_dominate_the_front_by_one_percent(committed, pool):
     from ehvs_analysis.tuning.plants import PlantsJob, plants_from_json
