@@ -474,10 +474,12 @@ def _switch_lane(x, phi, mode, tanh):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
+def law_step(kind, tanh, S, ln, w, p, ref, ts, started):  # pragma: no cover - compiled
     """One controller sample of lane ``ln`` of ``S``: u_cmd (before saturation) and what
     the law reports, ``(u, x1, x2, x3, alpha1, alpha2, V, T_hat, A_hat, T_hat_std,
     floored, authority)``; ``w``, ``p`` are the measured speed and pressure.
+    ``started``: a constant True where every lane has run a sample already (its state
+    says so too: the first-sample selects then fold away), else False.
 
     ``authority`` is 1.0 when the pressure surface's switching term is at its cap
     (|s(x2/phi2)| == 1, the k2 correction saturated), 0.0 otherwise and for PID.
@@ -486,7 +488,7 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     q = Slot.PARAM
     nan = math.nan
     init = S[c + CS.INIT, ln]
-    first = init == 0.0
+    first = False if started else init == 0.0
     if kind == Kind.PID:
         e = ref - w
         wprev_s = S[c + CS.WPREV, ln]  # loads before the selects: no branch in the lanes
@@ -666,7 +668,7 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
     """
     S = _scalar_lane(cp, cm, cs, ts)
     u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, _auth = law_step(
-        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts)
+        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts, False)
     for i in range(N_CSTATE):
         cs[i] = S[Slot.STATE + i, 0]
     internals[Internal.X1] = x1
@@ -788,9 +790,10 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
-    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
-    voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - compiled
+    """The run's sums and the open segment's part of `metrics_sample`; returns
+    (omega - omega_ref, u_max) for its tail window's part (`_metrics_tail`).
+    ``started``: a constant True where every lane has a sample scored already."""
     # Every load before the selects that use it, `&`/`|` for `and`/`or`: no branch in
     # the lane loop (see `law_step`).
     e = r - w
@@ -798,7 +801,7 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     S[Slot.IAE, ln] += ae
     S[Slot.ISE, ln] += e * e
     S[Slot.ITAE, ln] += t * ae
-    has_prev = S[Slot.HAS_PREV, ln] != 0.0
+    has_prev = True if started else S[Slot.HAS_PREV, ln] != 0.0
     dtv = abs(u - S[Slot.U_PREV, ln])
     S[Slot.TV, ln] += dtv if has_prev else 0.0
     S[Slot.U_PREV, ln] = u
@@ -837,6 +840,22 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     S[Slot.SEG_T_AFTER, ln] = t if out_prev else t_after
     S[Slot.SEG_OUT_PREV, ln] = 1.0 if out else 0.0
     S[Slot.SEG_OUT_EVER, ln] = 1.0 if out else out_ever
+    return err, umax
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
+    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
+    voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+    err, umax = _metrics_run(S, ln, t, w, r, u, ucmd, v, False)
+    _metrics_tail(S, ln, err, ucmd, umax, auth, clipped)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _metrics_tail(S, ln, err, ucmd, umax, auth, clipped):  # pragma: no cover - compiled
+    """The tail window's part of `metrics_sample` (``err`` = omega - omega_ref). Before
+    the window opens (`Slot.TAIL_ON` 0) it leaves every row as it is: a loop whose lanes
+    are all before their windows leaves it out (`_samples_one_step`)."""
     # the tail window: e_k = omega - omega_ref; reversals with hysteresis
     ton = S[Slot.TAIL_ON, ln] != 0.0
     first = S[Slot.TAIL_COUNT, ln] == 0.0
@@ -1248,7 +1267,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             pm = p + S[Slot.NP, ln]
             r = S[Slot.REF, ln]
             u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
-                kind, tanh, S, ln, wm, pm, r, ts)
+                kind, tanh, S, ln, wm, pm, r, ts, False)
             fail = fail | (not math.isfinite(u_cmd))
             bad = S[Slot.BAD, ln]
             S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
@@ -1318,6 +1337,69 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
         if stop and S[Slot.BAD, 0] >= 0.0:
             return True
     return False
+
+
+@njit(cache=True, error_model="numpy")
+def _any_open(S, row):  # pragma: no cover - compiled
+    """Whether row ``row`` of ``S`` is nonzero in some lane."""
+    for ln in range(S.shape[1]):
+        if S[row, ln] != 0.0:
+            return True
+    return False
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
+    # pragma: no cover - compiled
+    """`_samples` of the samples between events (the torque held, nothing logged, every
+    sample scored) for one RK4 step a sample, in one lane loop: check, measure, control,
+    hold, update, integrate and score a lane in turn, its values in registers between
+    the stages instead of rows of ``S`` (the rows `_samples` passes from stage to stage,
+    `Slot.U` to `Slot.CLIPS`, are written anew by each sample that reads them; the
+    traces' two are kept). The same operations on each lane as `_samples`,
+    in the same order (the same bits). ``tail``: some lane's tail window is open; when
+    none is, the window's bookkeeping (which would leave every row as it is) is left
+    out."""
+    c = Slot.PLANT
+    for k in range(k0, k1):
+        for ln in range(LANES):  # the noise in first (see `_samples`)
+            S[Slot.NW, ln] = nw[k, ln]
+            S[Slot.NP, ln] = npr[k, ln]
+        for ln in range(LANES):
+            ts = S[Slot.TS, ln]
+            w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
+            finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
+            fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
+            wm = w + S[Slot.NW, ln]
+            pm = p + S[Slot.NP, ln]
+            r = S[Slot.REF, ln]
+            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
+                kind, tanh, S, ln, wm, pm, r, ts, True)
+            fail = fail | (not math.isfinite(u_cmd))
+            bad = S[Slot.BAD, ln]
+            S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
+            umax = S[Slot.UMAX, ln]
+            u = min(max(u_cmd, -umax), umax)
+            S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
+            S[Slot.N_FLOORED, ln] += floored
+            law_update(kind, S, ln, wm, r, u_cmd, u, ts)
+            w1, p1, a1, c1 = plant_rk4(w, p, a, u, S[Slot.TL, ln], S[Slot.H, ln],
+                                       S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
+                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
+            S[Slot.W, ln] = w1
+            S[Slot.P, ln] = p1
+            S[Slot.A, ln] = a1
+            clips = 0.0 + c1
+            S[Slot.N_CLIPPED, ln] += clips
+            e, um = _metrics_run(S, ln, k * ts, w, r, u, u_cmd, v, True)
+            if tail:
+                _metrics_tail(S, ln, e, u_cmd, um, auth, clips)
+            S[Slot.W_START, ln] = w
+            S[Slot.V, ln] = v
+        for ln in range(LANES):  # the traces out last (see `_samples`)
+            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+            vtr[k, ln] = S[Slot.V, ln]
 
 
 @njit(cache=True, error_model="numpy")
@@ -1405,8 +1487,13 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
         _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
                         rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
-        _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False,
-                 False, True)
+        if nsub != 1 or lanes != LANES:
+            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log,
+                     False, False, True)
+        elif _any_open(S, Slot.TAIL_ON):
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, True)
+        else:
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, False)
         k = k1
 
 
