@@ -109,3 +109,37 @@ def test_a_sweep_stopped_mid_way_leaves_only_recorded_blocks(spec, reference, tm
     again = run_sweep(spec, out, workers=2, progress=None)
     assert again.ran == spec.runs - 16 * len(blocks)
     assert same_rows(again.table, reference)
+
+
+def test_a_value_that_does_not_apply_is_null_in_that_controllers_rows_only():
+    """pyarrow.compute is not imported by a worker any more: the block's table nulls the
+    unapplied values from a mask; its bytes equal nulling them with pyarrow.compute."""
+    import numpy as np
+    import pyarrow.compute as pc
+
+    from ehvs_analysis.sweep.sampling import draw
+    from ehvs_analysis.sweep.spec import parse_spec
+
+    spec = parse_spec({
+        "scenario": "torque-step", "controllers": ["pid", "adaptive-dsc"], "samples": 3,
+        "seed": 3, "method": "random",
+        "vary": {"pid.kp": {"dist": "uniform", "low": 0.01, "high": 0.05},
+                 "dsc.k1_rad_s2": {"dist": "uniform", "low": 50, "high": 200},
+                 "scenario.torque_steps": {"dist": "uniform", "low": -1.0, "high": -0.2,
+                                           "format": "0:{}"}}}, "test")
+    values = draw(spec)
+    cols = runner.block_rows(spec, 0, values, runner._n_segments(spec, values))
+    table = runner._table(cols, runner._unapplied(spec))
+    pid = np.array(table.column("controller").to_pylist()) == "pid"
+    assert table.column("pid.kp").is_null().to_pylist() == list(~pid)
+    assert table.column("dsc.k1_rad_s2").is_null().to_pylist() == list(pid)
+    assert table.column("scenario.torque_steps").null_count == 0
+    assert table.column("scenario.torque_steps:value").null_count == 0
+    # the same file as nulling them afterwards with pyarrow.compute
+    plain = pa.table({k: pa.array(v) for k, v in cols.items()})
+    for name, skip in (("pid.kp", ["adaptive-dsc"]), ("dsc.k1_rad_s2", ["pid"])):
+        mask = pc.is_in(plain.column("controller"), value_set=pa.array(skip))
+        col = plain.column(name)
+        plain = plain.set_column(plain.column_names.index(name), name,
+                                 pc.if_else(mask, pa.scalar(None, col.type), col))
+    assert encode_block(table) == encode_block(plain)

@@ -178,15 +178,33 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
 
 def _run_task(task: _Task) -> _Receipt:
     warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
-    table = _null_unapplied(task.spec, _table(block_rows(task.spec, task.start, task.values,
-                                                         task.n_segments)))
+    table = _table(block_rows(task.spec, task.start, task.values, task.n_segments),
+                   _unapplied(task.spec))
     data = encode_block(table)
     placed = place_block(task.out, task.index, data, task.token)
     return _Receipt(task.index, hashlib.sha256(data).hexdigest(), None if placed else data)
 
 
-def _table(cols: dict[str, Any]) -> pa.Table:
-    return pa.table({k: pa.array(v) for k, v in cols.items()})
+def _table(cols: dict[str, Any], unapplied: dict[str, list[str]] | None = None) -> pa.Table:
+    """The block's columns as a table; the columns of ``unapplied`` (`_unapplied`) null in
+    the rows of the controllers it names."""
+    masks: dict[str, np.ndarray] = {}
+    for name, skip in (unapplied or {}).items():
+        if name in cols:
+            masks[name] = np.isin(cols["controller"], np.array(skip, dtype=object))
+    return pa.table({k: pa.array(v, mask=masks.get(k)) for k, v in cols.items()})
+
+
+def _unapplied(spec: SweepSpec) -> dict[str, list[str]]:
+    """The varied values that do not apply to a row's controller (``pid.kp`` of an
+    adaptive-dsc row): column -> those controllers. The value was drawn for the sample,
+    but that run never used it: its cell is null."""
+    out: dict[str, list[str]] = {}
+    for v in spec.vary:
+        skip = [c for c in spec.controllers if not spec.applies(v.key, c)]
+        if skip:
+            out[v.key] = out[f"{v.key}:value"] = skip
+    return out
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
@@ -287,22 +305,3 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         if committed == 0:
             store.abandon()  # nothing ran: leave --out as it was found
         store.close()
-
-
-def _null_unapplied(spec: SweepSpec, table: pa.Table) -> pa.Table:
-    """Null the varied values that did not apply to a row's controller (``pid.kp`` of an
-    adaptive-dsc row): the value was drawn for the sample, but that run never used it."""
-    import pyarrow.compute as pc
-
-    controller = table.column("controller")
-    for v in spec.vary:
-        skip = [c for c in spec.controllers if not spec.applies(v.key, c)]
-        if not skip:
-            continue
-        mask = pc.is_in(controller, value_set=pa.array(skip))
-        for name in (v.key, f"{v.key}:value"):
-            if name in table.column_names:
-                col = table.column(name)
-                i = table.column_names.index(name)
-                table = table.set_column(i, name, pc.if_else(mask, pa.scalar(None, col.type), col))
-    return table
