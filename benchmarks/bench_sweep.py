@@ -18,7 +18,8 @@ Then how a block's rows are configured, per row: a `RunConfig` per row
 (`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
 `packing.pack_block`; and the start-up of a sweep in a fresh process, phase by phase
 (imports, the draw, the segment count, compiling the engine from numba's cache, the
-pool's start, the Parquet commits and the final join).
+pool's start, the client's block commits (checksum lines; the workers write the blocks)
+and the final join).
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
 not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
@@ -113,7 +114,9 @@ def startup(samples: int) -> dict[str, float]:
     with open_executor() as ex:
         list(ex.map(_pid, range(ex.workers)))
     t["pool start and stop"] = time.perf_counter() - t0
-    spent = {"commit": 0.0, "finish": 0.0}
+    # The client's part of a commit is `record` (the workers encode and place the blocks,
+    # inside the runs' time); `finish` joins the blocks after it.
+    spent = {"record": 0.0, "finish": 0.0}
     for name in spent:
         def timed(self, *a, _f=getattr(SweepStore, name), _n=name):
             t1 = time.perf_counter()
@@ -126,7 +129,7 @@ def startup(samples: int) -> dict[str, float]:
         t0 = time.perf_counter()
         res = runner.run_sweep(spec, Path(tmp) / "s", progress=None)
         wall = time.perf_counter() - t0
-    t["Parquet: block commits (in the sweep time)"] = spent["commit"]
+    t["block commits: the client's checksum lines (in the sweep time)"] = spent["record"]
     t["Parquet: joining the blocks"] = spent["finish"]
     t["sweep time (the runs)"] = res.elapsed_s
     t["run_sweep wall"] = wall
