@@ -34,6 +34,7 @@ packed or not (tests/test_simulation.py builds for the generic target and compar
 
 from __future__ import annotations
 
+import contextlib
 import math
 from enum import IntEnum
 from typing import NamedTuple
@@ -1373,8 +1374,8 @@ def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
             wm = w + S[Slot.NW, ln]
             pm = p + S[Slot.NP, ln]
             r = S[Slot.REF, ln]
-            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
-                kind, tanh, S, ln, wm, pm, r, ts, True)
+            u_cmd, _, _, _, _, _, v, _, _, _, floored, auth = law_step(kind, tanh, S, ln, wm, pm,
+                                                                       r, ts, True)
             fail = fail | (not math.isfinite(u_cmd))
             bad = S[Slot.BAD, ln]
             S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
@@ -1665,6 +1666,56 @@ _NO_LOG = np.empty((N_ROWS + 2, 0))
 _NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
 
 
+@contextlib.contextmanager
+def _lanes_in_one_vector():
+    """Compile what runs in here with LLVM's loop vectorizer forced to `LANES` doubles a
+    vector (``-force-vector-width``), then back to its own choice.
+
+    Left to itself, LLVM vectorizes the lane loops 4 doubles wide on an AVX-512 machine
+    (it prefers 256-bit registers there), so a sample is two passes over the loop's body;
+    the body is longer than the core's reorder window and is one long dependency chain
+    (law, then four RK4 stages, each with divisions and a square root), so the second
+    pass waits for the first. With all lanes in one vector (one zmm register, or two ymm
+    or four xmm ones worked side by side where there is no AVX-512) a sample is one
+    pass, and a run takes about a fifth less time (benchmarks/bench_engine.py). The same
+    IEEE operations per lane (no fast-math): the same bits.
+
+    A forced width makes LLVM print a remark on stderr for each loop it then does not
+    vectorize: the process's stderr goes to the null device meanwhile (only the first
+    call of an entry point in a process comes here: `_run_entry`)."""
+    import os
+    import sys
+
+    import llvmlite.binding as llvm
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 2)
+        finally:
+            os.close(null)
+        llvm.set_option("ehvs", f"-force-vector-width={LANES}")
+        yield
+    finally:
+        llvm.set_option("ehvs", "-force-vector-width=0")  # 0: the vectorizer's own choice
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _run_entry(kernel, *args):
+    """Call an engine entry point; its first call in a process (compiled, or read back out
+    of numba's cache: code read back is what it was compiled to) under
+    `_lanes_in_one_vector`."""
+    if kernel.overloads:
+        kernel(*args)
+        return
+    with _lanes_in_one_vector():
+        kernel(*args)
+
+
 def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
     switching family and substep count; a run may repeat to fill a group) that
@@ -1681,8 +1732,8 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
     for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
         sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        engine_kernel(kind, th)(False, sel, runs, prof, segs, noise, band_frac, growth, scores,
-                                _NO_LOG)
+        _run_entry(engine_kernel(kind, th), False, sel, runs, prof, segs, noise, band_frac,
+                   growth, scores, _NO_LOG)
 
 
 def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
@@ -1694,8 +1745,8 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
 
     The law and switching family are constants of the compiled loop it calls, the entry
     point `engine_block` calls for them (`engine_kernel`)."""
-    engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
-        True, _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
+    _run_entry(engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0), True,
+               _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------
