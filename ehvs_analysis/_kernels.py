@@ -1239,6 +1239,33 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
+    """Lane ``ln`` at sample ``k``: check its state (the first bad sample into `Slot.BAD`),
+    measure it (the noise of `Slot.NW`, `Slot.NP`), run the law (`law_step`, ``started``
+    as there) and hold the voltage, counting saturated and floored samples. Returns
+    (ts, omega, p_L, A_sv, omega and p_L measured, the reference, the held u, what
+    `law_step` returned)."""
+    ts = S[Slot.TS, ln]
+    w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
+    # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
+    finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
+    fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
+    wm = w + S[Slot.NW, ln]
+    pm = p + S[Slot.NP, ln]
+    r = S[Slot.REF, ln]
+    law = law_step(kind, tanh, S, ln, wm, pm, r, ts, started)
+    u_cmd = law[0]
+    fail = fail | (not math.isfinite(u_cmd))
+    bad = S[Slot.BAD, ln]
+    S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
+    umax = S[Slot.UMAX, ln]
+    u = min(max(u_cmd, -umax), umax)
+    S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
+    S[Slot.N_FLOORED, ln] += law[10]
+    return ts, w, p, a, wm, pm, r, u, law
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
@@ -1259,23 +1286,8 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             S[Slot.NW, ln] = nw[k, ln]
             S[Slot.NP, ln] = npr[k, ln]
         for ln in range(lanes):
-            ts = S[Slot.TS, ln]
-            w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
-            # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
-            finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
-            fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
-            wm = w + S[Slot.NW, ln]
-            pm = p + S[Slot.NP, ln]
-            r = S[Slot.REF, ln]
-            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
-                kind, tanh, S, ln, wm, pm, r, ts, False)
-            fail = fail | (not math.isfinite(u_cmd))
-            bad = S[Slot.BAD, ln]
-            S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
-            umax = S[Slot.UMAX, ln]
-            u = min(max(u_cmd, -umax), umax)
-            S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
-            S[Slot.N_FLOORED, ln] += floored
+            ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False)
+            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, _, auth = law
             S[Slot.W_START, ln] = w
             S[Slot.U, ln] = u
             S[Slot.UCMD, ln] = u_cmd
@@ -1367,22 +1379,8 @@ def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
             S[Slot.NW, ln] = nw[k, ln]
             S[Slot.NP, ln] = npr[k, ln]
         for ln in range(LANES):
-            ts = S[Slot.TS, ln]
-            w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
-            finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
-            fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
-            wm = w + S[Slot.NW, ln]
-            pm = p + S[Slot.NP, ln]
-            r = S[Slot.REF, ln]
-            u_cmd, _, _, _, _, _, v, _, _, _, floored, auth = law_step(kind, tanh, S, ln, wm, pm,
-                                                                       r, ts, True)
-            fail = fail | (not math.isfinite(u_cmd))
-            bad = S[Slot.BAD, ln]
-            S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
-            umax = S[Slot.UMAX, ln]
-            u = min(max(u_cmd, -umax), umax)
-            S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
-            S[Slot.N_FLOORED, ln] += floored
+            ts, w, p, a, wm, _, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
+            u_cmd, v, auth = law[0], law[6], law[11]
             law_update(kind, S, ln, wm, r, u_cmd, u, ts)
             w1, p1, a1, c1 = plant_rk4(w, p, a, u, S[Slot.TL, ln], S[Slot.H, ln],
                                        S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
