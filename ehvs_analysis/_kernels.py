@@ -34,6 +34,7 @@ packed or not (tests/test_simulation.py builds for the generic target and compar
 
 from __future__ import annotations
 
+import contextlib
 import math
 from enum import IntEnum
 from typing import NamedTuple
@@ -474,10 +475,12 @@ def _switch_lane(x, phi, mode, tanh):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
+def law_step(kind, tanh, S, ln, w, p, ref, ts, started):  # pragma: no cover - compiled
     """One controller sample of lane ``ln`` of ``S``: u_cmd (before saturation) and what
     the law reports, ``(u, x1, x2, x3, alpha1, alpha2, V, T_hat, A_hat, T_hat_std,
     floored, authority)``; ``w``, ``p`` are the measured speed and pressure.
+    ``started``: a constant True where every lane has run a sample already (its state
+    says so too: the first-sample selects then fold away), else False.
 
     ``authority`` is 1.0 when the pressure surface's switching term is at its cap
     (|s(x2/phi2)| == 1, the k2 correction saturated), 0.0 otherwise and for PID.
@@ -486,7 +489,7 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts):  # pragma: no cover - compiled
     q = Slot.PARAM
     nan = math.nan
     init = S[c + CS.INIT, ln]
-    first = init == 0.0
+    first = False if started else init == 0.0
     if kind == Kind.PID:
         e = ref - w
         wprev_s = S[c + CS.WPREV, ln]  # loads before the selects: no branch in the lanes
@@ -666,7 +669,7 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
     """
     S = _scalar_lane(cp, cm, cs, ts)
     u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, _auth = law_step(
-        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts)
+        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts, False)
     for i in range(N_CSTATE):
         cs[i] = S[Slot.STATE + i, 0]
     internals[Internal.X1] = x1
@@ -788,9 +791,10 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
-    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
-    voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - compiled
+    """The run's sums and the open segment's part of `metrics_sample`; returns
+    (omega - omega_ref, u_max) for its tail window's part (`_metrics_tail`).
+    ``started``: a constant True where every lane has a sample scored already."""
     # Every load before the selects that use it, `&`/`|` for `and`/`or`: no branch in
     # the lane loop (see `law_step`).
     e = r - w
@@ -798,7 +802,7 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     S[Slot.IAE, ln] += ae
     S[Slot.ISE, ln] += e * e
     S[Slot.ITAE, ln] += t * ae
-    has_prev = S[Slot.HAS_PREV, ln] != 0.0
+    has_prev = True if started else S[Slot.HAS_PREV, ln] != 0.0
     dtv = abs(u - S[Slot.U_PREV, ln])
     S[Slot.TV, ln] += dtv if has_prev else 0.0
     S[Slot.U_PREV, ln] = u
@@ -837,6 +841,22 @@ def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cov
     S[Slot.SEG_T_AFTER, ln] = t if out_prev else t_after
     S[Slot.SEG_OUT_PREV, ln] = 1.0 if out else 0.0
     S[Slot.SEG_OUT_EVER, ln] = 1.0 if out else out_ever
+    return err, umax
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
+    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
+    voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
+    err, umax = _metrics_run(S, ln, t, w, r, u, ucmd, v, False)
+    _metrics_tail(S, ln, err, ucmd, umax, auth, clipped)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _metrics_tail(S, ln, err, ucmd, umax, auth, clipped):  # pragma: no cover - compiled
+    """The tail window's part of `metrics_sample` (``err`` = omega - omega_ref). Before
+    the window opens (`Slot.TAIL_ON` 0) it leaves every row as it is: a loop whose lanes
+    are all before their windows leaves it out (`_samples_one_step`)."""
     # the tail window: e_k = omega - omega_ref; reversals with hysteresis
     ton = S[Slot.TAIL_ON, ln] != 0.0
     first = S[Slot.TAIL_COUNT, ln] == 0.0
@@ -1219,6 +1239,33 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
+    """Lane ``ln`` at sample ``k``: check its state (the first bad sample into `Slot.BAD`),
+    measure it (the noise of `Slot.NW`, `Slot.NP`), run the law (`law_step`, ``started``
+    as there) and hold the voltage, counting saturated and floored samples. Returns
+    (ts, omega, p_L, A_sv, omega and p_L measured, the reference, the held u, what
+    `law_step` returned)."""
+    ts = S[Slot.TS, ln]
+    w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
+    # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
+    finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
+    fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
+    wm = w + S[Slot.NW, ln]
+    pm = p + S[Slot.NP, ln]
+    r = S[Slot.REF, ln]
+    law = law_step(kind, tanh, S, ln, wm, pm, r, ts, started)
+    u_cmd = law[0]
+    fail = fail | (not math.isfinite(u_cmd))
+    bad = S[Slot.BAD, ln]
+    S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
+    umax = S[Slot.UMAX, ln]
+    u = min(max(u_cmd, -umax), umax)
+    S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
+    S[Slot.N_FLOORED, ln] += law[10]
+    return ts, w, p, a, wm, pm, r, u, law
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
@@ -1239,23 +1286,8 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             S[Slot.NW, ln] = nw[k, ln]
             S[Slot.NP, ln] = npr[k, ln]
         for ln in range(lanes):
-            ts = S[Slot.TS, ln]
-            w, p, a = S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln]
-            # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
-            finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
-            fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
-            wm = w + S[Slot.NW, ln]
-            pm = p + S[Slot.NP, ln]
-            r = S[Slot.REF, ln]
-            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, auth = law_step(
-                kind, tanh, S, ln, wm, pm, r, ts)
-            fail = fail | (not math.isfinite(u_cmd))
-            bad = S[Slot.BAD, ln]
-            S[Slot.BAD, ln] = k if (fail & (bad < 0.0)) else bad
-            umax = S[Slot.UMAX, ln]
-            u = min(max(u_cmd, -umax), umax)
-            S[Slot.N_SATURATED, ln] += 1.0 if u != u_cmd else 0.0
-            S[Slot.N_FLOORED, ln] += floored
+            ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False)
+            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, _, auth = law
             S[Slot.W_START, ln] = w
             S[Slot.U, ln] = u
             S[Slot.UCMD, ln] = u_cmd
@@ -1318,6 +1350,55 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
         if stop and S[Slot.BAD, 0] >= 0.0:
             return True
     return False
+
+
+@njit(cache=True, error_model="numpy")
+def _any_open(S, row):  # pragma: no cover - compiled
+    """Whether row ``row`` of ``S`` is nonzero in some lane."""
+    for ln in range(S.shape[1]):
+        if S[row, ln] != 0.0:
+            return True
+    return False
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
+    # pragma: no cover - compiled
+    """`_samples` of the samples between events (the torque held, nothing logged, every
+    sample scored) for one RK4 step a sample, in one lane loop: check, measure, control,
+    hold, update, integrate and score a lane in turn, its values in registers between
+    the stages instead of rows of ``S`` (the rows `_samples` passes from stage to stage,
+    `Slot.U` to `Slot.CLIPS`, are written anew by each sample that reads them; the
+    traces' two are kept). The same operations on each lane as `_samples`,
+    in the same order (the same bits). ``tail``: some lane's tail window is open; when
+    none is, the window's bookkeeping (which would leave every row as it is) is left
+    out."""
+    c = Slot.PLANT
+    for k in range(k0, k1):
+        for ln in range(LANES):  # the noise in first (see `_samples`)
+            S[Slot.NW, ln] = nw[k, ln]
+            S[Slot.NP, ln] = npr[k, ln]
+        for ln in range(LANES):
+            ts, w, p, a, wm, _, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
+            u_cmd, v, auth = law[0], law[6], law[11]
+            law_update(kind, S, ln, wm, r, u_cmd, u, ts)
+            w1, p1, a1, c1 = plant_rk4(w, p, a, u, S[Slot.TL, ln], S[Slot.H, ln],
+                                       S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
+                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
+            S[Slot.W, ln] = w1
+            S[Slot.P, ln] = p1
+            S[Slot.A, ln] = a1
+            clips = 0.0 + c1
+            S[Slot.N_CLIPPED, ln] += clips
+            e, um = _metrics_run(S, ln, k * ts, w, r, u, u_cmd, v, True)
+            if tail:
+                _metrics_tail(S, ln, e, u_cmd, um, auth, clips)
+            S[Slot.W_START, ln] = w
+            S[Slot.V, ln] = v
+        for ln in range(LANES):  # the traces out last (see `_samples`)
+            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+            vtr[k, ln] = S[Slot.V, ln]
 
 
 @njit(cache=True, error_model="numpy")
@@ -1405,8 +1486,13 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
         _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
                         rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
-        _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log, False,
-                 False, True)
+        if nsub != 1 or lanes != LANES:
+            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log,
+                     False, False, True)
+        elif _any_open(S, Slot.TAIL_ON):
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, True)
+        else:
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, False)
         k = k1
 
 
@@ -1578,6 +1664,56 @@ _NO_LOG = np.empty((N_ROWS + 2, 0))
 _NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
 
 
+@contextlib.contextmanager
+def _lanes_in_one_vector():
+    """Compile what runs in here with LLVM's loop vectorizer forced to `LANES` doubles a
+    vector (``-force-vector-width``), then back to its own choice.
+
+    Left to itself, LLVM vectorizes the lane loops 4 doubles wide on an AVX-512 machine
+    (it prefers 256-bit registers there), so a sample is two passes over the loop's body;
+    the body is longer than the core's reorder window and is one long dependency chain
+    (law, then four RK4 stages, each with divisions and a square root), so the second
+    pass waits for the first. With all lanes in one vector (one zmm register, or two ymm
+    or four xmm ones worked side by side where there is no AVX-512) a sample is one
+    pass, and a run takes about a fifth less time (benchmarks/bench_engine.py). The same
+    IEEE operations per lane (no fast-math): the same bits.
+
+    A forced width makes LLVM print a remark on stderr for each loop it then does not
+    vectorize: the process's stderr goes to the null device meanwhile (only the first
+    call of an entry point in a process comes here: `_run_entry`)."""
+    import os
+    import sys
+
+    import llvmlite.binding as llvm
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 2)
+        finally:
+            os.close(null)
+        llvm.set_option("ehvs", f"-force-vector-width={LANES}")
+        yield
+    finally:
+        llvm.set_option("ehvs", "-force-vector-width=0")  # 0: the vectorizer's own choice
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _run_entry(kernel, *args):
+    """Call an engine entry point; its first call in a process (compiled, or read back out
+    of numba's cache: code read back is what it was compiled to) under
+    `_lanes_in_one_vector`."""
+    if kernel.overloads:
+        kernel(*args)
+        return
+    with _lanes_in_one_vector():
+        kernel(*args)
+
+
 def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     """Run and score a block: each row of ``groups`` names `LANES` runs (of one kind,
     switching family and substep count; a run may repeat to fill a group) that
@@ -1594,8 +1730,8 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
     for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
         sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        engine_kernel(kind, th)(False, sel, runs, prof, segs, noise, band_frac, growth, scores,
-                                _NO_LOG)
+        _run_entry(engine_kernel(kind, th), False, sel, runs, prof, segs, noise, band_frac,
+                   growth, scores, _NO_LOG)
 
 
 def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
@@ -1607,8 +1743,8 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
 
     The law and switching family are constants of the compiled loop it calls, the entry
     point `engine_block` calls for them (`engine_kernel`)."""
-    engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0)(
-        True, _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
+    _run_entry(engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0), True,
+               _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------
