@@ -4,6 +4,11 @@ import os
 
 import pytest
 
+# The package first, before a test module imports numpy: it pins numpy's and OpenBLAS's
+# kernels as the command line's processes do (ehvs_analysis._cpu), so that a run of a
+# single file without xdist draws the same bits as the CLI processes it compares with.
+import ehvs_analysis  # noqa: F401
+
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # One xdist worker per core, as a sweep pool's workers: BLAS threads on top oversubscribe
     # the cores and spin (the suite used about 10 % more CPU with them).
