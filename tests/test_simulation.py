@@ -246,7 +246,7 @@ for c in ("pid", "dsc", "adaptive-dsc", "kf-dsc"):
 """
 
 
-@pytest.mark.slow
+@pytest.mark.slow(cost_s=65)  # the four loops compiled afresh for a generic CPU: it runs first
 def test_bits_do_not_depend_on_the_cpu_target(paper_runs, tmp_path):
     """The committed report is rebuilt on other machines: the compiled loop must give the
     same bits whatever CPU numba compiles it for (no fast-math: FMA contraction and
@@ -292,7 +292,7 @@ def test_every_compiled_function_lives_in_the_kernels_module():
         assert "import ehvs_analysis" not in text, name
 
 
-@pytest.mark.slow
+@pytest.mark.slow(cost_s=60)  # the kernels compiled afresh after the edit: it runs first
 def test_editing_a_dependency_recompiles_the_loop(tmp_path):
     """An edit of the kernels (as an upgrade brings) must not leave a stale simulation
     loop in the cache: the loop's index is rewritten on the next run. The copy starts with
