@@ -1,6 +1,7 @@
 """Shared fixtures of the test suite (the reference loop beside it is on pytest's pythonpath)."""
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +16,38 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     from ehvs_analysis.sweep.executors import single_thread_blas
 
     single_thread_blas()
+
+
+@pytest.fixture(scope="session")
+def shared_sweep(tmp_path_factory):
+    """``rows(spec_text)``: the rows of the sweep of a spec run whole, on one local worker,
+    once for the whole suite (every xdist worker: the first to ask runs it under a lock in
+    the session's shared temporary folder, keyed by the spec's text; the others read its
+    results). A read-only reference: a test that sweeps into a folder uses its own."""
+    import fcntl
+    import hashlib
+
+    from ehvs_analysis.sweep.runner import run_sweep
+    from ehvs_analysis.sweep.spec import load_spec
+    from ehvs_analysis.sweep.store import read_results
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+    def rows(spec_text: str):
+        folder = root / f"shared-sweep-{hashlib.sha256(spec_text.encode()).hexdigest()[:16]}"
+        folder.mkdir(exist_ok=True)
+        with open(folder / "lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            done = folder / "done"
+            if not done.exists():
+                (folder / "spec.toml").write_text(spec_text)
+                res = run_sweep(load_spec(folder / "spec.toml"), folder / "out", workers=1,
+                                progress=None)
+                done.write_text(str(res.path))
+            return read_results(Path(done.read_text()))
+
+    return rows
 
 
 @pytest.fixture(scope="module")

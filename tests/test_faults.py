@@ -83,11 +83,11 @@ def _run_to_the_end(cmd: list[str], wait_event, what: str, fault, timeout_s: flo
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """The spec and the rows of an undisturbed local sweep (one worker)."""
-    folder = tmp_path_factory.mktemp("reference")
-    spec = _spec(folder)
-    return spec, run_sweep(load_spec(spec), folder / "out", workers=1, progress=None).table
+def reference(tmp_path_factory, shared_sweep):
+    """The spec and the rows of an undisturbed local sweep (one worker), run once for the
+    suite (tests/test_sweep.py's 600-plant sweep is the same spec)."""
+    spec = _spec(tmp_path_factory.mktemp("reference"))
+    return spec, shared_sweep(spec.read_text())
 
 
 @pytest.fixture(scope="module")

@@ -210,11 +210,11 @@ def _long_sweep(tmp_path, samples: int) -> tuple[Path, Path, list[str]]:
 
 
 @pytest.fixture(scope="module")
-def long_alone(tmp_path_factory):
-    """The rows of the 600-plant `_long_sweep`, run alone and whole, once for the module."""
-    path = tmp_path_factory.mktemp("long")
-    spec, _, _ = _long_sweep(path, 600)
-    return run_sweep(load_spec(spec), path / "alone", workers=1, progress=None).table
+def long_alone(tmp_path_factory, shared_sweep):
+    """The rows of the 600-plant `_long_sweep`, run alone and whole (on one worker), once
+    for the suite (tests/test_faults.py's reference is the same spec)."""
+    spec, _, _ = _long_sweep(tmp_path_factory.mktemp("long"), 600)
+    return shared_sweep(spec.read_text())
 
 
 @pytest.mark.slow
