@@ -218,7 +218,8 @@ def long_alone(tmp_path_factory, shared_sweep):
 
 
 @pytest.mark.slow
-def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path, long_alone):
+def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path, long_alone,
+                                                                    capsys):
     _, out, cmd = _long_sweep(tmp_path, 600)
     log = tmp_path / "stderr.txt"
     with open(log, "w") as stderr:
@@ -245,20 +246,25 @@ def test_sigterm_then_the_same_command_gives_the_uninterrupted_rows(tmp_path, lo
     for p in blocks:
         pq.read_table(p)  # every block under a final name is whole
     assert len(blocks) < 75
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "ehvs sweep: " in done.stderr  # progress lines (not a terminal)
+    # The same command again, by its entry point in this process (the signalled one was the
+    # real process): it continues and gives the rows of the sweep that ran alone.
+    code = main(cmd[3:])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "ehvs sweep: " in err  # progress lines (not a terminal)
     resumed = pq.read_table(out / "results.parquet")
     assert resumed.num_rows == 600
     assert same_rows(resumed, long_alone)
 
 
 @pytest.mark.slow
-def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path, long_alone):
-    """Two processes on one --out: the second is refused in one line (exit 2) and touches
-    nothing; the first finishes with exactly the rows of a sweep that ran alone. The first
-    is stopped (SIGSTOP) while the second tries, so it is still running however fast the
-    machine, and continued (SIGCONT) after."""
+def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path, long_alone,
+                                                                     capsys):
+    """Two processes on one --out: the second (the same command by its entry point, in this
+    process) is refused in one line (exit 2) and touches nothing; the first finishes with
+    exactly the rows of a sweep that ran alone. The first is stopped (SIGSTOP) while the
+    second tries, so it is still running however fast the machine, and continued (SIGCONT)
+    after."""
     _, out, cmd = _long_sweep(tmp_path, 600)
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -268,8 +274,9 @@ def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path,
             time.sleep(0.05)
         first.send_signal(signal.SIGSTOP)
         try:
-            second = subprocess.run(cmd, capture_output=True, text=True,
-                                    timeout=EVENT_TIMEOUT_S)
+            capsys.readouterr()
+            second = main(cmd[3:])
+            second_err = capsys.readouterr().err
         finally:
             first.send_signal(signal.SIGCONT)
         _, err = first.communicate(timeout=EVENT_TIMEOUT_S)
@@ -277,8 +284,8 @@ def test_a_second_sweep_into_the_same_folder_is_refused_while_one_runs(tmp_path,
         if first.poll() is None:
             first.kill()
         first.communicate()  # reaped, its pipe closed
-    assert second.returncode == 2, second.stderr
-    assert second.stderr.strip().splitlines() == [
+    assert second == 2, second_err
+    assert second_err.strip().splitlines() == [
         f"ehvs: error: {out} is in use by another ehvs sweep; allowed: wait for it to "
         "finish, or another --out"]
     assert first.returncode == 0, err.decode()[-2000:]

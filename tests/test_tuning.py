@@ -293,8 +293,10 @@ def _ehvs(*args, **kw):
 
 
 @pytest.mark.slow
-def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_path):
+def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_path, capsys):
     import psutil
+
+    from ehvs_analysis.cli import main
 
     out = tmp_path / "front.json"
     args = ["tune", "pid", "--generations", "3", "--population", "4", "--workers", "1",
@@ -314,9 +316,11 @@ def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_p
     assert 1 <= done <= 3
     psutil.wait_procs(children, timeout=30)
     assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
-    proc = _ehvs(*args, cwd=tmp_path)
-    stdout, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
+    # The same command again, by its entry point in this process (the signalled one was the
+    # real process): it replays the kept generations and finishes.
+    code = main(args)
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
     assert f"{done} generations replayed" in stdout
     doc = json.loads(out.read_text())
     assert list(doc["families"]) == ["pid"]
