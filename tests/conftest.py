@@ -18,6 +18,33 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     single_thread_blas()
 
 
+def pytest_configure(config):
+    """With xdist workers (``nox -s tests``), compile the loops once, in the controller, before
+    the workers start. On a cold numba cache (a fresh clone) each worker, and each child
+    process started before the cache is written, would otherwise compile the same loops
+    beside the others; on a warm cache this reads them back (a second or two)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") or not config.getoption("numprocesses", None) \
+            or config.getoption("collectonly"):
+        return
+    import dataclasses
+
+    from ehvs_analysis import SCENARIOS, RunConfig, SimSettings, simulate
+    from ehvs_analysis.controllers import CONTROLLERS, DscGains
+    from ehvs_analysis.estimation import estimate_torque
+    from ehvs_analysis.sweep.engine import run_block
+
+    sc = dataclasses.replace(SCENARIOS["constant"], duration_s=0.01, omega_noise_std_rad_s=1e-3,
+                             pressure_noise_std_pa=1e3)
+    controllers = [cls() for cls in CONTROLLERS.values()]
+    controllers += [cls(dsc=DscGains(switching="tanh")) for cls in CONTROLLERS.values()
+                    if "dsc" in {f.name for f in dataclasses.fields(cls)}]
+    run_block([RunConfig(scenario=sc, controller=c, settings=SimSettings())
+               for c in controllers], 1)  # every law's block loop, tanh switching or not
+    run = simulate(sc, "adaptive-dsc")
+    for name in ("kf", "ekf", "ukf"):  # the compiled filters
+        estimate_torque(run, name)
+
+
 @pytest.fixture(scope="session")
 def shared_sweep(tmp_path_factory):
     """``rows(spec_text)``: the rows of the sweep of a spec run whole, on one local worker,
