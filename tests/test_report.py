@@ -193,12 +193,19 @@ def test_a_new_study_is_one_module_and_its_line_in_studies(simulated_runs, tmp_p
     data, out = tmp_path / "data", tmp_path / "reports"
     shutil.copytree(REPORTS / "data", data)
     env = {**__import__("os").environ, "PYTHONPATH": str(pkg)}
-    for stage in (["analyze", "--data", str(data), "--study", "hello"],
-                  ["write", "--data", str(data), "--out", str(out)]):
-        done = subprocess.run([sys.executable, "-m", "ehvs_analysis.report", stage[0],
-                               "--runs", str(simulated_runs), *stage[1:]], env=env, cwd=tmp_path,
-                              capture_output=True, text=True, timeout=900)
-        assert done.returncode == 0, done.stderr[-2000:]
+    # Both stages by the command's own entry point, in one process of the copy (one start-up
+    # instead of two); each stage's exit status is checked, and the process's.
+    runs = ["--runs", str(simulated_runs)]
+    stages = [["analyze", *runs, "--data", str(data), "--study", "hello"],
+              ["write", *runs, "--data", str(data), "--out", str(out)]]
+    script = ("import json, sys; import ehvs_analysis.report.pipeline as p; "
+              "assert p.__file__.startswith(sys.argv[1]), p.__file__; "
+              "codes = [p.main(stage) for stage in json.loads(sys.argv[2])]; "
+              "print(json.dumps(codes)); sys.exit(max(codes))")
+    done = subprocess.run([sys.executable, "-c", script, str(pkg), json.dumps(stages)], env=env,
+                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == [0, 0]
     claims = json.loads((data / "claims.json").read_text())["claims"]
     held = sum(c["verdict"] == "holds" for c in claims)
     assert json.loads((data / "hello.json").read_text()) == {
