@@ -100,9 +100,8 @@ def pytest_collection_modifyitems(items):
     """Longest work first, so that no long unit starts last while the other cores idle:
     ``nox -s tests`` runs ``-n auto --dist loadgroup``, which hands each worker the next
     unit as it frees. First the tests of ``@pytest.mark.slow(cost_s=N)`` with N >= 30 (CPU
-    seconds); then the Hypothesis cases, which need almost no compiled code: on a fresh
-    clone the other worker runs them while the first compiles the kernels into numba's
-    cache, instead of compiling the same kernels beside it; then the ``xdist_group``
+    seconds); then the Hypothesis cases, which need almost no compiled code (the loops they
+    do need are compiled before the workers start, `pytest_configure`); then the ``xdist_group``
     modules (one unit each: they share a pool and a dask cluster); then the rest."""
     def rank(item) -> tuple[int, float]:
         slow = item.get_closest_marker("slow")
