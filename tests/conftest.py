@@ -1,8 +1,14 @@
 """Shared fixtures of the test suite (the reference loop beside it is on pytest's pythonpath)."""
 
 import os
+from pathlib import Path
 
 import pytest
+
+# The package first, before a test module imports numpy: it pins numpy's and OpenBLAS's
+# kernels as the command line's processes do (ehvs_analysis._cpu), so that a run of a
+# single file without xdist draws the same bits as the CLI processes it compares with.
+import ehvs_analysis  # noqa: F401
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # One xdist worker per core, as a sweep pool's workers: BLAS threads on top oversubscribe
@@ -10,6 +16,65 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     from ehvs_analysis.sweep.executors import single_thread_blas
 
     single_thread_blas()
+
+
+def pytest_configure(config):
+    """With xdist workers (``nox -s tests``), compile the loops once, in the controller, before
+    the workers start. On a cold numba cache (a fresh clone) each worker, and each child
+    process started before the cache is written, would otherwise compile the same loops
+    beside the others; on a warm cache this reads them back (a second or two)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") or not config.getoption("numprocesses", None) \
+            or config.getoption("collectonly"):
+        return
+    import dataclasses
+
+    from ehvs_analysis import SCENARIOS, RunConfig, SimSettings, simulate
+    from ehvs_analysis.controllers import CONTROLLERS, DscGains
+    from ehvs_analysis.estimation import estimate_torque
+    from ehvs_analysis.sweep.engine import run_block
+
+    sc = dataclasses.replace(SCENARIOS["constant"], duration_s=0.01, omega_noise_std_rad_s=1e-3,
+                             pressure_noise_std_pa=1e3)
+    controllers = [cls() for cls in CONTROLLERS.values()]
+    controllers += [cls(dsc=DscGains(switching="tanh")) for cls in CONTROLLERS.values()
+                    if "dsc" in {f.name for f in dataclasses.fields(cls)}]
+    run_block([RunConfig(scenario=sc, controller=c, settings=SimSettings())
+               for c in controllers], 1)  # every law's block loop, tanh switching or not
+    run = simulate(sc, "adaptive-dsc")
+    for name in ("kf", "ekf", "ukf"):  # the compiled filters
+        estimate_torque(run, name)
+
+
+@pytest.fixture(scope="session")
+def shared_sweep(tmp_path_factory):
+    """``rows(spec_text)``: the rows of the sweep of a spec run whole, on one local worker,
+    once for the whole suite (every xdist worker: the first to ask runs it under a lock in
+    the session's shared temporary folder, keyed by the spec's text; the others read its
+    results). A read-only reference: a test that sweeps into a folder uses its own."""
+    import fcntl
+    import hashlib
+
+    from ehvs_analysis.sweep.runner import run_sweep
+    from ehvs_analysis.sweep.spec import load_spec
+    from ehvs_analysis.sweep.store import read_results
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+    def rows(spec_text: str):
+        folder = root / f"shared-sweep-{hashlib.sha256(spec_text.encode()).hexdigest()[:16]}"
+        folder.mkdir(exist_ok=True)
+        with open(folder / "lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            done = folder / "done"
+            if not done.exists():
+                (folder / "spec.toml").write_text(spec_text)
+                res = run_sweep(load_spec(folder / "spec.toml"), folder / "out", workers=1,
+                                progress=None)
+                done.write_text(str(res.path))
+            return read_results(Path(done.read_text()))
+
+    return rows
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +100,8 @@ def pytest_collection_modifyitems(items):
     """Longest work first, so that no long unit starts last while the other cores idle:
     ``nox -s tests`` runs ``-n auto --dist loadgroup``, which hands each worker the next
     unit as it frees. First the tests of ``@pytest.mark.slow(cost_s=N)`` with N >= 30 (CPU
-    seconds); then the Hypothesis cases, which need almost no compiled code: on a fresh
-    clone the other worker runs them while the first compiles the kernels into numba's
-    cache, instead of compiling the same kernels beside it; then the ``xdist_group``
+    seconds); then the Hypothesis cases, which need almost no compiled code (the loops they
+    do need are compiled before the workers start, `pytest_configure`); then the ``xdist_group``
     modules (one unit each: they share a pool and a dask cluster); then the rest."""
     def rank(item) -> tuple[int, float]:
         slow = item.get_closest_marker("slow")
