@@ -28,6 +28,9 @@ def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
         m = re.search(pattern, sweeps)
         if m:
             fig[key] = float(m[1])
+    m = re.search(r"sweep time \(the runs[^\n]*?\): local pool ([\d.]+) s, dask ([\d.]+) s", sweeps)
+    if m:
+        fig["local_sweep_s"], fig["dask_sweep_s"] = float(m[1]), float(m[2])
     for m in re.finditer(r"^(kf|ekf|ukf)\s+at[^\n]*?compiled\s+([\d.]+) \(\s*([\d.]+)\) ms",
                          filters, re.M):
         fig[f"{m[1]}_ms"] = float(m[3])
@@ -54,13 +57,23 @@ def targets_table(fig: dict, million: dict | None) -> str:
                          5.0 / fig["speedup_vs_old"]))
     else:
         rows.append(_row("engine per run vs the floors and today's run_block", "-", None))
-    if "local_s" in fig:
+    if "local_sweep_s" in fig:  # the runs' own time (the summary line's X), the CLI's wall beside it
         rows.append(_row("10,000 two-second runs <= 4 s of sweep time on 2 cores (local pool)",
+                         f"{fig['local_sweep_s']:.2f} s of sweep time ({fig['local_s']:.2f} s the "
+                         "whole command)", fig["local_sweep_s"] / 4.0))
+    elif "local_s" in fig:
+        rows.append(_row("10,000 two-second runs <= 4 s on 2 cores (local pool, the whole command)",
                          f"{fig['local_s']:.2f} s", fig["local_s"] / 4.0))
     else:
         rows.append(_row("10,000 two-second runs <= 4 s (local pool)", "-", None))
-    if "local_s" in fig and "dask_s" in fig:
+    if "local_sweep_s" in fig and "dask_sweep_s" in fig:
+        share = fig["local_sweep_s"] / fig["dask_sweep_s"]
         rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
+                         f"{share:.0%} by sweep time ({fig['dask_sweep_s']:.2f} s), "
+                         f"{fig['local_s'] / fig['dask_s']:.0%} by the whole command's wall",
+                         0.9 / share))
+    elif "local_s" in fig and "dask_s" in fig:
+        rows.append(_row("Dask >= 90 % of the local pool (runs/s, the whole command)",
                          f"{fig['local_s'] / fig['dask_s']:.0%} ({fig['dask_s']:.2f} s)",
                          0.9 / (fig["local_s"] / fig["dask_s"])))
     else:
