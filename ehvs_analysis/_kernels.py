@@ -1679,8 +1679,8 @@ def _lanes_in_one_vector():
     IEEE operations per lane (no fast-math): the same bits.
 
     A forced width makes LLVM print a remark on stderr for each loop it then does not
-    vectorize: the process's stderr goes to the null device meanwhile (only the first
-    call of an entry point in a process comes here: `_run_entry`)."""
+    vectorize: the process's stderr goes to the null device meanwhile (only an entry
+    point's compilation comes here, once a process: `_run_entry`)."""
     import os
     import sys
 
@@ -1704,14 +1704,14 @@ def _lanes_in_one_vector():
 
 
 def _run_entry(kernel, *args):
-    """Call an engine entry point; its first call in a process (compiled, or read back out
-    of numba's cache: code read back is what it was compiled to) under
-    `_lanes_in_one_vector`."""
-    if kernel.overloads:
-        kernel(*args)
-        return
-    with _lanes_in_one_vector():
-        kernel(*args)
+    """Call an engine entry point; before its first call in a process, its compilation (or
+    its reading back out of numba's cache: code read back is what it was compiled to) under
+    `_lanes_in_one_vector`, so that the run itself is not muted."""
+    if not kernel.overloads:  # compile (or read back) alone under the forced width, then run
+        sig = tuple(kernel.typeof_pyval(a) for a in args)
+        with _lanes_in_one_vector():
+            kernel.compile(sig)
+    kernel(*args)
 
 
 def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):

@@ -358,12 +358,18 @@ def write_fronts_json(path: str | Path, doc: Mapping[str, Any], *, min_seeds: in
     return path
 
 
+def _stored(path: Path, key: str) -> Any:
+    """What an earlier run wrote to ``path`` for the front whose JSON is ``key`` (None: nothing)."""
+    data = _read_json(path) if path.exists() else None
+    return data["result"] if isinstance(data, dict) and data.get("front_of") == key else None
+
+
 def _cached(path: Path, front: Any, compute: Any) -> Any:
     """``compute()``, or what an earlier run wrote to ``path`` for the same front."""
     key = json.dumps(front, sort_keys=True)
-    data = _read_json(path) if path.exists() else None
-    if isinstance(data, dict) and data.get("front_of") == key:
-        return data["result"]
+    stored = _stored(path, key)
+    if stored is not None:
+        return stored
     result = compute()
     _write_json(path, {"front_of": key, "result": result})
     return result
@@ -419,15 +425,8 @@ def _refinement(path: Path, family: str, entry: Mapping[str, Any], settings: Fro
                 executor: Any) -> dict[str, Any]:
     """`_refine`, continued from what an earlier run wrote to ``path`` for the same front."""
     key = json.dumps(entry["front"], sort_keys=True)
-    data = _read_json(path) if path.exists() else None
-    previous = data["result"] if isinstance(data, dict) and data.get("front_of") == key else None
-
-    def save(rec: dict[str, Any]) -> None:
-        _write_json(path, {"front_of": key, "result": rec})
-
-    rec = _refine(family, entry, settings, executor, previous=previous, save=save)
-    save(rec)
-    return rec
+    return _refine(family, entry, settings, executor, previous=_stored(path, key),
+                   save=lambda rec: _write_json(path, {"front_of": key, "result": rec}))
 
 
 def _merged(front: Sequence[Mapping[str, Any]], found: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
