@@ -80,6 +80,7 @@ __all__ = [
     "engine_block",
     "engine_kernel",
     "engine_one",
+    "lanes_in_one_vector",
     "law_step",
     "law_update",
     "metrics_sample",
@@ -1266,6 +1267,33 @@ def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - compiled
+    """Log sample ``k``'s channels (all but the torque and the clipped count, which the
+    RK4 step knows): true and measured state, reference, voltages, what the law
+    reported (`law_step`), the authority flag."""
+    u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, _, auth = law
+    log[Row.t_s, k] = k * ts
+    log[Row.omega_rad_s, k] = w
+    log[Row.omega_ref_rad_s, k] = r
+    log[Row.p_load_pa, k] = p
+    log[Row.valve_area_m2, k] = a
+    log[Row.u_v, k] = u
+    log[Row.u_cmd_v, k] = u_cmd
+    log[Row.omega_meas_rad_s, k] = wm
+    log[Row.p_load_meas_pa, k] = pm
+    log[Row.x1, k] = x1
+    log[Row.x2, k] = x2
+    log[Row.x3, k] = x3
+    log[Row.alpha_1, k] = al1
+    log[Row.alpha_2, k] = al2
+    log[Row.lyapunov_v, k] = v
+    log[Row.torque_hat_nm, k] = that
+    log[Row.torque_hat_std_nm, k] = that_std
+    log[Row.valve_area_hat_m2, k] = ahat
+    log[N_ROWS + 1, k] = auth
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
@@ -1287,7 +1315,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             S[Slot.NP, ln] = npr[k, ln]
         for ln in range(lanes):
             ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False)
-            u_cmd, x1, x2, x3, al1, al2, v, that, ahat, that_std, _, auth = law
+            u_cmd, v, auth = law[0], law[6], law[11]
             S[Slot.W_START, ln] = w
             S[Slot.U, ln] = u
             S[Slot.UCMD, ln] = u_cmd
@@ -1295,25 +1323,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             S[Slot.AUTH, ln] = auth
             S[Slot.CLIPS, ln] = 0.0
             if log_on:
-                log[Row.t_s, k] = k * ts
-                log[Row.omega_rad_s, k] = w
-                log[Row.omega_ref_rad_s, k] = r
-                log[Row.p_load_pa, k] = p
-                log[Row.valve_area_m2, k] = a
-                log[Row.u_v, k] = u
-                log[Row.u_cmd_v, k] = u_cmd
-                log[Row.omega_meas_rad_s, k] = wm
-                log[Row.p_load_meas_pa, k] = pm
-                log[Row.x1, k] = x1
-                log[Row.x2, k] = x2
-                log[Row.x3, k] = x3
-                log[Row.alpha_1, k] = al1
-                log[Row.alpha_2, k] = al2
-                log[Row.lyapunov_v, k] = v
-                log[Row.torque_hat_nm, k] = that
-                log[Row.torque_hat_std_nm, k] = that_std
-                log[Row.valve_area_hat_m2, k] = ahat
-                log[N_ROWS + 1, k] = auth
+                _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law)
             law_update(kind, S, ln, wm, r, u_cmd, u, ts)
         c = Slot.PLANT
         for j in range(nsub):
@@ -1399,6 +1409,41 @@ def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
         for ln in range(LANES):  # the traces out last (see `_samples`)
             err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
             vtr[k, ln] = S[Slot.V, ln]
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
+    # pragma: no cover - compiled
+    """`_samples` of a logged run's samples between events (one lane, the torque held,
+    one RK4 step a sample, stopping at the first bad sample, nothing scored) as one
+    straight pass a sample, the values in registers from stage to stage (as
+    `_samples_one_step` has them): the same operations in the same order (the same
+    bits). Returns True if stopped."""
+    c = Slot.PLANT
+    for k in range(k0, k1):
+        S[Slot.NW, 0] = nw[k, 0]
+        S[Slot.NP, 0] = npr[k, 0]
+        ts, w, p, a, wm, pm, r, u, law = _lane_control(S, 0, k, kind, tanh, True)
+        _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law)
+        u_cmd, v = law[0], law[6]
+        law_update(kind, S, 0, wm, r, u_cmd, u, ts)
+        tl = S[Slot.TL, 0]
+        log[Row.torque_nm, k] = tl
+        w1, p1, a1, c1 = plant_rk4(w, p, a, u, tl, S[Slot.H, 0], S[c + PC.A1, 0],
+                                   S[c + PC.A2, 0], S[c + PC.A4, 0], S[c + PC.A5, 0],
+                                   S[c + PC.A6, 0], S[c + PC.A7, 0], S[c + PC.A8, 0],
+                                   S[c + PC.J, 0], S[c + PC.PS, 0])
+        S[Slot.W, 0] = w1
+        S[Slot.P, 0] = p1
+        S[Slot.A, 0] = a1
+        clips = 0.0 + c1
+        S[Slot.N_CLIPPED, 0] += clips
+        log[N_ROWS, k] = clips
+        err[k, 0] = w - r
+        vtr[k, 0] = v
+        if S[Slot.BAD, 0] >= 0.0:
+            return True
+    return False
 
 
 @njit(cache=True, error_model="numpy")
@@ -1563,7 +1608,9 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
         stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr,
                            log, True, True, False)
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
-        if not stopped:
+        if not stopped and nsub == 1:
+            stopped = _logged_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, log)
+        elif not stopped:
             stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err,
                                vtr, log, True, True, False)
         if stopped:  # at the first bad sample
@@ -1665,7 +1712,7 @@ _NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
 
 
 @contextlib.contextmanager
-def _lanes_in_one_vector():
+def lanes_in_one_vector(interleave: int = 0):
     """Compile what runs in here with LLVM's loop vectorizer forced to `LANES` doubles a
     vector (``-force-vector-width``), then back to its own choice.
 
@@ -1680,7 +1727,12 @@ def _lanes_in_one_vector():
 
     A forced width makes LLVM print a remark on stderr for each loop it then does not
     vectorize: the process's stderr goes to the null device meanwhile (only an entry
-    point's compilation comes here, once a process: `_run_entry`)."""
+    point's compilation comes here, once a process: `_run_entry`).
+
+    ``interleave``: LLVM's interleave count forced too (``-force-vector-interleave``; 0,
+    the default, leaves it to LLVM): 2 works two vectors of `LANES` side by side in one
+    pass over a loop of ``2 * LANES`` lanes (benchmarks/minimal_loops.py measures
+    whether that hides the divisions' latency; the engine does not use it)."""
     import os
     import sys
 
@@ -1695,9 +1747,11 @@ def _lanes_in_one_vector():
         finally:
             os.close(null)
         llvm.set_option("ehvs", f"-force-vector-width={LANES}")
+        llvm.set_option("ehvs", f"-force-vector-interleave={int(interleave)}")
         yield
     finally:
         llvm.set_option("ehvs", "-force-vector-width=0")  # 0: the vectorizer's own choice
+        llvm.set_option("ehvs", "-force-vector-interleave=0")
         sys.stderr.flush()
         os.dup2(saved, 2)
         os.close(saved)
@@ -1706,10 +1760,10 @@ def _lanes_in_one_vector():
 def _run_entry(kernel, *args):
     """Call an engine entry point; before its first call in a process, its compilation (or
     its reading back out of numba's cache: code read back is what it was compiled to) under
-    `_lanes_in_one_vector`, so that the run itself is not muted."""
+    `lanes_in_one_vector`, so that the run itself is not muted."""
     if not kernel.overloads:  # compile (or read back) alone under the forced width, then run
         sig = tuple(kernel.typeof_pyval(a) for a in args)
-        with _lanes_in_one_vector():
+        with lanes_in_one_vector():
             kernel.compile(sig)
     kernel(*args)
 
