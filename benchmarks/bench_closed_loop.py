@@ -125,14 +125,15 @@ def main() -> None:
     times: dict[str, list[float]] = {"ehvs-analysis": [], "scipy": [], "python-control": []}
     omega: dict[str, np.ndarray] = {}
     lanes = minimal_loops.LANES
-    packed = pack_runs([run.config] * lanes)
-    floors_exact = minimal_loops.check([run.config] * lanes, packed, [run] * lanes)
+    packed = pack_runs([run.config] * (2 * lanes))
+    floors_exact = minimal_loops.check([run.config] * (2 * lanes), packed, [run] * (2 * lanes))
     p = packed[0]
     rk, ref, tl, cp = minimal_loops.inputs(run.config, packed)
     floors = {
         "scalar floor": lambda: minimal_loops.scalar_dsc(cp, p.model[0], p.plant[0], p.x0[0],
                                                          len(run), rk, ref, tl),
-        "lockstep floor": lambda: minimal_loops.lockstep_dsc(cp, p.model, p.plant, p.x0,
+        "lockstep floor": lambda: minimal_loops.lockstep_dsc(cp, p.model[:lanes],
+                                                             p.plant[:lanes], p.x0[:lanes],
                                                              len(run), rk, ref, tl),
     }
     floor_times: dict[str, list[float]] = {k: [] for k in floors}

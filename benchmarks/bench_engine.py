@@ -12,13 +12,18 @@ modulus:
   `_kernels.sweep_block`, read out of git history: one run after the other, each
   logging 19 rows and scoring them afterwards);
 * the floors (`minimal_loops`): the same plant RK4 and DSC law written out, nothing
-  logged, scored or counted, no per-call arrays: one plant at a time (the scalar floor)
-  and `LANES` plants in lockstep (the lockstep floor; scalar / lockstep is the lane
-  speed-up). Both end each plant at `simulate`'s last speed to the bit (checked);
-* `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it).
+  logged, scored or counted, no per-call arrays: one plant at a time (the scalar floor),
+  `LANES` plants in lockstep (the lockstep floor; scalar / lockstep is the lane
+  speed-up), and ``2 * LANES`` plants as two vectors interleaved in one pass (does a
+  second independent dependency chain hide the divisions' latency?). The lockstep
+  loops are compiled at the engine's forced vector width (`minimal_loops.compile_floors`).
+  All end each plant at `simulate`'s last speed to the bit (checked);
+* `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it), and its
+  parts: the set-up (`pack_runs`, the score arrays), the compiled loop alone
+  (`engine_one` into a reused log), the rest (the channel views, the `Run`).
 
 The targets (issue 20): the engine per run within 1.5x of the lockstep floor (the scalar
-floor divided by the lane speed-up), and at least 5x faster than today's run_block;
+floor divided by the lane speed-up; the faster of the two lockstep floors), and at least 5x faster than today's run_block;
 `simulate` of the 2 s paper run within 2 ms. ``--json PATH`` writes the figures.
 
 It also checks the generated code: DSC's loop of `engine_block` compiled afresh (numba shows no
@@ -44,11 +49,11 @@ import minimal_loops
 import numpy as np
 
 from ehvs_analysis import SCENARIOS, simulate
-from ehvs_analysis._kernels import LANES
+from ehvs_analysis._kernels import GROWTH_RESOLUTION, LANES, N_ROWS, SETTLING_BAND, engine_one
 from ehvs_analysis.controllers import CONTROLLERS
 from ehvs_analysis.overrides import apply_overrides
 from ehvs_analysis.run import RunConfig
-from ehvs_analysis.simulation import pack_runs
+from ehvs_analysis.simulation import new_scores, pack_runs
 from ehvs_analysis.sweep.engine import run_block, run_packed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,7 +142,8 @@ def main() -> None:
     runs = packed[0]
     n = int(runs.n[0])
     paper = RunConfig(scenario=SCENARIOS["constant"], controller=CONTROLLERS["dsc"]())
-    floors_exact = minimal_loops.check(cfgs, packed, [simulate(config=c) for c in cfgs[:lanes]])
+    floors_exact = minimal_loops.check(cfgs, packed,
+                                       [simulate(config=c) for c in cfgs[:2 * lanes]])
     ts, ref, tl, cp = minimal_loops.inputs(cfgs[0], packed)
 
     def scalar_floor():
@@ -149,6 +155,24 @@ def main() -> None:
                                            runs.x0[g:g + lanes], n, ts, ref, tl)
                 for g in range(0, plants, lanes)]
 
+    pairs = plants - plants % (2 * lanes)
+
+    def pair_floor():
+        return [minimal_loops.lockstep_dsc_pair(cp, runs.model[g:g + 2 * lanes],
+                                                runs.plant[g:g + 2 * lanes],
+                                                runs.x0[g:g + 2 * lanes], n, ts, ref, tl)
+                for g in range(0, pairs, 2 * lanes)]
+
+    paper_packed = pack_runs([paper])
+    paper_log = np.empty((N_ROWS + 2, int(paper_packed[0].n[0])))
+
+    def sim_setup():
+        return pack_runs([paper]), new_scores(1, int(paper_packed[2].count[0]))
+
+    def sim_loop():
+        engine_one(*paper_packed, SETTLING_BAND, GROWTH_RESOLUTION,
+                   new_scores(1, int(paper_packed[2].count[0])), paper_log)
+
     with tempfile.TemporaryDirectory() as tmp:
         old = load_baseline(args.baseline_commit, Path(tmp))
         block_old = baseline_block(old, packed)
@@ -158,6 +182,7 @@ def main() -> None:
                               got_old[:, [0, 1, 6, 7, 9]], equal_nan=True)
         scalar_floor()
         lockstep_floor()
+        pair_floor()
         simulate(config=paper)
         old_name = f"today's run_block ({args.baseline_commit})"
         ways = {
@@ -166,9 +191,11 @@ def main() -> None:
             old_name: block_old,
             "scalar floor (minimal loop, one plant)": scalar_floor,
             f"lockstep floor (minimal loop, {lanes} plants)": lockstep_floor,
+            f"lockstep floor, {2 * lanes} plants (2 vectors interleaved)": pair_floor,
         }
         times: dict[str, list[float]] = {k: [] for k in ways}
         sim_times = []
+        parts: dict[str, list[float]] = {"set-up": [], "loop": []}
         for _ in range(args.rounds):
             for name, fn in ways.items():
                 t0 = time.perf_counter()
@@ -178,11 +205,19 @@ def main() -> None:
                 t0 = time.perf_counter()
                 simulate(config=paper)
                 sim_times.append(time.perf_counter() - t0)
-    per = plants * n
-    med = {k: float(np.median(v)) / per * 1e9 for k, v in times.items()}
-    best = {k: min(v) / per * 1e9 for k, v in times.items()}
+                for name, fn in (("set-up", sim_setup), ("loop", sim_loop)):
+                    t0 = time.perf_counter()
+                    fn()
+                    parts[name].append(time.perf_counter() - t0)
+    pair_name = f"lockstep floor, {2 * lanes} plants (2 vectors interleaved)"
+    per = {k: plants * n for k in ways}
+    per[pair_name] = pairs * n
+    med = {k: float(np.median(v)) / per[k] * 1e9 for k, v in times.items()}
+    best = {k: min(v) / per[k] * 1e9 for k, v in times.items()}
     floor_ns = med["scalar floor (minimal loop, one plant)"]
-    lock_ns = med[f"lockstep floor (minimal loop, {lanes} plants)"]
+    lock8_ns = med[f"lockstep floor (minimal loop, {lanes} plants)"]
+    lock16_ns = med[pair_name]
+    lock_ns = min(lock8_ns, lock16_ns)  # the faster lockstep floor: the lane speed-up
     old_ns = med[old_name]
     print(f"{plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES}; "
           f"{args.rounds} interleaved rounds; ns per sample per plant, median (best)")
@@ -191,6 +226,8 @@ def main() -> None:
         print(f"{k:<46}{med[k]:>8.1f}{best[k]:>8.1f}{med[k] / floor_ns:>9.2f}x"
               f"{med[k] / lock_ns:>11.2f}x{old_ns / med[k]:>9.2f}x")
     engine = med["lockstep engine (run_packed)"]
+    print(f"interleaving two vectors in the floor: {lock8_ns / lock16_ns:.2f}x the speed of one "
+          f"(median of rounds {np.median(np.array(times[f'lockstep floor (minimal loop, {lanes} plants)']) * 2 / np.array(times[pair_name]) * pairs / plants):.2f}x)")
     print(f"lane speed-up of the floor: {floor_ns / lock_ns:.2f}x; the engine per run: "
           f"{engine / lock_ns:.2f}x the lockstep floor (target <= 1.5x), "
           f"{old_ns / engine:.1f}x faster than today's run_block (target >= 5x)")
@@ -210,9 +247,17 @@ def main() -> None:
           f"logged): {np.median(sim) * 1e3:.2f} ms median, {sim.min() * 1e3:.2f} ms best of "
           f"{len(sim)} (target <= 2 ms); the scalar floor's 2 s run: "
           f"{floor_ns * n * 1e-6:.2f} ms")
+    setup_ms = float(np.median(parts["set-up"])) * 1e3
+    loop_ms = float(np.median(parts["loop"])) * 1e3
+    print(f"  of which: set-up (pack_runs, score arrays) {setup_ms:.3f} ms, the compiled loop "
+          f"(engine_one, logging {N_ROWS + 2} rows) {loop_ms:.2f} ms ({loop_ms / (floor_ns * n * 1e-6):.2f}x "
+          f"the scalar floor's run), the rest (channels, Run) "
+          f"{np.median(sim) * 1e3 - setup_ms - loop_ms:.3f} ms (medians)")
     if args.json is not None:
         args.json.write_text(json.dumps({
             "engine_ns": engine, "old_ns": old_ns, "floor_ns": floor_ns, "lockstep_ns": lock_ns,
+            "lockstep8_ns": lock8_ns, "lockstep16_ns": lock16_ns,
+            "simulate_setup_ms": setup_ms, "simulate_loop_ms": loop_ms,
             "engine_vs_lockstep": engine / lock_ns, "speedup_vs_old": old_ns / engine,
             "simulate_ms": float(np.median(sim)) * 1e3, "simulate_best_ms": float(sim.min()) * 1e3,
             "floors_exact": floors_exact, "packed": wide}, indent=2) + "\n")

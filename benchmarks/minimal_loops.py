@@ -7,7 +7,16 @@ the reference and torque read from one array each. Two ways:
 * `scalar_dsc`: one plant, its state in local variables;
 * `lockstep_dsc`: ``LANES`` plants in lockstep (the sample loop outside, the plants
   inside), the per-plant state in one local array of fixed shape, the layout LLVM
-  vectorizes (the issue's "same loop in lockstep").
+  vectorizes (the issue's "same loop in lockstep");
+* `lockstep_dsc_pair`: ``2 * LANES`` plants the same way, two independent vectors of
+  ``LANES`` worked side by side in one pass of the sample (LLVM's interleave count 2),
+  so that one vector's divisions and square roots run while the other waits on its
+  own: the test of whether the sample's dependency chain leaves the divider idle.
+
+`compile_floors` compiles the lockstep loops as the engine's loop is compiled
+(`_kernels.lanes_in_one_vector`: LLVM's vector width forced to ``LANES`` doubles;
+left to itself LLVM picks 4 on this AVX-512 machine), so that engine and floor are
+compared at the same width; it must run before their first call.
 
 Both do the engine's floating-point operations in the engine's order (DSC with ``sat``
 switching, one RK4 step per sample, no noise), so each plant's speed trajectory equals
@@ -23,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-LANES = 8
+from ehvs_analysis._kernels import LANES, lanes_in_one_vector
 
 
 @njit(forceinline=True, error_model="numpy")
@@ -110,46 +119,67 @@ _C0 = _CM0 + 9  # 10 plant coefficients
 _ROWS = _C0 + 10
 
 
-@njit(error_model="numpy")
-def lockstep_dsc(cp, cm, c, x0, n, ts, ref, tl):
-    """``LANES`` plants (rows of ``cm``, ``c``, ``x0``) in lockstep, ``n`` samples; the final
-    speeds."""
-    S = np.zeros((_ROWS, LANES))
-    for ln in range(LANES):
-        for i in range(11):
-            S[_CP0 + i, ln] = cp[i]
-        for i in range(9):
-            S[_CM0 + i, ln] = cm[ln, i]
-        for i in range(10):
-            S[_C0 + i, ln] = c[ln, i]
-        S[_W, ln], S[_P, ln], S[_A, ln] = x0[ln, 0], x0[ln, 1], x0[ln, 2]
-        S[_G1, ln] = 1.0 - math.exp(-ts / cp[3])
-        S[_G2, ln] = 1.0 - math.exp(-ts / cp[4])
-        ea = math.exp(-cm[ln, 5] * ts)
-        S[_EA, ln] = ea
-        S[_EB, ln] = (1.0 - ea) * (cm[ln, 6] / cm[ln, 5])
-    q, m, pc = _CP0, _CM0, _C0
-    for k in range(n):
-        r, torque, first = ref[k], tl[k], k == 0
-        for ln in range(LANES):
-            ahat = S[_AH, ln]
-            w, p = S[_W, ln], S[_P, ln]
-            u_cmd, al1, al2, t1, t2 = _law(
-                w, p, r, ahat, S[_AL1, ln], S[_AL2, ln], first, S[q, ln], S[q + 1, ln],
-                S[q + 2, ln], S[q + 3, ln], S[q + 4, ln], S[q + 6, ln], S[q + 7, ln],
-                S[q + 8, ln], S[q + 9, ln], S[q + 10, ln], S[m, ln], S[m + 1, ln], S[m + 2, ln],
-                S[m + 3, ln], S[m + 4, ln], S[m + 5, ln], S[m + 6, ln], S[m + 7, ln],
-                S[m + 8, ln])
-            umax = S[pc + 9, ln]
-            u = min(max(u_cmd, -umax), umax)
-            S[_AL1, ln] = al1 + S[_G1, ln] * (t1 - al1)
-            S[_AL2, ln] = al2 + S[_G2, ln] * (t2 - al2)
-            S[_AH, ln] = S[_EA, ln] * ahat + S[_EB, ln] * u
-            w, p, a = _rk4(w, p, S[_A, ln], u, torque, ts, S[pc, ln], S[pc + 1, ln],
-                           S[pc + 2, ln], S[pc + 3, ln], S[pc + 4, ln], S[pc + 5, ln],
-                           S[pc + 6, ln], S[pc + 7, ln], S[pc + 8, ln])
-            S[_W, ln], S[_P, ln], S[_A, ln] = w, p, a
-    return S[_W].copy()
+def _lockstep(lanes: int):
+    """The lockstep loop over ``lanes`` plants (a constant of the compiled loop)."""
+
+    @njit(error_model="numpy")
+    def lockstep(cp, cm, c, x0, n, ts, ref, tl):
+        """``lanes`` plants (rows of ``cm``, ``c``, ``x0``) in lockstep, ``n`` samples; the
+        final speeds."""
+        S = np.zeros((_ROWS, lanes))
+        for ln in range(lanes):
+            for i in range(11):
+                S[_CP0 + i, ln] = cp[i]
+            for i in range(9):
+                S[_CM0 + i, ln] = cm[ln, i]
+            for i in range(10):
+                S[_C0 + i, ln] = c[ln, i]
+            S[_W, ln], S[_P, ln], S[_A, ln] = x0[ln, 0], x0[ln, 1], x0[ln, 2]
+            S[_G1, ln] = 1.0 - math.exp(-ts / cp[3])
+            S[_G2, ln] = 1.0 - math.exp(-ts / cp[4])
+            ea = math.exp(-cm[ln, 5] * ts)
+            S[_EA, ln] = ea
+            S[_EB, ln] = (1.0 - ea) * (cm[ln, 6] / cm[ln, 5])
+        q, m, pc = _CP0, _CM0, _C0
+        for k in range(n):
+            r, torque, first = ref[k], tl[k], k == 0
+            for ln in range(lanes):
+                ahat = S[_AH, ln]
+                w, p = S[_W, ln], S[_P, ln]
+                u_cmd, al1, al2, t1, t2 = _law(
+                    w, p, r, ahat, S[_AL1, ln], S[_AL2, ln], first, S[q, ln], S[q + 1, ln],
+                    S[q + 2, ln], S[q + 3, ln], S[q + 4, ln], S[q + 6, ln], S[q + 7, ln],
+                    S[q + 8, ln], S[q + 9, ln], S[q + 10, ln], S[m, ln], S[m + 1, ln],
+                    S[m + 2, ln], S[m + 3, ln], S[m + 4, ln], S[m + 5, ln], S[m + 6, ln],
+                    S[m + 7, ln], S[m + 8, ln])
+                umax = S[pc + 9, ln]
+                u = min(max(u_cmd, -umax), umax)
+                S[_AL1, ln] = al1 + S[_G1, ln] * (t1 - al1)
+                S[_AL2, ln] = al2 + S[_G2, ln] * (t2 - al2)
+                S[_AH, ln] = S[_EA, ln] * ahat + S[_EB, ln] * u
+                w, p, a = _rk4(w, p, S[_A, ln], u, torque, ts, S[pc, ln], S[pc + 1, ln],
+                               S[pc + 2, ln], S[pc + 3, ln], S[pc + 4, ln], S[pc + 5, ln],
+                               S[pc + 6, ln], S[pc + 7, ln], S[pc + 8, ln])
+                S[_W, ln], S[_P, ln], S[_A, ln] = w, p, a
+        return S[_W].copy()
+
+    return lockstep
+
+
+lockstep_dsc = _lockstep(LANES)
+lockstep_dsc_pair = _lockstep(2 * LANES)
+
+
+def compile_floors(cp, cm, c, x0, n, ts, ref, tl) -> None:
+    """Compile the lockstep loops for these arguments' types (those of `scalar_dsc`, with
+    ``2 * LANES`` rows of ``cm``, ``c``, ``x0``) at the engine's vector width, the pair with
+    its two vectors interleaved; a loop compiled already is left as it is."""
+    for fn, lanes, interleave in ((lockstep_dsc, LANES, 1), (lockstep_dsc_pair, 2 * LANES, 2)):
+        if fn.overloads:
+            continue
+        args = (cp, cm[:lanes], c[:lanes], x0[:lanes], n, ts, ref, tl)
+        with lanes_in_one_vector(interleave):
+            fn.compile(tuple(fn.typeof_pyval(a) for a in args))
 
 
 def check(configs, packed, runs) -> bool:
@@ -158,12 +188,17 @@ def check(configs, packed, runs) -> bool:
     rk, ref, tl, cp = inputs(configs[0], packed)
     n = int(packed[0].n[0]) - 1  # the last logged speed is after n - 1 steps
     last = np.array([r["omega_rad_s"][-1] for r in runs[:LANES]])
+    last2 = np.array([r["omega_rad_s"][-1] for r in runs[:2 * LANES]])
     scalar = np.array([scalar_dsc(cp, packed[0].model[i], packed[0].plant[i], packed[0].x0[i],
                                   n, rk, ref, tl) for i in range(LANES)])
+    compile_floors(cp, packed[0].model, packed[0].plant, packed[0].x0, n, rk, ref, tl)
     lock = lockstep_dsc(cp, packed[0].model[:LANES], packed[0].plant[:LANES],
                         packed[0].x0[:LANES], n, rk, ref, tl)
+    pair = lockstep_dsc_pair(cp, packed[0].model[:2 * LANES], packed[0].plant[:2 * LANES],
+                             packed[0].x0[:2 * LANES], n, rk, ref, tl)
     return bool(np.array_equal(scalar.view(np.int64), last.view(np.int64))
-                and np.array_equal(lock.view(np.int64), last.view(np.int64)))
+                and np.array_equal(lock.view(np.int64), last.view(np.int64))
+                and np.array_equal(pair.view(np.int64), last2.view(np.int64)))
 
 
 def inputs(cfg, packed):
