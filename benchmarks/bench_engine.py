@@ -191,7 +191,7 @@ def main() -> None:
             old_name: block_old,
             "scalar floor (minimal loop, one plant)": scalar_floor,
             f"lockstep floor (minimal loop, {lanes} plants)": lockstep_floor,
-            f"lockstep floor, {2 * lanes} plants (2 vectors interleaved)": pair_floor,
+            f"lockstep floor ({2 * lanes} plants, 2 vectors)": pair_floor,
         }
         times: dict[str, list[float]] = {k: [] for k in ways}
         sim_times = []
@@ -209,7 +209,7 @@ def main() -> None:
                     t0 = time.perf_counter()
                     fn()
                     parts[name].append(time.perf_counter() - t0)
-    pair_name = f"lockstep floor, {2 * lanes} plants (2 vectors interleaved)"
+    pair_name = f"lockstep floor ({2 * lanes} plants, 2 vectors)"
     per = {k: plants * n for k in ways}
     per[pair_name] = pairs * n
     med = {k: float(np.median(v)) / per[k] * 1e9 for k, v in times.items()}
@@ -226,8 +226,10 @@ def main() -> None:
         print(f"{k:<46}{med[k]:>8.1f}{best[k]:>8.1f}{med[k] / floor_ns:>9.2f}x"
               f"{med[k] / lock_ns:>11.2f}x{old_ns / med[k]:>9.2f}x")
     engine = med["lockstep engine (run_packed)"]
+    ratio = (np.array(times[f"lockstep floor (minimal loop, {lanes} plants)"]) * pairs
+             / (np.array(times[pair_name]) * plants))  # per plant-sample, round by round
     print(f"interleaving two vectors in the floor: {lock8_ns / lock16_ns:.2f}x the speed of one "
-          f"(median of rounds {np.median(np.array(times[f'lockstep floor (minimal loop, {lanes} plants)']) * 2 / np.array(times[pair_name]) * pairs / plants):.2f}x)")
+          f"(median of the rounds' ratios {np.median(ratio):.2f}x)")
     print(f"lane speed-up of the floor: {floor_ns / lock_ns:.2f}x; the engine per run: "
           f"{engine / lock_ns:.2f}x the lockstep floor (target <= 1.5x), "
           f"{old_ns / engine:.1f}x faster than today's run_block (target >= 5x)")
