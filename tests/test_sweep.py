@@ -458,6 +458,56 @@ def test_unreachable_scheduler_is_one_line(monkeypatch):
         pass
 
 
+def _warm_marks(_: object) -> tuple[int, list[str]]:
+    """In a worker: its pid and what `executors.warmed` has run in it."""
+    import os
+
+    from ehvs_analysis.sweep import executors
+
+    return os.getpid(), sorted(executors._WARMED)
+
+
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_warm_has_run_in_every_local_worker_before_the_items(start, monkeypatch):
+    """A forked worker inherits what `warm` ran in the parent, a spawned one runs it as it
+    starts: either way each worker's first item finds it done (a key no other test warms)."""
+    import os
+
+    from ehvs_analysis.sweep import executors
+
+    n = 7 if start == "fork" else 8
+    key = f"math.factorial({n},)"
+    monkeypatch.setattr(executors, "_start_method", lambda: start)
+    with open_executor(workers=2) as ex:
+        assert ex.start_method == start
+        ex.warm(executors.warmed, math.factorial, n)
+        marks = list(ex.map(_warm_marks, range(8)))
+    assert all(key in warm for _, warm in marks)
+    assert os.getpid() not in {pid for pid, _ in marks}
+    assert (key in executors._WARMED) == (start == "fork")  # spawn: only in the workers
+
+
+@pytest.mark.slow
+def test_warm_has_run_in_every_dask_worker(dask_cluster):
+    """One warm task for each worker of the cluster, on it: every worker has the mark before
+    any item is sent (read from each worker by the client, not through an item)."""
+    from distributed import Client
+
+    from ehvs_analysis.sweep.executors import warmed
+
+    with open_executor(scheduler=dask_cluster) as ex:
+        ex.warm(warmed, math.factorial, 9)
+    with Client(dask_cluster, set_as_default=False) as client:
+        def marks() -> list[str]:
+            from ehvs_analysis.sweep import executors
+
+            return sorted(executors._WARMED)
+
+        per_worker = client.run(marks)
+    assert len(per_worker) == 2
+    assert all("math.factorial(9,)" in m for m in per_worker.values())
+
+
 @pytest.mark.slow
 def test_dask_cluster_gives_the_local_results(dask_cluster):
     items = list(range(30))

@@ -72,6 +72,11 @@ class Executor(Protocol):
         """``fn(item)`` for each item, in input order (``ordered``) or as completed."""
         ...
 
+    def warm(self, fn: Callable[..., None], *args: Any) -> None:
+        """Have ``fn(*args)`` run in every worker before the items (call it before `map`):
+        compiling or loading code, so that the items' time is theirs alone."""
+        ...
+
 
 _BLAS_LIMIT: list[object] = []  # the limiter, kept alive with the process
 
@@ -122,19 +127,19 @@ def compile_lock() -> Iterator[None]:
 _WARMED: set[str] = set()
 
 
-def warmed(warm: Callable[[], None]) -> None:
-    """Run ``warm`` (a small call that compiles numba code, or loads it from the cache) once
-    per process, under `compile_lock`; later calls return at once. A process forked after
-    it inherits the compiled code and the mark."""
-    key = f"{warm.__module__}.{warm.__qualname__}"
+def warmed(warm: Callable[..., None], *args: Any) -> None:
+    """Run ``warm(*args)`` (a small call that compiles numba code, or loads it from the
+    cache) once per process and arguments, under `compile_lock`; later calls return at
+    once. A process forked after it inherits the compiled code and the mark."""
+    key = f"{warm.__module__}.{warm.__qualname__}{args!r}"
     if key in _WARMED:
         return
     with compile_lock():
-        warm()
+        warm(*args)
     _WARMED.add(key)
 
 
-def _worker_init() -> None:  # pragma: no cover - runs in the worker processes
+def _worker_init(warm: list[tuple[Callable[..., None], tuple]] = ()) -> None:  # pragma: no cover - runs in the worker processes
     # A forked worker inherits the parent's handlers; the parent decides how to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "SIGHUP"):
@@ -142,6 +147,8 @@ def _worker_init() -> None:  # pragma: no cover - runs in the worker processes
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _BLAS_LIMIT.clear()  # a forked worker's copy of the parent's list: limit afresh
     single_thread_blas()
+    for fn, args in warm:  # a spawned worker's `_LocalPool.warm` calls
+        fn(*args)
 
 
 def _start_method() -> str:
@@ -217,9 +224,18 @@ class _LocalPool:
         self.workers = workers
         self.start_method = _start_method()
         self.description = f"local process pool, {workers} worker{'s' * (workers != 1)}"
+        self._warm: list[tuple[Callable[..., None], tuple]] = []
         self._pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context(self.start_method),
-            initializer=_worker_init)
+            initializer=_worker_init, initargs=(self._warm,))
+
+    def warm(self, fn: Callable[..., None], *args: Any) -> None:
+        # The workers start at the first item: forked ones inherit what runs here now, a
+        # spawned one runs the calls as it starts (its initializer's list is read then).
+        if self.start_method == "fork":
+            fn(*args)
+        else:
+            self._warm.append((fn, args))
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:
@@ -310,6 +326,18 @@ class _DaskCluster:
             if isinstance(exc, KeyboardInterrupt) or fut.status == "error":
                 raise
             raise self._lost() from None
+
+    def warm(self, fn: Callable[..., None], *args: Any) -> None:
+        # One task for each worker there now, on it (or, if it left meanwhile, on another:
+        # a task held for a worker that is gone would wait for ever); a worker that joins
+        # later warms in its first item. Its errors reach the caller as they are.
+        addresses = list(self._client.scheduler_info().get("workers", {}))
+        for _ in _bounded_map(
+                lambda a: self._client.submit(fn, *args, workers=[a], allow_other_workers=True,
+                                              pure=False),
+                lambda fut: fut.cancel(), self._result, addresses, len(addresses), False,
+                self._alive):
+            pass
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:

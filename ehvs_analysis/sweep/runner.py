@@ -36,7 +36,7 @@ from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
 from .engine import COUNTERS, RUN_METRICS, block_result, run_packed, segment_columns, warm_up
-from .executors import ExecutorError, compile_lock, open_executor, warmed
+from .executors import ExecutorError, open_executor, warmed
 from .packing import array_key, pack_block
 from .sampling import draw
 from .spec import SweepSpec
@@ -57,7 +57,9 @@ class SweepResult:
     ran: int
     """Runs simulated by this call (0 when the sweep was already complete)."""
     elapsed_s: float
-    """Wall time of this call's blocks."""
+    """Wall time of this call's blocks (the ``N runs in X s`` of ``ehvs sweep``): from the
+    first block sent to the last committed, after every worker has compiled or loaded the
+    engine (`Executor.warm`), on the local pool and on a cluster alike."""
     where: str
     """The executor's description."""
     written: Written
@@ -176,8 +178,14 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
     return cols
 
 
+def _warm(controllers: tuple[str, ...]) -> None:
+    """The engine and the laws of ``controllers`` compiled (or loaded from numba's cache)
+    in this process, once, under the host's compile lock (`executors.warmed`)."""
+    warmed(warm_up, controllers)
+
+
 def _run_task(task: _Task) -> _Receipt:
-    warmed(warm_up)  # a dask or spawned worker compiles (or loads) under the host's lock
+    _warm(task.spec.controllers)  # done already, unless this worker joined after the start
     table = _table(block_rows(task.spec, task.start, task.values, task.n_segments),
                    _unapplied(task.spec))
     data = encode_block(table)
@@ -265,14 +273,13 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         if on_commit is not None:
             on_commit(committed, spec.runs)
         if todo:
-            if scheduler is None:
-                # Before the fork: the local workers inherit the compiled engine and each law
-                # of the spec (compiled under the host's lock, never by two workers at once).
-                warmed(warm_up)
-                with compile_lock():
-                    warm_up(spec.controllers)
             with executor as ex:
                 where = ex.description
+                # Every worker compiles (or loads) the engine and the spec's laws before the
+                # clock starts, on either executor (the local pool's forked workers inherit
+                # them from this process): the sweep time is the runs' own.
+                ex.warm(_warm, spec.controllers)
+                t0 = time.monotonic()
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
                        if progress else None)
                 try:
