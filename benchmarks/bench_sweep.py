@@ -8,10 +8,14 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
   per-run cost of the Python API, the baseline);
 * the engine in this process: `engine.run_block` on blocks of 64 configurations (the
   compiled per-run cost, no pool);
+* the engine alone on the sweep's own blocks (packed as arrays, `engine.run_packed`: no
+  row table, no Parquet, no file), CPU per run on one core: the compute below which the
+  sweep time cannot go, scaled to 10,000 runs on every core;
 * ``ehvs sweep`` on the local pool (all cores) and on a dask cluster of 2 single-thread
   worker processes on 127.0.0.1 (`distributed.LocalCluster`), whole sweeps: the sweep
   time (`SweepResult.elapsed_s`, the ``N runs in X s`` of ``ehvs sweep``: the runs
-  themselves) and the wall time from the call to the Parquet file; the two tables are
+  themselves, from the first block sent, every worker having compiled or loaded the engine
+  before) and the wall time from the call to the Parquet file; the two tables are
   compared row for row.
 
 Then how a block's rows are configured, per row: a `RunConfig` per row
@@ -82,8 +86,7 @@ def _pid(_: object) -> int:
 def startup(samples: int) -> dict[str, float]:
     """The phases of a sweep's start in this (fresh) process, in s: run with ``--startup``."""
     from ehvs_analysis.sweep import runner
-    from ehvs_analysis.sweep.engine import warm_up
-    from ehvs_analysis.sweep.executors import compile_lock, open_executor, warmed
+    from ehvs_analysis.sweep.executors import open_executor
     from ehvs_analysis.sweep.sampling import draw
     from ehvs_analysis.sweep.store import SweepStore
 
@@ -106,9 +109,7 @@ def startup(samples: int) -> dict[str, float]:
     runner._n_segments(spec, values)
     t["segment count"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    warmed(warm_up)
-    with compile_lock():
-        warm_up(spec.controllers)
+    runner._warm(spec.controllers)  # what `run_sweep` has each worker do before its clock
     t["engine and the spec's laws from cache"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     with open_executor() as ex:
@@ -166,6 +167,26 @@ def main() -> None:
     per_engine = (time.perf_counter() - t0) / (3 * len(block))
     cpu_engine = (time.process_time() - c0) / (3 * len(block))
 
+    # The engine alone on the sweep's own blocks (packed as arrays, `run_packed`, nothing
+    # else of a block): the compute the sweep time cannot go below, per run on one core.
+    from ehvs_analysis.sweep.engine import run_packed
+    from ehvs_analysis.sweep.packing import pack_block
+    from ehvs_analysis.sweep.sampling import draw
+
+    values = draw(spec)
+    blocks = []
+    for start in range(0, 4 * spec.block_size, spec.block_size):
+        blk = {k: v[start:start + spec.block_size] for k, v in values.items()}
+        blocks.append(pack_block(spec, blk, len(next(iter(blk.values())))).inputs)
+    run_packed(*blocks[0])
+    per_compute = math.inf
+    for _ in range(3):  # best of 3 passes over 4 blocks: the least the machine's load added
+        c0 = time.thread_time()
+        for b in blocks:
+            run_packed(*b)
+        per_compute = min(per_compute, (time.thread_time() - c0)
+                          / (len(blocks) * spec.block_size * len(spec.controllers)))
+
     def cpu_all() -> float:  # this process and every child it has reaped (pool workers)
         me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
         return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
@@ -189,12 +210,9 @@ def main() -> None:
 
     # How the rows are configured: a RunConfig per row, or the block as arrays.
     from ehvs_analysis.simulation import pack_runs
-    from ehvs_analysis.sweep.packing import pack_block
-    from ehvs_analysis.sweep.sampling import draw
 
-    values = draw(spec)
     per_row = {}
-    for size in (spec.block_size, 1024):
+    for size in sorted({min(spec.block_size, spec.samples), min(1024, spec.samples)}):
         blk = {k: v[:size] for k, v in values.items()}
         best_old = best_new = math.inf
         for _ in range(5):
@@ -228,6 +246,11 @@ def main() -> None:
           f"{x_dask:.2f} s; for 10,000 runs {x_local * scale:.2f} s "
           f"({'within' if x_local * scale <= 4 else 'OVER'} the 4 s target); its "
           f"{cpu_local:.1f} CPU s over {cores} idle cores would be {idle:.1f} s of wall")
+    floor = per_compute * 10_000 / cores
+    print(f"the engine alone (run_packed on the sweep's packed blocks, CPU of one core, best of "
+          f"3): {per_compute * 1e3:.3f} ms/run; 10,000 runs = {per_compute * 10_000:.2f} CPU s "
+          f"= {floor:.2f} s on {cores} cores at perfect scaling ({floor / 4:.0%} of the 4 s "
+          "target before anything else of a block)")
     print(f"dask runs/s = {x_local / x_dask:.0%} of the local pool's (target >= 90 %); dask rows "
           f"{'identical to' if same else 'DIFFER from'} the local pool's ({n_rows} rows, "
           "every column, to the bit)")

@@ -31,6 +31,9 @@ def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
     m = re.search(r"sweep time \(the runs[^\n]*?\): local pool ([\d.]+) s, dask ([\d.]+) s", sweeps)
     if m:
         fig["local_sweep_s"], fig["dask_sweep_s"] = float(m[1]), float(m[2])
+    m = re.search(r"the engine alone \(.*?10,000 runs = [\d.]+ CPU s = ([\d.]+) s on", sweeps)
+    if m:
+        fig["compute_floor_s"] = float(m[1])
     for m in re.finditer(r"^(kf|ekf|ukf)\s+at[^\n]*?compiled\s+([\d.]+) \(\s*([\d.]+)\) ms",
                          filters, re.M):
         fig[f"{m[1]}_ms"] = float(m[3])
@@ -58,9 +61,11 @@ def targets_table(fig: dict, million: dict | None) -> str:
     else:
         rows.append(_row("engine per run vs the floors and today's run_block", "-", None))
     if "local_sweep_s" in fig:  # the runs' own time (the summary line's X), the CLI's wall beside it
+        floor = (f"; the engine alone {fig['compute_floor_s']:.2f} s on the cores"
+                 if "compute_floor_s" in fig else "")
         rows.append(_row("10,000 two-second runs <= 4 s of sweep time on 2 cores (local pool)",
                          f"{fig['local_sweep_s']:.2f} s of sweep time ({fig['local_s']:.2f} s the "
-                         "whole command)", fig["local_sweep_s"] / 4.0))
+                         f"whole command{floor})", fig["local_sweep_s"] / 4.0))
     elif "local_s" in fig:
         rows.append(_row("10,000 two-second runs <= 4 s on 2 cores (local pool, the whole command)",
                          f"{fig['local_s']:.2f} s", fig["local_s"] / 4.0))
