@@ -231,7 +231,8 @@ class _LocalPool:
 
     def warm(self, fn: Callable[..., None], *args: Any) -> None:
         # The workers start at the first item: forked ones inherit what runs here now, a
-        # spawned one runs the calls as it starts (its initializer's list is read then).
+        # spawned one runs the calls as it starts (its initializer's list is read then), so
+        # a spawned pool's start (imports, these calls) falls in its first items' time.
         if self.start_method == "fork":
             fn(*args)
         else:
