@@ -141,7 +141,7 @@ def record_text(r: dict) -> str:
 def million_section(record: dict | None) -> str:
     """The body of the million-run section."""
     if record is None:
-        return ("Not yet recorded on this commit: `nox -s benchmark-million` (about 15-30 "
+        return ("Not yet recorded on this commit: `nox -s benchmark-million` (about 12 "
                 "minutes of both cores; `-- --runs N` for a shorter one) writes it here.\n")
     return "```\n" + record_text(record) + "\n```\n"
 
