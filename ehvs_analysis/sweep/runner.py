@@ -179,7 +179,7 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
 
 
 def _warm(controllers: tuple[str, ...]) -> None:
-    """The engine and the laws of ``controllers`` compiled (or loaded from numba's cache)
+    """The engine and the laws of ``controllers`` compiled (or read back out of numba's on-disk cache)
     in this process, once, under the host's compile lock (`executors.warmed`)."""
     warmed(warm_up, controllers)
 
