@@ -179,8 +179,8 @@ def block_rows(spec: SweepSpec, start: int, values: dict[str, np.ndarray],
 
 
 def _warm(controllers: tuple[str, ...]) -> None:
-    """The engine and the laws of ``controllers`` compiled (or read back out of numba's on-disk cache)
-    in this process, once, under the host's compile lock (`executors.warmed`)."""
+    """The engine and the laws of ``controllers`` compiled (or read back out of numba's
+    on-disk cache) in this process, once, under the host's compile lock (`executors.warmed`)."""
     warmed(warm_up, controllers)
 
 
