@@ -3,6 +3,7 @@ set against independent runs, the held-out validation, the cheap-improvement che
 verdict curves, and the tuning.json writer's schema on a small run."""
 
 import dataclasses
+import itertools
 import json
 
 import numpy as np
@@ -256,34 +257,95 @@ def test_cheap_improvements_find_a_point_that_is_worse_than_its_neighbours():
     assert dominates_by([0.98, 1.0], [1.0, 1.02]) and not dominates_by([0.995, 0.5], [1.0, 1.0])
 
 
+def _sloped(item):
+    """A stand-in job: every objective 10 ** (kp's and ki's decades), no constraint."""
+    _, g = item
+    v = 10.0 ** (np.log10(g["pid.kp"]) + np.log10(g["pid.ki"]))
+    return {"objectives": dict.fromkeys(OBJECTIVES, v), "constraints": {}}
+
+
+def test_polish_doubles_a_step_that_keeps_beating_the_last_point_then_polls_and_stops():
+    from ehvs_analysis.tuning.refine import polish
+    from ehvs_analysis.tuning.space import decode, encode
+
+    x0 = np.log10([1.0, 50.0, 1e-4, 5e-4])
+    g0 = decode("pid", x0)
+    step = [-0.1, 0.0, 0.0, 0.0]  # each move lowers every objective by 10 ** -0.1 (-21 %)
+    items = [{"gains": g0, "objectives": _sloped(("pid", g0))["objectives"], "step": step, "base": step}]
+    xs = []
+    while items and len(xs) < 20:
+        finds, items, n = polish("pid", items, [], _sloped, perturbations=2, seed=len(xs))
+        xs.append((n, [f["kind"] for f in finds], encode("pid", items[0]["gains"])[0] if items else None))
+    # x0 - 0.1, then doubling: -0.3, -0.7, -1.5; the next move (-3.1) clips at kp's bound
+    # (log10 0.02 = -1.699): still better, then clipped in place (no gain): back to the
+    # first step, clipped too; then a poll of 2 perturbations; kp cannot go lower, ki may.
+    kp = [x for _, _, x in xs[:5]]
+    np.testing.assert_allclose(kp, [-0.1, -0.3, -0.7, -1.5, np.log10(0.02)], atol=2e-4)
+    assert [k for _, k, _ in xs[:5]] == [["pattern"]] * 5
+    assert xs[5][1] == [] and xs[6][1] == [] and xs[7][0] == 2  # two failed moves, then a poll
+    assert not items or len(xs) == 20
+
+
+def test_polish_drops_a_point_no_move_or_poll_improves():
+    from ehvs_analysis.tuning.refine import polish
+
+    def flat(item):
+        return {"objectives": dict.fromkeys(OBJECTIVES, 1.0), "constraints": {}}
+
+    g = {"pid.kp": 1.0, "pid.ki": 50.0, "pid.kd": 1e-4, "pid.tf_s": 5e-4}
+    front = [{"gains": g, "objectives": dict.fromkeys(OBJECTIVES, 1.0)}]
+    items = [{"gains": g, "objectives": front[0]["objectives"], "step": [0.05, 0, 0, 0], "base": [0.05, 0, 0, 0]}]
+    finds, items, n = polish("pid", items, front, flat, perturbations=3)
+    assert finds == [] and n == 1 and items[0]["step"] is None  # a failed first step: a poll next
+    finds, items, n = polish("pid", items, front, flat, perturbations=3)
+    assert finds == [] and n == 3 and items == []
+    # A poll that beats a front point (not its own item) by the margin counts as a find.
+    better = [{"gains": g, "objectives": dict.fromkeys(OBJECTIVES, 1.5)}]
+    finds, items, n = polish("pid", [{**front[0], "step": None, "base": None}], better, flat, perturbations=2)
+    assert len(finds) == 1 and finds[0]["kind"] == "poll" and finds[0]["beats"] == [0] and len(items) == 1
+
+
 @pytest.mark.slow(cost_s=20)
-def test_refinement_runs_rounds_on_the_grown_front_until_one_finds_none(small_run, pool):
+def test_refinement_sweeps_polishes_its_finds_and_verifies_the_whole_front(small_run, pool):
     from ehvs_analysis.tuning.fronts import _merge_refinement, _merged, _refine
 
     entry, _ = small_run
-    settings = dataclasses.replace(SMALL, refine_perturbations=1, refine_random=3, refine_rounds=3)
-    rec = _refine("pid", entry, settings, pool)
+    settings = dataclasses.replace(SMALL, refine_perturbations=1, refine_random=3, refine_rounds=3,
+                                   refine_polish=2)
+    records = []
+    rec = _refine("pid", entry, settings, pool, save=records.append)
     rounds = rec["rounds"]
-    assert 1 <= len(rounds) <= 3 and [r["seed"] for r in rounds] == list(range(len(rounds)))
+    kinds = [r["kind"] for r in rounds]
+    whole = [r for r in rounds if r["kind"] != "polish"]
+    assert [r["seed"] for r in rounds] == list(range(len(rounds)))
+    assert kinds[0] == "sweep" and set(kinds[1:]) <= {"polish", "verify"} and 1 <= len(whole) <= 3
     assert rec["candidates"] == sum(r["candidates"] for r in rounds)
-    assert rec["clean"] == (rounds[-1]["found"] == 0)
-    assert len(rounds) == 3 or rec["clean"]  # it stops at the first round finding none
+    assert rec["clean"] == (kinds[-1] != "polish" and rounds[-1]["found"] == 0)
+    assert len(whole) == 3 or rec["clean"]  # it stops at the first whole-front round finding none
+    for before, r in itertools.pairwise(rounds):
+        if r["kind"] == "polish" and before["kind"] != "polish":
+            assert before["found"] > 0  # only finds are polished
     assert [sum(f["round"] == r["seed"] for f in rec["found"]) for r in rounds] == [r["found"] for r in rounds]
-    # Each round perturbs the front the earlier rounds' finds joined.
+    # Each whole-front round perturbs every point of the front the earlier rounds' finds joined.
     front = entry["front"]
     for r in rounds:
-        assert r["front"] == len(front) and r["candidates"] == len(front) + 3
+        assert r["front"] == len(front)
+        if r["kind"] != "polish":
+            assert r["candidates"] == len(front) + 3
         front = _merged(front, [f for f in rec["found"] if f["round"] == r["seed"]])
     merged = {**entry, "refinement": rec, "front": list(entry["front"]), "front_seeds": list(entry["front_seeds"])}
     _merge_refinement(merged)
     assert merged["front"] == front  # merging every find at once ends on the same front
     f = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in merged["front"]])
     assert np.all(nondominated_mask(f)) and len(merged["front_seeds"]) == len(merged["front"])
-    # A check stopped after its first round goes on to the same record, saving every round.
-    first = _refine("pid", entry, dataclasses.replace(settings, refine_rounds=1), pool)
+    # Saved after every round; a check stopped after its first round goes on to the same record.
+    assert [len(x["rounds"]) for x in records] == list(range(1, len(rounds) + 1)) and records[-1] == rec
     saved = []
-    assert _refine("pid", entry, settings, pool, previous=first, save=saved.append) == rec
+    assert _refine("pid", entry, settings, pool, previous=records[0], save=saved.append) == rec
     assert [len(x["rounds"]) for x in saved] == list(range(2, len(rounds) + 1))
+    # A record of other settings is not continued: the check starts again.
+    other = dataclasses.replace(settings, refine_polish=1)
+    assert _refine("pid", entry, other, pool, previous=records[0])["rounds"][0] == rounds[0]
 
 
 def test_verdict_curves_and_claims():

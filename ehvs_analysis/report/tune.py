@@ -39,13 +39,17 @@ from .studies.tuning_inputs import ASSESSMENTS_NAME
 __all__ = ["ASSESSMENTS_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "run_study"]
 
 STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stage_generations=10,
-                               max_generations=60, refine_perturbations=2, refine_rounds=12)
+                               max_generations=100, refine_perturbations=2, refine_rounds=12,
+                               refine_polish=8)
 """How every family is tuned (`ehvs_analysis.tuning.fronts.FrontSettings`): the same budget
 for each; the robustness plant set grown once (16 to 24 plants) after 10 generations; the
-last stage stops on convergence or after ``max_generations``; the cheap-improvement check in
-rounds until one finds nothing (12 at most: about 20 s a round). Sized to the 60 minutes of ``nox -s tune`` on 2
-cores: a third stage (32 plants) and 80 generations took 17 minutes for pid alone and left
-as many pid points failing held-out plants (110 of 201 against 96 of 195)."""
+last stage stops on convergence or after ``max_generations`` (100: the three seeds a
+60-generation cap stopped were still gaining); the cheap-improvement check as a sweep, polish
+rounds of its finds (8 in a row at most) and verification rounds of the whole front until
+one finds nothing (12 whole-front rounds at most, about 20 s each). Sized to the 60 minutes
+of ``nox -s tune`` on 2 cores: a third stage (32 plants) and 80 generations took 17 minutes
+for pid alone and left as many pid points failing held-out plants (110 of 201 against 96 of
+195)."""
 
 
 def run_study(out: str | Path, *, families: Sequence[str] | None = None,

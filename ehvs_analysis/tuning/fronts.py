@@ -11,10 +11,13 @@
    hypercube) on the grown set; the last stage runs until `convergence.HypervolumeTermination`
    says it has converged, or to ``max_generations``.
 
-`run_fronts` then perturbs every front point and draws random gains (`refine`) in rounds: a
-candidate that beats a front point by more than 1 % in every objective joins the front, and
-the next round perturbs the front so grown, until a round finds none (``refine_rounds`` at
-most; the record lists every round, and ``clean`` says whether the last found nothing). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
+`run_fronts` then checks the front for cheap improvements (`refine`, `_refine`): a sweep
+perturbs every front point and draws random gains; a candidate that beats a front point by
+more than 1 % in every objective joins the front, and is polished (pattern moves along the
+step that found it, polls around it) while that keeps finding; once nothing is left to
+polish, a verification round perturbs the whole front again with fresh seeds, until one
+finds none (``refine_rounds`` whole-front rounds at most; the record lists every round and
+its ``kind``, and ``clean`` says whether the last whole-front round found nothing). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
 `plants.PlantsJob`). The family's front is the non-dominated union of the seeds' last-stage
 archives, kept whole up to ``front_points`` (200) and otherwise the ``front_points`` spread
 picks of `plants.representatives` (``front_found`` says how many the union had). Each seed's hypervolume against evaluations (fixed normalization,
@@ -96,12 +99,13 @@ class FrontSettings:
     refine_perturbations: int = 1
     refine_random: int = 40
     refine_rounds: int = 1
+    refine_polish: int = 8
 
     def check(self) -> None:
         """`ParameterError` naming the first bad setting."""
         for name in ("population", "max_generations", "stages", "stage_generations", "grow_add",
                      "grow_points", "period", "min_generations", "validation_plants",
-                     "refine_perturbations", "refine_random", "refine_rounds", "front_points"):
+                     "refine_perturbations", "refine_random", "refine_rounds", "refine_polish", "front_points"):
             v = getattr(self, name)
             low = 4 if name == "population" else (
                 0 if name in ("validation_plants", "refine_perturbations", "refine_random") else 1)
@@ -378,40 +382,69 @@ def _cached(path: Path, front: Any, compute: Any) -> Any:
 def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, executor: Any, *,
             previous: Mapping[str, Any] | None = None, save: Any = None) -> dict[str, Any]:
     """`refine.cheap_improvements` of a family's union front, with the job it was tuned with,
-    in rounds: each round's finds join the front the next round perturbs, until a round finds
-    none or ``settings.refine_rounds`` have run. ``found`` holds every round's finds.
+    in rounds of three kinds (each round's ``kind``); every find joins the front:
 
-    Round ``r`` draws with seed ``r`` from the front the earlier rounds left, so the rounds of
-    ``previous`` (an earlier record of the same front, candidates per point and random draws)
-    are taken as they are and the check goes on after them; ``save`` gets the record after
-    every round (a stopped check resumes where it stopped)."""
-    from .refine import MARGIN, cheap_improvements
+    - ``sweep`` (the first round) and ``verify``: ``settings.refine_perturbations``
+      perturbations of every front point and ``settings.refine_random`` random gain sets;
+    - ``polish``, while some find is not polished: `refine.polish` of the finds only (a
+      pattern move along the step that found each, or a poll around it).
+
+    A ``verify`` round comes once no find is left to polish, with a seed no round used
+    before; the check is ``clean`` when one finds nothing. It stops there or after
+    ``settings.refine_rounds`` rounds (then not clean). ``found`` holds every round's finds.
+
+    Round ``r`` draws with seed ``r``; the record keeps the finds still being polished
+    (``active``), so a stopped check given its record as ``previous`` (same perturbations
+    and random draws) goes on to the record one uninterrupted check gives; ``save`` gets the
+    record after every round."""
+    from .refine import MARGIN, cheap_improvements, polish
 
     job = PlantsJob(plants_from_json(entry["plants"]["set"]))
     front = [dict(p) for p in entry["front"]]
     found: list[dict[str, Any]] = []
     rounds: list[dict[str, Any]] = []
-    if (previous is not None and "rounds" in previous
+    active: list[dict[str, Any]] = []
+    if (previous is not None and previous.get("scheme") == "pattern"
             and previous.get("perturbations") == settings.refine_perturbations
-            and previous.get("random") == settings.refine_random):
-        rounds = [dict(r) for r in previous["rounds"][:settings.refine_rounds]]
-        found = [dict(f) for f in previous["found"] if f["round"] < len(rounds)]
+            and previous.get("random") == settings.refine_random
+            and previous.get("polish") == settings.refine_polish
+            and sum(x["kind"] != "polish" for x in previous["rounds"]) <= settings.refine_rounds):
+        rounds = [dict(r) for r in previous["rounds"]]
+        found = [dict(f) for f in previous["found"]]
+        active = [dict(a) for a in previous["active"]]
         for r in rounds:
             new = [f for f in found if f["round"] == r["seed"]]
             if new:
                 front = _merged(front, new)
 
-    def record() -> dict[str, Any]:
-        return {"perturbations": settings.refine_perturbations, "random": settings.refine_random,
-                "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN,
-                "found": found, "rounds": rounds, "clean": bool(rounds) and not rounds[-1]["found"]}
+    def clean() -> bool:
+        return bool(rounds) and rounds[-1]["kind"] != "polish" and rounds[-1]["found"] == 0
 
-    while len(rounds) < settings.refine_rounds and not (rounds and rounds[-1]["found"] == 0):
+    def record() -> dict[str, Any]:
+        return {"scheme": "pattern", "perturbations": settings.refine_perturbations,
+                "random": settings.refine_random, "polish": settings.refine_polish,
+                "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN,
+                "found": list(found), "rounds": list(rounds), "active": list(active), "clean": clean()}
+
+    while not clean():
         r = len(rounds)
-        new = cheap_improvements(family, front, job, perturbations=settings.refine_perturbations,
-                                 random=settings.refine_random, seed=r, executor=executor)
-        rounds.append({"seed": r, "front": len(front),
-                       "candidates": settings.refine_perturbations * len(front) + settings.refine_random,
+        streak = next((i for i, x in enumerate(reversed(rounds)) if x["kind"] != "polish"), len(rounds))
+        if active and streak < settings.refine_polish:
+            kind = "polish"
+            new, active, n = polish(family, active, front, job,
+                                    perturbations=max(1, settings.refine_perturbations),
+                                    seed=r, executor=executor)
+        elif sum(x["kind"] != "polish" for x in rounds) < settings.refine_rounds:
+            kind = "verify" if rounds else "sweep"
+            new = cheap_improvements(family, front, job, perturbations=settings.refine_perturbations,
+                                     random=settings.refine_random, seed=r, executor=executor)
+            n = settings.refine_perturbations * len(front) + settings.refine_random
+            active = [{"gains": f["gains"], "objectives": f["objectives"],
+                       "step": step, "base": step}
+                      for f in new for step in [_step(family, front, f)]]
+        else:
+            break
+        rounds.append({"seed": r, "kind": kind, "front": len(front), "candidates": n,
                        "found": len(new)})
         found += [{**f, "round": r} for f in new]
         if new:
@@ -419,6 +452,13 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
         if save is not None:
             save(record())
     return record()
+
+
+def _step(family: str, front: Sequence[Mapping[str, Any]], find: Mapping[str, Any]) -> list[float] | None:
+    """The step from a perturbed find's parent to the find (None for a random draw: a poll)."""
+    if find.get("parent") is None:
+        return None
+    return (encode(family, find["gains"]) - encode(family, front[find["parent"]]["gains"])).tolist()
 
 
 def _refinement(path: Path, family: str, entry: Mapping[str, Any], settings: FrontSettings,

@@ -5,7 +5,16 @@ each front point's gains perturbed in log-gain space (normal steps of ``sigma`` 
 clipped into the bounds) and gain sets drawn uniformly (in the optimizer's variables)
 inside the bounds. It returns every feasible candidate that beats a front point by more
 than ``margin`` in every objective (`dominates_by`); an empty list is the check that the
-front is locally and globally not improvable that cheaply.
+front is locally and globally not improvable that cheaply. Each perturbed find names the
+front point it was drawn from (``parent``), so a caller can go on along the step that
+found it.
+
+`polish` is that going on (`ehvs_analysis.tuning.fronts` runs it between checks): a point
+found by a step ``d`` from its parent tries a pattern move (Hooke-Jeeves) ``x + d``, doubling
+``d`` while each move beats the last point, or a front point, by the margin in every
+objective; where a line ends it tries ``d`` once more, then polls ``perturbations`` fresh
+perturbations around the last point, and a poll that succeeds starts a new line along its
+own step. A point whose poll finds nothing is done.
 """
 
 from __future__ import annotations
@@ -18,7 +27,7 @@ import numpy as np
 from .objectives import OBJECTIVES
 from .space import decode, encode, family_space
 
-__all__ = ["MARGIN", "candidates", "cheap_improvements", "dominates_by"]
+__all__ = ["MARGIN", "candidates", "cheap_improvements", "dominates_by", "polish"]
 
 MARGIN = 0.01
 """A candidate counts when it is better than a front point by more than 1 % in every objective."""
@@ -30,22 +39,45 @@ def dominates_by(a: Sequence[float], b: Sequence[float], margin: float = MARGIN)
     return bool(np.all(a < (1.0 - margin) * b))
 
 
+def _bounds(family: str) -> tuple[np.ndarray, np.ndarray]:
+    space = family_space(family)
+    return np.array([b.x_bounds[0] for b in space]), np.array([b.x_bounds[1] for b in space])
+
+
+def _drawn(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbations: int,
+           random: int, sigma: float, seed: int) -> list[tuple[str, dict[str, float], int | None]]:
+    """`candidates`, each with the index of the front point it perturbs (None: random)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = _bounds(family)
+    out: list[tuple[str, dict[str, float], int | None]] = []
+    for i, g in enumerate(front_gains):
+        x = encode(family, g)
+        for _ in range(perturbations):
+            out.append(("perturbed", decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi)), i))
+    for _ in range(random):
+        out.append(("random", decode(family, lo + rng.random(len(lo)) * (hi - lo)), None))
+    return out
+
+
 def candidates(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbations: int,
                random: int, sigma: float = 0.05, seed: int = 0) -> list[tuple[str, dict[str, float]]]:
     """``perturbations`` perturbed copies of each front point, then ``random`` in-bounds
     draws, as ``(kind, gains)`` with kind ``"perturbed"`` or ``"random"`` (seeded)."""
-    rng = np.random.default_rng(seed)
-    space = family_space(family)
-    lo = np.array([b.x_bounds[0] for b in space])
-    hi = np.array([b.x_bounds[1] for b in space])
-    out = []
-    for g in front_gains:
-        x = encode(family, g)
-        for _ in range(perturbations):
-            out.append(("perturbed", decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi))))
-    for _ in range(random):
-        out.append(("random", decode(family, lo + rng.random(len(lo)) * (hi - lo))))
-    return out
+    return [(kind, g) for kind, g, _ in _drawn(family, front_gains, perturbations=perturbations,
+                                                random=random, sigma=sigma, seed=seed)]
+
+
+def _evaluated(family: str, gains: Sequence[Mapping[str, float]], evaluator: Callable[[Any], Any],
+               executor: Any) -> list[dict[str, float] | None]:
+    """Each candidate's objectives, None where it breaks a constraint."""
+    items = [(family, g) for g in gains]
+    results = list(executor.map(evaluator, items)) if executor is not None else [evaluator(i) for i in items]
+    return [dict(r["objectives"]) if all(v <= 0.0 for v in r["constraints"].values()) else None
+            for r in results]
+
+
+def _vector(objectives: Mapping[str, float]) -> np.ndarray:
+    return np.array([objectives[k] for k in OBJECTIVES], dtype=float)
 
 
 def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluator: Callable[[Any], Any],
@@ -58,18 +90,68 @@ def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluato
     was found with (`optimizer.tune`'s), mapping ``(family, gains)`` to
     ``{"objectives", "constraints"}``.
     """
-    cands = candidates(family, [p["gains"] for p in front], perturbations=perturbations,
-                       random=random, sigma=sigma, seed=seed)
-    items = [(family, g) for _, g in cands]
-    results = list(executor.map(evaluator, items)) if executor is not None else [evaluator(i) for i in items]
-    ff = np.array([[p["objectives"][k] for k in OBJECTIVES] for p in front]).reshape(-1, len(OBJECTIVES))
+    cands = _drawn(family, [p["gains"] for p in front], perturbations=perturbations,
+                   random=random, sigma=sigma, seed=seed)
+    results = _evaluated(family, [g for _, g, _ in cands], evaluator, executor)
+    ff = np.array([_vector(p["objectives"]) for p in front]).reshape(-1, len(OBJECTIVES))
     found = []
-    for (kind, g), r in zip(cands, results, strict=True):
-        if not all(v <= 0.0 for v in r["constraints"].values()):
+    for (kind, g, parent), obj in zip(cands, results, strict=True):
+        if obj is None:
             continue
-        f = np.array([r["objectives"][k] for k in OBJECTIVES])
+        f = _vector(obj)
         beats = [i for i in range(len(ff)) if dominates_by(f, ff[i], margin)]
         if beats:
-            found.append({"kind": kind, "gains": g, "objectives": dict(r["objectives"]),
-                          "beats": beats})
+            found.append({"kind": kind, "gains": g, "objectives": obj, "beats": beats,
+                          "parent": parent})
     return found
+
+
+def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapping[str, Any]],
+           evaluator: Callable[[Any], Any], *, perturbations: int = 2, sigma: float = 0.05,
+           seed: int = 0, margin: float = MARGIN,
+           executor: Any = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]], int]:
+    """One step of the pattern search of every item (module docstring).
+
+    An item is ``{"gains", "objectives", "step", "base"}``: ``step`` the next pattern move in
+    the optimizer's variables (None: poll), ``base`` the step its line started with. A move
+    or poll succeeds when it beats its item, or a point of ``front``, by ``margin`` in every
+    objective (of several polls, the one with the least worst ratio to the item). Returns
+    ``(finds, items, candidates)``: the successes (``{"kind": "pattern" | "poll", "gains",
+    "objectives", "beats": [front indices]}``), the items of the next step (a point whose poll
+    found nothing drops out) and how many candidates ran.
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = _bounds(family)
+    cands: list[tuple[int, str, dict[str, float]]] = []
+    for j, it in enumerate(items):
+        x = encode(family, it["gains"])
+        if it["step"] is not None:
+            cands.append((j, "pattern", decode(family, np.clip(x + np.asarray(it["step"]), lo, hi))))
+        else:
+            cands += [(j, "poll", decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi)))
+                      for _ in range(perturbations)]
+    results = _evaluated(family, [g for _, _, g in cands], evaluator, executor)
+    ff = np.array([_vector(p["objectives"]) for p in front]).reshape(-1, len(OBJECTIVES))
+    best: dict[int, tuple[float, str, dict[str, float], dict[str, float], list[int]]] = {}
+    for (j, kind, g), obj in zip(cands, results, strict=True):
+        if obj is None:
+            continue
+        f = _vector(obj)
+        worst = float(np.max(f / _vector(items[j]["objectives"])))
+        beats = [i for i in range(len(ff)) if dominates_by(f, ff[i], margin)]
+        if (beats or worst < 1.0 - margin) and (j not in best or worst < best[j][0]):
+            best[j] = (worst, kind, g, obj, beats)
+    finds, nxt = [], []
+    for j, it in enumerate(items):
+        if j in best:
+            _, kind, g, obj, beats = best[j]
+            finds.append({"kind": kind, "gains": g, "objectives": obj, "beats": beats})
+            if kind == "pattern":
+                step, base = [2.0 * v for v in it["step"]], it["base"]
+            else:
+                step = base = (encode(family, g) - encode(family, it["gains"])).tolist()
+            nxt.append({"gains": g, "objectives": obj, "step": step, "base": base})
+        elif it["step"] is not None:  # the line ends: back to its first step, then a poll
+            again = it["base"] if it["step"] != it["base"] else None
+            nxt.append({**it, "step": again, "base": again})
+    return finds, nxt, len(cands)

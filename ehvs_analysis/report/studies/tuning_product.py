@@ -106,6 +106,11 @@ class Refinement:
     rounds: tuple[int, ...] = ()
     """Finds per round (each round perturbs the front the earlier rounds' finds joined);
     empty for a one-round record."""
+    kinds: tuple[str, ...] = ()
+    """Each round's kind (``sweep``, ``polish``, ``verify``: `ehvs_analysis.tuning.fronts._refine`);
+    empty for a record of rounds that all perturb the whole front."""
+    clean: bool = False
+    """Whether the last round over the whole front found nothing."""
 
 
 @dataclass(frozen=True, kw_only=True)

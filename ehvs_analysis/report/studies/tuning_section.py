@@ -223,6 +223,9 @@ def _refinement_lines(study: TuningStudy, names: list[str]) -> list[str]:
             lines.append(f"- **{n}**: not checked (tuning.json has no refinement record).")
             continue
         each = "a perturbation" if r.perturbations == 1 else f"{r.perturbations} perturbations"
+        if r.kinds:
+            lines.append(_polished_line(n, fam, r, each))
+            continue
         head = (f"- **{n}** ({_basis(fam)}): {_n(r.candidates)} candidates, {each} of each "
                 f"front point in log-gain space and {r.random} gain "
                 "sets drawn at random inside the bounds, run on the tuning plants")
@@ -243,6 +246,30 @@ def _refinement_lines(study: TuningStudy, names: list[str]) -> list[str]:
                          f"the front before it was validated ({r.merged} of them are on it, "
                          f"the others dominated by the merged front).{last}")
     return [*lines, ""]
+
+
+def _polished_line(n: str, fam: Any, r: Any, each: str) -> str:
+    """The check of a record in sweep, polish and verify rounds (`tuning.fronts._refine`)."""
+    whole = [(k, f) for k, f in zip(r.kinds, r.rounds, strict=True) if k != "polish"]
+    polished = [f for k, f in zip(r.kinds, r.rounds, strict=True) if k == "polish"]
+    text = (f"- **{n}** ({_basis(fam)}): {_n(r.candidates)} candidates in {len(r.rounds)} rounds, "
+            f"run on the tuning plants. A sweep ({each} of each front point in log-gain space and "
+            f"{r.random} gain sets drawn at random inside the bounds) found {whole[0][1]}")
+    if polished:
+        text += (f"; {len(polished)} polish rounds, each trying for every find not yet polished a "
+                 "pattern move along the step that found it (doubled while it keeps beating) or a "
+                 f"poll of {each} around it, found {sum(polished)} more")
+    if len(whole) > 1:
+        text += (f"; {len(whole) - 1} verification rounds, once no find was left to polish, "
+                 f"perturbed the whole front again with fresh seeds and found "
+                 f"{', '.join(str(f) for _, f in whole[1:])}")
+    text += (f". In all, {r.found} beat a front point by more than {_g(100 * r.margin)} % in every "
+             f"objective; they were merged into the front before it was validated ({r.merged} of "
+             "them are on it, the others dominated by the merged front).")
+    if r.clean:
+        return text + " The last round over the whole front found none: the check passes."
+    return text + (f" The last round over the whole front still found {whole[-1][1]}: the check "
+                   "does not pass.")
 
 
 def _moves(t: tuple[float, ...]) -> str:

@@ -108,7 +108,9 @@ def _refinement(e: Mapping[str, Any]) -> Refinement | None:
                       random=r["random"], margin=r["margin"], found=len(r["found"]),
                       merged=sum(json.dumps(c["gains"], sort_keys=True) in on_front
                                  for c in r["found"]),
-                      rounds=tuple(x["found"] for x in r.get("rounds", ())))
+                      rounds=tuple(x["found"] for x in r.get("rounds", ())),
+                      kinds=tuple(x["kind"] for x in r.get("rounds", ()) if "kind" in x),
+                      clean=bool(r.get("clean", False)))
 
 
 def _out_of_sample(e: Mapping[str, Any]) -> OutOfSample:
