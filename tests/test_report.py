@@ -196,7 +196,9 @@ def test_a_new_study_is_one_module_and_its_line_in_studies(simulated_runs, tmp_p
     # Both stages by the command's own entry point, in one process of the copy (one start-up
     # instead of two); each stage's exit status is checked, and the process's.
     runs = ["--runs", str(simulated_runs)]
-    stages = [["analyze", *runs, "--data", str(data), "--study", "hello"],
+    # The estimation study's analyze stage writes the estimates beside the runs that the
+    # write stage reads: run here too, the test does not rely on another test having run it.
+    stages = [["analyze", *runs, "--data", str(data), "--study", "hello", "estimation"],
               ["write", *runs, "--data", str(data), "--out", str(out)]]
     script = ("import json, sys; import ehvs_analysis.report.pipeline as p; "
               "assert p.__file__.startswith(sys.argv[1]), p.__file__; "
