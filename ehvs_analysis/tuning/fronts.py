@@ -408,7 +408,7 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
             and previous.get("perturbations") == settings.refine_perturbations
             and previous.get("random") == settings.refine_random
             and previous.get("polish") == settings.refine_polish
-            and sum(x["kind"] != "polish" for x in previous["rounds"]) <= settings.refine_rounds):
+            and _whole_rounds(previous["rounds"]) <= settings.refine_rounds):
         rounds = [dict(r) for r in previous["rounds"]]
         found = [dict(f) for f in previous["found"]]
         active = [dict(a) for a in previous["active"]]
@@ -434,7 +434,7 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
             new, active, n = polish(family, active, front, job,
                                     perturbations=max(1, settings.refine_perturbations),
                                     seed=r, executor=executor)
-        elif sum(x["kind"] != "polish" for x in rounds) < settings.refine_rounds:
+        elif _whole_rounds(rounds) < settings.refine_rounds:
             kind = "verify" if rounds else "sweep"
             new = cheap_improvements(family, front, job, perturbations=settings.refine_perturbations,
                                      random=settings.refine_random, seed=r, executor=executor)
@@ -454,11 +454,18 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
     return record()
 
 
+def _whole_rounds(rounds: Sequence[Mapping[str, Any]]) -> int:
+    """How many of ``rounds`` perturbed the whole front (``sweep`` and ``verify``)."""
+    return sum(r["kind"] != "polish" for r in rounds)
+
+
 def _step(family: str, front: Sequence[Mapping[str, Any]], find: Mapping[str, Any]) -> list[float] | None:
     """The step from a perturbed find's parent to the find (None for a random draw: a poll)."""
     if find.get("parent") is None:
         return None
-    return (encode(family, find["gains"]) - encode(family, front[find["parent"]]["gains"])).tolist()
+    from .refine import step_between
+
+    return step_between(family, front[find["parent"]]["gains"], find["gains"])
 
 
 def _refinement(path: Path, family: str, entry: Mapping[str, Any], settings: FrontSettings,

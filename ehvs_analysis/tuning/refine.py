@@ -27,7 +27,7 @@ import numpy as np
 from .objectives import OBJECTIVES
 from .space import decode, encode, family_space
 
-__all__ = ["MARGIN", "candidates", "cheap_improvements", "dominates_by", "polish"]
+__all__ = ["MARGIN", "candidates", "cheap_improvements", "dominates_by", "polish", "step_between"]
 
 MARGIN = 0.01
 """A candidate counts when it is better than a front point by more than 1 % in every objective."""
@@ -44,6 +44,26 @@ def _bounds(family: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([b.x_bounds[0] for b in space]), np.array([b.x_bounds[1] for b in space])
 
 
+def _perturbed(family: str, x: np.ndarray, rng: np.random.Generator, sigma: float,
+               lo: np.ndarray, hi: np.ndarray) -> dict[str, float]:
+    """The gains at ``x`` (optimizer variables) moved by a normal step of ``sigma``, clipped."""
+    return decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi))
+
+
+def step_between(family: str, start: Mapping[str, float], end: Mapping[str, float]) -> list[float]:
+    """The step from the gains ``start`` to ``end`` in the optimizer's variables."""
+    return (encode(family, end) - encode(family, start)).tolist()
+
+
+def _objective_rows(front: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    return np.array([_vector(p["objectives"]) for p in front]).reshape(-1, len(OBJECTIVES))
+
+
+def _beaten(f: np.ndarray, ff: np.ndarray, margin: float) -> list[int]:
+    """The rows of ``ff`` that ``f`` beats by ``margin`` in every objective."""
+    return [i for i in range(len(ff)) if dominates_by(f, ff[i], margin)]
+
+
 def _drawn(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbations: int,
            random: int, sigma: float, seed: int) -> list[tuple[str, dict[str, float], int | None]]:
     """`candidates`, each with the index of the front point it perturbs (None: random)."""
@@ -53,7 +73,7 @@ def _drawn(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbat
     for i, g in enumerate(front_gains):
         x = encode(family, g)
         for _ in range(perturbations):
-            out.append(("perturbed", decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi)), i))
+            out.append(("perturbed", _perturbed(family, x, rng, sigma, lo, hi), i))
     for _ in range(random):
         out.append(("random", decode(family, lo + rng.random(len(lo)) * (hi - lo)), None))
     return out
@@ -93,13 +113,13 @@ def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluato
     cands = _drawn(family, [p["gains"] for p in front], perturbations=perturbations,
                    random=random, sigma=sigma, seed=seed)
     results = _evaluated(family, [g for _, g, _ in cands], evaluator, executor)
-    ff = np.array([_vector(p["objectives"]) for p in front]).reshape(-1, len(OBJECTIVES))
+    ff = _objective_rows(front)
     found = []
     for (kind, g, parent), obj in zip(cands, results, strict=True):
         if obj is None:
             continue
         f = _vector(obj)
-        beats = [i for i in range(len(ff)) if dominates_by(f, ff[i], margin)]
+        beats = _beaten(f, ff, margin)
         if beats:
             found.append({"kind": kind, "gains": g, "objectives": obj, "beats": beats,
                           "parent": parent})
@@ -128,17 +148,16 @@ def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapp
         if it["step"] is not None:
             cands.append((j, "pattern", decode(family, np.clip(x + np.asarray(it["step"]), lo, hi))))
         else:
-            cands += [(j, "poll", decode(family, np.clip(x + rng.normal(0.0, sigma, len(x)), lo, hi)))
-                      for _ in range(perturbations)]
+            cands += [(j, "poll", _perturbed(family, x, rng, sigma, lo, hi)) for _ in range(perturbations)]
     results = _evaluated(family, [g for _, _, g in cands], evaluator, executor)
-    ff = np.array([_vector(p["objectives"]) for p in front]).reshape(-1, len(OBJECTIVES))
+    ff = _objective_rows(front)
     best: dict[int, tuple[float, str, dict[str, float], dict[str, float], list[int]]] = {}
     for (j, kind, g), obj in zip(cands, results, strict=True):
         if obj is None:
             continue
         f = _vector(obj)
         worst = float(np.max(f / _vector(items[j]["objectives"])))
-        beats = [i for i in range(len(ff)) if dominates_by(f, ff[i], margin)]
+        beats = _beaten(f, ff, margin)
         if (beats or worst < 1.0 - margin) and (j not in best or worst < best[j][0]):
             best[j] = (worst, kind, g, obj, beats)
     finds, nxt = [], []
@@ -149,7 +168,7 @@ def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapp
             if kind == "pattern":
                 step, base = [2.0 * v for v in it["step"]], it["base"]
             else:
-                step = base = (encode(family, g) - encode(family, it["gains"])).tolist()
+                step = base = step_between(family, it["gains"], g)
             nxt.append({"gains": g, "objectives": obj, "step": step, "base": base})
         elif it["step"] is not None:  # the line ends: back to its first step, then a poll
             again = it["base"] if it["step"] != it["base"] else None
