@@ -132,7 +132,8 @@ def report(session: nox.Session) -> None:
 def tune(session: nox.Session) -> None:
     """Tune every controller family over five seeds, to convergence, on a growing plant set;
     validate the fronts on 1,024 held-out plants; write reports/data/tuning.json and
-    tuning_assessments.json.
+    tuning_assessments.json, and the fronts checked again with fresh seeds into
+    tuning_recheck.json (`-- --recheck-only`: that alone, from the committed tuning.json).
 
     Not part of ``report``, which reads the committed files. Resumable: checkpoints under
     runs/tuning/ are replayed. ``-- --scheduler tcp://HOST:PORT`` evaluates on a dask cluster.

@@ -379,3 +379,22 @@ def test_fronts_cli_bad_input(argv, needle, capsys, tmp_path):
     assert main(["--out", str(tmp_path / "t.json"), "--checkpoints", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1 and not (tmp_path / "t.json").exists()
+
+
+def test_recheck_bound_is_the_clopper_pearson_upper_bound():
+    """The re-check's 95 % upper bound on a rate of k in n: for k = 0 it is 1 - 0.05^(1/n)
+    (analytic); for k > 0 the p where the binomial P(X <= k) falls to 0.05, found here by
+    bisection on math.comb's sum, to 1e-9."""
+    import math
+
+    from ehvs_analysis.tuning.refine import _upper_95
+
+    assert _upper_95(0, 400) == pytest.approx(1.0 - 0.05 ** (1 / 400), rel=1e-9)
+    for k, n in ((1, 370), (6, 370), (39, 84)):
+        lo, hi = 0.0, 1.0
+        for _ in range(200):
+            p = 0.5 * (lo + hi)
+            cdf = sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(k + 1))
+            lo, hi = (p, hi) if cdf > 0.05 else (lo, p)
+        assert _upper_95(k, n) == pytest.approx(lo, abs=1e-9), (k, n)
+    assert _upper_95(5, 5) == 1.0 and _upper_95(0, 0) is None

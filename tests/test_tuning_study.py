@@ -21,14 +21,15 @@ DATA = Path(__file__).parent / "data"
 COMMITTED = Path(__file__).parents[1] / "reports" / "data" / "tuning.json"
 
 
-def _data_dir(tmp_path: Path, edit=None, edit_assessments=None) -> Path:
-    """A data folder with the trial document and its assessments (edited by ``edit(doc)``,
-    ``edit_assessments(doc)``)."""
+def _data_dir(tmp_path: Path, edit=None, edit_assessments=None, edit_recheck=None) -> Path:
+    """A data folder with the trial document, its assessments and its re-check (edited by
+    ``edit(doc)``, ``edit_assessments(doc)``, ``edit_recheck(doc)``)."""
     d = tmp_path / "data"
     d.mkdir()
     for name, target, change in (("tuning-trial.json", "tuning.json", edit),
                                  ("tuning_assessments-trial.json", "tuning_assessments.json",
-                                  edit_assessments)):
+                                  edit_assessments),
+                                 ("tuning_recheck-trial.json", "tuning_recheck.json", edit_recheck)):
         doc = json.loads((DATA / name).read_text())
         if change is not None:
             change(doc)
@@ -177,6 +178,36 @@ def test_a_candidate_that_fails_out_of_sample_is_not_proposed(tmp_path):
     assert "| 42 of 345 |" in text and "kept whole up to 200 points" in text
 
 
+def test_the_recheck_table_is_the_recheck_files(rendered):
+    """Every family's re-check row in the section, read from the trial re-check file itself."""
+    text = rendered[2]
+    rc = json.loads((DATA / "tuning_recheck-trial.json").read_text())
+    assert "### The check again, with fresh seeds" in text
+    assert "seeds no refinement round used (7001, 7002, 7003, 7004" in text
+    for name, e in rc.items():
+        cells = []
+        for row in e["rows"]:
+            bound = f"{100 * row['rate_upper_95']:.2g}" if row["rate_upper_95"] is not None else None
+            cells.append(f"{row['found']} of {row['candidates']} ({row['beaten']}; {bound} %)")
+        assert f"| {name} | {e['front']} | " + " | ".join(cells) + " |" in text, name
+    # the trial's fronts are far from converged: the section says the check does not hold
+    assert any(r["found"] for e in rc.values() for r in e["rows"] if r["sigma"] == 0.05)
+    assert "the fronts are not converged to 1 % in every objective" in text
+
+
+def test_a_recheck_of_another_front_is_refused_in_one_line(tmp_path):
+    def stale(doc):
+        doc["pid"]["front_of"] = "0" * 16
+
+    d = _data_dir(tmp_path, edit_recheck=stale)
+    with pytest.raises(EhvsError, match=r"tuning_recheck\.json checked another pid front") as err:
+        ts.compute(Runs([], tmp_path / "runs", d), {})
+    assert "\n" not in str(err.value)
+    (d / "tuning_recheck.json").unlink()
+    with pytest.raises(EhvsError, match=r"missing or unreadable.*--recheck-only"):
+        ts.compute(Runs([], tmp_path / "runs", d), {})
+
+
 def test_an_old_single_seed_document_is_refused_in_one_line(tmp_path):
     (tmp_path / "tuning.json").write_text(json.dumps(
         {"families": {"pid": {"front": [], "bounds": {}, "objectives": list(OBJECTIVES)}}}))
@@ -239,3 +270,42 @@ def test_committed_front_points_reevaluate_and_no_cheap_improvement_is_left():
                 np.any(np.all(f <= g, axis=1))), (name, c["gains"])
         found = cheap_improvements(name, front, job, perturbations=0, random=8, seed=seed)
         assert found == [], (name, seed, found)
+
+
+@pytest.mark.slow(cost_s=10)
+def test_committed_recheck_rederives_its_finds():
+    """The committed re-check (tuning_recheck.json) is of the committed fronts, and its finds
+    at the refinement's step come back: each family's first two finds' parents and the first
+    front point without a find, their candidates drawn again with the row's seed and run on
+    the tuning plants, give exactly the recorded finds (gains, objectives, beaten points)."""
+    from ehvs_analysis.report.studies.tuning_inputs import front_key, read_recheck
+    from ehvs_analysis.tuning.plants import PlantsJob, plants_from_json
+    from ehvs_analysis.tuning.refine import _drawn, _objective_rows, _vector, dominates_by
+
+    doc = _committed()
+    rc = read_recheck(COMMITTED.parent)
+    assert set(rc) == set(doc["families"])
+    for name, e in doc["families"].items():
+        r = rc[name]
+        assert r["front_of"] == front_key(e["front"]) and r["front"] == len(e["front"])
+        assert [x["sigma"] for x in r["rows"]] == [0.01, 0.02, 0.05, None]
+        row = r["rows"][2]
+        per = r["perturbations"]
+        cands = _drawn(name, [p["gains"] for p in e["front"]], perturbations=per, random=0,
+                       sigma=0.05, seed=row["seed"])
+        parents = {f["parent"] for f in row["finds"][:2]}
+        parents.add(next(i for i in range(len(e["front"])) if i not in {f["parent"] for f in row["finds"]}))
+        job = PlantsJob(plants_from_json(e["plants"]["set"]))
+        ff = _objective_rows(e["front"])
+        got = []
+        for _, g, parent in cands:
+            if parent not in parents:
+                continue
+            res = job((name, g))
+            if all(v <= 0.0 for v in res["constraints"].values()):
+                beats = [i for i in range(len(ff)) if dominates_by(_vector(res["objectives"]), ff[i])]
+                if beats:
+                    got.append((parent, json.dumps(g, sort_keys=True), beats))
+        want = [(f["parent"], json.dumps(f["gains"], sort_keys=True), f["beats"])
+                for f in row["finds"] if f["parent"] in parents]
+        assert got == want, name

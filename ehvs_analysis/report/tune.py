@@ -14,8 +14,10 @@ It runs on a local process pool (or ``--scheduler tcp://HOST:PORT``) and checkpo
 generation of every seed under ``--checkpoints`` (default ``runs/tuning/``), so a stopped
 study continues where it stopped. Beside it, `ASSESSMENTS_NAME` holds today's default gains
 of each family and the front point proposed in their place, both assessed on the family's
-tuned plant set and on the held-out set (`defaults_against_fronts`). The report's study
-(`ehvs_analysis.report.studies.tuning_study`) reads, compares and presents these two files.
+tuned plant set and on the held-out set (`defaults_against_fronts`), and `RECHECK_NAME` each
+front checked again for cheap improvements with fresh seeds and three step sizes
+(`recheck_fronts`; ``--recheck-only`` writes it alone from an existing tuning.json). The report's study
+(`ehvs_analysis.report.studies.tuning_study`) reads, compares and presents these three files.
 """
 
 from __future__ import annotations
@@ -34,9 +36,10 @@ from ..tuning.fronts import FrontSettings, run_fronts
 from ..tuning.objectives import OBJECTIVES
 from ..tuning.optimizer import dominates
 from ..tuning.space import FAMILIES, family_space
-from .studies.tuning_inputs import ASSESSMENTS_NAME
+from .studies.tuning_inputs import ASSESSMENTS_NAME, RECHECK_NAME, front_key
 
-__all__ = ["ASSESSMENTS_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "run_study"]
+__all__ = ["ASSESSMENTS_NAME", "RECHECK_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "recheck_fronts",
+           "run_study"]
 
 STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stage_generations=10,
                                max_generations=100, refine_perturbations=2, refine_rounds=12,
@@ -71,7 +74,43 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
     doc = json.loads(path.read_text())
     _write(out.with_name(ASSESSMENTS_NAME), defaults_against_fronts(doc, workers=workers,
                                                                     scheduler=scheduler))
+    _write(out.with_name(RECHECK_NAME), recheck_fronts(doc, workers=workers, scheduler=scheduler))
     return path
+
+
+def recheck_fronts(doc: dict[str, Any], *, workers: int | None = None,
+                   scheduler: str | None = None) -> dict[str, Any]:
+    """Every family's front (as tuning.json holds it, the refinement's finds merged) checked
+    again for cheap improvements: `ehvs_analysis.tuning.refine.recheck` on the family's tuned
+    plant set, with seeds no refinement round used. ``{FAMILY: {"front_of", "margin",
+    "perturbations", "front", "rows"}}``; ``front_of`` is the SHA-256 (16 hex digits) of the
+    front it checked, so the report can tell a stale re-check."""
+    from ..sweep.executors import open_executor
+    from ..tuning.plants import PlantsJob, plants_from_json
+    from ..tuning.refine import recheck
+
+    out: dict[str, Any] = {}
+    with open_executor(workers, scheduler) as ex:
+        for name, entry in doc["families"].items():
+            job = PlantsJob(plants_from_json(entry["plants"]["set"]))
+            out[name] = {"front_of": front_key(entry["front"]),
+                         **recheck(name, entry["front"], job, executor=ex)}
+            rows = ", ".join(f"{r['found']} of {r['candidates']}" for r in out[name]["rows"])
+            print(f"{name}: re-check found {rows}", file=sys.stderr)
+    return out
+
+
+def _read_fronts(path: Path) -> dict[str, Any]:
+    """An existing tuning.json, or `EhvsError` saying how to make one."""
+    try:
+        doc = json.loads(path.read_text())
+        for e in doc["families"].values():
+            e["front"], e["plants"]["set"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise EhvsError(f"{path} is missing or not a tuning.json ({type(exc).__name__}); "
+                        "run the tuning study first: nox -s tune") from None
+    return doc
+
 
 
 def _least_gain(p: dict[str, Any], dvec: np.ndarray) -> tuple[float, str]:
@@ -144,7 +183,7 @@ def defaults_against_fronts(doc: dict[str, Any], *, workers: int | None = None,
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m ehvs_analysis.report.tune [--out FILE] [--families F ...] [--workers N]
-    [--scheduler ADDRESS] [--checkpoints DIR]``."""
+    [--scheduler ADDRESS] [--checkpoints DIR] [--recheck-only]``."""
     ap = argparse.ArgumentParser(prog="python -m ehvs_analysis.report.tune",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("reports/data/tuning.json"))
@@ -152,13 +191,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT")
     ap.add_argument("--checkpoints", type=Path, default=Path("runs/tuning"))
+    ap.add_argument("--recheck-only", action="store_true",
+                    help=f"only write {RECHECK_NAME} beside an existing --out (all its families)")
     args = ap.parse_args(argv)
     from .. import interrupt
 
     try:
         with interrupt.handling():
-            path = run_study(args.out, families=args.families, workers=args.workers,
-                             scheduler=args.scheduler, checkpoints=args.checkpoints)
+            if args.recheck_only:
+                doc = _read_fronts(args.out)
+                path = args.out.with_name(RECHECK_NAME)
+                _write(path, recheck_fronts(doc, workers=args.workers, scheduler=args.scheduler))
+            else:
+                path = run_study(args.out, families=args.families, workers=args.workers,
+                                 scheduler=args.scheduler, checkpoints=args.checkpoints)
     except EhvsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

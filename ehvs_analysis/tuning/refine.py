@@ -15,6 +15,11 @@ found by a step ``d`` from its parent tries a pattern move (Hooke-Jeeves) ``x + 
 objective; where a line ends it tries ``d`` once more, then polls ``perturbations`` fresh
 perturbations around the last point, and a poll that succeeds starts a new line along its
 own step. A point whose poll finds nothing is done.
+
+`recheck` is the check a reviewer would run afterwards: fresh seeds that no refinement round
+used, perturbations at several step sizes (``RECHECK_SIGMAS`` decades) and random gain sets,
+each counted with the share of front points beaten and a one-sided 95 % upper bound on the
+chance that one candidate beats a front point (Clopper-Pearson).
 """
 
 from __future__ import annotations
@@ -27,10 +32,19 @@ import numpy as np
 from .objectives import OBJECTIVES
 from .space import decode, encode, family_space
 
-__all__ = ["MARGIN", "candidates", "cheap_improvements", "dominates_by", "polish", "step_between"]
+__all__ = ["MARGIN", "RECHECK_SEED", "RECHECK_SIGMAS", "candidates", "cheap_improvements", "dominates_by", "polish",
+           "recheck", "step_between"]
 
 MARGIN = 0.01
 """A candidate counts when it is better than a front point by more than 1 % in every objective."""
+
+
+RECHECK_SIGMAS = (0.01, 0.02, 0.05)
+"""`recheck`'s step sizes in decades of each gain: a fifth, two fifths and all of the
+refinement's own step (0.05)."""
+RECHECK_SEED = 7001
+"""`recheck`'s first seed (one more per step size, then the random draw): the refinement's
+rounds draw with their round index as seed, far below it."""
 
 
 def dominates_by(a: Sequence[float], b: Sequence[float], margin: float = MARGIN) -> bool:
@@ -174,3 +188,41 @@ def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapp
             again = it["base"] if it["step"] != it["base"] else None
             nxt.append({**it, "step": again, "base": again})
     return finds, nxt, len(cands)
+
+
+def _upper_95(k: int, n: int) -> float | None:
+    """One-sided 95 % Clopper-Pearson upper bound of a rate of ``k`` in ``n`` (None for n = 0)."""
+    if n == 0:
+        return None
+    from scipy.stats import beta
+
+    return 1.0 if k >= n else float(beta.ppf(0.95, k + 1, n - k))
+
+
+def recheck(family: str, front: Sequence[Mapping[str, Any]], evaluator: Callable[[Any], Any], *,
+            sigmas: Sequence[float] = RECHECK_SIGMAS, perturbations: int = 2, random: int = 200,
+            seed: int = RECHECK_SEED, margin: float = MARGIN, executor: Any = None) -> dict[str, Any]:
+    """The front checked again with fresh seeds (module docstring).
+
+    For each step size ``sigmas[k]`` (seed ``seed + k``), ``perturbations`` perturbations of
+    every front point; then ``random`` gain sets drawn inside the bounds (seed
+    ``seed + len(sigmas)``). Each row: ``{"kind": "perturbed" | "random", "sigma", "seed",
+    "candidates", "found", "beaten", "rate_upper_95", "finds"}`` with ``found`` the candidates
+    that beat a front point by ``margin`` in every objective, ``beaten`` how many front points
+    some find beats, ``rate_upper_95`` the bound on ``found / candidates`` and ``finds`` as
+    `cheap_improvements` gives them.
+    """
+    rows = []
+    draws = [("perturbed", s, seed + k, perturbations, 0) for k, s in enumerate(sigmas)]
+    draws.append(("random", None, seed + len(sigmas), 0, random))
+    for kind, sigma, s, per, rnd in draws:
+        n = per * len(front) + rnd
+        if n == 0:
+            continue
+        finds = cheap_improvements(family, front, evaluator, perturbations=per, random=rnd,
+                                   sigma=0.05 if sigma is None else sigma, seed=s, margin=margin,
+                                   executor=executor)
+        rows.append({"kind": kind, "sigma": sigma, "seed": s, "candidates": n, "found": len(finds),
+                     "beaten": len({i for f in finds for i in f["beats"]}),
+                     "rate_upper_95": _upper_95(len(finds), n), "finds": finds})
+    return {"margin": margin, "perturbations": perturbations, "front": len(front), "rows": rows}

@@ -185,6 +185,32 @@ class Proposal:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RecheckRow:
+    """One draw of the re-check (`ehvs_analysis.tuning.refine.recheck`): perturbations of
+    every front point at one step size (``sigma`` decades) or random in-bounds gains (None)."""
+
+    kind: str
+    sigma: float | None
+    seed: int
+    candidates: int
+    found: int
+    """Candidates that beat a front point by the margin in every objective."""
+    beaten: int
+    """Front points some find beats."""
+    rate_upper_95: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Recheck:
+    """The front checked again for cheap improvements with fresh seeds (``tuning_recheck.json``)."""
+
+    front: int
+    perturbations: int
+    margin: float
+    rows: tuple[RecheckRow, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
 class FamilyStanding:
     """One family: its search, the refinement check (None: not run), out of sample, today's
     default, the front points dominating it, the proposal (None: none), its verdict curves
@@ -197,6 +223,8 @@ class FamilyStanding:
     dominated_by: int
     proposal: Proposal | None
     curves: dict[str, Curve]
+    recheck: Recheck | None = None
+    """The re-check with fresh seeds (None: tuning_recheck.json has no entry for it)."""
 
 
 @dataclass(frozen=True, kw_only=True)

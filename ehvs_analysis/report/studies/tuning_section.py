@@ -78,6 +78,7 @@ def section(study: TuningStudy, page: Page) -> str:
         *_objective_lines(tuning, study, names),
         *_search_lines(tuning, study, names, figs),
         *_refinement_lines(study, names),
+        *_recheck_lines(study, names),
         *_held_out_lines(study, names, figs["held_out"]),
         *_verdict_lines(study, names, figs["verdicts"]),
         *_default_lines(study, names),
@@ -267,9 +268,69 @@ def _polished_line(n: str, fam: Any, r: Any, each: str) -> str:
              f"objective; they were merged into the front before it was validated ({r.merged} of "
              "them are on it, the others dominated by the merged front).")
     if r.clean:
-        return text + " The last round over the whole front found none: the check passes."
+        text += " The last round over the whole front found none: the check passes on its own rounds"
+        return text + (" (the re-check below tries fresh seeds)." if fam.recheck is not None else ".")
     return text + (f" The last round over the whole front still found {whole[-1][1]}: the check "
                    "does not pass.")
+
+
+def _recheck_cell(row: Any) -> str:
+    bound = "–" if row.rate_upper_95 is None else f"{_g(100 * row.rate_upper_95, '.2g')} %"
+    return f"{row.found} of {_n(row.candidates)} ({row.beaten}; {bound})"
+
+
+def _recheck_lines(study: TuningStudy, names: list[str]) -> list[str]:
+    """The re-check with fresh seeds (`ehvs_analysis.tuning.refine.recheck`): a table and what
+    it says about the check above."""
+    checked = [n for n in names if study.families[n].recheck is not None]
+    if not checked:
+        return []
+    first = study.families[checked[0]].recheck
+    sigmas = [row.sigma for row in first.rows if row.kind == "perturbed"]
+    rand = next((row for row in first.rows if row.kind == "random"), None)
+    each = "a perturbation" if first.perturbations == 1 else f"{first.perturbations} perturbations"
+    seeds = ", ".join(str(row.seed) for row in first.rows)
+    own_step = " (the refinement's step)"
+    head = ["family", "front points",
+            *(f"{_g(sg)} decade{own_step if sg == 0.05 else ''}" for sg in sigmas)]
+    if rand is not None:
+        head.append(f"{_n(rand.candidates)} random in bounds")
+    rows = []
+    for n in checked:
+        rc = study.families[n].recheck
+        rows.append([n, str(rc.front), *(_recheck_cell(row) for row in rc.rows)])
+    lines = [
+        "### The check again, with fresh seeds", "",
+        f"The stored fronts (the refinement's finds merged) perturbed again with seeds no refinement "
+        f"round used ({seeds}; `tuning_recheck.json`): {each} of every point at each step size "
+        f"(decades of each gain), and gain sets drawn at random inside the bounds, on the tuning "
+        f"plants. Each cell: the candidates that beat a front point by more than "
+        f"{_g(100 * first.margin)} % in every objective, of those tried; in brackets the front "
+        "points so beaten and a one-sided 95 % upper bound on one candidate's chance of it "
+        "(Clopper-Pearson):", "",
+        markdown_table(head, rows), "",
+    ]
+    own = [(n, row) for n in checked for row in study.families[n].recheck.rows
+           if row.kind == "perturbed" and row.sigma == max(sigmas)]
+    beaten = [(n, row) for n, row in own if row.found]
+    small = [(n, row) for n in checked for row in study.families[n].recheck.rows
+             if row.kind == "perturbed" and row.sigma == min(sigmas)]
+    randoms = [row.found for n in checked for row in study.families[n].recheck.rows
+               if row.kind == "random"]
+    if beaten:
+        fams = ", ".join(f"{n} {row.beaten} of {study.families[n].recheck.front}" for n, row in beaten)
+        lines.append(
+            f"At the step of {_g(max(sigmas))} decade, fresh seeds still beat front points "
+            f"({fams}): a clean round above says that its own draws found nothing, not that "
+            f"nothing is left; the fronts are not converged to {_g(100 * first.margin)} % in "
+            f"every objective. At {_g(min(sigmas))} decade they beat "
+            f"{', '.join(f'{n} {row.beaten}' for n, row in small)} points"
+            + (f"; random gain sets beat {sum(randoms)}." if randoms else "."))
+    else:
+        lines.append(f"No fresh perturbation at {_g(max(sigmas))} decade beats a front point: the "
+                     "check holds beyond its own rounds" + (
+                         f"; random gain sets beat {sum(randoms)}." if randoms else "."))
+    return [*lines, ""]
 
 
 def _moves(t: tuple[float, ...]) -> str:

@@ -6,7 +6,8 @@ Its inputs are ``reports/data/tuning.json`` (`ehvs_analysis.tuning.fronts.run_fr
 family the seeds, the union front, convergence, the grown plant set, the refinement check,
 the held-out validation; the budgets and verdict curves at the top) and
 ``tuning_assessments.json`` beside it (today's defaults and the proposed points, assessed,
-with their held-out checks); ``nox -s tune`` writes both. Everything the study says about
+with their held-out checks) and ``tuning_recheck.json`` (each front checked again for cheap
+improvements with fresh seeds); ``nox -s tune`` writes all three. Everything the study says about
 the search is read from the document itself (its ``settings``, ``seeds``, ``algorithm``,
 ``evaluations``). Nothing here reruns the optimization or simulates: `compute` summarizes,
 `tuning_section.section` (with `tuning_figures`) draws and writes.
@@ -25,7 +26,15 @@ import numpy as np
 from ...errors import EhvsError
 from ...tuning import OBJECTIVES, dominates
 from .base import Runs, Study
-from .tuning_inputs import families_of, outcomes_of, read_assessments, read_tuning
+from .tuning_inputs import (
+    RECHECK_NAME,
+    families_of,
+    front_key,
+    outcomes_of,
+    read_assessments,
+    read_recheck,
+    read_tuning,
+)
 from .tuning_product import (
     ALGORITHM_TRIAL,
     TITLE,
@@ -37,6 +46,8 @@ from .tuning_product import (
     HeldOutCheck,
     OutOfSample,
     Proposal,
+    Recheck,
+    RecheckRow,
     Refinement,
     Search,
     TuningSettings,
@@ -111,6 +122,19 @@ def _refinement(e: Mapping[str, Any]) -> Refinement | None:
                       rounds=tuple(x["found"] for x in r.get("rounds", ())),
                       kinds=tuple(x["kind"] for x in r.get("rounds", ()) if "kind" in x),
                       clean=bool(r.get("clean", False)))
+
+
+def _recheck(e: Mapping[str, Any], r: Mapping[str, Any] | None, name: str) -> Recheck | None:
+    """A family's re-check; `EhvsError` if it checked another front than tuning.json's."""
+    if r is None:
+        return None
+    if r["front_of"] != front_key(e["front"]):
+        raise EhvsError(f"{RECHECK_NAME} checked another {name} front than tuning.json holds; "
+                        "allowed: the re-check of the same fronts: nox -s tune -- --recheck-only")
+    rows = tuple(RecheckRow(kind=x["kind"], sigma=x["sigma"], seed=x["seed"],
+                            candidates=x["candidates"], found=x["found"], beaten=x["beaten"],
+                            rate_upper_95=x["rate_upper_95"]) for x in r["rows"])
+    return Recheck(front=r["front"], perturbations=r["perturbations"], margin=r["margin"], rows=rows)
 
 
 def _out_of_sample(e: Mapping[str, Any]) -> OutOfSample:
@@ -221,8 +245,9 @@ def _settings(tuning: Mapping[str, Any], names: Sequence[str]) -> TuningSettings
                           held_out_seed=v["seed"], noise_seeds=tuple(v["noise_seeds"]))
 
 
-def tuning_study(tuning: Mapping[str, Any], assessments: Mapping[str, Any]) -> TuningStudy:
-    """The study from the two files alone (nothing is simulated here)."""
+def tuning_study(tuning: Mapping[str, Any], assessments: Mapping[str, Any],
+                 recheck: Mapping[str, Any] | None = None) -> TuningStudy:
+    """The study from the three files alone (nothing is simulated here)."""
     names = families_of(tuning)
     fams = tuning["families"]
     curves = tuning["verdicts"]["curves"]
@@ -232,7 +257,8 @@ def tuning_study(tuning: Mapping[str, Any], assessments: Mapping[str, Any]) -> T
         families[n] = FamilyStanding(search=_search(fams[n]), refinement=_refinement(fams[n]),
                                      out_of_sample=_out_of_sample(fams[n]), defaults=defaults,
                                      dominated_by=dominated_by, proposal=proposal,
-                                     curves=_curves(curves[n]))
+                                     curves=_curves(curves[n]),
+                                     recheck=_recheck(fams[n], (recheck or {}).get(n), n))
     coverage: dict[str, dict[str, float | None]] = {}
     for a in names:
         coverage[a] = {}
@@ -251,10 +277,11 @@ def tuning_study(tuning: Mapping[str, Any], assessments: Mapping[str, Any]) -> T
 
 
 def compute(runs: Runs, done: Mapping[str, Any]) -> TuningStudy:
-    """The tuning study from its two inputs in ``reports/data`` (`tuning_study`)."""
-    return tuning_study(read_tuning(runs.data_dir), read_assessments(runs.data_dir))
+    """The tuning study from its three inputs in ``reports/data`` (`tuning_study`)."""
+    return tuning_study(read_tuning(runs.data_dir), read_assessments(runs.data_dir),
+                        read_recheck(runs.data_dir))
 
 
 STUDY = Study(name="tuning_study", title=TITLE,
               product=TuningStudy, compute=compute, section=section,
-              inputs=("tuning", "tuning_assessments"))
+              inputs=("tuning", "tuning_assessments", "tuning_recheck"))
