@@ -398,3 +398,45 @@ def test_recheck_bound_is_the_clopper_pearson_upper_bound():
             lo, hi = (p, hi) if cdf > 0.05 else (lo, p)
         assert _upper_95(k, n) == pytest.approx(lo, abs=1e-9), (k, n)
     assert _upper_95(5, 5) == 1.0 and _upper_95(0, 0) is None
+
+
+def test_a_run_of_some_families_keeps_the_others_and_refuses_other_settings(tmp_path, monkeypatch, pool):
+    """run_fronts for pid alone into a tuning.json holding four families: the other three
+    entries stay as they were, byte for byte, and the verdicts are
+    judged over all four; a file whose other families were tuned with other settings is
+    refused in one line before any tuning (a subset run must not lose or mix families)."""
+    from pathlib import Path
+
+    from ehvs_analysis.tuning import fronts
+
+    trial = json.loads((Path(__file__).parent / "data" / "tuning-trial.json").read_text())
+    s = dataclasses.replace(SMALL, validation_plants=trial["families"]["pid"]["validation"]["plants"],
+                            refine_perturbations=0, refine_random=0)
+    for e in trial["families"].values():
+        e["settings"] = fronts._settings_json(s)
+    out = tmp_path / "tuning.json"
+    out.write_text(json.dumps(trial))
+    pid = {k: v for k, v in trial["families"]["pid"].items() if k not in ("validation", "refinement")}
+    calls = []
+
+    def tuned(name, settings, **kw):
+        calls.append(name)
+        return json.loads(json.dumps(pid))
+
+    monkeypatch.setattr(fronts, "tune_family", tuned)
+    fronts.run_fronts(out, families=["pid"], settings=s, checkpoints=tmp_path / "ck", workers=2,
+                      min_seeds=1, min_plants=0)
+    doc = json.loads(out.read_text())
+    assert calls == ["pid"] and set(doc["families"]) == {"pid", "dsc", "adaptive-dsc", "kf-dsc"}
+    for n in ("dsc", "adaptive-dsc", "kf-dsc"):
+        assert json.dumps(doc["families"][n], sort_keys=True) == json.dumps(trial["families"][n], sort_keys=True)
+    assert {tuple(c["families"]) for c in doc["verdicts"]["claims"]} >= {("pid", "dsc"), ("adaptive-dsc", "kf-dsc")}
+    assert len(doc["families"]["pid"]["validation"]["front"]) == len(pid["front"])
+
+    trial["families"]["dsc"]["settings"]["population"] = 16
+    out.write_text(json.dumps(trial))
+    before = out.read_bytes()
+    with pytest.raises(ParameterError, match=r"holds dsc tuned with other settings; allowed: ") as err:
+        fronts.run_fronts(out, families=["pid"], settings=s, checkpoints=tmp_path / "ck2", workers=2,
+                          min_seeds=1, min_plants=0)
+    assert "\n" not in str(err.value) and calls == ["pid"] and out.read_bytes() == before

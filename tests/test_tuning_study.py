@@ -309,3 +309,23 @@ def test_committed_recheck_rederives_its_finds():
         want = [(f["parent"], json.dumps(f["gains"], sort_keys=True), f["beats"])
                 for f in row["finds"] if f["parent"] in parents]
         assert got == want, name
+
+
+def test_the_files_beside_tuning_json_keep_the_families_a_run_did_not_tune(tmp_path):
+    """After a run of pid alone, the assessments and the re-check are made for pid (and for any
+    family the old file lacks) and the other families' entries are kept as they were."""
+    from ehvs_analysis.report.tune import _write_beside
+
+    path = tmp_path / "tuning_recheck.json"
+    path.write_text(json.dumps({"pid": {"old": 1}, "dsc": {"old": 2}}))
+    made = []
+
+    def make(doc, **kw):
+        made.append(sorted(doc["families"]))
+        return {n: {"new": n} for n in doc["families"]}
+
+    doc = {"families": {"pid": {}, "dsc": {}, "kf-dsc": {}}}
+    _write_beside(path, doc, ["pid"], make)
+    assert made == [["kf-dsc", "pid"]]
+    assert json.loads(path.read_text()) == {"pid": {"new": "pid"}, "dsc": {"old": 2},
+                                            "kf-dsc": {"new": "kf-dsc"}}

@@ -72,10 +72,21 @@ def run_study(out: str | Path, *, families: Sequence[str] | None = None,
     path = run_fronts(out, families=names, settings=STUDY_SETTINGS, workers=workers,
                       scheduler=scheduler, checkpoints=checkpoints)
     doc = json.loads(path.read_text())
-    _write(out.with_name(ASSESSMENTS_NAME), defaults_against_fronts(doc, workers=workers,
-                                                                    scheduler=scheduler))
-    _write(out.with_name(RECHECK_NAME), recheck_fronts(doc, workers=workers, scheduler=scheduler))
+    for name, make in ((ASSESSMENTS_NAME, defaults_against_fronts), (RECHECK_NAME, recheck_fronts)):
+        _write_beside(out.with_name(name), doc, names, make, workers=workers, scheduler=scheduler)
     return path
+
+
+def _write_beside(path: Path, doc: dict[str, Any], tuned: Sequence[str], make: Any, **kw: Any) -> None:
+    """``make(doc)`` for the families just tuned (and any the existing ``path`` lacks); the
+    other families' entries kept from ``path``."""
+    try:
+        old = json.loads(path.read_text()) if path.exists() else {}
+    except ValueError:
+        old = {}
+    need = [n for n in doc["families"] if n in tuned or n not in old]
+    new = make({**doc, "families": {n: doc["families"][n] for n in need}}, **kw)
+    _write(path, {n: new[n] if n in new else old[n] for n in doc["families"]})
 
 
 def recheck_fronts(doc: dict[str, Any], *, workers: int | None = None,

@@ -276,7 +276,7 @@ def tune_family(family: str, settings: FrontSettings = FrontSettings(), *, execu
         "plants": {"tuned_on": len(plants), "grown": grow_records,
                    "set": plants_to_json(plants)},
         "seed_fronts": {str(s): [p.objectives for p in prev[s]] for s in settings.seeds},
-        "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(settings).items()},
+        "settings": _settings_json(settings),
     }
 
 
@@ -505,7 +505,8 @@ def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
                min_seeds: int = MIN_SEEDS, min_plants: int = MIN_PLANTS) -> Path:
     """Every family (`tune_family`), checked for cheap improvements (`refine`, its finds
     merged into the front), validated (`validation.validate`) and judged (`verdicts`),
-    written to ``out``. The refinement and the validation are cached beside the checkpoints."""
+    written to ``out``; families an existing ``out`` holds and ``families`` does not name
+    stay in it (`_kept_families`) and are judged with the others. The refinement and the validation are cached beside the checkpoints."""
     from ..sweep.executors import open_executor
     from .validation import validate
     from .verdicts import verdict_document
@@ -514,6 +515,7 @@ def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
     names = list(families) if families else list(FAMILIES)
     for name in names:
         family_space(name)
+    kept = _kept_families(Path(out), names, settings)
     doc: dict[str, Any] = {"families": {}}
     with open_executor(workers, scheduler) as ex:
         for name in names:
@@ -535,8 +537,34 @@ def run_fronts(out: str | Path, *, families: Sequence[str] | None = None,
             print(f"{name}: {len(entry['front'])} front points, hypervolume "
                   f"{entry['hypervolume']:.4f}, {sum(entry['evaluations'].values())} evaluations, "
                   f"{time.perf_counter() - start:.0f} s on {ex.description}", file=sys.stderr)
+    doc["families"] = {n: doc["families"].get(n) or kept[n] for n in FAMILIES
+                       if n in doc["families"] or n in kept}
     doc.update(verdict_document(doc))
     return write_fronts_json(out, doc, min_seeds=min_seeds, min_plants=min_plants)
+
+
+def _settings_json(settings: FrontSettings) -> dict[str, Any]:
+    """``settings`` as a family's entry stores them (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(settings).items()}
+
+
+def _kept_families(out: Path, names: Sequence[str], settings: FrontSettings) -> dict[str, Any]:
+    """The families an existing ``out`` holds that this run does not tune: they stay in the
+    file (a run of some families does not lose the others). `ParameterError` before any work
+    if one was tuned with other settings (their verdicts could not be compared)."""
+    if not out.exists():
+        return {}
+    old = _read_json(out)
+    fams = old.get("families") if isinstance(old, dict) else None
+    if not isinstance(fams, dict):
+        return {}
+    want = _settings_json(settings)
+    others = {n: e for n, e in fams.items() if n not in names and n in FAMILIES}
+    differ = [n for n, e in others.items() if not isinstance(e, dict) or e.get("settings") != want]
+    if differ:
+        raise ParameterError(f"{out} holds {', '.join(differ)} tuned with other settings; allowed: "
+                             "every family tuned in one run (no --families), or another --out")
+    return others
 
 
 def main(argv: Sequence[str] | None = None) -> int:
