@@ -330,6 +330,10 @@ def _recheck_lines(study: TuningStudy, names: list[str]) -> list[str]:
         lines.append(f"No fresh perturbation at {_g(max(sigmas))} decade beats a front point: the "
                      "check holds beyond its own rounds" + (
                          f"; random gain sets beat {sum(randoms)}." if randoms else "."))
+    lines += ["", "What rests on it: the seeded verdicts below compare each seed's own front, which "
+              "neither the refinement's finds nor the re-check's enter; finds like these move the "
+              "union lines, the verdicts judged on the union (the held-out measures) and whether a "
+              "family has a point within a cap at all."]
     return [*lines, ""]
 
 
