@@ -343,6 +343,17 @@ def test_refinement_sweeps_polishes_its_finds_and_verifies_the_whole_front(small
     saved = []
     assert _refine("pid", entry, settings, pool, previous=records[0], save=saved.append) == rec
     assert [len(x["rounds"]) for x in saved] == list(range(2, len(rounds) + 1))
+    # Two clean whole-front rounds in a row asked (and more rounds allowed): the check goes on
+    # from the record, past a single clean round, to two in a row or the cap.
+    stricter = dataclasses.replace(settings, refine_rounds=5, refine_clean=2)
+    more = _refine("pid", entry, stricter, pool, previous=rec)
+    assert more["rounds"][:len(rounds)] == rounds and more["clean_rounds"] == 2
+    whole = [r for r in more["rounds"] if r["kind"] != "polish"]
+    tail = more["rounds"][-2:]
+    assert more["clean"] == (all(r["kind"] != "polish" and r["found"] == 0 for r in tail))
+    assert more["clean"] or len(whole) == 5
+    assert not any(a["kind"] != "polish" and a["found"] == 0 and b["kind"] != "polish" and b["found"] == 0
+                   for a, b in itertools.pairwise(more["rounds"][:-1]))  # it stops at the first pair
     # A record of other settings is not continued: the check starts again.
     other = dataclasses.replace(settings, refine_polish=1)
     assert _refine("pid", entry, other, pool, previous=records[0])["rounds"][0] == rounds[0]

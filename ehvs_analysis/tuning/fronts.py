@@ -15,9 +15,9 @@
 perturbs every front point and draws random gains; a candidate that beats a front point by
 more than 1 % in every objective joins the front, and is polished (pattern moves along the
 step that found it, polls around it) while that keeps finding; once nothing is left to
-polish, a verification round perturbs the whole front again with fresh seeds, until one
-finds none (``refine_rounds`` whole-front rounds at most; the record lists every round and
-its ``kind``, and ``clean`` says whether the last whole-front round found nothing). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
+polish, a verification round perturbs the whole front again with fresh seeds, until
+``refine_clean`` in a row find none (``refine_rounds`` whole-front rounds at most; the record
+lists every round and its ``kind``, and ``clean`` says whether the check ended so). Every evaluation meets the disk-margin floor (`budgets.ALPHA_FLOOR`, a constraint of
 `plants.PlantsJob`). The family's front is the non-dominated union of the seeds' last-stage
 archives, kept whole up to ``front_points`` (200) and otherwise the ``front_points`` spread
 picks of `plants.representatives` (``front_found`` says how many the union had). Each seed's hypervolume against evaluations (fixed normalization,
@@ -100,12 +100,15 @@ class FrontSettings:
     refine_random: int = 40
     refine_rounds: int = 1
     refine_polish: int = 8
+    refine_clean: int = 1
+    """Whole-front rounds in a row that must find nothing for the check to be clean."""
 
     def check(self) -> None:
         """`ParameterError` naming the first bad setting."""
         for name in ("population", "max_generations", "stages", "stage_generations", "grow_add",
                      "grow_points", "period", "min_generations", "validation_plants",
-                     "refine_perturbations", "refine_random", "refine_rounds", "refine_polish", "front_points"):
+                     "refine_perturbations", "refine_random", "refine_rounds", "refine_polish", "refine_clean",
+                     "front_points"):
             v = getattr(self, name)
             low = 4 if name == "population" else (
                 0 if name in ("validation_plants", "refine_perturbations", "refine_random") else 1)
@@ -390,8 +393,10 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
       pattern move along the step that found each, or a poll around it).
 
     A ``verify`` round comes once no find is left to polish, with a seed no round used
-    before; the check is ``clean`` when one finds nothing. It stops there or after
-    ``settings.refine_rounds`` rounds (then not clean). ``found`` holds every round's finds.
+    before; the check is ``clean`` when the last ``settings.refine_clean`` rounds are
+    whole-front rounds that found nothing (a clean round is then followed by another verify
+    round). It stops there or after ``settings.refine_rounds`` whole-front rounds (then not
+    clean). ``found`` holds every round's finds.
 
     Round ``r`` draws with seed ``r``; the record keeps the finds still being polished
     (``active``), so a stopped check given its record as ``previous`` (same perturbations
@@ -418,12 +423,15 @@ def _refine(family: str, entry: Mapping[str, Any], settings: FrontSettings, exec
                 front = _merged(front, new)
 
     def clean() -> bool:
-        return bool(rounds) and rounds[-1]["kind"] != "polish" and rounds[-1]["found"] == 0
+        last = rounds[-settings.refine_clean:]
+        return (len(last) == settings.refine_clean
+                and all(x["kind"] != "polish" and x["found"] == 0 for x in last))
 
     def record() -> dict[str, Any]:
         return {"scheme": "pattern", "perturbations": settings.refine_perturbations,
                 "random": settings.refine_random, "polish": settings.refine_polish,
                 "candidates": sum(x["candidates"] for x in rounds), "margin": MARGIN,
+                "clean_rounds": settings.refine_clean,
                 "found": list(found), "rounds": list(rounds), "active": list(active), "clean": clean()}
 
     while not clean():
