@@ -329,3 +329,23 @@ def test_the_files_beside_tuning_json_keep_the_families_a_run_did_not_tune(tmp_p
     assert made == [["kf-dsc", "pid"]]
     assert json.loads(path.read_text()) == {"pid": {"new": "pid"}, "dsc": {"old": 2},
                                             "kf-dsc": {"new": "kf-dsc"}}
+
+
+def test_the_refinement_line_says_how_many_clean_rounds_in_a_row_it_asked(rendered):
+    import dataclasses
+
+    from ehvs_analysis.report.studies.tuning_section import _refinement_lines
+
+    study = rendered[1]
+    fam = study.families["pid"]
+    base = dataclasses.replace(fam.refinement, kinds=("sweep", "polish", "verify", "verify"),
+                               rounds=(3, 1, 0, 0), found=4, clean_rounds=2)
+    for r, want in ((dataclasses.replace(base, clean=True),
+                     "The last 2 rounds over the whole front found none: the check passes on its own rounds"),
+                    (dataclasses.replace(base, rounds=(3, 1, 0, 1), clean=False),
+                     "It asks 2 whole-front rounds in a row to find none; the last 2 found 0, 1: the check does not pass."),
+                    (dataclasses.replace(base, clean=True, clean_rounds=1),
+                     "The last round over the whole front found none: the check passes on its own rounds")):
+        s2 = dataclasses.replace(study, families={**study.families, "pid": dataclasses.replace(fam, refinement=r)})
+        text = "\n".join(_refinement_lines(s2, ["pid"]))
+        assert want in text, text

@@ -110,7 +110,9 @@ class Refinement:
     """Each round's kind (``sweep``, ``polish``, ``verify``: `ehvs_analysis.tuning.fronts._refine`);
     empty for a record of rounds that all perturb the whole front."""
     clean: bool = False
-    """Whether the last round over the whole front found nothing."""
+    """Whether the last ``clean_rounds`` rounds over the whole front found nothing."""
+    clean_rounds: int = 1
+    """Whole-front rounds in a row the check asks to find nothing."""
 
 
 @dataclass(frozen=True, kw_only=True)

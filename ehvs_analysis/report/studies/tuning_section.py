@@ -267,9 +267,14 @@ def _polished_line(n: str, fam: Any, r: Any, each: str) -> str:
     text += (f". In all, {r.found} beat a front point by more than {_g(100 * r.margin)} % in every "
              f"objective; they were merged into the front before it was validated ({r.merged} of "
              "them are on it, the others dominated by the merged front).")
+    last = "The last round" if r.clean_rounds == 1 else f"The last {r.clean_rounds} rounds"
     if r.clean:
-        text += " The last round over the whole front found none: the check passes on its own rounds"
+        text += f" {last} over the whole front found none: the check passes on its own rounds"
         return text + (" (the re-check below tries fresh seeds)." if fam.recheck is not None else ".")
+    if r.clean_rounds > 1:
+        return text + (f" It asks {r.clean_rounds} whole-front rounds in a row to find none; the "
+                       f"last {r.clean_rounds} found {', '.join(str(f) for _, f in whole[-r.clean_rounds:])}"
+                       ": the check does not pass.")
     return text + (f" The last round over the whole front still found {whole[-1][1]}: the check "
                    "does not pass.")
 

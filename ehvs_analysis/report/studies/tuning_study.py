@@ -121,7 +121,7 @@ def _refinement(e: Mapping[str, Any]) -> Refinement | None:
                                  for c in r["found"]),
                       rounds=tuple(x["found"] for x in r.get("rounds", ())),
                       kinds=tuple(x["kind"] for x in r.get("rounds", ()) if "kind" in x),
-                      clean=bool(r.get("clean", False)))
+                      clean=bool(r.get("clean", False)), clean_rounds=int(r.get("clean_rounds", 1)))
 
 
 def _recheck(e: Mapping[str, Any], r: Mapping[str, Any] | None, name: str) -> Recheck | None:
