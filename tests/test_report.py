@@ -219,6 +219,77 @@ def test_a_new_study_is_one_module_and_its_line_in_studies(simulated_runs, tmp_p
         "## Reproducibility")
 
 
+
+def _png_is_whole(data: bytes) -> bool:
+    """Whether ``data`` is a complete PNG: the signature, then chunks whose CRCs hold, the
+    last one IEND, nothing after it."""
+    import struct
+    import zlib
+
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return False
+    i = 8
+    while i + 12 <= len(data):
+        (n,) = struct.unpack(">I", data[i:i + 4])
+        kind, body = data[i + 4:i + 8], data[i + 8:i + 8 + n]
+        if len(body) != n or data[i + 8 + n:i + 12 + n] != struct.pack(
+                ">I", zlib.crc32(kind + body)):
+            return False
+        i += 12 + n
+        if kind == b"IEND":
+            return i == len(data)
+    return False
+
+
+def test_png_is_whole_refuses_a_cut_or_damaged_figure():
+    good = (REPORTS / "figures" / "case-constant.png").read_bytes()
+    assert _png_is_whole(good)
+    assert not _png_is_whole(good[:len(good) // 2]) and not _png_is_whole(good[:-1])
+    assert not _png_is_whole(good + b"\0")
+    damaged = bytearray(good)
+    damaged[len(good) // 2] ^= 0xFF
+    assert not _png_is_whole(bytes(damaged))
+
+
+@pytest.mark.xdist_group("report-pipeline")
+@pytest.mark.slow
+def test_sigterm_to_the_write_stage_leaves_whole_figures_and_no_partial_file(simulated_runs,
+                                                                               tmp_path):
+    """SIGTERM to ``python -m ehvs_analysis.report write`` once its first figure is under
+    its name (the event waited for, with a bound): exit 143 with one line naming the signal;
+    no temporary (``.NAME.XXXX.partial``) anywhere under the output; every figure written
+    a whole PNG, the first the committed one byte for byte (in the pinned environment);
+    no page (``README.md`` comes after every figure)."""
+    import os
+    import subprocess
+    import sys
+
+    from test_signals import _sigterm_when, leftovers
+
+    data, out = tmp_path / "data", tmp_path / "reports"
+    shutil.copytree(REPORTS / "data", data)
+    figures = out / "figures"
+    env = dict(os.environ, PYTHONPATH=str(REPORTS.parent))
+    proc = subprocess.Popen([sys.executable, "-m", "ehvs_analysis.report", "write", "--runs",
+                             str(simulated_runs), "--data", str(data), "--out", str(out)],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    err = _sigterm_when(proc, lambda: figures.is_dir() and any(
+        p.suffix == ".png" for p in figures.iterdir()), "no figure was written", poll_s=0.005)
+    assert proc.returncode == 143, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        "python -m ehvs_analysis.report: interrupted by SIGTERM"), err
+    assert leftovers(tmp_path) == []
+    written = sorted(figures.glob("*.png"))
+    assert written and not (out / "README.md").exists()
+    for f in written:
+        assert _png_is_whole(f.read_bytes()), f.name
+    first = figures / "case-constant.png"  # the report's first figure (the metrics section)
+    assert first in written
+    if _pinned_environment():
+        assert first.read_bytes() == (REPORTS / "figures" / first.name).read_bytes()
+
 def _committed_data() -> dict:
     d = REPORTS / "data"
     return {name: json.loads((d / f"{name}.json").read_text())
