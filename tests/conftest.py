@@ -22,27 +22,33 @@ def pytest_configure(config):
     """With xdist workers (``nox -s tests``), compile the loops once, in the controller, before
     the workers start. On a cold numba cache (a fresh clone) each worker, and each child
     process started before the cache is written, would otherwise compile the same loops
-    beside the others; on a warm cache this reads them back (a second or two)."""
+    beside the others; on a warm cache this reads them back (a second or two). The loops
+    are split over two processes (tests/warm_kernels.py says how): the compilation is
+    about 150-200 CPU seconds, most of the suite's wall time on a fresh clone when one
+    process did it while the other core idled."""
     if os.environ.get("PYTEST_XDIST_WORKER") or not config.getoption("numprocesses", None) \
             or config.getoption("collectonly"):
         return
-    import dataclasses
+    import subprocess
+    import sys
+    import tempfile
 
-    from ehvs_analysis import SCENARIOS, RunConfig, SimSettings, simulate
-    from ehvs_analysis.controllers import CONTROLLERS, DscGains
-    from ehvs_analysis.estimation import estimate_torque
-    from ehvs_analysis.sweep.engine import run_block
-
-    sc = dataclasses.replace(SCENARIOS["constant"], duration_s=0.01, omega_noise_std_rad_s=1e-3,
-                             pressure_noise_std_pa=1e3)
-    controllers = [cls() for cls in CONTROLLERS.values()]
-    controllers += [cls(dsc=DscGains(switching="tanh")) for cls in CONTROLLERS.values()
-                    if "dsc" in {f.name for f in dataclasses.fields(cls)}]
-    run_block([RunConfig(scenario=sc, controller=c, settings=SimSettings())
-               for c in controllers], 1)  # every law's block loop, tanh switching or not
-    run = simulate(sc, "adaptive-dsc")
-    for name in ("kf", "ekf", "ukf"):  # the compiled filters
-        estimate_torque(run, name)
+    script = Path(__file__).with_name("warm_kernels.py")
+    with tempfile.TemporaryDirectory(prefix="ehvs-warm-") as folder:
+        procs = [subprocess.Popen([sys.executable, str(script), str(part), folder],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                 for part in (0, 1)]
+        try:
+            errors = [p.communicate()[1] for p in procs]
+        finally:
+            for p in procs:  # interrupted (Ctrl-C): no compiler left running
+                if p.poll() is None:
+                    p.kill()
+                    p.communicate()
+    for p, err in zip(procs, errors, strict=True):
+        if p.returncode:  # the tests that need the loops compile them and fail themselves
+            print(f"warming the compiled loops failed (exit {p.returncode}):\n{err[-3000:]}",
+                  file=sys.stderr)
 
 
 @pytest.fixture(scope="session")
