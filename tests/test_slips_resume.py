@@ -9,6 +9,7 @@ it between two commits), then run again with the same spec.
 from __future__ import annotations
 
 import math
+import shutil
 
 import pytest
 from test_sweep import same_rows  # equal to the bit, NaN included
@@ -63,6 +64,20 @@ def _stopped(spec, out, at: int):
     assert not (out / "results.parquet").exists()
 
 
+@pytest.fixture(scope="module")
+def committed(spec, tmp_path_factory):
+    """A sweep stopped once every run is committed, not yet joined (made once: each test
+    that needs one works on its own copy, `_copy`)."""
+    out = tmp_path_factory.mktemp("committed") / "out"
+    _stopped(spec, out, at=spec.runs)
+    return out
+
+
+def _copy(committed, tmp_path):
+    """A copy of the ``committed`` sweep's folder to resume (or damage, then resume)."""
+    return shutil.copytree(committed, tmp_path / "out")
+
+
 def _resume(spec, out):
     """Run again; return the result and the runs it found committed when it started."""
     seen: list[int] = []
@@ -103,9 +118,9 @@ def test_the_second_reference_step_is_measured_from_the_first_reference(spec, wh
     assert whole.column("seg0.step_rad_s").to_pylist() == [40.0] * 20
 
 
-def test_a_resume_after_the_last_commit_computes_nothing(spec, whole, tmp_path):
-    _stopped(spec, tmp_path, at=spec.runs)  # every block committed, not yet joined
-    res, found = _resume(spec, tmp_path)
+def test_a_resume_after_the_last_commit_computes_nothing(spec, whole, committed, tmp_path):
+    out = _copy(committed, tmp_path)  # every block committed, not yet joined
+    res, found = _resume(spec, out)
     assert found == spec.runs
     assert res.ran == 0, "a committed block was computed again"
     assert same_rows(res.table, whole)
@@ -120,10 +135,10 @@ def test_a_resume_computes_only_the_blocks_not_committed(spec, whole, tmp_path):
 
 
 @pytest.mark.parametrize("block", [1, 3])
-def test_a_missing_block_is_computed_and_counted(spec, whole, tmp_path, block):
-    _stopped(spec, tmp_path, at=spec.runs)
-    (tmp_path / "blocks" / f"block-{block:06d}.parquet").unlink()
-    res, found = _resume(spec, tmp_path)
+def test_a_missing_block_is_computed_and_counted(spec, whole, committed, tmp_path, block):
+    out = _copy(committed, tmp_path)
+    (out / "blocks" / f"block-{block:06d}.parquet").unlink()
+    res, found = _resume(spec, out)
     assert found == spec.runs - ROWS[block]
     assert res.ran == ROWS[block]
     assert same_rows(res.table, whole)
@@ -131,14 +146,14 @@ def test_a_missing_block_is_computed_and_counted(spec, whole, tmp_path, block):
 
 @pytest.mark.parametrize(("block", "damage"), [(1, "truncated"), (3, "truncated"),
                                                (0, "garbage"), (2, "empty")])
-def test_a_damaged_committed_block_is_computed_again_and_counted(spec, whole, tmp_path, block,
-                                                                 damage):
-    _stopped(spec, tmp_path, at=spec.runs)
-    path = tmp_path / "blocks" / f"block-{block:06d}.parquet"
+def test_a_damaged_committed_block_is_computed_again_and_counted(spec, whole, committed,
+                                                                 tmp_path, block, damage):
+    out = _copy(committed, tmp_path)
+    path = out / "blocks" / f"block-{block:06d}.parquet"
     data = path.read_bytes()
     path.write_bytes({"truncated": data[: len(data) // 2], "garbage": b"\x00" * len(data),
                       "empty": b""}[damage])
-    res, found = _resume(spec, tmp_path)
+    res, found = _resume(spec, out)
     assert found == spec.runs - ROWS[block], "the damaged block was taken as committed"
     assert res.ran == ROWS[block]
     assert same_rows(res.table, whole)
