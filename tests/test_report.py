@@ -181,8 +181,15 @@ def test_a_new_study_is_one_module_and_its_line_in_studies(simulated_runs, tmp_p
     import sys
 
     pkg = tmp_path / "pkg"
-    shutil.copytree(REPORTS.parent / "ehvs_analysis", pkg / "ehvs_analysis",
+    shutil.copytree(REPORTS.parent / "ehvs_analysis", pkg / "ehvs_analysis",  # keeps the mtimes
                     ignore=shutil.ignore_patterns("__pycache__"))
+    # The package's numba cache too, where it is beside the sources (not under NUMBA_CACHE_DIR):
+    # the compiled loops' files are unchanged, so the copy loads them instead of compiling
+    # them all again (numba checks an entry against its source file's time stamp and size).
+    cache = REPORTS.parent / "ehvs_analysis" / "__pycache__"
+    (pkg / "ehvs_analysis" / "__pycache__").mkdir()
+    for f in cache.glob("*.nb[ic]") if cache.is_dir() else ():
+        shutil.copy2(f, pkg / "ehvs_analysis" / "__pycache__" / f.name)
     studies = pkg / "ehvs_analysis" / "report" / "studies"
     (studies / "hello.py").write_text(HELLO_STUDY)
     init = studies / "__init__.py"
