@@ -107,7 +107,10 @@ def analyze_stage(runs_dir: Path, data_dir: Path,
         done[study.name] = read(study.product, json.loads(_write_json(path, json_form(product))))
         written.append(path)
         for name, text in study.files.items():
-            (data_dir / name).write_text(text)
+            from ..io.atomic import atomic_output  # as _write_json: never half a file
+
+            with atomic_output(data_dir / name) as f:
+                f.write(text.encode())
             written.append(data_dir / name)
     return written
 
