@@ -20,10 +20,8 @@ metrics). Adding a controller state is one member of `CS`.
 
 The engine advances `LANES` runs together: the sample loop outside, a loop over the
 lanes inside, every lane's state, coefficients and running sums in one local array of
-fixed shape (`Slot`), and what changes from sample to sample (the noise read, the traces
-written) in a second one (`Trace`), which is what lets LLVM emit packed instructions
-(``vdivpd``, ``vsqrtpd``). Whatever a run holds constant is divided out once (T_L / J
-between torque steps, h / 6, the DSC's nominal torque / J, the rise-time test's bounds). Each lane does the very operations a lone run does, in the same order,
+fixed shape, which is what lets LLVM emit packed instructions (``vdivpd``,
+``vsqrtpd``). Each lane does the very operations a lone run does, in the same order,
 so a lane's bits do not depend on its neighbours; `engine_one` (what `simulate` runs)
 is the same loop with one lane.
 
@@ -76,7 +74,6 @@ __all__ = [
     "SegmentMetric",
     "SegmentStarts",
     "Slot",
-    "Trace",
     "authority",
     "controller_step",
     "controller_update",
@@ -259,18 +256,11 @@ PRESSURE_LIMIT_FACTOR = 10.0
 @njit(cache=True, forceinline=True, error_model="numpy")
 def plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover - compiled
     """d/dt (omega, p_L, A_sv) and 1.0 if the radicand was clipped (the plant's equations, once)."""
-    return _rhs_held(w, p, a, u, tl / jj, a1, a2, a4, a5, a6, a7, a8, ps)
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _rhs_held(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover - compiled
-    """`plant_rhs` with the torque's term T_L / J given (``tlj``: held over a step, and
-    over the samples between torque steps in the engine, it is divided out once)."""
     s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
     rad = ps - p * s
     clipped = 1.0 if rad < 0.0 else 0.0
     rad = 0.0 if rad < 0.0 else rad
-    dw = -a1 * w + a2 * p + tlj
+    dw = -a1 * w + a2 * p + tl / jj
     dp = -a4 * w - a5 * p + a6 * math.sqrt(rad) * a
     da = -a7 * a + a8 * u
     return dw, dp, da, clipped
@@ -280,23 +270,16 @@ def _rhs_held(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no co
 def plant_rk4(w, p, a, u, tl, h, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover
     """One classical RK4 step of length ``h`` with u and T_L held: the new (omega, p_L,
     A_sv) and how many of its four stages clipped the radicand (a float)."""
-    return _rk4_held(w, p, a, u, tl / jj, h, h / 6.0, a1, a2, a4, a5, a6, a7, a8, ps)
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _rk4_held(w, p, a, u, tlj, h, h6, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover
-    """`plant_rk4` with T_L / J (``tlj``) and h / 6 (``h6``) given: the engine keeps both
-    per lane (the same quotients, divided once instead of at every sample)."""
-    d1w, d1p, d1a, c1 = _rhs_held(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps)
-    d2w, d2p, d2a, c2 = _rhs_held(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u,
-                                  tlj, a1, a2, a4, a5, a6, a7, a8, ps)
-    d3w, d3p, d3a, c3 = _rhs_held(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u,
-                                  tlj, a1, a2, a4, a5, a6, a7, a8, ps)
-    d4w, d4p, d4a, c4 = _rhs_held(w + h * d3w, p + h * d3p, a + h * d3a, u, tlj,
-                                  a1, a2, a4, a5, a6, a7, a8, ps)
-    w += h6 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
-    p += h6 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
-    a += h6 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
+    d1w, d1p, d1a, c1 = plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d2w, d2p, d2a, c2 = plant_rhs(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d3w, d3p, d3a, c3 = plant_rhs(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    d4w, d4p, d4a, c4 = plant_rhs(w + h * d3w, p + h * d3p, a + h * d3a, u, tl,
+                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
+    w += h / 6.0 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
+    p += h / 6.0 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
+    a += h / 6.0 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
     return w, p, a, c1 + c2 + c3 + c4
 
 
@@ -374,104 +357,82 @@ class Slot(IntEnum):
     A2TS = W + 21
     QW = W + 22
     QT = W + 23
-    TLJ = W + 24  # T_L / J of the true plant (the held torque's term)
-    H6 = W + 25  # h / 6
-    TNJ = W + 26  # the DSC's nominal torque / J of the model
     # this sample
-    U = W + 27
-    UCMD = W + 28
-    V = W + 29
-    AUTH = W + 30
-    CLIPS = W + 31
+    U = W + 24
+    UCMD = W + 25
+    V = W + 26
+    AUTH = W + 27
+    CLIPS = W + 28
     # run bookkeeping
-    BAD = W + 32
-    N = W + 33
-    ENDED = W + 34
-    NEXT_EVENT = W + 35
-    NEXT_REF = W + 36
-    REF_J = W + 37
-    NEXT_TQ = W + 38
-    TQ_J = W + 39
-    SEG_J = W + 40
-    SEG_OUT = W + 41
+    BAD = W + 29
+    N = W + 30
+    ENDED = W + 31
+    NEXT_EVENT = W + 32
+    NEXT_REF = W + 33
+    REF_J = W + 34
+    NEXT_TQ = W + 35
+    TQ_J = W + 36
+    SEG_J = W + 37
+    SEG_OUT = W + 38
     # counters (Counter order)
-    N_CLIPPED = W + 42
-    N_FLOORED = W + 43
-    N_SATURATED = W + 44
+    N_CLIPPED = W + 39
+    N_FLOORED = W + 40
+    N_SATURATED = W + 41
     # run metrics: running sums and extrema
-    IAE = W + 45
-    ISE = W + 46
-    ITAE = W + 47
-    TV = W + 48
-    U_PREV = W + 49
-    HAS_PREV = W + 50
-    U_MAX = W + 51
-    N_SAT = W + 52
-    V_MAX = W + 53
-    V_ANY = W + 54
-    LAST_E = W + 55
-    LAST_REF = W + 56
+    IAE = W + 42
+    ISE = W + 43
+    ITAE = W + 44
+    TV = W + 45
+    U_PREV = W + 46
+    HAS_PREV = W + 47
+    U_MAX = W + 48
+    N_SAT = W + 49
+    V_MAX = W + 50
+    V_ANY = W + 51
+    LAST_E = W + 52
+    LAST_REF = W + 53
     # the open segment
-    SEG_ON = W + 57
-    SEG_I0 = W + 58
-    SEG_I1 = W + 59
-    SEG_ISREF = W + 60
-    SEG_Y0 = W + 61
-    SEG_TARGET = W + 62
-    SEG_STEP = W + 63
-    SEG_SGN = W + 64
-    SEG_BAND = W + 65
-    SEG_T10 = W + 66
-    SEG_T90 = W + 67
-    SEG_MX = W + 68
-    SEG_TAIL_AT = W + 69
-    SEG_TAIL_ON = W + 70
-    SEG_SSE = W + 71
-    SEG_PEAK = W + 72
-    SEG_OUT_PREV = W + 73
-    SEG_OUT_EVER = W + 74
-    SEG_T_AFTER = W + 75
-    SEG_TQ = W + 76
+    SEG_ON = W + 54
+    SEG_I0 = W + 55
+    SEG_I1 = W + 56
+    SEG_ISREF = W + 57
+    SEG_Y0 = W + 58
+    SEG_TARGET = W + 59
+    SEG_STEP = W + 60
+    SEG_SGN = W + 61
+    SEG_BAND = W + 62
+    SEG_T10 = W + 63
+    SEG_T90 = W + 64
+    SEG_MX = W + 65
+    SEG_TAIL_AT = W + 66
+    SEG_TAIL_ON = W + 67
+    SEG_SSE = W + 68
+    SEG_PEAK = W + 69
+    SEG_OUT_PREV = W + 70
+    SEG_OUT_EVER = W + 71
+    SEG_T_AFTER = W + 72
+    SEG_TQ = W + 73
     # the tail window
-    TAIL_AT = W + 77
-    TAIL_ON = W + 78
-    TAIL_M = W + 79
-    TAIL_COUNT = W + 80
-    TAIL_SUM = W + 81
-    TAIL_MIN = W + 82
-    TAIL_MAX = W + 83
-    TAIL_H = W + 84
-    TAIL_DIR = W + 85
-    TAIL_EXT = W + 86
-    TAIL_REV = W + 87
-    TAIL_SAT = W + 88
-    TAIL_CLIP = W + 89
-    TAIL_AUTH = W + 90
-    # the open segment's rise tests: (w - y0) / step >= 0.1 (0.9) iff lo <= w - y0 <= hi
-    SEG_LO10 = W + 91
-    SEG_HI10 = W + 92
-    SEG_LO90 = W + 93
-    SEG_HI90 = W + 94
-    # this sample's measurement noise (copied in from `Trace.NW`, `Trace.NP`)
-    NW = W + 95
-    NP = W + 96
+    TAIL_AT = W + 74
+    TAIL_ON = W + 75
+    TAIL_M = W + 76
+    TAIL_COUNT = W + 77
+    TAIL_SUM = W + 78
+    TAIL_MIN = W + 79
+    TAIL_MAX = W + 80
+    TAIL_H = W + 81
+    TAIL_DIR = W + 82
+    TAIL_EXT = W + 83
+    TAIL_REV = W + 84
+    TAIL_SAT = W + 85
+    TAIL_CLIP = W + 86
+    TAIL_AUTH = W + 87
+    # this sample's measurement noise (copied in from the noise buffers)
+    NW = W + 88
+    NP = W + 89
 
 
 N_SLOTS = Slot.NP + 1
-
-
-class Trace(IntEnum):
-    """Per-sample rows of the engine's second array ``X`` (shape (samples, N_TRACE, lanes)):
-    the measurement noise it reads and the traces the metrics' end needs (omega - omega_ref
-    and V of each sample), in one array so that the lane loop touches two arrays only."""
-
-    NW = 0
-    NP = 1
-    ERR = 2
-    V = 3
-
-
-N_TRACE = len(Trace)
 
 NEVER = 1 << 62
 """An event index no run reaches."""
@@ -586,17 +547,14 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts, started):  # pragma: no cover - c
         that = kt
         that_std = math.sqrt(max(p11, 0.0))
     S[c + CS.THAT, ln] = that
-    if kind == Kind.DSC:  # the nominal torque: T / J is a constant of the run (`Slot.TNJ`)
+    if kind == Kind.DSC:
         that = S[q + CP.TORQUE_NOMINAL, ln]
-        that_j = S[Slot.TNJ, ln]
-    else:
-        that_j = that / jj
     ahat = S[c + CS.AHAT, ln]
 
     al1_s, al2_s = S[c + CS.ALPHA1, ln], S[c + CS.ALPHA2, ln]
     x1 = w - ref
-    alpha1d = (a1 * w - that_j - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
-                                                                tanh)) / a2
+    alpha1d = (a1 * w - that / jj - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
+                                                                   tanh)) / a2
     al1 = alpha1d if first else al1_s
     dalpha1 = (alpha1d - al1) / S[q + CP.TAU1, ln]
     x2 = p - al1
@@ -685,7 +643,6 @@ def _law_constants(S, ln, ts):  # pragma: no cover - compiled
     S[Slot.QW, ln] = (a2 * ts * S[q + CP.KF_PRESSURE_MEAS, ln]) ** 2 + (
         S[q + CP.KF_OMEGA_PROCESS, ln] * ts) ** 2
     S[Slot.QT, ln] = S[q + CP.KF_TORQUE_WALK, ln] ** 2 * ts
-    S[Slot.TNJ, ln] = S[q + CP.TORQUE_NOMINAL, ln] / jj
 
 
 @njit(cache=True, error_model="numpy")
@@ -866,14 +823,11 @@ def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - com
     err = w - r
     aerr = abs(err)
     on = S[Slot.SEG_ON, ln] != 0.0
-    # (w - y0) / step >= 0.1 and >= 0.9 as bounds on w - y0 (`segment_open`): no division
-    dy = w - S[Slot.SEG_Y0, ln]
-    r10 = (dy >= S[Slot.SEG_LO10, ln]) & (dy <= S[Slot.SEG_HI10, ln])
-    r90 = (dy >= S[Slot.SEG_LO90, ln]) & (dy <= S[Slot.SEG_HI90, ln])
+    frac = (w - S[Slot.SEG_Y0, ln]) / S[Slot.SEG_STEP, ln]
     t10 = S[Slot.SEG_T10, ln]
     t90 = S[Slot.SEG_T90, ln]
-    S[Slot.SEG_T10, ln] = t if (on & (t10 != t10) & r10) else t10
-    S[Slot.SEG_T90, ln] = t if (on & (t90 != t90) & r90) else t90
+    S[Slot.SEG_T10, ln] = t if (on & (t10 != t10) & (frac >= 0.1)) else t10
+    S[Slot.SEG_T90, ln] = t if (on & (t90 != t90) & (frac >= 0.9)) else t90
     d = (w - S[Slot.SEG_TARGET, ln]) * S[Slot.SEG_SGN, ln]
     mx = S[Slot.SEG_MX, ln]
     S[Slot.SEG_MX, ln] = d if (on & ((d > mx) | (d != d))) else mx
@@ -938,50 +892,6 @@ def _metrics_tail(S, ln, err, ucmd, umax, auth, clipped):  # pragma: no cover - 
 
 
 @njit(cache=True, error_model="numpy")
-def _order_key(x):  # pragma: no cover - compiled
-    """An integer that orders doubles as their values (-0.0 and 0.0 alike; not NaN)."""
-    b = np.array([x]).view(np.int64)[0]
-    return b if b >= 0 else -(b & 0x7FFFFFFFFFFFFFFF)
-
-
-@njit(cache=True, error_model="numpy")
-def _from_key(k):  # pragma: no cover - compiled
-    """The double of `_order_key` ``k`` (0: 0.0)."""
-    b = k if k >= 0 else (-k) | np.int64(-0x8000000000000000)
-    return np.array([b]).view(np.float64)[0]
-
-
-@njit(cache=True, error_model="numpy")
-def _reach_bounds(step, frac):  # pragma: no cover - compiled
-    """(lo, hi) such that ``d / step >= frac`` (IEEE division, rounded) holds exactly for
-    the doubles d in [lo, hi]: the quotient is monotone in d, so the set is an interval
-    reaching to an infinity, and a bisection over the ordered doubles finds its end. For
-    a nonzero finite ``step`` and ``frac`` > 0; the running rise-time test then needs no
-    division per sample."""
-    a = _order_key(-math.inf)
-    b = _order_key(math.inf)
-    if step > 0.0:  # [lo, inf]: the smallest d that reaches frac
-        if _from_key(a) / step >= frac:
-            return -math.inf, math.inf
-        while a + 1 < b:  # d(a) does not reach, d(b) does
-            m = (a >> 1) + (b >> 1) + (a & b & 1)  # (a + b) // 2 without overflow
-            if _from_key(m) / step >= frac:
-                b = m
-            else:
-                a = m
-        return _from_key(b), math.inf
-    if _from_key(b) / step >= frac:  # step < 0: [-inf, hi], the largest d that reaches
-        return -math.inf, math.inf
-    while a + 1 < b:  # d(a) reaches, d(b) does not
-        m = (a >> 1) + (b >> 1) + (a & b & 1)
-        if _from_key(m) / step >= frac:
-            a = m
-        else:
-            b = m
-    return -math.inf, _from_key(a)
-
-
-@njit(cache=True, error_model="numpy")
 def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # pragma: no cover
     """Open lane ``ln``'s segment of samples [i0, i1) (first sample at ``t0``)."""
     nan = math.nan
@@ -998,15 +908,6 @@ def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # p
         else band_frac * abs(target)
     S[Slot.SEG_T10, ln] = nan
     S[Slot.SEG_T90, ln] = nan
-    # The rise time (10 % to 90 % of the step) of a reference step; none elsewhere
-    # (`segment_close` reports it for those alone): bounds nothing reaches.
-    rising = is_ref and abs(step) > 0.0 and math.isfinite(step)
-    lo10, hi10 = _reach_bounds(step, 0.1) if rising else (math.inf, -math.inf)
-    lo90, hi90 = _reach_bounds(step, 0.9) if rising else (math.inf, -math.inf)
-    S[Slot.SEG_LO10, ln] = lo10
-    S[Slot.SEG_HI10, ln] = hi10
-    S[Slot.SEG_LO90, ln] = lo90
-    S[Slot.SEG_HI90, ln] = hi90
     S[Slot.SEG_MX, ln] = -math.inf
     tail = max(1, _round_half_even(0.1 * (i1 - i0)))
     S[Slot.SEG_TAIL_AT, ln] = i1 - tail
@@ -1184,9 +1085,8 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
     skind[:] = SegmentKind.NONE
     S[Slot.UMAX, 0] = umax
     metrics_begin(S, 0, n, ts, ref[n - 1] if n > 0 else 0.0)
-    X = np.empty((n, N_TRACE, 1))  # the engine's trace layout: one compiled signature
-    err = X[:, Trace.ERR, :]
-    vtr = X[:, Trace.V, :]
+    err = np.empty((n, 1))
+    vtr = np.empty((n, 1))
     for k in range(n):
         err[k, 0] = w[k] - ref[k]
         vtr[k, 0] = v[k]
@@ -1295,7 +1195,6 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.X0W, ln] = runs.x0[i, 0]
     S[Slot.TS, ln] = ts
     S[Slot.H, ln] = ts / runs.substeps[i]
-    S[Slot.H6, ln] = S[Slot.H, ln] / 6.0
     S[Slot.UMAX, ln] = runs.plant[i, PC.UMAX]
     S[Slot.PLIM, ln] = PRESSURE_LIMIT_FACTOR * runs.plant[i, PC.PS]
     S[Slot.BAD, ln] = -1.0
@@ -1315,7 +1214,6 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.NEXT_REF, ln] = _first_sample(prof.ref_t[i, 1], ts, 0.0, 0, NEVER) if nr > 1 else NEVER
     S[Slot.TQ_J, ln] = 0.0
     S[Slot.TL, ln] = prof.tq_v[i, 0]
-    S[Slot.TLJ, ln] = prof.tq_v[i, 0] / runs.plant[i, PC.J]
     S[Slot.SEG_J, ln] = 0.0
     S[Slot.SEG_OUT, ln] = 0.0
 
@@ -1332,21 +1230,19 @@ def _next_torque(S, ln, i, prof, runs, k):  # pragma: no cover - compiled
 
 @njit(cache=True, forceinline=True, error_model="numpy")
 def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
-    """Advance lane ln's torque pointer to time ``tj`` (the loop's rule); the torque (and
-    its term T_L / J into `Slot.TLJ`)."""
+    """Advance lane ln's torque pointer to time ``tj`` (the loop's rule); the torque."""
     j = int(S[Slot.TQ_J, ln])
     while j + 1 < prof.tq_len[i] and prof.tq_t[i, j + 1] <= tj + 1e-12:
         j += 1
     S[Slot.TQ_J, ln] = j
     S[Slot.TL, ln] = prof.tq_v[i, j]
-    S[Slot.TLJ, ln] = prof.tq_v[i, j] / S[Slot.PLANT + PC.J, ln]
     return prof.tq_v[i, j]
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _lane_control(S, ln, k, kind, tanh, started, nwk, npk):  # pragma: no cover - compiled
+def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
     """Lane ``ln`` at sample ``k``: check its state (the first bad sample into `Slot.BAD`),
-    measure it (adding the noise ``nwk``, ``npk``), run the law (`law_step`, ``started``
+    measure it (the noise of `Slot.NW`, `Slot.NP`), run the law (`law_step`, ``started``
     as there) and hold the voltage, counting saturated and floored samples. Returns
     (ts, omega, p_L, A_sv, omega and p_L measured, the reference, the held u, what
     `law_step` returned)."""
@@ -1355,8 +1251,8 @@ def _lane_control(S, ln, k, kind, tanh, started, nwk, npk):  # pragma: no cover 
     # `&` and `|`, not `and` and `or`: no short-circuit branch in the lane loop
     finite = math.isfinite(w) & math.isfinite(p) & math.isfinite(a)
     fail = (not finite) | (abs(w) > OMEGA_LIMIT_RAD_S) | (abs(p) > S[Slot.PLIM, ln])
-    wm = w + nwk
-    pm = p + npk
+    wm = w + S[Slot.NW, ln]
+    pm = p + S[Slot.NP, ln]
     r = S[Slot.REF, ln]
     law = law_step(kind, tanh, S, ln, wm, pm, r, ts, started)
     u_cmd = law[0]
@@ -1398,23 +1294,27 @@ def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - c
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, X, log, log_on, stop, score):
-    # pragma: no cover - compiled
+def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
+             stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
     control, hold, update, integrate, score. ``general``: look the torque up at every RK4
     step (samples in which a step takes effect); otherwise every lane's torque is
     `Slot.TL`. ``stop``: return at lane 0's first bad sample. Returns True if stopped.
     ``score``: add each sample to the running metrics (`metrics_sample`; a logged run
-    is scored from its channels instead, so `engine_one` leaves them out). ``X``: the
-    per-sample array (`Trace` layout): the noise read from it, the traces written to it.
+    is scored from its channels instead, so `engine_one` leaves them out).
 
     The sample loop is inside: a call per sample, passing a dozen arrays, cost more
     than the sample (their reference counts, taken and dropped at every call)."""
     lanes = S.shape[1]
     for k in range(k0, k1):
+        # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
+        # overlap check per array and row, and past its limit it does not vectorize): the
+        # noise is copied in first, the error and V traces copied out last.
         for ln in range(lanes):
-            ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False,
-                                                           X[k, Trace.NW, ln], X[k, Trace.NP, ln])
+            S[Slot.NW, ln] = nw[k, ln]
+            S[Slot.NP, ln] = npr[k, ln]
+        for ln in range(lanes):
+            ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False)
             u_cmd, v, auth = law[0], law[6], law[11]
             S[Slot.W_START, ln] = w
             S[Slot.U, ln] = u
@@ -1435,11 +1335,10 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, X, log, log_on, s
                     tl = S[Slot.TL, ln]
                 if log_on and j == 0:
                     log[Row.torque_nm, k] = tl
-                w, p, a, clips = _rk4_held(S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln],
-                                           S[Slot.U, ln], S[Slot.TLJ, ln], h, S[Slot.H6, ln],
-                                           S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                w, p, a, clips = plant_rk4(S[Slot.W, ln], S[Slot.P, ln], S[Slot.A, ln], S[Slot.U, ln], tl,
+                                           h, S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
                                            S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
-                                           S[c + PC.A8, ln], S[c + PC.PS, ln])
+                                           S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
                 S[Slot.W, ln] = w
                 S[Slot.P, ln] = p
                 S[Slot.A, ln] = a
@@ -1455,8 +1354,9 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, X, log, log_on, s
             if score:
                 metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln],
                                v, S[Slot.AUTH, ln], clips)
-            X[k, Trace.ERR, ln] = w - r
-            X[k, Trace.V, ln] = v
+        for ln in range(lanes):
+            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+            vtr[k, ln] = S[Slot.V, ln]
         if stop and S[Slot.BAD, 0] >= 0.0:
             return True
     return False
@@ -1472,80 +1372,48 @@ def _any_open(S, row):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _noise_in(S, X, k, o):  # pragma: no cover - compiled
-    """Copy sample ``k``'s noise of lanes ``o`` to ``o + 7`` from ``X`` into `Slot.NW`,
-    `Slot.NP`: all eight loads before the stores, so that LLVM makes one vector load and
-    store of each (in a loop, or with a load and a store a lane, each store might
-    overlap the next lane's load and it copies lane by lane). The lane loop itself
-    touches ``S`` alone: with a second array in it, LLVM checks the two for overlap at
-    every sample (a check per pair of rows, more than the sample's work) or, for a
-    loop of 8, does not vectorize it at all."""
-    for j, row in ((Trace.NW, Slot.NW), (Trace.NP, Slot.NP)):
-        x0, x1, x2, x3 = X[k, j, o], X[k, j, o + 1], X[k, j, o + 2], X[k, j, o + 3]
-        x4, x5, x6, x7 = X[k, j, o + 4], X[k, j, o + 5], X[k, j, o + 6], X[k, j, o + 7]
-        S[row, o], S[row, o + 1], S[row, o + 2], S[row, o + 3] = x0, x1, x2, x3
-        S[row, o + 4], S[row, o + 5], S[row, o + 6], S[row, o + 7] = x4, x5, x6, x7
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _traces_out(S, X, k, o):  # pragma: no cover - compiled
-    """Copy sample ``k``'s omega - omega_ref (`Slot.W_START` - `Slot.REF`) and V of lanes
-    ``o`` to ``o + 7`` into ``X``, the loads before the stores (see `_noise_in`)."""
-    w, r = Slot.W_START, Slot.REF
-    e0, e1, e2, e3 = S[w, o] - S[r, o], S[w, o + 1] - S[r, o + 1], S[w, o + 2] - S[r, o + 2], \
-        S[w, o + 3] - S[r, o + 3]
-    e4, e5, e6, e7 = S[w, o + 4] - S[r, o + 4], S[w, o + 5] - S[r, o + 5], \
-        S[w, o + 6] - S[r, o + 6], S[w, o + 7] - S[r, o + 7]
-    v0, v1, v2, v3 = S[Slot.V, o], S[Slot.V, o + 1], S[Slot.V, o + 2], S[Slot.V, o + 3]
-    v4, v5, v6, v7 = S[Slot.V, o + 4], S[Slot.V, o + 5], S[Slot.V, o + 6], S[Slot.V, o + 7]
-    e = Trace.ERR
-    X[k, e, o], X[k, e, o + 1], X[k, e, o + 2], X[k, e, o + 3] = e0, e1, e2, e3
-    X[k, e, o + 4], X[k, e, o + 5], X[k, e, o + 6], X[k, e, o + 7] = e4, e5, e6, e7
-    v = Trace.V
-    X[k, v, o], X[k, v, o + 1], X[k, v, o + 2], X[k, v, o + 3] = v0, v1, v2, v3
-    X[k, v, o + 4], X[k, v, o + 5], X[k, v, o + 6], X[k, v, o + 7] = v4, v5, v6, v7
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _samples_one_step(S, k0, k1, kind, tanh, X, tail):  # pragma: no cover - compiled
+def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
+    # pragma: no cover - compiled
     """`_samples` of the samples between events (the torque held, nothing logged, every
     sample scored) for one RK4 step a sample, in one lane loop: check, measure, control,
-    hold, update, score, integrate a lane in turn, its values in registers between the
-    stages instead of rows of ``S`` (the rows `_samples` passes from stage to stage,
+    hold, update, integrate and score a lane in turn, its values in registers between
+    the stages instead of rows of ``S`` (the rows `_samples` passes from stage to stage,
     `Slot.U` to `Slot.CLIPS`, are written anew by each sample that reads them; the
-    traces' two are kept), the noise copied in before and the traces out after it
-    (`_noise_in`, `_traces_out`). The same operations on each lane as `_samples`, in
-    the same order (the same bits). ``tail``: some lane's tail window is open; when none
-    is, the window's bookkeeping (which would leave every row as it is) is left out."""
+    traces' two are kept). The same operations on each lane as `_samples`,
+    in the same order (the same bits). ``tail``: some lane's tail window is open; when
+    none is, the window's bookkeeping (which would leave every row as it is) is left
+    out."""
     c = Slot.PLANT
     for k in range(k0, k1):
-        for o in range(0, LANES, LANES):
-            _noise_in(S, X, k, o)
+        for ln in range(LANES):  # the noise in first (see `_samples`)
+            S[Slot.NW, ln] = nw[k, ln]
+            S[Slot.NP, ln] = npr[k, ln]
         for ln in range(LANES):
-            ts, w, p, a, wm, _, r, u, law = _lane_control(S, ln, k, kind, tanh, True,
-                                                          S[Slot.NW, ln], S[Slot.NP, ln])
+            ts, w, p, a, wm, _, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
             u_cmd, v, auth = law[0], law[6], law[11]
             law_update(kind, S, ln, wm, r, u_cmd, u, ts)
-            w1, p1, a1, c1 = _rk4_held(w, p, a, u, S[Slot.TLJ, ln], S[Slot.H, ln],
-                                       S[Slot.H6, ln], S[c + PC.A1, ln], S[c + PC.A2, ln],
-                                       S[c + PC.A4, ln], S[c + PC.A5, ln], S[c + PC.A6, ln],
-                                       S[c + PC.A7, ln], S[c + PC.A8, ln], S[c + PC.PS, ln])
+            w1, p1, a1, c1 = plant_rk4(w, p, a, u, S[Slot.TL, ln], S[Slot.H, ln],
+                                       S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
+                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
+                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
             S[Slot.W, ln] = w1
             S[Slot.P, ln] = p1
             S[Slot.A, ln] = a1
             clips = 0.0 + c1
             S[Slot.N_CLIPPED, ln] += clips
             e, um = _metrics_run(S, ln, k * ts, w, r, u, u_cmd, v, True)
-            S[Slot.W_START, ln] = w
-            S[Slot.V, ln] = v
             if tail:
                 _metrics_tail(S, ln, e, u_cmd, um, auth, clips)
-        for o in range(0, LANES, LANES):
-            _traces_out(S, X, k, o)
+            S[Slot.W_START, ln] = w
+            S[Slot.V, ln] = v
+        for ln in range(LANES):  # the traces out last (see `_samples`)
+            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
+            vtr[k, ln] = S[Slot.V, ln]
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _logged_one_step(S, k0, k1, kind, tanh, X, log):  # pragma: no cover - compiled
+def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
+    # pragma: no cover - compiled
     """`_samples` of a logged run's samples between events (one lane, the torque held,
     one RK4 step a sample, stopping at the first bad sample, nothing scored) as one
     straight pass a sample, the values in registers from stage to stage (as
@@ -1553,24 +1421,26 @@ def _logged_one_step(S, k0, k1, kind, tanh, X, log):  # pragma: no cover - compi
     bits). Returns True if stopped."""
     c = Slot.PLANT
     for k in range(k0, k1):
-        ts, w, p, a, wm, pm, r, u, law = _lane_control(S, 0, k, kind, tanh, True,
-                                                       X[k, Trace.NW, 0], X[k, Trace.NP, 0])
+        S[Slot.NW, 0] = nw[k, 0]
+        S[Slot.NP, 0] = npr[k, 0]
+        ts, w, p, a, wm, pm, r, u, law = _lane_control(S, 0, k, kind, tanh, True)
         _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law)
         u_cmd, v = law[0], law[6]
         law_update(kind, S, 0, wm, r, u_cmd, u, ts)
-        log[Row.torque_nm, k] = S[Slot.TL, 0]
-        w1, p1, a1, c1 = _rk4_held(w, p, a, u, S[Slot.TLJ, 0], S[Slot.H, 0], S[Slot.H6, 0],
-                                   S[c + PC.A1, 0], S[c + PC.A2, 0], S[c + PC.A4, 0],
-                                   S[c + PC.A5, 0], S[c + PC.A6, 0], S[c + PC.A7, 0],
-                                   S[c + PC.A8, 0], S[c + PC.PS, 0])
+        tl = S[Slot.TL, 0]
+        log[Row.torque_nm, k] = tl
+        w1, p1, a1, c1 = plant_rk4(w, p, a, u, tl, S[Slot.H, 0], S[c + PC.A1, 0],
+                                   S[c + PC.A2, 0], S[c + PC.A4, 0], S[c + PC.A5, 0],
+                                   S[c + PC.A6, 0], S[c + PC.A7, 0], S[c + PC.A8, 0],
+                                   S[c + PC.J, 0], S[c + PC.PS, 0])
         S[Slot.W, 0] = w1
         S[Slot.P, 0] = p1
         S[Slot.A, 0] = a1
         clips = 0.0 + c1
         S[Slot.N_CLIPPED, 0] += clips
         log[N_ROWS, k] = clips
-        X[k, Trace.ERR, 0] = w - r
-        X[k, Trace.V, 0] = v
+        err[k, 0] = w - r
+        vtr[k, 0] = v
         if S[Slot.BAD, 0] >= 0.0:
             return True
     return False
@@ -1610,11 +1480,12 @@ def _lane_events(S, ln, k, i, lane, prof, segs, band_frac, growth, err, vtr, sco
 
 
 @njit(cache=True, error_model="numpy")
-def _sample_general(S, k, kind, tanh, nsub, rows, prof, X, log, log_on):
+def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, log_on):
     # pragma: no cover - compiled
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
     (one compiled copy: event samples, and every sample of `engine_one`)."""
-    _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, X, log, log_on, False, True)
+    _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
+             False, True)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1641,15 +1512,13 @@ def _next_events(S, k, nmax, rows, runs, prof, segs):  # pragma: no cover - comp
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _run_lanes(S, kind, tanh, rows, runs, prof, segs, X, band_frac, growth, scores, log):
-    # pragma: no cover - compiled
+def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+               scores, log):  # pragma: no cover - compiled
     """Run the lanes of ``S`` (runs ``rows``) to their ends: a sample in which some lane
     has an event (a step, a segment or window edge, its end) runs with the general
     torque look-up (`_sample_general`), the samples in between in the vectorized loop
     (`_sample` with the law's kind and switching family as constants)."""
     lanes = S.shape[1]
-    err = X[:, Trace.ERR, :]
-    vtr = X[:, Trace.V, :]
     nsub = runs.substeps[rows[0]]
     nmax = 0
     for ln in range(lanes):
@@ -1660,23 +1529,23 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, X, band_frac, growth, scor
         if k >= nmax:
             break
         _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
-                        rows, prof, X, log, log.shape[1] > 0)
+                        rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
         if nsub != 1 or lanes != LANES:
-            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, X, log, False, False,
-                     True)
+            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log,
+                     False, False, True)
         elif _any_open(S, Slot.TAIL_ON):
-            _samples_one_step(S, k + 1, k1, kind, tanh, X, True)
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, True)
         else:
-            _samples_one_step(S, k + 1, k1, kind, tanh, X, False)
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, False)
         k = k1
 
 
 @njit(cache=True, error_model="numpy")
-def _load_lanes(S, rows, runs, prof, noise, X, band_frac, dirty):
+def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
     # pragma: no cover - compiled
-    """Load runs ``rows`` into the lanes and their noise into ``X`` (`Trace.NW`, `Trace.NP`);
-    ``dirty``: ``X`` holds another group's noise. Returns the new ``dirty``."""
+    """Load runs ``rows`` into the lanes and their noise into ``nw``, ``npr`` (sample-major);
+    ``dirty``: the noise buffers hold another group's noise. Returns the new ``dirty``."""
     lanes = S.shape[1]
     noisy = False
     for ln in range(lanes):
@@ -1686,11 +1555,9 @@ def _load_lanes(S, rows, runs, prof, noise, X, band_frac, dirty):
         return False
     for ln in range(lanes):
         nr = noise.row[rows[ln]]
-        for k in range(X.shape[0]):
-            X[k, Trace.NW, ln] = (noise.omega[nr, k] if nr >= 0 and k < noise.omega.shape[1]
-                                  else 0.0)
-            X[k, Trace.NP, ln] = (noise.pressure[nr, k] if nr >= 0 and k < noise.pressure.shape[1]
-                                  else 0.0)
+        for k in range(nw.shape[0]):
+            nw[k, ln] = noise.omega[nr, k] if nr >= 0 and k < noise.omega.shape[1] else 0.0
+            npr[k, ln] = noise.pressure[nr, k] if nr >= 0 and k < noise.pressure.shape[1] else 0.0
     return noisy
 
 
@@ -1703,13 +1570,17 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
     for i in range(runs.n.shape[0]):
         nmax = max(nmax, runs.n[i] + 1)
     S = np.zeros((N_SLOTS, LANES))
-    X = np.zeros((nmax, N_TRACE, LANES))
+    err = np.empty((nmax, LANES))
+    vtr = np.empty((nmax, LANES))
+    nw = np.zeros((nmax, LANES))
+    npr = np.zeros((nmax, LANES))
     log = np.empty((N_ROWS + 2, 0))  # nothing logged
     dirty = False
     for g in range(groups.shape[0]):
         rows = groups[g]
-        dirty = _load_lanes(S, rows, runs, prof, noise, X, band_frac, dirty)
-        _run_lanes(S, kind, tanh, rows, runs, prof, segs, X, band_frac, growth, scores, log)
+        dirty = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty)
+        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+                   scores, log)
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
@@ -1721,26 +1592,27 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     the lane's held torque; every sample logged, none scored."""
     n = runs.n[0]
     S = np.zeros((N_SLOTS, 1))
-    X = np.zeros((n + 1, N_TRACE, 1))
-    err = X[:, Trace.ERR, :]
-    vtr = X[:, Trace.V, :]
+    err = np.empty((n + 1, 1))
+    vtr = np.empty((n + 1, 1))
+    nw = np.zeros((n + 1, 1))
+    npr = np.zeros((n + 1, 1))
     rows = np.zeros(1, dtype=np.int64)
     scores.bad[0] = -1
-    _load_lanes(S, rows, runs, prof, noise, X, band_frac, False)
+    _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, False)
     nsub = runs.substeps[0]
     k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
         _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
         if k >= n:
             break
-        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, X, log, True, True,
-                           False)
+        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr,
+                           log, True, True, False)
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
         if not stopped and nsub == 1:
-            stopped = _logged_one_step(S, k + 1, k1, kind, tanh, X, log)
+            stopped = _logged_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, log)
         elif not stopped:
-            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, X, log, True,
-                               True, False)
+            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err,
+                               vtr, log, True, True, False)
         if stopped:  # at the first bad sample
             scores.bad[0] = int(S[Slot.BAD, 0])
             break

@@ -153,24 +153,3 @@ def test_read_back_run_without_sample_counts_knows_no_clipping_only_when_none():
     clipped = type(run)(channels=run.channels, config=run.config, status=run.status,
                         counters={**run.counters, "plant_radicand_clipped": 4})
     assert math.isnan(compute_metrics(clipped).tail_radicand_clipped_samples)
-
-
-def test_rise_bounds_decide_as_the_division_does():
-    """The rise-time test without a division per sample (`_kernels._reach_bounds`):
-    ``lo <= d <= hi`` exactly where ``d / step >= frac``, at and around each bound and at
-    random d, for steps of either sign and many magnitudes (seed printed in failures)."""
-    from ehvs_analysis._kernels import _reach_bounds
-
-    rng = np.random.default_rng(SEED)
-    steps = [1.0, -1.0, 15.0, -40.0, 3e-7, -2.5e9, 0.1, 7.0 / 3.0, 5e-324, -1e308,
-             *rng.uniform(-500.0, 500.0, 40), *(10.0 ** rng.uniform(-300, 300, 20))]
-    for step in steps:
-        for frac in (0.1, 0.9):
-            lo, hi = _reach_bounds(step, frac)
-            assert (lo == -math.inf) != (hi == math.inf), (step, frac)  # one end is open
-            edge = hi if step < 0 else lo
-            near = [np.nextafter(edge, -math.inf), edge, np.nextafter(edge, math.inf),
-                    frac * step, -0.0, 0.0, math.inf, -math.inf]
-            for d in [*near, *(rng.standard_normal(50) * min(abs(step), 1e300) * 3)]:
-                d = float(d)
-                assert (d / step >= frac) == (lo <= d <= hi), (SEED, step, frac, d)
