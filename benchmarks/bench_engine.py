@@ -1,7 +1,7 @@
 """The lockstep engine per run against the engine it replaced and the scalar floor.
 
 Side by side in one process, repeated and interleaved (each round times every way
-once, in turn; medians and best of the rounds), on 2 s DSC runs of the torque-step
+once, in turn, every other round in the reverse order; medians and best of the rounds), on 2 s DSC runs of the torque-step
 case (20,001 samples, one RK4 step per 100 us sample), 64 plants over the bulk
 modulus:
 
@@ -196,8 +196,11 @@ def main() -> None:
         times: dict[str, list[float]] = {k: [] for k in ways}
         sim_times = []
         parts: dict[str, list[float]] = {"set-up": [], "loop": []}
-        for _ in range(args.rounds):
-            for name, fn in ways.items():
+        for rnd in range(args.rounds):
+            # every other round in the reverse order: on a shared machine a way's place in
+            # the round moved its time by 5-10 % (the first ran slowest)
+            order = list(ways.items())
+            for name, fn in order if rnd % 2 == 0 else order[::-1]:
                 t0 = time.perf_counter()
                 fn()
                 times[name].append(time.perf_counter() - t0)
