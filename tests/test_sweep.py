@@ -425,6 +425,49 @@ def test_local_pool_workers_run_blas_on_one_thread(tmp_path):
     assert workers == [[1, 1], [1, 1]]
 
 
+def _fresh_allocation_faults(_: object = None, rounds: int = 40, mb: int = 2) -> int:
+    """Minor page faults of this process over ``rounds`` arrays of ``mb`` MB, each written
+    whole and freed: about ``mb * 256`` a round where every one is a fresh mmap, about none
+    where the heap is reused."""
+    import resource
+
+    import numpy as np
+
+    np.ones(mb << 17)  # the first one may fault anyway
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(rounds):
+        np.ones(mb << 17)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+_MALLOC = """
+import json
+from test_sweep import _fresh_allocation_faults
+from ehvs_analysis.sweep.executors import steady_malloc
+
+before = _fresh_allocation_faults()
+done = steady_malloc()
+print(json.dumps([before, done, steady_malloc(), _fresh_allocation_faults()]))
+"""
+
+
+def test_steady_malloc_reuses_the_heap_under_a_nannys_trim_threshold(tmp_path):
+    """Under dask's nanny environment (MALLOC_TRIM_THRESHOLD_=65536) every large array is a
+    fresh mmap that faults its pages in; after `steady_malloc` the heap is reused. Faults
+    counted by the kernel (getrusage) in a process of its own."""
+    import os
+
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536",
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
+                                          os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", _MALLOC], cwd=tmp_path, env=env, check=True,
+                         capture_output=True, text=True, timeout=120).stdout
+    before, done, again, after = json.loads(out)
+    assert done is True and again is True  # the second call answers the first's result
+    assert before >= 0.9 * 40 * 2 * 256  # every round faulted its 2 MB in (so this can fail)
+    assert after <= 0.05 * before
+
+
 def test_local_pool_maps_in_order_and_as_completed():
     items = list(range(40))
     with open_executor(workers=2) as ex:
@@ -503,9 +546,20 @@ def test_warm_has_run_in_every_dask_worker(dask_cluster):
 
             return sorted(executors._WARMED)
 
+        def trim() -> str | None:
+            import os
+
+            return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
         per_worker = client.run(marks)
+        environ = client.run(trim)
+        faults = client.run(_fresh_allocation_faults)
     assert len(per_worker) == 2
     assert all("math.factorial(9,)" in m for m in per_worker.values())
+    # The nanny's environment is there, and the warm undid its effect (`steady_malloc`):
+    # 40 arrays of 2 MB, about 20,000 faults each under the nanny's threshold.
+    assert set(environ.values()) == {"65536"}
+    assert all(f <= 1000 for f in faults.values()), faults
 
 
 @pytest.mark.slow

@@ -48,7 +48,7 @@ from typing import Any, Protocol, TypeVar
 from ..errors import ExecutorError
 
 __all__ = ["Executor", "ExecutorError", "compile_lock", "open_executor", "single_thread_blas",
-           "warmed"]
+           "steady_malloc", "warmed"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -124,13 +124,56 @@ def compile_lock() -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
+MALLOC_MMAP_THRESHOLD = 32 << 20
+"""What `steady_malloc` sets glibc's mmap threshold to (bytes): the ceiling its dynamic
+threshold rises to on 64-bit Linux (``DEFAULT_MMAP_THRESHOLD_MAX``); the trim threshold is
+twice it, as that dynamic rule sets it."""
+_MALLOC_ENVIRON = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
+                   "MALLOC_MMAP_MAX_")
+_STEADY: list[bool] = []  # [whether mallopt was called], once a process
+
+
+def steady_malloc() -> bool:
+    """Give this process glibc's default reuse of freed memory back, if its environment
+    took it away; True if it did so (once a process; later calls return the first answer).
+
+    dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``
+    (``distributed.nanny.pre-spawn-environ``). Any of glibc's ``MALLOC_*`` thresholds in the
+    environment switches off its dynamic mmap threshold: every allocation of 128 kB or more
+    (a block's packed profiles and score arrays) is then a fresh mmap that page-faults on
+    first touch and is unmapped when freed, so each block faults its memory in again
+    (about 2,500 minor faults and a tenth more CPU a block of 128 two-second runs,
+    benchmarks/bench_sweep.py ``--malloc``). Here the thresholds are set to where the
+    dynamic rule would take them (`MALLOC_MMAP_THRESHOLD`, twice it for trimming): a block
+    reuses the heap the previous one freed, as in a local pool's worker. Nothing is done
+    without one of those variables, or without glibc.
+    """
+    if not _STEADY:
+        _STEADY.append(False)
+        if any(name in os.environ for name in _MALLOC_ENVIRON):
+            import ctypes
+            import ctypes.util
+
+            try:
+                mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+            except (OSError, AttributeError):  # pragma: no cover - not glibc
+                return False
+            m_trim_threshold, m_mmap_threshold = -1, -3  # malloc.h
+            _STEADY[0] = bool(mallopt(m_mmap_threshold, MALLOC_MMAP_THRESHOLD)
+                              and mallopt(m_trim_threshold, 2 * MALLOC_MMAP_THRESHOLD))
+    return _STEADY[0]
+
+
 _WARMED: set[str] = set()
 
 
 def warmed(warm: Callable[..., None], *args: Any) -> None:
     """Run ``warm(*args)`` (a small call that compiles numba code, or loads it from the
     cache) once per process and arguments, under `compile_lock`; later calls return at
-    once. A process forked after it inherits the compiled code and the mark."""
+    once. A process forked after it inherits the compiled code and the mark. The first call
+    in a process also runs `steady_malloc` (every worker of either executor warms before
+    its first item)."""
+    steady_malloc()
     key = f"{warm.__module__}.{warm.__qualname__}{args!r}"
     if key in _WARMED:
         return
@@ -147,6 +190,7 @@ def _worker_init(warm: list[tuple[Callable[..., None], tuple]] = ()) -> None:  #
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _BLAS_LIMIT.clear()  # a forked worker's copy of the parent's list: limit afresh
     single_thread_blas()
+    steady_malloc()
     for fn, args in warm:  # a spawned worker's `_LocalPool.warm` calls
         fn(*args)
 
