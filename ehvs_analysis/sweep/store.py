@@ -370,7 +370,9 @@ class SweepStore:
                         raise StoreError(f"{self.block_path(i)} was damaged after its commit "
                                          "(checksum) and is removed; allowed: the same command "
                                          "again runs it anew")
-                    table = pq.read_table(io.BytesIO(data))
+                    # ParquetFile, not read_table: no pyarrow.dataset to import (a tenth
+                    # of a second and more), and one thread for a block of a few rows.
+                    table = pq.ParquetFile(io.BytesIO(data)).read(use_threads=False)
                     if writer is None:
                         meta = dict(table.schema.metadata or {})
                         meta.update({
