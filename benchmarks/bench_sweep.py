@@ -23,13 +23,17 @@ Then how a block's rows are configured, per row: a `RunConfig` per row
 `packing.pack_block`; and the start-up of a sweep in a fresh process, phase by phase
 (imports, the draw, the segment count, compiling the engine from numba's cache, the
 pool's start, the client's block commits (checksum lines; the workers write the blocks)
-and the final join).
+and the final join). Last, a block's work as a worker does it (`runner.block_rows`, the
+table, its Parquet bytes) in fresh processes side by side: plain, under the environment
+dask's nanny gives its workers (``MALLOC_TRIM_THRESHOLD_=65536``), and under it after
+`executors.steady_malloc`: CPU and minor page faults per block.
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
 not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
 of sweep time on 2 cores; dask >= 90 % of the local pool's runs per second.
 
-Usage: ``python benchmarks/bench_sweep.py [--samples 5000]``
+Usage: ``python benchmarks/bench_sweep.py [--samples 5000]`` (``--malloc`` alone: the
+last part)
 """
 
 from __future__ import annotations
@@ -137,13 +141,97 @@ def startup(samples: int) -> dict[str, float]:
     return t
 
 
+MALLOC_WAYS = {"plain process": ({}, False),
+               "nanny's environment": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, False),
+               "nanny's environment, steady_malloc": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, True)}
+
+
+def block_costs(way: str, n_blocks: int = 8) -> dict[str, float]:
+    """In this (fresh) process, ``MALLOC_WAYS[way]``'s environment set by the caller: CPU s
+    and minor page faults per block of the spec, a block as a worker runs it, on a thread
+    that is not the main one (as dask's task thread), best of 3 passes over ``n_blocks``."""
+    import threading
+
+    from ehvs_analysis.sweep import runner
+    from ehvs_analysis.sweep.engine import warm_up
+    from ehvs_analysis.sweep.executors import steady_malloc
+    from ehvs_analysis.sweep.sampling import draw
+    from ehvs_analysis.sweep.store import encode_block
+
+    spec = parse_spec(SPEC, "benchmark spec")
+    values = draw(spec)
+    n_seg = runner._n_segments(spec, values)
+    size = spec.block_size
+    blocks = [(s, {k: v[s:s + size] for k, v in values.items()})
+              for s in range(0, n_blocks * size, size)]
+    warm_up(spec.controllers)  # not `runner._warm`, which would call steady_malloc
+    if MALLOC_WAYS[way][1]:
+        steady_malloc()
+    got: dict[str, float] = {}
+
+    def passes() -> None:
+        for s, blk in blocks[:1]:  # the first block's allocations are every way's
+            encode_block(runner._table(runner.block_rows(spec, s, blk, n_seg)))
+        for _ in range(3):
+            f0 = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+            c0 = time.thread_time()
+            for s, blk in blocks:
+                encode_block(runner._table(runner.block_rows(spec, s, blk, n_seg),
+                                           runner._unapplied(spec)))
+            cpu = (time.thread_time() - c0) / n_blocks
+            faults = (resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - f0) / n_blocks
+            if cpu < got.get("cpu_s", math.inf):
+                got.update(cpu_s=cpu, faults=faults)
+        got["runs"] = size * len(spec.controllers)
+
+    thread = threading.Thread(target=passes)
+    thread.start()
+    thread.join()
+    return got
+
+
+def malloc_costs(rounds: int = 2) -> dict[str, dict[str, float]]:
+    """`block_costs` of each way in fresh processes, the ways interleaved, the least CPU of
+    ``rounds`` per way."""
+    best: dict[str, dict[str, float]] = {}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    for _ in range(rounds):
+        for way, (extra, _steady) in MALLOC_WAYS.items():
+            out = subprocess.run([sys.executable, __file__, "--malloc-way", way],
+                                 env={**env, **extra}, capture_output=True, text=True,
+                                 check=True).stdout
+            got = json.loads(out.strip().splitlines()[-1])
+            if got["cpu_s"] < best.get(way, {}).get("cpu_s", math.inf):
+                best[way] = got
+    return best
+
+
+def print_malloc(costs: dict[str, dict[str, float]]) -> None:
+    plain = costs["plain process"]["cpu_s"]
+    runs = next(iter(costs.values()))["runs"]
+    print(f"a block of {runs} runs as a worker runs it (rows, table, Parquet bytes; a thread "
+          "that is not the main one; fresh processes, interleaved, best):")
+    for way, got in costs.items():
+        print(f"  {way:<40}{got['cpu_s'] * 1e3:>8.1f} ms CPU{got['faults']:>8.0f} minor "
+              f"faults{got['cpu_s'] / plain:>7.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=5000, help="plants (x 2 controllers)")
     ap.add_argument("--startup", action="store_true", help="time a sweep's start (JSON)")
+    ap.add_argument("--malloc", action="store_true",
+                    help="only a block's CPU and page faults under the nanny's environment")
+    ap.add_argument("--malloc-way", choices=list(MALLOC_WAYS), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.startup:
         print(json.dumps(startup(args.samples)))
+        return
+    if args.malloc_way:
+        print(json.dumps(block_costs(args.malloc_way)))
+        return
+    if args.malloc:
+        print_malloc(malloc_costs())
         return
     spec = parse_spec({**SPEC, "samples": args.samples}, "benchmark spec")
     configs = [spec.config(c) for c in spec.controllers]
@@ -262,6 +350,7 @@ def main() -> None:
     print("start-up of a sweep in a fresh process (s):")
     for name, sec in phases.items():
         print(f"  {name:<44}{sec:>8.3f}")
+    print_malloc(malloc_costs())
 
 
 if __name__ == "__main__":
