@@ -16,17 +16,20 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
   time (`SweepResult.elapsed_s`, the ``N runs in X s`` of ``ehvs sweep``: the runs
   themselves, from the first block sent, every worker having compiled or loaded the engine
   before) and the wall time from the call to the Parquet file; the two tables are
-  compared row for row.
+  compared row for row. Their CPU per run is that of every process taking part over the
+  call: this one (the client; on dask also `LocalCluster`'s scheduler, which runs in it)
+  and the pool's workers, or the cluster's nannies and workers (their warm included).
 
 Then how a block's rows are configured, per row: a `RunConfig` per row
 (`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
 `packing.pack_block`; and the start-up of a sweep in a fresh process, phase by phase
-(imports, the draw, the segment count, compiling the engine from numba's cache, the
-pool's start, the client's block commits (checksum lines; the workers write the blocks)
-and the final join). Last, a block's work as a worker does it (`runner.block_rows`, the
-table, its Parquet bytes) in fresh processes side by side: plain, under the environment
-dask's nanny gives its workers (``MALLOC_TRIM_THRESHOLD_=65536``), and under it after
-`executors.steady_malloc`: CPU and minor page faults per block.
+(imports, the draw with scipy.stats's import apart, the segment count, compiling the
+engine from numba's cache, the pool's start, the client's block commits (checksum lines;
+the workers write the blocks) and the final join). Last, a block's work as a worker does
+it (`runner.block_rows`, the table, its Parquet bytes) in fresh processes side by side:
+plain, under the environment dask's nanny gives its workers
+(``MALLOC_TRIM_THRESHOLD_=65536``), and under it after `executors.steady_malloc`: CPU and
+minor page faults per block.
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
 not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
@@ -107,8 +110,12 @@ def startup(samples: int) -> dict[str, float]:
          interpreter("import ehvs_analysis.cli, ehvs_analysis.sweep.runner") - bare}
     spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
     t0 = time.perf_counter()
+    from scipy.stats import qmc  # noqa: F401  (what a Sobol draw imports first)
+
+    t["draw: importing scipy.stats (for qmc.Sobol)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     values = draw(spec)
-    t["draw"] = time.perf_counter() - t0
+    t["draw: the points and their distributions"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runner._n_segments(spec, values)
     t["segment count"] = time.perf_counter() - t0
@@ -275,6 +282,18 @@ def main() -> None:
         per_compute = min(per_compute, (time.thread_time() - c0)
                           / (len(blocks) * spec.block_size * len(spec.controllers)))
 
+    def cluster_cpu() -> float:  # the live children: the cluster's nannies and workers
+        import psutil
+
+        total = 0.0
+        for child in psutil.Process().children(recursive=True):
+            try:
+                c = child.cpu_times()
+            except psutil.NoSuchProcess:
+                continue
+            total += c.user + c.system
+        return total
+
     def cpu_all() -> float:  # this process and every child it has reaped (pool workers)
         me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
         return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
@@ -288,10 +307,10 @@ def main() -> None:
 
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address="127.0.0.1:0") as cluster:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_all() + cluster_cpu()
             dask = run_sweep(spec, Path(tmp) / "dask", scheduler=cluster.scheduler_address,
                              progress=None)
-            wall_dask = time.perf_counter() - t0
+            wall_dask, cpu_dask = time.perf_counter() - t0, cpu_all() + cluster_cpu() - c0
             x_dask = dask.elapsed_s
         same = _same(local.table, dask.table)
         n_rows = local.table.num_rows  # read while the folder exists
@@ -323,7 +342,7 @@ def main() -> None:
     rows = [("simulate + compute_metrics, 1 proc", per_simulate * runs, cpu_simulate),
             ("engine run_block, 1 proc", per_engine * runs, cpu_engine),
             (f"ehvs sweep, local pool, {cores} proc", wall_local, cpu_local / runs),
-            ("ehvs sweep, dask, 2 workers", wall_dask, math.nan)]
+            ("ehvs sweep, dask, 2 workers", wall_dask, cpu_dask / runs)]
     for name, wall, cpu in rows:
         est = "  (x runs, est.)" if "1 proc" in name else ""
         print(f"{name:<38}{wall:>9.2f}{runs / wall:>9.0f}{wall / runs * 1e3:>9.3f}"
@@ -349,7 +368,7 @@ def main() -> None:
               f"{new / rows_ * 1e6:>15.2f}{old / new:>7.1f}")
     print("start-up of a sweep in a fresh process (s):")
     for name, sec in phases.items():
-        print(f"  {name:<44}{sec:>8.3f}")
+        print(f"  {name:<48}{sec:>8.3f}")
     print_malloc(malloc_costs())
 
 
