@@ -130,7 +130,7 @@ threshold rises to on 64-bit Linux (``DEFAULT_MMAP_THRESHOLD_MAX``); the trim th
 twice it, as that dynamic rule sets it."""
 _MALLOC_ENVIRON = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_",
                    "MALLOC_MMAP_MAX_")
-_STEADY: list[bool] = []  # [whether mallopt was called], once a process
+_STEADY: list[bool] = []  # [whether mallopt set the thresholds], once a process
 
 
 def steady_malloc() -> bool:
@@ -140,8 +140,8 @@ def steady_malloc() -> bool:
     dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``
     (``distributed.nanny.pre-spawn-environ``). Any of glibc's ``MALLOC_*`` thresholds in the
     environment switches off its dynamic mmap threshold: every allocation of 128 kB or more
-    (a block's packed profiles and score arrays) is then a fresh mmap that page-faults on
-    first touch and is unmapped when freed, so each block faults its memory in again
+    (a block's larger arrays) is then a fresh mmap that page-faults on first touch and is
+    unmapped when freed, so each block faults its memory in again
     (about 2,500 minor faults and a tenth more CPU a block of 128 two-second runs,
     benchmarks/bench_sweep.py ``--malloc``). Here the thresholds are set to where the
     dynamic rule would take them (`MALLOC_MMAP_THRESHOLD`, twice it for trimming): a block
