@@ -16,20 +16,27 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
   time (`SweepResult.elapsed_s`, the ``N runs in X s`` of ``ehvs sweep``: the runs
   themselves, from the first block sent, every worker having compiled or loaded the engine
   before) and the wall time from the call to the Parquet file; the two tables are
-  compared row for row.
+  compared row for row. Their CPU per run is that of every process taking part over the
+  call: this one (the client; on dask also `LocalCluster`'s scheduler, which runs in it)
+  and the pool's workers, or the cluster's nannies and workers (their warm included).
 
 Then how a block's rows are configured, per row: a `RunConfig` per row
 (`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
 `packing.pack_block`; and the start-up of a sweep in a fresh process, phase by phase
-(imports, the draw, the segment count, compiling the engine from numba's cache, the
-pool's start, the client's block commits (checksum lines; the workers write the blocks)
-and the final join).
+(imports, the draw with scipy.stats's import apart, the segment count, compiling the
+engine from numba's cache, the pool's start, the client's block commits (checksum lines;
+the workers write the blocks) and the final join). Last, a block's work as a worker does
+it (`runner.block_rows`, the table, its Parquet bytes) in fresh processes side by side:
+plain, under the environment dask's nanny gives its workers
+(``MALLOC_TRIM_THRESHOLD_=65536``), and under it after `executors.steady_malloc`: CPU and
+minor page faults per block.
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
 not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
 of sweep time on 2 cores; dask >= 90 % of the local pool's runs per second.
 
-Usage: ``python benchmarks/bench_sweep.py [--samples 5000]``
+Usage: ``python benchmarks/bench_sweep.py [--samples 5000]`` (``--malloc`` alone: the
+last part)
 """
 
 from __future__ import annotations
@@ -103,8 +110,12 @@ def startup(samples: int) -> dict[str, float]:
          interpreter("import ehvs_analysis.cli, ehvs_analysis.sweep.runner") - bare}
     spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
     t0 = time.perf_counter()
+    from scipy.stats import qmc  # noqa: F401  (what a Sobol draw imports first)
+
+    t["draw: importing scipy.stats (for qmc.Sobol)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     values = draw(spec)
-    t["draw"] = time.perf_counter() - t0
+    t["draw: the points and their distributions"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runner._n_segments(spec, values)
     t["segment count"] = time.perf_counter() - t0
@@ -137,13 +148,97 @@ def startup(samples: int) -> dict[str, float]:
     return t
 
 
+MALLOC_WAYS = {"plain process": ({}, False),
+               "nanny's environment": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, False),
+               "nanny's environment, steady_malloc": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, True)}
+
+
+def block_costs(way: str, n_blocks: int = 8) -> dict[str, float]:
+    """In this (fresh) process, ``MALLOC_WAYS[way]``'s environment set by the caller: CPU s
+    and minor page faults per block of the spec, a block as a worker runs it, on a thread
+    that is not the main one (as dask's task thread), best of 3 passes over ``n_blocks``."""
+    import threading
+
+    from ehvs_analysis.sweep import runner
+    from ehvs_analysis.sweep.engine import warm_up
+    from ehvs_analysis.sweep.executors import steady_malloc
+    from ehvs_analysis.sweep.sampling import draw
+    from ehvs_analysis.sweep.store import encode_block
+
+    spec = parse_spec(SPEC, "benchmark spec")
+    values = draw(spec)
+    n_seg = runner._n_segments(spec, values)
+    size = spec.block_size
+    blocks = [(s, {k: v[s:s + size] for k, v in values.items()})
+              for s in range(0, n_blocks * size, size)]
+    warm_up(spec.controllers)  # not `runner._warm`, which would call steady_malloc
+    if MALLOC_WAYS[way][1]:
+        steady_malloc()
+    got: dict[str, float] = {}
+
+    def passes() -> None:
+        for s, blk in blocks[:1]:  # the first block's allocations are every way's
+            encode_block(runner._table(runner.block_rows(spec, s, blk, n_seg)))
+        for _ in range(3):
+            f0 = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+            c0 = time.thread_time()
+            for s, blk in blocks:
+                encode_block(runner._table(runner.block_rows(spec, s, blk, n_seg),
+                                           runner._unapplied(spec)))
+            cpu = (time.thread_time() - c0) / n_blocks
+            faults = (resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - f0) / n_blocks
+            if cpu < got.get("cpu_s", math.inf):
+                got.update(cpu_s=cpu, faults=faults)
+        got["runs"] = size * len(spec.controllers)
+
+    thread = threading.Thread(target=passes)
+    thread.start()
+    thread.join()
+    return got
+
+
+def malloc_costs(rounds: int = 2) -> dict[str, dict[str, float]]:
+    """`block_costs` of each way in fresh processes, the ways interleaved, the least CPU of
+    ``rounds`` per way."""
+    best: dict[str, dict[str, float]] = {}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    for _ in range(rounds):
+        for way, (extra, _steady) in MALLOC_WAYS.items():
+            out = subprocess.run([sys.executable, __file__, "--malloc-way", way],
+                                 env={**env, **extra}, capture_output=True, text=True,
+                                 check=True).stdout
+            got = json.loads(out.strip().splitlines()[-1])
+            if got["cpu_s"] < best.get(way, {}).get("cpu_s", math.inf):
+                best[way] = got
+    return best
+
+
+def print_malloc(costs: dict[str, dict[str, float]]) -> None:
+    plain = costs["plain process"]["cpu_s"]
+    runs = next(iter(costs.values()))["runs"]
+    print(f"a block of {runs} runs as a worker runs it (rows, table, Parquet bytes; a thread "
+          "that is not the main one; fresh processes, interleaved, best):")
+    for way, got in costs.items():
+        print(f"  {way:<40}{got['cpu_s'] * 1e3:>8.1f} ms CPU{got['faults']:>8.0f} minor "
+              f"faults{got['cpu_s'] / plain:>7.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=5000, help="plants (x 2 controllers)")
     ap.add_argument("--startup", action="store_true", help="time a sweep's start (JSON)")
+    ap.add_argument("--malloc", action="store_true",
+                    help="only a block's CPU and page faults under the nanny's environment")
+    ap.add_argument("--malloc-way", choices=list(MALLOC_WAYS), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.startup:
         print(json.dumps(startup(args.samples)))
+        return
+    if args.malloc_way:
+        print(json.dumps(block_costs(args.malloc_way)))
+        return
+    if args.malloc:
+        print_malloc(malloc_costs())
         return
     spec = parse_spec({**SPEC, "samples": args.samples}, "benchmark spec")
     configs = [spec.config(c) for c in spec.controllers]
@@ -187,6 +282,18 @@ def main() -> None:
         per_compute = min(per_compute, (time.thread_time() - c0)
                           / (len(blocks) * spec.block_size * len(spec.controllers)))
 
+    def cluster_cpu() -> float:  # the live children: the cluster's nannies and workers
+        import psutil
+
+        total = 0.0
+        for child in psutil.Process().children(recursive=True):
+            try:
+                c = child.cpu_times()
+            except psutil.NoSuchProcess:
+                continue
+            total += c.user + c.system
+        return total
+
     def cpu_all() -> float:  # this process and every child it has reaped (pool workers)
         me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
         return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
@@ -200,10 +307,10 @@ def main() -> None:
 
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                           dashboard_address="127.0.0.1:0") as cluster:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_all() + cluster_cpu()
             dask = run_sweep(spec, Path(tmp) / "dask", scheduler=cluster.scheduler_address,
                              progress=None)
-            wall_dask = time.perf_counter() - t0
+            wall_dask, cpu_dask = time.perf_counter() - t0, cpu_all() + cluster_cpu() - c0
             x_dask = dask.elapsed_s
         same = _same(local.table, dask.table)
         n_rows = local.table.num_rows  # read while the folder exists
@@ -235,7 +342,7 @@ def main() -> None:
     rows = [("simulate + compute_metrics, 1 proc", per_simulate * runs, cpu_simulate),
             ("engine run_block, 1 proc", per_engine * runs, cpu_engine),
             (f"ehvs sweep, local pool, {cores} proc", wall_local, cpu_local / runs),
-            ("ehvs sweep, dask, 2 workers", wall_dask, math.nan)]
+            ("ehvs sweep, dask, 2 workers", wall_dask, cpu_dask / runs)]
     for name, wall, cpu in rows:
         est = "  (x runs, est.)" if "1 proc" in name else ""
         print(f"{name:<38}{wall:>9.2f}{runs / wall:>9.0f}{wall / runs * 1e3:>9.3f}"
@@ -261,7 +368,8 @@ def main() -> None:
               f"{new / rows_ * 1e6:>15.2f}{old / new:>7.1f}")
     print("start-up of a sweep in a fresh process (s):")
     for name, sec in phases.items():
-        print(f"  {name:<44}{sec:>8.3f}")
+        print(f"  {name:<48}{sec:>8.3f}")
+    print_malloc(malloc_costs())
 
 
 if __name__ == "__main__":
