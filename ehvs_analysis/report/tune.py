@@ -42,14 +42,15 @@ __all__ = ["ASSESSMENTS_NAME", "RECHECK_NAME", "STUDY_SETTINGS", "defaults_again
            "run_study"]
 
 STUDY_SETTINGS = FrontSettings(seeds=(1, 2, 3, 4, 5), population=32, stage_generations=10,
-                               max_generations=100, refine_perturbations=2, refine_rounds=12,
-                               refine_polish=8)
+                               max_generations=100, refine_perturbations=2, refine_rounds=24,
+                               refine_polish=8, refine_clean=2)
 """How every family is tuned (`ehvs_analysis.tuning.fronts.FrontSettings`): the same budget
 for each; the robustness plant set grown once (16 to 24 plants) after 10 generations; the
 last stage stops on convergence or after ``max_generations`` (100: the three seeds a
 60-generation cap stopped were still gaining); the cheap-improvement check as a sweep, polish
 rounds of its finds (8 in a row at most) and verification rounds of the whole front until
-one finds nothing (12 whole-front rounds at most, about 20 s each). Sized to the 60 minutes
+two in a row find nothing (24 whole-front rounds at most, about 20 s each: one clean round
+was luck as often as not, a fresh re-check still beating 2-7 front points after it). Sized to the 60 minutes
 of ``nox -s tune`` on 2 cores: a third stage (32 plants) and 80 generations took 17 minutes
 for pid alone and left as many pid points failing held-out plants (110 of 201 against 96 of
 195)."""
