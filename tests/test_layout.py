@@ -207,7 +207,7 @@ def test_studies_are_the_table_of_contents_and_name_every_data_file():
     inputs = {n for s in STUDIES for n in s.inputs}
     files = {p.stem for p in (ROOT / "reports" / "data").glob("*.json")}
     assert files == set(names) | inputs
-    assert inputs == {"tuning", "tuning_assessments", "sobol", "sensitivity"}
+    assert inputs == {"tuning", "tuning_assessments", "tuning_recheck", "sobol", "sensitivity"}
 
 
 @pytest.mark.parametrize("name", [

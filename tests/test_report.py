@@ -16,11 +16,12 @@ from ehvs_analysis import SCENARIOS, PlantParams, simulate
 from ehvs_analysis.analysis.rate_limit import RETUNED_PHI3_M2
 from ehvs_analysis.report.pipeline import analyze_stage, read_products, simulate_stage, write_stage
 from ehvs_analysis.report.products import json_form, rounded
-from ehvs_analysis.report.studies import claims, gamma_sweep, sample_rate
+from ehvs_analysis.report.studies import STUDIES, claims, gamma_sweep, sample_rate
 
 REPORTS = Path(__file__).parents[1] / "reports"
-TUNING_FILES = [REPORTS / "data" / name for name in ("tuning.json", "tuning_assessments.json")]
-SENSITIVITY_FILES = [REPORTS / "data" / name for name in ("sobol.json", "sensitivity.json")]
+INPUT_FILES = [REPORTS / "data" / f"{name}.json" for name in sorted({n for s in STUDIES for n in s.inputs})]
+"""The studies' inputs (nox -s tune and nox -s sensitivity write them), not products:
+tests/test_layout.py holds the list."""
 
 
 def test_rounded_is_deterministic_and_json_safe():
@@ -89,9 +90,7 @@ def test_pipeline_rebuilds_the_committed_report_byte_for_byte(simulated_runs, tm
     runs = simulated_runs
     data, out = tmp_path / "data", tmp_path / "reports"
     data.mkdir()
-    for f in TUNING_FILES:  # inputs (nox -s tune writes them), not products
-        shutil.copy(f, data)
-    for f in SENSITIVITY_FILES:  # inputs too (nox -s sensitivity writes them)
+    for f in INPUT_FILES:
         shutil.copy(f, data)
     pinned = _pinned_environment()
     if not pinned:
