@@ -36,7 +36,7 @@ from ..tuning.fronts import FrontSettings, run_fronts
 from ..tuning.objectives import OBJECTIVES
 from ..tuning.optimizer import dominates
 from ..tuning.space import FAMILIES, family_space
-from .studies.tuning_inputs import ASSESSMENTS_NAME, RECHECK_NAME, front_key
+from .studies.tuning_inputs import ASSESSMENTS_NAME, RECHECK_NAME, front_key, read_tuning_file
 
 __all__ = ["ASSESSMENTS_NAME", "RECHECK_NAME", "STUDY_SETTINGS", "defaults_against_fronts", "main", "recheck_fronts",
            "run_study"]
@@ -110,18 +110,6 @@ def recheck_fronts(doc: dict[str, Any], *, workers: int | None = None,
             rows = ", ".join(f"{r['found']} of {r['candidates']}" for r in out[name]["rows"])
             print(f"{name}: re-check found {rows}", file=sys.stderr)
     return out
-
-
-def _read_fronts(path: Path) -> dict[str, Any]:
-    """An existing tuning.json, or `EhvsError` saying how to make one."""
-    try:
-        doc = json.loads(path.read_text())
-        for e in doc["families"].values():
-            e["front"], e["plants"]["set"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise EhvsError(f"{path} is missing or not a tuning.json ({type(exc).__name__}); "
-                        "run the tuning study first: nox -s tune") from None
-    return doc
 
 
 
@@ -211,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with interrupt.handling():
             if args.recheck_only:
-                doc = _read_fronts(args.out)
+                doc = read_tuning_file(args.out)
                 path = args.out.with_name(RECHECK_NAME)
                 _write(path, recheck_fronts(doc, workers=args.workers, scheduler=args.scheduler))
             else:

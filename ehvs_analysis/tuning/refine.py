@@ -32,16 +32,19 @@ import numpy as np
 from .objectives import OBJECTIVES
 from .space import decode, encode, family_space
 
-__all__ = ["MARGIN", "RECHECK_SEED", "RECHECK_SIGMAS", "candidates", "cheap_improvements", "dominates_by", "polish",
+__all__ = ["MARGIN", "RECHECK_SEED", "RECHECK_SIGMAS", "SIGMA", "candidates", "cheap_improvements", "dominates_by", "polish",
            "recheck", "step_between"]
 
 MARGIN = 0.01
 """A candidate counts when it is better than a front point by more than 1 % in every objective."""
 
 
-RECHECK_SIGMAS = (0.01, 0.02, 0.05)
+SIGMA = 0.05
+"""The refinement's perturbation step: decades of each gain (the default of `candidates`,
+`cheap_improvements` and `polish`)."""
+RECHECK_SIGMAS = (0.01, 0.02, SIGMA)
 """`recheck`'s step sizes in decades of each gain: a fifth, two fifths and all of the
-refinement's own step (0.05)."""
+refinement's own step (`SIGMA`)."""
 RECHECK_SEED = 7001
 """`recheck`'s first seed (one more per step size, then the random draw): the refinement's
 rounds draw with their round index as seed, far below it."""
@@ -94,7 +97,7 @@ def _drawn(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbat
 
 
 def candidates(family: str, front_gains: Sequence[Mapping[str, float]], *, perturbations: int,
-               random: int, sigma: float = 0.05, seed: int = 0) -> list[tuple[str, dict[str, float]]]:
+               random: int, sigma: float = SIGMA, seed: int = 0) -> list[tuple[str, dict[str, float]]]:
     """``perturbations`` perturbed copies of each front point, then ``random`` in-bounds
     draws, as ``(kind, gains)`` with kind ``"perturbed"`` or ``"random"`` (seeded)."""
     return [(kind, g) for kind, g, _ in _drawn(family, front_gains, perturbations=perturbations,
@@ -115,7 +118,7 @@ def _vector(objectives: Mapping[str, float]) -> np.ndarray:
 
 
 def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluator: Callable[[Any], Any],
-                       *, perturbations: int = 2, random: int = 40, sigma: float = 0.05,
+                       *, perturbations: int = 2, random: int = 40, sigma: float = SIGMA,
                        seed: int = 0, margin: float = MARGIN, executor: Any = None) -> list[dict[str, Any]]:
     """Feasible candidates (`candidates`) that beat a front point by ``margin`` in every
     objective, as ``{"kind", "gains", "objectives", "beats": [front indices]}``.
@@ -141,7 +144,7 @@ def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluato
 
 
 def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapping[str, Any]],
-           evaluator: Callable[[Any], Any], *, perturbations: int = 2, sigma: float = 0.05,
+           evaluator: Callable[[Any], Any], *, perturbations: int = 2, sigma: float = SIGMA,
            seed: int = 0, margin: float = MARGIN,
            executor: Any = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]], int]:
     """One step of the pattern search of every item (module docstring).
@@ -220,7 +223,7 @@ def recheck(family: str, front: Sequence[Mapping[str, Any]], evaluator: Callable
         if n == 0:
             continue
         finds = cheap_improvements(family, front, evaluator, perturbations=per, random=rnd,
-                                   sigma=0.05 if sigma is None else sigma, seed=s, margin=margin,
+                                   sigma=SIGMA if sigma is None else sigma, seed=s, margin=margin,
                                    executor=executor)
         rows.append({"kind": kind, "sigma": sigma, "seed": s, "candidates": n, "found": len(finds),
                      "beaten": len({i for f in finds for i in f["beats"]}),

@@ -13,7 +13,7 @@ from ...controllers import ALL_CONTROLLERS
 from ...errors import EhvsError
 
 __all__ = ["ASSESSMENTS_NAME", "RECHECK_NAME", "families_of", "front_key", "outcomes_of", "read_assessments", "read_recheck",
-           "read_tuning"]
+           "read_tuning", "read_tuning_file"]
 
 ASSESSMENTS_NAME = "tuning_assessments.json"
 """Beside tuning.json: today's defaults and the proposed front points, assessed."""
@@ -22,9 +22,14 @@ RECHECK_NAME = "tuning_recheck.json"
 
 
 def read_tuning(data_dir: str | Path) -> dict[str, Any]:
-    """``data_dir/tuning.json``; `EhvsError` saying how to make it if it is missing or is
-    not the multi-seed study's document."""
-    path = Path(data_dir) / "tuning.json"
+    """``data_dir/tuning.json``: `read_tuning_file`."""
+    return read_tuning_file(Path(data_dir) / "tuning.json")
+
+
+def read_tuning_file(path: str | Path) -> dict[str, Any]:
+    """A tuning.json; `EhvsError` saying how to make it if it is missing or is not the
+    multi-seed study's document."""
+    path = Path(path)
     try:
         doc = json.loads(path.read_text())
         fams = doc["families"]

@@ -11,6 +11,7 @@ from typing import Any
 
 from ...tables import format_number, markdown_table
 from ...tuning import OBJECTIVES
+from ...tuning.refine import SIGMA
 from .base import Page
 from .tuning_figures import (
     LABELS,
@@ -297,7 +298,7 @@ def _recheck_lines(study: TuningStudy, names: list[str]) -> list[str]:
     seeds = ", ".join(str(row.seed) for row in first.rows)
     own_step = " (the refinement's step)"
     head = ["family", "front points",
-            *(f"{_g(sg)} decade{own_step if sg == 0.05 else ''}" for sg in sigmas)]
+            *(f"{_g(sg)} decade{own_step if sg == SIGMA else ''}" for sg in sigmas)]
     if rand is not None:
         head.append(f"{_n(rand.candidates)} random in bounds")
     rows = []
