@@ -257,6 +257,31 @@ def test_cheap_improvements_find_a_point_that_is_worse_than_its_neighbours():
     assert dominates_by([0.98, 1.0], [1.0, 1.02]) and not dominates_by([0.995, 0.5], [1.0, 1.0])
 
 
+def test_screened_candidates_count_as_the_whole_job_counts_them():
+    """`refine` runs its candidates without the linear check and checks only those that
+    could count: the same finds, objectives and parents as the whole job's, on a front
+    some candidates beat and others fail (PID gains around an unstable loop included)."""
+    job = PlantsJob(plant_set())
+
+    def whole(item):  # the same job without its ``linear`` switch: every candidate checked
+        return job(item)
+
+    gains = {"pid.kp": 0.2, "pid.ki": 5.0, "pid.kd": 1e-4, "pid.tf_s": 5e-4}
+    real = job(("pid", gains))["objectives"]
+    quick = PlantsJob(plant_set(), linear=False)(("pid", gains))
+    assert quick["objectives"] == real and "disk_margin" not in quick["constraints"]
+    front = [{"gains": gains, "objectives": {k: 1.02 * v for k, v in real.items()}},
+             {"gains": {**gains, "pid.kp": 1.9, "pid.kd": 9e-3}, "objectives": dict.fromkeys(real, 1e9)}]
+    kw = {"perturbations": 3, "random": 4, "sigma": 0.05, "seed": 3}
+    screened = cheap_improvements("pid", front, job, **kw)
+    assert screened == cheap_improvements("pid", front, whole, **kw) and screened
+    from ehvs_analysis.tuning.refine import polish
+
+    items = [{**p, "step": None, "base": None} for p in front]
+    assert polish("pid", items, front, job, perturbations=3, seed=4) == polish(
+        "pid", items, front, whole, perturbations=3, seed=4)
+
+
 def _sloped(item):
     """A stand-in job: every objective 10 ** (kp's and ki's decades), no constraint."""
     _, g = item

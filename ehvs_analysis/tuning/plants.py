@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,9 +52,14 @@ class PlantsJob:
     robustness objective over ``plants`` and the constraints `GROWN_CONSTRAINTS`.
 
     The other objectives are those of `objectives.assess` (the same runs); picklable.
+    ``linear=False`` leaves the linearized loop's check (a quarter of an evaluation) out:
+    the objectives are then the job's own wherever the loop is stable, and the constraints
+    lack ``disk_margin`` and the stability constraint's linear part (`refine` screens its
+    candidates so and checks the few that could count with the whole job).
     """
 
     plants: tuple[PlantCase, ...]
+    linear: bool = True
 
     def __call__(self, item: tuple[str, Mapping[str, float]]) -> dict[str, Any]:
         return self.batch([item])[0]
@@ -64,6 +70,10 @@ class PlantsJob:
         ctrls = [build_controller(family, gains) for family, gains in items]
         out = []
         for ctrl, results in zip(ctrls, run_evaluations(ctrls, self.plants), strict=True):
+            if not self.linear:
+                objectives, constraints = score(results, math.inf)
+                out.append({"objectives": objectives, "constraints": constraints})
+                continue
             alpha, _ = disk_margin_check(ctrl)
             objectives, constraints = score(results, alpha)
             constraints["disk_margin"] = (round_significant(ALPHA_FLOOR - alpha) if alpha > 0.0

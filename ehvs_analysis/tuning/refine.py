@@ -24,6 +24,7 @@ chance that one candidate beats a front point (Clopper-Pearson).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -105,12 +106,34 @@ def candidates(family: str, front_gains: Sequence[Mapping[str, float]], *, pertu
 
 
 def _evaluated(family: str, gains: Sequence[Mapping[str, float]], evaluator: Callable[[Any], Any],
-               executor: Any) -> list[dict[str, float] | None]:
-    """Each candidate's objectives, None where it breaks a constraint."""
+               executor: Any, wanted: Callable[[int, dict[str, float]], bool] | None = None
+               ) -> list[dict[str, float] | None]:
+    """Each candidate's objectives, None where it breaks a constraint.
+
+    ``wanted(k, objectives)``: whether candidate ``k`` with those objectives would count;
+    None is then also given where it would not. An evaluator that can leave its linear check
+    out (`plants.PlantsJob`'s ``linear``) first runs every candidate without it, then the
+    wanted and otherwise feasible ones with it: the same objectives wherever they count (the
+    check only makes a candidate infeasible or every objective `FAILED_VALUE`, and neither
+    counts), a quarter less work."""
     items = [(family, g) for g in gains]
-    results = list(executor.map(evaluator, items)) if executor is not None else [evaluator(i) for i in items]
-    return [dict(r["objectives"]) if all(v <= 0.0 for v in r["constraints"].values()) else None
-            for r in results]
+
+    def run(job: Callable[[Any], Any], its: list[Any]) -> list[Any]:
+        return list(executor.map(job, its)) if executor is not None else [job(i) for i in its]
+
+    def feasible(r: Mapping[str, Any]) -> dict[str, float] | None:
+        return dict(r["objectives"]) if all(v <= 0.0 for v in r["constraints"].values()) else None
+
+    if wanted is None or not getattr(evaluator, "linear", False):
+        out = [feasible(r) for r in run(evaluator, items)]
+        return out if wanted is None else [o if o is not None and wanted(k, o) else None
+                                           for k, o in enumerate(out)]
+    quick = [feasible(r) for r in run(dataclasses.replace(evaluator, linear=False), items)]
+    again = [k for k, o in enumerate(quick) if o is not None and wanted(k, o)]
+    out: list[dict[str, float] | None] = [None] * len(items)
+    for k, r in zip(again, run(evaluator, [items[k] for k in again]), strict=True):
+        out[k] = feasible(r)
+    return out
 
 
 def _vector(objectives: Mapping[str, float]) -> np.ndarray:
@@ -129,8 +152,9 @@ def cheap_improvements(family: str, front: Sequence[Mapping[str, Any]], evaluato
     """
     cands = _drawn(family, [p["gains"] for p in front], perturbations=perturbations,
                    random=random, sigma=sigma, seed=seed)
-    results = _evaluated(family, [g for _, g, _ in cands], evaluator, executor)
     ff = _objective_rows(front)
+    results = _evaluated(family, [g for _, g, _ in cands], evaluator, executor,
+                         wanted=lambda k, obj: bool(_beaten(_vector(obj), ff, margin)))
     found = []
     for (kind, g, parent), obj in zip(cands, results, strict=True):
         if obj is None:
@@ -166,8 +190,13 @@ def polish(family: str, items: Sequence[Mapping[str, Any]], front: Sequence[Mapp
             cands.append((j, "pattern", decode(family, np.clip(x + np.asarray(it["step"]), lo, hi))))
         else:
             cands += [(j, "poll", _perturbed(family, x, rng, sigma, lo, hi)) for _ in range(perturbations)]
-    results = _evaluated(family, [g for _, _, g in cands], evaluator, executor)
     ff = _objective_rows(front)
+
+    def counts(k: int, obj: dict[str, float]) -> bool:
+        f = _vector(obj)
+        return bool(_beaten(f, ff, margin)) or float(np.max(f / _vector(items[cands[k][0]]["objectives"]))) < 1.0 - margin
+
+    results = _evaluated(family, [g for _, _, g in cands], evaluator, executor, wanted=counts)
     best: dict[int, tuple[float, str, dict[str, float], dict[str, float], list[int]]] = {}
     for (j, kind, g), obj in zip(cands, results, strict=True):
         if obj is None:
