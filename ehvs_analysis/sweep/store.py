@@ -85,9 +85,15 @@ def block_path(out: str | Path, index: int) -> Path:
 
 
 def encode_block(table: pa.Table) -> bytes:
-    """A block's rows as the bytes of its Parquet file (what its checksum is of)."""
+    """A block's rows as the bytes of its Parquet file (what its checksum is of).
+
+    A block file lives only until `SweepStore.finish` reads it back into
+    ``results.parquet`` (written with pyarrow's defaults, the same bytes whatever a block's
+    file held): plain pages, no compression, dictionary or statistics, which halve the
+    encoding and the reading back of a block (benchmarks/bench_sweep.py)."""
     buf = io.BytesIO()
-    pq.write_table(table, buf)
+    pq.write_table(table, buf, compression="none", use_dictionary=False,
+                   write_statistics=False)
     return buf.getvalue()
 
 
