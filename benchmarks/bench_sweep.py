@@ -12,13 +12,14 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
   row table, no Parquet, no file), CPU per run on one core: the compute below which the
   sweep time cannot go, scaled to 10,000 runs on every core;
 * ``ehvs sweep`` on the local pool (all cores) and on a dask cluster of 2 single-thread
-  worker processes on 127.0.0.1 (`distributed.LocalCluster`), whole sweeps: the sweep
+  worker processes on 127.0.0.1 (`executors.local_cluster`: its `LOCAL_CLUSTER_CONFIG`,
+  then, for comparison, dask's default configuration), whole sweeps: the sweep
   time (`SweepResult.elapsed_s`, the ``N runs in X s`` of ``ehvs sweep``: the runs
   themselves, from the first block sent, every worker having compiled or loaded the engine
   before) and the wall time from the call to the Parquet file; the two tables are
   compared row for row. Their CPU per run is that of every process taking part over the
-  call: this one (the client; on dask also `LocalCluster`'s scheduler, which runs in it)
-  and the pool's workers, or the cluster's nannies and workers (their warm included).
+  call: this one (the client; on dask also the cluster's scheduler and nannies, which run
+  in it) and the pool's workers, or the cluster's workers (their warm included).
 
 Then how a block's rows are configured, per row: a `RunConfig` per row
 (`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
@@ -29,14 +30,15 @@ the workers write the blocks) and the final join). Last, a block's work as a wor
 it (`runner.block_rows`, the table, its Parquet bytes) in fresh processes side by side:
 plain, under the environment dask's nanny gives its workers
 (``MALLOC_TRIM_THRESHOLD_=65536``), and under it after `executors.steady_malloc`: CPU and
-minor page faults per block.
+minor page faults per block; and an idle 2-worker local cluster's CPU, dask's defaults
+against `LOCAL_CLUSTER_CONFIG`, in fresh processes side by side.
 
 Machine-dependent: the numbers go to ``reports/benchmark.md`` (``nox -s benchmark``),
 not into the deterministic report. Targets (issue 20): 10,000 two-second runs in <= 4 s
 of sweep time on 2 cores; dask >= 90 % of the local pool's runs per second.
 
-Usage: ``python benchmarks/bench_sweep.py [--samples 5000]`` (``--malloc`` alone: the
-last part)
+Usage: ``python benchmarks/bench_sweep.py [--samples 5000]`` (``--malloc`` or ``--idle``
+alone: the block's page faults, the idle cluster)
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -148,6 +151,58 @@ def startup(samples: int) -> dict[str, float]:
     return t
 
 
+def idle_cluster(config: str, seconds: float = 10.0) -> dict[str, float]:
+    """In this (fresh) process: a 2-worker cluster started as `executors.local_cluster` starts
+    it, with ``config`` ("dask": dask's defaults; "ehvs": `LOCAL_CLUSTER_CONFIG`), left idle
+    ``seconds`` after a second to settle: the CPU % of one core of this process (the
+    scheduler and the nannies) and of each worker."""
+    import psutil
+
+    from ehvs_analysis.sweep import executors
+
+    if config == "dask":
+        executors.LOCAL_CLUSTER_CONFIG.clear()
+    with executors.local_cluster(2):
+        time.sleep(1.0)
+        me = psutil.Process()
+        procs = [me, *me.children(recursive=True)]  # the workers (and multiprocessing's helper)
+
+        def cpu() -> list[float]:
+            return [sum(p.cpu_times()[:2]) for p in procs]
+
+        c0, t0 = cpu(), time.perf_counter()
+        time.sleep(seconds)
+        c1, dt = cpu(), time.perf_counter() - t0
+    pct = [100 * (b - a) / dt for a, b in zip(c0, c1, strict=True)]
+    return {"scheduler and nannies": pct[0],
+            "workers": sorted(pct[1:], reverse=True)[:2]}
+
+
+def idle_costs(rounds: int = 2) -> dict[str, dict[str, Any]]:
+    """`idle_cluster` of each configuration in fresh processes, interleaved; the least total
+    of ``rounds`` per configuration."""
+    best: dict[str, dict[str, Any]] = {}
+    for _ in range(rounds):
+        for config in ("dask", "ehvs"):
+            out = subprocess.run([sys.executable, __file__, "--idle-cluster", config],
+                                 capture_output=True, text=True, check=True).stdout
+            got = json.loads(out.strip().splitlines()[-1])
+            got["total"] = got["scheduler and nannies"] + sum(got["workers"])
+            if got["total"] < best.get(config, {}).get("total", math.inf):
+                best[config] = got
+    return best
+
+
+def print_idle(costs: dict[str, dict[str, Any]]) -> None:
+    print("an idle 2-worker local cluster (10 s; CPU % of one core; fresh processes, "
+          "interleaved, best of 2):")
+    names = {"dask": "dask's defaults", "ehvs": "local_cluster (LOCAL_CLUSTER_CONFIG)"}
+    for config, got in costs.items():
+        workers = " + ".join(f"{w:.2f}" for w in got["workers"])
+        print(f"  {names[config]:<40}scheduler and nannies {got['scheduler and nannies']:5.2f}"
+              f", workers {workers}; total {got['total']:5.2f}")
+
+
 MALLOC_WAYS = {"plain process": ({}, False),
                "nanny's environment": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, False),
                "nanny's environment, steady_malloc": ({"MALLOC_TRIM_THRESHOLD_": "65536"}, True)}
@@ -230,6 +285,9 @@ def main() -> None:
     ap.add_argument("--malloc", action="store_true",
                     help="only a block's CPU and page faults under the nanny's environment")
     ap.add_argument("--malloc-way", choices=list(MALLOC_WAYS), help=argparse.SUPPRESS)
+    ap.add_argument("--idle", action="store_true",
+                    help="only an idle local cluster's CPU, dask's defaults and ehvs's")
+    ap.add_argument("--idle-cluster", choices=("dask", "ehvs"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.startup:
         print(json.dumps(startup(args.samples)))
@@ -239,6 +297,12 @@ def main() -> None:
         return
     if args.malloc:
         print_malloc(malloc_costs())
+        return
+    if args.idle_cluster:
+        print(json.dumps(idle_cluster(args.idle_cluster)))
+        return
+    if args.idle:
+        print_idle(idle_costs())
         return
     spec = parse_spec({**SPEC, "samples": args.samples}, "benchmark spec")
     configs = [spec.config(c) for c in spec.controllers]
@@ -303,16 +367,25 @@ def main() -> None:
         local = run_sweep(spec, Path(tmp) / "local", progress=None)
         wall_local, cpu_local = time.perf_counter() - t0, cpu_all() - c0
         x_local = local.elapsed_s
-        from distributed import LocalCluster
+        from ehvs_analysis.sweep import executors
 
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address="127.0.0.1:0") as cluster:
-            t0, c0 = time.perf_counter(), cpu_all() + cluster_cpu()
-            dask = run_sweep(spec, Path(tmp) / "dask", scheduler=cluster.scheduler_address,
-                             progress=None)
-            wall_dask, cpu_dask = time.perf_counter() - t0, cpu_all() + cluster_cpu() - c0
-            x_dask = dask.elapsed_s
-        same = _same(local.table, dask.table)
+        dask_runs = {}
+        for config in ("ehvs", "dask"):  # the local pool first: it forks only while no thread runs
+            saved = dict(executors.LOCAL_CLUSTER_CONFIG)
+            if config == "dask":
+                executors.LOCAL_CLUSTER_CONFIG.clear()
+            try:
+                with executors.local_cluster(2) as address:
+                    t0, c0 = time.perf_counter(), cpu_all() + cluster_cpu()
+                    res = run_sweep(spec, Path(tmp) / config, scheduler=address, progress=None)
+                    dask_runs[config] = (res, time.perf_counter() - t0,
+                                         cpu_all() + cluster_cpu() - c0)
+            finally:
+                executors.LOCAL_CLUSTER_CONFIG.update(saved)
+        dask, wall_dask, cpu_dask = dask_runs["ehvs"]
+        x_dask = dask.elapsed_s
+        x_default = dask_runs["dask"][0].elapsed_s
+        same = _same(local.table, dask.table) and _same(local.table, dask_runs["dask"][0].table)
         n_rows = local.table.num_rows  # read while the folder exists
 
     # How the rows are configured: a RunConfig per row, or the block as arrays.
@@ -358,7 +431,9 @@ def main() -> None:
           f"3): {per_compute * 1e3:.3f} ms/run; 10,000 runs = {per_compute * 10_000:.2f} CPU s "
           f"= {floor:.2f} s on {cores} cores at perfect scaling ({floor / 4:.0%} of the 4 s "
           "target before anything else of a block)")
-    print(f"dask runs/s = {x_local / x_dask:.0%} of the local pool's (target >= 90 %); dask rows "
+    print(f"dask runs/s = {x_local / x_dask:.0%} of the local pool's (target >= 90 %; the "
+          f"cluster of executors.local_cluster); on a cluster of dask's default configuration "
+          f"{x_default:.2f} s, {x_local / x_default:.0%}; dask rows "
           f"{'identical to' if same else 'DIFFER from'} the local pool's ({n_rows} rows, "
           "every column, to the bit)")
     print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"
@@ -370,6 +445,7 @@ def main() -> None:
     for name, sec in phases.items():
         print(f"  {name:<48}{sec:>8.3f}")
     print_malloc(malloc_costs())
+    print_idle(idle_costs())
 
 
 if __name__ == "__main__":

@@ -1,9 +1,12 @@
 """Sweeps end to end: rows equal `ehvs simulate`, executors agree, SIGTERM then resume, bad specs."""
 
 
+import contextlib
 import json
 import math
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -568,3 +571,45 @@ def test_dask_cluster_gives_the_local_results(dask_cluster):
     with open_executor(scheduler=dask_cluster) as ex:
         assert ex.workers == 2 and "dask" in ex.description
         assert list(ex.map(math.factorial, items)) == [math.factorial(i) for i in items]
+
+
+def _worker_settings(_: object = None) -> tuple[bool, str, str, int]:
+    import dask
+
+    return (dask.config.get("distributed.worker.profile.enabled"),
+            dask.config.get("distributed.admin.tick.interval"),
+            dask.config.get("distributed.admin.system-monitor.interval"), os.getpid())
+
+
+@pytest.mark.slow
+def test_local_cluster_runs_with_its_configuration_and_leaves_nothing(local, spec_file,
+                                                                      tmp_path):
+    """`local_cluster`: its workers run `LOCAL_CLUSTER_CONFIG` (not dask's defaults: profiler
+    on, 20 ms ticks, 500 ms monitor), a sweep on it gives the local pool's rows to the bit,
+    and leaving it stops its worker processes and frees its port."""
+    import psutil
+
+    from ehvs_analysis.sweep.executors import LOCAL_CLUSTER_CONFIG, local_cluster
+
+    with pytest.raises(ExecutorError, match="allowed: an integer >= 1"):
+        with local_cluster(0):
+            pass
+    with local_cluster(2) as address:
+        assert address.startswith("tcp://127.0.0.1:")
+        with open_executor(scheduler=address) as ex:
+            assert ex.workers == 2
+            got = list(ex.map(_worker_settings, range(2)))
+        res = run_sweep(load_spec(spec_file), tmp_path, scheduler=address, progress=None)
+    want = tuple(LOCAL_CLUSTER_CONFIG[k] for k in (
+        "distributed.worker.profile.enabled", "distributed.admin.tick.interval",
+        "distributed.admin.system-monitor.interval"))
+    assert want == (False, "1s", "2s")
+    assert {g[:3] for g in got} == {want}
+    assert same_rows(res.table, local.table)
+    for pid in {g[3] for g in got}:  # stopped by the nannies as the cluster closed
+        with contextlib.suppress(psutil.NoSuchProcess):
+            psutil.Process(pid).wait(timeout=30)
+        assert not psutil.pid_exists(pid)
+    host, port = address.removeprefix("tcp://").split(":")
+    with pytest.raises(OSError):
+        socket.create_connection((host, int(port)), timeout=5).close()

@@ -47,8 +47,8 @@ from typing import Any, Protocol, TypeVar
 
 from ..errors import ExecutorError
 
-__all__ = ["Executor", "ExecutorError", "compile_lock", "open_executor", "single_thread_blas",
-           "steady_malloc", "warmed"]
+__all__ = ["LOCAL_CLUSTER_CONFIG", "Executor", "ExecutorError", "compile_lock", "local_cluster",
+           "open_executor", "single_thread_blas", "steady_malloc", "warmed"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -199,6 +199,12 @@ def _start_method() -> str:
     if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
         return "fork"
     return "spawn"
+
+
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ExecutorError(f"--workers {workers!r}; allowed: an integer >= 1")
 
 
 def _available_cores() -> int:
@@ -398,13 +404,61 @@ class _DaskCluster:
             self._quiet.__exit__(None, None, None)
 
 
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    # Settled on measurements (benchmarks/bench_sweep.py --idle-cluster and the dask row):
+    # with dask's defaults an idle 2-worker cluster on this package's 2-core benchmark
+    # machine took about 13 % of one core (the scheduler and the nannies in the process that
+    # starts it 5.3 %, each worker 4.1 %), time the blocks' compute does not get. What
+    # takes it, and what it is for:
+    # * the worker's statistical profiler samples every thread's stack 100 times a second,
+    #   for the dashboard's profile page: nothing ehvs reads;
+    "distributed.worker.profile.enabled": False,
+    # * the event-loop health check wakes every process 50 times a second to see whether the
+    #   loop was blocked (a warning after 3 s); once a second still warns;
+    "distributed.admin.tick.interval": "1s",
+    # * the system monitor polls psutil (CPU, memory, network, disk) twice a second for the
+    #   dashboard's graphs.
+    "distributed.admin.system-monitor.interval": "2s",
+    # Kept as dask has them: the memory monitor (every 100 ms; the nanny still restarts a
+    # worker past 95 % of its memory limit, the worker still pauses at 80 %), the heartbeats
+    # and the scheduler's detection of a lost worker (its connection closes; a nanny
+    # starts a new worker and the scheduler runs the lost worker's blocks again).
+}
+"""The dask configuration of the cluster `local_cluster` starts (scheduler, nannies and
+workers), over dask's defaults: what ehvs's own local cluster runs with."""
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int | None = None) -> Iterator[str]:
+    """Start a dask cluster on this machine and yield its scheduler's address
+    (``tcp://127.0.0.1:PORT``, for ``scheduler=`` or ``--scheduler``); stop it on leaving.
+
+    ``workers`` single-thread worker processes (default: every core this process may use),
+    each under a nanny (which restarts a worker that dies and enforces its memory limit);
+    the scheduler and the nannies run in this process, the dashboard on a free loopback
+    port. Configured by `LOCAL_CLUSTER_CONFIG` (dask's defaults otherwise). Raises
+    `ExecutorError` for a bad ``workers``.
+    """
+    _check_workers(workers)
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        # dashboard_address=None would still bind port 8787 on every address.
+        cluster = LocalCluster(n_workers=workers or _available_cores(), threads_per_worker=1,
+                               processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0")
+    try:
+        yield cluster.scheduler_address
+    finally:
+        cluster.close()
+
+
 class _Opened:
     """The context manager `open_executor` returns."""
 
     def __init__(self, workers: int | None, scheduler: str | None) -> None:
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                    or workers < 1):
-            raise ExecutorError(f"--workers {workers!r}; allowed: an integer >= 1")
+        _check_workers(workers)
         m = _SCHEDULER.match(str(scheduler)) if scheduler is not None else None
         if scheduler is not None and not (m and 1 <= int(m["port"]) <= 65535):
             raise ExecutorError(f"--scheduler {scheduler!r}; allowed: tcp://HOST:PORT with a "
