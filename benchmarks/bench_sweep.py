@@ -52,6 +52,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -178,18 +179,29 @@ def idle_cluster(config: str, seconds: float = 10.0) -> dict[str, float]:
             "workers": sorted(pct[1:], reverse=True)[:2]}
 
 
-def idle_costs(rounds: int = 2) -> dict[str, dict[str, Any]]:
-    """`idle_cluster` of each configuration in fresh processes, interleaved; the least total
-    of ``rounds`` per configuration."""
+def _fresh_best(flag: str, ways: Iterable[str], score: Callable[[dict], float],
+                env: Callable[[str], dict[str, str] | None] = lambda way: None,
+                rounds: int = 2) -> dict[str, dict[str, Any]]:
+    """``this script FLAG WAY`` (one JSON line) for each way in fresh processes, the ways
+    interleaved; per way the answer of least ``score`` of ``rounds``."""
     best: dict[str, dict[str, Any]] = {}
     for _ in range(rounds):
-        for config in ("dask", "ehvs"):
-            out = subprocess.run([sys.executable, __file__, "--idle-cluster", config],
+        for way in ways:
+            out = subprocess.run([sys.executable, __file__, flag, way], env=env(way),
                                  capture_output=True, text=True, check=True).stdout
             got = json.loads(out.strip().splitlines()[-1])
-            got["total"] = got["scheduler and nannies"] + sum(got["workers"])
-            if got["total"] < best.get(config, {}).get("total", math.inf):
-                best[config] = got
+            if way not in best or score(got) < score(best[way]):
+                best[way] = got
+    return best
+
+
+def idle_costs() -> dict[str, dict[str, Any]]:
+    """`idle_cluster` of each configuration in fresh processes, interleaved, the least total
+    of 2 rounds per configuration."""
+    best = _fresh_best("--idle-cluster", ("dask", "ehvs"),
+                       lambda got: got["scheduler and nannies"] + sum(got["workers"]))
+    for got in best.values():
+        got["total"] = got["scheduler and nannies"] + sum(got["workers"])
     return best
 
 
@@ -252,20 +264,12 @@ def block_costs(way: str, n_blocks: int = 8) -> dict[str, float]:
     return got
 
 
-def malloc_costs(rounds: int = 2) -> dict[str, dict[str, float]]:
+def malloc_costs() -> dict[str, dict[str, float]]:
     """`block_costs` of each way in fresh processes, the ways interleaved, the least CPU of
-    ``rounds`` per way."""
-    best: dict[str, dict[str, float]] = {}
+    2 rounds per way."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    for _ in range(rounds):
-        for way, (extra, _steady) in MALLOC_WAYS.items():
-            out = subprocess.run([sys.executable, __file__, "--malloc-way", way],
-                                 env={**env, **extra}, capture_output=True, text=True,
-                                 check=True).stdout
-            got = json.loads(out.strip().splitlines()[-1])
-            if got["cpu_s"] < best.get(way, {}).get("cpu_s", math.inf):
-                best[way] = got
-    return best
+    return _fresh_best("--malloc-way", MALLOC_WAYS, lambda got: got["cpu_s"],
+                       lambda way: {**env, **MALLOC_WAYS[way][0]})
 
 
 def print_malloc(costs: dict[str, dict[str, float]]) -> None:
@@ -292,18 +296,15 @@ def main() -> None:
     if args.startup:
         print(json.dumps(startup(args.samples)))
         return
-    if args.malloc_way:
-        print(json.dumps(block_costs(args.malloc_way)))
-        return
-    if args.malloc:
-        print_malloc(malloc_costs())
-        return
-    if args.idle_cluster:
-        print(json.dumps(idle_cluster(args.idle_cluster)))
-        return
-    if args.idle:
-        print_idle(idle_costs())
-        return
+    for way, measure in ((args.malloc_way, block_costs), (args.idle_cluster, idle_cluster)):
+        if way:  # one way in this fresh process, for `_fresh_best`
+            print(json.dumps(measure(way)))
+            return
+    for alone, part in ((args.malloc, lambda: print_malloc(malloc_costs())),
+                        (args.idle, lambda: print_idle(idle_costs()))):
+        if alone:
+            part()
+            return
     spec = parse_spec({**SPEC, "samples": args.samples}, "benchmark spec")
     configs = [spec.config(c) for c in spec.controllers]
     cores = len(os.sched_getaffinity(0))
