@@ -1640,49 +1640,49 @@ def _entry(kind, tanh, logged, groups, runs, prof, segs, noise, band_frac, growt
 # function holding all seven loops.
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_pid(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.PID, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_dsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.DSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_adsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.ADSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_kfdsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.KFDSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_dsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.DSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_adsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.ADSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
            log)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_kfdsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     _entry(Kind.KFDSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth,

@@ -153,3 +153,39 @@ def test_read_back_run_without_sample_counts_knows_no_clipping_only_when_none():
     clipped = type(run)(channels=run.channels, config=run.config, status=run.status,
                         counters={**run.counters, "plant_radicand_clipped": 4})
     assert math.isnan(compute_metrics(clipped).tail_radicand_clipped_samples)
+
+
+def test_a_block_lets_other_threads_run_while_it_computes():
+    """The compiled block entry points release the GIL (numba ``nogil``): a dask worker's
+    event loop (heartbeats, the next block's message) goes on while its task thread runs a
+    block. A thread ticking every millisecond ticks during the compiled call; with the GIL
+    held it could tick only between the two reads of its count (the call's Python edges)."""
+    import threading
+
+    from ehvs_analysis._kernels import GROWTH_RESOLUTION, SETTLING_BAND, engine_block
+    from ehvs_analysis.simulation import new_scores, pack_runs
+    from ehvs_analysis.sweep.engine import lane_groups
+
+    cfg = RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["pid"]())
+    runs, prof, segs, noise = pack_runs([cfg] * (8 * LANES))  # 64 runs of 2 s: ~0.05 CPU-s
+    groups = lane_groups(runs)
+    engine_block(groups[:1], runs, prof, segs, noise, SETTLING_BAND, GROWTH_RESOLUTION,
+                 new_scores(len(runs.n), segs.index.shape[1]))  # compiled or loaded first
+    ticks = [0]
+    inside: list[int] = []
+    done = threading.Event()
+
+    def block() -> None:
+        scores = new_scores(len(runs.n), segs.index.shape[1])
+        before = ticks[0]
+        engine_block(groups, runs, prof, segs, noise, SETTLING_BAND, GROWTH_RESOLUTION,
+                     scores)
+        inside.append(ticks[0] - before)
+        done.set()
+
+    thread = threading.Thread(target=block)
+    thread.start()
+    while not done.wait(0.001):
+        ticks[0] += 1
+    thread.join()
+    assert inside[0] >= 5, inside  # 0, 1 or 2 with the GIL held
