@@ -405,11 +405,11 @@ class _DaskCluster:
 
 
 LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
-    # Settled on measurements (benchmarks/bench_sweep.py --idle-cluster and the dask row):
-    # with dask's defaults an idle 2-worker cluster on this package's 2-core benchmark
-    # machine took about 13 % of one core (the scheduler and the nannies in the process that
-    # starts it 5.3 %, each worker 4.1 %), time the blocks' compute does not get. What
-    # takes it, and what it is for:
+    # Settled on measurements (benchmarks/bench_sweep.py --idle, side by side in fresh
+    # processes): with dask's defaults an idle 2-worker cluster on the 2-core benchmark
+    # machine took 10.9-13.2 % of one core (the scheduler and the nannies in the process
+    # that starts it 3.9-5.2 %, each worker 3.5-4.1 %), with these settings 3.9-4.5 % (2.1-2.3
+    # and 0.9-1.1 %): time the blocks' compute does not get. What takes it, and what for:
     # * the worker's statistical profiler samples every thread's stack 100 times a second,
     #   for the dashboard's profile page: nothing ehvs reads;
     "distributed.worker.profile.enabled": False,
