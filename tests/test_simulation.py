@@ -243,24 +243,84 @@ _HASH_SCRIPT = """
 from ehvs_analysis import simulate
 for c in ("pid", "dsc", "adaptive-dsc", "kf-dsc"):
     print(c, simulate("torque-step", c).data_hash())
+print("constant-dsc", simulate("constant", "dsc").data_hash())
 """
 
 
-@pytest.mark.slow(cost_s=65)  # the four loops compiled afresh for a generic CPU: it runs first
-def test_bits_do_not_depend_on_the_cpu_target(paper_runs, tmp_path):
-    """The committed report is rebuilt on other machines: the compiled loop must give the
-    same bits whatever CPU numba compiles it for (no fast-math: FMA contraction and
-    reassociation made AVX-512 and generic x86-64 builds differ in the last bits)."""
+def _index_entries(index) -> tuple[object, list[str]]:
+    """A numba cache index's source stamp (what numba computed from its source file when it
+    wrote the index) and, for each of its compiled versions, the CPU it was compiled for."""
+    import pickle
+
+    with open(index, "rb") as f:
+        pickle.load(f)  # numba's version
+        stamp, overloads = pickle.loads(f.read())
+    return stamp, [key[1][1] for key in overloads]  # key: (signature, (triple, cpu, features), ...)
+
+
+@pytest.mark.slow(cost_s=65)  # every loop compiled afresh, for a generic CPU: it runs first
+def test_bits_do_not_depend_on_the_cpu_target_and_an_edit_recompiles_the_loop(paper_runs,
+                                                                              tmp_path):
+    """Two properties of the compiled loops, checked on one fresh compilation (the costly
+    part; one instead of two):
+
+    - The committed report is rebuilt on other machines: the compiled loop must give the
+      same bits whatever CPU numba compiles it for (no fast-math: FMA contraction and
+      reassociation made AVX-512 and generic x86-64 builds differ in the last bits).
+    - An edit of the kernels (as an upgrade brings) must not leave a stale simulation loop
+      in the cache: the loop's index is rewritten on the next run, without the entry
+      compiled before the edit.
+
+    In a copy of the package that starts with the package's own numba cache, where there is
+    one (the first run then loads the loop ``simulate('constant', 'dsc')`` runs, as an
+    installed package does, else it compiles it): a first run on this CPU, an edit of
+    ``_kernels.py``, then the four laws and that loop again with numba compiling for a
+    generic x86-64 CPU (every entry of the cache is stale after the edit; none is for that
+    CPU anyway)."""
     import os
+    import shutil
     import subprocess
     import sys
+    from pathlib import Path
 
-    env = {**os.environ, "NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-c", _HASH_SCRIPT], env=env, check=True,
-                         capture_output=True, text=True).stdout.split()
-    generic = dict(zip(out[::2], out[1::2], strict=True))
-    host = {c: paper_runs[("torque-step", c)].data_hash() for c in generic}
-    assert generic == host
+    import ehvs_analysis
+    from ehvs_analysis import _kernels
+
+    src = tmp_path / "ehvs_analysis"
+    shutil.copytree(os.path.dirname(ehvs_analysis.__file__), src,  # keeps the mtimes
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (src / "__pycache__").mkdir()
+    # The package's numba cache (beside the sources): the loop simulate('constant', 'dsc')
+    # runs (its callees are linked into it) and what else that run calls, read back.
+    cached = Path(_kernels.__file__).parent / "__pycache__"
+    for p in cached.glob("*.nb[ic]") if cached.is_dir() else ():
+        shutil.copy2(p, src / "__pycache__" / p.name)
+    loop = _kernels.engine_kernel(_kernels.Kind.DSC, False)
+    name = loop.py_func.__name__
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME")}
+    env["PYTHONPATH"] = str(tmp_path)
+
+    def run(script: str, **extra: str) -> str:
+        return subprocess.run([sys.executable, "-c", script], env={**env, **extra}, cwd=tmp_path,
+                              check=True, capture_output=True, text=True).stdout
+
+    first = run("from ehvs_analysis import simulate; "
+                "print(simulate('constant', 'dsc').data_hash())").strip()
+    (index,) = (src / "__pycache__").glob(f"_kernels.{name}-*.nbi")
+    before = index.read_bytes()
+    stamp, cpus = _index_entries(index)
+    assert cpus and "generic" not in cpus
+    with open(src / "_kernels.py", "a") as f:
+        f.write("\n# an edit\n")
+    out = run(_HASH_SCRIPT, NUMBA_CPU_NAME="generic").split()
+    hashes = dict(zip(out[::2], out[1::2], strict=True))
+    assert hashes.pop("constant-dsc") == first
+    host = {c: paper_runs[("torque-step", c)].data_hash() for c in hashes}
+    assert hashes == host
+    assert index.read_bytes() != before  # re-stamped, i.e. compiled afresh
+    # the entry compiled before the edit dropped, not kept beside the new one
+    after, cpus = _index_entries(index)
+    assert after != stamp and cpus == ["generic"]
 
 
 def test_bad_names_raise():
@@ -290,45 +350,3 @@ def test_every_compiled_function_lives_in_the_kernels_module():
         text = (pkg / name).read_text()
         assert "from ." not in text and "from ehvs_analysis" not in text, name
         assert "import ehvs_analysis" not in text, name
-
-
-@pytest.mark.slow(cost_s=60)  # the kernels compiled afresh after the edit: it runs first
-def test_editing_a_dependency_recompiles_the_loop(tmp_path):
-    """An edit of the kernels (as an upgrade brings) must not leave a stale simulation
-    loop in the cache: the loop's index is rewritten on the next run. The copy starts with
-    the package's own cache of the loop where there is one (the first run then loads it,
-    as an installed package does), else it compiles it."""
-    import os
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import ehvs_analysis
-    from ehvs_analysis import _kernels
-
-    src = tmp_path / "ehvs_analysis"
-    shutil.copytree(os.path.dirname(ehvs_analysis.__file__), src,  # keeps the mtimes
-                    ignore=shutil.ignore_patterns("__pycache__"))
-    (src / "__pycache__").mkdir()
-    cached = Path(_kernels.__file__).parent / "__pycache__"
-    # what simulate('constant', 'dsc') calls (its callees are linked into it)
-    loop = _kernels.engine_kernel(_kernels.Kind.DSC, False)
-    name = loop.py_func.__name__
-    for p in cached.glob(f"_kernels.{name}-{loop.py_func.__code__.co_firstlineno}.*"):
-        shutil.copy2(p, src / "__pycache__" / p.name)
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    env["PYTHONPATH"] = str(tmp_path)
-    script = "from ehvs_analysis import simulate; print(simulate('constant', 'dsc').data_hash())"
-
-    def run() -> str:
-        return subprocess.run([sys.executable, "-c", script], env=env, cwd=tmp_path, check=True,
-                              capture_output=True, text=True).stdout.strip()
-
-    first = run()
-    (index,) = (src / "__pycache__").glob(f"_kernels.{name}-*.nbi")
-    before = index.read_bytes()
-    with open(src / "_kernels.py", "a") as f:
-        f.write("\n# an edit\n")
-    assert run() == first
-    assert index.read_bytes() != before  # re-stamped, i.e. compiled afresh
