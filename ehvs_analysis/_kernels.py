@@ -647,6 +647,7 @@ def _law_constants(S, ln, ts):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def _scalar_lane(cp, cm, cs, ts):  # pragma: no cover - compiled
+    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
     S = np.zeros((N_SLOTS, 1))
     for i in range(cp.shape[0]):
         S[Slot.PARAM + i, 0] = cp[i]
@@ -654,7 +655,7 @@ def _scalar_lane(cp, cm, cs, ts):  # pragma: no cover - compiled
         S[Slot.MODEL + i, 0] = cm[i]
     for i in range(N_CSTATE):
         S[Slot.STATE + i, 0] = cs[i]
-    _law_constants(S, 0, ts)
+    _law_constants(S, ln, ts)
     return S
 
 
@@ -669,8 +670,9 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
     then calls `controller_update` with the held u.
     """
     S = _scalar_lane(cp, cm, cs, ts)
+    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
     u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, _auth = law_step(
-        kind, cp[CP.SWITCHING] == 2.0, S, 0, w, p, ref, ts, False)
+        kind, cp[CP.SWITCHING] == 2.0, S, ln, w, p, ref, ts, False)
     for i in range(N_CSTATE):
         cs[i] = S[Slot.STATE + i, 0]
     internals[Internal.X1] = x1
@@ -690,7 +692,8 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
 def controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
     """`law_update` on one controller given as packed arrays (advances ``cs``)."""
     S = _scalar_lane(cp, cm, cs, ts)
-    law_update(kind, S, 0, w, ref, u_cmd, u_held, ts)
+    ln = np.int64(0)  # not a literal (see `controller_step`)
+    law_update(kind, S, ln, w, ref, u_cmd, u_held, ts)
     for i in range(N_CSTATE):
         cs[i] = S[Slot.STATE + i, 0]
 
@@ -1084,7 +1087,8 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
     sout[:, :] = math.nan
     skind[:] = SegmentKind.NONE
     S[Slot.UMAX, 0] = umax
-    metrics_begin(S, 0, n, ts, ref[n - 1] if n > 0 else 0.0)
+    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
+    metrics_begin(S, ln, n, ts, ref[n - 1] if n > 0 else 0.0)
     err = np.empty((n, 1))
     vtr = np.empty((n, 1))
     for k in range(n):
@@ -1095,18 +1099,18 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
         while k <= n:
             prev = y0 if k == 0 else ref[k - 1]
             if k < n:
-                _segment_events(S, 0, k, seg_idx, seg_isref, nseg, prev, ref[k], tq[k], t, ts,
+                _segment_events(S, ln, k, seg_idx, seg_isref, nseg, prev, ref[k], tq[k], t, ts,
                                 band_frac, err, 0, sout, skind)
             else:
-                _segment_events(S, 0, k, seg_idx, seg_isref, nseg, prev, 0.0, 0.0, t, ts,
+                _segment_events(S, ln, k, seg_idx, seg_isref, nseg, prev, 0.0, 0.0, t, ts,
                                 band_frac, err, 0, sout, skind)
                 break
-            k1 = _next_metric_event(S, 0, seg_idx, nseg, k)
+            k1 = _next_metric_event(S, ln, seg_idx, nseg, k)
             for kk in range(k, k1):
-                metrics_sample(S, 0, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk], auth[kk],
+                metrics_sample(S, ln, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk], auth[kk],
                                clipped[kk])
             k = k1
-    metrics_end(S, 0, 0, vtr, ts, growth, mout)
+    metrics_end(S, ln, ln, vtr, ts, growth, mout)
 
 
 # ---------------------------------------------------------------------------
@@ -1420,13 +1424,14 @@ def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
     `_samples_one_step` has them): the same operations in the same order (the same
     bits). Returns True if stopped."""
     c = Slot.PLANT
+    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
     for k in range(k0, k1):
         S[Slot.NW, 0] = nw[k, 0]
         S[Slot.NP, 0] = npr[k, 0]
-        ts, w, p, a, wm, pm, r, u, law = _lane_control(S, 0, k, kind, tanh, True)
+        ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
         _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law)
         u_cmd, v = law[0], law[6]
-        law_update(kind, S, 0, wm, r, u_cmd, u, ts)
+        law_update(kind, S, ln, wm, r, u_cmd, u, ts)
         tl = S[Slot.TL, 0]
         log[Row.torque_nm, k] = tl
         w1, p1, a1, c1 = plant_rk4(w, p, a, u, tl, S[Slot.H, 0], S[c + PC.A1, 0],
