@@ -670,7 +670,7 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
     then calls `controller_update` with the held u.
     """
     S = _scalar_lane(cp, cm, cs, ts)
-    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
+    ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     u, x1, x2, x3, al1, al2, v, that, ahat, that_std, floored, _auth = law_step(
         kind, cp[CP.SWITCHING] == 2.0, S, ln, w, p, ref, ts, False)
     for i in range(N_CSTATE):
@@ -692,7 +692,7 @@ def controller_step(kind, cp, cm, cs, w, p, ref, ts, internals):  # pragma: no c
 def controller_update(kind, cp, cm, cs, w, ref, u_cmd, u_held, ts):  # pragma: no cover
     """`law_update` on one controller given as packed arrays (advances ``cs``)."""
     S = _scalar_lane(cp, cm, cs, ts)
-    ln = np.int64(0)  # not a literal (see `controller_step`)
+    ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     law_update(kind, S, ln, w, ref, u_cmd, u_held, ts)
     for i in range(N_CSTATE):
         cs[i] = S[Slot.STATE + i, 0]
@@ -1087,7 +1087,7 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
     sout[:, :] = math.nan
     skind[:] = SegmentKind.NONE
     S[Slot.UMAX, 0] = umax
-    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
+    ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     metrics_begin(S, ln, n, ts, ref[n - 1] if n > 0 else 0.0)
     err = np.empty((n, 1))
     vtr = np.empty((n, 1))
@@ -1424,7 +1424,7 @@ def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
     `_samples_one_step` has them): the same operations in the same order (the same
     bits). Returns True if stopped."""
     c = Slot.PLANT
-    ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
+    ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     for k in range(k0, k1):
         S[Slot.NW, 0] = nw[k, 0]
         S[Slot.NP, 0] = npr[k, 0]

@@ -306,7 +306,9 @@ def test_bits_do_not_depend_on_the_cpu_target_and_an_edit_recompiles_the_loop(pa
 
     first = run("from ehvs_analysis import simulate; "
                 "print(simulate('constant', 'dsc').data_hash())").strip()
-    (index,) = (src / "__pycache__").glob(f"_kernels.{name}-*.nbi")
+    # numba names an index by the function and its first line: a cache that outlived
+    # edits which moved the function holds older indexes beside it
+    (index,) = (src / "__pycache__").glob(f"_kernels.{name}-{loop.py_func.__code__.co_firstlineno}.*nbi")
     before = index.read_bytes()
     stamp, cpus = _index_entries(index)
     assert cpus and "generic" not in cpus

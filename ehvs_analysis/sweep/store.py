@@ -89,8 +89,9 @@ def encode_block(table: pa.Table) -> bytes:
 
     A block file lives only until `SweepStore.finish` reads it back into
     ``results.parquet`` (written with pyarrow's defaults, the same bytes whatever a block's
-    file held): plain pages, no compression, dictionary or statistics, which halve the
-    encoding and the reading back of a block (benchmarks/bench_sweep.py)."""
+    file held): plain pages, no compression, dictionary or statistics, which cut the
+    encoding by about a quarter and the reading back by about a sixth (a block of 128 runs,
+    measured alternating with the defaults)."""
     buf = io.BytesIO()
     pq.write_table(table, buf, compression="none", use_dictionary=False,
                    write_statistics=False)
