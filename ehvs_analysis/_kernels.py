@@ -25,6 +25,11 @@ fixed shape, which is what lets LLVM emit packed instructions (``vdivpd``,
 so a lane's bits do not depend on its neighbours; `engine_one` (what `simulate` runs)
 is the same loop with one lane.
 
+The loop keeps no trace but V's (the growth count needs its final peak): the metrics
+are running sums, and the recovery to 10 % of a torque step's peak is found as the
+samples come (`_metrics_run`); quotients that change only at events (T_L / J, h / 6,
+DSC's T_nominal / J) are held per lane, off the divider.
+
 The kernels run without LLVM fast-math (numba's default): with it (contraction into
 FMA, reassociation, approximate functions) their last bits depended on the CPU they
 were compiled for (AVX-512 or not), so a report rebuilt on another machine differed
@@ -256,11 +261,17 @@ PRESSURE_LIMIT_FACTOR = 10.0
 @njit(cache=True, forceinline=True, error_model="numpy")
 def plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover - compiled
     """d/dt (omega, p_L, A_sv) and 1.0 if the radicand was clipped (the plant's equations, once)."""
+    return plant_rhs_q(w, p, a, u, tl / jj, a1, a2, a4, a5, a6, a7, a8, ps)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def plant_rhs_q(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover - compiled
+    """`plant_rhs` with the torque term T_L / J given (``tlj``): the same operations."""
     s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
     rad = ps - p * s
     clipped = 1.0 if rad < 0.0 else 0.0
     rad = 0.0 if rad < 0.0 else rad
-    dw = -a1 * w + a2 * p + tl / jj
+    dw = -a1 * w + a2 * p + tlj
     dp = -a4 * w - a5 * p + a6 * math.sqrt(rad) * a
     da = -a7 * a + a8 * u
     return dw, dp, da, clipped
@@ -270,16 +281,25 @@ def plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no
 def plant_rk4(w, p, a, u, tl, h, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no cover
     """One classical RK4 step of length ``h`` with u and T_L held: the new (omega, p_L,
     A_sv) and how many of its four stages clipped the radicand (a float)."""
-    d1w, d1p, d1a, c1 = plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps)
-    d2w, d2p, d2a, c2 = plant_rhs(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u, tl,
-                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
-    d3w, d3p, d3a, c3 = plant_rhs(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u, tl,
-                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
-    d4w, d4p, d4a, c4 = plant_rhs(w + h * d3w, p + h * d3p, a + h * d3a, u, tl,
-                                  a1, a2, a4, a5, a6, a7, a8, jj, ps)
-    w += h / 6.0 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
-    p += h / 6.0 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
-    a += h / 6.0 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
+    return plant_rk4_q(w, p, a, u, tl / jj, h, h / 6.0, a1, a2, a4, a5, a6, a7, a8, ps)
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def plant_rk4_q(w, p, a, u, tlj, h, h6, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover
+    """`plant_rk4` with its two quotients given, T_L / J (``tlj``) and h / 6 (``h6``): the
+    same operations, the same bits. The engine's loops hold them per lane (`Slot.TLJ`,
+    `Slot.H6`), so that a sample's divider is not spent on them (they change only at
+    events)."""
+    d1w, d1p, d1a, c1 = plant_rhs_q(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps)
+    d2w, d2p, d2a, c2 = plant_rhs_q(w + 0.5 * h * d1w, p + 0.5 * h * d1p, a + 0.5 * h * d1a, u,
+                                    tlj, a1, a2, a4, a5, a6, a7, a8, ps)
+    d3w, d3p, d3a, c3 = plant_rhs_q(w + 0.5 * h * d2w, p + 0.5 * h * d2p, a + 0.5 * h * d2a, u,
+                                    tlj, a1, a2, a4, a5, a6, a7, a8, ps)
+    d4w, d4p, d4a, c4 = plant_rhs_q(w + h * d3w, p + h * d3p, a + h * d3a, u, tlj,
+                                    a1, a2, a4, a5, a6, a7, a8, ps)
+    w += h6 * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
+    p += h6 * (d1p + 2.0 * d2p + 2.0 * d3p + d4p)
+    a += h6 * (d1a + 2.0 * d2a + 2.0 * d3a + d4a)
     return w, p, a, c1 + c2 + c3 + c4
 
 
@@ -357,79 +377,83 @@ class Slot(IntEnum):
     A2TS = W + 21
     QW = W + 22
     QT = W + 23
+    H6 = W + 24  # h / 6, the RK4 step's weight
+    TLJ = W + 25  # T_L / J of the true plant, the torque held (`Slot.TL`)
+    TNJ = W + 26  # T_nominal / J of the controller's model (DSC's a3 term)
     # this sample
-    U = W + 24
-    UCMD = W + 25
-    V = W + 26
-    AUTH = W + 27
-    CLIPS = W + 28
+    U = W + 27
+    UCMD = W + 28
+    V = W + 29
+    AUTH = W + 30
+    CLIPS = W + 31
     # run bookkeeping
-    BAD = W + 29
-    N = W + 30
-    ENDED = W + 31
-    NEXT_EVENT = W + 32
-    NEXT_REF = W + 33
-    REF_J = W + 34
-    NEXT_TQ = W + 35
-    TQ_J = W + 36
-    SEG_J = W + 37
-    SEG_OUT = W + 38
+    BAD = W + 32
+    N = W + 33
+    ENDED = W + 34
+    NEXT_EVENT = W + 35
+    NEXT_REF = W + 36
+    REF_J = W + 37
+    NEXT_TQ = W + 38
+    TQ_J = W + 39
+    SEG_J = W + 40
+    SEG_OUT = W + 41
     # counters (Counter order)
-    N_CLIPPED = W + 39
-    N_FLOORED = W + 40
-    N_SATURATED = W + 41
+    N_CLIPPED = W + 42
+    N_FLOORED = W + 43
+    N_SATURATED = W + 44
     # run metrics: running sums and extrema
-    IAE = W + 42
-    ISE = W + 43
-    ITAE = W + 44
-    TV = W + 45
-    U_PREV = W + 46
-    HAS_PREV = W + 47
-    U_MAX = W + 48
-    N_SAT = W + 49
-    V_MAX = W + 50
-    V_ANY = W + 51
-    LAST_E = W + 52
-    LAST_REF = W + 53
+    IAE = W + 45
+    ISE = W + 46
+    ITAE = W + 47
+    TV = W + 48
+    U_PREV = W + 49
+    HAS_PREV = W + 50
+    U_MAX = W + 51
+    N_SAT = W + 52
+    V_MAX = W + 53
+    V_ANY = W + 54
+    LAST_E = W + 55
+    LAST_REF = W + 56
     # the open segment
-    SEG_ON = W + 54
-    SEG_I0 = W + 55
-    SEG_I1 = W + 56
-    SEG_ISREF = W + 57
-    SEG_Y0 = W + 58
-    SEG_TARGET = W + 59
-    SEG_STEP = W + 60
-    SEG_SGN = W + 61
-    SEG_BAND = W + 62
-    SEG_T10 = W + 63
-    SEG_T90 = W + 64
-    SEG_MX = W + 65
-    SEG_TAIL_AT = W + 66
-    SEG_TAIL_ON = W + 67
-    SEG_SSE = W + 68
-    SEG_PEAK = W + 69
-    SEG_OUT_PREV = W + 70
-    SEG_OUT_EVER = W + 71
-    SEG_T_AFTER = W + 72
-    SEG_TQ = W + 73
+    SEG_ON = W + 57
+    SEG_I0 = W + 58
+    SEG_I1 = W + 59
+    SEG_ISREF = W + 60
+    SEG_Y0 = W + 61
+    SEG_TARGET = W + 62
+    SEG_STEP = W + 63
+    SEG_SGN = W + 64
+    SEG_BAND = W + 65
+    SEG_T10 = W + 66
+    SEG_T90 = W + 67
+    SEG_MX = W + 68
+    SEG_TAIL_AT = W + 69
+    SEG_TAIL_ON = W + 70
+    SEG_SSE = W + 71
+    SEG_PEAK = W + 72
+    SEG_OUT_PREV = W + 73
+    SEG_OUT_EVER = W + 74
+    SEG_T_AFTER = W + 75
+    SEG_TQ = W + 76
+    SEG_LAST10 = W + 77  # the last sample whose |error| exceeds 10 % of the peak so far
     # the tail window
-    TAIL_AT = W + 74
-    TAIL_ON = W + 75
-    TAIL_M = W + 76
-    TAIL_COUNT = W + 77
-    TAIL_SUM = W + 78
-    TAIL_MIN = W + 79
-    TAIL_MAX = W + 80
-    TAIL_H = W + 81
-    TAIL_DIR = W + 82
-    TAIL_EXT = W + 83
-    TAIL_REV = W + 84
-    TAIL_SAT = W + 85
-    TAIL_CLIP = W + 86
-    TAIL_AUTH = W + 87
+    TAIL_AT = W + 78
+    TAIL_ON = W + 79
+    TAIL_M = W + 80
+    TAIL_COUNT = W + 81
+    TAIL_SUM = W + 82
+    TAIL_MIN = W + 83
+    TAIL_MAX = W + 84
+    TAIL_H = W + 85
+    TAIL_DIR = W + 86
+    TAIL_EXT = W + 87
+    TAIL_REV = W + 88
+    TAIL_SAT = W + 89
+    TAIL_CLIP = W + 90
+    TAIL_AUTH = W + 91
     # this sample's measurement noise (copied in from the noise buffers)
-    NW = W + 88
-    NP = W + 89
+    NW = W + 92
+    NP = W + 93
 
 
 N_SLOTS = Slot.NP + 1
@@ -553,8 +577,9 @@ def law_step(kind, tanh, S, ln, w, p, ref, ts, started):  # pragma: no cover - c
 
     al1_s, al2_s = S[c + CS.ALPHA1, ln], S[c + CS.ALPHA2, ln]
     x1 = w - ref
-    alpha1d = (a1 * w - that / jj - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
-                                                                   tanh)) / a2
+    tj = S[Slot.TNJ, ln] if kind == Kind.DSC else that / jj  # the same quotient for DSC
+    alpha1d = (a1 * w - tj - S[q + CP.K1, ln] * _switch_lane(x1, S[q + CP.PHI1, ln], mode,
+                                                             tanh)) / a2
     al1 = alpha1d if first else al1_s
     dalpha1 = (alpha1d - al1) / S[q + CP.TAU1, ln]
     x2 = p - al1
@@ -643,6 +668,7 @@ def _law_constants(S, ln, ts):  # pragma: no cover - compiled
     S[Slot.QW, ln] = (a2 * ts * S[q + CP.KF_PRESSURE_MEAS, ln]) ** 2 + (
         S[q + CP.KF_OMEGA_PROCESS, ln] * ts) ** 2
     S[Slot.QT, ln] = S[q + CP.KF_TORQUE_WALK, ln] ** 2 * ts
+    S[Slot.TNJ, ln] = S[q + CP.TORQUE_NOMINAL, ln] / jj
 
 
 @njit(cache=True, error_model="numpy")
@@ -795,10 +821,11 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - compiled
-    """The run's sums and the open segment's part of `metrics_sample`; returns
-    (omega - omega_ref, u_max) for its tail window's part (`_metrics_tail`).
-    ``started``: a constant True where every lane has a sample scored already."""
+def _metrics_run(S, ln, k, t, w, r, u, ucmd, v, started):  # pragma: no cover - compiled
+    """The run's sums and the open segment's part of `metrics_sample` (sample ``k`` at
+    time ``t``); returns (omega - omega_ref, u_max) for its tail window's part
+    (`_metrics_tail`). ``started``: a constant True where every lane has a sample scored
+    already."""
     # Every load before the selects that use it, `&`/`|` for `and`/`or`: no branch in
     # the lane loop (see `law_step`).
     e = r - w
@@ -837,7 +864,13 @@ def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - com
     seg_tail = S[Slot.SEG_TAIL_ON, ln] != 0.0
     S[Slot.SEG_SSE, ln] += -err if (on & seg_tail) else 0.0
     pk = S[Slot.SEG_PEAK, ln]
-    S[Slot.SEG_PEAK, ln] = aerr if (on & ((aerr > pk) | (aerr != aerr))) else pk
+    pk = aerr if (on & ((aerr > pk) | (aerr != aerr))) else pk
+    S[Slot.SEG_PEAK, ln] = pk
+    # The last sample beyond 10 % of the peak so far is the last beyond 10 % of the final
+    # peak: the sample that set the final peak is beyond it, and from there on the two
+    # thresholds are one (`segment_close`; a trace searched backwards once).
+    last10 = S[Slot.SEG_LAST10, ln]
+    S[Slot.SEG_LAST10, ln] = k if (on & (aerr > 0.1 * pk)) else last10
     out = on & (aerr > S[Slot.SEG_BAND, ln])
     out_prev = S[Slot.SEG_OUT_PREV, ln] != 0.0
     t_after = S[Slot.SEG_T_AFTER, ln]
@@ -849,10 +882,10 @@ def _metrics_run(S, ln, t, w, r, u, ucmd, v, started):  # pragma: no cover - com
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def metrics_sample(S, ln, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
-    """Add one sample (time ``t``, true speed ``w``, reference ``r``, held and commanded
+def metrics_sample(S, ln, k, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no cover - compiled
+    """Add sample ``k`` (time ``t``, true speed ``w``, reference ``r``, held and commanded
     voltage, Lyapunov value, authority and clipped flags) to lane ``ln``'s sums."""
-    err, umax = _metrics_run(S, ln, t, w, r, u, ucmd, v, False)
+    err, umax = _metrics_run(S, ln, k, t, w, r, u, ucmd, v, False)
     _metrics_tail(S, ln, err, ucmd, umax, auth, clipped)
 
 
@@ -921,13 +954,12 @@ def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # p
     S[Slot.SEG_OUT_EVER, ln] = 0.0
     S[Slot.SEG_T_AFTER, ln] = t0
     S[Slot.SEG_TQ, ln] = torque
+    S[Slot.SEG_LAST10, ln] = -1.0
 
 
 @njit(cache=True, error_model="numpy")
-def segment_close(S, ln, lane, err, tarr, ts, out):  # pragma: no cover - compiled
-    """Write lane ``ln``'s open segment into ``out`` (`SegmentMetric` order) and close it;
-    ``err[k, lane]`` is omega - omega_ref of sample k (the recovery to 10 % of the peak
-    is decided by the peak, known only now)."""
+def segment_close(S, ln, tarr, ts, out):  # pragma: no cover - compiled
+    """Write lane ``ln``'s open segment into ``out`` (`SegmentMetric` order) and close it."""
     nan = math.nan
     i0 = int(S[Slot.SEG_I0, ln])
     i1 = int(S[Slot.SEG_I1, ln])
@@ -954,12 +986,9 @@ def segment_close(S, ln, lane, err, tarr, ts, out):  # pragma: no cover - compil
         peak = S[Slot.SEG_PEAK, ln]
         recovery = t_in
         if peak > 0.0:
-            thr = 0.1 * peak
-            last = -1
-            for k in range(i1 - 1, i0 - 1, -1):
-                if abs(err[k, lane]) > thr:
-                    last = k
-                    break
+            # the last sample whose |error| exceeds 10 % of the peak (`_metrics_run`); an
+            # infinite peak has none (nothing exceeds a tenth of it)
+            last = int(S[Slot.SEG_LAST10, ln]) if peak < math.inf else -1
             if last < 0:
                 rec10 = 0.0
             elif last < i1 - 1:
@@ -983,9 +1012,10 @@ def segment_close(S, ln, lane, err, tarr, ts, out):  # pragma: no cover - compil
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_end(S, ln, lane, vtrace, ts, growth, out):  # pragma: no cover - compiled
-    """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vtrace[k, lane]`` is
-    V of sample k (the growth threshold is a fraction of its peak, known only now)."""
+def metrics_end(S, ln, vtrace, ts, growth, out):  # pragma: no cover - compiled
+    """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vtrace[ln, k]`` is
+    V of sample k (the growth threshold is a fraction of its peak, known only now; the
+    trace lane-major, so that the count is one contiguous pass)."""
     nan = math.nan
     n = int(S[Slot.N, ln])
     out[:] = nan
@@ -996,10 +1026,10 @@ def metrics_end(S, ln, lane, vtrace, ts, growth, out):  # pragma: no cover - com
     dvpos = nan
     if S[Slot.V_ANY, ln] != 0.0:
         thr = growth * S[Slot.V_MAX, ln]
+        vt = vtrace[ln]
         grow = 0
         for k in range(n - 1):
-            if vtrace[k + 1, lane] - vtrace[k, lane] > thr:
-                grow += 1
+            grow += 1 if vt[k + 1] - vt[k] > thr else 0
         dvpos = grow / (n - 1)
     final_ref = S[Slot.LAST_REF, ln]
     final_err = S[Slot.LAST_E, ln]
@@ -1026,14 +1056,14 @@ def metrics_end(S, ln, lane, vtrace, ts, growth, out):  # pragma: no cover - com
 
 @njit(cache=True, error_model="numpy")
 def _segment_events(S, ln, k, seg_idx, seg_isref, nseg, y0, target, torque, tarr, ts, band_frac,
-                    err, lane, sout, skind):  # pragma: no cover - compiled
+                    sout, skind):  # pragma: no cover - compiled
     """Lane ``ln`` at sample ``k``: close the open segment if it ends here, open those
     that start here (a segment of fewer than two samples is skipped), start the
     steady-state tail of the open one."""
     n = int(S[Slot.N, ln])
     j = int(S[Slot.SEG_J, ln])
     if S[Slot.SEG_ON, ln] != 0.0 and int(S[Slot.SEG_I1, ln]) == k:
-        segment_close(S, ln, lane, err, tarr, ts, sout[int(S[Slot.SEG_OUT, ln])])
+        segment_close(S, ln, tarr, ts, sout[int(S[Slot.SEG_OUT, ln])])
         skind[int(S[Slot.SEG_OUT, ln])] = SegmentKind.REFERENCE if S[Slot.SEG_ISREF, ln] != 0.0 \
             else SegmentKind.TORQUE
         S[Slot.SEG_OUT, ln] += 1.0
@@ -1089,28 +1119,26 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
     S[Slot.UMAX, 0] = umax
     ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     metrics_begin(S, ln, n, ts, ref[n - 1] if n > 0 else 0.0)
-    err = np.empty((n, 1))
-    vtr = np.empty((n, 1))
+    vtr = np.empty((1, n))
     for k in range(n):
-        err[k, 0] = w[k] - ref[k]
-        vtr[k, 0] = v[k]
+        vtr[0, k] = v[k]
     if n >= 2:
         k = np.int64(0)  # not a literal: one compiled signature of the callees
         while k <= n:
             prev = y0 if k == 0 else ref[k - 1]
             if k < n:
                 _segment_events(S, ln, k, seg_idx, seg_isref, nseg, prev, ref[k], tq[k], t, ts,
-                                band_frac, err, 0, sout, skind)
+                                band_frac, sout, skind)
             else:
                 _segment_events(S, ln, k, seg_idx, seg_isref, nseg, prev, 0.0, 0.0, t, ts,
-                                band_frac, err, 0, sout, skind)
+                                band_frac, sout, skind)
                 break
             k1 = _next_metric_event(S, ln, seg_idx, nseg, k)
             for kk in range(k, k1):
-                metrics_sample(S, ln, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk], auth[kk],
-                               clipped[kk])
+                metrics_sample(S, ln, kk, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk],
+                               auth[kk], clipped[kk])
             k = k1
-    metrics_end(S, ln, ln, vtr, ts, growth, mout)
+    metrics_end(S, ln, vtr, ts, growth, mout)
 
 
 # ---------------------------------------------------------------------------
@@ -1199,6 +1227,7 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.X0W, ln] = runs.x0[i, 0]
     S[Slot.TS, ln] = ts
     S[Slot.H, ln] = ts / runs.substeps[i]
+    S[Slot.H6, ln] = S[Slot.H, ln] / 6.0
     S[Slot.UMAX, ln] = runs.plant[i, PC.UMAX]
     S[Slot.PLIM, ln] = PRESSURE_LIMIT_FACTOR * runs.plant[i, PC.PS]
     S[Slot.BAD, ln] = -1.0
@@ -1218,6 +1247,7 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.NEXT_REF, ln] = _first_sample(prof.ref_t[i, 1], ts, 0.0, 0, NEVER) if nr > 1 else NEVER
     S[Slot.TQ_J, ln] = 0.0
     S[Slot.TL, ln] = prof.tq_v[i, 0]
+    S[Slot.TLJ, ln] = prof.tq_v[i, 0] / runs.plant[i, PC.J]
     S[Slot.SEG_J, ln] = 0.0
     S[Slot.SEG_OUT, ln] = 0.0
 
@@ -1240,6 +1270,7 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
         j += 1
     S[Slot.TQ_J, ln] = j
     S[Slot.TL, ln] = prof.tq_v[i, j]
+    S[Slot.TLJ, ln] = prof.tq_v[i, j] / S[Slot.PLANT + PC.J, ln]
     return prof.tq_v[i, j]
 
 
@@ -1298,7 +1329,7 @@ def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - c
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr, log, log_on,
+def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
     control, hold, update, integrate, score. ``general``: look the torque up at every RK4
@@ -1313,7 +1344,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
     for k in range(k0, k1):
         # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
         # overlap check per array and row, and past its limit it does not vectorize): the
-        # noise is copied in first, the error and V traces copied out last.
+        # noise is copied in first, the V trace copied out last.
         for ln in range(lanes):
             S[Slot.NW, ln] = nw[k, ln]
             S[Slot.NP, ln] = npr[k, ln]
@@ -1356,11 +1387,10 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, err, vtr
             if log_on:
                 log[N_ROWS, k] = clips
             if score:
-                metrics_sample(S, ln, k * S[Slot.TS, ln], w, r, S[Slot.U, ln], S[Slot.UCMD, ln],
-                               v, S[Slot.AUTH, ln], clips)
+                metrics_sample(S, ln, k, k * S[Slot.TS, ln], w, r, S[Slot.U, ln],
+                               S[Slot.UCMD, ln], v, S[Slot.AUTH, ln], clips)
         for ln in range(lanes):
-            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
-            vtr[k, ln] = S[Slot.V, ln]
+            vtr[ln, k] = S[Slot.V, ln]
         if stop and S[Slot.BAD, 0] >= 0.0:
             return True
     return False
@@ -1376,47 +1406,60 @@ def _any_open(S, row):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, tail):
+def _noise_in(S, nw, npr, k):  # pragma: no cover - compiled
+    """Sample ``k``'s measurement noise into the noise rows of ``S``."""
+    for ln in range(S.shape[1]):
+        S[Slot.NW, ln] = nw[k, ln]
+        S[Slot.NP, ln] = npr[k, ln]
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, tail, noisy):
     # pragma: no cover - compiled
     """`_samples` of the samples between events (the torque held, nothing logged, every
     sample scored) for one RK4 step a sample, in one lane loop: check, measure, control,
     hold, update, integrate and score a lane in turn, its values in registers between
     the stages instead of rows of ``S`` (the rows `_samples` passes from stage to stage,
-    `Slot.U` to `Slot.CLIPS`, are written anew by each sample that reads them; the
-    traces' two are kept). The same operations on each lane as `_samples`,
+    `Slot.U` to `Slot.CLIPS`, are written anew by each sample that reads them; V's is
+    kept for the trace). The same operations on each lane as `_samples`,
     in the same order (the same bits). ``tail``: some lane's tail window is open; when
     none is, the window's bookkeeping (which would leave every row as it is) is left
-    out."""
+    out.
+
+    ``noisy``: some lane has measurement noise; otherwise the noise rows of ``S`` hold
+    zeros throughout and nothing is copied. The noise of the next sample is copied in at
+    the end of a sample: copied in at its start, its eight scalar stores were read at once
+    by the lane loop's first vector load, which the core cannot forward from them (it waits
+    for them to reach the cache)."""
     c = Slot.PLANT
+    if noisy:
+        _noise_in(S, nw, npr, k0)
     for k in range(k0, k1):
-        for ln in range(LANES):  # the noise in first (see `_samples`)
-            S[Slot.NW, ln] = nw[k, ln]
-            S[Slot.NP, ln] = npr[k, ln]
         for ln in range(LANES):
             ts, w, p, a, wm, _, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
             u_cmd, v, auth = law[0], law[6], law[11]
             law_update(kind, S, ln, wm, r, u_cmd, u, ts)
-            w1, p1, a1, c1 = plant_rk4(w, p, a, u, S[Slot.TL, ln], S[Slot.H, ln],
-                                       S[c + PC.A1, ln], S[c + PC.A2, ln], S[c + PC.A4, ln],
-                                       S[c + PC.A5, ln], S[c + PC.A6, ln], S[c + PC.A7, ln],
-                                       S[c + PC.A8, ln], S[c + PC.J, ln], S[c + PC.PS, ln])
+            w1, p1, a1, c1 = plant_rk4_q(w, p, a, u, S[Slot.TLJ, ln], S[Slot.H, ln],
+                                         S[Slot.H6, ln], S[c + PC.A1, ln], S[c + PC.A2, ln],
+                                         S[c + PC.A4, ln], S[c + PC.A5, ln], S[c + PC.A6, ln],
+                                         S[c + PC.A7, ln], S[c + PC.A8, ln], S[c + PC.PS, ln])
             S[Slot.W, ln] = w1
             S[Slot.P, ln] = p1
             S[Slot.A, ln] = a1
             clips = 0.0 + c1
             S[Slot.N_CLIPPED, ln] += clips
-            e, um = _metrics_run(S, ln, k * ts, w, r, u, u_cmd, v, True)
+            e, um = _metrics_run(S, ln, k, k * ts, w, r, u, u_cmd, v, True)
             if tail:
                 _metrics_tail(S, ln, e, u_cmd, um, auth, clips)
-            S[Slot.W_START, ln] = w
             S[Slot.V, ln] = v
-        for ln in range(LANES):  # the traces out last (see `_samples`)
-            err[k, ln] = S[Slot.W_START, ln] - S[Slot.REF, ln]
-            vtr[k, ln] = S[Slot.V, ln]
+        for ln in range(LANES):  # the trace out last (see `_samples`)
+            vtr[ln, k] = S[Slot.V, ln]
+        if noisy:
+            _noise_in(S, nw, npr, k + 1)
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
+def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, log):
     # pragma: no cover - compiled
     """`_samples` of a logged run's samples between events (one lane, the torque held,
     one RK4 step a sample, stopping at the first bad sample, nothing scored) as one
@@ -1426,33 +1469,31 @@ def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, err, vtr, log):
     c = Slot.PLANT
     ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     for k in range(k0, k1):
-        S[Slot.NW, 0] = nw[k, 0]
-        S[Slot.NP, 0] = npr[k, 0]
+        _noise_in(S, nw, npr, k)
         ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, True)
         _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law)
         u_cmd, v = law[0], law[6]
         law_update(kind, S, ln, wm, r, u_cmd, u, ts)
         tl = S[Slot.TL, 0]
         log[Row.torque_nm, k] = tl
-        w1, p1, a1, c1 = plant_rk4(w, p, a, u, tl, S[Slot.H, 0], S[c + PC.A1, 0],
-                                   S[c + PC.A2, 0], S[c + PC.A4, 0], S[c + PC.A5, 0],
-                                   S[c + PC.A6, 0], S[c + PC.A7, 0], S[c + PC.A8, 0],
-                                   S[c + PC.J, 0], S[c + PC.PS, 0])
+        w1, p1, a1, c1 = plant_rk4_q(w, p, a, u, S[Slot.TLJ, 0], S[Slot.H, 0], S[Slot.H6, 0],
+                                     S[c + PC.A1, 0], S[c + PC.A2, 0], S[c + PC.A4, 0],
+                                     S[c + PC.A5, 0], S[c + PC.A6, 0], S[c + PC.A7, 0],
+                                     S[c + PC.A8, 0], S[c + PC.PS, 0])
         S[Slot.W, 0] = w1
         S[Slot.P, 0] = p1
         S[Slot.A, 0] = a1
         clips = 0.0 + c1
         S[Slot.N_CLIPPED, 0] += clips
         log[N_ROWS, k] = clips
-        err[k, 0] = w - r
-        vtr[k, 0] = v
+        vtr[0, k] = v
         if S[Slot.BAD, 0] >= 0.0:
             return True
     return False
 
 
 @njit(cache=True, error_model="numpy")
-def _lane_events(S, ln, k, i, lane, prof, segs, band_frac, growth, err, vtr, scores):
+def _lane_events(S, ln, k, i, prof, segs, band_frac, growth, vtr, scores):
     # pragma: no cover - compiled
     """Lane ``ln`` (run ``i``) at sample ``k``, before the sample runs: its end (metrics
     out), reference and torque steps, segments and windows."""
@@ -1471,10 +1512,10 @@ def _lane_events(S, ln, k, i, lane, prof, segs, band_frac, growth, err, vtr, sco
                                if j + 1 < prof.ref_len[i] else NEVER)
     torque = _torque_at(S, ln, i, prof, k * ts)
     _segment_events(S, ln, k, segs.index[i], segs.is_ref[i], segs.count[i], prev_ref,
-                    S[Slot.REF, ln], torque, np.empty(0), ts, band_frac, err, lane,
-                    scores.segments[i], scores.segment_kind[i])
+                    S[Slot.REF, ln], torque, np.empty(0), ts, band_frac, scores.segments[i],
+                    scores.segment_kind[i])
     if k >= n:
-        metrics_end(S, ln, lane, vtr, ts, growth, scores.metrics[i])
+        metrics_end(S, ln, vtr, ts, growth, scores.metrics[i])
         scores.counters[i, Counter.PLANT_RADICAND_CLIPPED] = int(S[Slot.N_CLIPPED, ln])
         scores.counters[i, Counter.CONTROLLER_RADICAND_FLOORED] = int(S[Slot.N_FLOORED, ln])
         scores.counters[i, Counter.SATURATED_SAMPLES] = int(S[Slot.N_SATURATED, ln])
@@ -1485,21 +1526,21 @@ def _lane_events(S, ln, k, i, lane, prof, segs, band_frac, growth, err, vtr, sco
 
 
 @njit(cache=True, error_model="numpy")
-def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, err, vtr, log, log_on):
+def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, vtr, log, log_on):
     # pragma: no cover - compiled
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
     (one compiled copy: event samples, and every sample of `engine_one`)."""
-    _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr, log, log_on,
+    _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, vtr, log, log_on,
              False, True)
 
 
 @njit(cache=True, error_model="numpy")
-def _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores):
+def _events(S, k, rows, prof, segs, band_frac, growth, vtr, scores):
     # pragma: no cover - compiled
     """The events of every lane at sample ``k`` (`_lane_events`)."""
     for ln in range(S.shape[1]):
         if k == 0 or S[Slot.NEXT_EVENT, ln] == k:
-            _lane_events(S, ln, k, rows[ln], ln, prof, segs, band_frac, growth, err, vtr, scores)
+            _lane_events(S, ln, k, rows[ln], prof, segs, band_frac, growth, vtr, scores)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1517,7 +1558,7 @@ def _next_events(S, k, nmax, rows, runs, prof, segs):  # pragma: no cover - comp
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
-def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, noisy, band_frac, growth, vtr,
                scores, log):  # pragma: no cover - compiled
     """Run the lanes of ``S`` (runs ``rows``) to their ends: a sample in which some lane
     has an event (a step, a segment or window edge, its end) runs with the general
@@ -1530,19 +1571,19 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth
         nmax = max(nmax, int(S[Slot.N, ln]))
     k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
-        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
+        _events(S, k, rows, prof, segs, band_frac, growth, vtr, scores)
         if k >= nmax:
             break
         _sample_general(S, k, runs.kind[rows[0]], runs.param[rows[0], CP.SWITCHING] == 2.0, nsub,
-                        rows, prof, nw, npr, err, vtr, log, log.shape[1] > 0)
+                        rows, prof, nw, npr, vtr, log, log.shape[1] > 0)
         k1 = _next_events(S, k, nmax, rows, runs, prof, segs)
         if nsub != 1 or lanes != LANES:
-            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err, vtr, log,
+            _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, vtr, log,
                      False, False, True)
         elif _any_open(S, Slot.TAIL_ON):
-            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, True)
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, vtr, True, noisy)
         else:
-            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, False)
+            _samples_one_step(S, k + 1, k1, kind, tanh, nw, npr, vtr, False, noisy)
         k = k1
 
 
@@ -1567,6 +1608,16 @@ def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _lane_array(lanes):  # pragma: no cover - compiled
+    """A zeroed ``(N_SLOTS, lanes)`` array whose rows start on 64-byte boundaries: a row of
+    eight lanes is one cache line, each of the lane loops' vector loads and stores one
+    access (numba aligns its arrays to 32 bytes: every other one would straddle two lines)."""
+    buf = np.zeros(N_SLOTS * lanes + 8)
+    off = ((64 - buf.ctypes.data % 64) % 64) // 8
+    return buf[off:off + N_SLOTS * lanes].reshape((N_SLOTS, lanes))
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
     """`engine_block`'s loop over its groups, for one law ``kind`` and switching family
@@ -1574,9 +1625,8 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
     nmax = 1
     for i in range(runs.n.shape[0]):
         nmax = max(nmax, runs.n[i] + 1)
-    S = np.zeros((N_SLOTS, LANES))
-    err = np.empty((nmax, LANES))
-    vtr = np.empty((nmax, LANES))
+    S = _lane_array(LANES)
+    vtr = np.empty((LANES, nmax))
     nw = np.zeros((nmax, LANES))
     npr = np.zeros((nmax, LANES))
     log = np.empty((N_ROWS + 2, 0))  # nothing logged
@@ -1584,7 +1634,7 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
     for g in range(groups.shape[0]):
         rows = groups[g]
         dirty = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty)
-        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, band_frac, growth, err, vtr,
+        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, dirty, band_frac, growth, vtr,
                    scores, log)
 
 
@@ -1597,8 +1647,7 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     the lane's held torque; every sample logged, none scored."""
     n = runs.n[0]
     S = np.zeros((N_SLOTS, 1))
-    err = np.empty((n + 1, 1))
-    vtr = np.empty((n + 1, 1))
+    vtr = np.empty((1, n + 1))
     nw = np.zeros((n + 1, 1))
     npr = np.zeros((n + 1, 1))
     rows = np.zeros(1, dtype=np.int64)
@@ -1607,17 +1656,17 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     nsub = runs.substeps[0]
     k = np.int64(0)  # not a literal: one compiled signature of the callees
     while True:
-        _events(S, k, rows, prof, segs, band_frac, growth, err, vtr, scores)
+        _events(S, k, rows, prof, segs, band_frac, growth, vtr, scores)
         if k >= n:
             break
-        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, err, vtr,
+        stopped = _samples(S, k, k + 1, kind, tanh, nsub, True, rows, prof, nw, npr, vtr,
                            log, True, True, False)
         k1 = _next_events(S, k, n, rows, runs, prof, segs)
         if not stopped and nsub == 1:
-            stopped = _logged_one_step(S, k + 1, k1, kind, tanh, nw, npr, err, vtr, log)
+            stopped = _logged_one_step(S, k + 1, k1, kind, tanh, nw, npr, vtr, log)
         elif not stopped:
-            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, err,
-                               vtr, log, True, True, False)
+            stopped = _samples(S, k + 1, k1, kind, tanh, nsub, False, rows, prof, nw, npr, vtr,
+                               log, True, True, False)
         if stopped:  # at the first bad sample
             scores.bad[0] = int(S[Slot.BAD, 0])
             break
