@@ -6,6 +6,7 @@ stops removes the blocks placed but not recorded. Rows are the same bits either 
 """
 
 import hashlib
+import os
 
 import pyarrow as pa
 import pytest
@@ -61,6 +62,34 @@ def test_a_block_is_placed_only_under_the_running_sweeps_token(spec, tmp_path):
         assert not place_block(store.out, 0, data, "")  # a stopped sweep takes no block
         assert [p.name for p in (store.out / "blocks").iterdir()] == ["block-000001.parquet"]
         assert store.committed() == {1}
+    finally:
+        store.close()
+
+
+def test_the_checksum_line_is_fsynced_and_the_block_file_is_not(spec, tmp_path, monkeypatch):
+    """A block's durability is its checksum line's: the line is fsynced at its commit, the
+    block file is renamed whole without an fsync of its own (a block lost in a machine crash
+    fails its checksum on resume and runs again: tests/test_faults.py), so that a worker
+    does not wait for the disk at each block."""
+    store = _open(spec, tmp_path / "out")
+    synced: list[str] = []
+    fsync = os.fsync
+
+    def spy(fd):
+        synced.append(os.path.basename(os.readlink(f"/proc/self/fd/{fd}")))
+        fsync(fd)
+
+    data = encode_block(pa.table({"x": [1.0, 2.0]}))
+    try:
+        monkeypatch.setattr(os, "fsync", spy)
+        assert place_block(store.out, 0, data, store.token)
+        store.place(1, data)  # what the client does for a worker without the folder
+        assert synced == [], synced
+        assert block_path(store.out, 0).read_bytes() == data == block_path(store.out, 1).read_bytes()
+        store.record(0, hashlib.sha256(data).hexdigest())
+        assert synced == ["blocks.sha256"], synced
+        monkeypatch.undo()
+        assert store.committed() == {0}  # 1 placed, never recorded: not committed
     finally:
         store.close()
 

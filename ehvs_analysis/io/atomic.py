@@ -52,7 +52,7 @@ def check_output_file(path: str | os.PathLike[str], flag: str) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
+def atomic_output(path: str | os.PathLike[str], *, durable: bool = True) -> Iterator[IO[bytes]]:
     """Open ``path`` for binary writing so that it appears only when complete.
 
     Writes go to a hidden temporary file in the same directory
@@ -67,6 +67,12 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     ----------
     path : path-like
         Final file name.
+    durable : bool
+        Fsync the data before the rename and the folder after it (the default), so that
+        the file survives a crash of the machine whole or not at all. False: renamed when
+        complete, left to the page cache, for files whose loss a checksum kept elsewhere
+        detects (a sweep's block files: `ehvs_analysis.sweep.store`); it saves the
+        writer the wait for the disk.
 
     Yields
     ------
@@ -93,7 +99,8 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
         with f:
             yield f
             f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
         if f is not None:
@@ -108,6 +115,8 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
             raise OutputError(f"cannot write {path}: {exc.strerror or exc}; allowed: a path "
                               "in a folder this user may write") from None
         raise
+    if not durable:
+        return
     with contextlib.suppress(OSError):  # make the rename durable where directories can be fsynced
         dir_fd = os.open(path.parent, os.O_RDONLY)
         try:

@@ -28,7 +28,10 @@ A block counts as committed when its file is whole and its line in ``blocks.sha2
 (appended and fsynced after the block's rename) matches its bytes: a block truncated or
 corrupted on disk after its commit, or one whose line never got written (a crash, a full
 disk between the two), is found on resume, removed and run again (`SweepStore.damaged`
-lists them). A sweep that fails before its first commit (`SweepStore.abandon`) leaves
+lists them). So the block files themselves are not fsynced (`atomic_output`'s
+``durable=False``): a block the machine lost in a crash after its line was written fails
+its checksum on resume and runs again, and a worker does not wait for the disk at each
+block (about a tenth of a block's time, measured on a 2-core machine). A sweep that fails before its first commit (`SweepStore.abandon`) leaves
 ``DIR`` as it found it: no manifest, no lock, no folder it created.
 
 The Parquet key-value metadata of ``results.parquet`` holds ``ehvs.spec`` (JSON),
@@ -119,7 +122,7 @@ def place_block(out: str | Path, index: int, data: bytes, token: str) -> bool:
     if not _holds(out, token):
         return False
     path = block_path(out, index)
-    with atomic_output(path) as f:
+    with atomic_output(path, durable=False) as f:  # its checksum line is what is fsynced
         f.write(data)
     if not _holds(out, token):  # stopped while this was written: `retire` may have run
         path.unlink(missing_ok=True)
@@ -319,7 +322,7 @@ class SweepStore:
 
     def place(self, index: int, data: bytes) -> None:
         """Write block ``index`` (its encoded bytes) atomically, not yet committed."""
-        with atomic_output(self.block_path(index)) as f:
+        with atomic_output(self.block_path(index), durable=False) as f:
             f.write(data)
 
     def record(self, index: int, sha256: str) -> None:
