@@ -195,23 +195,31 @@ def benchmark(session: nox.Session) -> None:
     targets = _targets_module()
     python = _env(session)
     load0 = os.getloadavg()[0]
+    ticks = [targets.cpu_ticks()]  # the host's steal over each part (the tables' noise)
     session.log("timing the lockstep engine against the engine it replaced and the floors")
     with tempfile.TemporaryDirectory() as tmp:
         engine_json = Path(tmp) / "engine.json"
         engine = session.run(python, "benchmarks/bench_engine.py", "--json", str(engine_json),
                              external=True, silent=True)
         engine_fig = json.loads(engine_json.read_text())
+    ticks.append(targets.cpu_ticks())
     session.log("timing the closed loop three ways (this package, scipy, python-control)")
     text = session.run(python, "benchmarks/bench_closed_loop.py", *session.posargs,
                        external=True, silent=True)
     files = session.run(python, "benchmarks/bench_runfile.py", external=True, silent=True)
+    ticks.append(targets.cpu_ticks())
     session.log("timing 10,000-run sweeps: local pool and a 2-worker dask cluster")
     sweeps = session.run(python, "benchmarks/bench_sweep.py", external=True, silent=True)
+    ticks.append(targets.cpu_ticks())
     # The Kalman filters: compiled against filterpy's step per sample (issue 20).
     session.log("timing the KF, EKF and UKF: compiled and filterpy, alternating")
     filters = session.run(python, "benchmarks/bench_filters.py", external=True, silent=True)
+    ticks.append(targets.cpu_ticks())
     fig = targets.figures(engine_fig, str(sweeps), str(filters))
     fig["load"] = [load0, os.getloadavg()[0]]
+    fig["steal"] = {part: targets.steal_pct(a, b) for part, a, b in
+                    zip(("engine", "closed loop and run files", "sweeps", "filters"), ticks,
+                        ticks[1:], strict=False)}
     BENCHMARK_FIGURES.write_text(json.dumps(fig, indent=2, sort_keys=True) + "\n")
     million = _load_json(MILLION_RECORD)
     BENCHMARK_MD.write_text(

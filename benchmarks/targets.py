@@ -108,7 +108,35 @@ def targets_table(fig: dict, million: dict | None) -> str:
         rows.append(f"\nOne run of `nox -s benchmark`, load average {before:.2f} before and "
                     f"{after:.2f} after on this machine's cores (other processes share them: "
                     "times grow with the load, ratios of ways timed side by side less).")
+    steal = {k: v for k, v in fig.get("steal", {}).items() if v is not None}
+    if steal:
+        rows.append("CPU time the hypervisor gave to other guests meanwhile (steal, /proc/stat), "
+                    "a share of this machine's CPU time: "
+                    + ", ".join(f"{k} {v:.1f} %" for k, v in steal.items())
+                    + " (each part's times are longer by about that much).")
     return "\n".join(rows)
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, all) clock ticks of every CPU so far, from the first line of /proc/stat; None
+    where there is none. Steal is time the hypervisor gave this machine's virtual CPUs to
+    other guests while they had work: a timing taken under it is longer by about that much."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [int(x) for x in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return ticks[7], sum(ticks)
+
+
+def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share (%) of the CPU time between two `cpu_ticks` readings that was stolen."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])
 
 
 def record_text(r: dict) -> str:

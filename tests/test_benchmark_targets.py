@@ -1,0 +1,35 @@
+"""benchmarks/targets.py: the host's steal, the noise the benchmark's tables carry."""
+
+import importlib.util
+import time
+from pathlib import Path
+
+_SPEC = importlib.util.spec_from_file_location(
+    "_ehvs_targets", Path(__file__).resolve().parents[1] / "benchmarks" / "targets.py")
+targets = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(targets)
+
+
+def test_steal_is_a_share_of_the_cpu_time_between_two_readings():
+    assert targets.steal_pct((10, 1000), (60, 2000)) == 5.0
+    assert targets.steal_pct((10, 1000), (10, 1000)) is None  # no time between them
+    assert targets.steal_pct(None, (60, 2000)) is None
+
+
+def test_cpu_ticks_reads_proc_stat_and_counts_on():
+    a = targets.cpu_ticks()
+    if a is None:  # no /proc/stat (not Linux): the tables say nothing of steal
+        return
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.1:  # 10 ticks of one CPU at the usual 100 Hz
+        pass
+    b = targets.cpu_ticks()
+    assert b[1] > a[1] and 0 <= b[0] - a[0] <= b[1] - a[1]
+    assert 0.0 <= targets.steal_pct(a, b) <= 100.0
+
+
+def test_the_targets_table_says_each_parts_steal():
+    fig = {"load": [0.5, 0.7], "steal": {"engine": 12.5, "sweeps": None}}
+    text = targets.targets_table(fig, None)
+    assert "steal, /proc/stat" in text and "engine 12.5 %" in text
+    assert "sweeps" not in text.split("steal, /proc/stat")[1]  # a part not measured: left out
