@@ -20,6 +20,10 @@ The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 st
   compared row for row. Their CPU per run is that of every process taking part over the
   call: this one (the client; on dask also the cluster's scheduler and nannies, which run
   in it) and the pool's workers, or the cluster's workers (their warm included).
+  Then the Dask target's own figure: 3 rounds of a local-pool sweep and a dask sweep, each in a
+  fresh process (``--sweep-way``), the order alternating from round to round, and the median
+  of the rounds' ratios; one pair alone moved by 15 points from run to run on this shared
+  virtual machine.
 
 Then how a block's rows are configured, per row: a `RunConfig` per row
 (`SweepSpec.config`, then `simulation.pack_runs`, as before) against the arrays of
@@ -282,6 +286,36 @@ def print_malloc(costs: dict[str, dict[str, float]]) -> None:
               f"faults{got['cpu_s'] / plain:>7.2f}x")
 
 
+def sweep_once(way: str, samples: int) -> dict[str, float]:
+    """In this (fresh) process: one sweep of the spec on the local pool (``way`` "local") or
+    on a fresh `executors.local_cluster` of 2 workers ("dask"); its sweep time."""
+    from ehvs_analysis.sweep import executors
+
+    spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
+    with tempfile.TemporaryDirectory() as tmp:
+        if way == "local":
+            res = run_sweep(spec, Path(tmp) / "s", progress=None)
+        else:
+            with executors.local_cluster(2) as address:
+                res = run_sweep(spec, Path(tmp) / "s", scheduler=address, progress=None)
+    return {"sweep_s": res.elapsed_s}
+
+
+def paired_rounds(samples: int, rounds: int = 3) -> list[dict[str, float]]:
+    """``rounds`` pairs of sweeps, the local pool's and dask's, each in a fresh process, the
+    order alternating (local then dask, dask then local, ...): a slow spell of the machine
+    falls on one way of a pair as often as on the other."""
+    out = []
+    for r in range(rounds):
+        got: dict[str, float] = {}
+        for way in (("local", "dask") if r % 2 == 0 else ("dask", "local")):
+            proc = subprocess.run([sys.executable, __file__, "--sweep-way", way, "--samples",
+                                   str(samples)], capture_output=True, text=True, check=True)
+            got[way] = json.loads(proc.stdout.strip().splitlines()[-1])["sweep_s"]
+        out.append(got)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=5000, help="plants (x 2 controllers)")
@@ -292,7 +326,11 @@ def main() -> None:
     ap.add_argument("--idle", action="store_true",
                     help="only an idle local cluster's CPU, dask's defaults and ehvs's")
     ap.add_argument("--idle-cluster", choices=("dask", "ehvs"), help=argparse.SUPPRESS)
+    ap.add_argument("--sweep-way", choices=("local", "dask"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.sweep_way:
+        print(json.dumps(sweep_once(args.sweep_way, args.samples)))
+        return
     if args.startup:
         print(json.dumps(startup(args.samples)))
         return
@@ -406,6 +444,7 @@ def main() -> None:
         per_row[size] = (best_old, best_new, size * len(spec.controllers))
     child = subprocess.run([sys.executable, __file__, "--startup", "--samples", str(args.samples)],
                            capture_output=True, text=True, check=True)
+    pairs = paired_rounds(args.samples)
     phases = json.loads(child.stdout.strip().splitlines()[-1])
 
     runs = spec.runs
@@ -437,6 +476,13 @@ def main() -> None:
           f"{x_default:.2f} s, {x_local / x_default:.0%}; dask rows "
           f"{'identical to' if same else 'DIFFER from'} the local pool's ({n_rows} rows, "
           "every column, to the bit)")
+    ratios = sorted(p["local"] / p["dask"] for p in pairs)
+    print(f"dask against the local pool in fresh processes, {len(pairs)} rounds, the order "
+          "alternating: sweep times local "
+          + "/".join(f"{p['local']:.2f}" for p in pairs) + " s, dask "
+          + "/".join(f"{p['dask']:.2f}" for p in pairs) + " s; dask runs/s = "
+          + "/".join(f"{p['local'] / p['dask']:.0%}" for p in pairs)
+          + f" of the local pool's, median {ratios[len(ratios) // 2]:.0%}")
     print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"
           f"{'ratio':>7}")
     for size, (old, new, rows_) in per_row.items():

@@ -28,6 +28,9 @@ def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
         m = re.search(pattern, sweeps)
         if m:
             fig[key] = float(m[1])
+    m = re.search(r"in fresh processes, (\d+) rounds[^\n]*?median (\d+)%", sweeps)
+    if m:
+        fig["dask_paired_rounds"], fig["dask_paired_pct"] = int(m[1]), int(m[2])
     m = re.search(r"sweep time \(the runs[^\n]*?\): local pool ([\d.]+) s, dask ([\d.]+) s", sweeps)
     if m:
         fig["local_sweep_s"], fig["dask_sweep_s"] = float(m[1]), float(m[2])
@@ -71,7 +74,15 @@ def targets_table(fig: dict, million: dict | None) -> str:
                          f"{fig['local_s']:.2f} s", fig["local_s"] / 4.0))
     else:
         rows.append(_row("10,000 two-second runs <= 4 s (local pool)", "-", None))
-    if "local_sweep_s" in fig and "dask_sweep_s" in fig:
+    if "dask_paired_pct" in fig:
+        share = fig["dask_paired_pct"] / 100.0
+        single = (f"; the single pair beside the others {fig['local_sweep_s'] / fig['dask_sweep_s']:.0%}"
+                  if "local_sweep_s" in fig and "dask_sweep_s" in fig else "")
+        rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
+                         f"{fig['dask_paired_pct']}% by sweep time, the median of "
+                         f"{fig['dask_paired_rounds']} rounds in fresh processes, the order "
+                         f"alternating{single}", 0.9 / share))
+    elif "local_sweep_s" in fig and "dask_sweep_s" in fig:
         share = fig["local_sweep_s"] / fig["dask_sweep_s"]
         rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
                          f"{share:.0%} by sweep time ({fig['dask_sweep_s']:.2f} s), "

@@ -33,3 +33,17 @@ def test_the_targets_table_says_each_parts_steal():
     text = targets.targets_table(fig, None)
     assert "steal, /proc/stat" in text and "engine 12.5 %" in text
     assert "sweeps" not in text.split("steal, /proc/stat")[1]  # a part not measured: left out
+
+
+def test_the_dask_target_is_the_median_of_the_paired_rounds():
+    sweeps = ("ehvs sweep, local pool, 2 proc             6.00     1667    0.600  15.00       1.000\n"
+              "ehvs sweep, dask, 2 workers                8.00     1250    0.800  11.00       1.500\n"
+              "sweep time (the runs, `N runs in X s`): local pool 5.00 s, dask 7.00 s; ...\n"
+              "dask against the local pool in fresh processes, 3 rounds, the order alternating: "
+              "sweep times local 5.00/5.10/4.90 s, dask 5.60/5.50/5.80 s; dask runs/s = "
+              "89%/93%/84% of the local pool's, median 89%\n")
+    fig = targets.figures({}, sweeps, "")
+    assert fig["dask_paired_pct"] == 89 and fig["dask_paired_rounds"] == 3
+    row = next(r for r in targets.targets_table(fig, None).splitlines() if "Dask" in r)
+    assert "89% by sweep time, the median of 3 rounds" in row and "single pair beside the others 71%" in row
+    assert "| no |" in row  # 89 % < 90 %
