@@ -52,6 +52,7 @@ import json
 import math
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -183,6 +184,13 @@ def idle_cluster(config: str, seconds: float = 10.0) -> dict[str, float]:
             "workers": sorted(pct[1:], reverse=True)[:2]}
 
 
+def _fresh(flag: str, way: str, *extra: str, env: dict[str, str] | None = None) -> dict:
+    """``this script FLAG WAY EXTRA...`` in a fresh process: its last line, JSON."""
+    out = subprocess.run([sys.executable, __file__, flag, way, *extra], env=env,
+                         capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def _fresh_best(flag: str, ways: Iterable[str], score: Callable[[dict], float],
                 env: Callable[[str], dict[str, str] | None] = lambda way: None,
                 rounds: int = 2) -> dict[str, dict[str, Any]]:
@@ -191,9 +199,7 @@ def _fresh_best(flag: str, ways: Iterable[str], score: Callable[[dict], float],
     best: dict[str, dict[str, Any]] = {}
     for _ in range(rounds):
         for way in ways:
-            out = subprocess.run([sys.executable, __file__, flag, way], env=env(way),
-                                 capture_output=True, text=True, check=True).stdout
-            got = json.loads(out.strip().splitlines()[-1])
+            got = _fresh(flag, way, env=env(way))
             if way not in best or score(got) < score(best[way]):
                 best[way] = got
     return best
@@ -309,9 +315,7 @@ def paired_rounds(samples: int, rounds: int = 3) -> list[dict[str, float]]:
     for r in range(rounds):
         got: dict[str, float] = {}
         for way in (("local", "dask") if r % 2 == 0 else ("dask", "local")):
-            proc = subprocess.run([sys.executable, __file__, "--sweep-way", way, "--samples",
-                                   str(samples)], capture_output=True, text=True, check=True)
-            got[way] = json.loads(proc.stdout.strip().splitlines()[-1])["sweep_s"]
+            got[way] = _fresh("--sweep-way", way, "--samples", str(samples))["sweep_s"]
         out.append(got)
     return out
 
@@ -476,13 +480,13 @@ def main() -> None:
           f"{x_default:.2f} s, {x_local / x_default:.0%}; dask rows "
           f"{'identical to' if same else 'DIFFER from'} the local pool's ({n_rows} rows, "
           "every column, to the bit)")
-    ratios = sorted(p["local"] / p["dask"] for p in pairs)
     print(f"dask against the local pool in fresh processes, {len(pairs)} rounds, the order "
           "alternating: sweep times local "
           + "/".join(f"{p['local']:.2f}" for p in pairs) + " s, dask "
           + "/".join(f"{p['dask']:.2f}" for p in pairs) + " s; dask runs/s = "
           + "/".join(f"{p['local'] / p['dask']:.0%}" for p in pairs)
-          + f" of the local pool's, median {ratios[len(ratios) // 2]:.0%}")
+          + f" of the local pool's, median "
+          f"{statistics.median(p['local'] / p['dask'] for p in pairs):.0%}")
     print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"
           f"{'ratio':>7}")
     for size, (old, new, rows_) in per_row.items():

@@ -1012,10 +1012,10 @@ def segment_close(S, ln, tarr, ts, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_end(S, ln, vtrace, ts, growth, out):  # pragma: no cover - compiled
-    """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vtrace[ln, k]`` is
-    V of sample k (the growth threshold is a fraction of its peak, known only now; the
-    trace lane-major, so that the count is one contiguous pass)."""
+def metrics_end(S, ln, vt, ts, growth, out):  # pragma: no cover - compiled
+    """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vt[k]`` is V of its
+    sample k (the growth threshold is a fraction of its peak, known only now; the engine's
+    V trace is lane-major, so that a lane's is one contiguous row)."""
     nan = math.nan
     n = int(S[Slot.N, ln])
     out[:] = nan
@@ -1026,7 +1026,6 @@ def metrics_end(S, ln, vtrace, ts, growth, out):  # pragma: no cover - compiled
     dvpos = nan
     if S[Slot.V_ANY, ln] != 0.0:
         thr = growth * S[Slot.V_MAX, ln]
-        vt = vtrace[ln]
         grow = 0
         for k in range(n - 1):
             grow += 1 if vt[k + 1] - vt[k] > thr else 0
@@ -1119,9 +1118,6 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
     S[Slot.UMAX, 0] = umax
     ln = np.int64(0)  # not a literal (see `_scalar_lane`)
     metrics_begin(S, ln, n, ts, ref[n - 1] if n > 0 else 0.0)
-    vtr = np.empty((1, n))
-    for k in range(n):
-        vtr[0, k] = v[k]
     if n >= 2:
         k = np.int64(0)  # not a literal: one compiled signature of the callees
         while k <= n:
@@ -1138,7 +1134,7 @@ def trace_metrics(t, w, ref, tq, u, ucmd, v, auth, clipped, ts, umax, y0, seg_id
                 metrics_sample(S, ln, kk, t[kk], w[kk], ref[kk], u[kk], ucmd[kk], v[kk],
                                auth[kk], clipped[kk])
             k = k1
-    metrics_end(S, ln, vtr, ts, growth, mout)
+    metrics_end(S, ln, v, ts, growth, mout)
 
 
 # ---------------------------------------------------------------------------
@@ -1246,8 +1242,7 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.REF_J, ln] = 0.0
     S[Slot.NEXT_REF, ln] = _first_sample(prof.ref_t[i, 1], ts, 0.0, 0, NEVER) if nr > 1 else NEVER
     S[Slot.TQ_J, ln] = 0.0
-    S[Slot.TL, ln] = prof.tq_v[i, 0]
-    S[Slot.TLJ, ln] = prof.tq_v[i, 0] / runs.plant[i, PC.J]
+    _hold_torque(S, ln, prof.tq_v[i, 0])
     S[Slot.SEG_J, ln] = 0.0
     S[Slot.SEG_OUT, ln] = 0.0
 
@@ -1263,14 +1258,21 @@ def _next_torque(S, ln, i, prof, runs, k):  # pragma: no cover - compiled
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _hold_torque(S, ln, tl):  # pragma: no cover - compiled
+    """Lane ``ln`` holds the load torque ``tl`` (`Slot.TL`) and its T_L / J (`Slot.TLJ`, the
+    quotient `plant_rk4_q` takes; the lane's true-plant J is loaded before)."""
+    S[Slot.TL, ln] = tl
+    S[Slot.TLJ, ln] = tl / S[Slot.PLANT + PC.J, ln]
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
     """Advance lane ln's torque pointer to time ``tj`` (the loop's rule); the torque."""
     j = int(S[Slot.TQ_J, ln])
     while j + 1 < prof.tq_len[i] and prof.tq_t[i, j + 1] <= tj + 1e-12:
         j += 1
     S[Slot.TQ_J, ln] = j
-    S[Slot.TL, ln] = prof.tq_v[i, j]
-    S[Slot.TLJ, ln] = prof.tq_v[i, j] / S[Slot.PLANT + PC.J, ln]
+    _hold_torque(S, ln, prof.tq_v[i, j])
     return prof.tq_v[i, j]
 
 
@@ -1329,6 +1331,14 @@ def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - c
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
+def _noise_in(S, nw, npr, k):  # pragma: no cover - compiled
+    """Sample ``k``'s measurement noise into the noise rows of ``S``."""
+    for ln in range(S.shape[1]):
+        S[Slot.NW, ln] = nw[k, ln]
+        S[Slot.NP, ln] = npr[k, ln]
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
@@ -1345,9 +1355,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, vtr, log
         # The lane loops touch ``S`` alone (other arrays in them cost LLVM a run-time
         # overlap check per array and row, and past its limit it does not vectorize): the
         # noise is copied in first, the V trace copied out last.
-        for ln in range(lanes):
-            S[Slot.NW, ln] = nw[k, ln]
-            S[Slot.NP, ln] = npr[k, ln]
+        _noise_in(S, nw, npr, k)
         for ln in range(lanes):
             ts, w, p, a, wm, pm, r, u, law = _lane_control(S, ln, k, kind, tanh, False)
             u_cmd, v, auth = law[0], law[6], law[11]
@@ -1403,14 +1411,6 @@ def _any_open(S, row):  # pragma: no cover - compiled
         if S[row, ln] != 0.0:
             return True
     return False
-
-
-@njit(cache=True, forceinline=True, error_model="numpy")
-def _noise_in(S, nw, npr, k):  # pragma: no cover - compiled
-    """Sample ``k``'s measurement noise into the noise rows of ``S``."""
-    for ln in range(S.shape[1]):
-        S[Slot.NW, ln] = nw[k, ln]
-        S[Slot.NP, ln] = npr[k, ln]
 
 
 @njit(cache=True, forceinline=True, error_model="numpy")
@@ -1515,7 +1515,7 @@ def _lane_events(S, ln, k, i, prof, segs, band_frac, growth, vtr, scores):
                     S[Slot.REF, ln], torque, np.empty(0), ts, band_frac, scores.segments[i],
                     scores.segment_kind[i])
     if k >= n:
-        metrics_end(S, ln, vtr, ts, growth, scores.metrics[i])
+        metrics_end(S, ln, vtr[ln], ts, growth, scores.metrics[i])
         scores.counters[i, Counter.PLANT_RADICAND_CLIPPED] = int(S[Slot.N_CLIPPED, ln])
         scores.counters[i, Counter.CONTROLLER_RADICAND_FLOORED] = int(S[Slot.N_FLOORED, ln])
         scores.counters[i, Counter.SATURATED_SAMPLES] = int(S[Slot.N_SATURATED, ln])
@@ -1591,7 +1591,8 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, noisy, band_frac,
 def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
     # pragma: no cover - compiled
     """Load runs ``rows`` into the lanes and their noise into ``nw``, ``npr`` (sample-major);
-    ``dirty``: the noise buffers hold another group's noise. Returns the new ``dirty``."""
+    ``dirty``: the noise buffers hold another group's noise. Returns whether this group has
+    noise (then the buffers hold it: the next call's ``dirty``)."""
     lanes = S.shape[1]
     noisy = False
     for ln in range(lanes):
@@ -1630,11 +1631,11 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
     nw = np.zeros((nmax, LANES))
     npr = np.zeros((nmax, LANES))
     log = np.empty((N_ROWS + 2, 0))  # nothing logged
-    dirty = False
+    noisy = False  # the group's noise, and whether the buffers hold any
     for g in range(groups.shape[0]):
         rows = groups[g]
-        dirty = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty)
-        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, dirty, band_frac, growth, vtr,
+        noisy = _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, noisy)
+        _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, noisy, band_frac, growth, vtr,
                    scores, log)
 
 

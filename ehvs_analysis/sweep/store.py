@@ -31,8 +31,9 @@ disk between the two), is found on resume, removed and run again (`SweepStore.da
 lists them). So the block files themselves are not fsynced (`atomic_output`'s
 ``durable=False``): a block the machine lost in a crash after its line was written fails
 its checksum on resume and runs again, and a worker does not wait for the disk at each
-block (about a tenth of a block's time, measured on a 2-core machine). A sweep that fails before its first commit (`SweepStore.abandon`) leaves
-``DIR`` as it found it: no manifest, no lock, no folder it created.
+block (about a tenth of a block's time, measured on a 2-core machine). A sweep that fails
+before its first commit (`SweepStore.abandon`) leaves ``DIR`` as it found it: no
+manifest, no lock, no folder it created.
 
 The Parquet key-value metadata of ``results.parquet`` holds ``ehvs.spec`` (JSON),
 ``ehvs.spec_sha256``, ``ehvs.version``, ``ehvs.git_commit`` and ``ehvs.git_dirty``.
