@@ -2,7 +2,11 @@
 
 The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 step),
 5,000 Sobol plants over bulk modulus and inertia, each with PID and adaptive DSC =
-10,000 runs. Timed, side by side in one process:
+10,000 runs, in blocks of 256 samples (512 runs, about half a second of one core's work,
+the size the issue asks of a million-run sweep's blocks; a task of dask costs the same
+whatever its size, so smaller blocks measure dask's per-task cost more than the sweep:
+one pair of sweeps at a spec's default block size, 64 samples, is printed too). Timed,
+side by side in one process:
 
 * ``simulate``: one `simulate` + `compute_metrics` call per run in this process (the
   per-run cost of the Python API, the baseline);
@@ -72,7 +76,7 @@ from ehvs_analysis.sweep.spec import parse_spec
 
 SPEC = {
     "scenario": "torque-step", "controllers": ["pid", "adaptive-dsc"], "samples": 5000,
-    "seed": 9173, "method": "sobol",
+    "seed": 9173, "method": "sobol", "block_size": 256,
     "set": {"scenario.torque_steps": "0:-0.7,1.0:-1.2"},
     "vary": {
         "plant.bulk_modulus_pa": {"dist": "uniform", "low": 2.45e8, "high": 4.55e8},
@@ -80,6 +84,9 @@ SPEC = {
                                 "low": 2.72e-3, "high": 4.08e-3},
     },
 }
+DEFAULT_BLOCK = parse_spec({k: v for k, v in SPEC.items() if k != "block_size"},
+                           "benchmark spec").block_size
+"""A spec's block size when it names none (samples a block)."""
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:
@@ -292,12 +299,13 @@ def print_malloc(costs: dict[str, dict[str, float]]) -> None:
               f"faults{got['cpu_s'] / plain:>7.2f}x")
 
 
-def sweep_once(way: str, samples: int) -> dict[str, float]:
-    """In this (fresh) process: one sweep of the spec on the local pool (``way`` "local") or
-    on a fresh `executors.local_cluster` of 2 workers ("dask"); its sweep time."""
+def sweep_once(way: str, samples: int, block_size: int) -> dict[str, float]:
+    """In this (fresh) process: one sweep of the spec (``block_size`` samples a block) on the
+    local pool (``way`` "local") or on a fresh `executors.local_cluster` of 2 workers
+    ("dask"); its sweep time."""
     from ehvs_analysis.sweep import executors
 
-    spec = parse_spec({**SPEC, "samples": samples}, "benchmark spec")
+    spec = parse_spec({**SPEC, "samples": samples, "block_size": block_size}, "benchmark spec")
     with tempfile.TemporaryDirectory() as tmp:
         if way == "local":
             res = run_sweep(spec, Path(tmp) / "s", progress=None)
@@ -307,7 +315,8 @@ def sweep_once(way: str, samples: int) -> dict[str, float]:
     return {"sweep_s": res.elapsed_s}
 
 
-def paired_rounds(samples: int, rounds: int = 3) -> list[dict[str, float]]:
+def paired_rounds(samples: int, rounds: int = 3,
+                  block_size: int = SPEC["block_size"]) -> list[dict[str, float]]:
     """``rounds`` pairs of sweeps, the local pool's and dask's, each in a fresh process, the
     order alternating (local then dask, dask then local, ...): a slow spell of the machine
     falls on one way of a pair as often as on the other."""
@@ -315,7 +324,8 @@ def paired_rounds(samples: int, rounds: int = 3) -> list[dict[str, float]]:
     for r in range(rounds):
         got: dict[str, float] = {}
         for way in (("local", "dask") if r % 2 == 0 else ("dask", "local")):
-            got[way] = _fresh("--sweep-way", way, "--samples", str(samples))["sweep_s"]
+            got[way] = _fresh("--sweep-way", way, "--samples", str(samples),
+                              "--block-size", str(block_size))["sweep_s"]
         out.append(got)
     return out
 
@@ -331,9 +341,10 @@ def main() -> None:
                     help="only an idle local cluster's CPU, dask's defaults and ehvs's")
     ap.add_argument("--idle-cluster", choices=("dask", "ehvs"), help=argparse.SUPPRESS)
     ap.add_argument("--sweep-way", choices=("local", "dask"), help=argparse.SUPPRESS)
+    ap.add_argument("--block-size", type=int, default=SPEC["block_size"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.sweep_way:
-        print(json.dumps(sweep_once(args.sweep_way, args.samples)))
+        print(json.dumps(sweep_once(args.sweep_way, args.samples, args.block_size)))
         return
     if args.startup:
         print(json.dumps(startup(args.samples)))
@@ -449,6 +460,7 @@ def main() -> None:
     child = subprocess.run([sys.executable, __file__, "--startup", "--samples", str(args.samples)],
                            capture_output=True, text=True, check=True)
     pairs = paired_rounds(args.samples)
+    default_pair = paired_rounds(args.samples, 1, DEFAULT_BLOCK)[0]
     phases = json.loads(child.stdout.strip().splitlines()[-1])
 
     runs = spec.runs
@@ -487,6 +499,10 @@ def main() -> None:
           + "/".join(f"{p['local'] / p['dask']:.0%}" for p in pairs)
           + f" of the local pool's, median "
           f"{statistics.median(p['local'] / p['dask'] for p in pairs):.0%}")
+    print(f"the same at a spec's default block size ({DEFAULT_BLOCK} samples, "
+          f"{DEFAULT_BLOCK * len(spec.controllers)} runs a block, one pair): local "
+          f"{default_pair['local']:.2f} s, dask {default_pair['dask']:.2f} s, dask runs/s = "
+          f"{default_pair['local'] / default_pair['dask']:.0%} of the local pool's")
     print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"
           f"{'ratio':>7}")
     for size, (old, new, rows_) in per_row.items():
