@@ -465,7 +465,8 @@ def main() -> None:
 
     runs = spec.runs
     print(f"sweep: {spec.scenario}, {spec.samples} plants x {len(spec.controllers)} controllers "
-          f"= {runs} runs of 2 s at 10 kHz; {cores} cores; load average {load0:.2f} before, "
+          f"= {runs} runs of 2 s at 10 kHz in blocks of {spec.block_size} samples "
+          f"({spec.block_size * len(spec.controllers)} runs); {cores} cores; load average {load0:.2f} before, "
           f"{os.getloadavg()[0]:.2f} after (other processes share the cores)")
     print(f"{'way':<38}{'wall s':>9}{'runs/s':>9}{'ms/run':>9}{'ratio':>7}{'CPU ms/run':>12}")
     rows = [("simulate + compute_metrics, 1 proc", per_simulate * runs, cpu_simulate),

@@ -34,6 +34,12 @@ def figures(engine: dict | None, sweeps: str, filters: str) -> dict:
     m = re.search(r"sweep time \(the runs[^\n]*?\): local pool ([\d.]+) s, dask ([\d.]+) s", sweeps)
     if m:
         fig["local_sweep_s"], fig["dask_sweep_s"] = float(m[1]), float(m[2])
+    m = re.search(r"in blocks of (\d+) samples", sweeps)
+    if m:
+        fig["block_samples"] = int(m[1])
+    m = re.search(r"at a spec's default block size \((\d+) samples[^\n]*?dask runs/s = (\d+)%", sweeps)
+    if m:
+        fig["default_block_samples"], fig["dask_default_block_pct"] = int(m[1]), int(m[2])
     m = re.search(r"the engine alone \(.*?10,000 runs = [\d.]+ CPU s = ([\d.]+) s on", sweeps)
     if m:
         fig["compute_floor_s"] = float(m[1])
@@ -66,9 +72,10 @@ def targets_table(fig: dict, million: dict | None) -> str:
     if "local_sweep_s" in fig:  # the runs' own time (the summary line's X), the CLI's wall beside it
         floor = (f"; the engine alone {fig['compute_floor_s']:.2f} s on the cores"
                  if "compute_floor_s" in fig else "")
+        blocks = (f", blocks of {fig['block_samples']} samples" if "block_samples" in fig else "")
         rows.append(_row("10,000 two-second runs <= 4 s of sweep time on 2 cores (local pool)",
                          f"{fig['local_sweep_s']:.2f} s of sweep time ({fig['local_s']:.2f} s the "
-                         f"whole command{floor})", fig["local_sweep_s"] / 4.0))
+                         f"whole command{floor}{blocks})", fig["local_sweep_s"] / 4.0))
     elif "local_s" in fig:
         rows.append(_row("10,000 two-second runs <= 4 s on 2 cores (local pool, the whole command)",
                          f"{fig['local_s']:.2f} s", fig["local_s"] / 4.0))
@@ -78,8 +85,12 @@ def targets_table(fig: dict, million: dict | None) -> str:
         share = fig["dask_paired_pct"] / 100.0
         single = (f"; the single pair beside the others {fig['local_sweep_s'] / fig['dask_sweep_s']:.0%}"
                   if "local_sweep_s" in fig and "dask_sweep_s" in fig else "")
+        blocks = (f" in blocks of {fig['block_samples']} samples" if "block_samples" in fig else "")
+        if "dask_default_block_pct" in fig:
+            single += (f"; at the default {fig['default_block_samples']} samples a block (one pair) "
+                       f"{fig['dask_default_block_pct']}%")
         rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
-                         f"{fig['dask_paired_pct']}% by sweep time, the median of "
+                         f"{fig['dask_paired_pct']}% by sweep time{blocks}, the median of "
                          f"{fig['dask_paired_rounds']} rounds in fresh processes, the order "
                          f"alternating{single}", 0.9 / share))
     elif "local_sweep_s" in fig and "dask_sweep_s" in fig:

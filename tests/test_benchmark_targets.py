@@ -47,3 +47,23 @@ def test_the_dask_target_is_the_median_of_the_paired_rounds():
     row = next(r for r in targets.targets_table(fig, None).splitlines() if "Dask" in r)
     assert "89% by sweep time, the median of 3 rounds" in row and "single pair beside the others 71%" in row
     assert "| no |" in row  # 89 % < 90 %
+
+
+def test_the_sweep_rows_say_their_block_sizes():
+    sweeps = ("sweep: torque-step, 5000 plants x 2 controllers = 10000 runs of 2 s at 10 kHz in "
+              "blocks of 256 samples (512 runs); 2 cores; ...\n"
+              "ehvs sweep, local pool, 2 proc             3.60     2777    0.360  12.93       0.685\n"
+              "sweep time (the runs, `N runs in X s`): local pool 3.39 s, dask 3.77 s; ...\n"
+              "dask against the local pool in fresh processes, 3 rounds, the order alternating: "
+              "sweep times local 3.33/3.30/3.34 s, dask 3.72/3.71/3.88 s; dask runs/s = "
+              "89%/89%/86% of the local pool's, median 89%\n"
+              "the same at a spec's default block size (64 samples, 128 runs a block, one pair): "
+              "local 4.08 s, dask 4.94 s, dask runs/s = 83% of the local pool's\n")
+    fig = targets.figures({}, sweeps, "")
+    assert (fig["block_samples"], fig["default_block_samples"], fig["dask_default_block_pct"]) \
+        == (256, 64, 83)
+    table = targets.targets_table(fig, None).splitlines()
+    dask = next(r for r in table if "Dask" in r)
+    assert "89% by sweep time in blocks of 256 samples" in dask
+    assert "at the default 64 samples a block (one pair) 83%" in dask
+    assert "blocks of 256 samples)" in next(r for r in table if "10,000" in r)
