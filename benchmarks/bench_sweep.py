@@ -3,10 +3,9 @@
 The spec is the issue's: the torque-step case (2 s at 10 kHz, the default RK4 step),
 5,000 Sobol plants over bulk modulus and inertia, each with PID and adaptive DSC =
 10,000 runs, in blocks of 256 samples (512 runs, about half a second of one core's work,
-the size the issue asks of a million-run sweep's blocks; a task of dask costs the same
-whatever its size, so smaller blocks measure dask's per-task cost more than the sweep:
-one pair of sweeps at a spec's default block size, 64 samples, is printed too). Timed,
-side by side in one process:
+the size the issue asks of a million-run sweep's blocks, a block a dask task; one pair of
+sweeps at a spec's default block size, 64 samples, where a dask task runs 4 blocks
+(`runner.blocks_per_task`), is printed too). Timed, side by side in one process:
 
 * ``simulate``: one `simulate` + `compute_metrics` call per run in this process (the
   per-run cost of the Python API, the baseline);

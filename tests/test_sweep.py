@@ -396,6 +396,37 @@ def test_dask_cluster_gives_identical_rows(local, spec_file, dask_cluster, tmp_p
     assert "dask" in res.where
     assert same_rows(res.table, local.table)
 
+
+def test_blocks_per_task_gives_a_dask_task_half_a_second_and_every_worker_tasks():
+    from ehvs_analysis.sweep.runner import TASK_PLANT_STEPS, blocks_per_task
+
+    # 10,000 two-second runs at 10 kHz in blocks of 64 samples x 2 controllers: 79 blocks
+    # of 2.56e6 plant steps, 4 a task (10.2e6 >= TASK_PLANT_STEPS); in blocks of 256, one.
+    assert TASK_PLANT_STEPS == 10_000_000
+    assert blocks_per_task(128, 20_000, 79, 2) == 4
+    assert blocks_per_task(512, 20_000, 20, 2) == 1
+    # short runs want many blocks a task, but every worker keeps 4 tasks or more
+    assert blocks_per_task(2, 12_000, 32, 2) == 4 and blocks_per_task(2, 12_000, 5, 2) == 1
+    assert blocks_per_task(2, 12_000, 400, 2) == 50  # 417 wanted, 50 leave 8 tasks
+    assert blocks_per_task(10**6, 10**6, 0, 0) == 1  # never fewer than one
+
+
+@pytest.mark.slow
+def test_dask_tasks_of_several_blocks_give_identical_rows(dask_cluster, tmp_path):
+    """Blocks of 1 sample (2 short runs): a dask task runs 4 consecutive blocks, each still
+    written, checksummed and committed on its own; the rows are the local pool's."""
+    spec = tmp_path / "small.toml"
+    spec.write_text(SPEC.format(method="random").replace("samples = 40", "samples = 32")
+                    .replace("block_size = 8", "block_size = 1"))
+    commits = []
+    res = run_sweep(load_spec(spec), tmp_path / "dask", scheduler=dask_cluster, progress=None,
+                    on_commit=lambda done, total: commits.append(done))
+    assert res.where.endswith(", 4 blocks a task") and res.runs == 64
+    assert commits == list(range(0, 65, 2))  # one commit a block, 2 rows each
+    ref = run_sweep(load_spec(spec), tmp_path / "local", workers=2, progress=None)
+    assert "blocks a task" not in ref.where
+    assert same_rows(res.table, ref.table)
+
 # --- Executors of sweeps: the local pool and a real dask cluster on 127.0.0.1 give the same results. ---
 
 _BLAS_THREADS = """

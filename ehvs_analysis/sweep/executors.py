@@ -66,6 +66,10 @@ class Executor(Protocol):
     """How many items run at once."""
     description: str
     """One line saying where items run (for logs and metadata)."""
+    remote: bool
+    """Items go through a dask scheduler: each costs milliseconds of the scheduler's and the
+    client's CPU whatever its size (5.5-7.3 ms for an empty one on a 2-core machine), so
+    callers give it items of a good fraction of a second."""
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], *,
             ordered: bool = True) -> Iterator[R]:
@@ -270,6 +274,8 @@ def _bounded_map(submit: Callable[[Any], Any], cancel: Callable[[Any], None],
 
 
 class _LocalPool:
+    remote = False
+
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self.start_method = _start_method()
@@ -331,6 +337,8 @@ def _quiet_distributed() -> Iterator[None]:
 
 
 class _DaskCluster:
+    remote = True
+
     def __init__(self, address: str, workers: int | None) -> None:
         try:
             from distributed import Client

@@ -7,7 +7,9 @@ the spec and its index alone. On the executor's workers a block is checked and p
 as arrays (`packing.pack_block`: no configuration per row), runs in compiled code
 (`engine.run_packed`), and its file is written into ``DIR`` by the worker itself
 (`store.place_block`); the parent commits a block by its checksum as its receipt comes
-back, and so never holds more than a block's rows (the drawn values aside). The rows
+back, and so never holds more than a block's rows (the drawn values aside). On a dask
+cluster a task runs several consecutive blocks where they are small (`blocks_per_task`:
+a dask task costs milliseconds of CPU whatever its size); each is committed on its own. The rows
 that a configuration rejects (a drawn value out of a field's range) are rows with
 ``status = "invalid"`` and the reason (the text of ``ehvs simulate --set ...``), as
 failed runs are ``status = "failed"``.
@@ -21,10 +23,11 @@ the row's status and the engine's tail-window columns, the classification ``ehvs
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -46,6 +49,29 @@ __all__ = ["LOG_INTERVAL_S", "SweepResult", "block_rows", "run_sweep", "value_co
 
 
 
+TASK_PLANT_STEPS = 10_000_000
+"""The least work of a task on a dask cluster, in plant steps (runs x RK4 steps a run):
+about half a second of one core's engine. A dask task costs milliseconds of the scheduler's
+and the client's CPU whatever its size, so where blocks are smaller, consecutive blocks
+share a task (`blocks_per_task`); each is still written, checksummed and committed on its
+own. On the local pool a task is a block."""
+
+
+def blocks_per_task(block_runs: int, run_steps: int, blocks: int, workers: int) -> int:
+    """How many consecutive blocks of ``block_runs`` runs of ``run_steps`` plant steps each
+    one task of a dask cluster runs: enough for `TASK_PLANT_STEPS`, but no fewer than 4 tasks
+    for each of ``workers`` among ``blocks`` (every worker has work, a lost task is a few
+    blocks), and at least 1."""
+    want = math.ceil(TASK_PLANT_STEPS / max(1, block_runs * run_steps))
+    return max(1, min(want, blocks // (4 * max(1, workers))))
+
+
+def _run_steps(spec: SweepSpec) -> int:
+    """Plant steps of a run of the spec's fixed configuration (its varied keys aside)."""
+    cfg = spec.config(spec.controllers[0])
+    return round(cfg.scenario.duration_s / cfg.settings.sample_time_s) * cfg.settings.substeps
+
+
 @dataclass(frozen=True)
 class SweepResult:
     """What `run_sweep` did (the rows stay on disk: `table` reads them back)."""
@@ -61,7 +87,8 @@ class SweepResult:
     first block sent to the last committed, after every worker has compiled or loaded the
     engine (`Executor.warm`), on the local pool and on a cluster alike."""
     where: str
-    """The executor's description."""
+    """The executor's description (and ``, N blocks a task`` where a dask task ran several,
+    `blocks_per_task`)."""
     written: Written
     """Rows by status and by (status, failure) reason."""
 
@@ -184,6 +211,16 @@ def _warm(controllers: tuple[str, ...]) -> None:
     warmed(warm_up, controllers)
 
 
+def _run_tasks(tasks: tuple[_Task, ...]) -> list[_Receipt]:
+    """Consecutive blocks in one task (`blocks_per_task`), in turn."""
+    return [_run_task(task) for task in tasks]
+
+
+def _batches(items: Iterator[_Task], size: int) -> Iterator[tuple[_Task, ...]]:
+    while batch := tuple(itertools.islice(items, size)):
+        yield batch
+
+
 def _run_task(task: _Task) -> _Receipt:
     _warm(task.spec.controllers)  # done already, unless this worker joined after the start
     table = _table(block_rows(task.spec, task.start, task.values, task.n_segments),
@@ -279,21 +316,25 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                 # clock starts, on either executor (the local pool's forked workers inherit
                 # them from this process): the sweep time is the runs' own.
                 ex.warm(_warm, spec.controllers)
+                per = (blocks_per_task(rows_in(0), _run_steps(spec), len(todo), ex.workers)
+                       if ex.remote else 1)
+                where += f", {per} blocks a task" if per > 1 else ""
                 t0 = time.monotonic()
                 bar = (Progress(spec.runs, progress, "sweep", "run", done=committed, where=where)
                        if progress else None)
                 try:
-                    for receipt in ex.map(_run_task, tasks, ordered=False):
-                        index = receipt.index
-                        if receipt.data is not None:  # a worker without this folder
-                            store.place(index, receipt.data)
-                        store.record(index, receipt.sha256)
-                        ran += rows_in(index)
-                        committed += rows_in(index)
-                        if bar is not None:
-                            bar.update(rows_in(index))
-                        if on_commit is not None:
-                            on_commit(committed, spec.runs)
+                    for receipts in ex.map(_run_tasks, _batches(tasks, per), ordered=False):
+                        for receipt in receipts:
+                            index = receipt.index
+                            if receipt.data is not None:  # a worker without this folder
+                                store.place(index, receipt.data)
+                            store.record(index, receipt.sha256)
+                            ran += rows_in(index)
+                            committed += rows_in(index)
+                            if bar is not None:
+                                bar.update(rows_in(index))
+                            if on_commit is not None:
+                                on_commit(committed, spec.runs)
                 finally:
                     if bar is not None:
                         bar.close()
