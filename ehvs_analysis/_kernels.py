@@ -254,6 +254,12 @@ PRESSURE_LIMIT_FACTOR = 10.0
 """A load pressure beyond this many supply pressures declares a run diverged."""
 
 
+_INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+"""Options of a compiled function that only other compiled functions call: numba builds no
+Python (or C) entry for it, code a cold cache otherwise compiles (and caches) for each of
+its signatures and nothing runs. The public functions (`__all__`) keep theirs."""
+
+
 # ---------------------------------------------------------------------------
 # Plant
 
@@ -264,7 +270,7 @@ def plant_rhs(w, p, a, u, tl, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma: no
     return plant_rhs_q(w, p, a, u, tl / jj, a1, a2, a4, a5, a6, a7, a8, ps)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def plant_rhs_q(w, p, a, u, tlj, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover - compiled
     """`plant_rhs` with the torque term T_L / J given (``tlj``): the same operations."""
     s = 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
@@ -284,7 +290,7 @@ def plant_rk4(w, p, a, u, tl, h, a1, a2, a4, a5, a6, a7, a8, jj, ps):  # pragma:
     return plant_rk4_q(w, p, a, u, tl / jj, h, h / 6.0, a1, a2, a4, a5, a6, a7, a8, ps)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def plant_rk4_q(w, p, a, u, tlj, h, h6, a1, a2, a4, a5, a6, a7, a8, ps):  # pragma: no cover
     """`plant_rk4` with its two quotients given, T_L / J (``tlj``) and h / 6 (``h6``): the
     same operations, the same bits. The engine's loops hold them per lane (`Slot.TLJ`,
@@ -483,7 +489,7 @@ def switch(x: float, phi: float, mode: float) -> float:  # pragma: no cover - co
     return _switch_linear(x, phi, mode)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _switch_linear(x, phi, mode):  # pragma: no cover - compiled
     """s(x) for sign (mode 0) and saturation (1), as selects (no branch, no call)."""
     y = x / phi
@@ -492,7 +498,7 @@ def _switch_linear(x, phi, mode):  # pragma: no cover - compiled
     return sgn if mode == 0.0 else sat
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _switch_lane(x, phi, mode, tanh):  # pragma: no cover - compiled
     if tanh:
         return math.tanh(x / phi)
@@ -644,7 +650,7 @@ def law_update(kind, S, ln, w, ref, u_cmd, u_held, ts):  # pragma: no cover - co
         S[c + CS.KF_P11, ln] = p11 + S[Slot.QT, ln]
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _law_constants(S, ln, ts):  # pragma: no cover - compiled
     """The per-run constants of the laws' updates (their calls to exp, out of the loop)."""
     q = Slot.PARAM
@@ -671,7 +677,7 @@ def _law_constants(S, ln, ts):  # pragma: no cover - compiled
     S[Slot.TNJ, ln] = S[q + CP.TORQUE_NOMINAL, ln] / jj
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _scalar_lane(cp, cm, cs, ts):  # pragma: no cover - compiled
     ln = np.int64(0)  # not a literal: the callees' one compiled signature (the lane loops')
     S = np.zeros((N_SLOTS, 1))
@@ -784,7 +790,7 @@ N_RUN_METRICS = len(RunMetric)
 N_SEGMENT_METRICS = len(SegmentMetric)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _round_half_even(x):  # pragma: no cover - compiled
     """Python's ``round(x)`` for a float (ties to even)."""
     f = math.floor(x)
@@ -794,13 +800,13 @@ def _round_half_even(x):  # pragma: no cover - compiled
     return int(f)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _time(tarr, k, ts):  # pragma: no cover - compiled
     """The time of sample ``k``: ``tarr[k]`` of a logged run, else ``k * ts`` (the loop's)."""
     return tarr[k] if tarr.shape[0] > 0 else k * ts
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
     """Reset lane ``ln``'s metric sums for a run of ``n`` samples whose reference ends at
     ``last_ref``; place its tail window."""
@@ -820,7 +826,7 @@ def metrics_begin(S, ln, n, ts, last_ref):  # pragma: no cover - compiled
     S[Slot.SEG_TAIL_AT, ln] = NEVER
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _metrics_run(S, ln, k, t, w, r, u, ucmd, v, started):  # pragma: no cover - compiled
     """The run's sums and the open segment's part of `metrics_sample` (sample ``k`` at
     time ``t``); returns (omega - omega_ref, u_max) for its tail window's part
@@ -889,7 +895,7 @@ def metrics_sample(S, ln, k, t, w, r, u, ucmd, v, auth, clipped):  # pragma: no 
     _metrics_tail(S, ln, err, ucmd, umax, auth, clipped)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _metrics_tail(S, ln, err, ucmd, umax, auth, clipped):  # pragma: no cover - compiled
     """The tail window's part of `metrics_sample` (``err`` = omega - omega_ref). Before
     the window opens (`Slot.TAIL_ON` 0) it leaves every row as it is: a loop whose lanes
@@ -927,7 +933,7 @@ def _metrics_tail(S, ln, err, ucmd, umax, auth, clipped):  # pragma: no cover - 
     S[Slot.TAIL_REV, ln] += 1.0 if (ton & (not first) & turn) else 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # pragma: no cover
     """Open lane ``ln``'s segment of samples [i0, i1) (first sample at ``t0``)."""
     nan = math.nan
@@ -957,7 +963,7 @@ def segment_open(S, ln, i0, i1, t0, y0, target, torque, is_ref, band_frac):  # p
     S[Slot.SEG_LAST10, ln] = -1.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def segment_close(S, ln, tarr, ts, out):  # pragma: no cover - compiled
     """Write lane ``ln``'s open segment into ``out`` (`SegmentMetric` order) and close it."""
     nan = math.nan
@@ -1011,7 +1017,7 @@ def segment_close(S, ln, tarr, ts, out):  # pragma: no cover - compiled
     S[Slot.SEG_TAIL_AT, ln] = NEVER
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def metrics_end(S, ln, vt, ts, growth, out):  # pragma: no cover - compiled
     """Lane ``ln``'s run metrics into ``out`` (`RunMetric` order); ``vt[k]`` is V of its
     sample k (the growth threshold is a fraction of its peak, known only now; the engine's
@@ -1053,7 +1059,7 @@ def metrics_end(S, ln, vt, ts, growth, out):  # pragma: no cover - compiled
     out[RunMetric.TAIL_AUTHORITY_SAMPLES] = S[Slot.TAIL_AUTH, ln]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _segment_events(S, ln, k, seg_idx, seg_isref, nseg, y0, target, torque, tarr, ts, band_frac,
                     sout, skind):  # pragma: no cover - compiled
     """Lane ``ln`` at sample ``k``: close the open segment if it ends here, open those
@@ -1079,7 +1085,7 @@ def _segment_events(S, ln, k, seg_idx, seg_isref, nseg, y0, target, torque, tarr
         S[Slot.TAIL_ON, ln] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _next_metric_event(S, ln, seg_idx, nseg, k):  # pragma: no cover - compiled
     """The next sample after ``k`` at which lane ``ln``'s metric bookkeeping changes."""
     nxt = int(S[Slot.N, ln])
@@ -1191,7 +1197,7 @@ class Scores(NamedTuple):
     counters: np.ndarray  # int64 (m, len(Counter))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _first_sample(thr, ts, off, lo, hi):  # pragma: no cover - compiled
     """The first k in [lo, hi] with ``thr <= (k * ts + off) + 1e-12`` (the loop's test), or hi."""
     if not (thr <= (hi * ts + off) + 1e-12):
@@ -1205,7 +1211,7 @@ def _first_sample(thr, ts, off, lo, hi):  # pragma: no cover - compiled
     return lo
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     """Load run ``i`` into lane ``ln`` of ``S`` (zero controller state, first reference)."""
     ts = runs.ts[i]
@@ -1247,7 +1253,7 @@ def _lane_setup(S, ln, i, runs, prof, band_frac):  # pragma: no cover - compiled
     S[Slot.SEG_OUT, ln] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _next_torque(S, ln, i, prof, runs, k):  # pragma: no cover - compiled
     """The first sample from ``k`` within which run i's next torque step takes effect."""
     j = int(S[Slot.TQ_J, ln])
@@ -1257,7 +1263,7 @@ def _next_torque(S, ln, i, prof, runs, k):  # pragma: no cover - compiled
     return _first_sample(prof.tq_t[i, j + 1], S[Slot.TS, ln], off, k, NEVER)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _hold_torque(S, ln, tl):  # pragma: no cover - compiled
     """Lane ``ln`` holds the load torque ``tl`` (`Slot.TL`) and its T_L / J (`Slot.TLJ`, the
     quotient `plant_rk4_q` takes; the lane's true-plant J is loaded before)."""
@@ -1265,7 +1271,7 @@ def _hold_torque(S, ln, tl):  # pragma: no cover - compiled
     S[Slot.TLJ, ln] = tl / S[Slot.PLANT + PC.J, ln]
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
     """Advance lane ln's torque pointer to time ``tj`` (the loop's rule); the torque."""
     j = int(S[Slot.TQ_J, ln])
@@ -1276,7 +1282,7 @@ def _torque_at(S, ln, i, prof, tj):  # pragma: no cover - compiled
     return prof.tq_v[i, j]
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
     """Lane ``ln`` at sample ``k``: check its state (the first bad sample into `Slot.BAD`),
     measure it (the noise of `Slot.NW`, `Slot.NP`), run the law (`law_step`, ``started``
@@ -1303,7 +1309,7 @@ def _lane_control(S, ln, k, kind, tanh, started):  # pragma: no cover - compiled
     return ts, w, p, a, wm, pm, r, u, law
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - compiled
     """Log sample ``k``'s channels (all but the torque and the clipped count, which the
     RK4 step knows): true and measured state, reference, voltages, what the law
@@ -1330,7 +1336,7 @@ def _log_sample(log, k, ts, w, r, p, a, u, wm, pm, law):  # pragma: no cover - c
     log[N_ROWS + 1, k] = auth
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _noise_in(S, nw, npr, k):  # pragma: no cover - compiled
     """Sample ``k``'s measurement noise into the noise rows of ``S``."""
     for ln in range(S.shape[1]):
@@ -1338,7 +1344,7 @@ def _noise_in(S, nw, npr, k):  # pragma: no cover - compiled
         S[Slot.NP, ln] = npr[k, ln]
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, vtr, log, log_on,
              stop, score):  # pragma: no cover - compiled
     """Advance every lane of ``S`` by samples ``k0`` to ``k1 - 1``: check, measure,
@@ -1404,7 +1410,7 @@ def _samples(S, k0, k1, kind, tanh, nsub, general, rows, prof, nw, npr, vtr, log
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _any_open(S, row):  # pragma: no cover - compiled
     """Whether row ``row`` of ``S`` is nonzero in some lane."""
     for ln in range(S.shape[1]):
@@ -1413,7 +1419,7 @@ def _any_open(S, row):  # pragma: no cover - compiled
     return False
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, tail, noisy):
     # pragma: no cover - compiled
     """`_samples` of the samples between events (the torque held, nothing logged, every
@@ -1458,7 +1464,7 @@ def _samples_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, tail, noisy):
             _noise_in(S, nw, npr, k + 1)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, log):
     # pragma: no cover - compiled
     """`_samples` of a logged run's samples between events (one lane, the torque held,
@@ -1492,7 +1498,7 @@ def _logged_one_step(S, k0, k1, kind, tanh, nw, npr, vtr, log):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _lane_events(S, ln, k, i, prof, segs, band_frac, growth, vtr, scores):
     # pragma: no cover - compiled
     """Lane ``ln`` (run ``i``) at sample ``k``, before the sample runs: its end (metrics
@@ -1525,7 +1531,7 @@ def _lane_events(S, ln, k, i, prof, segs, band_frac, growth, vtr, scores):
         return
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, vtr, log, log_on):
     # pragma: no cover - compiled
     """`_sample` with the torque looked up at every RK4 step, the law's kind a variable
@@ -1534,7 +1540,7 @@ def _sample_general(S, k, kind, tanh, nsub, rows, prof, nw, npr, vtr, log, log_o
              False, True)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _events(S, k, rows, prof, segs, band_frac, growth, vtr, scores):
     # pragma: no cover - compiled
     """The events of every lane at sample ``k`` (`_lane_events`)."""
@@ -1543,7 +1549,7 @@ def _events(S, k, rows, prof, segs, band_frac, growth, vtr, scores):
             _lane_events(S, ln, k, rows[ln], prof, segs, band_frac, growth, vtr, scores)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _next_events(S, k, nmax, rows, runs, prof, segs):  # pragma: no cover - compiled
     """After sample ``k``: every running lane's next event; the first of them (> k)."""
     k1 = nmax
@@ -1557,13 +1563,18 @@ def _next_events(S, k, nmax, rows, runs, prof, segs):  # pragma: no cover - comp
     return max(k + 1, k1)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, noisy, band_frac, growth, vtr,
                scores, log):  # pragma: no cover - compiled
     """Run the lanes of ``S`` (runs ``rows``) to their ends: a sample in which some lane
     has an event (a step, a segment or window edge, its end) runs with the general
     torque look-up (`_sample_general`), the samples in between in the vectorized loop
-    (`_sample` with the law's kind and switching family as constants)."""
+    (`_sample` with the law's kind and switching family as constants).
+
+    Inlined by numba into its one caller, `_block` (``inline="always"``: its body typed
+    there), so that it is not also compiled alone: a compiled function of its own would be
+    optimized and emitted, with everything it inlines, for nothing but to be inlined
+    again."""
     lanes = S.shape[1]
     nsub = runs.substeps[rows[0]]
     nmax = 0
@@ -1587,7 +1598,7 @@ def _run_lanes(S, kind, tanh, rows, runs, prof, segs, nw, npr, noisy, band_frac,
         k = k1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **_INNER)
 def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
     # pragma: no cover - compiled
     """Load runs ``rows`` into the lanes and their noise into ``nw``, ``npr`` (sample-major);
@@ -1608,7 +1619,7 @@ def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
     return noisy
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _lane_array(lanes):  # pragma: no cover - compiled
     """A zeroed ``(N_SLOTS, lanes)`` array whose rows start on 64-byte boundaries: a row of
     eight lanes is one cache line, each of the lane loops' vector loads and stores one
@@ -1618,7 +1629,7 @@ def _lane_array(lanes):  # pragma: no cover - compiled
     return buf[off:off + N_SLOTS * lanes].reshape((N_SLOTS, lanes))
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
     """`engine_block`'s loop over its groups, for one law ``kind`` and switching family
@@ -1639,7 +1650,7 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
                    scores, log)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     """`engine_one`'s loop for one law ``kind`` and switching family (constants of the
@@ -1678,12 +1689,14 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     scores.segment_kind[:, :] = SegmentKind.NONE
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _entry(kind, tanh, logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     """What an entry point below runs: a block's groups in lockstep (`engine_block`), or
     (``logged``) its one run in one lane, logged (`engine_one`): one closed loop, the
-    same per-sample code, either way."""
+    same per-sample code, either way. Inlined by numba into each entry point (as
+    `_run_lanes` into `_block`): `_one` and `_block` below it are compiled once for each
+    switching family, and each entry point inlines them for its law."""
     if logged:
         _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log)
     else:
