@@ -24,7 +24,7 @@ def pytest_configure(config):
     process started before the cache is written, would otherwise compile the same loops
     beside the others; on a warm cache this reads them back (a second or two). The loops
     are split over two processes (tests/warm_kernels.py says how): the compilation is
-    about 150-200 CPU seconds, most of the suite's wall time on a fresh clone when one
+    about 150 CPU seconds, most of the suite's wall time on a fresh clone when one
     process did it while the other core idled."""
     if os.environ.get("PYTEST_XDIST_WORKER") or not config.getoption("numprocesses", None) \
             or config.getoption("collectonly"):
