@@ -71,7 +71,7 @@ from ehvs_analysis.analysis.metrics import compute_metrics
 from ehvs_analysis.simulation import simulate
 from ehvs_analysis.sweep.engine import run_block
 from ehvs_analysis.sweep.runner import run_sweep
-from ehvs_analysis.sweep.spec import parse_spec
+from ehvs_analysis.sweep.spec import DEFAULT_BLOCK_SIZE, parse_spec
 
 SPEC = {
     "scenario": "torque-step", "controllers": ["pid", "adaptive-dsc"], "samples": 5000,
@@ -83,9 +83,6 @@ SPEC = {
                                 "low": 2.72e-3, "high": 4.08e-3},
     },
 }
-DEFAULT_BLOCK = parse_spec({k: v for k, v in SPEC.items() if k != "block_size"},
-                           "benchmark spec").block_size
-"""A spec's block size when it names none (samples a block)."""
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:
@@ -459,7 +456,7 @@ def main() -> None:
     child = subprocess.run([sys.executable, __file__, "--startup", "--samples", str(args.samples)],
                            capture_output=True, text=True, check=True)
     pairs = paired_rounds(args.samples)
-    default_pair = paired_rounds(args.samples, 1, DEFAULT_BLOCK)[0]
+    default_pair = paired_rounds(args.samples, 1, DEFAULT_BLOCK_SIZE)[0]
     phases = json.loads(child.stdout.strip().splitlines()[-1])
 
     runs = spec.runs
@@ -499,8 +496,8 @@ def main() -> None:
           + "/".join(f"{p['local'] / p['dask']:.0%}" for p in pairs)
           + f" of the local pool's, median "
           f"{statistics.median(p['local'] / p['dask'] for p in pairs):.0%}")
-    print(f"the same at a spec's default block size ({DEFAULT_BLOCK} samples, "
-          f"{DEFAULT_BLOCK * len(spec.controllers)} runs a block, one pair): local "
+    print(f"the same at a spec's default block size ({DEFAULT_BLOCK_SIZE} samples, "
+          f"{DEFAULT_BLOCK_SIZE * len(spec.controllers)} runs a block, one pair): local "
           f"{default_pair['local']:.2f} s, dask {default_pair['dask']:.2f} s, dask runs/s = "
           f"{default_pair['local'] / default_pair['dask']:.0%} of the local pool's")
     print(f"{'configuring a block':<38}{'rows':>6}{'RunConfig us/row':>18}{'arrays us/row':>15}"

@@ -83,16 +83,16 @@ def targets_table(fig: dict, million: dict | None) -> str:
         rows.append(_row("10,000 two-second runs <= 4 s (local pool)", "-", None))
     if "dask_paired_pct" in fig:
         share = fig["dask_paired_pct"] / 100.0
-        single = (f"; the single pair beside the others {fig['local_sweep_s'] / fig['dask_sweep_s']:.0%}"
+        beside = (f"; the single pair beside the others {fig['local_sweep_s'] / fig['dask_sweep_s']:.0%}"
                   if "local_sweep_s" in fig and "dask_sweep_s" in fig else "")
         blocks = (f" in blocks of {fig['block_samples']} samples" if "block_samples" in fig else "")
         if "dask_default_block_pct" in fig:
-            single += (f"; at the default {fig['default_block_samples']} samples a block (one pair) "
+            beside += (f"; at the default {fig['default_block_samples']} samples a block (one pair) "
                        f"{fig['dask_default_block_pct']}%")
         rows.append(_row("Dask >= 90 % of the local pool (runs/s)",
                          f"{fig['dask_paired_pct']}% by sweep time{blocks}, the median of "
                          f"{fig['dask_paired_rounds']} rounds in fresh processes, the order "
-                         f"alternating{single}", 0.9 / share))
+                         f"alternating{beside}", 0.9 / share))
     elif "local_sweep_s" in fig and "dask_sweep_s" in fig:
         share = fig["local_sweep_s"] / fig["dask_sweep_s"]
         rows.append(_row("Dask >= 90 % of the local pool (runs/s)",

@@ -38,6 +38,7 @@ import pyarrow as pa
 from ..analysis.outcomes import classify_columns
 from ..errors import EhvsError, OutputError
 from ..progress import LOG_INTERVAL_S, Progress
+from ..simulation import samples_of
 from .engine import COUNTERS, RUN_METRICS, block_result, run_packed, segment_columns, warm_up
 from .executors import ExecutorError, open_executor, warmed
 from .packing import array_key, pack_block
@@ -69,7 +70,7 @@ def blocks_per_task(block_runs: int, run_steps: int, blocks: int, workers: int) 
 def _run_steps(spec: SweepSpec) -> int:
     """Plant steps of a run of the spec's fixed configuration (its varied keys aside)."""
     cfg = spec.config(spec.controllers[0])
-    return round(cfg.scenario.duration_s / cfg.settings.sample_time_s) * cfg.settings.substeps
+    return (samples_of(cfg) - 1) * cfg.settings.substeps
 
 
 @dataclass(frozen=True)

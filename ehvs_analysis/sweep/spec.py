@@ -54,8 +54,8 @@ from ..model.scenarios import SCENARIOS
 from ..overrides import SECTIONS, apply_overrides, parse_override
 from ..run import RunConfig
 
-__all__ = ["DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary", "load_spec",
-           "parse_spec"]
+__all__ = ["DEFAULT_BLOCK_SIZE", "DISTRIBUTIONS", "METHODS", "SpecError", "SweepSpec", "Vary",
+           "load_spec", "parse_spec"]
 
 METHODS = ("random", "sobol", "lhs", "grid", "saltelli")
 DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -69,6 +69,8 @@ DISTRIBUTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 TOP_KEYS = ("scenario", "controllers", "samples", "seed", "method", "block_size", "set", "vary")
 MAX_SAMPLES = 100_000_000
 MAX_BLOCK = 100_000
+DEFAULT_BLOCK_SIZE = 64
+"""Samples a block where a spec names no ``block_size``."""
 
 
 
@@ -123,7 +125,7 @@ class SweepSpec:
     fixed: tuple[tuple[str, str], ...] = ()
     """``(key, --set value text)`` of ``[set]``, in file order."""
     vary: tuple[Vary, ...] = ()
-    block_size: int = 64
+    block_size: int = DEFAULT_BLOCK_SIZE
 
     def to_dict(self) -> dict[str, Any]:
         """The specification as plain JSON (what the hash covers)."""
@@ -316,7 +318,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> SweepSpec:
     seed = _number(f"{where}: seed", data["seed"], integer=True)
     if seed < 0:
         raise SpecError(f"{where}: seed = {seed}; allowed: an integer >= 0")
-    block = _number(f"{where}: block_size", data.get("block_size", 64), integer=True,
+    block = _number(f"{where}: block_size", data.get("block_size", DEFAULT_BLOCK_SIZE), integer=True,
                     positive=True)
     if block > MAX_BLOCK:
         raise SpecError(f"{where}: block_size = {block}; allowed: at most {MAX_BLOCK}")
