@@ -6,16 +6,16 @@ case (20,001 samples, one RK4 step per 100 us sample), 64 plants over the bulk
 modulus:
 
 * the lockstep engine: `sweep.engine.run_packed` on the 64 packed runs (`_kernels.LANES`
-  lanes in lockstep, metrics as running sums), and `run_block` whole (packing
-  included);
+  lanes in lockstep, two vectors of `_kernels.VECTOR` interleaved, metrics as running
+  sums), and `run_block` whole (packing included);
 * today's engine: the `run_block` of the commit before the lockstep engine (its
   `_kernels.sweep_block`, read out of git history: one run after the other, each
   logging 19 rows and scoring them afterwards);
 * the floors (`minimal_loops`): the same plant RK4 and DSC law written out, nothing
   logged, scored or counted, no per-call arrays: one plant at a time (the scalar floor),
-  `LANES` plants in lockstep (the lockstep floor; scalar / lockstep is the lane
-  speed-up), and ``2 * LANES`` plants as two vectors interleaved in one pass (does a
-  second independent dependency chain hide the divisions' latency?). The lockstep
+  `VECTOR` plants in lockstep (the lockstep floor; scalar / lockstep is the lane
+  speed-up), and ``2 * VECTOR`` plants as two vectors interleaved in one pass (a second
+  independent dependency chain hides the divisions' latency: the engine's way). The lockstep
   loops are compiled at the engine's forced vector width (`minimal_loops.compile_floors`).
   All end each plant at `simulate`'s last speed to the bit (checked);
 * `simulate` of one 2 s paper run (constant / dsc, logged, as the CLI runs it), and its
@@ -49,7 +49,14 @@ import minimal_loops
 import numpy as np
 
 from ehvs_analysis import SCENARIOS, simulate
-from ehvs_analysis._kernels import GROWTH_RESOLUTION, LANES, N_ROWS, SETTLING_BAND, engine_one
+from ehvs_analysis._kernels import (
+    GROWTH_RESOLUTION,
+    LANES,
+    N_ROWS,
+    SETTLING_BAND,
+    VECTOR,
+    engine_one,
+)
 from ehvs_analysis.controllers import CONTROLLERS
 from ehvs_analysis.overrides import apply_overrides
 from ehvs_analysis.run import RunConfig
@@ -135,8 +142,8 @@ def main() -> None:
     ap.add_argument("--no-asm", action="store_true", help="skip the generated-code check")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     args = ap.parse_args()
-    lanes = minimal_loops.LANES
-    plants = args.plants - args.plants % lanes
+    lanes = VECTOR
+    plants = args.plants - args.plants % LANES
     cfgs = configs(plants)
     packed = pack_runs(cfgs)
     runs = packed[0]
@@ -222,7 +229,8 @@ def main() -> None:
     lock16_ns = med[pair_name]
     lock_ns = min(lock8_ns, lock16_ns)  # the faster lockstep floor: the lane speed-up
     old_ns = med[old_name]
-    print(f"{plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES}; "
+    print(f"{plants} DSC runs of torque-step, 2 s, {n} samples each; lanes of {LANES} "
+          f"({LANES // VECTOR} vectors of {VECTOR}); "
           f"{args.rounds} interleaved rounds; ns per sample per plant, median (best)")
     print(f"{'way':<46}{'ns':>8}{'best':>8}{'vs floor':>10}{'vs lockstep':>12}{'vs today':>10}")
     for k in ways:

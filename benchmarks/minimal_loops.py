@@ -5,16 +5,16 @@ in arrays passed from call to call (each loop reads its coefficients once into l
 the reference and torque read from one array each. Two ways:
 
 * `scalar_dsc`: one plant, its state in local variables;
-* `lockstep_dsc`: ``LANES`` plants in lockstep (the sample loop outside, the plants
+* `lockstep_dsc`: ``VECTOR`` plants in lockstep (the sample loop outside, the plants
   inside), the per-plant state in one local array of fixed shape, the layout LLVM
   vectorizes (the issue's "same loop in lockstep");
-* `lockstep_dsc_pair`: ``2 * LANES`` plants the same way, two independent vectors of
-  ``LANES`` worked side by side in one pass of the sample (LLVM's interleave count 2),
+* `lockstep_dsc_pair`: ``2 * VECTOR`` plants the same way, two independent vectors of
+  ``VECTOR`` worked side by side in one pass of the sample (LLVM's interleave count 2),
   so that one vector's divisions and square roots run while the other waits on its
   own: the test of whether the sample's dependency chain leaves the divider idle.
 
 `compile_floors` compiles the lockstep loops as the engine's loop is compiled
-(`_kernels.lanes_in_one_vector`: LLVM's vector width forced to ``LANES`` doubles;
+(`_kernels.lanes_in_one_vector`: LLVM's vector width forced to ``VECTOR`` doubles;
 left to itself LLVM picks 4 on this AVX-512 machine), so that engine and floor are
 compared at the same width; it must run before their first call.
 
@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ehvs_analysis._kernels import LANES, lanes_in_one_vector
+from ehvs_analysis._kernels import VECTOR, lanes_in_one_vector
 
 
 @njit(forceinline=True, error_model="numpy")
@@ -166,15 +166,15 @@ def _lockstep(lanes: int):
     return lockstep
 
 
-lockstep_dsc = _lockstep(LANES)
-lockstep_dsc_pair = _lockstep(2 * LANES)
+lockstep_dsc = _lockstep(VECTOR)
+lockstep_dsc_pair = _lockstep(2 * VECTOR)
 
 
 def compile_floors(cp, cm, c, x0, n, ts, ref, tl) -> None:
     """Compile the lockstep loops for these arguments' types (those of `scalar_dsc`, with
-    ``2 * LANES`` rows of ``cm``, ``c``, ``x0``) at the engine's vector width, the pair with
+    ``2 * VECTOR`` rows of ``cm``, ``c``, ``x0``) at the engine's vector width, the pair with
     its two vectors interleaved; a loop compiled already is left as it is."""
-    for fn, lanes, interleave in ((lockstep_dsc, LANES, 1), (lockstep_dsc_pair, 2 * LANES, 2)):
+    for fn, lanes, interleave in ((lockstep_dsc, VECTOR, 1), (lockstep_dsc_pair, 2 * VECTOR, 2)):
         if fn.overloads:
             continue
         args = (cp, cm[:lanes], c[:lanes], x0[:lanes], n, ts, ref, tl)
@@ -187,15 +187,15 @@ def check(configs, packed, runs) -> bool:
     to the bit (``runs``: their `simulate` results)."""
     rk, ref, tl, cp = inputs(configs[0], packed)
     n = int(packed[0].n[0]) - 1  # the last logged speed is after n - 1 steps
-    last = np.array([r["omega_rad_s"][-1] for r in runs[:LANES]])
-    last2 = np.array([r["omega_rad_s"][-1] for r in runs[:2 * LANES]])
+    last = np.array([r["omega_rad_s"][-1] for r in runs[:VECTOR]])
+    last2 = np.array([r["omega_rad_s"][-1] for r in runs[:2 * VECTOR]])
     scalar = np.array([scalar_dsc(cp, packed[0].model[i], packed[0].plant[i], packed[0].x0[i],
-                                  n, rk, ref, tl) for i in range(LANES)])
+                                  n, rk, ref, tl) for i in range(VECTOR)])
     compile_floors(cp, packed[0].model, packed[0].plant, packed[0].x0, n, rk, ref, tl)
-    lock = lockstep_dsc(cp, packed[0].model[:LANES], packed[0].plant[:LANES],
-                        packed[0].x0[:LANES], n, rk, ref, tl)
-    pair = lockstep_dsc_pair(cp, packed[0].model[:2 * LANES], packed[0].plant[:2 * LANES],
-                             packed[0].x0[:2 * LANES], n, rk, ref, tl)
+    lock = lockstep_dsc(cp, packed[0].model[:VECTOR], packed[0].plant[:VECTOR],
+                        packed[0].x0[:VECTOR], n, rk, ref, tl)
+    pair = lockstep_dsc_pair(cp, packed[0].model[:2 * VECTOR], packed[0].plant[:2 * VECTOR],
+                             packed[0].x0[:2 * VECTOR], n, rk, ref, tl)
     return bool(np.array_equal(scalar.view(np.int64), last.view(np.int64))
                 and np.array_equal(lock.view(np.int64), last.view(np.int64))
                 and np.array_equal(pair.view(np.int64), last2.view(np.int64)))

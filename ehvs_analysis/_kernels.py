@@ -18,12 +18,12 @@ a run, in `ehvs_analysis.run.CHANNELS` order), `Counter` (the loop's counters),
 `Slot` (the rows of the engine's lane array) and `RunMetric`/`SegmentMetric` (the
 metrics). Adding a controller state is one member of `CS`.
 
-The engine advances `LANES` runs together: the sample loop outside, a loop over the
-lanes inside, every lane's state, coefficients and running sums in one local array of
-fixed shape, which is what lets LLVM emit packed instructions (``vdivpd``,
-``vsqrtpd``). Each lane does the very operations a lone run does, in the same order,
-so a lane's bits do not depend on its neighbours; `engine_one` (what `simulate` runs)
-is the same loop with one lane.
+The engine advances `LANES` runs together (two vectors of `VECTOR`): the sample loop
+outside, a loop over the lanes inside, every lane's state, coefficients and running
+sums in one local array of fixed shape, which is what lets LLVM emit packed
+instructions (``vdivpd``, ``vsqrtpd``). Each lane does the very operations a lone run
+does, in the same order, so a lane's bits do not depend on its neighbours; `engine_one`
+(what `simulate` runs) is the same loop with one lane.
 
 The loop keeps no trace but V's (the growth count needs its final peak): the metrics
 are running sums, and the recovery to 10 % of a torque step's peak is found as the
@@ -66,6 +66,7 @@ __all__ = [
     "SWITCHING",
     "TAIL_HYSTERESIS",
     "TAIL_WINDOW_S",
+    "VECTOR",
     "Counter",
     "Internal",
     "Kind",
@@ -347,8 +348,17 @@ def rk4_step(w, p, a, u, tl, c, h):  # pragma: no cover - compiled
 # instructions (with the rows spread over several arrays it gave up: too many
 # run-time alias checks).
 
-LANES = 8
-"""Plants advanced together by `engine_block` (one AVX-512 register, two AVX2 ones)."""
+VECTOR = 8
+"""Doubles in one vector of the lane loops: one AVX-512 register (two AVX2 ones), LLVM's
+vector width forced to it (`lanes_in_one_vector`)."""
+
+LANES = 2 * VECTOR
+"""Plants advanced together by `engine_block`: two vectors of `VECTOR` lanes worked side by
+side in each pass of a sample (LLVM's interleave count 2), so that one vector's divisions
+and square roots run while the other's wait on their operands. The sample is one long
+dependency chain (the law, then four RK4 stages, each with divisions and a square root):
+with one vector the divider idled on it, and two vectors ran a plant-sample in 0.78 of
+the time (benchmarks/bench_engine.py; the floors there show the same 1.35x)."""
 
 
 class Slot(IntEnum):
@@ -1621,8 +1631,8 @@ def _load_lanes(S, rows, runs, prof, noise, nw, npr, band_frac, dirty):
 
 @njit(cache=True, forceinline=True, error_model="numpy", **_INNER)
 def _lane_array(lanes):  # pragma: no cover - compiled
-    """A zeroed ``(N_SLOTS, lanes)`` array whose rows start on 64-byte boundaries: a row of
-    eight lanes is one cache line, each of the lane loops' vector loads and stores one
+    """A zeroed ``(N_SLOTS, lanes)`` array whose rows start on 64-byte boundaries: a vector's
+    eight lanes of a row are one cache line, each of the lane loops' vector loads and stores one
     access (numba aligns its arrays to 32 bytes: every other one would straddle two lines)."""
     buf = np.zeros(N_SLOTS * lanes + 8)
     off = ((64 - buf.ctypes.data % 64) % 64) // 8
@@ -1781,7 +1791,7 @@ _NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
 
 @contextlib.contextmanager
 def lanes_in_one_vector(interleave: int = 0):
-    """Compile what runs in here with LLVM's loop vectorizer forced to `LANES` doubles a
+    """Compile what runs in here with LLVM's loop vectorizer forced to `VECTOR` doubles a
     vector (``-force-vector-width``), then back to its own choice.
 
     Left to itself, LLVM vectorizes the lane loops 4 doubles wide on an AVX-512 machine
@@ -1798,9 +1808,9 @@ def lanes_in_one_vector(interleave: int = 0):
     point's compilation comes here, once a process: `_run_entry`).
 
     ``interleave``: LLVM's interleave count forced too (``-force-vector-interleave``; 0,
-    the default, leaves it to LLVM): 2 works two vectors of `LANES` side by side in one
-    pass over a loop of ``2 * LANES`` lanes (benchmarks/minimal_loops.py measures
-    whether that hides the divisions' latency; the engine does not use it)."""
+    the default, leaves it to LLVM): 2 works two vectors of `VECTOR` side by side in one
+    pass over a loop of ``2 * VECTOR`` lanes, which is how the engine's `LANES` run
+    (`_run_entry`; benchmarks/minimal_loops.py measures the same on the floors)."""
     import os
     import sys
 
@@ -1814,7 +1824,7 @@ def lanes_in_one_vector(interleave: int = 0):
             os.dup2(null, 2)
         finally:
             os.close(null)
-        llvm.set_option("ehvs", f"-force-vector-width={LANES}")
+        llvm.set_option("ehvs", f"-force-vector-width={VECTOR}")
         llvm.set_option("ehvs", f"-force-vector-interleave={int(interleave)}")
         yield
     finally:
@@ -1828,10 +1838,11 @@ def lanes_in_one_vector(interleave: int = 0):
 def _run_entry(kernel, *args):
     """Call an engine entry point; before its first call in a process, its compilation (or
     its reading back out of numba's cache: code read back is what it was compiled to) under
-    `lanes_in_one_vector`, so that the run itself is not muted."""
+    `lanes_in_one_vector` (`LANES` as two interleaved vectors of `VECTOR`), so that the run
+    itself is not muted."""
     if not kernel.overloads:  # compile (or read back) alone under the forced width, then run
         sig = tuple(kernel.typeof_pyval(a) for a in args)
-        with lanes_in_one_vector():
+        with lanes_in_one_vector(LANES // VECTOR):
             kernel.compile(sig)
     kernel(*args)
 

@@ -167,7 +167,7 @@ def test_a_block_lets_other_threads_run_while_it_computes():
     from ehvs_analysis.sweep.engine import lane_groups
 
     cfg = RunConfig(scenario=SCENARIOS["torque-step"], controller=CONTROLLERS["pid"]())
-    runs, prof, segs, noise = pack_runs([cfg] * (8 * LANES))  # 64 runs of 2 s: ~0.05 CPU-s
+    runs, prof, segs, noise = pack_runs([cfg] * 64)  # 64 runs of 2 s: ~0.05 CPU-s
     groups = lane_groups(runs)
     engine_block(groups[:1], runs, prof, segs, noise, SETTLING_BAND, GROWTH_RESOLUTION,
                  new_scores(len(runs.n), segs.index.shape[1]))  # compiled or loaded first
@@ -189,3 +189,31 @@ def test_a_block_lets_other_threads_run_while_it_computes():
         ticks[0] += 1
     thread.join()
     assert inside[0] >= 5, inside  # 0, 1 or 2 with the GIL held
+
+
+def test_lane_groups_put_runs_of_one_length_and_one_schedule_together():
+    """A tuning generation's cases (one 3 s run, one noisy run, torque steps at one time
+    on 16 plants), for two controller kinds, are grouped so that a group's lanes share
+    their length, steps and noise wherever they can: in runs sorted by those, only a group
+    that straddles two of them mixes (at most one such group per boundary). Each run is
+    in a group (the padding repeats a group's last run), each group of one kind."""
+    from ehvs_analysis.simulation import pack_runs
+    from ehvs_analysis.sweep.engine import lane_groups
+    from ehvs_analysis.tuning.objectives import build_controller, evaluation_configs
+
+    configs = [c for name in ("dsc", "pid") for c in evaluation_configs(build_controller(name, {}))]
+    runs, _, segs, noise = pack_runs(configs * 3)
+    groups = lane_groups(runs, None, segs, noise)
+    assert groups.shape[1] == LANES
+    assert sorted(set(groups.ravel().tolist())) == list(range(len(runs.n)))
+
+    def schedule(r: int) -> tuple:
+        return int(runs.n[r]), tuple(segs.index[r].tolist()), bool(noise.row[r] >= 0)
+
+    boundaries = 0
+    for kind in set(runs.kind.tolist()):
+        boundaries += len({schedule(r) for r in np.flatnonzero(runs.kind == kind)}) - 1
+    for g in groups:
+        assert len(set(runs.kind[g].tolist())) == 1
+    mixed = sum(len({schedule(r) for r in g}) > 1 for g in groups)
+    assert 0 < mixed <= boundaries, (mixed, boundaries)

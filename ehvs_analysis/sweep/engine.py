@@ -86,17 +86,32 @@ class BlockResult:
     """``seg{i}.{name}`` columns (`segment_columns`)."""
 
 
-def lane_groups(runs: RunInputs, rows: np.ndarray | None = None) -> np.ndarray:
+def lane_groups(runs: RunInputs, rows: np.ndarray | None = None,
+                segs: SegmentStarts | None = None, noise: Noise | None = None) -> np.ndarray:
     """Rows of ``runs`` (all, or ``rows``) in groups of `LANES` that may share a loop: one
     controller kind, tanh switching or not, one substep count. Shape (groups, LANES);
-    a group's free lanes repeat its last run."""
+    a group's free lanes repeat its last run.
+
+    Within those, runs of one length are put together, then (given ``segs`` and ``noise``)
+    runs whose segments start at the same samples, noisy runs apart from quiet ones: a
+    group runs to its longest lane's end, takes every sample in which one of its lanes
+    has an event (a step, a window's edge) through the general path, and copies noise in
+    if one lane has any. A tuning generation (evaluations of 20 cases, one of them 3 s
+    long, one noisy) ran in 0.63 of the time grouped so, against in row order. Which
+    lanes share a group changes no bit of any row."""
     rows = np.arange(len(runs.n)) if rows is None else np.asarray(rows, dtype=np.int64)
     if not len(rows):
         return np.zeros((0, LANES), dtype=np.int64)
-    keys = np.stack([runs.kind[rows], runs.param[rows, CP.SWITCHING] == 2.0,
-                     runs.substeps[rows]])
-    order = rows[np.lexsort(keys[::-1])]
-    sk = keys[:, np.lexsort(keys[::-1])]
+    keys = [runs.kind[rows], runs.param[rows, CP.SWITCHING] == 2.0, runs.substeps[rows]]
+    cut = len(keys)  # a change of these ends a part: one compiled loop each
+    keys.append(runs.n[rows])
+    if segs is not None:
+        keys.extend(segs.index[rows, j] for j in range(segs.index.shape[1]))
+    if noise is not None:
+        keys.append(noise.row[rows] >= 0)
+    by = np.lexsort(keys[::-1])  # the first key sorts first
+    order = rows[by]
+    sk = np.stack(keys[:cut])[:, by]
     cuts = np.flatnonzero(np.any(sk[:, 1:] != sk[:, :-1], axis=0)) + 1
     groups = []
     for part in np.split(order, cuts):
@@ -112,8 +127,8 @@ def run_packed(runs: RunInputs, prof: Profiles, segs: SegmentStarts, noise: Nois
     m = len(runs.n)
     scores = new_scores(m, segs.index.shape[1])
     if m:
-        engine_block(lane_groups(runs), runs, prof, segs, noise, SETTLING_BAND,
-                     GROWTH_RESOLUTION, scores)
+        engine_block(lane_groups(runs, None, segs, noise), runs, prof, segs, noise,
+                     SETTLING_BAND, GROWTH_RESOLUTION, scores)
     bad = scores.bad.copy()
     failed = np.flatnonzero(bad >= 0)
     if len(failed):
@@ -121,8 +136,8 @@ def run_packed(runs: RunInputs, prof: Profiles, segs: SegmentStarts, noise: Nois
         scores.segments[failed] = math.nan
         scores.segment_kind[failed] = SegmentKind.NONE
         again = runs._replace(n=np.where(bad >= 0, bad, runs.n))
-        engine_block(lane_groups(again, failed), again, prof, segs, noise, SETTLING_BAND,
-                     GROWTH_RESOLUTION, scores)
+        engine_block(lane_groups(again, failed, segs, noise), again, prof, segs, noise,
+                     SETTLING_BAND, GROWTH_RESOLUTION, scores)
         scores.bad[:] = bad
     return scores
 
