@@ -296,13 +296,17 @@ def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_p
     from ehvs_analysis.cli import main
 
     out = tmp_path / "front.json"
-    args = ["tune", "pid", "--generations", "3", "--population", "4", "--workers", "1",
-            "--out", str(out)]
+    # 12 generations: the signal must land while the run goes on, after the first
+    # checkpoint (a generation takes about 0.5 s on one worker; 3 were over before the
+    # signal came on a fast machine, and the process was gone past its handlers)
+    generations = 12
+    args = ["tune", "pid", "--generations", str(generations), "--population", "4",
+            "--workers", "1", "--out", str(out)]
     ck = tmp_path / "front.checkpoint.json"
     proc = _ehvs(*args, cwd=tmp_path)
     deadline = time.monotonic() + 120
     while not ck.exists() and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.2)
+        time.sleep(0.02)
     children = psutil.Process(proc.pid).children(recursive=True)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
@@ -310,7 +314,7 @@ def test_cli_tune_sigterm_keeps_generations_and_the_same_command_continues(tmp_p
     assert err.strip().splitlines()[-1].startswith("ehvs: tune stopped by SIGTERM")
     assert not out.exists()
     done = len(json.loads(ck.read_text())["generations"])
-    assert 1 <= done <= 3
+    assert 1 <= done < generations
     psutil.wait_procs(children, timeout=30)
     assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
     # The same command again, by its entry point in this process (the signalled one was the
