@@ -1664,7 +1664,7 @@ def _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, score
 def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
     """`engine_one`'s loop for one law ``kind`` and switching family (constants of the
-    entry points, `_entry`), as `_run_lanes` runs a group: a sample with an event (a step, a
+    ``_one_*`` entry points below), as `_run_lanes` runs a group: a sample with an event (a step, a
     segment edge) with the torque looked up at every RK4 step, the samples in between with
     the lane's held torque; every sample logged, none scored."""
     n = runs.n[0]
@@ -1699,72 +1699,95 @@ def _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log):
     scores.segment_kind[:, :] = SegmentKind.NONE
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _entry(kind, tanh, logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+# Two compiled entry points per law and switching family: a block's groups in lockstep
+# (`engine_block`: ``_block_*``) and one run in one lane, logged (`engine_one`: ``_one_*``),
+# both over the same per-sample code (`_run_lanes` and `_one` call the same helpers). numba
+# compiles (or loads from its cache) only the ones a block or a run needs: a simulation
+# compiles no block loop, a sweep no logged one (each a fraction of the size of one function
+# holding all the loops).
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _block_pid(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    """What an entry point below runs: a block's groups in lockstep (`engine_block`), or
-    (``logged``) its one run in one lane, logged (`engine_one`): one closed loop, the
-    same per-sample code, either way. Inlined by numba into each entry point (as
-    `_run_lanes` into `_block`): `_one` and `_block` below it are compiled once for each
-    switching family, and each entry point inlines them for its law."""
-    if logged:
-        _one(kind, tanh, runs, prof, segs, noise, band_frac, growth, scores, log)
-    else:
-        _block(kind, tanh, groups, runs, prof, segs, noise, band_frac, growth, scores)
-
-
-# One compiled entry point per law and switching family: numba compiles (or loads from
-# its cache) only the ones a block or a run needs, each a fraction of the size of a single
-# function holding all seven loops.
+    _block(Kind.PID, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_pid(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_dsc(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.PID, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.DSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_dsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_adsc(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.DSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.ADSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_adsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_kfdsc(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.ADSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.KFDSC, False, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_kfdsc(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_dsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.KFDSC, False, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.DSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_dsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_adsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.DSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.ADSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_adsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _block_kfdsc_tanh(groups, runs, prof, segs, noise, band_frac, growth, scores):
     # pragma: no cover - compiled
-    _entry(Kind.ADSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth, scores,
-           log)
+    _block(Kind.KFDSC, True, groups, runs, prof, segs, noise, band_frac, growth, scores)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _block_kfdsc_tanh(logged, groups, runs, prof, segs, noise, band_frac, growth, scores, log):
+def _one_pid(runs, prof, segs, noise, band_frac, growth, scores, log):
     # pragma: no cover - compiled
-    _entry(Kind.KFDSC, True, logged, groups, runs, prof, segs, noise, band_frac, growth,
-           scores, log)
+    _one(Kind.PID, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_dsc(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.DSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_adsc(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.ADSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_kfdsc(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.KFDSC, False, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_dsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.DSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_adsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.ADSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_kfdsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
+    # pragma: no cover - compiled
+    _one(Kind.KFDSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 _BLOCKS = {
@@ -1777,16 +1800,22 @@ _BLOCKS = {
     (Kind.KFDSC, True): _block_kfdsc_tanh,
 }
 
+_ONES = {
+    (Kind.PID, False): _one_pid,
+    (Kind.DSC, False): _one_dsc,
+    (Kind.ADSC, False): _one_adsc,
+    (Kind.KFDSC, False): _one_kfdsc,
+    (Kind.DSC, True): _one_dsc_tanh,
+    (Kind.ADSC, True): _one_adsc_tanh,
+    (Kind.KFDSC, True): _one_kfdsc_tanh,
+}
 
-def engine_kernel(kind: int, tanh: bool):
+
+def engine_kernel(kind: int, tanh: bool, logged: bool = False):
     """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
-    switching or not on (PID has one), and `engine_one` a run of it; for inspecting its
-    generated code."""
-    return _BLOCKS[(Kind(kind), bool(tanh) and kind != Kind.PID)]
-
-
-_NO_LOG = np.empty((N_ROWS + 2, 0))
-_NO_GROUPS = np.empty((0, LANES), dtype=np.int64)
+    switching or not on (PID has one), or (``logged``) the one `engine_one` runs a run of
+    it in; for inspecting its generated code."""
+    return (_ONES if logged else _BLOCKS)[(Kind(kind), bool(tanh) and kind != Kind.PID)]
 
 
 @contextlib.contextmanager
@@ -1863,8 +1892,8 @@ def engine_block(groups, runs, prof, segs, noise, band_frac, growth, scores):
     tanh = (runs.param[first, CP.SWITCHING] == 2.0) & (kinds != Kind.PID)
     for kind, th in sorted(set(zip(kinds.tolist(), tanh.tolist(), strict=True))):
         sel = np.ascontiguousarray(groups[(kinds == kind) & (tanh == th)])
-        _run_entry(engine_kernel(kind, th), False, sel, runs, prof, segs, noise, band_frac,
-                   growth, scores, _NO_LOG)
+        _run_entry(engine_kernel(kind, th), sel, runs, prof, segs, noise, band_frac, growth,
+                   scores)
 
 
 def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
@@ -1874,10 +1903,10 @@ def engine_one(runs, prof, segs, noise, band_frac, growth, scores, log):
     bad sample (``scores.bad``); fills ``scores.counters``, not its metrics (NaN: a logged
     run is scored from its channels, `compute_metrics`).
 
-    The law and switching family are constants of the compiled loop it calls, the entry
-    point `engine_block` calls for them (`engine_kernel`)."""
-    _run_entry(engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0), True,
-               _NO_GROUPS, runs, prof, segs, noise, band_frac, growth, scores, log)
+    The law and switching family are constants of the compiled loop it calls
+    (`engine_kernel` with ``logged``), the same per-sample code as `engine_block`'s."""
+    _run_entry(engine_kernel(int(runs.kind[0]), runs.param[0, CP.SWITCHING] == 2.0, True),
+               runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
 # ---------------------------------------------------------------------------

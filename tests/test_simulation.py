@@ -295,7 +295,7 @@ def test_bits_do_not_depend_on_the_cpu_target_and_an_edit_recompiles_the_loop(pa
     cached = Path(_kernels.__file__).parent / "__pycache__"
     for p in cached.glob("*.nb[ic]") if cached.is_dir() else ():
         shutil.copy2(p, src / "__pycache__" / p.name)
-    loop = _kernels.engine_kernel(_kernels.Kind.DSC, False)
+    loop = _kernels.engine_kernel(_kernels.Kind.DSC, False, logged=True)
     name = loop.py_func.__name__
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME")}
     env["PYTHONPATH"] = str(tmp_path)

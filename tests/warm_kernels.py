@@ -35,11 +35,15 @@ def _scenario():
 
 
 def _block(controllers) -> None:
-    from ehvs_analysis import RunConfig, SimSettings
+    """Each law's block loop (`run_block`) and its logged one-lane loop (`simulate`)."""
+    from ehvs_analysis import RunConfig, SimSettings, simulate
     from ehvs_analysis.sweep.engine import run_block
 
-    run_block([RunConfig(scenario=_scenario(), controller=c, settings=SimSettings())
-               for c in controllers], 1)
+    configs = [RunConfig(scenario=_scenario(), controller=c, settings=SimSettings())
+               for c in controllers]
+    run_block(configs, 1)
+    for cfg in configs:
+        simulate(config=cfg)
 
 
 def _laws(tanh: bool) -> list:
