@@ -20,7 +20,7 @@ package's from its full 2 s case (a 0.3 s window would carry `simulate`'s fixed 
 packing and allocation, into a per-second figure).
 
 Beside them, the floors of the same 2 s case (`minimal_loops`: the plant RK4 and the DSC
-law written out, nothing logged, no per-call arrays): one plant, and `LANES` identical
+law written out, nothing logged, no per-call arrays): one plant, and `VECTOR` identical
 plants in lockstep (per plant), timed in the package's rounds; both end at
 `simulate`'s last speed to the bit (checked).
 
@@ -124,7 +124,7 @@ def main() -> None:
                    "python-control": control_step(run.config.params)}
     times: dict[str, list[float]] = {"ehvs-analysis": [], "scipy": [], "python-control": []}
     omega: dict[str, np.ndarray] = {}
-    lanes = minimal_loops.LANES
+    lanes = minimal_loops.VECTOR
     packed = pack_runs([run.config] * (2 * lanes))
     floors_exact = minimal_loops.check([run.config] * (2 * lanes), packed, [run] * (2 * lanes))
     p = packed[0]
