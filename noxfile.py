@@ -241,8 +241,8 @@ def benchmark_million(session: nox.Session) -> None:
     """A million two-second runs through ``ehvs sweep`` on a local dask cluster (started and
     stopped by benchmarks/bench_million.py): wall time, runs/s, the client's and workers'
     peak memory, 1 -> 2 worker scaling into reports/benchmark.md's million-run record
-    (and its targets table). Not in ``tests`` nor ``benchmark``: about 8 minutes of both
-    cores. ``-- --runs N`` runs N instead (the record then says it extrapolates).
+    (and its targets table). Not in ``tests`` nor ``benchmark``: 3 minutes of both
+    cores at 688c849 (8 at 687eb8a). ``-- --runs N`` runs N instead (the record then says it extrapolates).
     """
     import tempfile
 
