@@ -2,8 +2,8 @@
 
 Starts a dask scheduler and ``--workers`` worker processes (nannies included) on 127.0.0.1
 with an empty ``NUMBA_CACHE_DIR``, runs a small sweep on them, and asks each worker how
-its block kernel was obtained (numba's dispatcher statistics: a cache miss is a compile,
-a hit a load). Under the host's compile lock (`ehvs_analysis.sweep.executors.warmed`)
+its block loops were obtained (numba's dispatcher statistics of the spec's two laws'
+loops: a cache miss is a compile, a hit a load). Under the host's compile lock (`ehvs_analysis.sweep.executors.warmed`)
 exactly one worker compiles; the rows are compared with the local pool's. Prints the
 wall time, the compiles and loads, and whether the rows agree.
 
@@ -38,10 +38,12 @@ high = 4.55e8
 
 
 def _kernel_stats() -> tuple[int, int]:  # runs on a worker
-    from ehvs_analysis._kernels import sweep_block
+    """Compiles and cache loads of the spec's block loops (PID's and DSC's) in this worker."""
+    from ehvs_analysis._kernels import Kind, engine_kernel
 
-    s = sweep_block.stats
-    return sum(s.cache_misses.values()), sum(s.cache_hits.values())
+    loops = [engine_kernel(k, False).stats for k in (Kind.PID, Kind.DSC)]
+    return (sum(sum(s.cache_misses.values()) for s in loops),
+            sum(sum(s.cache_hits.values()) for s in loops))
 
 
 def main() -> None:
@@ -68,8 +70,8 @@ def main() -> None:
         compiles = sum(m for m, _ in stats.values())
         loads = sum(h for _, h in stats.values())
         print(f"{args.workers} dask workers on an empty NUMBA_CACHE_DIR: sweep of {res.runs} "
-              f"runs in {wall:.1f} s; block kernel compiled by {compiles} worker(s), loaded "
-              f"from the cache by {loads}; rows equal the local pool's: "
+              f"runs in {wall:.1f} s; the two block loops compiled {compiles} times, loaded "
+              f"from the cache {loads} times; rows equal the local pool's: "
               f"{same_rows(res.table, local.table)}")
 
 
