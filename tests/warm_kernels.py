@@ -3,12 +3,13 @@ split over two processes: ``python tests/warm_kernels.py PART FOLDER`` (PART 0 o
 
 Run by `conftest.pytest_configure` in the xdist controller before the workers start, so
 that on a cold cache (a fresh clone) the workers load the loops instead of each compiling
-them. Compiled one after the other the loops take about 150 CPU seconds (80 and 73 in
-the two parts, measured on a cold cache; 112 and 72 before the engine's inner functions
-lost their Python entries, `_kernels._INNER`): the first law's block loop about 45 (it
-compiles the per-sample helpers every law shares), the first tanh-switching loop about 30
-more (the helpers of that family), every other law's loop about 5, the three filters
-together about 40 (a module of their own). Part 0 compiles
+them. Each law has two loops, a block's (`run_block`) and a logged run's (`simulate`);
+compiled one after the other the loops take about 60 CPU seconds on this machine at
+8f22fba (31 s of wall in the two parts on a cold cache; 150 CPU-s, 80 and 73 in the parts,
+on a day the machine ran the same code about 1.8x slower): the first law's loops the most
+(they compile the per-sample helpers every law shares), then the first tanh-switching
+loop (the helpers of that family), a few seconds each for the other laws, and the three
+filters (a module of their own). Part 0 compiles
 the PID loop, then the tanh family; part 1 meanwhile the filters (on a run made up of
 measured channels: no loop of the engine is needed for it), then, once part 0 has written
 a family's helpers into the cache (a mark file appears in FOLDER), loops of that family,
