@@ -2,8 +2,9 @@
 
 `run_block` packs a list of `RunConfig` into arrays (`simulation.pack_runs`, the
 packing `simulate` uses), sorts the runs into lanes of `_kernels.LANES` (runs of one
-controller kind, switching family and substep count; the last lane group of a kind is
-filled with repeats) and calls `_kernels.engine_block` (numba), which advances each
+controller kind, switching family and substep count, and of one length and schedule of
+steps where they can be, `lane_groups`; the last lane group of a kind is filled with
+repeats) and calls `_kernels.engine_block` (numba), which advances each
 group of lanes in lockstep: the sample loop outside, the lanes inside, the metrics
 as running sums in the loop (`_kernels.metrics_sample`, the one definition
 `compute_metrics` runs too). What comes back is a table: one row per configuration,
