@@ -142,15 +142,14 @@ def main() -> None:
     ap.add_argument("--no-asm", action="store_true", help="skip the generated-code check")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
     args = ap.parse_args()
-    lanes = VECTOR
-    plants = args.plants - args.plants % LANES
+    plants = args.plants - args.plants % (2 * VECTOR)  # the pair floor's groups
     cfgs = configs(plants)
     packed = pack_runs(cfgs)
     runs = packed[0]
     n = int(runs.n[0])
     paper = RunConfig(scenario=SCENARIOS["constant"], controller=CONTROLLERS["dsc"]())
     floors_exact = minimal_loops.check(cfgs, packed,
-                                       [simulate(config=c) for c in cfgs[:2 * lanes]])
+                                       [simulate(config=c) for c in cfgs[:2 * VECTOR]])
     ts, ref, tl, cp = minimal_loops.inputs(cfgs[0], packed)
 
     def scalar_floor():
@@ -158,17 +157,15 @@ def main() -> None:
                                          ref, tl) for i in range(plants)]
 
     def lockstep_floor():
-        return [minimal_loops.lockstep_dsc(cp, runs.model[g:g + lanes], runs.plant[g:g + lanes],
-                                           runs.x0[g:g + lanes], n, ts, ref, tl)
-                for g in range(0, plants, lanes)]
-
-    pairs = plants - plants % (2 * lanes)
+        return [minimal_loops.lockstep_dsc(cp, runs.model[g:g + VECTOR], runs.plant[g:g + VECTOR],
+                                           runs.x0[g:g + VECTOR], n, ts, ref, tl)
+                for g in range(0, plants, VECTOR)]
 
     def pair_floor():
-        return [minimal_loops.lockstep_dsc_pair(cp, runs.model[g:g + 2 * lanes],
-                                                runs.plant[g:g + 2 * lanes],
-                                                runs.x0[g:g + 2 * lanes], n, ts, ref, tl)
-                for g in range(0, pairs, 2 * lanes)]
+        return [minimal_loops.lockstep_dsc_pair(cp, runs.model[g:g + 2 * VECTOR],
+                                                runs.plant[g:g + 2 * VECTOR],
+                                                runs.x0[g:g + 2 * VECTOR], n, ts, ref, tl)
+                for g in range(0, plants, 2 * VECTOR)]
 
     paper_packed = pack_runs([paper])
     paper_log = np.empty((N_ROWS + 2, int(paper_packed[0].n[0])))
@@ -197,8 +194,8 @@ def main() -> None:
             "lockstep engine (run_block, packing incl.)": lambda: run_block(cfgs, 2),
             old_name: block_old,
             "scalar floor (minimal loop, one plant)": scalar_floor,
-            f"lockstep floor (minimal loop, {lanes} plants)": lockstep_floor,
-            f"lockstep floor ({2 * lanes} plants, 2 vectors)": pair_floor,
+            f"lockstep floor (minimal loop, {VECTOR} plants)": lockstep_floor,
+            f"lockstep floor ({2 * VECTOR} plants, 2 vectors)": pair_floor,
         }
         times: dict[str, list[float]] = {k: [] for k in ways}
         sim_times = []
@@ -219,13 +216,12 @@ def main() -> None:
                     t0 = time.perf_counter()
                     fn()
                     parts[name].append(time.perf_counter() - t0)
-    pair_name = f"lockstep floor ({2 * lanes} plants, 2 vectors)"
-    per = {k: plants * n for k in ways}
-    per[pair_name] = pairs * n
-    med = {k: float(np.median(v)) / per[k] * 1e9 for k, v in times.items()}
-    best = {k: min(v) / per[k] * 1e9 for k, v in times.items()}
+    pair_name = f"lockstep floor ({2 * VECTOR} plants, 2 vectors)"
+    per = plants * n  # plant-samples of every way (the floors' groups divide the plants)
+    med = {k: float(np.median(v)) / per * 1e9 for k, v in times.items()}
+    best = {k: min(v) / per * 1e9 for k, v in times.items()}
     floor_ns = med["scalar floor (minimal loop, one plant)"]
-    lock8_ns = med[f"lockstep floor (minimal loop, {lanes} plants)"]
+    lock8_ns = med[f"lockstep floor (minimal loop, {VECTOR} plants)"]
     lock16_ns = med[pair_name]
     lock_ns = min(lock8_ns, lock16_ns)  # the faster lockstep floor: the lane speed-up
     old_ns = med[old_name]
@@ -237,8 +233,8 @@ def main() -> None:
         print(f"{k:<46}{med[k]:>8.1f}{best[k]:>8.1f}{med[k] / floor_ns:>9.2f}x"
               f"{med[k] / lock_ns:>11.2f}x{old_ns / med[k]:>9.2f}x")
     engine = med["lockstep engine (run_packed)"]
-    ratio = (np.array(times[f"lockstep floor (minimal loop, {lanes} plants)"]) * pairs
-             / (np.array(times[pair_name]) * plants))  # per plant-sample, round by round
+    ratio = (np.array(times[f"lockstep floor (minimal loop, {VECTOR} plants)"])
+             / np.array(times[pair_name]))  # round by round (the same plants each)
     print(f"interleaving two vectors in the floor: {lock8_ns / lock16_ns:.2f}x the speed of one "
           f"(median of the rounds' ratios {np.median(ratio):.2f}x)")
     print(f"lane speed-up of the floor: {floor_ns / lock_ns:.2f}x; the engine per run: "

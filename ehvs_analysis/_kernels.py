@@ -1790,24 +1790,14 @@ def _one_kfdsc_tanh(runs, prof, segs, noise, band_frac, growth, scores, log):
     _one(Kind.KFDSC, True, runs, prof, segs, noise, band_frac, growth, scores, log)
 
 
-_BLOCKS = {
-    (Kind.PID, False): _block_pid,
-    (Kind.DSC, False): _block_dsc,
-    (Kind.ADSC, False): _block_adsc,
-    (Kind.KFDSC, False): _block_kfdsc,
-    (Kind.DSC, True): _block_dsc_tanh,
-    (Kind.ADSC, True): _block_adsc_tanh,
-    (Kind.KFDSC, True): _block_kfdsc_tanh,
-}
-
-_ONES = {
-    (Kind.PID, False): _one_pid,
-    (Kind.DSC, False): _one_dsc,
-    (Kind.ADSC, False): _one_adsc,
-    (Kind.KFDSC, False): _one_kfdsc,
-    (Kind.DSC, True): _one_dsc_tanh,
-    (Kind.ADSC, True): _one_adsc_tanh,
-    (Kind.KFDSC, True): _one_kfdsc_tanh,
+_ENTRIES = {  # (law, tanh switching): (its block loop, its logged one-lane loop)
+    (Kind.PID, False): (_block_pid, _one_pid),
+    (Kind.DSC, False): (_block_dsc, _one_dsc),
+    (Kind.ADSC, False): (_block_adsc, _one_adsc),
+    (Kind.KFDSC, False): (_block_kfdsc, _one_kfdsc),
+    (Kind.DSC, True): (_block_dsc_tanh, _one_dsc_tanh),
+    (Kind.ADSC, True): (_block_adsc_tanh, _one_adsc_tanh),
+    (Kind.KFDSC, True): (_block_kfdsc_tanh, _one_kfdsc_tanh),
 }
 
 
@@ -1815,7 +1805,7 @@ def engine_kernel(kind: int, tanh: bool, logged: bool = False):
     """The compiled loop `engine_block` runs the groups of law ``kind`` with tanh
     switching or not on (PID has one), or (``logged``) the one `engine_one` runs a run of
     it in; for inspecting its generated code."""
-    return (_ONES if logged else _BLOCKS)[(Kind(kind), bool(tanh) and kind != Kind.PID)]
+    return _ENTRIES[(Kind(kind), bool(tanh) and kind != Kind.PID)][int(bool(logged))]
 
 
 @contextlib.contextmanager

@@ -35,7 +35,7 @@ def _scenario():
                                pressure_noise_std_pa=1e3)
 
 
-def _block(controllers) -> None:
+def _loops(controllers) -> None:
     """Each law's block loop (`run_block`) and its logged one-lane loop (`simulate`)."""
     from ehvs_analysis import RunConfig, SimSettings, simulate
     from ehvs_analysis.sweep.engine import run_block
@@ -113,20 +113,20 @@ def warm(part: int, folder: Path) -> None:
     laws, tanh = _laws(tanh=False), _laws(tanh=True)
     if part == 0:
         try:
-            _block(laws[:1])
+            _loops(laws[:1])
             (folder / "shared").touch()
-            _block(tanh[:1])
+            _loops(tanh[:1])
         finally:  # failed: part 1 does not wait
             (folder / "shared").touch()
             (folder / "tanh").touch()
-        _block(tanh[1:-1])
+        _loops(tanh[1:-1])
         return
     _filters()
     _wait(folder / "shared")
-    _block(laws[1:])
+    _loops(laws[1:])
     _analysis()
     _wait(folder / "tanh")
-    _block(tanh[-1:])
+    _loops(tanh[-1:])
 
 
 if __name__ == "__main__":
